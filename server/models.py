@@ -1,0 +1,108 @@
+"""SQLAlchemy 2 models of the job service. Tables are created only by Alembic (``migrations/``).
+
+File paths are stored relative to ``LASST_DATA_DIR`` so that servers and workers on different
+machines can mount the shared storage at different places.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import uuid
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    CheckConstraint,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    String,
+    Text,
+)
+from sqlalchemy.orm import Mapped, mapped_column, relationship
+
+from server.db import Base, UTCDateTime, utcnow
+
+DATASETS = ("scannet", "scenenn", "other")
+JOB_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+TERMINAL_STATUSES = ("succeeded", "failed", "cancelled")
+
+
+def new_id() -> str:
+    return str(uuid.uuid4())
+
+
+class Scene(Base):
+    __tablename__ = "scenes"
+    __table_args__ = (
+        CheckConstraint("dataset IN ('scannet', 'scenenn', 'other')", name="dataset"),
+    )
+
+    id: Mapped[str] = mapped_column(String(36), primary_key=True, default=new_id)
+    dataset: Mapped[str] = mapped_column(String(16), nullable=False, index=True)
+    name: Mapped[str] = mapped_column(String(255), nullable=False, default="")
+    # Relative to the data dir.
+    mesh_path: Mapped[str] = mapped_column(String(1024), nullable=False)
+    labels_path: Mapped[str | None] = mapped_column(String(1024), nullable=True)
+    predicted_labels_path: Mapped[str | None] = mapped_column(String(1024), nullable=True)
+    num_vertices: Mapped[int] = mapped_column(Integer, nullable=False)
+    num_faces: Mapped[int] = mapped_column(Integer, nullable=False)
+    has_colors: Mapped[bool] = mapped_column(Boolean, nullable=False, default=True)
+    # [{"id": 2, "name": "floor", "vertices": 1234}, ...] from the ground-truth labels.
+    categories: Mapped[list[dict[str, Any]]] = mapped_column(JSON, nullable=False, default=list)
+    # Same shape, from the predicted labels (None when the scene has none).
+    predicted_categories: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
+    warnings: Mapped[list[str]] = mapped_column(JSON, nullable=False, default=list)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+
+    jobs: Mapped[list["Job"]] = relationship(back_populates="scene", passive_deletes=True)
+
+
+class Job(Base):
+    __tablename__ = "jobs"
+    __table_args__ = (
+        CheckConstraint(
+            "status IN ('queued', 'running', 'succeeded', 'failed', 'cancelled')", name="status"
+        ),
+        Index("ix_jobs_status_created_at", "status", "created_at"),
+    )
+
+    id: Mapped[str] = mapped_column(String(36), primary_key=True, default=new_id)
+    scene_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("scenes.id", ondelete="RESTRICT"), nullable=False, index=True
+    )
+    # {category as given: prompt}; categories resolved to NYU40 names.
+    prompts: Mapped[dict[str, str]] = mapped_column(JSON, nullable=False)
+    forbidden: Mapped[list[str]] = mapped_column(JSON, nullable=False, default=list)
+    # The full StylizeSettings.to_dict() the job runs with (study app pairs jobs by it).
+    settings: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
+    clip_model: Mapped[str] = mapped_column(String(1024), nullable=False, default="")
+
+    status: Mapped[str] = mapped_column(String(16), nullable=False, default="queued", index=True)
+    # Progress: category i of k, iteration, current loss.
+    category_index: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    category_count: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    category_name: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    iteration: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    iterations: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    loss: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+    timings: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    clip_score: Mapped[float | None] = mapped_column(Float, nullable=True)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    result_dir: Mapped[str | None] = mapped_column(String(1024), nullable=True)
+
+    idempotency_key: Mapped[str | None] = mapped_column(String(255), nullable=True, unique=True)
+    request_hash: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    cancel_requested: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False)
+    attempts: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    worker: Mapped[str | None] = mapped_column(String(255), nullable=True)
+
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+    enqueued_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    started_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    heartbeat_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    finished_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+    scene: Mapped[Scene] = relationship(back_populates="jobs")

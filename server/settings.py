@@ -1,0 +1,167 @@
+"""Service configuration: one pydantic-settings model read from ``LASST_*`` environment variables.
+
+The embedded default (``lasst serve``) needs no variable at all: the database and the broker are
+SQLite files inside the data directory. A deployment sets ``LASST_DATABASE_URL`` (PostgreSQL) and
+``LASST_BROKER_URL`` (Redis) and points every server and worker at the same ``LASST_DATA_DIR``.
+"""
+from __future__ import annotations
+
+import os
+import secrets
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+TOKEN_FILE_NAME = "api_token"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="LASST_", extra="ignore")
+
+    data_dir: Path = Field(
+        default=Path(".lasst-data"),
+        description="Scenes, results and (embedded mode) the SQLite files live here.",
+    )
+    database_url: str | None = Field(
+        default=None,
+        description="SQLAlchemy URL. Default: sqlite:///<data_dir>/lasst.sqlite3",
+    )
+    broker_url: str | None = Field(
+        default=None,
+        description="Celery broker URL. Default: sqla+sqlite:///<data_dir>/broker.sqlite3",
+    )
+    api_token: str | None = Field(
+        default=None,
+        description="Bearer token. Default: read from <data_dir>/api_token, generated on first use.",
+    )
+    clip_model: str = Field(
+        default="openai/clip-vit-base-patch32",
+        description="CLIP model used by every job: a hub id or a local directory (server's choice).",
+    )
+    device: str = Field(default="auto", description="torch device for workers: auto, cpu, cuda, cuda:N")
+    max_upload_mb: float = Field(default=200, gt=0, description="Cap on one upload request, in MiB.")
+    max_iterations: int = Field(default=5000, ge=1, description="Largest `iterations` a job may ask for.")
+
+    # Worker behaviour.
+    job_time_limit_s: int = Field(
+        default=4 * 3600, ge=10, description="Hard time limit of one job (seconds)."
+    )
+    job_soft_time_limit_s: int | None = Field(
+        default=None, description="Soft limit; default: hard limit minus 60 s (at least 90% of it)."
+    )
+    visibility_timeout_s: int | None = Field(
+        default=None,
+        description="Redis visibility timeout; must exceed the hard limit. Default: hard limit + 30 min.",
+    )
+    progress_interval_s: float = Field(
+        default=0.5, gt=0, description="Least time between two progress writes to the jobs table."
+    )
+    heartbeat_stale_s: float = Field(
+        default=60.0,
+        gt=0,
+        description="A running job whose heartbeat is older than this is considered orphaned.",
+    )
+    reaper_interval_s: float = Field(
+        default=15.0, gt=0, description="How often a worker looks for orphaned jobs."
+    )
+    max_attempts: int = Field(
+        default=3, ge=1, description="A job whose worker died this many times is marked failed."
+    )
+
+    @field_validator("data_dir")
+    @classmethod
+    def _expand(cls, value: Path) -> Path:
+        return Path(os.path.expanduser(str(value))).resolve()
+
+    @model_validator(mode="after")
+    def _check_limits(self) -> "Settings":
+        if self.job_soft_time_limit_s is not None and self.job_soft_time_limit_s >= self.job_time_limit_s:
+            raise ValueError("LASST_JOB_SOFT_TIME_LIMIT_S must be below LASST_JOB_TIME_LIMIT_S")
+        if self.visibility_timeout_s is not None and self.visibility_timeout_s <= self.job_time_limit_s:
+            raise ValueError(
+                "LASST_VISIBILITY_TIMEOUT_S must exceed LASST_JOB_TIME_LIMIT_S, otherwise Redis "
+                "redelivers jobs that are still running"
+            )
+        return self
+
+    # Derived values -------------------------------------------------------------------------
+    @property
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{self.data_dir / 'lasst.sqlite3'}"
+
+    @property
+    def resolved_broker_url(self) -> str:
+        if self.broker_url:
+            return self.broker_url
+        return f"sqla+sqlite:///{self.data_dir / 'broker.sqlite3'}"
+
+    @property
+    def soft_time_limit_s(self) -> int:
+        if self.job_soft_time_limit_s is not None:
+            return self.job_soft_time_limit_s
+        return max(int(self.job_time_limit_s * 0.9), self.job_time_limit_s - 60)
+
+    @property
+    def resolved_visibility_timeout_s(self) -> int:
+        if self.visibility_timeout_s is not None:
+            return self.visibility_timeout_s
+        return self.job_time_limit_s + 1800
+
+    @property
+    def max_upload_bytes(self) -> int:
+        return int(self.max_upload_mb * 1024 * 1024)
+
+    @property
+    def scenes_dir(self) -> Path:
+        return self.data_dir / "scenes"
+
+    @property
+    def results_dir(self) -> Path:
+        return self.data_dir / "results"
+
+    @property
+    def uploads_dir(self) -> Path:
+        return self.data_dir / "uploads"
+
+    def ensure_dirs(self) -> None:
+        for d in (self.data_dir, self.scenes_dir, self.results_dir, self.uploads_dir):
+            d.mkdir(parents=True, exist_ok=True)
+
+    def resolve_api_token(self, create: bool = True) -> str:
+        """The bearer token: LASST_API_TOKEN, else the one saved in the data dir (made on first use)."""
+        if self.api_token:
+            return self.api_token
+        path = self.data_dir / TOKEN_FILE_NAME
+        if path.exists():
+            token = path.read_text().strip()
+            if token:
+                return token
+        if not create:
+            raise RuntimeError(f"no API token: set LASST_API_TOKEN or create {path}")
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        token = secrets.token_urlsafe(32)
+        tmp = path.with_name(f".{TOKEN_FILE_NAME}.{os.getpid()}.tmp")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(token + "\n")
+        try:
+            # Another process may have won the race: keep the first token written.
+            os.link(tmp, path)
+        except FileExistsError:
+            token = path.read_text().strip()
+        finally:
+            tmp.unlink(missing_ok=True)
+        return token
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    return Settings()
+
+
+def reset_settings_cache() -> None:
+    get_settings.cache_clear()

@@ -1,0 +1,188 @@
+"""Tables of the user-study toolbox, on the service's ``server.db.Base``.
+
+Created only by the Alembic revision ``migrations/versions/0002_study_app.py``. Participants
+never see a database id: trials and meshes are addressed by random tokens (``Trial.token``,
+``Asset.token``), so a URL says nothing about the setting behind it.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import secrets
+import uuid
+from typing import Any
+
+from sqlalchemy import (JSON, Boolean, CheckConstraint, Float, ForeignKey, Integer, String, Text,
+                        UniqueConstraint)
+from sqlalchemy.orm import Mapped, mapped_column, relationship
+
+import server.models  # noqa: F401  (scenes and jobs, referenced by foreign keys)
+from server.db import Base, UTCDateTime, utcnow
+
+
+def new_id() -> str:
+    return str(uuid.uuid4())
+
+
+def new_token() -> str:
+    return secrets.token_urlsafe(18)  # 24 URL-safe characters, 144 random bits
+
+
+class Study(Base):
+    __tablename__ = "studies"
+
+    id: Mapped[str] = mapped_column(String(36), primary_key=True, default=new_id)
+    name: Mapped[str] = mapped_column(String(255), nullable=False)
+    # What participants see as the page title (the admin name may say what is compared).
+    title: Mapped[str] = mapped_column(String(255), nullable=False)
+    consent_text: Mapped[str] = mapped_column(Text, nullable=False)
+    group_size: Mapped[int] = mapped_column(Integer, nullable=False, default=30)
+    groups_per_participant: Mapped[int] = mapped_column(Integer, nullable=False, default=10)
+    catch_trials: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    exclusion_enabled: Mapped[bool] = mapped_column(Boolean, nullable=False, default=True)
+    max_catch_failure_rate: Mapped[float] = mapped_column(Float, nullable=False, default=0.25)
+    # A fixed completion code (crowdsourcing sites give one per study); None: one per participant.
+    completion_code: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    # Bumped by every group draw: the UPDATE is the lock that serialises draws of one study.
+    draw_seq: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+
+    comparisons: Mapped[list["Comparison"]] = relationship(
+        back_populates="study", order_by="Comparison.position", cascade="all, delete-orphan")
+
+
+class Comparison(Base):
+    __tablename__ = "study_comparisons"
+    __table_args__ = (UniqueConstraint("study_id", "name", name="uq_study_comparisons_study_name"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    study_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("studies.id", ondelete="CASCADE"), nullable=False, index=True)
+    position: Mapped[int] = mapped_column(Integer, nullable=False)
+    name: Mapped[str] = mapped_column(String(255), nullable=False)
+    setting_a: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
+    setting_b: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
+
+    study: Mapped[Study] = relationship(back_populates="comparisons")
+
+
+class Asset(Base):
+    """A mesh a participant's browser may fetch, under an opaque token.
+
+    ``job_id`` set: the job's result OBJ; ``scene_id`` set (and no job): the original room.
+    """
+
+    __tablename__ = "study_assets"
+    __table_args__ = (
+        UniqueConstraint("study_id", "job_id", name="uq_study_assets_study_job"),
+        UniqueConstraint("study_id", "scene_id", name="uq_study_assets_study_scene"),
+        CheckConstraint("(job_id IS NULL) <> (scene_id IS NULL)", name="one_source"),
+    )
+
+    token: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_token)
+    study_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("studies.id", ondelete="CASCADE"), nullable=False, index=True)
+    job_id: Mapped[str | None] = mapped_column(
+        String(36), ForeignKey("jobs.id", ondelete="RESTRICT"), nullable=True)
+    scene_id: Mapped[str | None] = mapped_column(
+        String(36), ForeignKey("scenes.id", ondelete="RESTRICT"), nullable=True)
+
+
+class Pair(Base):
+    __tablename__ = "study_pairs"
+    __table_args__ = (
+        UniqueConstraint("comparison_id", "job_a_id", "job_b_id", name="uq_study_pairs_jobs"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    study_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("studies.id", ondelete="CASCADE"), nullable=False, index=True)
+    comparison_id: Mapped[int] = mapped_column(
+        Integer, ForeignKey("study_comparisons.id", ondelete="CASCADE"), nullable=False, index=True)
+    scene_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("scenes.id", ondelete="RESTRICT"), nullable=False)
+    job_a_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("jobs.id", ondelete="RESTRICT"), nullable=False)
+    job_b_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("jobs.id", ondelete="RESTRICT"), nullable=False)
+    prompt: Mapped[str] = mapped_column(Text, nullable=False)
+    asset_original: Mapped[str] = mapped_column(
+        String(32), ForeignKey("study_assets.token", ondelete="RESTRICT"), nullable=False)
+    asset_a: Mapped[str] = mapped_column(
+        String(32), ForeignKey("study_assets.token", ondelete="RESTRICT"), nullable=False)
+    asset_b: Mapped[str] = mapped_column(
+        String(32), ForeignKey("study_assets.token", ondelete="RESTRICT"), nullable=False)
+    # Regular (non-catch) trials handed out so far: the balance counter of the group drawing.
+    assigned_count: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+
+    comparison: Mapped[Comparison] = relationship()
+
+
+class Participant(Base):
+    __tablename__ = "study_participants"
+    __table_args__ = (
+        UniqueConstraint("study_id", "code", name="uq_study_participants_code"),
+        UniqueConstraint("study_id", "external_id", name="uq_study_participants_external"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    study_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("studies.id", ondelete="CASCADE"), nullable=False, index=True)
+    code: Mapped[str] = mapped_column(String(32), nullable=False)
+    external_id: Mapped[str | None] = mapped_column(String(255), nullable=True)
+    completion_code: Mapped[str] = mapped_column(String(64), nullable=False)
+    consented_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+    finished_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    user_agent: Mapped[str | None] = mapped_column(String(512), nullable=True)
+
+
+class Group(Base):
+    __tablename__ = "study_groups"
+    __table_args__ = (UniqueConstraint("participant_id", "index", name="uq_study_groups_index"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    participant_id: Mapped[int] = mapped_column(
+        Integer, ForeignKey("study_participants.id", ondelete="CASCADE"), nullable=False, index=True)
+    index: Mapped[int] = mapped_column(Integer, nullable=False)  # 1-based
+    size: Mapped[int] = mapped_column(Integer, nullable=False)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+
+
+class Trial(Base):
+    __tablename__ = "study_trials"
+    __table_args__ = (
+        UniqueConstraint("group_id", "position", name="uq_study_trials_position"),
+        UniqueConstraint("token", name="uq_study_trials_token"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    token: Mapped[str] = mapped_column(String(32), nullable=False, default=new_token)
+    group_id: Mapped[int] = mapped_column(
+        Integer, ForeignKey("study_groups.id", ondelete="CASCADE"), nullable=False, index=True)
+    participant_id: Mapped[int] = mapped_column(
+        Integer, ForeignKey("study_participants.id", ondelete="CASCADE"), nullable=False, index=True)
+    position: Mapped[int] = mapped_column(Integer, nullable=False)  # 1-based inside the group
+    pair_id: Mapped[int] = mapped_column(
+        Integer, ForeignKey("study_pairs.id", ondelete="CASCADE"), nullable=False, index=True)
+    # Catch trial: the original room against the pair's A result; "A" is the stylised room.
+    is_catch: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False)
+    a_on_left: Mapped[bool] = mapped_column(Boolean, nullable=False)
+    first_shown_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+
+class Choice(Base):
+    __tablename__ = "study_choices"
+    __table_args__ = (
+        UniqueConstraint("trial_id", name="uq_study_choices_trial"),
+        CheckConstraint("side IN ('left', 'right')", name="side"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    trial_id: Mapped[int] = mapped_column(
+        Integer, ForeignKey("study_trials.id", ondelete="CASCADE"), nullable=False)
+    participant_id: Mapped[int] = mapped_column(
+        Integer, ForeignKey("study_participants.id", ondelete="CASCADE"), nullable=False, index=True)
+    side: Mapped[str] = mapped_column(String(8), nullable=False)
+    chose_a: Mapped[bool] = mapped_column(Boolean, nullable=False)
+    response_ms: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)

@@ -1,0 +1,547 @@
+"""Procedural test rooms and writers for every scene layout :func:`lasst.scene.load_scene` reads.
+
+:func:`make_room` builds an open-top room (floor, walls, table, sofa, refrigerator, chairs, a bed
+or a cabinet, a picture) out of subdivided closed boxes, z up, metres, with NYU40 labels per
+vertex. Every box has its own vertices, so each vertex's label is unambiguous.
+
+Writers (each one produces a layout of docs/method.md "File layouts", so every loader path can
+be tested round-trip):
+
+- :func:`write_scannet_pair`: ScanNet v2 ``_vh_clean_2.ply`` + ``_vh_clean_2.labels.ply``;
+- :func:`write_authors_layout`: vertex-only PLY with colours + ``uchar label`` + ``.labels.ply``;
+- :func:`write_single_ply`: one PLY with colours and a label property;
+- :func:`write_obj_with_labels`: OBJ ``v x y z r g b`` + ``.txt``/``.npy`` labels;
+- :func:`write_scenenn`: SceneNN PLY (instance ids) + XML annotation.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lasst.categories import NYU40
+from lasst.scene import Scene, write_obj
+
+__all__ = [
+    "make_room",
+    "label_palette",
+    "write_scannet_pair",
+    "write_authors_layout",
+    "write_single_ply",
+    "write_obj_with_labels",
+    "write_scenenn",
+    "write_ply",
+    "connected_components",
+]
+
+DEFAULT_TARGET_VERTICES = 6000
+
+
+@dataclass(frozen=True)
+class _Box:
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+    label: int
+    colour: tuple[float, float, float]
+
+
+def _box_divisions(size: np.ndarray, h: float) -> np.ndarray:
+    return np.maximum(1, np.ceil(size / h - 1e-9)).astype(np.int64)
+
+
+def _box_counts(div: np.ndarray) -> tuple[int, int]:
+    a, b, c = (int(x) for x in div)
+    verts = (a + 1) * (b + 1) * (c + 1) - max(a - 1, 0) * max(b - 1, 0) * max(c - 1, 0)
+    return verts, 4 * (a * b + b * c + c * a)
+
+
+def _box_mesh(lo: np.ndarray, hi: np.ndarray, div: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A closed, outward-oriented box surface on a lattice of ``div`` cells per axis.
+
+    Returns ``(vertices (k,3) float64, faces (f,3) int64)``.
+    """
+    a, b, c = (int(x) for x in div)
+    ii, jj, kk = np.meshgrid(np.arange(a + 1), np.arange(b + 1), np.arange(c + 1), indexing="ij")
+    boundary = (ii == 0) | (ii == a) | (jj == 0) | (jj == b) | (kk == 0) | (kk == c)
+    index = np.full(boundary.shape, -1, dtype=np.int64)
+    index[boundary] = np.arange(int(boundary.sum()))
+    frac = np.stack([ii[boundary] / a, jj[boundary] / b, kk[boundary] / c], axis=1)
+    verts = lo + frac * (hi - lo)
+
+    faces = []
+
+    def grid(sl: np.ndarray, flip: bool) -> None:
+        # sl: 2-D index grid (u, v); quads (u,v)-(u+1,v)-(u+1,v+1)-(u,v+1)
+        p00, p10 = sl[:-1, :-1].ravel(), sl[1:, :-1].ravel()
+        p11, p01 = sl[1:, 1:].ravel(), sl[:-1, 1:].ravel()
+        if flip:
+            t1 = np.stack([p00, p01, p11], axis=1)
+            t2 = np.stack([p00, p11, p10], axis=1)
+        else:
+            t1 = np.stack([p00, p10, p11], axis=1)
+            t2 = np.stack([p00, p11, p01], axis=1)
+        faces.append(np.concatenate([t1, t2], axis=0))
+
+    # For a side with outward normal +axis, grid axes (u, v) with u x v = +axis keeps the
+    # winding counter-clockwise seen from outside.
+    grid(index[a, :, :], flip=False)  # +x: (y, z)
+    grid(index[0, :, :], flip=True)  # -x
+    grid(index[:, b, :].T, flip=False)  # +y: (z, x)
+    grid(index[:, 0, :].T, flip=True)  # -y
+    grid(index[:, :, c], flip=False)  # +z: (x, y)
+    grid(index[:, :, 0], flip=True)  # -z
+    return verts, np.concatenate(faces, axis=0)
+
+
+def _layout(rng: np.random.Generator, size, second: str | None, with_picture: bool) -> list[_Box]:
+    W, D, H = size
+    t = 0.1  # wall thickness
+    boxes: list[_Box] = []
+
+    def add(lo, hi, label, colour):
+        boxes.append(_Box(tuple(map(float, lo)), tuple(map(float, hi)), int(label), tuple(colour)))
+
+    def jitter(c, amount=0.04):
+        return tuple(np.clip(np.asarray(c) + rng.uniform(-amount, amount, 3), 0.02, 0.98))
+
+    floor_c = jitter((0.55, 0.40, 0.26))
+    wall_c = jitter((0.86, 0.84, 0.78), 0.02)
+    add((0, 0, -0.05), (W, D, 0.0), 2, floor_c)
+    add((-t, -t, -0.05), (W + t, 0, H), 1, wall_c)  # south
+    add((-t, D, -0.05), (W + t, D + t, H), 1, wall_c)  # north
+    add((-t, 0, -0.05), (0, D, H), 1, wall_c)  # west
+    add((W, 0, -0.05), (W + t, D, H), 1, wall_c)  # east
+
+    # table in the middle, with legs
+    tw, td, th = rng.uniform(1.1, 1.5), rng.uniform(0.7, 0.9), 0.75
+    cx, cy = W * rng.uniform(0.45, 0.55), D * rng.uniform(0.45, 0.55)
+    table_c = jitter((0.42, 0.27, 0.15))
+    add((cx - tw / 2, cy - td / 2, th - 0.05), (cx + tw / 2, cy + td / 2, th), 7, table_c)
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            lx, ly = cx + sx * (tw / 2 - 0.08), cy + sy * (td / 2 - 0.08)
+            add((lx - 0.03, ly - 0.03, 0.0), (lx + 0.03, ly + 0.03, th - 0.05), 7, table_c)
+
+    # two chairs facing the table
+    chair_c = jitter((0.62, 0.22, 0.16))
+    for side in (-1, 1):
+        sx = cx
+        sy = cy + side * (td / 2 + 0.35)
+        add((sx - 0.22, sy - 0.22, 0.42), (sx + 0.22, sy + 0.22, 0.47), 5, chair_c)
+        back_y = sy + side * 0.19
+        add((sx - 0.22, back_y - 0.03, 0.47), (sx + 0.22, back_y + 0.03, 0.95), 5, chair_c)
+        for lx in (-1, 1):
+            for ly in (-1, 1):
+                px, py = sx + lx * 0.18, sy + ly * 0.18
+                add((px - 0.02, py - 0.02, 0.0), (px + 0.02, py + 0.02, 0.42), 5, chair_c)
+
+    # sofa along the north wall
+    sofa_c = jitter((0.30, 0.38, 0.55))
+    sw = rng.uniform(1.8, 2.2)
+    s0 = W * 0.5 - sw / 2
+    add((s0, D - 0.9, 0.0), (s0 + sw, D - 0.05, 0.45), 6, sofa_c)
+    add((s0, D - 0.25, 0.45), (s0 + sw, D - 0.05, 0.85), 6, sofa_c)
+    add((s0 - 0.15, D - 0.9, 0.0), (s0, D - 0.05, 0.62), 6, sofa_c)
+    add((s0 + sw, D - 0.9, 0.0), (s0 + sw + 0.15, D - 0.05, 0.62), 6, sofa_c)
+
+    # refrigerator in the south-east corner
+    fridge_c = jitter((0.90, 0.91, 0.93), 0.02)
+    add((W - 0.8, 0.05, 0.0), (W - 0.1, 0.75, 1.8), 24, fridge_c)
+
+    # bed or cabinet in the south-west corner
+    if second is None:
+        second = "bed" if rng.random() < 0.5 else "cabinet"
+    if second == "bed":
+        frame_c = jitter((0.50, 0.35, 0.22))
+        add((0.05, 0.05, 0.0), (1.65, 2.1, 0.3), 4, frame_c)
+        add((0.1, 0.1, 0.3), (1.6, 2.05, 0.5), 4, jitter((0.92, 0.92, 0.88), 0.02))
+        add((0.05, 0.05, 0.3), (1.65, 0.12, 0.95), 4, frame_c)
+    elif second == "cabinet":
+        add((0.05, 0.05, 0.0), (1.25, 0.6, 0.9), 3, jitter((0.70, 0.62, 0.48)))
+    else:
+        raise ValueError(f"second must be 'bed', 'cabinet' or None, got {second!r}")
+
+    if with_picture:
+        pw, ph = rng.uniform(0.6, 1.0), rng.uniform(0.4, 0.7)
+        px = W * rng.uniform(0.35, 0.65)
+        add((px - pw / 2, 0.0, 1.3), (px + pw / 2, 0.03, 1.3 + ph), 11, jitter((0.25, 0.55, 0.35), 0.1))
+    return boxes
+
+
+def _quantise_colours(c: np.ndarray) -> np.ndarray:
+    """float32 colours that are exactly k/255 (so 8-bit file layouts round-trip bit-exactly)."""
+    return (np.round(np.clip(c, 0, 1) * 255.0) / 255.0).astype(np.float32)
+
+
+def make_room(
+    seed: int = 0,
+    target_vertices: int | None = None,
+    resolution: float | None = None,
+    size: tuple[float, float, float] | None = None,
+    second: str | None = None,
+    with_picture: bool = True,
+    noise: float = 0.02,
+) -> Scene:
+    """A procedurally generated, labelled, coloured room as a :class:`~lasst.scene.Scene`.
+
+    Args:
+        seed: RNG seed; the same arguments always give the same room.
+        target_vertices: approximate vertex count (default 6000; ``90000`` gives a
+            ScanNet-sized mesh with about 180k faces). Ignored when ``resolution`` is given.
+        resolution: box subdivision edge length in metres (overrides ``target_vertices``).
+        size: room ``(width, depth, height)`` in metres; default drawn around 5 x 4 x 2.6.
+        second: ``"bed"``, ``"cabinet"`` or None (chosen by the seed).
+        with_picture: hang a picture (NYU40 11) on the south wall.
+        noise: std of per-vertex colour noise.
+
+    Returns:
+        Scene with ``vertices (n,3) float64`` (float32-representable, z up, open top),
+        ``faces (m,3) int64``, ``colors (n,3) float32`` (exact multiples of 1/255),
+        ``labels (n,) int64`` among {1 wall, 2 floor, 3 cabinet or 4 bed, 5 chair, 6 sofa,
+        7 table, 11 picture, 24 refrigerator}.
+    """
+    rng = np.random.default_rng(seed)
+    if size is None:
+        size = (float(rng.uniform(4.5, 5.5)), float(rng.uniform(3.6, 4.4)), 2.6)
+    if len(size) != 3 or min(size) <= 1.0:
+        raise ValueError(f"size must be (width, depth, height) each above 1 m, got {size!r}")
+    boxes = _layout(rng, tuple(float(s) for s in size), second, with_picture)
+    extents = [np.subtract(b.hi, b.lo) for b in boxes]
+
+    def count(h: float) -> int:
+        return sum(_box_counts(_box_divisions(e, h))[0] for e in extents)
+
+    if resolution is not None:
+        if not resolution > 0:
+            raise ValueError(f"resolution must be a positive edge length in metres, got {resolution!r}")
+        h = float(resolution)
+    else:
+        target = DEFAULT_TARGET_VERTICES if target_vertices is None else int(target_vertices)
+        minimum = count(1e9)
+        if target < minimum:
+            raise ValueError(f"target_vertices must be at least {minimum}, got {target_vertices!r}")
+        lo_h, hi_h = 1e-3, 10.0  # count(lo_h) >= target >= count(hi_h)
+        for _ in range(60):
+            mid = math.sqrt(lo_h * hi_h)
+            if count(mid) >= target:
+                lo_h = mid
+            else:
+                hi_h = mid
+        h = lo_h if abs(count(lo_h) - target) <= abs(count(hi_h) - target) else hi_h
+
+    verts, faces, cols, labs = [], [], [], []
+    offset = 0
+    for box, ext in zip(boxes, extents):
+        v, f = _box_mesh(np.asarray(box.lo), np.asarray(box.hi), _box_divisions(ext, h))
+        verts.append(v)
+        faces.append(f + offset)
+        c = np.asarray(box.colour) + rng.normal(0.0, noise, size=(len(v), 3))
+        cols.append(c)
+        labs.append(np.full(len(v), box.label, dtype=np.int64))
+        offset += len(v)
+    vertices = np.concatenate(verts).astype(np.float32).astype(np.float64)
+    return Scene(
+        vertices=vertices,
+        faces=np.concatenate(faces),
+        colors=_quantise_colours(np.concatenate(cols)),
+        labels=np.concatenate(labs),
+        has_colors=True,
+        source=f"synthetic room (seed={seed}, {len(vertices)} vertices)",
+        warnings=(),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# writers
+
+
+def label_palette(labels: np.ndarray) -> np.ndarray:
+    """A fixed, distinct colour per NYU40 id: ``(n,) int`` -> ``(n, 3) uint8`` (0 -> black)."""
+    ids = np.arange(len(NYU40))
+    hue = (ids * 0.618033988749895) % 1.0
+    sat = 0.55 + 0.35 * ((ids * 7) % 3) / 2
+    val = 0.95 - 0.3 * ((ids * 5) % 4) / 3
+    i = np.floor(hue * 6).astype(int) % 6
+    f = hue * 6 - np.floor(hue * 6)
+    p, q, t = val * (1 - sat), val * (1 - f * sat), val * (1 - (1 - f) * sat)
+    table = np.select(
+        [i[:, None] == k for k in range(6)],
+        [
+            np.stack(x, axis=1)
+            for x in ((val, t, p), (q, val, p), (p, val, t), (p, q, val), (t, p, val), (val, p, q))
+        ],
+    )
+    table = np.round(table * 255).astype(np.uint8)
+    table[0] = 0
+    return table[np.clip(np.asarray(labels, dtype=np.int64), 0, len(NYU40) - 1)]
+
+
+def _u8(colours: np.ndarray) -> np.ndarray:
+    return np.round(np.clip(np.asarray(colours, dtype=np.float64), 0, 1) * 255).astype(np.uint8)
+
+
+def write_ply(
+    path: str | os.PathLike,
+    vertex_fields: list[tuple[str, str, np.ndarray]],
+    faces: np.ndarray | None,
+    binary: bool = True,
+    comment: str = "VCGLIB generated",
+    face_index_type: str = "int",
+) -> Path:
+    """Write a PLY (binary little endian or ASCII) with exact property types.
+
+    Args:
+        vertex_fields: ``[(name, ply_type, values (n,))]``, ply_type in
+            ``float double uchar ushort int uint``.
+        faces: ``(m, k) int`` or None (vertex-only PLY); written as ``list uchar <index type>
+            vertex_indices``.
+    """
+    types = {
+        "float": "<f4",
+        "double": "<f8",
+        "uchar": "u1",
+        "ushort": "<u2",
+        "short": "<i2",
+        "int": "<i4",
+        "uint": "<u4",
+    }
+    n = len(vertex_fields[0][2])
+    lines = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0"]
+    if comment:
+        lines.append(f"comment {comment}")
+    lines.append(f"element vertex {n}")
+    for name, ptype, _ in vertex_fields:
+        lines.append(f"property {ptype} {name}")
+    if faces is not None:
+        faces = np.asarray(faces)
+        lines.append(f"element face {len(faces)}")
+        lines.append(f"property list uchar {face_index_type} vertex_indices")
+    lines.append("end_header")
+    header = ("\n".join(lines) + "\n").encode("ascii")
+    dest = Path(path)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    with open(dest, "wb") as fh:
+        fh.write(header)
+        if binary:
+            vdt = np.dtype([(name, types[ptype]) for name, ptype, _ in vertex_fields])
+            rec = np.empty(n, dtype=vdt)
+            for name, _, values in vertex_fields:
+                rec[name] = values
+            fh.write(rec.tobytes())
+            if faces is not None:
+                k = faces.shape[1]
+                fdt = np.dtype([("n", "u1"), ("i", types[face_index_type], (k,))])
+                frec = np.empty(len(faces), dtype=fdt)
+                frec["n"] = k
+                frec["i"] = faces
+                fh.write(frec.tobytes())
+        else:
+            cols = []
+            fmts = []
+            for _, ptype, values in vertex_fields:
+                cols.append(np.asarray(values, dtype=np.float64))
+                fmts.append("%.9g" if ptype in ("float", "double") else "%d")
+            table = np.stack(cols, axis=1)
+            row = " ".join(fmts) + "\n"
+            fh.write(((row * n) % tuple(table.ravel().tolist())).encode("ascii"))
+            if faces is not None:
+                k = faces.shape[1]
+                frow = f"{k}" + " %d" * k + "\n"
+                fh.write(((frow * len(faces)) % tuple(faces.ravel().tolist())).encode("ascii"))
+    return dest
+
+
+def _xyz(scene: Scene) -> list[tuple[str, str, np.ndarray]]:
+    v = scene.vertices
+    return [("x", "float", v[:, 0]), ("y", "float", v[:, 1]), ("z", "float", v[:, 2])]
+
+
+def _rgba(rgb: np.ndarray) -> list[tuple[str, str, np.ndarray]]:
+    return [
+        ("red", "uchar", rgb[:, 0]),
+        ("green", "uchar", rgb[:, 1]),
+        ("blue", "uchar", rgb[:, 2]),
+        ("alpha", "uchar", np.full(len(rgb), 255, dtype=np.uint8)),
+    ]
+
+
+def write_scannet_pair(
+    scene: Scene, directory: str | os.PathLike, name: str = "scene0000_00"
+) -> tuple[Path, Path]:
+    """Write ``{name}_vh_clean_2.ply`` and ``{name}_vh_clean_2.labels.ply`` (ScanNet v2 layout).
+
+    Both binary_little_endian, vertex ``float x,y,z, uchar red,green,blue,alpha``, faces ``list
+    uchar int vertex_indices``; the labels file's rgb is the label palette colour and it adds
+    ``ushort label``. Returns ``(mesh_path, labels_path)``.
+    """
+    d = Path(directory)
+    mesh = write_ply(d / f"{name}_vh_clean_2.ply", _xyz(scene) + _rgba(_u8(scene.colors)), scene.faces)
+    labels = write_ply(
+        d / f"{name}_vh_clean_2.labels.ply",
+        _xyz(scene)
+        + _rgba(label_palette(scene.labels))
+        + [("label", "ushort", scene.labels.astype(np.uint16))],
+        scene.faces,
+    )
+    return mesh, labels
+
+
+def write_authors_layout(
+    scene: Scene, directory: str | os.PathLike, name: str = "scene0000_00"
+) -> tuple[Path, Path]:
+    """The authors' layout: vertex-only ``{name}.ply`` (photo colours + ``uchar label``) and
+    ``{name}.labels.ply`` (palette colours, ``ushort label``, faces).
+
+    Returns ``(vertex_ply, labels_ply)``.
+    """
+    d = Path(directory)
+    verts = write_ply(
+        d / f"{name}.ply",
+        _xyz(scene)
+        + _rgba(_u8(scene.colors))[:3]
+        + [("label", "uchar", scene.labels.astype(np.uint8))],
+        None,
+        comment="",
+    )
+    labels = write_ply(
+        d / f"{name}.labels.ply",
+        _xyz(scene)
+        + _rgba(label_palette(scene.labels))
+        + [("label", "ushort", scene.labels.astype(np.uint16))],
+        scene.faces,
+    )
+    return verts, labels
+
+
+def write_single_ply(
+    scene: Scene,
+    path: str | os.PathLike,
+    label_property: str = "label",
+    binary: bool = True,
+    float_colours: bool = False,
+    colours: bool = True,
+) -> Path:
+    """One PLY with colours (uchar, or float in [0,1]) and an int label property.
+
+    ``label_property`` is e.g. ``"label"``, ``"semantic"``, ``"category_id"``, ``"objectId"``
+    (or None for no labels). Returns the path.
+    """
+    fields = _xyz(scene)
+    if colours:
+        if float_colours:
+            c = scene.colors
+            fields += [("red", "float", c[:, 0]), ("green", "float", c[:, 1]), ("blue", "float", c[:, 2])]
+        else:
+            fields += _rgba(_u8(scene.colors))[:3]
+    if label_property:
+        fields.append((label_property, "int", scene.labels.astype(np.int32)))
+    return write_ply(path, fields, scene.faces, binary=binary, comment="lasst test scene")
+
+
+def write_obj_with_labels(
+    scene: Scene,
+    directory: str | os.PathLike,
+    name: str = "room",
+    label_format: str = "txt",
+    colours: bool = True,
+) -> tuple[Path, Path]:
+    """``{name}.obj`` (``v x y z r g b``, or ``v x y z`` when ``colours=False``) plus
+    ``{name}.labels.txt`` (one integer per line) or ``{name}.labels.npy`` (int64 ``(n,)``).
+
+    Returns ``(obj_path, labels_path)``.
+    """
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    obj = d / f"{name}.obj"
+    if colours:
+        write_obj(obj, scene.vertices, scene.faces, scene.colors)
+    else:
+        n, m = scene.n_vertices, scene.n_faces
+        text = ("v %.17g %.17g %.17g\n" * n) % tuple(scene.vertices.ravel().tolist())
+        text += ("f %d %d %d\n" * m) % tuple((scene.faces + 1).ravel().tolist())
+        obj.write_text(text)
+    if label_format == "txt":
+        lab = d / f"{name}.labels.txt"
+        lab.write_text("\n".join(str(int(x)) for x in scene.labels) + "\n")
+    elif label_format == "npy":
+        lab = d / f"{name}.labels.npy"
+        np.save(lab, scene.labels.astype(np.int64))
+    else:
+        raise ValueError(f"label_format must be 'txt' or 'npy', got {label_format!r}")
+    return obj, lab
+
+
+def connected_components(n: int, faces: np.ndarray) -> np.ndarray:
+    """Component id per vertex ``(n,) int64`` (0..k-1, ordered by first vertex) of a mesh."""
+    comp = np.arange(n, dtype=np.int64)
+    faces = np.asarray(faces, dtype=np.int64)
+    while True:
+        low = comp[faces].min(axis=1)
+        new = comp.copy()
+        np.minimum.at(new, faces.ravel(), np.repeat(low, faces.shape[1]))
+        new = new[new]
+        while not np.array_equal(new, new[new]):
+            new = new[new]
+        if np.array_equal(new, comp):
+            break
+        comp = new
+    _, inverse = np.unique(comp, return_inverse=True)
+    return inverse.reshape(-1).astype(np.int64)
+
+
+def write_scenenn(
+    scene: Scene,
+    directory: str | os.PathLike,
+    name: str = "005",
+    match_by: str = "id",
+) -> tuple[Path, Path]:
+    """SceneNN layout: ``{name}.ply`` + ``{name}.xml``.
+
+    Each connected component of the mesh is an instance; the XML holds
+    ``<label id=".." color="r g b" nyu_class=".." text=".." aabbox=".."/>`` per instance.
+    ``match_by="id"``: the PLY has photo colours and a ``uint label`` property with instance
+    ids. ``match_by="colour"``: no instance property; vertices carry the instance colour.
+    Returns ``(ply_path, xml_path)``.
+    """
+    if match_by not in ("id", "colour"):
+        raise ValueError(f"match_by must be 'id' or 'colour', got {match_by!r}")
+    d = Path(directory)
+    comp = connected_components(scene.n_vertices, scene.faces)
+    k = int(comp.max()) + 1
+    inst_ids = 1000 + 7 * np.arange(k)  # deliberately not NYU40 ids
+    vertex_inst = inst_ids[comp]
+    first = np.full(k, -1)
+    first[comp[::-1]] = np.arange(scene.n_vertices)[::-1]
+    inst_class = scene.labels[first]
+    # distinct instance colours
+    r = (37 * np.arange(k) + 11) % 256
+    g = (91 * np.arange(k) + 53) % 256
+    b = (np.arange(k) // 256 * 17 + 7 * np.arange(k) + 101) % 256
+    inst_rgb = np.stack([r, g, b], axis=1).astype(np.uint8)
+    if len({tuple(x) for x in inst_rgb.tolist()}) != k:
+        raise ValueError(f"too many instances ({k}) for distinct instance colours")
+    if match_by == "id":
+        fields = _xyz(scene) + _rgba(_u8(scene.colors)) + [("label", "uint", vertex_inst.astype(np.uint32))]
+    else:
+        fields = _xyz(scene) + _rgba(inst_rgb[comp])
+    ply = write_ply(d / f"{name}.ply", fields, scene.faces, comment="SceneNN-style test scene")
+    out = ["<annotation>"]
+    for i in range(k):
+        cls = NYU40[int(inst_class[i])].name
+        # SceneNN spells the "other" classes without spaces
+        xml_cls = cls.replace(" ", "") if cls.startswith("other") else cls
+        sel = scene.vertices[comp == i]
+        box = " ".join(f"{x:.4f}" for x in np.concatenate([sel.min(0), sel.max(0)]))
+        rgb = " ".join(str(int(x)) for x in inst_rgb[i])
+        out.append(
+            f'  <label id="{int(inst_ids[i])}" color="{rgb}" text="{cls}" '
+            f'nyu_class="{xml_cls}" aabbox="{box}"/>'
+        )
+    out.append("</annotation>")
+    xml = d / f"{name}.xml"
+    xml.write_text("\n".join(out) + "\n")
+    return ply, xml

@@ -242,14 +242,15 @@ def resolve_category(name_or_id: str | int) -> Category:
             f"category must be a NYU40 name (str) or id (int), got {type(name_or_id).__name__} "
             f"{name_or_id!r}"
         )
-    key = _normalise(name_or_id)
-    if not key:
-        raise ValueError(f"category name is empty, got {name_or_id!r}")
-    if re.fullmatch(r"[+-]?\d+", key):
-        value = int(key)
+    stripped = name_or_id.strip()
+    if re.fullmatch(r"[+-]?\d+", stripped):
+        value = int(stripped)
         if 0 <= value < len(NYU40):
             return NYU40[value]
         raise ValueError(f"category id must be between 0 and 40, got {name_or_id!r}")
+    key = _normalise(name_or_id)
+    if not key:
+        raise ValueError(f"category name is empty, got {name_or_id!r}")
     if key in _BY_NAME:
         return _BY_NAME[key]
     squashed = _squash(key)

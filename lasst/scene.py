@@ -105,8 +105,9 @@ class Scene:
         finite = np.isfinite(v).all(axis=1)
         if not finite.all():
             bad = np.flatnonzero(~finite)
+            many = "1 vertex has" if bad.size == 1 else f"{bad.size} vertices have"
             raise SceneError(
-                f"{where}{bad.size} vertices have NaN or infinite coordinates "
+                f"{where}{many} NaN or infinite coordinates "
                 f"(first: vertex {bad[0]} = {v[bad[0]].tolist()})"
             )
         f = np.asarray(self.faces)
@@ -162,6 +163,13 @@ class Scene:
         object.__setattr__(self, "has_colors", bool(self.has_colors))
         object.__setattr__(self, "source", str(self.source))
         object.__setattr__(self, "warnings", tuple(str(w) for w in self.warnings))
+
+    def __repr__(self) -> str:
+        return (
+            f"Scene(n_vertices={self.n_vertices}, n_faces={self.n_faces}, "
+            f"categories={self.categories()}, has_colors={self.has_colors}, "
+            f"source={self.source!r}, warnings={len(self.warnings)})"
+        )
 
     @property
     def n_vertices(self) -> int:
@@ -531,11 +539,16 @@ def _load_ply_scene(p: Path, label_path: Path | None) -> Scene:
         if own_prop is not None:
             labels = _int_labels(data[own_prop], p, f"'{own_prop}' values")
             label_source = f"{p} ('{own_prop}')"
-        candidates = _companion_label_plys(p, want_faces=faces is None)
-        for q in candidates:
+    if xml_path is None and (faces is None or labels is None):
+        # ScanNet pair / authors' layout: the .labels.ply beside the mesh supplies labels and,
+        # for a vertex-only PLY, the faces.
+        same_stem = p.with_name(p.name[:-4] + ".labels.ply") if p.name.lower().endswith(".ply") else None
+        for q in _companion_label_plys(p, want_faces=faces is None):
+            if label_path is not None and q == label_path:
+                continue
             lab, lab_faces, lab_n = _read_label_ply(q)
             if lab_n != n:
-                if q == candidates[0] and q.name.startswith(p.name[:-4]):
+                if q == same_stem:
                     raise SceneError(
                         f"{q} has {lab_n} vertices but the mesh {p.name} has {n}; "
                         "they must be the same vertices in the same order"
@@ -565,7 +578,6 @@ def _load_ply_scene(p: Path, label_path: Path | None) -> Scene:
             "or SceneNN .xml); every vertex is unlabelled (0)"
         )
     else:
-        _check_count(labels, n, Path(label_source.split(" (")[0]) if label_source else p)
         _check_label_range(labels, label_source or str(p))
     has_colors = colours is not None
     if colours is None:

@@ -41,6 +41,7 @@ class Settings(BaseSettings):
         description="CLIP model used by every job: a hub id or a local directory (server's choice).",
     )
     device: str = Field(default="auto", description="torch device for workers: auto, cpu, cuda, cuda:N")
+    threads: int = Field(default=0, ge=0, description="torch CPU threads per job; 0 = all physical cores")
     max_upload_mb: float = Field(default=200, gt=0, description="Cap on one upload request, in MiB.")
     max_iterations: int = Field(default=5000, ge=1, description="Largest `iterations` a job may ask for.")
 
@@ -59,12 +60,15 @@ class Settings(BaseSettings):
         default=0.5, gt=0, description="Least time between two progress writes to the jobs table."
     )
     heartbeat_stale_s: float = Field(
-        default=60.0,
+        default=30.0,
         gt=0,
         description="A running job whose heartbeat is older than this is considered orphaned.",
     )
     reaper_interval_s: float = Field(
         default=15.0, gt=0, description="How often a worker looks for orphaned jobs."
+    )
+    recover_on_startup: bool = Field(
+        default=True, description="On server start, re-send queued jobs and requeue orphaned ones."
     )
     max_attempts: int = Field(
         default=3, ge=1, description="A job whose worker died this many times is marked failed."

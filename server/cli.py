@@ -1,0 +1,288 @@
+"""``lasst serve`` and ``lasst worker``.
+
+``lasst serve`` is the embedded default: SQLite and a SQLite-backed Celery broker in the data
+directory, the API in this process and one real Celery worker in a child process (restarted if it
+dies) executing the same task code as a deployment's workers. ``lasst worker`` starts a worker
+against whatever ``LASST_DATABASE_URL`` / ``LASST_BROKER_URL`` / ``LASST_DATA_DIR`` name.
+
+``lasst/cli.py`` calls :func:`serve_main` and :func:`worker_main` lazily; ``python -m server.cli
+serve|worker ...`` works as well.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+log = logging.getLogger("lasst.serve")
+
+
+# --- migrations --------------------------------------------------------------------------------
+def alembic_config(database_url: str | None = None):
+    from alembic.config import Config
+
+    ini = REPO_ROOT / "alembic.ini"
+    script_location = REPO_ROOT / "migrations"
+    if not script_location.is_dir():
+        raise SystemExit(f"lasst: the migrations directory is missing ({script_location})")
+    cfg = Config(str(ini)) if ini.is_file() else Config()
+    cfg.set_main_option("script_location", str(script_location))
+    cfg.attributes["configure_logger"] = False
+    if database_url:
+        cfg.set_main_option("sqlalchemy.url", database_url.replace("%", "%%"))
+    return cfg
+
+
+def upgrade_database(database_url: str | None = None) -> None:
+    from alembic import command
+
+    from server.settings import get_settings
+
+    command.upgrade(alembic_config(database_url or get_settings().resolved_database_url), "head")
+
+
+# --- worker ------------------------------------------------------------------------------------
+def _worker_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lasst worker",
+        description="Start a job worker (Celery) on this machine against the configured database, "
+        "broker and storage (LASST_DATABASE_URL, LASST_BROKER_URL, LASST_DATA_DIR). Any "
+        "further arguments are passed to `celery worker`.",
+    )
+    p.add_argument("--data-dir", help="shared storage directory (sets LASST_DATA_DIR)")
+    p.add_argument("--pool", default="prefork", choices=("prefork", "solo", "threads"),
+                   help="Celery pool; prefork enforces the hard time limit (default: prefork)")
+    p.add_argument("--concurrency", type=int, default=1,
+                   help="jobs at once on this worker (default 1: one job per device)")
+    p.add_argument("--loglevel", default="INFO")
+    p.add_argument("--hostname", default=None, help="Celery node name (default lasst@<host>.<pid>)")
+    p.add_argument("--device", default=None, help="torch device for jobs (sets LASST_DEVICE)")
+    return p
+
+
+def worker_main(argv: list[str] | None = None) -> int:
+    args, passthrough = _worker_parser().parse_known_args(argv)
+    if args.data_dir:
+        os.environ["LASST_DATA_DIR"] = str(Path(args.data_dir).expanduser().resolve())
+    if args.device:
+        os.environ["LASST_DEVICE"] = args.device
+    if args.concurrency < 1:
+        raise SystemExit("lasst worker: --concurrency must be at least 1")
+    from server.settings import get_settings, reset_settings_cache
+
+    reset_settings_cache()
+    settings = get_settings()
+    settings.ensure_dirs()
+    logging.basicConfig(level=args.loglevel.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from worker.app import QUEUE, celery_app
+
+    hostname = args.hostname or f"lasst@{socket.gethostname()}.{os.getpid()}"
+    celery_argv = [
+        "worker",
+        f"--pool={args.pool}",
+        f"--concurrency={args.concurrency}",
+        f"--loglevel={args.loglevel}",
+        f"--queues={QUEUE}",
+        f"--hostname={hostname}",
+        "--without-gossip",
+        "--without-mingle",
+        *passthrough,
+    ]
+    celery_app.worker_main(celery_argv)
+    return 0
+
+
+# --- serve -------------------------------------------------------------------------------------
+def _serve_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lasst serve",
+        description="Run the job service on this machine with no outside service: SQLite and the "
+        "data directory for storage, a Celery worker in a child process. Prints the URL and the "
+        "API token (LASST_API_TOKEN, or generated and saved in the data directory).",
+    )
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--data-dir", default=None, help="default: $LASST_DATA_DIR or ./.lasst-data")
+    p.add_argument("--no-worker", action="store_true",
+                   help="serve the API only (workers started elsewhere with `lasst worker`)")
+    p.add_argument("--worker-pool", default="solo", choices=("prefork", "solo"),
+                   help="pool of the embedded worker (default solo)")
+    p.add_argument("--log-level", default="info")
+    return p
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def requeue_dead_local_jobs() -> list[str]:
+    """Running jobs owned by a process of this host that no longer exists go back to queued."""
+    from sqlalchemy import select
+
+    from server import services
+    from server.db import session_scope
+    from server.models import Job
+
+    host = socket.gethostname()
+    out: list[str] = []
+    with session_scope() as session:
+        workers = set(session.scalars(select(Job.worker).where(Job.status == "running")))
+        for w in workers:
+            if not w or ":" not in w:
+                continue
+            h, _, pid = w.rpartition(":")
+            if h == host and pid.isdigit() and not _pid_alive(int(pid)):
+                out.extend(services.requeue_jobs_of_worker(session, w))
+    return out
+
+
+class WorkerSupervisor:
+    """Keeps one worker child process alive; on its death, its running jobs are queued again."""
+
+    def __init__(self, env: dict[str, str], pool: str) -> None:
+        self.env = env
+        self.pool = pool
+        self.proc: subprocess.Popen | None = None
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="lasst-worker-supervisor", daemon=True)
+
+    def _spawn(self) -> subprocess.Popen:
+        cmd = [sys.executable, "-m", "server.cli", "worker", f"--pool={self.pool}", "--concurrency=1",
+               "--loglevel=INFO"]
+        return subprocess.Popen(cmd, env=self.env, cwd=str(REPO_ROOT))
+
+    def start(self) -> None:
+        self.proc = self._spawn()
+        self._thread.start()
+
+    def _loop(self) -> None:
+        backoff = 1.0
+        while not self._stopping.is_set():
+            proc = self.proc
+            started = time.monotonic()
+            code = proc.wait()
+            if self._stopping.is_set():
+                return
+            print(f"lasst serve: the worker (pid {proc.pid}) exited with code {code}; restarting it",
+                  file=sys.stderr, flush=True)
+            self._requeue(proc.pid)
+            backoff = 1.0 if time.monotonic() - started > 60 else min(backoff * 2, 30.0)
+            if self._stopping.wait(backoff):
+                return
+            self.proc = self._spawn()
+
+    @staticmethod
+    def _requeue(pid: int) -> None:
+        from server import services
+        from server.db import session_scope
+
+        try:
+            with session_scope() as session:
+                ids = services.requeue_jobs_of_worker(session, services.worker_name(pid))
+            services.enqueue_many(ids)
+        except Exception as exc:  # noqa: BLE001
+            print(f"lasst serve: could not requeue the worker's jobs: {exc}", file=sys.stderr)
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        self._stopping.set()
+        proc = self.proc
+        if proc is None or proc.poll() is not None:
+            return
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        # A job interrupted by the shutdown runs again on the next start.
+        try:
+            from server import services
+            from server.db import session_scope
+
+            with session_scope() as session:
+                services.requeue_jobs_of_worker(session, services.worker_name(proc.pid))
+        except Exception:  # noqa: BLE001
+            pass
+
+
+def serve_main(argv: list[str] | None = None) -> int:
+    args = _serve_parser().parse_args(argv)
+    if args.data_dir:
+        os.environ["LASST_DATA_DIR"] = str(Path(args.data_dir).expanduser().resolve())
+    from server.settings import get_settings, reset_settings_cache
+
+    reset_settings_cache()
+    try:
+        settings = get_settings()
+    except Exception as exc:  # noqa: BLE001 - pydantic's message names the bad variable
+        raise SystemExit(f"lasst serve: bad configuration: {exc}") from None
+    settings.ensure_dirs()
+    os.environ["LASST_DATA_DIR"] = str(settings.data_dir)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+    upgrade_database(settings.resolved_database_url)
+    token = settings.resolve_api_token(create=True)
+    requeue_dead_local_jobs()
+
+    supervisor = None
+    if not args.no_worker:
+        if settings.resolved_broker_url.startswith("sqla+"):
+            # Messages of a previous run are re-sent by the startup recovery from the jobs table.
+            from worker.app import celery_app
+
+            try:
+                with celery_app.connection_for_write() as conn:
+                    celery_app.amqp.TaskConsumer(conn).purge()
+            except Exception as exc:  # noqa: BLE001
+                log.warning("could not purge the embedded broker: %s", exc)
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH")]))
+        supervisor = WorkerSupervisor(env, args.worker_pool)
+        supervisor.start()
+
+    import uvicorn
+
+    shown_host = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+    url = f"http://{shown_host}:{args.port}"
+    print(f"lasst serve: {url}  (API docs: {url}/docs)", flush=True)
+    print(f"lasst serve: API token: {token}", flush=True)
+    print(f"lasst serve: data directory: {settings.data_dir}", flush=True)
+    if args.no_worker:
+        print("lasst serve: no embedded worker; start workers with `lasst worker`", flush=True)
+    config = uvicorn.Config("server.app:app", host=args.host, port=args.port,
+                            log_level=args.log_level.lower())
+    server = uvicorn.Server(config)
+    try:
+        server.run()
+    finally:
+        if supervisor is not None:
+            supervisor.stop()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in ("serve", "worker"):
+        print("usage: python -m server.cli serve|worker [options]", file=sys.stderr)
+        return 2
+    if argv[0] == "serve":
+        return serve_main(argv[1:])
+    return worker_main(argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,47 @@
+"""Annotated FastAPI dependencies: ``SettingsDep``, ``SessionDep``, ``TokenDep``.
+
+``TokenDep`` (or ``dependencies=[Depends(require_token)]`` on a router) guards an endpoint with
+the bearer token; the study app uses it for its admin routes.
+"""
+from __future__ import annotations
+
+import secrets
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.orm import Session
+
+from server.db import get_session
+from server.settings import Settings, get_settings
+
+_bearer = HTTPBearer(auto_error=False, description="the API token printed by `lasst serve`")
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+SessionDep = Annotated[Session, Depends(get_session)]
+
+
+def api_token(settings: SettingsDep) -> str:
+    return settings.resolve_api_token(create=True)
+
+
+def require_token(
+    settings: SettingsDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> str:
+    expected = api_token(settings)
+    given = credentials.credentials if credentials is not None else ""
+    if (
+        credentials is None
+        or credentials.scheme.lower() != "bearer"
+        or not secrets.compare_digest(given.encode(), expected.encode())
+    ):
+        raise HTTPException(
+            status_code=status.HTTP_401_UNAUTHORIZED,
+            detail="missing or wrong API token: send 'Authorization: Bearer <token>'",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    return given
+
+
+TokenDep = Annotated[str, Depends(require_token)]

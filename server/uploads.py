@@ -1,0 +1,200 @@
+"""Streaming multipart upload: request chunks go straight to files on disk under a size cap.
+
+Starlette's ``request.form()`` buffers every file in a spooled temp file before the route sees
+it and has no cap on the whole body; here the body is parsed as it arrives, each file part is
+written in chunks to a generated name inside a private staging directory, and the request is
+refused with 413 as soon as the byte count passes the cap. Client file names are kept only as a
+hint for the format (extension), never used as a path.
+"""
+from __future__ import annotations
+
+import shutil
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from python_multipart.exceptions import FormParserError
+from python_multipart.multipart import MultipartParser, parse_options_header
+from starlette.requests import ClientDisconnect, Request
+
+from server.services import ServiceError
+
+HEAD_BYTES = 64
+
+
+@dataclass
+class StagedFile:
+    field: str
+    path: Path
+    filename: str | None
+    size: int = 0
+    head: bytes = b""
+
+
+@dataclass
+class StagedUpload:
+    dir: Path
+    fields: dict[str, str] = field(default_factory=dict)
+    files: dict[str, StagedFile] = field(default_factory=dict)
+
+    def cleanup(self) -> None:
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+class _Collector:
+    def __init__(self, staging: StagedUpload, file_fields: set[str], text_fields: set[str],
+                 max_text: int) -> None:
+        self.staging = staging
+        self.file_fields = file_fields
+        self.text_fields = text_fields
+        self.max_text = max_text
+        self._header_field = b""
+        self._header_value = b""
+        self._headers: dict[bytes, bytes] = {}
+        self._current_name: str | None = None
+        self._current_file: StagedFile | None = None
+        self._fh = None
+        self._text = bytearray()
+        self.error: ServiceError | None = None
+
+    # header callbacks
+    def on_part_begin(self) -> None:
+        self._headers = {}
+        self._current_name = None
+        self._current_file = None
+        self._text = bytearray()
+
+    def on_header_field(self, data: bytes, start: int, end: int) -> None:
+        self._header_field += data[start:end]
+
+    def on_header_value(self, data: bytes, start: int, end: int) -> None:
+        self._header_value += data[start:end]
+
+    def on_header_end(self) -> None:
+        self._headers[self._header_field.strip().lower()] = self._header_value.strip()
+        self._header_field = b""
+        self._header_value = b""
+
+    def on_headers_finished(self) -> None:
+        disposition = self._headers.get(b"content-disposition")
+        if not disposition:
+            raise ServiceError(400, "a multipart part has no Content-Disposition header")
+        _, params = parse_options_header(disposition)
+        raw_name = params.get(b"name")
+        if raw_name is None:
+            raise ServiceError(400, "a multipart part has no field name")
+        name = raw_name.decode("utf-8", "replace")
+        filename = params.get(b"filename")
+        if name in self.staging.files or name in self.staging.fields:
+            raise ServiceError(422, f"field {name!r} was sent more than once")
+        self._current_name = name
+        if name in self.file_fields:
+            if filename is None:
+                raise ServiceError(422, f"field {name!r} must be a file")
+            # Generated name; the client's name only hints at the format later.
+            path = self.staging.dir / f"{uuid.uuid4().hex}.part"
+            self._current_file = StagedFile(
+                field=name, path=path, filename=filename.decode("utf-8", "replace")[:255]
+            )
+            self._fh = open(path, "wb")
+        elif name in self.text_fields:
+            if filename is not None:
+                raise ServiceError(422, f"field {name!r} must be a plain value, not a file")
+        else:
+            allowed = ", ".join(sorted(self.file_fields | self.text_fields))
+            raise ServiceError(422, f"unknown field {name!r}; expected: {allowed}")
+
+    def on_part_data(self, data: bytes, start: int, end: int) -> None:
+        chunk = data[start:end]
+        if self._current_file is not None:
+            f = self._current_file
+            if len(f.head) < HEAD_BYTES:
+                f.head += chunk[: HEAD_BYTES - len(f.head)]
+            f.size += len(chunk)
+            self._fh.write(chunk)
+        else:
+            self._text += chunk
+            if len(self._text) > self.max_text:
+                raise ServiceError(422, f"field {self._current_name!r} is too long")
+
+    def on_part_end(self) -> None:
+        if self._current_file is not None:
+            self._fh.close()
+            self._fh = None
+            self.staging.files[self._current_file.field] = self._current_file
+        elif self._current_name is not None:
+            try:
+                self.staging.fields[self._current_name] = self._text.decode("utf-8")
+            except UnicodeDecodeError:
+                raise ServiceError(422, f"field {self._current_name!r} is not UTF-8 text") from None
+        self._current_name = None
+        self._current_file = None
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+async def receive_multipart(
+    request: Request,
+    staging_root: Path,
+    max_bytes: int,
+    file_fields: set[str],
+    text_fields: set[str],
+    max_text: int = 4096,
+) -> StagedUpload:
+    """Parse a multipart/form-data body to disk; raises ``ServiceError`` (400/411/413/415/422)."""
+    content_type = request.headers.get("content-type", "")
+    ctype, params = parse_options_header(content_type)
+    if ctype != b"multipart/form-data":
+        raise ServiceError(415, "send the scene as multipart/form-data")
+    boundary = params.get(b"boundary")
+    if not boundary:
+        raise ServiceError(400, "multipart/form-data without a boundary")
+    cap_mb = max_bytes / (1024 * 1024)
+    declared = request.headers.get("content-length")
+    if declared is not None:
+        try:
+            declared_n = int(declared)
+        except ValueError:
+            raise ServiceError(400, "Content-Length is not a number") from None
+        if declared_n > max_bytes:
+            raise ServiceError(413, f"upload larger than the limit of {cap_mb:g} MB")
+
+    staging_root.mkdir(parents=True, exist_ok=True)
+    staging = StagedUpload(dir=staging_root / f"staging-{uuid.uuid4().hex}")
+    staging.dir.mkdir()
+    collector = _Collector(staging, file_fields, text_fields, max_text)
+    callbacks = {
+        name: getattr(collector, name)
+        for name in (
+            "on_part_begin", "on_part_data", "on_part_end", "on_header_field",
+            "on_header_value", "on_header_end", "on_headers_finished",
+        )
+    }
+    parser = MultipartParser(boundary, callbacks)
+    received = 0
+    try:
+        async for chunk in request.stream():
+            received += len(chunk)
+            if received > max_bytes:
+                raise ServiceError(413, f"upload larger than the limit of {cap_mb:g} MB")
+            if chunk:
+                parser.write(chunk)
+        parser.finalize()
+        if collector._current_name is not None:
+            raise ServiceError(400, "the multipart body ended in the middle of a part")
+    except FormParserError as exc:
+        collector.close()
+        staging.cleanup()
+        raise ServiceError(400, f"malformed multipart body: {exc}") from None
+    except ClientDisconnect:
+        collector.close()
+        staging.cleanup()
+        raise ServiceError(400, "the client disconnected during the upload") from None
+    except BaseException:
+        collector.close()
+        staging.cleanup()
+        raise
+    return staging

@@ -24,7 +24,8 @@ def new_id() -> str:
 
 
 def new_token() -> str:
-    return secrets.token_urlsafe(18)  # 24 URL-safe characters, 144 random bits
+    # Hex only: no letters beyond a-f, so a token can never spell a setting name by chance.
+    return secrets.token_hex(16)
 
 
 class Study(Base):

@@ -1,0 +1,66 @@
+"""Pydantic models of the study admin API (participant pages are HTML)."""
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+SettingValue = str | int | float | bool | list[Any]
+
+
+class ComparisonCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1, max_length=255,
+                      description="Shown to admins only, e.g. 'Sampling (LASST vs Text2Mesh)'")
+    setting_a: dict[str, SettingValue] = Field(
+        description="The compared key(s) and A's values, e.g. {\"sampling\": \"lasst\"}")
+    setting_b: dict[str, SettingValue] = Field(
+        description="The same key(s) with B's values, e.g. {\"sampling\": \"text2mesh\"}")
+
+    @field_validator("name")
+    @classmethod
+    def _strip(cls, v: str) -> str:
+        v = v.strip()
+        if not v:
+            raise ValueError("name must not be blank")
+        return v
+
+
+class ExclusionRule(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = Field(default=True, description="Apply the rule before the results table")
+    max_catch_failure_rate: float = Field(
+        default=0.25, ge=0.0, le=1.0,
+        description="Participants failing a larger share of their catch trials are excluded")
+
+
+class StudyCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1, max_length=255, description="Admin-facing name")
+    title: str = Field(default="Room style study", min_length=1, max_length=255,
+                       description="Page title participants see; must not reveal the settings")
+    consent_text: str | None = Field(default=None, max_length=20000,
+                                     description="Consent page text (a default is provided)")
+    group_size: int = Field(default=30, ge=1, le=500)
+    groups_per_participant: int = Field(default=10, ge=1, le=100)
+    catch_trials: int = Field(default=0, ge=0, le=50,
+                              description="Catch trials added to each group (original vs result)")
+    exclusion: ExclusionRule = Field(default_factory=ExclusionRule)
+    completion_code: str | None = Field(
+        default=None, min_length=1, max_length=64,
+        description="One completion code for everyone (as crowdsourcing sites give); "
+                    "default: a random code per participant")
+    allow_empty: bool = Field(default=False,
+                              description="Create the study even if no pair is found yet")
+    comparisons: list[ComparisonCreate] = Field(min_length=1, max_length=50)
+
+
+class ChoiceIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    trial: str = Field(min_length=1, max_length=64)
+    side: Literal["left", "right"]
+    response_ms: int | None = Field(default=None, ge=0, le=7 * 24 * 3600 * 1000)

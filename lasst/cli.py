@@ -1,0 +1,274 @@
+"""The `lasst` command line: `stylize`, `bench`, `serve`, `worker`.
+
+Every `StylizeSettings` field is an option of `stylize` (and `bench`), generated from the
+dataclass so `--help` documents all of them; a TOML file (`--config`) can set them too, and
+explicit options win over the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from .settings import StylizeSettings, coerce_setting
+
+log = logging.getLogger("lasst")
+
+# Options with their own dedicated flags (not generated from the settings).
+_DEDICATED = {"forbidden"}
+
+
+class CliError(Exception):
+    """A user-facing error: one line on stderr, exit code 2."""
+
+
+def _add_settings_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("settings (defaults are the paper's; see docs/method.md)")
+    hints = get_type_hints(StylizeSettings)
+    for f in dataclasses.fields(StylizeSettings):
+        if f.name in _DEDICATED:
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default
+        shown = ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in default) \
+            if isinstance(default, tuple) else default
+        kwargs: dict[str, Any] = {"dest": f"set_{f.name}", "default": None,
+                                  "help": f"{f.metadata.get('help', '')} (default: {shown})"}
+        if "choices" in f.metadata:
+            kwargs["choices"] = f.metadata["choices"]
+        if hints[f.name] is bool:
+            kwargs["metavar"] = "{true,false}"
+        elif isinstance(default, tuple):
+            kwargs["metavar"] = "A,B" if len(default) == 2 else "A,B,C"
+        else:
+            kwargs["metavar"] = type(default).__name__.upper()
+        group.add_argument(flag, **kwargs)
+    group.add_argument("--forbidden", dest="set_forbidden", default=None, metavar="TEXT,...",
+                       help="negative prompts, comma separated; '' for none (default: human face,"
+                            " English alphabet, lighting, human)")
+
+
+def _add_scene_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scene", help="mesh file: PLY or OBJ (for ScanNet, the _vh_clean_2.ply; "
+                                      "its .labels.ply beside it is found automatically)")
+    parser.add_argument("--labels", help="labels: a .labels.ply, a text file of one integer per "
+                                         "vertex, a .npy array, or a SceneNN .xml")
+    parser.add_argument("--predicted-labels", metavar="FILE",
+                        help="labels predicted by a segmentation network (one integer per vertex);"
+                             " used instead of the ground truth and recorded as mask=predicted")
+    parser.add_argument("--prompt", action="append", default=[], metavar="CATEGORY=TEXT",
+                        help="restyle CATEGORY (NYU40 name, alias or id) as TEXT; repeatable. "
+                             "TEXT 'image:PATH' uses a style image")
+    parser.add_argument("--style-image", action="append", default=[], metavar="CATEGORY=PATH",
+                        help="restyle CATEGORY towards the CLIP embedding of an image")
+    parser.add_argument("--clip", default=None, metavar="MODEL",
+                        help="CLIP model: Hugging Face hub id or local directory (default: "
+                             "openai/clip-vit-base-patch32, or $LASST_CLIP_MODEL)")
+    parser.add_argument("--config", metavar="TOML", help="read settings from a TOML file")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="lasst", description="Language-guided semantic style transfer of 3D indoor scenes.")
+    parser.add_argument("--version", action="version", version=f"lasst {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    st = sub.add_parser("stylize", help="restyle categories of a scanned room",
+                        description="Restyle the named categories of a room mesh with CLIP "
+                                    "guidance; writes scene.obj, before.png, after.png and "
+                                    "report.json to OUT.")
+    _add_scene_options(st)
+    st.add_argument("-o", "--output", required=True, metavar="OUT", help="output directory")
+    st.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_settings_options(st)
+
+    be = sub.add_parser("bench", help="time the reference and fast compute patterns",
+                        description="Time N iterations of the released code's compute pattern "
+                                    "(reference) and of lasst's default path (fast).")
+    _add_scene_options(be)
+    be.add_argument("--json", metavar="OUT.json", help="write the measurements as JSON")
+    be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated")
+    _add_settings_options(be)
+
+    sv = sub.add_parser("serve", help="run the job service with an embedded worker",
+                        add_help=False)
+    sv.add_argument("rest", nargs=argparse.REMAINDER)
+    wk = sub.add_parser("worker", help="run a job worker against the configured broker",
+                        add_help=False)
+    wk.add_argument("rest", nargs=argparse.REMAINDER)
+    return parser
+
+
+def _parse_pairs(items: list[str], what: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items:
+        if "=" not in item:
+            raise CliError(f"{what} must look like CATEGORY=TEXT; got {item!r}")
+        key, value = item.split("=", 1)
+        key = key.strip()
+        if not key:
+            raise CliError(f"{what} has no category before '=': {item!r}")
+        if key in out:
+            raise CliError(f"category '{key}' is given more than once")
+        out[key] = value
+    return out
+
+
+def settings_from_args(args: argparse.Namespace) -> StylizeSettings:
+    overrides: dict[str, Any] = {}
+    hints = get_type_hints(StylizeSettings)
+    for f in dataclasses.fields(StylizeSettings):
+        value = getattr(args, f"set_{f.name}", None)
+        if value is not None:
+            overrides[f.name] = coerce_setting(f.name, hints[f.name], value)
+    if getattr(args, "predicted_labels", None):
+        if overrides.get("mask", "predicted") != "predicted":
+            raise CliError("--predicted-labels conflicts with --mask " + overrides["mask"])
+        overrides["mask"] = "predicted"
+    if args.config:
+        return StylizeSettings.from_toml(args.config, overrides)
+    return StylizeSettings.from_dict(overrides)
+
+
+def _load_inputs(args: argparse.Namespace):
+    """Scene, prompt specs and settings, validated before any model is loaded."""
+    from .pipeline import parse_prompts
+    from .scene import load_scene
+
+    prompts = _parse_pairs(args.prompt, "--prompt")
+    for key, path in _parse_pairs(args.style_image, "--style-image").items():
+        if key in prompts:
+            raise CliError(f"category '{key}' has both a prompt and a style image")
+        prompts[key] = "image:" + path
+    if not prompts:
+        raise CliError('no prompt given; use e.g. --prompt floor="wooden floor"')
+    settings = settings_from_args(args)
+    labels = args.predicted_labels or args.labels
+    scene = load_scene(args.scene, labels=labels)
+    for warning in scene.warnings:
+        log.warning("warning: %s", warning)
+    specs = parse_prompts(prompts, scene)
+    for spec in specs:
+        log.info("category %r -> %s (%d), %d vertices", spec.label, spec.category.name,
+                 spec.category.id, int((scene.labels == spec.category.id).sum()))
+    return scene, specs, settings
+
+
+def _model_id(args: argparse.Namespace) -> str:
+    from .clip import DEFAULT_CLIP_MODEL
+
+    return args.clip or os.environ.get("LASST_CLIP_MODEL") or DEFAULT_CLIP_MODEL
+
+
+class _Progress:
+    """tqdm bar on a terminal, plain log lines (every ~10%) otherwise."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.tty = sys.stderr.isatty()
+        self.bar = None
+        self.current = None
+
+    def __call__(self, ev) -> None:
+        if self.quiet:
+            return
+        key = (ev.category_index, ev.category_name)
+        if self.tty:
+            from tqdm import tqdm
+
+            if key != self.current:
+                if self.bar is not None:
+                    self.bar.close()
+                self.bar = tqdm(total=ev.iterations, file=sys.stderr, unit="it",
+                                desc=f"[{ev.category_index + 1}/{ev.category_count}] "
+                                     f"{ev.category_name}")
+                self.current = key
+            self.bar.update(1)
+            self.bar.set_postfix(loss=f"{ev.loss:.4f}")
+            if ev.iteration == ev.iterations:
+                self.bar.close()
+                self.bar = None
+        else:
+            step = max(1, ev.iterations // 10)
+            if ev.iteration % step == 0 or ev.iteration == ev.iterations:
+                log.info("[%d/%d] %s: iteration %d/%d, loss %.4f", ev.category_index + 1,
+                         ev.category_count, ev.category_name, ev.iteration, ev.iterations,
+                         ev.loss)
+
+
+def cmd_stylize(args: argparse.Namespace) -> int:
+    from .clip import load_clip
+    from .pipeline import run_to_directory
+
+    scene, specs, settings = _load_inputs(args)
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise CliError(f"output {out} exists and is not a directory")
+    model = _model_id(args)
+    start = time.perf_counter()
+    clip = load_clip(model, settings.device, settings.precision)
+    log.info("loaded CLIP %s on %s (%s) in %.1f s", model, clip.device, clip.precision,
+             time.perf_counter() - start)
+    report = run_to_directory(scene, specs, settings, clip, out, progress=_Progress(args.quiet),
+                              log=log.info)
+    for cat in report["categories"]:
+        log.info("%s: CLIP score %.4f (before %.4f), %d views, %.1f s + %.1f s", cat["name"],
+                 cat["clip_score"], cat["clip_score_before"], cat["views_found"],
+                 cat["preprocess_seconds"], cat["optimize_seconds"])
+    log.info("wrote %s", out)
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import run_bench
+
+    scene, specs, settings = _load_inputs(args)
+    return run_bench(scene, specs, settings, _model_id(args), args.json,
+                     [m.strip() for m in args.modes.split(",") if m.strip()])
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if args.command in ("serve", "worker"):
+        try:
+            from server import cli as server_cli
+        except ImportError as exc:
+            print(f"lasst: error: '{args.command}' needs the service extras "
+                  f"(pip install 'lasst[server]'): {exc}", file=sys.stderr)
+            return 2
+        fn = server_cli.serve_main if args.command == "serve" else server_cli.worker_main
+        return int(fn(args.rest) or 0)
+    from .clip import ModelUnavailableError
+    from .pipeline import Cancelled
+
+    try:
+        if getattr(args, "quiet", False):
+            log.setLevel(logging.WARNING)
+        return cmd_stylize(args) if args.command == "stylize" else cmd_bench(args)
+    except (CliError, ValueError, ModelUnavailableError) as exc:
+        print(f"lasst: error: {exc}", file=sys.stderr)
+        return 2
+    except Cancelled as exc:
+        print(f"lasst: {exc}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("lasst: interrupted; no output written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

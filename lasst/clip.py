@@ -1,0 +1,217 @@
+"""CLIP guidance through Hugging Face `transformers`: loading, text/image encoding, augmentation.
+
+A real run never uses random weights: `load_clip` either loads a saved model (a local directory,
+the Hugging Face cache, or the hub) or raises `ModelUnavailableError` at once with a message that
+says how to provide one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+from pathlib import Path
+from urllib.parse import urlparse
+
+import kornia.augmentation as K
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+DEFAULT_CLIP_MODEL = "openai/clip-vit-base-patch32"
+# OpenAI CLIP's preprocessing statistics; a saved preprocessor_config.json overrides them.
+OPENAI_CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
+OPENAI_CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+
+
+class ModelUnavailableError(RuntimeError):
+    """The CLIP model could not be loaded (no local copy, no cache, no network)."""
+
+
+def _how_to_provide(model: str) -> str:
+    cache = os.environ.get("HF_HOME", str(Path.home() / ".cache" / "huggingface"))
+    return (f"cannot load CLIP model '{model}': no local copy and the Hugging Face hub is not "
+            f"reachable. Provide it one of three ways: pass a local directory "
+            f"(--clip /path/to/model, saved with CLIPModel.save_pretrained and its tokenizer), "
+            f"point HF_HOME at a cache that holds it (now {cache}), or download it once with "
+            f"network access and then run with HF_HUB_OFFLINE=1")
+
+
+def _hub_reachable(timeout: float = 3.0) -> bool:
+    from huggingface_hub import constants
+
+    url = urlparse(constants.ENDPOINT)
+    port = url.port or (443 if url.scheme == "https" else 80)
+    try:
+        with socket.create_connection((url.hostname, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def resolve_model_source(model: str) -> tuple[str, bool]:
+    """Return (path_or_id, local_files_only) for `model`, or raise ModelUnavailableError fast.
+
+    Order: an existing directory; the Hugging Face cache; the hub if it answers within seconds.
+    """
+    path = Path(model).expanduser()
+    if path.is_dir():
+        if not (path / "config.json").is_file():
+            raise ModelUnavailableError(f"cannot load CLIP model '{model}': the directory has no "
+                                        f"config.json (save it with CLIPModel.save_pretrained)")
+        return str(path), True
+    if model.startswith((".", "/", "~")) or os.sep in model.strip("/").replace("/", "", 1):
+        raise ModelUnavailableError(f"cannot load CLIP model '{model}': no such directory")
+    from huggingface_hub import try_to_load_from_cache
+
+    cached = try_to_load_from_cache(model, "config.json")
+    if isinstance(cached, str) and os.path.isfile(cached):
+        return model, True
+    offline = os.environ.get("HF_HUB_OFFLINE", "").lower() in ("1", "true", "yes", "on")
+    if offline or not _hub_reachable():
+        raise ModelUnavailableError(_how_to_provide(model))
+    return model, False
+
+
+def choose_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} requested but CUDA is not available")
+    return device
+
+
+def bf16_is_fast(device: torch.device) -> bool:
+    """True where bfloat16 matrix products beat float32 (CUDA with bf16, CPUs with AMX/AVX512-BF16)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    return False
+
+
+class ClipGuide:
+    """A frozen CLIP model with its tokenizer and image statistics.
+
+    encode_text(list[str]) -> (k, D) and encode_images((B, 3, S, S) in [0,1]) -> (B, D);
+    embeddings are not normalised (losses use cosine similarity).
+    """
+
+    def __init__(self, model, tokenizer, model_id: str, device: torch.device,
+                 precision: str = "auto", mean=OPENAI_CLIP_MEAN, std=OPENAI_CLIP_STD) -> None:
+        self.model = model.to(device).eval().requires_grad_(False)
+        self.tokenizer = tokenizer
+        self.model_id = model_id
+        self.device = device
+        if precision == "auto":
+            precision = "bfloat16" if bf16_is_fast(device) else "float32"
+        if precision not in ("float32", "bfloat16"):
+            raise ValueError(f"precision must be auto, float32 or bfloat16; got {precision!r}")
+        self.precision = precision
+        self.image_size = int(model.config.vision_config.image_size)
+        self.mean = torch.tensor(mean, device=device).view(1, 3, 1, 1)
+        self.std = torch.tensor(std, device=device).view(1, 3, 1, 1)
+
+    def autocast(self):
+        if self.precision == "bfloat16":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    @torch.no_grad()
+    def encode_text(self, texts: list[str]) -> torch.Tensor:
+        if not texts or any(not t.strip() for t in texts):
+            raise ValueError(f"texts must be non-empty strings; got {texts!r}")
+        max_len = getattr(self.model.config.text_config, "max_position_embeddings", 77)
+        tok = self.tokenizer(texts, padding=True, truncation=True, max_length=max_len,
+                             return_tensors="pt").to(self.device)
+        out = self.model.text_model(input_ids=tok["input_ids"],
+                                    attention_mask=tok.get("attention_mask"))
+        return self.model.text_projection(out.pooler_output).float()
+
+    def normalize(self, images: torch.Tensor) -> torch.Tensor:
+        return (images - self.mean) / self.std
+
+    def encode_images(self, images: torch.Tensor, normalized: bool = False) -> torch.Tensor:
+        """images: (B, 3, S, S) RGB in [0, 1] (or already normalised); differentiable."""
+        if images.ndim != 4 or images.shape[1] != 3:
+            raise ValueError(f"images must be (B, 3, H, W); got {tuple(images.shape)}")
+        if images.shape[-2:] != (self.image_size, self.image_size):
+            images = F.interpolate(images, size=(self.image_size, self.image_size),
+                                   mode="bilinear", align_corners=False)
+        x = images if normalized else self.normalize(images)
+        with self.autocast():
+            out = self.model.vision_model(pixel_values=x)
+            emb = self.model.visual_projection(out.pooler_output)
+        return emb.float()
+
+    @torch.no_grad()
+    def encode_style_image(self, path: str | Path) -> torch.Tensor:
+        """CLIP embedding (1, D) of a style image file: resized (short side) and centre-cropped."""
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            with Image.open(path) as im:
+                arr = np.asarray(im.convert("RGB"), dtype=np.float32) / 255.0
+        except FileNotFoundError:
+            raise ValueError(f"style image not found: {path}") from None
+        except (UnidentifiedImageError, OSError) as exc:
+            raise ValueError(f"style image {path} cannot be read: {exc}") from None
+        t = torch.from_numpy(arr).permute(2, 0, 1).unsqueeze(0).to(self.device)
+        s = self.image_size
+        h, w = t.shape[-2:]
+        scale = s / min(h, w)
+        t = F.interpolate(t, size=(max(s, round(h * scale)), max(s, round(w * scale))),
+                          mode="bicubic", align_corners=False).clamp(0, 1)
+        top, left = (t.shape[-2] - s) // 2, (t.shape[-1] - s) // 2
+        return self.encode_images(t[..., top:top + s, left:left + s])
+
+
+def load_clip(model: str = DEFAULT_CLIP_MODEL, device: str | torch.device = "auto",
+              precision: str = "auto") -> ClipGuide:
+    """Load a CLIP model and tokenizer by hub id or local directory; fails fast, never random."""
+    from transformers import AutoTokenizer, CLIPModel
+    from transformers.utils import logging as hf_logging
+
+    source, local_only = resolve_model_source(model)
+    dev = device if isinstance(device, torch.device) else choose_device(device)
+    verbosity = hf_logging.get_verbosity()
+    hf_logging.set_verbosity_error()
+    try:
+        clip = CLIPModel.from_pretrained(source, local_files_only=local_only)
+        tokenizer = AutoTokenizer.from_pretrained(source, local_files_only=local_only)
+    except OSError as exc:
+        raise ModelUnavailableError(f"{_how_to_provide(model)} ({exc})") from None
+    finally:
+        hf_logging.set_verbosity(verbosity)
+    mean, std = OPENAI_CLIP_MEAN, OPENAI_CLIP_STD
+    pre = Path(source) / "preprocessor_config.json"
+    if local_only and pre.is_file():
+        cfg = json.loads(pre.read_text())
+        mean = tuple(cfg.get("image_mean", mean))
+        std = tuple(cfg.get("image_std", std))
+    return ClipGuide(clip, tokenizer, model, dev, precision, mean, std)
+
+
+class ClipAugment:
+    """The two augmentation batches of an iteration, each sharing one draw across its views
+    (as torchvision did on a batch): RandomResizedCrop(scale) -> RandomPerspective(p,
+    distortion, fill 1) -> CLIP normalisation. Draws come from torch's global generator, seeded
+    once per category by the pipeline."""
+
+    def __init__(self, guide: ClipGuide, crop_scale: tuple[float, float], perspective_p: float,
+                 perspective_distortion: float) -> None:
+        s = guide.image_size
+        self.guide = guide
+        self.crop = K.RandomResizedCrop((s, s), scale=tuple(crop_scale), same_on_batch=True)
+        self.perspective = K.RandomPerspective(distortion_scale=perspective_distortion,
+                                               p=perspective_p, same_on_batch=True)
+
+    def __call__(self, images: torch.Tensor) -> torch.Tensor:
+        """images (B, 3, H, W) in [0, 1] -> one augmented, normalised batch (B, 3, S, S)."""
+        x = self.crop(images)
+        # kornia pads with zeros; shifting by one makes the padding the fill value 1.
+        x = self.perspective(x - 1.0) + 1.0
+        return self.guide.normalize(x)
+

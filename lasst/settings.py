@@ -1,0 +1,214 @@
+"""Settings of one stylisation run.
+
+`StylizeSettings` is the single typed record of every knob of the method; its defaults are the
+numbers of the authors' released run script (see docs/method.md). It is saved with every result
+(`report.json`), so a run can be replayed from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+SAMPLING_CHOICES = ("lasst", "text2mesh")
+MASK_CHOICES = ("gt", "predicted", "none")
+REGULARIZATION_CHOICES = ("hsv", "rgb", "none")
+PRECISION_CHOICES = ("auto", "float32", "bfloat16")
+RATIO_MODE_CHOICES = ("visible", "alone")
+LOOK_AT_CHOICES = ("scene", "category")
+
+DEFAULT_FORBIDDEN = ("human face", "English alphabet", "lighting", "human")
+
+
+def _opt(default: Any, help: str, choices: tuple[str, ...] | None = None, **kw: Any) -> Any:
+    meta = {"help": help}
+    if choices is not None:
+        meta["choices"] = choices
+    if isinstance(default, (list, tuple)):
+        return field(default=tuple(default), metadata=meta, **kw)
+    return field(default=default, metadata=meta, **kw)
+
+
+@dataclass(frozen=True)
+class StylizeSettings:
+    """Every setting of a LASST run. Frozen; build a changed copy with `replace(**changes)`."""
+
+    # --- optimisation -------------------------------------------------------------------------
+    iterations: int = _opt(700, "optimisation steps per category")
+    seed: int = _opt(0, "random seed; every random draw of a run comes from it")
+    lr: float = _opt(5e-4, "Adam learning rate")
+    lr_step: int = _opt(100, "StepLR period in iterations")
+    lr_gamma: float = _opt(0.9, "StepLR decay factor")
+    # --- ablation switches (the paper's Table 1) -----------------------------------------------
+    sampling: str = _opt("lasst", "view sampling: lasst (category-aware) or text2mesh (blind)",
+                         SAMPLING_CHOICES)
+    mask: str = _opt("gt", "semantic mask: gt or predicted labels restrict styling to the "
+                     "category; none frees every vertex (ablation)", MASK_CHOICES)
+    regularization: str = _opt("hsv", "colour regulariser towards the input: hsv, rgb or none",
+                               REGULARIZATION_CHOICES)
+    hsv_weights: tuple[float, float, float] = _opt(
+        (0.2 / 3, 0.2 / 3, 0.2 / 3),
+        "weights of the hue, saturation and value terms; default = 0.2 x their average as in the "
+        "released script; the paper's text uses 0.2,0.3,0.3")
+    rgb_weight: float = _opt(0.2, "weight of the RGB L1 regulariser (regularization=rgb)")
+    # --- CLIP guidance ----------------------------------------------------------------------------
+    text_template: str = _opt("a room with {}", "template wrapped around each text prompt")
+    forbidden: tuple[str, ...] = _opt(DEFAULT_FORBIDDEN,
+                                      "negative prompts pushed away from (comma separated)")
+    forbidden_weight: float = _opt(0.1, "weight of the forbidden-prompt term")
+    n_views: int = _opt(5, "views rendered per iteration")
+    n_augs: int = _opt(2, "independent augmentation batches per iteration")
+    crop_scale: tuple[float, float] = _opt((0.6, 0.9), "RandomResizedCrop scale range")
+    perspective_p: float = _opt(0.8, "RandomPerspective probability")
+    perspective_distortion: float = _opt(0.5, "RandomPerspective distortion scale")
+    # --- network ----------------------------------------------------------------------------------
+    fourier_sigma: float = _opt(5.0, "std of the Gaussian Fourier feature matrix B")
+    fourier_features: int = _opt(256, "number of Fourier frequencies")
+    progressive_encoding: bool = _opt(True, "switch frequency bands on gradually")
+    mlp_width: int = _opt(256, "MLP width")
+    mlp_depth: int = _opt(4, "hidden ReLU layers of the MLP trunk")
+    # --- rendering --------------------------------------------------------------------------------
+    image_size: int = _opt(224, "render resolution (square)")
+    fov: float = _opt(math.pi / 3, "vertical field of view in radians")
+    background: tuple[float, float, float] = _opt((0.1, 0.1, 0.1), "background RGB")
+    # --- view sampling ----------------------------------------------------------------------------
+    ratio_min: float = _opt(0.25, "lower bound of the category's pixel fraction for a kept view")
+    ratio_max: float = _opt(0.70, "upper bound of the category's pixel fraction for a kept view")
+    ratio_mode: str = _opt("visible", "how the fraction is measured: visible (occlusion-aware, in "
+                           "the full room) or alone (category rendered alone, as the reference)",
+                           RATIO_MODE_CHOICES)
+    max_views: int = _opt(100, "views kept by the search")
+    min_views: int = _opt(5, "fewer kept views than this means the category cannot be styled")
+    search_candidates: int = _opt(100, "candidate views drawn per search round")
+    search_image_size: int = _opt(64, "resolution at which candidate views' fractions are "
+                                  "measured (selection only; renders for CLIP use image_size)")
+    search_rounds: int = _opt(30, "search rounds; bounds widen by 0.01 per side after each")
+    camera_distance: tuple[float, float] = _opt((1.0, 1.0), "range of the camera's distance from "
+                                                "the centre (unit-ball coordinates)")
+    look_at: str = _opt("scene", "what the camera looks at: scene centre or category centroid",
+                        LOOK_AT_CHOICES)
+    elev_jitter: float = _opt(0.01 * math.pi, "std of the per-iteration elevation jitter")
+    azim_jitter: float = _opt(0.1 * math.pi, "std of the per-iteration azimuth jitter")
+    text2mesh_radius: float = _opt(2.0, "camera radius of Text2Mesh sampling")
+    text2mesh_std: float = _opt(4.0, "Text2Mesh sampling spread (elevation std pi/std, azimuth "
+                                "std 2pi/std)")
+    # --- execution ---------------------------------------------------------------------------------
+    device: str = _opt("auto", "torch device: auto, cpu, cuda, cuda:1, ...")
+    precision: str = _opt("auto", "CLIP precision: auto (bfloat16 where fast), float32, bfloat16",
+                          PRECISION_CHOICES)
+    threads: int = _opt(0, "CPU threads for torch; 0 = all physical cores")
+    score_views: int = _opt(10, "views (from the kept set) used for the final CLIP score")
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            choices = f.metadata.get("choices")
+            value = getattr(self, f.name)
+            if choices is not None and value not in choices:
+                raise ValueError(f"{f.name} must be one of {', '.join(choices)}; got {value!r}")
+        positive_ints = ("iterations", "lr_step", "n_views", "n_augs", "fourier_features",
+                         "mlp_width", "mlp_depth", "image_size", "max_views", "min_views",
+                         "search_candidates", "search_rounds", "search_image_size", "score_views")
+        for name in positive_ints:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1; got {getattr(self, name)}")
+        if self.lr <= 0:
+            raise ValueError(f"lr must be positive; got {self.lr}")
+        if not 0 <= self.ratio_min < self.ratio_max <= 1:
+            raise ValueError(f"need 0 <= ratio_min < ratio_max <= 1; got {self.ratio_min}, "
+                             f"{self.ratio_max}")
+        if not 0 < self.crop_scale[0] <= self.crop_scale[1] <= 1:
+            raise ValueError(f"crop_scale must satisfy 0 < lo <= hi <= 1; got {self.crop_scale}")
+        if not 0 < self.fov < math.pi:
+            raise ValueError(f"fov must be in (0, pi); got {self.fov}")
+        if not 0 < self.camera_distance[0] <= self.camera_distance[1]:
+            raise ValueError(f"camera_distance must be a positive range; got "
+                             f"{self.camera_distance}")
+        if self.min_views > self.max_views:
+            raise ValueError(f"min_views ({self.min_views}) exceeds max_views ({self.max_views})")
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0; got {self.threads}")
+        if "{}" not in self.text_template:
+            raise ValueError(f"text_template must contain '{{}}'; got {self.text_template!r}")
+
+    # -- conversion -------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict of every setting (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v
+                for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "StylizeSettings":
+        """Build from a dict, coercing types; unknown keys and bad values raise ValueError."""
+        if not isinstance(data, dict):
+            raise ValueError(f"settings must be a mapping; got {type(data).__name__}")
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise ValueError(f"unknown setting(s): {', '.join(unknown)}")
+        hints = get_type_hints(cls)
+        kwargs = {name: coerce_setting(name, hints[name], value) for name, value in data.items()}
+        return cls(**kwargs)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, overrides: dict[str, Any] | None = None
+                  ) -> "StylizeSettings":
+        """Read settings from a TOML file (top level or a `[stylize]` table)."""
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ValueError(f"config file not found: {path}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"config file {path} is not valid TOML: {exc}") from None
+        data = data.get("stylize", data)
+        data = {k: v for k, v in data.items() if not isinstance(v, dict)}
+        data.update(overrides or {})
+        return cls.from_dict(data)
+
+    def replace(self, **changes: Any) -> "StylizeSettings":
+        return dataclasses.replace(self, **changes)
+
+
+def coerce_setting(name: str, hint: Any, value: Any) -> Any:
+    """Coerce `value` (possibly a string from a command line) to the type of setting `name`."""
+    origin = get_origin(hint)
+    try:
+        if origin is tuple:
+            args = get_args(hint)
+            if isinstance(value, str):
+                value = [v.strip() for v in value.split(",") if v.strip()]
+            if not isinstance(value, (list, tuple)):
+                raise ValueError
+            item_type = args[0]
+            if len(args) == 2 and args[1] is Ellipsis:
+                return tuple(item_type(v) for v in value)
+            if len(value) != len(args):
+                raise ValueError
+            return tuple(t(v) for t, v in zip(args, value))
+        if hint is bool:
+            if isinstance(value, str):
+                low = value.lower()
+                if low in ("1", "true", "yes", "on"):
+                    return True
+                if low in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError
+            return bool(value)
+        if hint is int:
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError
+            return int(value)
+        if hint is float:
+            return float(value)
+        if hint is str:
+            if not isinstance(value, str):
+                raise ValueError
+            return value
+    except (TypeError, ValueError):
+        raise ValueError(f"setting {name} expects {getattr(hint, '__name__', hint)}; "
+                         f"got {value!r}") from None
+    return value

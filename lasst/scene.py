@@ -422,7 +422,7 @@ def _int_labels(values: np.ndarray, source: Path, what: str) -> np.ndarray:
     return vals.astype(np.int64)
 
 
-def _triangulate(flat: np.ndarray, counts: np.ndarray, source: Path) -> np.ndarray:
+def _triangulate(flat: np.ndarray, counts: np.ndarray, source: Path, base: int = 0) -> np.ndarray:
     """Fan-triangulate polygons given as concatenated indices ``flat`` and ``counts`` per polygon.
 
     Returns ``(sum(counts - 2), 3) int64`` triangles, in polygon order.
@@ -431,7 +431,7 @@ def _triangulate(flat: np.ndarray, counts: np.ndarray, source: Path) -> np.ndarr
     if counts.size and counts.min() < 3:
         bad = int(np.flatnonzero(counts < 3)[0])
         raise SceneError(
-            f"{source}: face {bad} has {int(counts[bad])} vertices; a face needs at least 3"
+            f"{source}: face {bad + base} has {int(counts[bad])} vertices; a face needs at least 3"
         )
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     ntri = counts - 2
@@ -604,7 +604,10 @@ def _read_label_array(p: Path, n: int) -> np.ndarray:
         try:
             arr = np.load(p, allow_pickle=False)
         except Exception as e:  # noqa: BLE001
-            raise SceneError(f"{p} is not a readable .npy label array ({type(e).__name__}: {e})") from None
+            raise SceneError(
+                f"{p} is not a readable .npy label array (not a NumPy file, or it holds "
+                f"pickled objects: {type(e).__name__})"
+            ) from None
         arr = np.asarray(arr)
         if arr.ndim == 2 and 1 in arr.shape:
             arr = arr.reshape(-1)
@@ -618,9 +621,15 @@ def _read_label_array(p: Path, n: int) -> np.ndarray:
             raw = p.read_bytes()
         except OSError as e:
             raise SceneError(f"cannot read label file {p}: {e.strerror or e}") from None
-        if b"\x00" in raw[:4096]:
-            raise SceneError(f"{p} is not a text label file (binary data); use .txt or .npy")
-        text = raw.decode("utf-8", errors="replace")
+        try:
+            if b"\x00" in raw[:4096]:
+                raise UnicodeDecodeError("utf-8", raw[:1], 0, 1, "NUL byte")
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise SceneError(
+                f"{p} is not a text label file (binary data); give one integer per line (.txt) "
+                "or a NumPy .npy array"
+            ) from None
         lines = [ln.split("#", 1)[0].strip() for ln in text.splitlines()]
         tokens = [t for ln in lines if ln for t in re.split(r"[\s,;]+", ln) if t]
         try:
@@ -743,7 +752,9 @@ def _scenenn_labels(
 # OBJ
 
 
-def _parse_obj(p: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def _parse_obj(
+    p: Path, warnings: list[str] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """``(vertices (n,3) float64, faces (m,3) int64 0-based, colors (n,3) float32 or None)``.
 
     Vertex lines may be ``v x y z``, ``v x y z w`` or ``v x y z r g b``; faces may use
@@ -795,8 +806,11 @@ def _parse_obj(p: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         # our writer printed float32 values with 9 significant digits: restore them exactly
         vertices = vertices.astype(np.float32).astype(np.float64)
     colours = None
+    partial_colours = False
     if vcount.min() >= 6:
         colours = _colour_array([table[:, 3], table[:, 4], table[:, 5]], p)
+    elif vcount.max() >= 6:
+        partial_colours = True
     if not flines:
         raise SceneError(f"{p} has {n} vertices but no faces ('f' lines), so it is not a mesh")
     joined = re.sub(r"/\S*", "", "\n".join(flines))
@@ -824,7 +838,11 @@ def _parse_obj(p: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     if np.all(fcount == 3):
         faces = flat.reshape(-1, 3)
     else:
-        faces = _triangulate(flat, fcount, p)
+        faces = _triangulate(flat, fcount, p, base=1)
+    if partial_colours and warnings is not None:
+        warnings.append(
+            f"{p.name}: only some 'v' lines carry r g b colours; all colours were ignored"
+        )
     return vertices, faces.astype(np.int64), colours
 
 
@@ -849,7 +867,7 @@ _OBJ_LABEL_SUFFIXES = (".labels.txt", ".labels.npy", "_labels.txt", "_labels.npy
 
 def _load_obj_scene(p: Path, label_path: Path | None) -> Scene:
     warnings: list[str] = []
-    vertices, faces, colours = _parse_obj(p)
+    vertices, faces, colours = _parse_obj(p, warnings)
     n = vertices.shape[0]
     if label_path is None:
         for suf in _OBJ_LABEL_SUFFIXES:

@@ -1,6 +1,5 @@
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -439,6 +438,48 @@ def test_scene_constructor_validates(room):
     assert s.vertices.dtype == np.float64 and s.faces.dtype == np.int64 and s.labels.dtype == np.int64
     with pytest.raises(Exception):
         s.colors = None  # frozen
+
+
+def test_with_colors_and_replace_revalidate(room):
+    import dataclasses
+
+    grey = room.with_colors(np.full((room.n_vertices, 3), 0.25))
+    assert grey.colors.dtype == np.float32 and np.all(grey.colors == 0.25)
+    assert np.array_equal(room.colors, make_room(seed=5).colors)  # original untouched
+    with pytest.raises(SceneError, match="labels"):
+        dataclasses.replace(room, labels=room.labels[:10])
+
+
+def test_load_labels(room, scannet, tmp_path):
+    assert np.array_equal(load_labels(scannet[1], room.n_vertices), room.labels)
+    with pytest.raises(SceneError, match="vertices"):
+        load_labels(scannet[1], room.n_vertices + 1)
+    with pytest.raises(SceneError, match="not found"):
+        load_labels(tmp_path / "missing.txt", 3)
+    x = tmp_path / "a.xml"
+    x.write_text("<annotation/>")
+    with pytest.raises(SceneError, match="SceneNN"):
+        load_labels(x, 3)
+
+
+def test_directory_with_several_meshes(room, tmp_path):
+    write_single_ply(room, tmp_path / "one.ply")
+    write_single_ply(room, tmp_path / "two.ply")
+    _fails(tmp_path, match=("several meshes", "one.ply"))
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    _fails(sub, match="no .ply")
+
+
+def test_binary_and_unreadable_label_files(room, scannet, tmp_path):
+    b = tmp_path / "labels.bin"
+    b.write_bytes(bytes(range(256)) * 4)
+    _fails(scannet[0], labels=b, match="not a text label file")
+    n = tmp_path / "labels.npy"
+    n.write_bytes(b"definitely not numpy")
+    _fails(scannet[0], labels=n, match="not a readable .npy")
+    np.save(n, np.full(room.n_vertices, 1.5))
+    _fails(scannet[0], labels=n, match="integers")
 
 
 # ------------------------------------------------------------------ OBJ writer / reader

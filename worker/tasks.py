@@ -59,7 +59,7 @@ class JobMonitor(threading.Thread):
         self._latest: dict[str, Any] | None = None
         self._written: dict[str, Any] | None = None
         self._last_write = 0.0
-        self._stop = threading.Event()
+        self._halt = threading.Event()
         self.cancel = threading.Event()
         self.lost = False
         self.timed_out = False
@@ -79,7 +79,7 @@ class JobMonitor(threading.Thread):
         return self.cancel.is_set()
 
     def run(self) -> None:
-        while not self._stop.wait(self.interval):
+        while not self._halt.wait(self.interval):
             try:
                 self.tick()
             except Exception as exc:  # noqa: BLE001 - a DB hiccup must not kill the job
@@ -106,7 +106,7 @@ class JobMonitor(threading.Thread):
             self.cancel.set()
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
         if self.is_alive():
             self.join(timeout=10)
 

@@ -76,7 +76,7 @@ function homePose(box) {
   const radius = Math.max(size.length() / 2, 1e-3);
   // Looking down into the (open-top) room from a corner, above the walls.
   const dir = new THREE.Vector3(-0.55, -0.85, 1.05).normalize();
-  const distance = radius / Math.sin(THREE.MathUtils.degToRad(50) / 2) * 0.85;
+  const distance = radius / Math.sin(THREE.MathUtils.degToRad(50) / 2);
   return { target: center, position: center.clone().addScaledVector(dir, distance), radius };
 }
 

@@ -190,6 +190,9 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
         return RedirectResponse(f"/study/{study.id}", status_code=status.HTTP_303_SEE_OTHER)
     st = services.state(session, study, participant)
     groups_total = study.groups_per_participant
+    if st.kind == "empty":
+        return _page(request, "error.html", study, status_code=503,
+                     message="There are no rooms to compare yet. Please come back later.")
     if st.kind == "done":
         return _page(request, "end.html", study, participant=participant)
     if st.kind == "break":

@@ -313,7 +313,7 @@ def enrol(session: Session, study: Study, external_id: str | None = None,
 # --- groups and trials ----------------------------------------------------------------------------
 @dataclass
 class State:
-    kind: str                   # "trial" | "break" | "done"
+    kind: str                   # "trial" | "break" | "done" | "empty" (no pair in the study yet)
     trial: Trial | None = None
     group: Group | None = None
     position: int = 0           # 1-based position of the trial in its group
@@ -400,8 +400,8 @@ def state(session: Session, study: Study, participant: Participant,
     group = _latest_group(session, participant)
     if group is None:
         group = draw_next_group(session, study, participant, rng)
-        if group is None:
-            return _finish(session, participant)
+        if group is None:  # the study has no pair yet: nothing to do, and not "finished"
+            return State("empty")
     trial = _open_trial(session, group)
     if trial is not None:
         return State("trial", trial, group, trial.position, group.size)

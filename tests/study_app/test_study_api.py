@@ -126,6 +126,16 @@ def test_no_pairs_is_422_unless_allowed(world, client):
     r = client.post("/studies", json={"name": "s", "comparisons": COMPARISONS,
                                       "allow_empty": True}, headers=AUTH)
     assert r.status_code == 201
+    # A participant of an empty study is told to come back, and is not marked finished.
+    sid = r.json()["id"]
+    enrol(client, sid)
+    page = client.get(f"/study/{sid}/trial")
+    assert page.status_code == 503 and "no rooms to compare yet" in page.text
+    assert client.get(f"/studies/{sid}", headers=AUTH).json()["participants"][0]["finished"] is False
+    # Unknown study: an HTML page for browsers, JSON otherwise.
+    html = client.get("/study/0000", headers={"Accept": "text/html"})
+    assert html.status_code == 404 and "<html" in html.text and "no such study" in html.text
+    assert client.get("/study/0000").json() == {"detail": "no such study"}
 
 
 def test_admin_needs_token(world, client):

@@ -642,6 +642,9 @@ def study_detail(session: Session, study: Study) -> dict[str, Any]:
                   for p, ds in pairs],
         "participants": participant_quality(session, study),
         "choices": int(total_choices),
+        "choices_by_comparison": {c.name: sum(int(judged.get(p.id, 0)) for p, _ in pairs
+                                              if p.comparison_id == c.id)
+                                  for c in study.comparisons},
     }
 
 

@@ -349,6 +349,12 @@ def test_csv_columns_and_results_match_choices(world, app):
                 assert cell["n"] == hand[(row["comparison"], col, "n")]
                 assert cell["k"] == hand[(row["comparison"], col, "k")]
     assert {r["comparison"] for r in table} == {c["name"] for c in COMPARISONS}
+    with TestClient(app) as admin:
+        detail = admin.get(f"/studies/{sid}", headers=AUTH).json()
+    assert detail["choices"] == 50
+    assert sum(detail["choices_by_comparison"].values()) == 40
+    assert sum(p["judged"] for p in detail["pairs"]) == 40
+    assert len(detail["participants"]) == 5
     assert set(table[0]) >= {"scannet_rate_a", "scannet_n", "scannet_ci_low", "scannet_ci_high",
                              "scannet_p_value", "scenenn_rate_a", "all_n"}
     # chosen_setting is one of the sides, and chose_a agrees with it.

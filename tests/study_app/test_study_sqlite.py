@@ -1,0 +1,84 @@
+"""The embedded default (`lasst serve`) runs on SQLite: migrations and one participant's group."""
+from __future__ import annotations
+
+import json
+import re
+import threading
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from study_fixtures import COMPARISONS, TOKEN, World, build_two_comparison_world
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def sqlite_env(study_env, tmp_path, monkeypatch, room_cache):
+    from alembic import command
+    from alembic.config import Config
+
+    from server.db import dispose_engines, get_sessionmaker
+    from server.settings import reset_settings_cache
+
+    url = f"sqlite:///{tmp_path / 'lasst.sqlite3'}"
+    monkeypatch.setenv("LASST_DATABASE_URL", url)
+    monkeypatch.setenv("LASST_DATA_DIR", str(tmp_path))
+    reset_settings_cache()
+    cfg = Config(str(ROOT / "alembic.ini"))
+    cfg.set_main_option("script_location", str(ROOT / "migrations"))
+    cfg.set_main_option("sqlalchemy.url", url)
+    cfg.attributes["configure_logger"] = False
+    command.upgrade(cfg, "head")
+    session = get_sessionmaker()()
+    yield World(session, tmp_path, room_cache), cfg
+    session.close()
+    dispose_engines()
+    monkeypatch.undo()
+    reset_settings_cache()
+
+
+def test_sqlite_group_and_downgrade(sqlite_env):
+    from alembic import command
+    from server.app import app
+
+    world, cfg = sqlite_env
+    build_two_comparison_world(world, n_scenes=2, prompt_sets=2)   # 8 pairs
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    with TestClient(app) as admin:
+        r = admin.post("/studies", headers=auth, json={"name": "s", "group_size": 6,
+                                                       "groups_per_participant": 1,
+                                                       "comparisons": COMPARISONS})
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+
+        errors = []
+
+        def run_participant():
+            try:
+                c = TestClient(app)
+                c.post(f"/study/{sid}/consent", data={"pid": ""})
+                for _ in range(6):
+                    page = c.get(f"/study/{sid}/trial").text
+                    cfg_ = json.loads(re.search(r'id="trial-config">(.*?)</script>', page).group(1))
+                    glb = c.get(cfg_["meshes"]["right"])
+                    assert glb.status_code == 200 and glb.content[:4] == b"glTF"
+                    r = c.post(f"/study/{sid}/choice", json={"trial": cfg_["trial"], "side": "left"})
+                    assert r.status_code == 201, r.text
+                assert "completion code" in c.get(f"/study/{sid}/trial").text
+            except Exception as exc:  # noqa: BLE001
+                errors.append(exc)
+
+        threads = [threading.Thread(target=run_participant) for _ in range(3)]
+        [t.start() for t in threads]
+        [t.join() for t in threads]
+        assert not errors, errors
+        rows = admin.get(f"/studies/{sid}/choices.csv", headers=auth).text.strip().splitlines()
+        assert len(rows) == 1 + 18
+        res = admin.get(f"/studies/{sid}/results", headers=auth).json()
+        assert sum(row["cells"]["all"]["n"] for row in res["table"]) == 18
+    world.session.close()
+    from server.db import dispose_engines
+    dispose_engines()
+    command.downgrade(cfg, "0001_scenes_jobs")

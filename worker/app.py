@@ -23,7 +23,8 @@ def make_celery() -> Celery:
     is_sqla = broker.startswith("sqla+")
     transport_options: dict = {"visibility_timeout": settings.resolved_visibility_timeout_s}
     if is_sqla:
-        transport_options = {"polling_interval": 0.5}
+        # kombu hands these to create_engine(): wait on SQLite's lock instead of failing.
+        transport_options = {"connect_args": {"timeout": 30}}
     app.conf.update(
         task_acks_late=True,
         task_reject_on_worker_lost=True,

@@ -28,7 +28,8 @@ REDIS_URL = os.environ.get("LASST_TEST_REDIS_URL", f"redis://127.0.0.1:6379/{RED
 TOKEN = "test-token-0123456789"
 
 #: Job options that keep a run to a fraction of a second per iteration on a CPU.
-FAST_OPTIONS = {"image_size": 64, "max_views": 20, "search_candidates": 40, "score_views": 3}
+FAST_OPTIONS = {"image_size": 64, "max_views": 6, "min_views": 3, "search_candidates": 30,
+                "score_views": 3}
 
 
 def free_port() -> int:

@@ -1,0 +1,202 @@
+"""The embedded default, `lasst serve`, started as a subprocess: SQLite + the data directory + a
+worker child process; the token is printed and saved; queued jobs survive a restart."""
+from __future__ import annotations
+
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+FAST = {"image_size": 64, "max_views": 6, "min_views": 3, "search_candidates": 30, "score_views": 3}
+
+
+def _serve_command() -> list[str]:
+    """`python -m lasst serve` once lasst's CLI forwards options to it; else server.cli directly."""
+    try:
+        import contextlib
+        import io
+
+        from lasst.cli import build_parser
+
+        with contextlib.redirect_stderr(io.StringIO()):
+            args = build_parser().parse_args(["serve", "--port", "1", "--data-dir", "x"])
+        if getattr(args, "command", None) == "serve" and (REPO / "lasst" / "__main__.py").is_file():
+            return [sys.executable, "-m", "lasst", "serve"]
+    except (ImportError, SystemExit, AttributeError):
+        pass
+    return [sys.executable, "-m", "server.cli", "serve"]
+
+
+class Serve:
+    def __init__(self, data_dir: Path, env: dict[str, str], *extra: str) -> None:
+        with __import__("socket").socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        self.proc = subprocess.Popen(
+            _serve_command() + ["--port", str(self.port), "--data-dir", str(data_dir), *extra],
+            env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        )
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.output: list[str] = []
+        threading.Thread(target=self._pump, daemon=True).start()
+        self.url = self.token = None
+        deadline = time.monotonic() + 60
+        while self.token is None:
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                raise RuntimeError("lasst serve did not start:\n" + "".join(self.output))
+            try:
+                line = self.lines.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            m = re.search(r"(http://\S+)\s+\(API docs", line)
+            if m:
+                self.url = m.group(1)
+            m = re.search(r"API token: (\S+)", line)
+            if m:
+                self.token = m.group(1)
+        self.client = httpx.Client(base_url=self.url, headers={"Authorization": f"Bearer {self.token}"},
+                                   timeout=30)
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                if self.client.get("/healthz").status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError("lasst serve is not healthy:\n" + "".join(self.output))
+            time.sleep(0.2)
+
+    def _pump(self) -> None:
+        for raw in self.proc.stdout:
+            line = raw.decode("utf-8", "replace")
+            self.output.append(line)
+            self.lines.put(line)
+
+    def stop(self) -> int:
+        self.client.close()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+    def wait(self, job_id: str, statuses=("succeeded",), timeout: float = 90) -> dict:
+        deadline = time.monotonic() + timeout
+        job = None
+        while time.monotonic() < deadline:
+            job = self.client.get(f"/jobs/{job_id}").json()
+            if job["status"] in statuses or job["status"] in ("succeeded", "failed", "cancelled"):
+                break
+            time.sleep(0.15)
+        assert job and job["status"] in statuses, (job, "".join(self.output[-40:]))
+        return job
+
+
+@pytest.fixture()
+def serve_env(tiny_clip):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LASST_")}
+    env.update(LASST_CLIP_MODEL=str(tiny_clip), LASST_DEVICE="cpu", LASST_THREADS="1",
+               LASST_PROGRESS_INTERVAL_S="0.2", HF_HUB_OFFLINE="1", PYTHONUNBUFFERED="1",
+               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    return env
+
+
+def _upload(serve: Serve, mesh: Path, labels: Path) -> dict:
+    r = serve.client.post("/scenes", data={"dataset": "scannet"}, files={
+        "mesh": (mesh.name, mesh.read_bytes()), "labels": (labels.name, labels.read_bytes())})
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def _job(serve: Serve, scene_id: str, iterations: int) -> dict:
+    r = serve.client.post("/jobs", json={"scene_id": scene_id, "prompts": {"floor": "wooden floor"},
+                                         "iterations": iterations, "options": FAST})
+    assert r.status_code == 202, r.text
+    return r.json()
+
+
+def test_serve_end_to_end_and_restart(serve_env, tmp_path, scannet_pair, room):
+    from lasst.scene import read_obj
+
+    data = tmp_path / "data"
+    mesh, labels = scannet_pair
+    s = Serve(data, serve_env)
+    try:
+        assert s.token == (data / "api_token").read_text().strip()
+        assert (data / "lasst.sqlite3").is_file()
+        assert httpx.get(s.url + "/docs").status_code == 200
+        assert httpx.get(s.url + "/scenes").status_code == 401
+        scene = _upload(s, mesh, labels)
+        job = _job(s, scene["id"], 5)
+        done = s.wait(job["id"])
+        assert done["progress"]["iteration"] == 5
+        obj = tmp_path / "out.obj"
+        obj.write_bytes(s.client.get(f"/jobs/{job['id']}/result.obj").content)
+        _, faces, colors = read_obj(obj)
+        assert len(colors) == len(room.vertices)
+        np.testing.assert_array_equal(faces, room.faces)
+        keep = room.labels != 2
+        np.testing.assert_array_equal(np.round(colors[keep] * 255), np.round(room.colors[keep] * 255))
+    finally:
+        assert s.stop() is not None
+
+    # Queued while the service stops (no worker this time), run when it starts again.
+    s = Serve(data, serve_env, "--no-worker")
+    try:
+        pending = _job(s, scene["id"], 3)
+        time.sleep(1.0)
+        assert s.client.get(f"/jobs/{pending['id']}").json()["status"] == "queued"
+    finally:
+        s.stop()
+    s = Serve(data, serve_env)
+    try:
+        assert s.token == (data / "api_token").read_text().strip()  # the saved token is reused
+        s.wait(pending["id"])
+        assert s.client.get("/jobs", params={"status": "succeeded"}).json()["total"] == 2
+    finally:
+        s.stop()
+
+
+def test_serve_restarts_a_killed_worker(serve_env, tmp_path, scannet_pair):
+    """SIGKILL of the embedded worker mid-job: the supervisor restarts it and the job finishes."""
+    import sqlite3
+
+    data = tmp_path / "data"
+    mesh, labels = scannet_pair
+    serve_env = dict(serve_env, LASST_API_TOKEN="fixed-token")
+    s = Serve(data, serve_env)
+    try:
+        assert s.token == "fixed-token"
+        scene = _upload(s, mesh, labels)
+        job = _job(s, scene["id"], 30)
+        deadline = time.monotonic() + 60
+        while True:
+            j = s.client.get(f"/jobs/{job['id']}").json()
+            if j["status"] == "running" and (j["progress"]["iteration"] or 0) > 0:
+                break
+            assert time.monotonic() < deadline, j
+            time.sleep(0.1)
+        con = sqlite3.connect(data / "lasst.sqlite3")
+        worker = con.execute("SELECT worker FROM jobs WHERE id = ?", (job["id"],)).fetchone()[0]
+        con.close()
+        os.kill(int(worker.rpartition(":")[2]), signal.SIGKILL)
+        done = s.wait(job["id"], timeout=90)
+        assert done["attempts"] == 2
+        results = [p.name for p in (data / "results").iterdir() if job["id"] in p.name]
+        assert results == [job["id"]]
+    finally:
+        s.stop()

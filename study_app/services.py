@@ -18,13 +18,12 @@ import csv
 import datetime as dt
 import io
 import json
-import math
 import random
 import secrets
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError

@@ -153,13 +153,11 @@ def _load_inputs(args: argparse.Namespace):
     settings = settings_from_args(args)
     labels = args.predicted_labels or args.labels
     scene = load_scene(args.scene, labels=labels)
-    for warning in scene.warnings:
-        log.warning("warning: %s", warning)
     specs = parse_prompts(prompts, scene)
-    for spec in specs:
-        log.info("category %r -> %s (%d), %d vertices", spec.label, spec.category.name,
-                 spec.category.id, int((scene.labels == spec.category.id).sum()))
-    return scene, specs, settings
+    resolved = [f"'{key}' -> {spec.category.name} ({spec.category.id}), "
+                f"{int((scene.labels == spec.category.id).sum())} vertices: {spec.label}"
+                for key, spec in zip(prompts, specs)]
+    return scene, specs, settings, resolved
 
 
 def _model_id(args: argparse.Namespace) -> str:
@@ -208,15 +206,19 @@ def cmd_stylize(args: argparse.Namespace) -> int:
     from .clip import load_clip
     from .pipeline import run_to_directory
 
-    scene, specs, settings = _load_inputs(args)
+    scene, specs, settings, resolved = _load_inputs(args)
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise CliError(f"output {out} exists and is not a directory")
     model = _model_id(args)
+    for warning in scene.warnings:
+        log.warning("warning: %s", warning)
     start = time.perf_counter()
     clip = load_clip(model, settings.device, settings.precision)
     log.info("loaded CLIP %s on %s (%s) in %.1f s", model, clip.device, clip.precision,
              time.perf_counter() - start)
+    for line in resolved:
+        log.info("category %s", line)
     report = run_to_directory(scene, specs, settings, clip, out, progress=_Progress(args.quiet),
                               log=log.info)
     for cat in report["categories"]:
@@ -230,7 +232,7 @@ def cmd_stylize(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import run_bench
 
-    scene, specs, settings = _load_inputs(args)
+    scene, specs, settings, _ = _load_inputs(args)
     return run_bench(scene, specs, settings, _model_id(args), args.json,
                      [m.strip() for m in args.modes.split(",") if m.strip()])
 

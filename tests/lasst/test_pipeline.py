@@ -1,0 +1,166 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from lasst.pipeline import (Cancelled, ProgressEvent, _Session, normalize_vertices,
+                            parse_prompts, run_to_directory, stylize)
+from lasst.render import rasterize
+from lasst.scene import read_obj
+from lasst.settings import StylizeSettings
+from lasst.views import CategoryNotVisibleError, ViewSet, jittered_lasst_cameras
+
+# Small network and renders keep these tests quick; the defaults run in test_cli.py.
+FAST = dict(iterations=3, image_size=64, max_views=10, search_candidates=40,
+            search_image_size=32, score_views=3, fourier_features=32, mlp_width=64)
+
+
+def _settings(**kw):
+    return StylizeSettings(**{**FAST, **kw})
+
+
+def test_only_target_vertices_change(small_room, tiny_clip):
+    res = stylize(small_room, {"floor": "wooden floor"}, _settings(), tiny_clip)
+    floor = small_room.labels == 2
+    assert np.array_equal(res.colors[~floor], small_room.colors[~floor])
+    assert np.abs(res.colors[floor] - small_room.colors[floor]).max() > 1e-4
+    assert res.colors.dtype == np.float32 and (res.colors >= 0).all() and (res.colors <= 1).all()
+    rep = res.categories[0]
+    assert (rep.name, rep.id, rep.vertices, rep.iterations) == ("floor", 2, int(floor.sum()), 3)
+    assert rep.views_found == 10 and set(rep.final_losses) == {
+        "total", "semantic", "forbidden", "regularization"}
+
+
+def test_non_target_pixels_carry_no_gradient(small_room, tiny_clip):
+    """Stop-gradient local awareness: pixels of other categories do not depend on the
+    optimised colours."""
+    session = _Session(small_room, _settings(), tiny_clip)
+    floor = np.flatnonzero(small_room.labels == 2)
+    free = torch.from_numpy(floor)
+    base = torch.from_numpy(small_room.colors)
+    styled = base[free].clone().requires_grad_(True)
+    full = base.index_put((free,), styled)
+    rng = np.random.default_rng(0)
+    views = ViewSet(np.full(5, 0.6), rng.uniform(0, 6, 5), np.ones(5), np.zeros(3), np.zeros(5))
+    frags = rasterize(session.ctx, jittered_lasst_cameras(views, _settings(), rng))
+    image = session.render(full, frags)                       # (B, 3, H, W)
+    vids = frags.vertex_ids
+    is_floor = torch.from_numpy(small_room.labels == 2)
+    touches_floor = is_floor[vids].any(-1) & frags.hit
+    other = (~touches_floor).unsqueeze(1).expand_as(image)
+    assert other.any() and touches_floor.any()
+    (image * other).sum().backward()
+    assert styled.grad is None or torch.count_nonzero(styled.grad) == 0
+    styled.grad = None
+    image2 = session.render(base.index_put((free,), styled), frags)
+    (image2 * (~other)).sum().backward()
+    assert torch.count_nonzero(styled.grad) > 0
+
+
+def test_seed_replays_and_changes(small_room, tiny_clip):
+    a = stylize(small_room, {"floor": "wooden floor"}, _settings(seed=1), tiny_clip)
+    b = stylize(small_room, {"floor": "wooden floor"}, _settings(seed=1), tiny_clip)
+    c = stylize(small_room, {"floor": "wooden floor"}, _settings(seed=2), tiny_clip)
+    # replayed up to float rounding of multi-threaded reductions
+    np.testing.assert_allclose(a.colors, b.colors, atol=1e-5)
+    assert np.abs(a.colors - c.colors).max() > 1e-3
+
+
+def test_two_categories_in_sequence(small_room, tiny_clip):
+    events: list[ProgressEvent] = []
+    res = stylize(small_room, {"floor": "wooden floor", "sofa": "leather sofa"},
+                  _settings(ratio_min=0.02), tiny_clip, progress=events.append)
+    assert [c.name for c in res.categories] == ["floor", "sofa"]
+    assert len(events) == 6 and events[-1].category_index == 1 and events[-1].iteration == 3
+    changed = np.abs(res.colors - small_room.colors).max(axis=1) > 0
+    labels = small_room.labels[changed]
+    assert set(np.unique(labels)) <= {2, 6} and {2, 6} <= set(np.unique(labels))
+
+
+@pytest.mark.parametrize("kw", [dict(sampling="text2mesh"), dict(regularization="rgb"),
+                                dict(regularization="none"), dict(ratio_mode="alone"),
+                                dict(look_at="category"), dict(progressive_encoding=False),
+                                dict(forbidden=())])
+def test_ablation_settings_run(small_room, tiny_clip, kw):
+    res = stylize(small_room, {"floor": "wooden floor"}, _settings(**kw), tiny_clip)
+    floor = small_room.labels == 2
+    assert np.array_equal(res.colors[~floor], small_room.colors[~floor])
+    assert np.isfinite(res.categories[0].clip_score)
+
+
+def test_without_mask_every_vertex_is_free(small_room, tiny_clip):
+    res = stylize(small_room, {"floor": "wooden floor"}, _settings(mask="none"), tiny_clip)
+    assert res.categories[0].vertices == len(small_room.vertices)
+    walls = small_room.labels == 1
+    assert np.abs(res.colors[walls] - small_room.colors[walls]).max() > 1e-4
+
+
+def test_style_image_prompt(small_room, tiny_clip, tmp_path):
+    from PIL import Image
+    path = tmp_path / "marble.png"
+    Image.fromarray(np.full((64, 64, 3), 200, np.uint8)).save(path)
+    res = stylize(small_room, {"floor": f"image:{path}"}, _settings(), tiny_clip)
+    assert res.categories[0].prompt == f"image:{path}"
+
+
+def test_prompt_validation(small_room):
+    with pytest.raises(ValueError, match="not in this scene; present: wall"):
+        parse_prompts({"toilet": "golden toilet"}, small_room)
+    with pytest.raises(ValueError, match="unknown category"):
+        parse_prompts({"spaceship": "x"}, small_room)
+    with pytest.raises(ValueError, match="empty"):
+        parse_prompts({"floor": "  "}, small_room)
+    with pytest.raises(ValueError, match="not found"):
+        parse_prompts({"floor": "image:/no/such.png"}, small_room)
+    specs = parse_prompts({"fridge": "steel"}, small_room)
+    assert specs[0].category.name == "refrigerator"
+    with pytest.raises(ValueError, match="more than one prompt"):
+        parse_prompts({"fridge": "steel", "24": "chrome"}, small_room)
+
+
+def test_invisible_category_is_reported(small_room, tiny_clip):
+    s = _settings(ratio_min=0.98, ratio_max=0.99, search_rounds=2, search_candidates=10)
+    with pytest.raises(CategoryNotVisibleError, match="picture"):
+        stylize(small_room, {"picture": "a painting"}, s, tiny_clip)
+
+
+def test_cancel_leaves_no_output(small_room, tiny_clip, tmp_path):
+    out = tmp_path / "out"
+    calls = []
+    with pytest.raises(Cancelled):
+        run_to_directory(small_room, {"floor": "wooden floor"}, _settings(iterations=50),
+                         tiny_clip, out, should_cancel=lambda: calls.append(1) or len(calls) >= 2)
+    assert len(calls) == 2
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_run_to_directory_writes_four_outputs(small_room, tiny_clip, tmp_path):
+    out = tmp_path / "result"
+    report = run_to_directory(small_room, {"floor": "wooden floor"}, _settings(), tiny_clip, out)
+    assert sorted(p.name for p in out.iterdir()) == ["after.png", "before.png", "report.json",
+                                                     "scene.obj"]
+    v, f, c = read_obj(out / "scene.obj")
+    np.testing.assert_allclose(v, small_room.vertices, atol=1e-5)
+    assert np.array_equal(f, small_room.faces)
+    stored = json.loads((out / "report.json").read_text())
+    assert stored == json.loads(json.dumps(report))
+    assert stored["settings"]["iterations"] == 3 and stored["model_id"]
+    assert {"torch", "transformers", "lasst"} <= set(stored["versions"])
+    cat = stored["categories"][0]
+    for key in ("name", "id", "vertices", "views_found", "iterations", "preprocess_seconds",
+                "optimize_seconds", "final_losses", "clip_score"):
+        assert key in cat
+    # a second run into the same directory replaces the files and leaves no temporary dirs
+    run_to_directory(small_room, {"floor": "marble floor"}, _settings(), tiny_clip, out)
+    assert [p.name for p in tmp_path.iterdir()] == ["result"]
+    assert json.loads((out / "report.json").read_text())["categories"][0]["prompt"] == \
+        "marble floor"
+
+
+def test_normalize_vertices_unit_ball(small_room):
+    unit, centre, scale = normalize_vertices(small_room.vertices)
+    assert abs(np.linalg.norm(unit, axis=1).max() - 1) < 1e-12
+    np.testing.assert_allclose(unit * scale + centre, small_room.vertices)
+    with pytest.raises(ValueError, match="degenerate"):
+        normalize_vertices(np.ones((4, 3)))

@@ -1,0 +1,49 @@
+import math
+
+import pytest
+
+from lasst.settings import StylizeSettings
+
+
+def test_defaults_are_the_papers():
+    s = StylizeSettings()
+    assert (s.iterations, s.lr, s.lr_step, s.lr_gamma) == (700, 5e-4, 100, 0.9)
+    assert (s.n_views, s.ratio_min, s.ratio_max, s.max_views) == (5, 0.25, 0.70, 100)
+    assert (s.fourier_sigma, s.fourier_features, s.mlp_width, s.mlp_depth) == (5.0, 256, 256, 4)
+    assert s.fov == pytest.approx(math.pi / 3) and s.image_size == 224
+    assert s.background == (0.1, 0.1, 0.1)
+    assert s.forbidden == ("human face", "English alphabet", "lighting", "human")
+    assert s.crop_scale == (0.6, 0.9) and s.perspective_p == 0.8
+    assert sum(s.hsv_weights) == pytest.approx(0.2)
+
+
+def test_round_trip_dict_and_toml(tmp_path):
+    s = StylizeSettings(iterations=12, sampling="text2mesh", hsv_weights=(0.2, 0.3, 0.3))
+    assert StylizeSettings.from_dict(s.to_dict()) == s
+    cfg = tmp_path / "run.toml"
+    cfg.write_text('[stylize]\niterations = 9\nregularization = "rgb"\n'
+                   'forbidden = ["human"]\n')
+    t = StylizeSettings.from_toml(cfg, {"seed": 4})
+    assert (t.iterations, t.regularization, t.forbidden, t.seed) == (9, "rgb", ("human",), 4)
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({"sampling": "random"}, "sampling must be one of"),
+    ({"iterations": 0}, "iterations must be at least 1"),
+    ({"ratio_min": 0.8}, "ratio_min < ratio_max"),
+    ({"colour": 1}, "unknown setting"),
+    ({"iterations": "many"}, "expects int"),
+    ({"crop_scale": [0.5]}, "expects tuple"),
+])
+def test_bad_values_are_rejected(bad, message):
+    with pytest.raises(ValueError, match=message):
+        StylizeSettings.from_dict(bad)
+
+
+def test_bad_toml(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("iterations = = 3")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        StylizeSettings.from_toml(p)
+    with pytest.raises(ValueError, match="not found"):
+        StylizeSettings.from_toml(tmp_path / "missing.toml")

@@ -21,7 +21,7 @@ import time
 from typing import Any
 
 from celery.exceptions import SoftTimeLimitExceeded
-from celery.signals import worker_ready, worker_shutdown
+from celery.signals import worker_process_init, worker_ready, worker_shutdown
 
 from server import services
 from server.db import session_scope
@@ -31,18 +31,37 @@ from worker.app import TASK_NAME, celery_app
 log = logging.getLogger("lasst.worker")
 
 _clip_cache: dict[tuple[str, str, str], Any] = {}
+_clip_lock = threading.Lock()
 
 
 def _get_clip(model: str, device: str, precision: str):
+    """CLIP stays loaded between jobs of one worker process (loading costs seconds)."""
     from lasst.clip import load_clip
 
     key = (model, device, precision)
-    clip = _clip_cache.get(key)
-    if clip is None:
-        _clip_cache.clear()
-        clip = load_clip(model, device, precision)
-        _clip_cache[key] = clip
-    return clip
+    with _clip_lock:
+        clip = _clip_cache.get(key)
+        if clip is None:
+            _clip_cache.clear()
+            clip = load_clip(model, device, precision)
+            _clip_cache[key] = clip
+        return clip
+
+
+def _preload() -> None:
+    """Import the pipeline and load CLIP before the first job arrives; report a missing model."""
+    settings = get_settings()
+    try:
+        import lasst.pipeline  # noqa: F401
+
+        _get_clip(settings.clip_model, settings.device, "auto")
+        log.info("CLIP model %s loaded", settings.clip_model)
+    except Exception as exc:  # noqa: BLE001 - jobs will fail with the same message
+        log.error("cannot preload the CLIP model: %s", exc)
+
+
+def _start_preload() -> None:
+    threading.Thread(target=_preload, name="lasst-preload", daemon=True).start()
 
 
 class JobMonitor(threading.Thread):
@@ -270,8 +289,18 @@ def _reaper_loop() -> None:
 
 
 @worker_ready.connect
-def _start_reaper(**_: Any) -> None:
+def _start_reaper(sender=None, **_: Any) -> None:
     threading.Thread(target=_reaper_loop, name="lasst-reaper", daemon=True).start()
+    # Preload here only where jobs run in this process (solo/threads pools); a prefork parent
+    # must not load torch before forking, its children preload in worker_process_init.
+    pool = getattr(sender, "pool", None)
+    if pool is not None and type(pool).__module__.rsplit(".", 1)[-1] in ("solo", "thread"):
+        _start_preload()
+
+
+@worker_process_init.connect
+def _child_init(**_: Any) -> None:
+    _start_preload()
 
 
 @worker_shutdown.connect

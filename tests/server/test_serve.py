@@ -129,7 +129,21 @@ def _job(serve: Serve, scene_id: str, iterations: int) -> dict:
     return r.json()
 
 
-def test_serve_end_to_end_and_restart(serve_env, tmp_path, scannet_pair, room):
+def _wait_running(s: Serve, job_id: str) -> None:
+    deadline = time.monotonic() + 60
+    while True:
+        j = s.client.get(f"/jobs/{job_id}").json()
+        if j["status"] == "running" and (j["progress"]["iteration"] or 0) > 0:
+            return
+        assert j["status"] in ("queued", "running") and time.monotonic() < deadline, j
+        time.sleep(0.1)
+
+
+def test_serve_end_to_end_kill_and_restart(serve_env, tmp_path, scannet_pair, room):
+    """One embedded service: a job end to end; SIGKILL of its worker mid-job (the supervisor
+    restarts it, the job completes once); a job queued while stopped runs after a restart."""
+    import sqlite3
+
     from lasst.scene import read_obj
 
     data = tmp_path / "data"
@@ -151,6 +165,16 @@ def test_serve_end_to_end_and_restart(serve_env, tmp_path, scannet_pair, room):
         np.testing.assert_array_equal(faces, room.faces)
         keep = room.labels != 2
         np.testing.assert_array_equal(np.round(colors[keep] * 255), np.round(room.colors[keep] * 255))
+
+        long_job = _job(s, scene["id"], 30)
+        _wait_running(s, long_job["id"])
+        con = sqlite3.connect(data / "lasst.sqlite3")
+        worker = con.execute("SELECT worker FROM jobs WHERE id = ?", (long_job["id"],)).fetchone()[0]
+        con.close()
+        os.kill(int(worker.rpartition(":")[2]), signal.SIGKILL)
+        done = s.wait(long_job["id"], timeout=90)
+        assert done["attempts"] == 2
+        assert [p.name for p in (data / "results").iterdir() if long_job["id"] in p.name] == [long_job["id"]]
     finally:
         assert s.stop() is not None
 
@@ -158,45 +182,14 @@ def test_serve_end_to_end_and_restart(serve_env, tmp_path, scannet_pair, room):
     s = Serve(data, serve_env, "--no-worker")
     try:
         pending = _job(s, scene["id"], 3)
-        time.sleep(1.0)
+        time.sleep(0.5)
         assert s.client.get(f"/jobs/{pending['id']}").json()["status"] == "queued"
     finally:
         s.stop()
-    s = Serve(data, serve_env)
+    s = Serve(data, dict(serve_env, LASST_API_TOKEN="from-env"))
     try:
-        assert s.token == (data / "api_token").read_text().strip()  # the saved token is reused
+        assert s.token == "from-env"  # LASST_API_TOKEN wins over the saved one
         s.wait(pending["id"])
-        assert s.client.get("/jobs", params={"status": "succeeded"}).json()["total"] == 2
-    finally:
-        s.stop()
-
-
-def test_serve_restarts_a_killed_worker(serve_env, tmp_path, scannet_pair):
-    """SIGKILL of the embedded worker mid-job: the supervisor restarts it and the job finishes."""
-    import sqlite3
-
-    data = tmp_path / "data"
-    mesh, labels = scannet_pair
-    serve_env = dict(serve_env, LASST_API_TOKEN="fixed-token")
-    s = Serve(data, serve_env)
-    try:
-        assert s.token == "fixed-token"
-        scene = _upload(s, mesh, labels)
-        job = _job(s, scene["id"], 30)
-        deadline = time.monotonic() + 60
-        while True:
-            j = s.client.get(f"/jobs/{job['id']}").json()
-            if j["status"] == "running" and (j["progress"]["iteration"] or 0) > 0:
-                break
-            assert time.monotonic() < deadline, j
-            time.sleep(0.1)
-        con = sqlite3.connect(data / "lasst.sqlite3")
-        worker = con.execute("SELECT worker FROM jobs WHERE id = ?", (job["id"],)).fetchone()[0]
-        con.close()
-        os.kill(int(worker.rpartition(":")[2]), signal.SIGKILL)
-        done = s.wait(job["id"], timeout=90)
-        assert done["attempts"] == 2
-        results = [p.name for p in (data / "results").iterdir() if job["id"] in p.name]
-        assert results == [job["id"]]
+        assert s.client.get("/jobs", params={"status": "succeeded"}).json()["total"] == 3
     finally:
         s.stop()

@@ -46,7 +46,13 @@ def upgrade_database(database_url: str | None = None) -> None:
 
     from server.settings import get_settings
 
-    command.upgrade(alembic_config(database_url or get_settings().resolved_database_url), "head")
+    alembic_logger = logging.getLogger("alembic")
+    level = alembic_logger.level
+    alembic_logger.setLevel(logging.WARNING)
+    try:
+        command.upgrade(alembic_config(database_url or get_settings().resolved_database_url), "head")
+    finally:
+        alembic_logger.setLevel(level)
 
 
 # --- worker ------------------------------------------------------------------------------------

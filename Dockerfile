@@ -1,0 +1,38 @@
+# One image for the API server and the workers of a deployment (see docs/service.md).
+#
+#   docker compose build                  # torch from the default index: the CUDA build (GPU workers)
+#   docker compose build --build-arg TORCH_INDEX_URL=<PyTorch's CPU wheel index>   # small CPU image
+#
+# The study viewer's three.js comes from npm (package-lock.json), never from a CDN.
+
+FROM node:20-slim AS web
+WORKDIR /app
+COPY package.json package-lock.json ./
+RUN npm ci --no-audit --no-fund --loglevel=error
+
+FROM python:3.11-slim
+ARG TORCH_SPEC="torch==2.13.0"
+ARG TORCH_INDEX_URL=""
+ENV PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    LASST_DATA_DIR=/data \
+    HF_HOME=/data/hf-cache
+WORKDIR /app
+RUN apt-get update -qq \
+ && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends libgomp1 \
+ && rm -rf /var/lib/apt/lists/*
+RUN pip install ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} "$TORCH_SPEC"
+COPY pyproject.toml README.md alembic.ini ./
+COPY lasst ./lasst
+COPY server ./server
+COPY worker ./worker
+COPY study_app ./study_app
+COPY static ./static
+COPY migrations ./migrations
+COPY --from=web /app/node_modules ./node_modules
+RUN pip install -e ".[server]"
+RUN useradd --create-home --uid 1000 lasst && mkdir -p /data && chown lasst /data
+USER lasst
+VOLUME ["/data"]
+EXPOSE 8000
+CMD ["lasst", "serve", "--no-worker", "--host", "0.0.0.0", "--port", "8000"]

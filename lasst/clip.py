@@ -92,6 +92,25 @@ def bf16_is_fast(device: torch.device) -> bool:
     return False
 
 
+ATTENTION_CHOICES = ("auto", "eager", "sdpa", "default")
+
+
+def _set_attention(model, attention: str, device: torch.device) -> str:
+    """Pick the attention kernel: the same mathematics, different speed. "auto" takes plain
+    matrix products ("eager") on CPU, where for CLIP's 50-token sequences they run forward and
+    backward faster than the fused kernel, and leaves the model's default elsewhere; "default"
+    keeps whatever the model was loaded with. Returns the implementation in use."""
+    if attention not in ATTENTION_CHOICES:
+        raise ValueError(f"attention must be one of {', '.join(ATTENTION_CHOICES)}; "
+                         f"got {attention!r}")
+    if attention == "auto":
+        attention = "eager" if device.type == "cpu" else "default"
+    setter = getattr(model, "set_attn_implementation", None)
+    if attention != "default" and setter is not None:
+        setter(attention)
+    return str(getattr(model.config, "_attn_implementation", None) or "default")
+
+
 class ClipGuide:
     """A frozen CLIP model with its tokenizer and image statistics.
 
@@ -100,8 +119,10 @@ class ClipGuide:
     """
 
     def __init__(self, model, tokenizer, model_id: str, device: torch.device,
-                 precision: str = "auto", mean=OPENAI_CLIP_MEAN, std=OPENAI_CLIP_STD) -> None:
+                 precision: str = "auto", mean=OPENAI_CLIP_MEAN, std=OPENAI_CLIP_STD,
+                 attention: str = "auto") -> None:
         self.model = model.to(device).eval().requires_grad_(False)
+        self.attention = _set_attention(self.model, attention, device)
         self.tokenizer = tokenizer
         self.model_id = model_id
         self.device = device
@@ -169,7 +190,7 @@ class ClipGuide:
 
 
 def load_clip(model: str = DEFAULT_CLIP_MODEL, device: str | torch.device = "auto",
-              precision: str = "auto") -> ClipGuide:
+              precision: str = "auto", attention: str = "auto") -> ClipGuide:
     """Load a CLIP model and tokenizer by hub id or local directory; fails fast, never random."""
     from transformers import AutoTokenizer, CLIPModel
     from transformers.utils import logging as hf_logging
@@ -191,27 +212,67 @@ def load_clip(model: str = DEFAULT_CLIP_MODEL, device: str | torch.device = "aut
         cfg = json.loads(pre.read_text())
         mean = tuple(cfg.get("image_mean", mean))
         std = tuple(cfg.get("image_std", std))
-    return ClipGuide(clip, tokenizer, model, dev, precision, mean, std)
+    return ClipGuide(clip, tokenizer, model, dev, precision, mean, std, attention)
 
 
 class ClipAugment:
     """The two augmentation batches of an iteration, each sharing one draw across its views
     (as torchvision did on a batch): RandomResizedCrop(scale) -> RandomPerspective(p,
     distortion, fill 1) -> CLIP normalisation. Draws come from torch's global generator, seeded
-    once per category by the pipeline."""
+    once per category by the pipeline.
+
+    The random parameters are kornia's own draws (`forward_parameters`, in the order the
+    modules would make them) and the crop is kornia's; the perspective warp samples one
+    shared grid (the draw is the same for the whole batch) with `grid_sample` instead of
+    kornia's general per-image path: the same function to float rounding, a fraction of the
+    overhead. `fused=False` runs the kornia modules themselves (the reference pattern).
+    """
 
     def __init__(self, guide: ClipGuide, crop_scale: tuple[float, float], perspective_p: float,
-                 perspective_distortion: float) -> None:
+                 perspective_distortion: float, fused: bool = True) -> None:
         s = guide.image_size
         self.guide = guide
+        self.size = s
+        self.fused = fused
         self.crop = K.RandomResizedCrop((s, s), scale=tuple(crop_scale), same_on_batch=True)
         self.perspective = K.RandomPerspective(distortion_scale=perspective_distortion,
                                                p=perspective_p, same_on_batch=True)
+        self._base_grid: torch.Tensor | None = None
 
     def __call__(self, images: torch.Tensor) -> torch.Tensor:
         """images (B, 3, H, W) in [0, 1] -> one augmented, normalised batch (B, 3, S, S)."""
-        x = self.crop(images)
-        # kornia pads with zeros; shifting by one makes the padding the fill value 1.
-        x = self.perspective(x - 1.0) + 1.0
+        if not self.fused:
+            x = self.crop(images)
+            # kornia pads with zeros; shifting by one makes the padding the fill value 1.
+            x = self.perspective(x - 1.0) + 1.0
+            return self.guide.normalize(x)
+        from kornia.augmentation._2d.geometric.resized_crop import crop_by_indices
+
+        s = self.size
+        params = self.crop.forward_parameters(images.shape)
+        x = crop_by_indices(images, params["src"].to(images.device), (s, s),
+                            interpolation="bilinear", align_corners=True)
+        params = self.perspective.forward_parameters(x.shape)
+        if bool(params["batch_prob"].any()):
+            grid = self._perspective_grid(params["start_points"][:1], params["end_points"][:1])
+            grid = grid.to(device=x.device, dtype=x.dtype).expand(x.shape[0], s, s, 2)
+            x = F.grid_sample(x - 1.0, grid, mode="bilinear", padding_mode="zeros",
+                              align_corners=True) + 1.0
         return self.guide.normalize(x)
 
+    def _perspective_grid(self, start: torch.Tensor, end: torch.Tensor) -> torch.Tensor:
+        """(1, S, S, 2) sampling grid of the homography taking `start` corners to `end`
+        (pixel coordinates, corners aligned), in grid_sample's normalised coordinates."""
+        from kornia.geometry.transform import get_perspective_transform
+
+        s = self.size
+        m = get_perspective_transform(start.double().cpu(), end.double().cpu())[0]
+        scale = 2.0 / (s - 1) if s > 1 else 1.0
+        to_norm = torch.tensor([[scale, 0, -1], [0, scale, -1], [0, 0, 1]], dtype=torch.float64)
+        dst_to_src = to_norm @ torch.linalg.inv(m) @ torch.linalg.inv(to_norm)
+        if self._base_grid is None:
+            lin = torch.linspace(-1, 1, s, dtype=torch.float64)
+            gy, gx = torch.meshgrid(lin, lin, indexing="ij")
+            self._base_grid = torch.stack([gx, gy, torch.ones_like(gx)], dim=-1)
+        pts = self._base_grid @ dst_to_src.T
+        return (pts[..., :2] / pts[..., 2:]).float().unsqueeze(0)

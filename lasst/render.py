@@ -115,14 +115,37 @@ class RenderContext:
                              f"[{faces.min()}, {faces.max()}]")
         self.num_vertices = len(vertices)
         self.faces = torch.from_numpy(faces.astype(np.int64))
+        self.faces32 = faces.astype(np.int32)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
                                   o3d.core.Tensor(faces.astype(np.uint32)))
 
 
-def look_at_rays(cameras: Cameras) -> np.ndarray:
-    """Rays through pixel centres: (B, H, W, 6) float32, origin xyz then unit direction xyz."""
-    size = cameras.image_size
+_DIRECTION_CACHE: dict[tuple[float, int], np.ndarray] = {}
+
+
+def camera_directions(fov: float, size: int) -> np.ndarray:
+    """Unit ray directions through pixel centres in camera space, (size, size, 3) float64:
+    x to the right, y up, z forward. Cached per (fov, size): a camera's world-space rays are
+    these directions turned by its rotation, so per view only a 3x3 product remains."""
+    key = (float(fov), int(size))
+    dirs = _DIRECTION_CACHE.get(key)
+    if dirs is None:
+        half = math.tan(fov / 2)
+        coords = (np.arange(size) + 0.5) / size * 2 - 1  # -1..1 over pixel centres
+        xs = np.broadcast_to(coords[None, :] * half, (size, size))   # columns go right
+        ys = np.broadcast_to(-coords[:, None] * half, (size, size))  # rows go down
+        dirs = np.stack([xs, ys, np.ones((size, size))], axis=-1)
+        dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+        dirs.setflags(write=False)
+        if len(_DIRECTION_CACHE) > 16:
+            _DIRECTION_CACHE.clear()
+        _DIRECTION_CACHE[key] = dirs
+    return dirs
+
+
+def camera_rotations(cameras: Cameras) -> np.ndarray:
+    """(B, 3, 3) float64 rotations whose rows are each camera's right, true up and forward."""
     forward = cameras.target - cameras.eye
     norm = np.linalg.norm(forward, axis=1, keepdims=True)
     if np.any(norm < 1e-12):
@@ -134,41 +157,191 @@ def look_at_rays(cameras: Cameras) -> np.ndarray:
         raise ValueError("a camera's up vector is parallel to its viewing direction")
     right = right / rnorm
     true_up = np.cross(right, forward)
-    half = math.tan(cameras.fov / 2)
-    coords = (np.arange(size) + 0.5) / size * 2 - 1  # -1..1 over pixel centres
-    xs = coords * half                               # columns go right
-    ys = -coords * half                              # rows go down
-    dirs = (forward[:, None, None, :]
-            + xs[None, None, :, None] * right[:, None, None, :]
-            + ys[None, :, None, None] * true_up[:, None, None, :])
-    dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
-    origins = np.broadcast_to(cameras.eye[:, None, None, :], dirs.shape)
-    return np.concatenate([origins, dirs], axis=-1).astype(np.float32)
+    return np.stack([right, true_up, forward], axis=1)
+
+
+def look_at_rays(cameras: Cameras) -> np.ndarray:
+    """Rays through pixel centres: (B, H, W, 6) float32, origin xyz then unit direction xyz."""
+    size = cameras.image_size
+    rot = camera_rotations(cameras)
+    cam_dirs = camera_directions(cameras.fov, size).reshape(-1, 3)
+    rays = np.empty((len(cameras), size * size, 6), dtype=np.float32)
+    rays[..., :3] = cameras.eye[:, None, :]
+    rays[..., 3:] = cam_dirs @ rot  # (P,3) @ (B,3,3) -> (B,P,3): sum_k d_k * row_k
+    return rays.reshape(len(cameras), size, size, 6)
+
+
+def _cast(ctx: RenderContext, cameras: Cameras) -> tuple[np.ndarray, np.ndarray]:
+    """(primitive ids (B,H,W) uint32 with INVALID_ID for misses, uvs (B,H,W,2) float32)."""
+    answer = ctx._scene.cast_rays(o3d.core.Tensor(look_at_rays(cameras)))
+    return answer["primitive_ids"].numpy(), answer["primitive_uvs"].numpy()
+
+
+def _barycentrics(uv: np.ndarray) -> np.ndarray:
+    # Open3D's (u, v) weight the triangle's second and third vertices.
+    bary = np.empty(uv.shape[:-1] + (3,), dtype=np.float32)
+    bary[..., 0] = 1.0 - uv[..., 0] - uv[..., 1]
+    bary[..., 1:] = uv
+    return np.clip(bary, 0.0, 1.0, out=bary)
 
 
 def rasterize(ctx: RenderContext, cameras: Cameras) -> Fragments:
     """Cast one ray per pixel for every camera; returns the per-pixel `Fragments` (CPU)."""
-    rays = look_at_rays(cameras)
-    answer = ctx._scene.cast_rays(o3d.core.Tensor(rays))
-    prim = answer["primitive_ids"].numpy().astype(np.int64)
-    uv = answer["primitive_uvs"].numpy()
+    prim, uv = _cast(ctx, cameras)
     hit = prim != _INVALID_ID
-    face_ids = np.where(hit, prim, -1)
-    # Open3D's (u, v) weight the triangle's second and third vertices.
-    bary = np.stack([1.0 - uv[..., 0] - uv[..., 1], uv[..., 0], uv[..., 1]], axis=-1)
-    bary = np.where(hit[..., None], np.clip(bary, 0.0, 1.0), 0.0).astype(np.float32)
+    face_ids = np.where(hit, prim.astype(np.int64), -1)
+    bary = _barycentrics(uv)
+    bary[~hit] = 0.0
     face_ids_t = torch.from_numpy(face_ids)
     vertex_ids = ctx.faces[face_ids_t.clamp(min=0)]
     vertex_ids[~torch.from_numpy(hit)] = 0
     return Fragments(face_ids_t, vertex_ids, torch.from_numpy(bary))
 
 
-def interpolate(colors: torch.Tensor, fragments: Fragments,
+@dataclass(frozen=True)
+class HitFragments:
+    """Fragments of the covered pixels only (what `interpolate` needs), compact enough to keep
+    many views in memory.
+
+    shape: (B, H, W). pixel: (P,) int64 flat index (b*H*W + row*W + col) of each covered
+    pixel, or None when every pixel is covered. vertex_ids: (P, 3) int32. bary: (P, 3) float32.
+    About 28 bytes per covered pixel (1.4 MB for a fully covered 224x224 view).
+    """
+
+    shape: tuple[int, int, int]
+    pixel: torch.Tensor | None
+    vertex_ids: torch.Tensor
+    bary: torch.Tensor
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    @property
+    def nbytes(self) -> int:
+        extra = 0 if self.pixel is None else self.pixel.numel() * self.pixel.element_size()
+        return (extra + self.vertex_ids.numel() * self.vertex_ids.element_size()
+                + self.bary.numel() * self.bary.element_size())
+
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> "HitFragments":
+        pixel = None if self.pixel is None else self.pixel.to(device, non_blocking=non_blocking)
+        return HitFragments(self.shape, pixel,
+                            self.vertex_ids.to(device, non_blocking=non_blocking),
+                            self.bary.to(device, non_blocking=non_blocking))
+
+    @staticmethod
+    def from_fragments(fragments: Fragments) -> "HitFragments":
+        hit = fragments.hit.reshape(-1)
+        b, h, w = fragments.face_ids.shape
+        vids = fragments.vertex_ids.reshape(-1, 3)
+        bary = fragments.bary.reshape(-1, 3)
+        if bool(hit.all()):
+            return HitFragments((b, h, w), None, vids.to(torch.int32), bary)
+        pixel = torch.nonzero(hit).squeeze(1)
+        return HitFragments((b, h, w), pixel, vids[pixel].to(torch.int32), bary[pixel])
+
+    @staticmethod
+    def concat(items: "list[HitFragments]") -> "HitFragments":
+        if not items:
+            raise ValueError("need at least one HitFragments batch to concatenate")
+        _, h, w = items[0].shape
+        if any(it.shape[1:] != (h, w) for it in items):
+            raise ValueError("HitFragments to concatenate differ in image size")
+        total = sum(it.shape[0] for it in items)
+        if all(it.pixel is None for it in items):
+            pixel = None
+        else:
+            parts, offset = [], 0
+            for it in items:
+                dev = it.vertex_ids.device
+                n = it.shape[0] * h * w
+                local = (torch.arange(n, device=dev) if it.pixel is None else it.pixel)
+                parts.append(local + offset)
+                offset += n
+            pixel = torch.cat(parts)
+        return HitFragments((total, h, w), pixel, torch.cat([it.vertex_ids for it in items]),
+                            torch.cat([it.bary for it in items]))
+
+    def select(self, views: "np.ndarray | list[int]") -> "HitFragments":
+        """The given views (indices into the batch), in that order."""
+        views = [int(v) for v in views]
+        return HitFragments.concat([self._view(v) for v in views])
+
+    def _view(self, index: int) -> "HitFragments":
+        b, h, w = self.shape
+        if not 0 <= index < b:
+            raise IndexError(f"view {index} out of range for {b} views")
+        n = h * w
+        if self.pixel is None:
+            sl = slice(index * n, (index + 1) * n)
+            return HitFragments((1, h, w), None, self.vertex_ids[sl], self.bary[sl])
+        lo, hi = torch.searchsorted(self.pixel, torch.tensor([index * n, (index + 1) * n],
+                                                              device=self.pixel.device)).tolist()
+        pixel = self.pixel[lo:hi] - index * n
+        if hi - lo == n:
+            pixel = None
+        return HitFragments((1, h, w), pixel, self.vertex_ids[lo:hi], self.bary[lo:hi])
+
+
+def rasterize_hits(ctx: RenderContext, cameras: Cameras) -> HitFragments:
+    """`rasterize`, keeping only what covered pixels need (no full-size id maps)."""
+    prim, uv = _cast(ctx, cameras)
+    b, h, w = prim.shape
+    prim = prim.reshape(-1)
+    hit = prim != _INVALID_ID
+    bary = _barycentrics(uv.reshape(-1, 2))
+    faces = ctx.faces32
+    if hit.all():
+        return HitFragments((b, h, w), None, torch.from_numpy(faces[prim.astype(np.int64)]),
+                            torch.from_numpy(bary))
+    pixel = np.flatnonzero(hit)
+    return HitFragments((b, h, w), torch.from_numpy(pixel),
+                        torch.from_numpy(faces[prim[pixel].astype(np.int64)]),
+                        torch.from_numpy(np.ascontiguousarray(bary[pixel])))
+
+
+class _BlendHits(torch.autograd.Function):
+    """image[pixel] = sum_j bary[:, j] * colors[vertex_ids[:, j]]; background elsewhere.
+
+    Works on contiguous int64 index columns and one channel at a time (the fast paths of
+    index_select / index_add on CPU); the backward pass scatters only covered pixels'
+    gradients and never builds a (B, H, W, 3, C) intermediate."""
+
+    @staticmethod
+    def forward(ctx, colors, vertex_ids, bary, pixel, total, background):
+        cols = vertex_ids.t().to(torch.int64).contiguous()          # (3, P)
+        w = bary.t().to(colors.dtype).contiguous()                   # (3, P)
+        out = colors.index_select(0, cols[0]) * w[0].unsqueeze(1)
+        out.addcmul_(colors.index_select(0, cols[1]), w[1].unsqueeze(1))
+        out.addcmul_(colors.index_select(0, cols[2]), w[2].unsqueeze(1))
+        if pixel is not None:
+            image = background.expand(total, colors.shape[1]).clone()
+            image.index_copy_(0, pixel, out)
+            out = image
+        ctx.save_for_backward(cols, w, pixel)
+        ctx.num_vertices = colors.shape[0]
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        cols, w, pixel = ctx.saved_tensors
+        g = grad if pixel is None else grad.index_select(0, pixel)
+        g = g.t().contiguous()                                       # (C, P)
+        out = torch.zeros(g.shape[0], ctx.num_vertices, dtype=g.dtype, device=g.device)
+        for j in range(3):
+            weighted = g * w[j]
+            for k in range(g.shape[0]):
+                out[k].index_add_(0, cols[j], weighted[k])
+        return out.t(), None, None, None, None, None
+
+
+def interpolate(colors: torch.Tensor, fragments: "Fragments | HitFragments",
                 background: tuple[float, float, float] | torch.Tensor = (0.0, 0.0, 0.0)
                 ) -> torch.Tensor:
     """Differentiable per-pixel blend of vertex attributes.
 
     colors: (n, C) float tensor of per-vertex attributes (RGB colours for C = 3).
+    fragments: `Fragments` or the compact `HitFragments`.
     Returns (B, H, W, C) with the dtype and device of `colors`; background pixels take
     `background` (C values). Gradients flow to `colors` only through covered pixels.
     """
@@ -177,12 +350,12 @@ def interpolate(colors: torch.Tensor, fragments: Fragments,
     bg = torch.as_tensor(background, dtype=colors.dtype, device=colors.device)
     if bg.shape != (colors.shape[1],):
         raise ValueError(f"background must have {colors.shape[1]} values; got {tuple(bg.shape)}")
-    vids = fragments.vertex_ids.to(colors.device)
-    bary = fragments.bary.to(device=colors.device, dtype=colors.dtype)
-    gathered = colors[vids.reshape(-1)].reshape(*vids.shape, colors.shape[1])  # B,H,W,3,C
-    image = (bary.unsqueeze(-1) * gathered).sum(dim=-2)
-    hit = fragments.hit.to(colors.device).unsqueeze(-1)
-    return torch.where(hit, image, bg)
+    hits = (fragments if isinstance(fragments, HitFragments)
+            else HitFragments.from_fragments(fragments))
+    hits = hits.to(colors.device)
+    b, h, w = hits.shape
+    out = _BlendHits.apply(colors, hits.vertex_ids, hits.bary, hits.pixel, b * h * w, bg)
+    return out.view(b, h, w, colors.shape[1])
 
 
 def face_labels(faces: np.ndarray, labels: np.ndarray) -> np.ndarray:

@@ -101,6 +101,16 @@ class StylizeSettings:
     precision: str = _opt("auto", "CLIP precision: auto (bfloat16 where fast), float32, bfloat16",
                           PRECISION_CHOICES)
     threads: int = _opt(0, "CPU threads for torch; 0 = all physical cores")
+    mlp_precision: str = _opt(
+        "float32", "VCDN precision: float32 (exact), bfloat16 (autocast; on CPUs with AMX about 5x "
+        "faster, the gradient of the network's weights agrees with float32 to cosine >= 0.98; "
+        "not exact, so off by default), auto (bfloat16 where it is fast)", PRECISION_CHOICES)
+    render_ahead: bool = _opt(True, "ray-cast the next iteration's views in a background thread "
+                              "while this one runs (exact: same views, same order)")
+    view_pool: int = _opt(0, "approximation, off (0) by default: ray-cast this many jittered "
+                          "views once per category and draw each iteration's views from them "
+                          "instead of jittering afresh (a finite sample of the same distribution; "
+                          "about 1.4 MB of memory per 224x224 view); must be 0 or >= n_views")
     score_views: int = _opt(10, "views (from the kept set) used for the final CLIP score")
 
     def __post_init__(self) -> None:
@@ -129,6 +139,9 @@ class StylizeSettings:
                              f"{self.camera_distance}")
         if self.min_views > self.max_views:
             raise ValueError(f"min_views ({self.min_views}) exceeds max_views ({self.max_views})")
+        if self.view_pool < 0 or 0 < self.view_pool < self.n_views:
+            raise ValueError(f"view_pool must be 0 (off) or at least n_views ({self.n_views}); "
+                             f"got {self.view_pool}")
         if self.threads < 0:
             raise ValueError(f"threads must be >= 0; got {self.threads}")
         if "{}" not in self.text_template:

@@ -46,8 +46,8 @@ class VCDN(nn.Module):
     """
 
     def __init__(self, num_frequencies: int = 256, sigma: float = 5.0, width: int = 256,
-                 depth: int = 4, progressive: bool = True, generator: torch.Generator | None = None
-                 ) -> None:
+                 depth: int = 4, progressive: bool = True, generator: torch.Generator | None = None,
+                 displacement_head: bool = False) -> None:
         super().__init__()
         B = torch.randn(num_frequencies, 3, generator=generator) * sigma
         B = B[torch.argsort(B.norm(dim=1))]
@@ -63,13 +63,24 @@ class VCDN(nn.Module):
         nn.init.zeros_(last.bias)
         self.color_head = nn.Sequential(nn.Linear(width, width), nn.ReLU(),
                                         nn.Linear(width, width), nn.ReLU(), last)
-        self._init_from(generator)
+        self._init_from(generator, list(self.trunk) + list(self.color_head)[:-1])
+        self.displacement_head = None
+        if displacement_head:
+            # The released code's unused second head (benchmarks only: `lasst bench`'s reference
+            # mode computes and discards it). Built without touching torch's global generator
+            # and initialised after the colour network, so that network is the same either way.
+            with torch.random.fork_rng(devices=[]):
+                self.displacement_head = nn.Sequential(
+                    nn.Linear(width, width), nn.ReLU(), nn.Linear(width, width), nn.ReLU(),
+                    nn.Linear(width, 3))
+            self._init_from(generator, list(self.displacement_head))
 
-    def _init_from(self, generator: torch.Generator | None) -> None:
+    @staticmethod
+    def _init_from(generator: torch.Generator | None, modules: list[nn.Module]) -> None:
         # Re-initialise the hidden linears from the run's generator so a seed fixes the network.
         if generator is None:
             return
-        for module in list(self.trunk) + list(self.color_head)[:-1]:
+        for module in modules:
             if isinstance(module, nn.Linear):
                 bound = 1.0 / math.sqrt(module.in_features)
                 with torch.no_grad():
@@ -83,8 +94,38 @@ class VCDN(nn.Module):
                 self.B.shape[0], step, total_steps, self.B.device))
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        features = fourier_features(points, self.B, self.band_weights)
-        return torch.tanh(self.color_head(self.trunk(features))) / 2
+        return self.forward_encoded(self.encode(points))
+
+    def encode(self, points: torch.Tensor) -> torch.Tensor:
+        """The constant part of the features, [v, cos 2πBv, sin 2πBv] (n, 3 + 2F), without the
+        progressive band weights; compute it once per category and pass it to
+        `forward_encoded` every iteration."""
+        return fourier_features(points, self.B)
+
+    def input_scale(self) -> torch.Tensor:
+        """(3 + 2F,) per-feature factors of progressive encoding: 1 for v, the band weight for
+        each cos and sin column."""
+        ones = torch.ones(3, dtype=self.band_weights.dtype, device=self.band_weights.device)
+        return torch.cat([ones, self.band_weights, self.band_weights])
+
+    def forward_encoded(self, encoded: torch.Tensor, with_displacement: bool = False):
+        """Residuals from `encode(points)`; the same function as `forward(points)`.
+
+        The band weights are folded into the first layer's weight columns
+        (W·(x∘s) = (W∘s)·x), so the (n, 3 + 2F) features are never rescaled per step.
+        With `with_displacement` (a network built with `displacement_head=True`) it returns
+        (residual, displacement), the second computed only to be discarded by the caller.
+        """
+        first = self.trunk[0]
+        weight = first.weight * self.input_scale() if self.progressive else first.weight
+        hidden = nn.functional.linear(encoded, weight, first.bias)
+        hidden = self.trunk[1:](hidden)
+        residual = torch.tanh(self.color_head(hidden)) / 2
+        if with_displacement:
+            if self.displacement_head is None:
+                raise ValueError("this VCDN was built without a displacement head")
+            return residual, self.displacement_head(hidden)
+        return residual
 
 
 def stylized_colors(initial: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:

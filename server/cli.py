@@ -156,6 +156,17 @@ def requeue_dead_local_jobs() -> list[str]:
     return out
 
 
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    """Linux: the worker child gets SIGTERM when `lasst serve` dies, even by SIGKILL."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 class WorkerSupervisor:
     """Keeps one worker child process alive; on its death, its running jobs are queued again."""
 
@@ -169,7 +180,8 @@ class WorkerSupervisor:
     def _spawn(self) -> subprocess.Popen:
         cmd = [sys.executable, "-m", "server.cli", "worker", f"--pool={self.pool}", "--concurrency=1",
                "--loglevel=INFO"]
-        return subprocess.Popen(cmd, env=self.env, cwd=str(REPO_ROOT))
+        preexec = _die_with_parent if sys.platform.startswith("linux") else None
+        return subprocess.Popen(cmd, env=self.env, cwd=str(REPO_ROOT), preexec_fn=preexec)
 
     def start(self) -> None:
         self.proc = self._spawn()

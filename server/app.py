@@ -125,7 +125,7 @@ def healthz(settings: SettingsDep):
         from worker.app import celery_app
 
         with celery_app.connection_for_write() as conn:
-            conn.ensure_connection(max_retries=1, timeout=3)
+            conn.ensure_connection(max_retries=0, timeout=3)
         broker = HealthCheck(ok=True)
     except Exception as exc:  # noqa: BLE001
         broker = HealthCheck(ok=False, detail=type(exc).__name__)

@@ -21,7 +21,10 @@ def make_celery() -> Celery:
     broker = settings.resolved_broker_url
     app = Celery("lasst", broker=broker, include=["worker.tasks"])
     is_sqla = broker.startswith("sqla+")
-    transport_options: dict = {"visibility_timeout": settings.resolved_visibility_timeout_s}
+    transport_options: dict = {
+        "visibility_timeout": settings.resolved_visibility_timeout_s,
+        "socket_connect_timeout": 5,
+    }
     if is_sqla:
         # kombu hands these to create_engine(): wait on SQLite's lock instead of failing.
         transport_options = {"connect_args": {"timeout": 30}}

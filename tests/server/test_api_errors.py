@@ -175,3 +175,26 @@ def test_predicted_labels_scene(pg_service, scannet_pair, room):
                                                 "mask": "predicted", "iterations": 2})
     _expect(bad, 422, "predicted labels")
     assert np.count_nonzero(pred == 5) == {c["name"]: c["vertices"] for c in scene["predicted_categories"]}["chair"]
+
+
+def test_idempotency_key_under_concurrent_retries(pg_service, scene_id):
+    from concurrent.futures import ThreadPoolExecutor
+
+    key = f"concurrent-{uuid.uuid4()}"
+    body = {"scene_id": scene_id, "prompts": {"floor": "wooden floor"}, "iterations": 3}
+    before = pg_service.count_rows("jobs")
+
+    def post(_):
+        with httpx.Client(base_url=pg_service.base_url, timeout=30,
+                          headers={"Authorization": f"Bearer {pg_service.token}",
+                                   "Idempotency-Key": key}) as c:
+            return c.post("/jobs", json=body)
+
+    with ThreadPoolExecutor(6) as pool:
+        answers = list(pool.map(post, range(6)))
+    assert all(r.status_code == 202 for r in answers), [r.text for r in answers]
+    assert len({r.json()["id"] for r in answers}) == 1
+    assert pg_service.count_rows("jobs") == before + 1
+    # Leave nothing for the workers of later tests.
+    job_id = answers[0].json()["id"]
+    assert pg_service.client.post(f"/jobs/{job_id}/cancel").json()["status"] == "cancelled"

@@ -63,10 +63,25 @@ def _recover_in_background() -> None:
     threading.Thread(target=run, name="lasst-recover", daemon=True).start()
 
 
+def _remove_stale_staging(settings, older_than_s: float = 3600.0) -> None:
+    """Uploads a crashed server left half-written (live uploads are younger than this)."""
+    import shutil
+    import time
+
+    now = time.time()
+    for d in settings.uploads_dir.glob("staging-*"):
+        try:
+            if now - d.stat().st_mtime > older_than_s:
+                shutil.rmtree(d, ignore_errors=True)
+        except OSError:
+            pass
+
+
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     settings = get_settings()
     settings.ensure_dirs()
+    _remove_stale_staging(settings)
     settings.resolve_api_token(create=True)
     if settings.recover_on_startup:
         _recover_in_background()

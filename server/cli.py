@@ -42,14 +42,14 @@ def alembic_config(database_url: str | None = None):
 
 
 def upgrade_database(database_url: str | None = None) -> None:
-    from alembic import command
-
-    from server.settings import get_settings
-
     alembic_logger = logging.getLogger("alembic")
     level = alembic_logger.level
     alembic_logger.setLevel(logging.WARNING)
     try:
+        from alembic import command
+
+        from server.settings import get_settings
+
         command.upgrade(alembic_config(database_url or get_settings().resolved_database_url), "head")
     finally:
         alembic_logger.setLevel(level)
@@ -210,7 +210,10 @@ class WorkerSupervisor:
 
         try:
             with session_scope() as session:
-                ids = services.requeue_jobs_of_worker(session, services.worker_name(pid))
+                services.requeue_jobs_of_worker(session, services.worker_name(pid))
+                # Also re-send queued jobs: the dead worker may have taken a message it never
+                # claimed (the SQLite broker does not redeliver). Duplicates are dropped.
+                ids = services.queued_job_ids(session)
             services.enqueue_many(ids)
         except Exception as exc:  # noqa: BLE001
             print(f"lasst serve: could not requeue the worker's jobs: {exc}", file=sys.stderr)
@@ -237,6 +240,25 @@ class WorkerSupervisor:
             pass
 
 
+def _lock_data_dir(data_dir: Path):
+    """One `lasst serve` per data directory (a second one would run a second embedded worker)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        return None
+    fh = open(data_dir / "serve.lock", "a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        raise SystemExit(f"lasst serve: another `lasst serve` is already using {data_dir}") from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"{os.getpid()}\n")
+    fh.flush()
+    return fh
+
+
 def serve_main(argv: list[str] | None = None) -> int:
     args = _serve_parser().parse_args(argv)
     if args.data_dir:
@@ -252,6 +274,7 @@ def serve_main(argv: list[str] | None = None) -> int:
     os.environ["LASST_DATA_DIR"] = str(settings.data_dir)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
+    lock = _lock_data_dir(settings.data_dir)  # noqa: F841 - held until the process exits
     upgrade_database(settings.resolved_database_url)
     token = settings.resolve_api_token(create=True)
     requeue_dead_local_jobs()

@@ -154,6 +154,9 @@ def test_serve_end_to_end_kill_and_restart(serve_env, tmp_path, scannet_pair, ro
         assert (data / "lasst.sqlite3").is_file()
         assert httpx.get(s.url + "/docs").status_code == 200
         assert httpx.get(s.url + "/scenes").status_code == 401
+        second = subprocess.run(_serve_command() + ["--port", "1", "--data-dir", str(data)],
+                                env=serve_env, cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert second.returncode != 0 and "already using" in second.stderr, second
         scene = _upload(s, mesh, labels)
         job = _job(s, scene["id"], 5)
         done = s.wait(job["id"])

@@ -111,6 +111,21 @@ def _set_attention(model, attention: str, device: torch.device) -> str:
     return str(getattr(model.config, "_attn_implementation", None) or "default")
 
 
+def _store_image_tower_in_bf16(model) -> None:
+    """Keep the image tower's matrix weights (linear layers, patch embedding, projection) in
+    bfloat16. Autocast would round them to exactly these values on every call (it caches casts
+    only for weights that require gradients); storing them once saves the copies. Layer norms
+    and embeddings stay float32, as autocast computes them."""
+    vm = model.vision_model
+    modules = [m for m in vm.modules() if isinstance(m, torch.nn.Linear)]
+    modules.append(model.visual_projection)
+    conv = getattr(getattr(vm, "embeddings", None), "patch_embedding", None)
+    if isinstance(conv, torch.nn.Conv2d):
+        modules.append(conv)
+    for module in modules:
+        module.to(torch.bfloat16)
+
+
 class ClipGuide:
     """A frozen CLIP model with its tokenizer and image statistics.
 
@@ -134,6 +149,35 @@ class ClipGuide:
         self.image_size = int(model.config.vision_config.image_size)
         self.mean = torch.tensor(mean, device=device).view(1, 3, 1, 1)
         self.std = torch.tensor(std, device=device).view(1, 3, 1, 1)
+        if precision == "bfloat16":
+            _store_image_tower_in_bf16(self.model)
+
+    def _vision_pooled(self, x: torch.Tensor) -> torch.Tensor:
+        """The image tower's pooled output, with the patch embedding (a convolution whose stride
+        is its kernel) computed as one matrix product over the flattened patches: the same
+        function, and its backward to the input is a matrix product too instead of a slow
+        convolution backward."""
+        vm = self.model.vision_model
+        emb = getattr(vm, "embeddings", None)
+        conv = getattr(emb, "patch_embedding", None)
+        needed = ("pre_layrnorm", "encoder", "post_layernorm")
+        if (not isinstance(conv, torch.nn.Conv2d) or conv.stride != conv.kernel_size
+                or conv.padding != (0, 0) or not all(hasattr(vm, n) for n in needed)
+                or x.shape[-1] % conv.kernel_size[0] or x.shape[-2] % conv.kernel_size[1]):
+            return vm(pixel_values=x).pooler_output
+        b, c, h, w = x.shape
+        ph, pw = conv.kernel_size
+        patches = (x.reshape(b, c, h // ph, ph, w // pw, pw).permute(0, 2, 4, 1, 3, 5)
+                   .reshape(b, (h // ph) * (w // pw), c * ph * pw))
+        weight = conv.weight.reshape(conv.out_channels, -1)
+        if not torch.is_autocast_enabled(x.device.type):
+            patches = patches.to(weight.dtype)
+        tokens = F.linear(patches, weight, conv.bias)
+        hidden = torch.cat([emb.class_embedding.expand(b, 1, -1), tokens], dim=1)
+        hidden = hidden + emb.position_embedding.weight
+        hidden = vm.pre_layrnorm(hidden)
+        last = vm.encoder(inputs_embeds=hidden).last_hidden_state
+        return vm.post_layernorm(last[:, 0, :])
 
     def autocast(self):
         if self.precision == "bfloat16":
@@ -163,8 +207,7 @@ class ClipGuide:
                                    mode="bilinear", align_corners=False)
         x = images if normalized else self.normalize(images)
         with self.autocast():
-            out = self.model.vision_model(pixel_values=x)
-            emb = self.model.visual_projection(out.pooler_output)
+            emb = self.model.visual_projection(self._vision_pooled(x))
         return emb.float()
 
     @torch.no_grad()

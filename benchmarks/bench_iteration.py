@@ -1,0 +1,61 @@
+"""Per-iteration benchmark of lasst's fast path against the released code's compute pattern.
+
+Builds (once, cached) a ScanNet-sized synthetic room and a randomly initialised CLIP with
+ViT-B/32's shape, then runs the same code as `lasst bench` (lasst.bench.run_bench):
+
+    python benchmarks/bench_iteration.py --iterations 8 --json benchmarks/results/cpu.json
+
+Any `lasst bench` setting can follow as `--set NAME=VALUE` (e.g. `--set mlp_precision=bfloat16`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from lasst.bench import run_bench
+from lasst.pipeline import parse_prompts
+from lasst.settings import StylizeSettings
+from lasst.synthetic import make_room
+from lasst.testing import save_tiny_clip, save_vit_b32_sized_clip
+
+CACHE = Path.home() / ".cache" / "lasst" / "bench"
+
+
+def _model(kind: str) -> str:
+    target = CACHE / f"clip-{kind}"
+    if not (target / "config.json").is_file():
+        (save_vit_b32_sized_clip if kind == "vit-b32" else save_tiny_clip)(target)
+    return str(target)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--iterations", type=int, default=8, help="timed iterations per category")
+    parser.add_argument("--vertices", type=int, default=90000, help="synthetic room size")
+    parser.add_argument("--prompt", action="append", default=None, metavar="CATEGORY=TEXT",
+                        help="repeatable (default: floor=wooden floor)")
+    parser.add_argument("--clip", default="vit-b32",
+                        help="vit-b32 (random weights, ViT-B/32 shape), tiny, or a model dir/id")
+    parser.add_argument("--modes", default="reference,fast")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--json", default=None, metavar="OUT.json")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="any StylizeSettings field")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    overrides = dict(item.split("=", 1) for item in args.set)
+    overrides.update(iterations=args.iterations, device=args.device)
+    settings = StylizeSettings.from_dict(overrides)
+    scene = make_room(target_vertices=args.vertices)
+    prompts = dict(p.split("=", 1) for p in (args.prompt or ["floor=wooden floor"]))
+    specs = parse_prompts(prompts, scene)
+    model = _model(args.clip) if args.clip in ("vit-b32", "tiny") else args.clip
+    return run_bench(scene, specs, settings, model, args.json,
+                     [m.strip() for m in args.modes.split(",") if m.strip()])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

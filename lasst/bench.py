@@ -1,0 +1,227 @@
+"""`lasst bench`: time the released code's compute pattern against lasst's fast path.
+
+Both modes run in one process on the same scene, model, prompts and seed, through the same
+stage methods as `stylize` (`lasst.pipeline.CategoryRun`):
+
+- `reference`: float32 CLIP with trainable weights (weight gradients computed), the model's
+  default attention kernel, the MLP with its displacement head on every vertex and masked
+  afterwards, views ray-cast in the loop, kornia's augmentation modules, the two augmentation
+  batches in two CLIP calls, categories one after another;
+- `fast`: the project's default path for the given settings.
+
+Medians leave out each mode's first iteration (kernel warm-up). `fast` runs first, so its peak resident memory is measured before the reference model exists.
+The CLIP floor is the image tower's FLOPs for forward plus backward-to-input of one
+iteration's batch over a matrix-product rate measured in the same run, in the fast mode's
+precision.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import platform
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from .clip import ClipGuide, load_clip
+from .pipeline import CategoryRun, PromptSpec, StageTimer, _Session, configure_threads
+from .scene import Scene
+from .settings import StylizeSettings
+
+MODES = ("reference", "fast")
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far, in MiB (Linux reports KiB)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 1024.0 if sys.platform != "darwin" else peak / (1024.0 * 1024.0)
+
+
+def clip_image_flops(guide: ClipGuide, images: int) -> float:
+    """FLOPs of the image tower for `images` images, forward plus backward to the input (no
+    weight gradients: about twice the forward)."""
+    cfg = guide.model.config.vision_config
+    d, inter, layers = cfg.hidden_size, cfg.intermediate_size, cfg.num_hidden_layers
+    patches = (cfg.image_size // cfg.patch_size) ** 2
+    seq = patches + 1
+    patch = 2 * patches * 3 * cfg.patch_size ** 2 * d
+    per_layer = 2 * seq * d * d * 4 + 2 * seq * d * inter * 2 + 2 * seq * seq * d * 2
+    proj = 2 * d * guide.model.config.projection_dim
+    return 2.0 * images * (patch + layers * per_layer + proj)
+
+
+def vcdn_flops(settings: StylizeSettings, vertices: int) -> float:
+    """FLOPs of the VCDN's forward plus backward (input gradients of every layer but the first,
+    and all weight gradients: about three times the forward) on `vertices` vertices."""
+    w, f = settings.mlp_width, settings.fourier_features
+    first = (3 + 2 * f) * w
+    rest = settings.mlp_depth * w * w + 2 * w * w + 3 * w   # trunk, colour head
+    forward = 2 * vertices * (first + rest)
+    return forward + forward + 2 * vertices * rest
+
+
+def matmul_gflops(device: torch.device, dtype: torch.dtype, m: int = 512, k: int = 768,
+                  n: int = 3072, seconds: float = 0.5) -> float:
+    """Measured rate of a CLIP-shaped matrix product (m x k @ k x n), GFLOP/s."""
+    a = torch.randn(m, k, device=device, dtype=dtype)
+    b = torch.randn(k, n, device=device, dtype=dtype)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    for _ in range(3):
+        a @ b
+    sync()
+    reps, start = 0, time.perf_counter()
+    while True:
+        for _ in range(10):
+            a @ b
+        reps += 10
+        sync()
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds:
+            break
+    return 2.0 * m * k * n * reps / elapsed / 1e9
+
+
+def _median(values: list[float]) -> float:
+    return float(statistics.median(values)) if values else float("nan")
+
+
+def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: StylizeSettings,
+              guide: ClipGuide, log: Callable[[str], None]) -> dict:
+    """Run `settings.iterations` iterations per category in `mode`; per-iteration medians."""
+    session = _Session(scene, settings, guide, reference=(mode == "reference"))
+    timer = StageTimer(session.device)
+    colors = torch.from_numpy(scene.colors).to(session.device)
+    totals: list[float] = []
+    stages: dict[str, list[float]] = {k: [] for k in StageTimer.STAGES}
+    first_losses, setup = [], 0.0
+    for index, spec in enumerate(specs):
+        run = CategoryRun(session, colors, spec, index, len(specs), log)
+        setup += run.preprocess_seconds
+        try:
+            for it in range(settings.iterations):
+                timer.reset()
+                t = time.perf_counter()
+                losses = run.iteration(it, timer)
+                totals.append(time.perf_counter() - t)
+                for k, v in timer.seconds.items():
+                    stages[k].append(v)
+                if it == 0:
+                    first_losses.append(losses["total"])
+            colors, _ = run.finish()
+        finally:
+            run.close()
+        log(f"{mode}: {spec.category.name} done, median {_median(totals[-settings.iterations:]):.3f}"
+            f" s/iteration")
+    # The mode's very first iteration builds kernels (oneDNN, autocast caches): leave it out.
+    skip = 1 if len(totals) > 1 else 0
+    totals = totals[skip:]
+    stages = {k: v[skip:] for k, v in stages.items()}
+    breakdown = {k: _median(v) for k, v in stages.items()}
+    breakdown["outside_clip"] = _median([t - c for t, c in zip(totals, stages["clip"])])
+    return {"iteration_s": _median(totals), "breakdown": breakdown,
+            "iterations_timed": len(totals), "setup_s": round(setup, 3),
+            "clip_precision": guide.precision, "attention": guide.attention,
+            "first_iteration_loss": first_losses, "peak_rss_mb": round(peak_rss_mb(), 1)}
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def format_table(result: dict) -> str:
+    modes = [m for m in MODES if m in result]
+    rows = [("stage", *modes, "ratio" if len(modes) == 2 else "")]
+    keys = ["iteration_s", *StageTimer.STAGES, "outside_clip"]
+    for key in keys:
+        vals = [result[m]["iteration_s"] if key == "iteration_s" else result[m]["breakdown"][key]
+                for m in modes]
+        ratio = f"{vals[0] / vals[1]:.1f}x" if len(vals) == 2 and vals[1] > 0 else ""
+        rows.append(("iteration" if key == "iteration_s" else key,
+                     *(f"{v:.3f} s" for v in vals), ratio))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "-" * len(lines[0]))
+    for m in modes:
+        lines.append(f"{m}: peak RSS {result[m]['peak_rss_mb']:.0f} MiB, CLIP "
+                     f"{result[m]['clip_precision']}, attention {result[m]['attention']}")
+    if "fast" in result:
+        f = result["fast"]
+        share = f["breakdown"]["outside_clip"] / f["iteration_s"] if f["iteration_s"] else 0
+        lines.append(f"fast: outside CLIP {100 * share:.0f}% of the iteration")
+    lines.append(f"CLIP floor {result['clip_floor_s']:.3f} s/iteration "
+                 f"({result['clip_gflop_per_iteration']:.0f} GFLOP at "
+                 f"{result['matmul_gflops'][result['floor_precision']]:.0f} GFLOP/s "
+                 f"{result['floor_precision']}; float32 "
+                 f"{result['matmul_gflops']['float32']:.0f} GFLOP/s)")
+    if "vcdn_gflop_per_iteration" in result:
+        lines.append(f"VCDN forward+backward {result['vcdn_gflop_per_iteration']:.0f} GFLOP per "
+                     f"iteration on the largest category (CLIP "
+                     f"{result['clip_gflop_per_iteration']:.0f})")
+    if result.get("speedup"):
+        lines.append(f"speedup reference/fast: {result['speedup']:.1f}x")
+    lines.append(f"device {result['device']}, {result['threads']} threads")
+    return "\n".join(lines)
+
+
+def _floor(guide: ClipGuide, settings: StylizeSettings) -> dict:
+    images = settings.n_views * settings.n_augs
+    flops = clip_image_flops(guide, images)
+    rates = {"float32": matmul_gflops(guide.device, torch.float32)}
+    if guide.precision == "bfloat16":
+        rates["bfloat16"] = matmul_gflops(guide.device, torch.bfloat16)
+    return {"clip_gflop_per_iteration": flops / 1e9, "matmul_gflops": rates,
+            "floor_precision": guide.precision,
+            "clip_floor_s": flops / (rates[guide.precision] * 1e9)}
+
+
+def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, model_id: str,
+              json_path: str | None, modes: list[str],
+              log: Callable[[str], None] | None = None) -> int:
+    """Time `modes` (of "reference", "fast"), print the table, write JSON; returns 0."""
+    log = log or (lambda msg: print(msg, file=sys.stderr))
+    unknown = [m for m in modes if m not in MODES]
+    if unknown or not modes:
+        raise ValueError(f"modes must be among {', '.join(MODES)}; got {', '.join(modes) or 'none'}")
+    threads = configure_threads(settings)
+    result: dict = {"model_id": model_id, "iterations": settings.iterations,
+                    "vertices": int(len(scene.vertices)), "faces": int(len(scene.faces)),
+                    "categories": {s.category.name: int((scene.labels == s.category.id).sum())
+                                   for s in specs},
+                    "threads": threads, "machine": _cpu_name(), "torch": torch.__version__}
+    for mode in sorted(set(modes), key=lambda m: 0 if m == "fast" else 1):
+        if mode == "fast":
+            guide = load_clip(model_id, settings.device, settings.precision)
+        else:
+            guide = load_clip(model_id, settings.device, "float32", attention="default")
+            guide.model.requires_grad_(True)   # the released code left CLIP trainable
+        log(f"{mode}: CLIP {model_id} on {guide.device} ({guide.precision})")
+        result[mode] = time_mode(mode, scene, specs, settings, guide, log)
+        result["device"] = str(guide.device)
+        if mode == "fast" or "clip_floor_s" not in result:
+            result.update(_floor(guide, settings))
+        del guide
+        gc.collect()
+    free = max(result["categories"].values())
+    result["vcdn_gflop_per_iteration"] = vcdn_flops(settings, free) / 1e9
+    result["speedup"] = (result["reference"]["iteration_s"] / result["fast"]["iteration_s"]
+                         if "reference" in result and "fast" in result else None)
+    result["settings"] = settings.to_dict()
+    print(format_table(result))
+    if json_path:
+        path = Path(json_path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=2))
+        log(f"wrote {path}")
+    return 0

@@ -1,0 +1,121 @@
+"""bfloat16 autocast must not change where CLIP's gradient points: d(loss)/d(image) under
+bfloat16 agrees with float32 (cosine >= 0.99) on a CLIP of real shape (width 768, patch 32,
+224x224) with a few layers, and the fast path's other pieces compute the reference function."""
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from lasst.clip import ClipAugment, load_clip
+from lasst.losses import forbidden_loss, semantic_loss
+from lasst.render import HitFragments, RenderContext, interpolate, rasterize, rasterize_hits
+from lasst.testing import save_clip_sized
+from lasst.vcdn import VCDN
+
+
+@pytest.fixture(scope="module")
+def wide_clip_dir(tmp_path_factory):
+    # ViT-B/32's width, patch and resolution with 2 layers: real-shaped activations, seconds.
+    return save_clip_sized(tmp_path_factory.mktemp("wide_clip"), hidden=768, layers=2, heads=12,
+                           text_hidden=64, text_layers=1, text_heads=2, projection_dim=512)
+
+
+def _image_gradient(guide, images, target, forbidden):
+    x = images.clone().requires_grad_(True)
+    emb = guide.encode_images(x).view(2, 5, -1)
+    loss = sum(semantic_loss(emb[b], target) + forbidden_loss(emb[b], forbidden, 0.1)
+               for b in range(2))
+    loss.backward()
+    return x.grad.flatten()
+
+
+@pytest.mark.parametrize("attention", ["eager", "sdpa"])
+def test_bf16_image_gradient_matches_float32(wide_clip_dir, attention):
+    f32 = load_clip(str(wide_clip_dir), "cpu", "float32", attention=attention)
+    b16 = load_clip(str(wide_clip_dir), "cpu", "bfloat16", attention=attention)
+    gen = torch.Generator().manual_seed(0)
+    # smooth, render-like images (random noise would be an unrealistically hard input)
+    low = torch.rand(10, 3, 14, 14, generator=gen)
+    images = F.interpolate(low, size=(224, 224), mode="bilinear", align_corners=False)
+    dim = f32.model.config.projection_dim
+    target = torch.randn(dim, generator=gen)
+    forbidden = torch.randn(4, dim, generator=gen)
+    g32 = _image_gradient(f32, images, target, forbidden)
+    g16 = _image_gradient(b16, images, target, forbidden)
+    cos = float(F.cosine_similarity(g32, g16, dim=0))
+    assert cos >= 0.99, f"bf16 image-gradient cosine {cos:.4f} < 0.99"
+    # and the CLIP weights stay frozen: no weight gradients were computed
+    assert all(p.grad is None for p in b16.model.parameters())
+
+
+def test_eager_attention_matches_default(wide_clip_dir):
+    a = load_clip(str(wide_clip_dir), "cpu", "float32", attention="eager")
+    b = load_clip(str(wide_clip_dir), "cpu", "float32", attention="sdpa")
+    x = torch.rand(2, 3, 224, 224, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        torch.testing.assert_close(a.encode_images(x), b.encode_images(x), atol=1e-4, rtol=1e-4)
+
+
+def test_fused_augmentation_matches_kornia_modules(tiny_clip):
+    x = torch.rand(5, 3, 224, 224, generator=torch.Generator().manual_seed(2))
+    kornia_aug = ClipAugment(tiny_clip, (0.6, 0.9), 0.8, 0.5, fused=False)
+    fused = ClipAugment(tiny_clip, (0.6, 0.9), 0.8, 0.5)
+    torch.manual_seed(7)
+    ref = [kornia_aug(x) for _ in range(8)]
+    torch.manual_seed(7)
+    out = [fused(x) for _ in range(8)]
+    for r, o in zip(ref, out):      # same draws, same function (to float rounding)
+        torch.testing.assert_close(o, r, atol=2e-3, rtol=0)
+
+
+def test_hit_fragments_render_the_same_image_and_gradient(small_room):
+    from lasst.pipeline import normalize_vertices
+    from lasst.views import lasst_cameras
+
+    unit, _, _ = normalize_vertices(small_room.vertices)
+    ctx = RenderContext(unit, small_room.faces)
+    cams = lasst_cameras(np.array([0.3, 1.2]), np.array([0.5, 2.0]), np.array([1.0, 2.5]),
+                         np.zeros(3), np.pi / 3, 48)
+    full, hits = rasterize(ctx, cams), rasterize_hits(ctx, cams)
+    assert hits.pixel is not None           # the view from outside the room misses pixels
+    colors = torch.rand(len(unit), 3, requires_grad=True)
+    g = torch.rand(2, 48, 48, 3)
+    grads = []
+    images = []
+    for frags in (full, hits, HitFragments.concat([hits.select([0]), hits.select([1])])):
+        colors.grad = None
+        img = interpolate(colors, frags, (0.1, 0.1, 0.1))
+        img.backward(g)
+        images.append(img.detach())
+        grads.append(colors.grad.clone())
+    # the dense reference: gather all three vertices of every pixel, blend, mask
+    colors.grad = None
+    gathered = colors[full.vertex_ids.reshape(-1)].reshape(2, 48, 48, 3, 3)
+    dense = torch.where(full.hit.unsqueeze(-1), (full.bary.unsqueeze(-1) * gathered).sum(-2),
+                        torch.tensor([0.1, 0.1, 0.1]))
+    dense.backward(g)
+    for img, grad in zip(images, grads):
+        torch.testing.assert_close(img, dense.detach(), atol=1e-6, rtol=0)
+        torch.testing.assert_close(grad, colors.grad, atol=1e-5, rtol=1e-5)
+
+
+def test_encoded_forward_is_the_same_function():
+    net = VCDN(num_frequencies=16, width=32, depth=2, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        net.color_head[-1].weight.normal_()
+    net.set_step(3, 20)                      # some bands half open
+    x = torch.rand(40, 3) * 2 - 1
+    torch.testing.assert_close(net.forward_encoded(net.encode(x)), net(x))
+    ref = VCDN(num_frequencies=16, width=32, depth=2, generator=torch.Generator().manual_seed(0),
+               displacement_head=True)
+    # the displacement head changes neither the colour network nor torch's global generator
+    assert torch.equal(ref.trunk[0].weight, net.trunk[0].weight)
+    state = torch.random.get_rng_state()
+    VCDN(num_frequencies=16, width=32, depth=2)
+    after_plain = torch.rand(4)
+    torch.random.set_rng_state(state)
+    VCDN(num_frequencies=16, width=32, depth=2, displacement_head=True)
+    assert torch.equal(torch.rand(4), after_plain)
+    res, disp = ref.forward_encoded(ref.encode(x), with_displacement=True)
+    assert res.shape == disp.shape == (40, 3)

@@ -331,7 +331,8 @@ def _mount_study_app(application: FastAPI) -> None:
     if mount is None:
         try:
             from study_app import routes  # type: ignore[attr-defined]
-        except ImportError:
+        except ImportError as exc:
+            log.warning("the study toolbox is not mounted: %s", exc)
             return
         mount = getattr(routes, "mount", None)
     if callable(mount):

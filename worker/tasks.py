@@ -197,7 +197,15 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
             report = None
         if report is not None:
             clip_score, timings = _summaries(report, 0.0, queued_s)
-            return finish("succeeded", clip_score=clip_score, timings=timings, result_dir=rel_out)
+            cats = report.get("categories") or []
+            progress = None
+            if cats:
+                last = cats[-1]
+                progress = {"category_index": len(cats), "category_count": len(cats),
+                            "category_name": str(last.get("name", ""))[:64],
+                            "iteration": last.get("iterations"), "iterations": last.get("iterations")}
+            return finish("succeeded", clip_score=clip_score, timings=timings, result_dir=rel_out,
+                          progress=progress)
     if out_dir.exists():
         shutil.rmtree(out_dir, ignore_errors=True)
 

@@ -68,3 +68,38 @@ def test_cancel_running_and_queued(pg_service, worker_factory, scene_id):
     time.sleep(1.0)
     q = pg_service.client.get(f"/jobs/{queued_id}").json()
     assert q["status"] == "cancelled" and q["attempts"] == 0
+
+
+def test_rerun_adopts_a_result_written_before_the_crash(pg_service, worker_factory, scene_id,
+                                                        room, tiny_clip):
+    """A worker killed after renaming its result into place, before recording it: the next
+    attempt finds the complete result and records it instead of computing another."""
+    import sqlalchemy as sa
+
+    from lasst.clip import load_clip
+    from lasst.pipeline import run_to_directory
+    from lasst.settings import StylizeSettings
+
+    r = pg_service.post_job(scene_id, {"floor": "wooden floor"}, iterations=3)
+    job = r.json()
+    # What the crashed attempt left: the job claimed and running, a stopped heartbeat, a stale
+    # temp dir and the renamed, complete result.
+    engine = sa.create_engine(pg_service.db_url)
+    with engine.begin() as conn:
+        conn.execute(sa.text(
+            "UPDATE jobs SET status='running', attempts=1, worker='gone:1', "
+            "heartbeat_at = now() - interval '1 hour' WHERE id = :id"), {"id": job["id"]})
+    engine.dispose()
+    results = pg_service.data_dir / "results"
+    out = results / job["id"]
+    (results / f".{job['id']}.tmp-crashed").mkdir(parents=True)
+    settings = StylizeSettings.from_dict(job["settings"]).replace(device="cpu", threads=1)
+    run_to_directory(room, job["prompts"], settings, load_clip(str(tiny_clip), "cpu"), out)
+    stamp = (out / "report.json").stat().st_mtime_ns
+
+    worker_factory()
+    done = pg_service.wait_status(job["id"], ("succeeded",), timeout=60)
+    assert done["attempts"] == 2
+    assert done["progress"]["iteration"] == 3
+    assert (out / "report.json").stat().st_mtime_ns == stamp  # adopted, not recomputed
+    assert sorted(p.name for p in results.iterdir() if job["id"] in p.name) == [job["id"]]

@@ -98,12 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated")
     _add_settings_options(be)
 
-    sv = sub.add_parser("serve", help="run the job service with an embedded worker",
-                        add_help=False)
-    sv.add_argument("rest", nargs=argparse.REMAINDER)
-    wk = sub.add_parser("worker", help="run a job worker against the configured broker",
-                        add_help=False)
-    wk.add_argument("rest", nargs=argparse.REMAINDER)
+    # Listed for --help; dispatched before parsing (they have their own options and --help).
+    sub.add_parser("serve", help="run the job service with an embedded worker "
+                                 "(lasst serve --help)")
+    sub.add_parser("worker", help="run a job worker against the configured database and broker "
+                                  "(lasst worker --help)")
     return parser
 
 
@@ -237,23 +236,28 @@ def cmd_bench(args: argparse.Namespace) -> int:
                      [m.strip() for m in args.modes.split(",") if m.strip()])
 
 
+def _service_command(command: str, rest: list[str]) -> int:
+    """`serve` / `worker` live in the service package and parse their own options."""
+    try:
+        from server import cli as server_cli
+    except ImportError as exc:
+        print(f"lasst: error: '{command}' needs the service extras "
+              f"(pip install 'lasst[server]'): {exc}", file=sys.stderr)
+        return 2
+    fn = server_cli.serve_main if command == "serve" else server_cli.worker_main
+    return int(fn(rest) or 0)
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("serve", "worker"):
+        return _service_command(argv[0], argv[1:])
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2
-    if args.command in ("serve", "worker"):
-        try:
-            from server import cli as server_cli
-        except ImportError as exc:
-            print(f"lasst: error: '{args.command}' needs the service extras "
-                  f"(pip install 'lasst[server]'): {exc}", file=sys.stderr)
-            return 2
-        fn = server_cli.serve_main if args.command == "serve" else server_cli.worker_main
-        return int(fn(args.rest) or 0)
     from .clip import ModelUnavailableError
     from .pipeline import Cancelled
 

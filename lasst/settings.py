@@ -102,7 +102,7 @@ class StylizeSettings:
                           PRECISION_CHOICES)
     threads: int = _opt(0, "CPU threads for torch; 0 = all physical cores")
     mlp_precision: str = _opt(
-        "float32", "VCDN precision: float32 (exact), bfloat16 (autocast; on CPUs with AMX about 5x "
+        "float32", "VCDN precision: float32 (exact), bfloat16 (autocast; on CPUs with AMX about 2.5x "
         "faster, the gradient of the network's weights agrees with float32 to cosine >= 0.98; "
         "not exact, so off by default), auto (bfloat16 where it is fast)", PRECISION_CHOICES)
     render_ahead: bool = _opt(True, "ray-cast the next iteration's views in a background thread "

@@ -119,3 +119,17 @@ def test_encoded_forward_is_the_same_function():
     assert torch.equal(torch.rand(4), after_plain)
     res, disp = ref.forward_encoded(ref.encode(x), with_displacement=True)
     assert res.shape == disp.shape == (40, 3)
+
+
+def test_render_ahead_is_exact_and_view_pool_runs(small_room, tiny_clip):
+    from lasst.pipeline import stylize
+    from lasst.settings import StylizeSettings
+
+    small = dict(iterations=3, image_size=64, max_views=10, search_candidates=40,
+                 search_image_size=32, score_views=3, fourier_features=32, mlp_width=64)
+    runs = [stylize(small_room, {"floor": "wooden floor"}, StylizeSettings(**small, **kw),
+                    tiny_clip) for kw in ({}, {"render_ahead": False}, {"view_pool": 12})]
+    np.testing.assert_allclose(runs[0].colors, runs[1].colors, atol=1e-5)
+    floor = small_room.labels == 2
+    assert np.array_equal(runs[2].colors[~floor], small_room.colors[~floor])
+    assert np.abs(runs[2].colors[floor] - small_room.colors[floor]).max() > 1e-4

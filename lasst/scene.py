@@ -28,13 +28,13 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
-import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from lasst.atomic import atomic_open
 from lasst.categories import NYU40, nyu_class_to_id
 
 __all__ = [
@@ -494,6 +494,17 @@ def _companion_label_plys(p: Path, want_faces: bool) -> list[Path]:
     return out
 
 
+def _assemble(vertices: np.ndarray, faces: np.ndarray, colours: np.ndarray | None,
+              labels: np.ndarray, p: Path, warnings: list[str]) -> Scene:
+    """The Scene of a loaded file; no colours means grey 0.5 and a warning."""
+    has_colors = colours is not None
+    if colours is None:
+        colours = np.full((len(vertices), 3), 0.5, dtype=np.float32)
+        warnings.append(NO_COLOUR_WARNING)
+    return Scene(vertices=vertices, faces=faces, colors=colours, labels=labels,
+                 has_colors=has_colors, source=str(p), warnings=tuple(warnings))
+
+
 def _load_ply_scene(p: Path, label_path: Path | None) -> Scene:
     warnings: list[str] = []
     ply = _read_ply(p)
@@ -579,19 +590,7 @@ def _load_ply_scene(p: Path, label_path: Path | None) -> Scene:
         )
     else:
         _check_label_range(labels, label_source or str(p))
-    has_colors = colours is not None
-    if colours is None:
-        colours = np.full((n, 3), 0.5, dtype=np.float32)
-        warnings.append(NO_COLOUR_WARNING)
-    return Scene(
-        vertices=vertices,
-        faces=faces,
-        colors=colours,
-        labels=labels,
-        has_colors=has_colors,
-        source=str(p),
-        warnings=tuple(warnings),
-    )
+    return _assemble(vertices, faces, colours, labels, p, warnings)
 
 
 # --------------------------------------------------------------------------------------------
@@ -894,19 +893,7 @@ def _load_obj_scene(p: Path, label_path: Path | None) -> Scene:
         labels = _read_label_array(label_path, n)
     if label_path is not None:
         _check_label_range(labels, str(label_path))
-    has_colors = colours is not None
-    if colours is None:
-        colours = np.full((n, 3), 0.5, dtype=np.float32)
-        warnings.append(NO_COLOUR_WARNING)
-    return Scene(
-        vertices=vertices,
-        faces=faces,
-        colors=colours,
-        labels=labels,
-        has_colors=has_colors,
-        source=str(p),
-        warnings=tuple(warnings),
-    )
+    return _assemble(vertices, faces, colours, labels, p, warnings)
 
 
 def read_obj(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -982,18 +969,8 @@ def write_obj(
     )
     ftext = ("f %d %d %d\n" * f.shape[0]) % tuple((f.astype(np.int64) + 1).ravel().tolist())
     dest = Path(path)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="ascii", newline="\n") as fh:
-            fh.write(header)
-            fh.write(vtext)
-            fh.write(ftext)
-        os.replace(tmp, dest)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_open(dest, "w", encoding="ascii", newline="\n") as fh:
+        fh.write(header)
+        fh.write(vtext)
+        fh.write(ftext)
     return dest

@@ -13,10 +13,13 @@ import gzip
 import json
 import os
 import struct
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from lasst.atomic import atomic_open
+from lasst.scene import SceneError
+from lasst.scene import read_obj as scene_read_obj
 
 GLB_MAGIC = 0x46546C67  # "glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -30,63 +33,18 @@ class MeshExportError(ValueError):
 def read_obj(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vertices (n,3) float64, triangle faces (m,3) int64 (0-based), colours (n,3) float32.
 
-    Accepts ``v x y z [r g b]`` and ``f`` lines with ``a``, ``a/b``, ``a/b/c`` or ``a//c``
-    indices, negative (relative) indices, and polygons (fan-triangulated). Vertices without a
-    colour are grey. Raises ``MeshExportError`` with a clear sentence on malformed files.
+    The library's OBJ reader (any `v x y z [r g b]` and `f` syntax, polygons fan-triangulated);
+    vertices without colours are grey. Raises ``MeshExportError`` on a missing or malformed file.
     """
-    path = Path(path)
-    verts: list[list[float]] = []
-    cols: list[list[float]] = []
-    faces: list[tuple[int, int, int]] = []
-    any_color = False
     try:
-        fh = path.open("r", encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise MeshExportError(f"cannot open mesh {path.name}: {exc.strerror}") from exc
-    with fh:
-        for lineno, line in enumerate(fh, 1):
-            if line.startswith("v "):
-                parts = line.split()
-                try:
-                    nums = [float(x) for x in parts[1:]]
-                except ValueError as exc:
-                    raise MeshExportError(f"{path.name} line {lineno}: bad vertex") from exc
-                if len(nums) >= 6:
-                    verts.append(nums[:3])
-                    cols.append(nums[3:6])
-                    any_color = True
-                elif len(nums) >= 3:
-                    verts.append(nums[:3])
-                    cols.append([0.7, 0.7, 0.7])
-                else:
-                    raise MeshExportError(f"{path.name} line {lineno}: vertex with fewer than 3 coordinates")
-            elif line.startswith("f "):
-                idx = []
-                nverts = len(verts)
-                for tok in line.split()[1:]:
-                    head = tok.split("/", 1)[0]
-                    try:
-                        i = int(head)
-                    except ValueError as exc:
-                        raise MeshExportError(f"{path.name} line {lineno}: bad face index") from exc
-                    i = i - 1 if i > 0 else nverts + i
-                    idx.append(i)
-                if len(idx) < 3:
-                    raise MeshExportError(f"{path.name} line {lineno}: face with fewer than 3 vertices")
-                for j in range(1, len(idx) - 1):
-                    faces.append((idx[0], idx[j], idx[j + 1]))
-    if not verts:
-        raise MeshExportError(f"{path.name} has no vertices")
-    if not faces:
-        raise MeshExportError(f"{path.name} has no faces")
-    v = np.asarray(verts, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    c = np.asarray(cols, dtype=np.float32)
-    if f.min() < 0 or f.max() >= len(v):
-        raise MeshExportError(f"{path.name} has face indices outside the vertex list")
-    if any_color and c.max() > 1.0 + 1e-6:
-        c = c / 255.0  # some writers use 0-255
-    return v, f, np.clip(c, 0.0, 1.0)
+        v, f, c = scene_read_obj(path)
+    except SceneError as exc:
+        raise MeshExportError(str(exc)) from exc
+    if len(f) == 0:
+        raise MeshExportError(f"{Path(path).name} has no faces")
+    if c is None:
+        c = np.full((len(v), 3), 0.7, dtype=np.float32)
+    return v, f, c
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
@@ -167,19 +125,9 @@ def parse_glb(data: bytes) -> tuple[dict, bytes]:
 
 def write_gz_atomic(path: Path, payload: bytes, level: int = 6) -> None:
     """Write gzip(payload) to ``path`` via a temporary file and rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as raw:
-            with gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=level, mtime=0) as gz:
-                gz.write(payload)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_open(path, "wb") as raw:
+        with gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=level, mtime=0) as gz:
+            gz.write(payload)
 
 
 def obj_to_glb_gz(obj_path: str | os.PathLike, out_path: str | os.PathLike) -> Path:

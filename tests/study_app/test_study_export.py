@@ -66,11 +66,11 @@ def test_obj_variants(tmp_path):
 
 
 @pytest.mark.parametrize("text,msg", [
-    ("", "no vertices"),
+    ("", "no vertex"),
     ("v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
-    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n", "outside"),
-    ("v 0 0 x\n", "bad vertex"),
-    ("v 0 0 0\nf 1 2\n", "fewer than 3"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n", "uses vertex index 9, but the file defines only 3"),
+    ("v 0 0 x\n", "vertex 1 is not numeric"),
+    ("v 0 0 0\nv 1 0 0\nf 1 2\n", "face 1 has 2 vertices; a face needs at least 3"),
 ])
 def test_bad_obj(tmp_path, text, msg):
     p = tmp_path / "bad.obj"

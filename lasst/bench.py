@@ -206,6 +206,7 @@ def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, 
         else:
             guide = load_clip(model_id, settings.device, "float32", attention="default")
             guide.model.requires_grad_(True)   # the released code left CLIP trainable
+            guide.cls_only_last_layer = False   # and ran the whole last layer
         log(f"{mode}: CLIP {model_id} on {guide.device} ({guide.precision})")
         result[mode] = time_mode(mode, scene, specs, settings, guide, log)
         result["device"] = str(guide.device)

@@ -126,6 +126,36 @@ def _store_image_tower_in_bf16(model) -> None:
         module.to(torch.bfloat16)
 
 
+def _is_plain_layer(layer) -> bool:
+    """True for a pre-norm encoder layer of the shape `_class_token_of_layer` recomputes."""
+    attn = getattr(layer, "self_attn", None)
+    return (all(hasattr(layer, n) for n in ("layer_norm1", "layer_norm2", "mlp"))
+            and attn is not None
+            and all(hasattr(attn, n) for n in ("q_proj", "k_proj", "v_proj", "out_proj",
+                                                "num_heads", "head_dim", "scale")))
+
+
+def _class_token_of_layer(layer, hidden: torch.Tensor) -> torch.Tensor:
+    """The class token's output (B, D) of a pre-norm encoder layer on hidden (B, T, D).
+
+    Only the class token leaves the last layer (the pooled output), so its query, attention
+    output, out-projection and MLP are computed for that one token, while keys and values still
+    come from all T tokens: the same numbers as the full layer's row 0, about a tenth of the
+    layer's work, forward and backward."""
+    attn = layer.self_attn
+    b, t, d = hidden.shape
+    heads, head_dim = attn.num_heads, attn.head_dim
+    x = layer.layer_norm1(hidden)
+    q = attn.q_proj(x[:, :1]).view(b, 1, heads, head_dim).transpose(1, 2)
+    k = attn.k_proj(x).view(b, t, heads, head_dim).transpose(1, 2)
+    v = attn.v_proj(x).view(b, t, heads, head_dim).transpose(1, 2)
+    weights = torch.softmax(torch.matmul(q, k.transpose(-1, -2)) * attn.scale, dim=-1,
+                            dtype=torch.float32).to(q.dtype)
+    mixed = torch.matmul(weights, v).transpose(1, 2).reshape(b, heads * head_dim)
+    cls = hidden[:, 0] + attn.out_proj(mixed)
+    return cls + layer.mlp(layer.layer_norm2(cls))
+
+
 class ClipGuide:
     """A frozen CLIP model with its tokenizer and image statistics.
 
@@ -135,7 +165,9 @@ class ClipGuide:
 
     def __init__(self, model, tokenizer, model_id: str, device: torch.device,
                  precision: str = "auto", mean=OPENAI_CLIP_MEAN, std=OPENAI_CLIP_STD,
-                 attention: str = "auto") -> None:
+                 attention: str = "auto", cls_only_last_layer: bool = True) -> None:
+        # cls_only_last_layer=False runs the library's whole encoder (tests compare the two)
+        self.cls_only_last_layer = cls_only_last_layer
         self.model = model.to(device).eval().requires_grad_(False)
         self.attention = _set_attention(self.model, attention, device)
         self.tokenizer = tokenizer
@@ -176,8 +208,14 @@ class ClipGuide:
         hidden = torch.cat([emb.class_embedding.expand(b, 1, -1), tokens], dim=1)
         hidden = hidden + emb.position_embedding.weight
         hidden = vm.pre_layrnorm(hidden)
-        last = vm.encoder(inputs_embeds=hidden).last_hidden_state
-        return vm.post_layernorm(last[:, 0, :])
+        layers = getattr(vm.encoder, "layers", None)
+        if not self.cls_only_last_layer or layers is None or not _is_plain_layer(layers[-1]):
+            last = vm.encoder(inputs_embeds=hidden).last_hidden_state
+            return vm.post_layernorm(last[:, 0, :])
+        for layer in layers[:-1]:
+            out = layer(hidden, None)
+            hidden = out[0] if isinstance(out, tuple) else out
+        return vm.post_layernorm(_class_token_of_layer(layers[-1], hidden))
 
     def autocast(self):
         if self.precision == "bfloat16":

@@ -94,6 +94,7 @@ class StylizeResult:
     precision: str
     device: str
     warnings: list[str] = field(default_factory=list)
+    mlp_precision: str = "float32"   # what the VCDN ran in (settings.mlp_precision may say auto)
 
 
 def parse_prompts(prompts: dict[str, str], scene: Scene) -> list[PromptSpec]:
@@ -243,7 +244,8 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
         reports.append(report)
     return StylizeResult(scene, colors.cpu().numpy().astype(np.float32), reports, settings,
                          clip.model_id, clip.precision, str(session.device),
-                         list(scene.warnings))
+                         list(scene.warnings),
+                         "bfloat16" if _mlp_bf16(settings, session.device, False) else "float32")
 
 
 class StageTimer:
@@ -554,6 +556,7 @@ def build_report(result: StylizeResult) -> dict:
         "model_id": result.model_id,
         "seed": result.settings.seed,
         "precision": result.precision,
+        "mlp_precision": result.mlp_precision,
         "device": result.device,
         "vertices": int(len(result.scene.vertices)),
         "faces": int(len(result.scene.faces)),

@@ -102,9 +102,11 @@ class StylizeSettings:
                           PRECISION_CHOICES)
     threads: int = _opt(0, "CPU threads for torch; 0 = all physical cores")
     mlp_precision: str = _opt(
-        "float32", "VCDN precision: float32 (exact), bfloat16 (autocast; on CPUs with AMX about 2.5x "
-        "faster, the gradient of the network's weights agrees with float32 to cosine >= 0.98; "
-        "not exact, so off by default), auto (bfloat16 where it is fast)", PRECISION_CHOICES)
+        "auto", "VCDN precision: auto (bfloat16 autocast where bf16 matrix products are fast: "
+        "AMX or AVX512-BF16 CPUs, CUDA; float32 elsewhere), float32, bfloat16. Not exact but "
+        "measured harmless: weight gradients agree with float32 to cosine >= 0.99, and whole runs "
+        "differ from float32 no more than float32 does under another thread count "
+        "(benchmarks/results/mlp-precision-agreement.json)", PRECISION_CHOICES)
     render_ahead: bool = _opt(True, "ray-cast the next iteration's views in a background thread "
                               "while this one runs (exact: same views, same order)")
     view_pool: int = _opt(0, "approximation, off (0) by default: ray-cast this many jittered "

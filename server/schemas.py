@@ -20,7 +20,7 @@ Mask = Literal["gt", "predicted", "none"]
 Regularization = Literal["hsv", "rgb", "none"]
 
 #: StylizeSettings fields a client may not set: the server decides where and how jobs run.
-SERVER_OWNED_SETTINGS = frozenset({"device", "threads", "precision"})
+SERVER_OWNED_SETTINGS = frozenset({"device", "threads", "precision", "mlp_precision"})
 
 
 class ErrorResponse(BaseModel):

@@ -31,12 +31,14 @@ from sqlalchemy.orm import Session
 
 from server.models import Job, Scene
 from server.db import utcnow
+from server.schemas import SERVER_OWNED_SETTINGS
 from study_app import assignment
 from study_app.models import (Asset, Choice, Comparison, Group, Pair, Participant, Study, Trial,
                               new_token)
 from study_app.stats import preference
 
-IGNORED_SETTINGS = frozenset({"device", "threads", "precision"})
+# execution knobs the server picks per machine: they never make two jobs differ
+IGNORED_SETTINGS = SERVER_OWNED_SETTINGS
 DATASET_ORDER = ("scannet", "scenenn", "other")
 CODE_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"  # no 0/O, 1/I
 

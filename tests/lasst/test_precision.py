@@ -49,6 +49,29 @@ def test_bf16_image_gradient_matches_float32(wide_clip_dir, attention):
     assert all(p.grad is None for p in b16.model.parameters())
 
 
+@pytest.mark.parametrize("attention", ["eager", "sdpa"])
+def test_class_token_only_last_layer_is_the_same_function(wide_clip_dir, attention):
+    guide = load_clip(str(wide_clip_dir), "cpu", "float32", attention=attention)
+    images = torch.rand(3, 3, 224, 224, generator=torch.Generator().manual_seed(3))
+    g = torch.randn(3, guide.model.config.projection_dim,
+                    generator=torch.Generator().manual_seed(4))
+    out, grads = [], []
+    for cls_only in (True, False):
+        guide.cls_only_last_layer = cls_only
+        x = images.clone().requires_grad_(True)
+        emb = guide.encode_images(x)
+        emb.backward(g)
+        out.append(emb.detach())
+        grads.append(x.grad)
+    torch.testing.assert_close(out[0], out[1], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(grads[0], grads[1], atol=1e-6, rtol=1e-4)
+    # the library's own forward agrees too (patch embedding as a convolution, whole encoder)
+    with torch.no_grad():
+        vm = guide.model.vision_model
+        lib = guide.model.visual_projection(vm(pixel_values=guide.normalize(images)).pooler_output)
+    torch.testing.assert_close(out[0], lib, atol=1e-5, rtol=1e-5)
+
+
 def test_eager_attention_matches_default(wide_clip_dir):
     a = load_clip(str(wide_clip_dir), "cpu", "float32", attention="eager")
     b = load_clip(str(wide_clip_dir), "cpu", "float32", attention="sdpa")
@@ -133,3 +156,28 @@ def test_render_ahead_is_exact_and_view_pool_runs(small_room, tiny_clip):
     floor = small_room.labels == 2
     assert np.array_equal(runs[2].colors[~floor], small_room.colors[~floor])
     assert np.abs(runs[2].colors[floor] - small_room.colors[floor]).max() > 1e-4
+
+
+def test_bf16_vcdn_gradient_matches_float32():
+    """The VCDN under bfloat16 autocast (mlp_precision): the paper's network shape, part-way
+    through progressive encoding, with a non-zero colour head (as after the first steps)."""
+    gen = torch.Generator().manual_seed(5)
+    net = VCDN(256, 5.0, 256, 4, True, generator=gen)
+    with torch.no_grad():
+        net.color_head[-1].weight.normal_(0, 0.02, generator=gen)
+    net.set_step(150, 700)
+    encoded = net.encode(torch.rand(4000, 3, generator=gen) * 2 - 1)
+    upstream = torch.randn(4000, 3, generator=gen)
+    outputs, grads = [], []
+    for bf16 in (False, True):
+        net.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            residual = net.forward_encoded(encoded.bfloat16() if bf16 else encoded)
+        (residual.float() * upstream).sum().backward()
+        outputs.append(residual.detach().float())
+        grads.append({n: p.grad.flatten().clone() for n, p in net.named_parameters()})
+    # colours within a small fraction of one 8-bit step
+    assert (outputs[1] - outputs[0]).abs().max() < 0.5 / 255
+    for name, g32 in grads[0].items():
+        cos = float(F.cosine_similarity(g32, grads[1][name], dim=0))
+        assert cos >= 0.99, f"{name}: bf16 gradient cosine {cos:.4f} < 0.99"

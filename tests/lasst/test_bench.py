@@ -52,3 +52,29 @@ def test_bench_rejects_unknown_mode(tmp_path, small_room, tiny_clip_dir, capsys)
 def test_clip_flops_of_vit_b32_shape(tiny_clip):
     # the tiny model: formula evaluates, scales linearly with the batch
     assert clip_image_flops(tiny_clip, 10) == 10 * clip_image_flops(tiny_clip, 1)
+
+
+def test_room_benchmark_prints_the_table(tmp_path, tiny_clip_dir, capsys, monkeypatch):
+    """benchmarks/bench_room.py, the GPU target's prepared command, run small on the CPU."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_room.py"
+    spec = importlib.util.spec_from_file_location("bench_room", path)
+    bench_room = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_room)
+    out = tmp_path / "room.json"
+    small = ["image_size=64", "max_views=10", "search_candidates=40", "search_image_size=32",
+             "score_views=2", "fourier_features=32", "mlp_width=64"]
+    rc = bench_room.main(["--iterations", "3", "--vertices", "8000", "--clip", str(tiny_clip_dir),
+                          "--device", "cpu", "--json", str(out)]
+                         + [a for s in small for a in ("--set", s)])
+    assert rc == 0
+    data = json.loads(out.read_text())
+    assert [c["name"] for c in data["categories"]] == ["floor", "bed"]
+    assert all(c["iterations"] == 3 and c["optimize_s"] > 0 for c in data["categories"])
+    assert data["stylize_s"] >= sum(c["optimize_s"] for c in data["categories"])
+    assert data["total_s"] >= data["stylize_s"] + data["load_s"] - 1e-6
+    assert data["device"] == "cpu" and data["settings"]["image_size"] == 64
+    printed = capsys.readouterr().out
+    assert bench_room.format_room_table(data) in printed and "60 s target" in printed

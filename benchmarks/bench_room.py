@@ -1,0 +1,112 @@
+"""Whole-room timing: a two-category ScanNet-sized room styled end to end, the GPU target's command.
+
+Issue 5's GPU target is a 2-category room x 700 iterations in at most 60 s on one CUDA GPU.
+This runs exactly that through `lasst.pipeline.stylize` (the code behind `lasst stylize`) and
+prints a table: model load, then per category the view search and set-up, the optimisation,
+seconds per iteration, and the total against the target.
+
+    python benchmarks/bench_room.py --device cuda --iterations 700 --json benchmarks/results/gpu-room.json
+
+On a CPU it runs too (use fewer iterations); `--clip` takes a real model directory or hub id.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from lasst.atomic import atomic_open
+from lasst.clip import load_clip
+from lasst.pipeline import parse_prompts, stylize
+from lasst.settings import StylizeSettings
+from lasst.synthetic import make_room
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_iteration import _model  # noqa: E402  (the same cached models as the benchmark)
+
+DEFAULT_PROMPTS = ("floor=wooden floor", "bed=bed with a red blanket")
+TARGET_SECONDS = 60.0
+
+
+def _device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    return platform.processor() or platform.machine()
+
+
+def format_room_table(result: dict) -> str:
+    rows = [("stage", "seconds")]
+    rows.append(("load CLIP", f"{result['load_s']:.2f}"))
+    for cat in result["categories"]:
+        per_it = cat["optimize_s"] / max(cat["iterations"], 1)
+        rows.append((f"{cat['name']} ({cat['vertices']} vertices): view search + set-up",
+                     f"{cat['preprocess_s']:.2f}"))
+        rows.append((f"{cat['name']}: {cat['iterations']} iterations ({per_it * 1000:.1f} ms each)",
+                     f"{cat['optimize_s']:.2f}"))
+    rows.append(("styling, all categories (without the model load)", f"{result['stylize_s']:.2f}"))
+    rows.append(("total", f"{result['total_s']:.2f}"))
+    width = max(len(r[0]) for r in rows)
+    lines = [f"{a:<{width}}  {b:>8}" for a, b in rows]
+    lines.insert(1, "-" * (width + 10))
+    verdict = "within" if result["stylize_s"] <= TARGET_SECONDS else "over"
+    lines.append(f"{result['device']} ({result['device_name']}): {verdict} the {TARGET_SECONDS:.0f} s "
+                 f"target for styling")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--iterations", type=int, default=700, help="iterations per category")
+    parser.add_argument("--vertices", type=int, default=90000, help="synthetic room size")
+    parser.add_argument("--prompt", action="append", default=None, metavar="CATEGORY=TEXT",
+                        help=f"repeatable (default: {', '.join(DEFAULT_PROMPTS)})")
+    parser.add_argument("--clip", default="vit-b32",
+                        help="vit-b32 (random weights, ViT-B/32 shape), tiny, or a model dir/id")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--json", default=None, metavar="OUT.json")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="any StylizeSettings field")
+    args = parser.parse_args(argv)
+    overrides = dict(item.split("=", 1) for item in args.set)
+    overrides.update(iterations=args.iterations, device=args.device)
+    settings = StylizeSettings.from_dict(overrides)
+    scene = make_room(target_vertices=args.vertices, second="bed")
+    prompts = dict(p.split("=", 1) for p in (args.prompt or DEFAULT_PROMPTS))
+    specs = parse_prompts(prompts, scene)
+    model = _model(args.clip) if args.clip in ("vit-b32", "tiny") else args.clip
+
+    t0 = time.perf_counter()
+    clip = load_clip(model, settings.device, settings.precision)
+    load_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    result = stylize(scene, specs, settings, clip, log=lambda m: print(m, file=sys.stderr))
+    if clip.device.type == "cuda":
+        torch.cuda.synchronize(clip.device)
+    stylize_s = time.perf_counter() - t1
+    out = {
+        "device": str(clip.device), "device_name": _device_name(clip.device),
+        "torch": torch.__version__, "threads": torch.get_num_threads(), "model": model,
+        "precision": result.precision, "mlp_precision": result.mlp_precision,
+        "vertices": int(len(scene.vertices)), "faces": int(len(scene.faces)),
+        "load_s": load_s, "stylize_s": stylize_s, "total_s": time.perf_counter() - t0,
+        "categories": [{"name": c.name, "vertices": c.vertices, "iterations": c.iterations,
+                        "preprocess_s": c.preprocess_seconds, "optimize_s": c.optimize_seconds,
+                        "clip_score_before": c.clip_score_before, "clip_score": c.clip_score}
+                       for c in result.categories],
+        "settings": settings.to_dict(),
+    }
+    print(format_room_table(out))
+    if args.json:
+        with atomic_open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ from pathlib import Path
 import torch
 
 from lasst.atomic import atomic_open
+from lasst.bench import cpu_name
 from lasst.clip import load_clip
 from lasst.pipeline import parse_prompts, stylize
 from lasst.settings import StylizeSettings
@@ -32,12 +32,11 @@ from bench_iteration import _model  # noqa: E402  (the same cached models as the
 
 DEFAULT_PROMPTS = ("floor=wooden floor", "bed=bed with a red blanket")
 TARGET_SECONDS = 60.0
+TARGET_ITERATIONS = 700
 
 
 def _device_name(device: torch.device) -> str:
-    if device.type == "cuda":
-        return torch.cuda.get_device_name(device)
-    return platform.processor() or platform.machine()
+    return torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
 
 
 def format_room_table(result: dict) -> str:
@@ -54,9 +53,15 @@ def format_room_table(result: dict) -> str:
     width = max(len(r[0]) for r in rows)
     lines = [f"{a:<{width}}  {b:>8}" for a, b in rows]
     lines.insert(1, "-" * (width + 10))
-    verdict = "within" if result["stylize_s"] <= TARGET_SECONDS else "over"
-    lines.append(f"{result['device']} ({result['device_name']}): {verdict} the {TARGET_SECONDS:.0f} s "
-                 f"target for styling")
+    judged = (result["device"].startswith("cuda") and len(result["categories"]) >= 2
+              and all(c["iterations"] >= TARGET_ITERATIONS for c in result["categories"]))
+    if judged:
+        verdict = "within" if result["stylize_s"] <= TARGET_SECONDS else "over"
+        lines.append(f"{result['device']} ({result['device_name']}): {verdict} the "
+                     f"{TARGET_SECONDS:.0f} s target for styling")
+    else:
+        lines.append(f"{result['device']} ({result['device_name']}); the {TARGET_SECONDS:.0f} s "
+                     f"target is for 2 categories x {TARGET_ITERATIONS} iterations on a CUDA GPU")
     return "\n".join(lines)
 
 

@@ -130,7 +130,7 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
             "first_iteration_loss": first_losses, "peak_rss_mb": round(peak_rss_mb(), 1)}
 
 
-def _cpu_name() -> str:
+def cpu_name() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -199,7 +199,7 @@ def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, 
                     "vertices": int(len(scene.vertices)), "faces": int(len(scene.faces)),
                     "categories": {s.category.name: int((scene.labels == s.category.id).sum())
                                    for s in specs},
-                    "threads": threads, "machine": _cpu_name(), "torch": torch.__version__}
+                    "threads": threads, "machine": cpu_name(), "torch": torch.__version__}
     for mode in sorted(set(modes), key=lambda m: 0 if m == "fast" else 1):
         if mode == "fast":
             guide = load_clip(model_id, settings.device, settings.precision)

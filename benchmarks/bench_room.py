@@ -13,14 +13,13 @@ On a CPU it runs too (use fewer iterations); `--clip` takes a real model directo
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import torch
 
-from lasst.atomic import atomic_open
+from lasst.atomic import write_json
 from lasst.bench import cpu_name
 from lasst.clip import load_clip
 from lasst.pipeline import parse_prompts, stylize
@@ -108,8 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(format_room_table(out))
     if args.json:
-        with atomic_open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+        write_json(args.json, out)
     return 0
 
 

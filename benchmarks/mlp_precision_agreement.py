@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lasst.atomic import atomic_open
+from lasst.atomic import write_json
 from lasst.clip import load_clip
 from lasst.pipeline import parse_prompts, stylize
 from lasst.settings import StylizeSettings
@@ -79,8 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(json.dumps({k: v for k, v in out.items() if k != "runs"}, indent=1))
     if args.json:
-        with atomic_open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+        write_json(args.json, out)
     return 0
 
 

@@ -18,7 +18,6 @@ precision.
 from __future__ import annotations
 
 import gc
-import json
 import platform
 import resource
 import statistics
@@ -29,6 +28,7 @@ from typing import Callable
 
 import torch
 
+from .atomic import write_json
 from .clip import ClipGuide, load_clip
 from .pipeline import CategoryRun, PromptSpec, StageTimer, _Session, configure_threads
 from .scene import Scene
@@ -221,8 +221,6 @@ def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, 
     result["settings"] = settings.to_dict()
     print(format_table(result))
     if json_path:
-        path = Path(json_path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(result, indent=2))
-        log(f"wrote {path}")
+        write_json(json_path, result)
+        log(f"wrote {json_path}")
     return 0

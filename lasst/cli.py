@@ -42,7 +42,6 @@ def _add_settings_options(parser: argparse.ArgumentParser) -> None:
                                   "help": f"{f.metadata.get('help', '')} (default: {shown})"}
         if "choices" in f.metadata:
             kwargs["choices"] = f.metadata["choices"]
-        if "choices" in f.metadata:
             kwargs["metavar"] = "{" + ",".join(f.metadata["choices"]) + "}"
         elif hints[f.name] is bool:
             kwargs["metavar"] = "{true,false}"

@@ -54,7 +54,7 @@ def test_clip_flops_of_vit_b32_shape(tiny_clip):
     assert clip_image_flops(tiny_clip, 10) == 10 * clip_image_flops(tiny_clip, 1)
 
 
-def test_room_benchmark_prints_the_table(tmp_path, tiny_clip_dir, capsys, monkeypatch):
+def test_room_benchmark_prints_the_table(tmp_path, tiny_clip_dir, capsys):
     """benchmarks/bench_room.py, the GPU target's prepared command, run small on the CPU."""
     import importlib.util
     from pathlib import Path

@@ -1,0 +1,107 @@
+"""Which layout a path is: a directory, a PLY or an OBJ, and the label source that goes with it."""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from lasst.scene.arrays import _check_count
+from lasst.scene.container import Scene, SceneError, _check_label_range
+from lasst.scene.labelfiles import _read_label_array
+from lasst.scene.obj import _load_obj_scene
+from lasst.scene.ply import _load_ply_scene, _read_label_ply
+
+def load_scene(path: str | os.PathLike, labels: str | os.PathLike | None = None) -> Scene:
+    """Load a labelled mesh from any layout of docs/method.md.
+
+    Args:
+        path: a ``.ply`` or ``.obj`` mesh (or a directory holding exactly one ScanNet
+            ``*_vh_clean_2.ply`` or one mesh file).
+        labels: optional label source: a ``.labels.ply`` (its ``label`` property, and its faces
+            when ``path`` has none), a ``.txt`` with one integer per vertex, a ``.npy`` integer
+            array ``(n,)``, or a SceneNN ``.xml`` annotation.
+
+    Returns:
+        a validated :class:`Scene`.
+
+    Raises:
+        SceneError: missing file, not a mesh, truncated/corrupt PLY, no faces, label count !=
+            vertex count, labels outside 0..40, NaN/inf coordinates, face index out of range,
+            empty mesh.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise SceneError(f"scene file not found: {p}")
+    if p.is_dir():
+        p = _pick_in_directory(p)
+    if not p.is_file():
+        raise SceneError(f"{p} is not a regular file")
+    label_path = Path(labels) if labels is not None else None
+    if label_path is not None:
+        if not label_path.exists():
+            raise SceneError(f"label file not found: {label_path}")
+        if not label_path.is_file():
+            raise SceneError(f"label file {label_path} is not a regular file")
+    kind = _sniff_mesh(p)
+    if kind == "ply":
+        return _load_ply_scene(p, label_path)
+    return _load_obj_scene(p, label_path)
+
+def load_labels(path: str | os.PathLike, n_vertices: int) -> np.ndarray:
+    """Read per-vertex labels ``(n_vertices,) int64`` from ``.txt``/``.npy``/``.ply``.
+
+    (SceneNN ``.xml`` needs the mesh's instance ids; use :func:`load_scene` for it.)
+    Raises :class:`SceneError` on a missing file, a count mismatch or ids outside 0..40.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise SceneError(f"label file not found: {p}")
+    if p.suffix.lower() == ".xml":
+        raise SceneError(f"{p} is a SceneNN annotation; load it together with its mesh via load_scene")
+    if p.suffix.lower() == ".ply":
+        lab, _, n = _read_label_ply(p)
+        _check_count(lab, n_vertices, p)
+    else:
+        lab = _read_label_array(p, n_vertices)
+    _check_label_range(lab, str(p))
+    return lab
+
+def _pick_in_directory(d: Path) -> Path:
+    scannet = sorted(d.glob("*_vh_clean_2.ply"))
+    if len(scannet) == 1:
+        return scannet[0]
+    meshes = sorted(
+        q
+        for q in d.iterdir()
+        if q.suffix.lower() in (".ply", ".obj") and not q.name.lower().endswith(".labels.ply")
+    )
+    if len(meshes) == 1:
+        return meshes[0]
+    if not meshes:
+        raise SceneError(f"directory {d} holds no .ply or .obj mesh")
+    names = ", ".join(q.name for q in meshes[:5])
+    raise SceneError(f"directory {d} holds several meshes ({names}); name the mesh file itself")
+
+def _sniff_mesh(p: Path) -> str:
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(65536)
+    except OSError as e:
+        raise SceneError(f"cannot read {p}: {e.strerror or e}") from None
+    if not head:
+        raise SceneError(f"{p} is empty (0 bytes), not a mesh")
+    suffix = p.suffix.lower()
+    if head[:3] == b"ply" and head[3:4] in (b"\n", b"\r", b" "):
+        return "ply"
+    if suffix == ".ply":
+        raise SceneError(f"{p} is not a PLY file (it does not start with a 'ply' header)")
+    if suffix == ".obj" or re.search(rb"(^|\n)\s*v\s", head):
+        if b"\x00" in head:
+            raise SceneError(f"{p} is not a mesh: binary data, expected a PLY or a text OBJ file")
+        return "obj"
+    raise SceneError(
+        f"{p} is not a mesh: expected a PLY or OBJ file (got {suffix or 'no extension'})"
+    )

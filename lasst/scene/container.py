@@ -13,6 +13,39 @@ from lasst.categories import NYU40
 NO_COLOUR_WARNING = "no vertex colours; styling from grey 0.5 (the paper's 'without prior colour')"
 _MAX_LABEL = len(NYU40) - 1
 
+@dataclass(frozen=True, eq=False)
+class InputFrame:
+    """How a scene's coordinates relate to its file's: ``input = scene @ rotation.T``.
+
+    Attributes:
+        rotation: ``(3, 3) float64`` proper rotation from the scene's z-up frame to the file's.
+        up: the file's up axis as a signed axis name (``"+y"``, ``"+z"``, ...).
+        how: how ``up`` was decided (``"glTF convention"``, ``"geometry"``, ``"given"``).
+    """
+
+    rotation: np.ndarray
+    up: str
+    how: str
+
+    def to_input(self, points: np.ndarray) -> np.ndarray:
+        """``(n, 3)`` scene-frame points in the file's frame."""
+        return np.asarray(points, dtype=np.float64) @ self.rotation.T
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceTexture:
+    """The base-colour texture a textured file carried, kept for baking results onto it.
+
+    Attributes:
+        uv: ``(n, 2) float64`` per-vertex texture coordinates, origin at the image's bottom-left
+            (the OBJ convention trimesh uses for every format).
+        image: ``(H, W, 3) uint8`` sRGB-encoded base colour (glTF's factor already applied).
+    """
+
+    uv: np.ndarray
+    image: np.ndarray
+
+
 class SceneError(ValueError):
     """A scene file (or label file) cannot be used; the message is one human sentence."""
 
@@ -31,6 +64,9 @@ class Scene:
         has_colors: False when the file carried no vertex colours.
         source: where the scene came from (a path, or a short description).
         warnings: human-readable warnings produced while loading.
+        frame: for a file whose up axis is not +z, how to write results back in its frame
+            (None: the scene's coordinates are the file's).
+        texture: for a textured file, its UVs and base-colour image (None otherwise).
 
     The constructor converts dtypes and validates shapes, finiteness, colour range, label range
     (0..40) and face indices, raising :class:`SceneError`.
@@ -43,6 +79,8 @@ class Scene:
     has_colors: bool = True
     source: str = ""
     warnings: tuple[str, ...] = field(default_factory=tuple)
+    frame: InputFrame | None = None
+    texture: SurfaceTexture | None = None
 
     def __post_init__(self) -> None:
         where = _where(self.source)
@@ -113,6 +151,9 @@ class Scene:
         object.__setattr__(self, "has_colors", bool(self.has_colors))
         object.__setattr__(self, "source", str(self.source))
         object.__setattr__(self, "warnings", tuple(str(w) for w in self.warnings))
+        if self.texture is not None and self.texture.uv.shape != (n, 2):
+            raise SceneError(f"{where}texture coordinates must have shape ({n}, 2), "
+                             f"got {self.texture.uv.shape}")
 
     def __repr__(self) -> str:
         return (
@@ -140,6 +181,10 @@ class Scene:
         if not cats:
             return "no labelled vertices (every label is 0)"
         return ", ".join(f"{NYU40[i].name} ({i}): {n} vertices" for i, n in cats.items())
+
+    def input_vertices(self) -> np.ndarray:
+        """``(n, 3)`` vertices in the file's own frame (where results are written back)."""
+        return self.vertices if self.frame is None else self.frame.to_input(self.vertices)
 
     def with_colors(self, colors: np.ndarray) -> "Scene":
         """A copy with ``colors`` ``(n, 3)`` in [0, 1] (``has_colors`` becomes True)."""

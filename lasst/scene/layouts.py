@@ -2,27 +2,37 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 from pathlib import Path
 
 import numpy as np
 
+from lasst.gravity import detect_up_axis, parse_axis, rotation_to_z_up
 from lasst.scene.arrays import _check_count
-from lasst.scene.container import Scene, SceneError, _check_label_range
+from lasst.scene.container import InputFrame, Scene, SceneError, _check_label_range
 from lasst.scene.labelfiles import _read_label_array
 from lasst.scene.obj import _load_obj_scene
 from lasst.scene.ply import _load_ply_scene, _read_label_ply
+from lasst.scene.textured import GLTF_SUFFIXES, is_textured_file, load_textured_scene
 
-def load_scene(path: str | os.PathLike, labels: str | os.PathLike | None = None) -> Scene:
-    """Load a labelled mesh from any layout of docs/method.md.
+def load_scene(path: str | os.PathLike, labels: str | os.PathLike | None = None, *,
+               up: str | None = None, densify: float | None = None) -> Scene:
+    """Load a labelled mesh from any layout of docs/method.md, or a textured scan.
 
     Args:
-        path: a ``.ply`` or ``.obj`` mesh (or a directory holding exactly one ScanNet
-            ``*_vh_clean_2.ply`` or one mesh file).
+        path: a ``.ply`` or ``.obj`` mesh, a textured ``.glb``/``.gltf``, an OBJ with its
+            ``.mtl`` and image, a PLY naming a ``TextureFile`` (or a directory holding exactly
+            one ScanNet ``*_vh_clean_2.ply`` or one mesh file).
         labels: optional label source: a ``.labels.ply`` (its ``label`` property, and its faces
             when ``path`` has none), a ``.txt`` with one integer per vertex, a ``.npy`` integer
             array ``(n,)``, or a SceneNN ``.xml`` annotation.
+        up: the file's up axis (``"y"``, ``"-z"``, ...; ``"auto"``). None keeps each layout's
+            default: dataset layouts are z-up as they are, textured scans ``"auto"`` (see
+            :mod:`lasst.scene.textured`). A scene turned to z-up records it in ``scene.frame``.
+        densify: textured scans only: split faces until no edge is longer than this (file
+            units) and sample the texture at the new vertices.
 
     Returns:
         a validated :class:`Scene`.
@@ -46,9 +56,18 @@ def load_scene(path: str | os.PathLike, labels: str | os.PathLike | None = None)
         if not label_path.is_file():
             raise SceneError(f"label file {label_path} is not a regular file")
     kind = _sniff_mesh(p)
-    if kind == "ply":
-        return _load_ply_scene(p, label_path)
-    return _load_obj_scene(p, label_path)
+    if kind == "textured":
+        return load_textured_scene(p, label_path, up=up, densify=densify)
+    if densify is not None:
+        raise SceneError(f"--densify samples a texture, but {p.name} has none (vertex colours)")
+    scene = _load_ply_scene(p, label_path) if kind == "ply" else _load_obj_scene(p, label_path)
+    if up is None:
+        return scene
+    axis = detect_up_axis(scene.vertices, scene.faces).axis if up == "auto" else parse_axis(up)
+    to_scene = rotation_to_z_up(axis)
+    how = "geometry" if up == "auto" else "given"
+    return dataclasses.replace(scene, vertices=scene.vertices @ to_scene.T,
+                               frame=InputFrame(rotation=to_scene.T, up=axis, how=how))
 
 def load_labels(path: str | os.PathLike, n_vertices: int) -> np.ndarray:
     """Read per-vertex labels ``(n_vertices,) int64`` from ``.txt``/``.npy``/``.ply``.
@@ -76,12 +95,13 @@ def _pick_in_directory(d: Path) -> Path:
     meshes = sorted(
         q
         for q in d.iterdir()
-        if q.suffix.lower() in (".ply", ".obj") and not q.name.lower().endswith(".labels.ply")
+        if q.suffix.lower() in (".ply", ".obj", *GLTF_SUFFIXES)
+        and not q.name.lower().endswith(".labels.ply")
     )
     if len(meshes) == 1:
         return meshes[0]
     if not meshes:
-        raise SceneError(f"directory {d} holds no .ply or .obj mesh")
+        raise SceneError(f"directory {d} holds no .ply, .obj, .glb or .gltf mesh")
     names = ", ".join(q.name for q in meshes[:5])
     raise SceneError(f"directory {d} holds several meshes ({names}); name the mesh file itself")
 
@@ -94,6 +114,8 @@ def _sniff_mesh(p: Path) -> str:
     if not head:
         raise SceneError(f"{p} is empty (0 bytes), not a mesh")
     suffix = p.suffix.lower()
+    if is_textured_file(p, head):
+        return "textured"
     if head[:3] == b"ply" and head[3:4] in (b"\n", b"\r", b" "):
         return "ply"
     if suffix == ".ply":
@@ -103,5 +125,5 @@ def _sniff_mesh(p: Path) -> str:
             raise SceneError(f"{p} is not a mesh: binary data, expected a PLY or a text OBJ file")
         return "obj"
     raise SceneError(
-        f"{p} is not a mesh: expected a PLY or OBJ file (got {suffix or 'no extension'})"
+        f"{p} is not a mesh: expected a PLY, OBJ, GLB or glTF file (got {suffix or 'no extension'})"
     )

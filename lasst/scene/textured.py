@@ -84,7 +84,8 @@ def sample_texture(image: np.ndarray, uv: np.ndarray, factor: np.ndarray | None 
 
 
 def is_textured_file(p: Path, head: bytes) -> bool:
-    """GLB/glTF always; an OBJ naming a material library with UVs; a PLY naming a TextureFile."""
+    """GLB/glTF always; a PLY naming a TextureFile; an OBJ naming a material library, with UVs
+    and without ``v x y z r g b`` colours (an OBJ with vertex colours keeps the plain reader)."""
     suffix = p.suffix.lower()
     if suffix in GLTF_SUFFIXES or head[:4] == b"glTF":
         return True
@@ -92,6 +93,9 @@ def is_textured_file(p: Path, head: bytes) -> bool:
         end = head.find(b"end_header")
         return b"TextureFile" in head[: end if end > 0 else len(head)]
     if suffix == ".obj" and re.search(rb"(^|\n)\s*mtllib\s", head):
+        first_v = re.search(rb"(?:^|\n)\s*v\s+([^\n]*)", head)
+        if first_v is not None and len(first_v.group(1).split()) >= 6:
+            return False
         return bool(re.search(rb"(^|\n)\s*vt\s", p.read_bytes()))
     return False
 

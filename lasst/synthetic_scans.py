@@ -104,8 +104,9 @@ def _atlas_tile(index: int, colour, rng: np.random.Generator) -> tuple[np.ndarra
 
 
 def make_scan_room(seed: int = 0, size: tuple[float, float, float] = (5.0, 4.0, 2.6),
-                   step: float = 0.25, ceiling: bool = True) -> ScanRoom:
-    """A scan-like room (see the module docstring); ``step`` is the edge length in metres."""
+                   step: float = 0.25, ceiling: bool = True, noise: float = 0.0) -> ScanRoom:
+    """A scan-like room (see the module docstring); ``step`` is the edge length in metres,
+    ``noise`` the std (metres) of the scanner noise added to every vertex position."""
     rng = np.random.default_rng(seed)
     w, d, h = (float(x) for x in size)
     if min(w, d, h) < 2.0:
@@ -156,7 +157,9 @@ def make_scan_room(seed: int = 0, size: tuple[float, float, float] = (5.0, 4.0, 
             tile_index += 1
         parts.append(ScanPart(name, start, offset, label))
     uv = np.concatenate(uvs)
-    vertices = np.concatenate(verts).astype(np.float32).astype(np.float64)
+    vertices = np.concatenate(verts)
+    vertices = vertices + rng.normal(0.0, noise, vertices.shape) if noise > 0 else vertices
+    vertices = vertices.astype(np.float32).astype(np.float64)
     return ScanRoom(vertices=vertices, faces=np.concatenate(faces).astype(np.int64), uv=uv,
                     image=image, colors=sample_texture(image, uv), labels=np.concatenate(labels),
                     parts=tuple(parts))

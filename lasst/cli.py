@@ -1,4 +1,4 @@
-"""The `lasst` command line: `stylize`, `bench`, `serve`, `worker`.
+"""The `lasst` command line: `stylize`, `bench`, `label`, `serve`, `worker`.
 
 Every `StylizeSettings` field is an option of `stylize` (and `bench`), generated from the
 dataclass so `--help` documents all of them; a TOML file (`--config`) can set them too, and
@@ -72,6 +72,9 @@ def _add_scene_options(parser: argparse.ArgumentParser) -> None:
                         help="CLIP model: Hugging Face hub id or local directory (default: "
                              "openai/clip-vit-base-patch32, or $LASST_CLIP_MODEL)")
     parser.add_argument("--config", metavar="TOML", help="read settings from a TOML file")
+    from .labeling.command import add_scan_options
+
+    add_scan_options(parser)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -89,6 +92,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scene_options(st)
     st.add_argument("-o", "--output", required=True, metavar="OUT", help="output directory")
     st.add_argument("--quiet", action="store_true", help="no progress output")
+    st.add_argument("--formats", default="", metavar="glb,ply",
+                    help="also write scene.glb / scene.ply (vertex colours, the input's frame)")
+    st.add_argument("--bake-texture", action="store_true",
+                    help="also write scene_textured.glb: the colours baked into a texture on the "
+                         "input's UVs (or a new atlas)")
     _add_settings_options(st)
 
     be = sub.add_parser("bench", help="time the reference and fast compute patterns",
@@ -98,6 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--json", metavar="OUT.json", help="write the measurements as JSON")
     be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated")
     _add_settings_options(be)
+
+    from .labeling.command import add_label_parser
+
+    add_label_parser(sub)
 
     # Listed for --help; dispatched before parsing (they have their own options and --help).
     sub.add_parser("serve", help="run the job service with an embedded worker "
@@ -152,7 +164,7 @@ def _load_inputs(args: argparse.Namespace):
         raise CliError('no prompt given; use e.g. --prompt floor="wooden floor"')
     settings = settings_from_args(args)
     labels = args.predicted_labels or args.labels
-    scene = load_scene(args.scene, labels=labels)
+    scene = load_scene(args.scene, labels=labels, up=args.up, densify=args.densify)
     specs = parse_prompts(prompts, scene)
     resolved = [f"'{key}' -> {spec.category.name} ({spec.category.id}), "
                 f"{int((scene.labels == spec.category.id).sum())} vertices: {spec.label}"
@@ -206,6 +218,9 @@ def cmd_stylize(args: argparse.Namespace) -> int:
     from .clip import load_clip
     from .pipeline import run_to_directory
 
+    from .scene.export import check_formats
+
+    formats = check_formats(args.formats)
     scene, specs, settings, resolved = _load_inputs(args)
     out = Path(args.output)
     if out.exists() and not out.is_dir():
@@ -225,6 +240,13 @@ def cmd_stylize(args: argparse.Namespace) -> int:
         log.info("%s: CLIP score %.4f (before %.4f), %d views, %.1f s + %.1f s", cat["name"],
                  cat["clip_score"], cat["clip_score_before"], cat["views_found"],
                  cat["preprocess_seconds"], cat["optimize_seconds"])
+    if formats or args.bake_texture:
+        from .scene import read_obj_colors
+        from .scene.export import write_result_files
+
+        colors = read_obj_colors(out / "scene.obj")
+        for path in write_result_files(out, scene, colors, formats, bake_texture=args.bake_texture):
+            log.info("wrote %s", path)
     log.info("wrote %s", out)
     return 0
 
@@ -265,6 +287,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if getattr(args, "quiet", False):
             log.setLevel(logging.WARNING)
+        if args.command == "label":
+            from .labeling.command import cmd_label
+
+            return cmd_label(args)
         return cmd_stylize(args) if args.command == "stylize" else cmd_bench(args)
     except (CliError, ValueError, ModelUnavailableError) as exc:
         print(f"lasst: error: {exc}", file=sys.stderr)

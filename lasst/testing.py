@@ -111,3 +111,39 @@ def save_vit_b32_sized_clip(directory: str | Path, seed: int = 0) -> Path:
     and text tower (12 layers, width 512), for benchmarks only."""
     return save_clip_sized(directory, hidden=768, layers=12, heads=12, text_hidden=512, text_heads=8,
                            projection_dim=512, seed=seed)
+
+
+def save_tiny_clipseg(directory: str | Path, seed: int = 0, image_size: int = 64) -> Path:
+    """A randomly initialised CLIPSeg (2-layer towers of width 32, a small decoder) with the tiny
+    tokenizer and an image processor, saved with `save_pretrained` so it loads through
+    `lasst.labeling.segmenter.load_segmenter(directory)` like a user's model."""
+    from transformers import (CLIPSegConfig, CLIPSegForImageSegmentation, CLIPSegProcessor,
+                              CLIPTokenizer, ViTImageProcessor)
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    vocab, merges = tiny_bpe()
+    (directory / "vocab.json").write_text(json.dumps(vocab))
+    (directory / "merges.txt").write_text("#version: 0.2\n" + "\n".join(merges) + "\n")
+    tokenizer = CLIPTokenizer(vocab=str(directory / "vocab.json"),
+                              merges=str(directory / "merges.txt"))
+    eos = vocab["<|endoftext|>"]
+    config = CLIPSegConfig(
+        text_config=dict(vocab_size=len(vocab), hidden_size=32, intermediate_size=64,
+                         num_hidden_layers=2, num_attention_heads=2, max_position_embeddings=77,
+                         bos_token_id=vocab["<|startoftext|>"], eos_token_id=eos,
+                         pad_token_id=eos),
+        vision_config=dict(hidden_size=32, intermediate_size=64, num_hidden_layers=2,
+                           num_attention_heads=2, image_size=image_size, patch_size=16),
+        projection_dim=16, reduce_dim=16, extract_layers=[0, 1], decoder_num_attention_heads=2,
+        decoder_intermediate_size=32)
+    torch.manual_seed(seed)
+    model = CLIPSegForImageSegmentation(config)
+    model.save_pretrained(directory)
+    processor = CLIPSegProcessor(
+        image_processor=ViTImageProcessor(size={"height": image_size, "width": image_size},
+                                          image_mean=[0.485, 0.456, 0.406],
+                                          image_std=[0.229, 0.224, 0.225]),
+        tokenizer=tokenizer)
+    processor.save_pretrained(directory)
+    return directory

@@ -242,11 +242,11 @@ def load_textured_scene(p: Path, label_path: Path | None, up: str | None = None,
         _ply_referenced_files(p, head)
     loaded = _load_trimesh_scene(p)
     meshes = _meshes_in_file_order(loaded)
-    if not meshes or sum(len(m.vertices) for m in meshes) == 0:
-        raise SceneError(f"{p} holds no triangle mesh (no geometry to style)")
     if sum(len(m.faces) for m in meshes) == 0:
-        n = sum(len(m.vertices) for m in meshes)
-        raise SceneError(f"{p} has {n} vertices but no faces, so it is not a mesh")
+        n = sum(len(getattr(g, "vertices", ())) for g in loaded.geometry.values())
+        if n:
+            raise SceneError(f"{p} has {n} vertices but no faces (a point cloud, not a mesh)")
+        raise SceneError(f"{p} holds no triangle mesh (no geometry to style)")
     meshes = [m for m in meshes if len(m.faces)]
     warnings: list[str] = []
     parts_v, parts_f, parts_c, parts_uv = [], [], [], []

@@ -39,6 +39,32 @@ class FindTarget:
     category: Category
 
 
+def _try(name: str) -> Category | None:
+    try:
+        return resolve_category(name)
+    except ValueError:
+        return None
+
+
+def _nearest_category(text: str, names: list[str]) -> Category | None:
+    """The category a free-text term names: the whole text, then its words last first (also
+    without a plural ending), then the closest name by spelling."""
+    found = _try(text)
+    if found is not None:
+        return found
+    words = [w.lower() for w in re.findall(r"[a-zA-Z]+", text)]
+    for word in reversed(words):
+        for form in (word, word[:-1] if word.endswith("s") else "",
+                     word[:-2] if word.endswith("es") else ""):
+            if form and _try(form) is not None:
+                return _try(form)
+    for candidate in [text.lower()] + list(reversed(words)):
+        close = difflib.get_close_matches(candidate, names, n=1, cutoff=0.8)
+        if close:
+            return resolve_category(close[0])
+    return None
+
+
 def resolve_find_terms(terms: list[str]) -> list[FindTarget]:
     """Map each term to a NYU40 category; ``ValueError`` (one sentence) for one that maps to none."""
     if not terms:
@@ -49,20 +75,7 @@ def resolve_find_terms(terms: list[str]) -> list[FindTarget]:
         text = " ".join(str(term).split())
         if not text:
             raise ValueError(f"a category to find is empty, got {term!r}")
-        category = None
-        try:
-            category = resolve_category(text)
-        except ValueError:
-            words = re.findall(r"[a-zA-Z]+", text)
-            for word in reversed(words):
-                try:
-                    category = resolve_category(word)
-                    break
-                except ValueError:
-                    continue
-            if category is None:
-                close = difflib.get_close_matches(text.lower(), names, n=1, cutoff=0.75)
-                category = resolve_category(close[0]) if close else None
+        category = _nearest_category(text, names)
         if category is None or category.id == 0:
             raise ValueError(f"'{text}' maps to no NYU40 category to find; use a name such as "
                              f"'sofa', 'table' or 'lamp'")

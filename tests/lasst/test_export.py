@@ -1,0 +1,136 @@
+"""Engine-ready exports: scene.glb, scene.ply, the baked texture, and label -> stylize -> GLB."""
+
+import json
+
+import numpy as np
+import pytest
+
+from lasst.cli import main
+from lasst.scene import load_scene
+from lasst.scene.export import (BAKED_FILE, bake_colors, check_formats, write_baked_glb,
+                                write_result_files)
+from lasst.scene.textured import sample_texture
+from lasst.synthetic_scans import make_scan_room, write_scan_glb, write_scan_ply
+from lasst.testing import save_tiny_clipseg
+
+
+@pytest.fixture(scope="module")
+def room():
+    return make_scan_room(seed=4, noise=0.003)
+
+
+def _trimesh(path):
+    import trimesh
+
+    return trimesh.load(str(path), force="mesh", process=False)
+
+
+def test_glb_and_ply_keep_the_input_frame_vertices_and_colours(room, tmp_path):
+    scene = load_scene(write_scan_glb(room, tmp_path / "in.glb"))
+    rng = np.random.default_rng(0)
+    colours = rng.uniform(0, 1, (scene.n_vertices, 3))
+    files = write_result_files(tmp_path / "out", scene, colours, "glb,ply,obj")
+    assert [p.name for p in files] == ["scene.glb", "scene.ply", "scene.obj"]
+    glb = _trimesh(tmp_path / "out" / "scene.glb")
+    assert len(glb.vertices) == scene.n_vertices
+    assert np.abs(glb.vertices - room.in_frame("+y")).max() < 1e-5      # y-up, as it came
+    assert np.array_equal(np.asarray(glb.faces), scene.faces)
+    # COLOR_0 is linear light: decode it back to lasst's sRGB
+    from lasst.scene.textured import linear_to_srgb
+
+    back = linear_to_srgb(np.asarray(glb.visual.vertex_colors)[:, :3] / 255.0)
+    assert np.abs(back - colours)[colours > 0.1].max() < 0.03
+    ply = load_scene(tmp_path / "out" / "scene.ply")
+    assert np.abs(ply.vertices - room.in_frame("+y")).max() < 1e-5
+    assert np.abs(ply.colors - colours).max() <= 0.5 / 255 + 1e-6
+    obj = load_scene(tmp_path / "out" / "scene.obj")
+    assert np.abs(obj.vertices - room.in_frame("+y")).max() < 1e-5
+
+
+def test_bake_on_the_inputs_uvs_reproduces_vertex_colours(room, tmp_path):
+    scene = load_scene(write_scan_ply(room, tmp_path / "in.ply", up="+z"))
+    colours = np.clip(room.colors[:, ::-1] * 0.8 + 0.1, 0, 1)      # something not the input's
+    out = write_baked_glb(tmp_path / BAKED_FILE, scene, colours)
+    mesh = _trimesh(out)
+    assert len(mesh.vertices) == scene.n_vertices
+    image = np.asarray(mesh.visual.material.baseColorTexture.convert("RGB"))
+    assert image.shape[:2] == room.image.shape[:2]
+    sampled = sample_texture(image, np.asarray(mesh.visual.uv))
+    assert np.median(np.abs(sampled - colours)) < 0.01
+    assert np.abs(sampled - colours).max() < 0.08
+
+
+def test_bake_on_an_xatlas_atlas_without_uvs(room, tmp_path):
+    from lasst.scene import Scene
+
+    scene = Scene(vertices=room.vertices, faces=room.faces, colors=room.colors,
+                  labels=np.zeros(len(room.vertices), dtype=np.int64), source="no uvs")
+    out = write_baked_glb(tmp_path / BAKED_FILE, scene, room.colors, size=512)
+    mesh = _trimesh(out)
+    assert len(mesh.vertices) >= scene.n_vertices           # charts split vertices at seams
+    image = np.asarray(mesh.visual.material.baseColorTexture.convert("RGB"))
+    sampled = sample_texture(image, np.asarray(mesh.visual.uv))
+    # every atlas vertex is a copy of an input vertex: find it by position
+    from scipy.spatial import cKDTree
+
+    _, idx = cKDTree(room.vertices).query(np.asarray(mesh.vertices))
+    same = np.abs(sampled - room.colors[idx]).max(axis=1)
+    assert np.median(same) < 0.02
+
+
+def test_bake_colors_blends_in_linear_light():
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    faces = np.array([[0, 1, 2], [1, 3, 2]])
+    colours = np.array([[0, 0, 0], [1, 1, 1], [0, 0, 0], [1, 1, 1.0]])
+    image = bake_colors(uv, faces, colours, (8, 8))
+    # texel column 4 (centre u = 4.5 / 8) holds 56 % of the light, not 56 % of the code value
+    from lasst.scene.textured import linear_to_srgb
+
+    expected = 255 * linear_to_srgb((np.arange(8) + 0.5) / 8)
+    assert np.abs(image[:, :, 0].astype(float) - expected[None, :]).max() <= 1.0
+    assert abs(int(image[4, 4, 0]) - 255 * 4.5 / 8) > 40
+
+
+def test_formats_are_checked_and_nothing_half_written(room, tmp_path):
+    assert check_formats("glb, PLY,glb") == ["glb", "ply"]
+    with pytest.raises(ValueError, match="unknown output format 'fbx'"):
+        check_formats("glb,fbx")
+    scene = load_scene(write_scan_glb(room, tmp_path / "in.glb"))
+    with pytest.raises(ValueError, match="colors must have shape"):
+        write_result_files(tmp_path / "out", scene, np.zeros((3, 3)), ["glb"])
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
+
+
+def test_label_stylize_export_of_a_textured_glb(room, tmp_path, tiny_clip_dir):
+    """The whole own-scan path: label the GLB, stylise with those labels, export GLB/PLY and a
+    baked texture; the exported GLB opens with the input's vertex count and frame."""
+    glb = write_scan_glb(room, tmp_path / "room.glb")
+    seg = save_tiny_clipseg(tmp_path / "clipseg")
+    labels = tmp_path / "labels.txt"
+    assert main(["label", str(glb), "-o", str(labels), "--find", "sofa", "--segmenter", str(seg),
+                 "--views", "4", "--device", "cpu", "--min-confidence", "0.99"]) == 0
+    out = tmp_path / "out"
+    assert main(["stylize", str(glb), "--labels", str(labels), "--prompt", "floor=wooden floor",
+                 "--clip", str(tiny_clip_dir), "--iterations", "3", "--image-size", "64",
+                 "--device", "cpu", "--formats", "glb,ply", "--bake-texture", "--quiet",
+                 "-o", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["categories"][0]["name"] == "floor"
+    exported = _trimesh(out / "scene.glb")
+    assert len(exported.vertices) == len(room.vertices)
+    assert np.abs(exported.vertices - room.in_frame("+y")).max() < 1e-5
+    assert len(_trimesh(out / BAKED_FILE).vertices) == len(room.vertices)
+    stylised = load_scene(out / "scene.ply")
+    original = load_scene(glb)
+    floor = np.loadtxt(labels, dtype=np.int64) == 2
+    changed = np.abs(stylised.colors - original.colors).max(axis=1) > 2 / 255
+    assert not changed[~floor].any()                     # only the floor was restyled
+
+
+def test_stylize_rejects_an_unknown_format_before_running(room, tmp_path, capsys, tiny_clip_dir):
+    glb = write_scan_glb(room, tmp_path / "room.glb")
+    rc = main(["stylize", str(glb), "--prompt", "floor=wood", "--clip", str(tiny_clip_dir),
+               "--formats", "fbx", "-o", str(tmp_path / "out")])
+    assert rc == 2
+    assert "unknown output format 'fbx'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

@@ -1,8 +1,8 @@
 """Floor, ceiling and walls from geometry alone: the room's large bounding planes.
 
 1. Up: :func:`lasst.gravity.detect_up_axis` (or a given axis). Heights are measured along it.
-2. Floor: Open3D's RANSAC plane fit (``segment_plane``) on the centroids of the near-horizontal
-   faces in the lowest 15 % of the room's height; every face lying in that plane (all three
+2. Floor: Open3D's RANSAC plane fit (``segment_plane``) on points spread evenly over the area of
+   the near-horizontal faces in the lowest 15 % of the room's height; every face lying in that plane (all three
    corners within the tolerance, normal within 25 degrees of it) is floor.
 3. Ceiling: the same in the highest 15 %, kept only when it covers at least 30 % of the floor's
    area (phone scans often have no ceiling, and a high shelf is not one).
@@ -33,6 +33,7 @@ _VERTICAL = 0.25     # |cos| below which a face is part of a wall candidate
 _BAND = 0.15         # floor / ceiling candidates: lowest / highest fraction of the height
 _BEYOND = 0.03       # a wall has at most this fraction of the room's vertices behind it
 _MAX_PLANES = 40
+_SAMPLES = 4000      # area samples each RANSAC fit runs on
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,22 @@ class StructureResult:
                 else round(self.ceiling_height, 6),
                 "walls": self.walls,
                 "vertices": {str(int(i)): int(c) for i, c in zip(ids, counts)}}
+
+
+def _surface_samples(vertices: np.ndarray, faces: np.ndarray, areas: np.ndarray,
+                     count: int, seed: int) -> np.ndarray:
+    """``count`` points spread uniformly over the given faces' area.
+
+    RANSAC counts points, so it would favour finely tessellated furniture over a coarse wall if
+    it were run on vertices or face centroids; on area samples it favours the largest surface.
+    """
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(faces), size=count, p=areas / areas.sum())
+    r1, r2 = rng.random(count), rng.random(count)
+    flip = r1 + r2 > 1
+    r1[flip], r2[flip] = 1 - r1[flip], 1 - r2[flip]
+    tri = vertices[faces[pick]]
+    return tri[:, 0] + r1[:, None] * (tri[:, 1] - tri[:, 0]) + r2[:, None] * (tri[:, 2] - tri[:, 0])
 
 
 def _ransac_plane(points: np.ndarray, tol: float, seed: int) -> tuple[np.ndarray, float]:
@@ -154,7 +171,7 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     if np.count_nonzero(low) < 3:
         raise ValueError(f"{scene.source}: no floor found: no horizontal faces at the bottom of "
                          f"the mesh along its up axis {axis}")
-    n, d = _ransac_plane(centroids[low], tol, seed)
+    n, d = _ransac_plane(_surface_samples(v, f[low], areas[low], _SAMPLES, seed), tol, seed)
     if abs(float(n @ u)) < _HORIZONTAL:
         n, d = u, -float(np.median(face_h[low]))
     if n @ u < 0:
@@ -167,7 +184,8 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     ceiling_point = None
     high = horizontal & (face_h > h1 - _BAND * span) & ~floor
     if np.count_nonzero(high) >= 3 and areas[high].sum() >= 0.3 * floor_area:
-        cn, cd = _ransac_plane(centroids[high], tol, seed + 1)
+        cn, cd = _ransac_plane(_surface_samples(v, f[high], areas[high], _SAMPLES, seed + 1),
+                               tol, seed + 1)
         if abs(float(cn @ u)) >= _HORIZONTAL:
             ceiling = _in_plane(v, f, normals, high, cn, cd, tol)
             if areas[ceiling].sum() >= 0.3 * floor_area:
@@ -178,11 +196,13 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
 
     pool = (np.abs(up_cos) < _VERTICAL) & (face_class == 0)
     walls = 0
+    vertical_area = float(areas[pool].sum())
     for i in range(_MAX_PLANES):
-        if np.count_nonzero(pool) < 10:
+        # what is left is furniture sides and clutter once most of the vertical area is gone
+        if np.count_nonzero(pool) < 10 or areas[pool].sum() <= 0.05 * vertical_area:
             break
-        idx = np.flatnonzero(pool)
-        wn, wd = _ransac_plane(centroids[idx], tol, seed + 2 + i)
+        wn, wd = _ransac_plane(_surface_samples(v, f[pool], areas[pool], _SAMPLES, seed + 2 + i),
+                               tol, seed + 2 + i)
         near = pool & (np.abs(centroids @ wn + wd) < tol)
         inliers = _in_plane(v, f, normals, near, wn, wd, tol)
         if np.count_nonzero(inliers) == 0:

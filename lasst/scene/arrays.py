@@ -8,6 +8,7 @@ import numpy as np
 
 from lasst.scene.container import SceneError
 
+
 def _colour_array(channels: list[np.ndarray], source: Path) -> np.ndarray:
     """``(n, 3) float32`` in [0,1] from three channel arrays of any dtype."""
     stacked = np.stack(channels, axis=1)
@@ -31,6 +32,7 @@ def _colour_array(channels: list[np.ndarray], source: Path) -> np.ndarray:
         raise SceneError(f"{source}: vertex colours must not be negative, got {col.min():.4g}")
     return np.clip(col, 0.0, 1.0).astype(np.float32)
 
+
 def _int_labels(values: np.ndarray, source: Path, what: str) -> np.ndarray:
     if values.dtype.kind in "iu":
         return values.astype(np.int64)
@@ -38,6 +40,7 @@ def _int_labels(values: np.ndarray, source: Path, what: str) -> np.ndarray:
     if not np.isfinite(vals).all() or np.any(np.mod(vals, 1) != 0):
         raise SceneError(f"{source}: {what} must be integers, got non-integer values")
     return vals.astype(np.int64)
+
 
 def _triangulate(flat: np.ndarray, counts: np.ndarray, source: Path, base: int = 0) -> np.ndarray:
     """Fan-triangulate polygons given as concatenated indices ``flat`` and ``counts`` per polygon.
@@ -56,6 +59,7 @@ def _triangulate(flat: np.ndarray, counts: np.ndarray, source: Path, base: int =
     within = np.arange(int(ntri.sum())) - np.repeat(np.cumsum(ntri) - ntri, ntri)
     s = starts[owner]
     return np.stack([flat[s], flat[s + within + 1], flat[s + within + 2]], axis=1).astype(np.int64)
+
 
 def _check_count(lab: np.ndarray, n: int, source: Path) -> None:
     if lab.shape[0] != n:

@@ -13,6 +13,7 @@ from lasst.categories import NYU40
 NO_COLOUR_WARNING = "no vertex colours; styling from grey 0.5 (the paper's 'without prior colour')"
 _MAX_LABEL = len(NYU40) - 1
 
+
 @dataclass(frozen=True, eq=False)
 class InputFrame:
     """How a scene's coordinates relate to its file's: ``input = scene @ rotation.T``.
@@ -49,8 +50,10 @@ class SurfaceTexture:
 class SceneError(ValueError):
     """A scene file (or label file) cannot be used; the message is one human sentence."""
 
+
 def _where(source: str) -> str:
     return f"{source}: " if source else ""
+
 
 @dataclass(frozen=True, eq=False)
 class Scene:
@@ -190,6 +193,7 @@ class Scene:
         """A copy with ``colors`` ``(n, 3)`` in [0, 1] (``has_colors`` becomes True)."""
         return dataclasses.replace(self, colors=colors, has_colors=True)
 
+
 def _check_label_range(labels: np.ndarray, source: str = "") -> None:
     if labels.size == 0:
         return
@@ -201,6 +205,7 @@ def _check_label_range(labels: np.ndarray, source: str = "") -> None:
             f"{_where(source)}label {bad} is outside the NYU40 ids 0-{_MAX_LABEL} "
             f"({count} vertices have such labels)"
         )
+
 
 def _assemble(vertices: np.ndarray, faces: np.ndarray, colours: np.ndarray | None,
               labels: np.ndarray, p: Path, warnings: list[str]) -> Scene:

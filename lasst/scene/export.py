@@ -9,11 +9,13 @@ import numpy as np
 
 from lasst.atomic import atomic_open
 
+
 def _float_format(values: np.ndarray) -> str:
     """Shortest printf format that round-trips ``values`` exactly (float32-exact -> %.9g)."""
     if np.array_equal(values.astype(np.float32).astype(np.float64), values):
         return "%.9g"
     return "%.17g"
+
 
 def write_obj(
     path: str | os.PathLike,

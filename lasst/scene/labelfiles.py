@@ -10,6 +10,7 @@ import numpy as np
 from lasst.scene.arrays import _check_count, _int_labels
 from lasst.scene.container import SceneError
 
+
 def _read_label_array(p: Path, n: int) -> np.ndarray:
     """Labels ``(n,) int64`` from ``.npy`` or a text file (one integer per line)."""
     if p.suffix.lower() == ".npy":

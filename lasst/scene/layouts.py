@@ -17,6 +17,7 @@ from lasst.scene.obj import _load_obj_scene
 from lasst.scene.ply import _load_ply_scene, _read_label_ply
 from lasst.scene.textured import GLTF_SUFFIXES, is_textured_file, load_textured_scene
 
+
 def load_scene(path: str | os.PathLike, labels: str | os.PathLike | None = None, *,
                up: str | None = None, densify: float | None = None) -> Scene:
     """Load a labelled mesh from any layout of docs/method.md, or a textured scan.
@@ -69,6 +70,7 @@ def load_scene(path: str | os.PathLike, labels: str | os.PathLike | None = None,
     return dataclasses.replace(scene, vertices=scene.vertices @ to_scene.T,
                                frame=InputFrame(rotation=to_scene.T, up=axis, how=how))
 
+
 def load_labels(path: str | os.PathLike, n_vertices: int) -> np.ndarray:
     """Read per-vertex labels ``(n_vertices,) int64`` from ``.txt``/``.npy``/``.ply``.
 
@@ -88,6 +90,7 @@ def load_labels(path: str | os.PathLike, n_vertices: int) -> np.ndarray:
     _check_label_range(lab, str(p))
     return lab
 
+
 def _pick_in_directory(d: Path) -> Path:
     scannet = sorted(d.glob("*_vh_clean_2.ply"))
     if len(scannet) == 1:
@@ -104,6 +107,7 @@ def _pick_in_directory(d: Path) -> Path:
         raise SceneError(f"directory {d} holds no .ply, .obj, .glb or .gltf mesh")
     names = ", ".join(q.name for q in meshes[:5])
     raise SceneError(f"directory {d} holds several meshes ({names}); name the mesh file itself")
+
 
 def _sniff_mesh(p: Path) -> str:
     try:

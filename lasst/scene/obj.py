@@ -13,6 +13,7 @@ from lasst.scene.container import Scene, SceneError, _assemble, _check_label_ran
 from lasst.scene.labelfiles import _read_label_array
 from lasst.scene.ply import _read_label_ply
 
+
 def _parse_obj(
     p: Path, warnings: list[str] | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -106,12 +107,14 @@ def _parse_obj(
         )
     return vertices, faces.astype(np.int64), colours
 
+
 def _all_floats(s: str) -> bool:
     try:
         [float(x) for x in s.split()]
     except ValueError:
         return False
     return True
+
 
 def _all_ints(s: str) -> bool:
     try:
@@ -121,6 +124,7 @@ def _all_ints(s: str) -> bool:
     return True
 
 _OBJ_LABEL_SUFFIXES = (".labels.txt", ".labels.npy", "_labels.txt", "_labels.npy", ".txt", ".npy")
+
 
 def _load_obj_scene(p: Path, label_path: Path | None) -> Scene:
     warnings: list[str] = []
@@ -153,6 +157,7 @@ def _load_obj_scene(p: Path, label_path: Path | None) -> Scene:
         _check_label_range(labels, str(label_path))
     return _assemble(vertices, faces, colours, labels, p, warnings)
 
+
 def read_obj(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Read an OBJ (ours or any) back.
 
@@ -164,6 +169,7 @@ def read_obj(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarra
     if not p.is_file():
         raise SceneError(f"OBJ file not found: {p}")
     return _parse_obj(p)
+
 
 def read_obj_colors(path: str | os.PathLike) -> np.ndarray:
     """Vertex colours ``(n,3) float32`` of an OBJ with ``v x y z r g b`` lines (SceneError if none)."""

@@ -20,6 +20,7 @@ _COLOUR_PROPERTY_SETS = (
 )
 _FACE_PROPERTIES = ("vertex_indices", "vertex_index")
 
+
 def _read_ply(p: Path):
     """PlyData of ``p``; every plyfile/numpy failure becomes one SceneError sentence."""
     from plyfile import PlyData
@@ -49,11 +50,13 @@ def _read_ply(p: Path):
         raise SceneError(f"{p} is not a readable PLY file (truncated or corrupt: {reason})") from None
     return ply
 
+
 def _element(ply, name: str):
     for el in ply.elements:
         if el.name == name:
             return el
     return None
+
 
 def _vertex_data(ply, p: Path) -> np.ndarray:
     el = _element(ply, "vertex")
@@ -66,8 +69,10 @@ def _vertex_data(ply, p: Path) -> np.ndarray:
         raise SceneError(f"{p} has vertices without {'/'.join(missing)} coordinates")
     return data
 
+
 def _ply_vertices(data: np.ndarray) -> np.ndarray:
     return np.stack([data["x"], data["y"], data["z"]], axis=1).astype(np.float64)
+
 
 def _ply_colours(data: np.ndarray, p: Path) -> np.ndarray | None:
     names = data.dtype.names or ()
@@ -75,6 +80,7 @@ def _ply_colours(data: np.ndarray, p: Path) -> np.ndarray | None:
         if all(t in names for t in trio):
             return _colour_array([data[t] for t in trio], p)
     return None
+
 
 def _ply_label_property(data: np.ndarray) -> str | None:
     names = data.dtype.names or ()
@@ -85,6 +91,7 @@ def _ply_label_property(data: np.ndarray) -> str | None:
         if cand.lower() in lower:
             return lower[cand.lower()]
     return None
+
 
 def _ply_faces(ply, p: Path) -> np.ndarray | None:
     el = _element(ply, "face")
@@ -104,6 +111,7 @@ def _ply_faces(ply, p: Path) -> np.ndarray | None:
     flat = np.concatenate([np.asarray(x, dtype=np.int64) for x in col]) if len(col) else np.zeros(0, np.int64)
     return _triangulate(flat, counts, p)
 
+
 def _read_label_ply(p: Path) -> tuple[np.ndarray, np.ndarray | None, int]:
     """``(labels (n,) int64, faces (m,3) int64 or None, n)`` from a ``.labels.ply``."""
     ply = _read_ply(p)
@@ -115,6 +123,7 @@ def _read_label_ply(p: Path) -> tuple[np.ndarray, np.ndarray | None, int]:
         )
     lab = _int_labels(data[prop], p, f"'{prop}' values")
     return lab, _ply_faces(ply, p), len(data)
+
 
 def _companion_label_plys(p: Path, want_faces: bool) -> list[Path]:
     name = p.name
@@ -130,6 +139,7 @@ def _companion_label_plys(p: Path, want_faces: bool) -> list[Path]:
             if q != first and q != p:
                 out.append(q)
     return out
+
 
 def _load_ply_scene(p: Path, label_path: Path | None) -> Scene:
     warnings: list[str] = []

@@ -12,6 +12,7 @@ from lasst.categories import nyu_class_to_id
 from lasst.scene.arrays import _int_labels
 from lasst.scene.container import SceneError
 
+
 def _parse_colour(text: str | None) -> tuple[int, int, int] | None:
     if not text:
         return None
@@ -31,6 +32,7 @@ def _parse_colour(text: str | None) -> tuple[int, int, int] | None:
     if all(v <= 1.0 for v in vals) and any(v % 1 for v in vals):
         vals = [v * 255.0 for v in vals]
     return tuple(int(round(v)) for v in vals)  # type: ignore[return-value]
+
 
 def _scenenn_labels(
     xml_path: Path,

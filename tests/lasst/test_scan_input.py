@@ -190,3 +190,18 @@ def test_corrupt_glb(tmp_path):
     path.write_bytes(b"glTF\x02\x00\x00\x00garbage")
     with pytest.raises(SceneError, match="not a readable mesh"):
         load_scene(path)
+
+
+def test_gltf_with_its_buffers_beside_it(room, tmp_path):
+    import trimesh
+
+    glb = write_scan_glb(room, tmp_path / "room.glb")
+    files = trimesh.load(str(glb), force="scene", process=False).export(file_type="gltf")
+    for name, data in files.items():
+        (tmp_path / "gltf" / name).parent.mkdir(exist_ok=True)
+        (tmp_path / "gltf" / name).write_bytes(data)
+    scene = load_scene(tmp_path / "gltf" / "model.gltf")
+    assert scene.n_vertices == len(room.vertices)
+    assert np.abs(scene.vertices - room.vertices).max() < 1e-5
+    assert np.abs(scene.colors - room.colors).max() < 1e-4
+    assert load_scene(tmp_path / "gltf").n_vertices == len(room.vertices)   # the directory

@@ -66,13 +66,10 @@ def tiny_bpe(num_merges: int = 60) -> tuple[dict[str, int], list[str]]:
     return {tok: i for i, tok in enumerate(vocab_list)}, merges
 
 
-def save_clip_sized(directory: str | Path, *, hidden: int, layers: int, heads: int,
-                    text_hidden: int | None = None, text_layers: int | None = None,
-                    text_heads: int | None = None,
-                    projection_dim: int = 16, patch_size: int = 32, image_size: int = 224,
-                    seed: int = 0) -> Path:
-    """Save a CLIP model of the given size plus the tiny tokenizer to `directory`."""
-    from transformers import CLIPConfig, CLIPModel, CLIPTokenizer
+def save_tiny_tokenizer(directory: str | Path):
+    """Write the tiny BPE's ``vocab.json``/``merges.txt`` into `directory`; returns
+    ``(CLIPTokenizer, vocab)``."""
+    from transformers import CLIPTokenizer
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -81,6 +78,19 @@ def save_clip_sized(directory: str | Path, *, hidden: int, layers: int, heads: i
     (directory / "merges.txt").write_text("#version: 0.2\n" + "\n".join(merges) + "\n")
     tokenizer = CLIPTokenizer(vocab=str(directory / "vocab.json"),
                               merges=str(directory / "merges.txt"))
+    return tokenizer, vocab
+
+
+def save_clip_sized(directory: str | Path, *, hidden: int, layers: int, heads: int,
+                    text_hidden: int | None = None, text_layers: int | None = None,
+                    text_heads: int | None = None,
+                    projection_dim: int = 16, patch_size: int = 32, image_size: int = 224,
+                    seed: int = 0) -> Path:
+    """Save a CLIP model of the given size plus the tiny tokenizer to `directory`."""
+    from transformers import CLIPConfig, CLIPModel
+
+    directory = Path(directory)
+    tokenizer, vocab = save_tiny_tokenizer(directory)
     eos = vocab["<|endoftext|>"]
     th = text_hidden or hidden
     config = CLIPConfig(
@@ -118,15 +128,10 @@ def save_tiny_clipseg(directory: str | Path, seed: int = 0, image_size: int = 64
     tokenizer and an image processor, saved with `save_pretrained` so it loads through
     `lasst.labeling.segmenter.load_segmenter(directory)` like a user's model."""
     from transformers import (CLIPSegConfig, CLIPSegForImageSegmentation, CLIPSegProcessor,
-                              CLIPTokenizer, ViTImageProcessor)
+                              ViTImageProcessor)
 
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    vocab, merges = tiny_bpe()
-    (directory / "vocab.json").write_text(json.dumps(vocab))
-    (directory / "merges.txt").write_text("#version: 0.2\n" + "\n".join(merges) + "\n")
-    tokenizer = CLIPTokenizer(vocab=str(directory / "vocab.json"),
-                              merges=str(directory / "merges.txt"))
+    tokenizer, vocab = save_tiny_tokenizer(directory)
     eos = vocab["<|endoftext|>"]
     config = CLIPSegConfig(
         text_config=dict(vocab_size=len(vocab), hidden_size=32, intermediate_size=64,

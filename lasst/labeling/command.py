@@ -51,6 +51,10 @@ def cmd_label(args: argparse.Namespace) -> int:
     from lasst.labeling.segmenter import DEFAULT_SEGMENTER_MODEL, load_segmenter
     from lasst.scene import load_scene
 
+    if not 0.0 <= args.min_confidence <= 1.0:
+        raise ValueError(f"--min-confidence must lie in [0, 1], got {args.min_confidence}")
+    if args.views < 1:
+        raise ValueError(f"--views must be at least 1, got {args.views}")
     targets = resolve_find_terms(args.find) if args.find else []
     scene = load_scene(args.scene, up=args.up, densify=args.densify)
     segmenter = None

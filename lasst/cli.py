@@ -99,6 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated")
     _add_settings_options(be)
 
+    from .experiments.cli import add_experiment_parser
+
+    add_experiment_parser(sub)
+
     # Listed for --help; dispatched before parsing (they have their own options and --help).
     sub.add_parser("serve", help="run the job service with an embedded worker "
                                  "(lasst serve --help)")
@@ -265,6 +269,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if getattr(args, "quiet", False):
             log.setLevel(logging.WARNING)
+        if args.command == "experiment":
+            from .experiments.cli import cmd_experiment
+
+            return cmd_experiment(args)
         return cmd_stylize(args) if args.command == "stylize" else cmd_bench(args)
     except (CliError, ValueError, ModelUnavailableError) as exc:
         print(f"lasst: error: {exc}", file=sys.stderr)

@@ -91,8 +91,9 @@ def _run(args: argparse.Namespace, max_jobs: int) -> int:
              time.perf_counter() - start)
     outcome = run_experiment(exp, out, clip, max_jobs=max_jobs, quiet=args.quiet,
                              log=log.warning)
-    log.info("%d jobs run, %d already finished, %d failed; wrote %s", len(outcome.ran),
-             len(outcome.reused), len(outcome.failures), out)
+    # The summary is printed even with --quiet: it is the command's result.
+    print(f"lasst: {len(outcome.ran)} jobs run, {len(outcome.reused)} already finished, "
+          f"{len(outcome.failures)} failed; wrote {out}", file=sys.stderr)
     return 1 if outcome.failures else 0
 
 

@@ -333,3 +333,41 @@ def test_results_picture_takes_plain_rows(tmp_path):
     _check_png(tmp_path / "results.png")
     with pytest.raises(ValueError):
         plot_results([], tmp_path / "empty.png")
+
+
+# --- the example file and the layering rule --------------------------------------------------------
+
+def test_paper_example_is_the_paper_matrix():
+    from pathlib import Path
+
+    from lasst.experiments.local import read_experiment_file, request_body, used_scene_names
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "paper.toml"
+    data, _ = read_experiment_file(path)
+    names = used_scene_names(data)
+    refs = {n: SceneRef(n, data["scenes"][n]["dataset"], n,
+                        has_predicted_labels="predicted_labels" in data["scenes"][n])
+            for n in names}
+    s = ExperimentSpec.from_dict(request_body(data, {n: n for n in names}), refs)
+    assert s.variants == PAPER_VARIANTS and s.seeds == (0,)
+    p = plan(s)
+    # 3 runs x 5 variants, plus mask=predicted on the two runs of the scan with predictions
+    assert len(p.jobs) == 3 * 5 + 2 and [x.run for x in p.skipped] == [2]
+    base = [j for j in p.jobs if j.variant == "base"][0].settings
+    assert base == StylizeSettings(iterations=700, seed=0)   # the released script's defaults
+
+
+def test_experiments_package_imports_no_service_package():
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "import lasst.experiments, lasst.experiments.cli, lasst.experiments.local,"
+            " lasst.experiments.client, lasst.experiments.plots\n"
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('fastapi', 'starlette',"
+            " 'sqlalchemy', 'celery', 'httpx', 'server', 'worker', 'study_app')]\n"
+            "print(','.join(sorted(bad)))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == ""

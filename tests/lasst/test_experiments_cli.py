@@ -176,3 +176,17 @@ def test_bad_experiment_is_one_line_and_writes_nothing(experiment_file, tmp_path
         assert len(lines) == 1 and lines[0].startswith("lasst: error: "), (name, proc.stderr)
         assert expected in lines[0], (name, lines[0])
         assert not out.exists(), name
+
+
+def test_submit_validates_first_and_reports_an_unreachable_service_in_one_line(experiment_file):
+    # The service side of `submit` (POST /experiments) does not exist yet; what can be checked
+    # now is that a bad file fails before any upload and a dead URL is one line.
+    bad = experiment_file.parent / "submit-bad.toml"
+    bad.write_text(experiment_file.read_text() + '[variants]\nbase = { colour = "red" }\n')
+    proc = run_lasst("experiment", "submit", bad, "--url", "http://127.0.0.1:9")
+    assert proc.returncode == 2 and "unknown setting 'colour'" in proc.stderr, proc.stderr
+    proc = run_lasst("experiment", "submit", experiment_file, "--url", "http://127.0.0.1:9",
+                     "--token", "t")
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("lasst: error: cannot reach http://127.0.0.1:9/scenes")

@@ -388,3 +388,29 @@ def plan(spec: ExperimentSpec, max_jobs: int = DEFAULT_MAX_JOBS) -> ExperimentPl
 def expand(spec: ExperimentSpec, max_jobs: int = DEFAULT_MAX_JOBS) -> list[PlannedJob]:
     """The jobs of `spec` (see `plan` for the skipped ones)."""
     return list(plan(spec, max_jobs).jobs)
+
+
+@dataclass(frozen=True)
+class ComparisonPair:
+    """A study pair: the base job (A) and a variant's job (B) of the same run and seed."""
+
+    comparison: str
+    run: int
+    seed: int
+    a: PlannedJob
+    b: PlannedJob
+
+
+def comparison_pairs(jobs: Iterable[PlannedJob]) -> list[ComparisonPair]:
+    """Each non-base variant's job paired with the base job of its run and seed (the base is
+    variant index 0), named "BASE vs VARIANT"; one pair per (variant, run, seed), so building
+    the pairs again from the same jobs gives the same list."""
+    jobs = list(jobs)
+    base = {(j.run, j.seed): j for j in jobs if j.variant_index == 0}
+    pairs = []
+    for j in sorted(jobs, key=lambda j: (j.variant_index, j.run, j.seed)):
+        a = base.get((j.run, j.seed))
+        if j.variant_index == 0 or a is None:
+            continue
+        pairs.append(ComparisonPair(f"{a.variant} vs {j.variant}", j.run, j.seed, a, j))
+    return pairs

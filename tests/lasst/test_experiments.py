@@ -371,3 +371,21 @@ def test_experiments_package_imports_no_service_package():
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == ""
+
+
+def test_comparison_pairs_pair_each_variant_with_the_base_by_run_and_seed():
+    from lasst.experiments import comparison_pairs
+
+    jobs = expand(spec(seeds=(0, 1)))
+    pairs = comparison_pairs(jobs)
+    assert len(pairs) == len(jobs) - 3 * 2          # every job but the base ones
+    for p in pairs:
+        assert (p.a.variant, p.a.run, p.a.seed) == ("base", p.run, p.seed)
+        assert (p.b.run, p.b.seed) == (p.run, p.seed) and p.b.variant != "base"
+        assert p.comparison == f"base vs {p.b.variant}"
+    keys = [(p.a.content_key, p.b.content_key) for p in pairs]
+    assert len(set(keys)) == len(keys)
+    assert keys == [(p.a.content_key, p.b.content_key) for p in comparison_pairs(reversed(jobs))]
+    assert {p.comparison for p in pairs if p.run != 0} == {
+        "base vs sampling=text2mesh", "base vs mask=none", "base vs regularization=rgb",
+        "base vs regularization=none"}

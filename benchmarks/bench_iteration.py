@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from lasst.bench import run_bench
-from lasst.pipeline import parse_prompts
+from lasst.prompts import resolve_prompts
 from lasst.settings import StylizeSettings
 from lasst.synthetic import make_room
 from lasst.testing import save_tiny_clip, save_vit_b32_sized_clip
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = StylizeSettings.from_dict(overrides)
     scene = make_room(target_vertices=args.vertices)
     prompts = dict(p.split("=", 1) for p in (args.prompt or ["floor=wooden floor"]))
-    specs = parse_prompts(prompts, scene)
+    specs = resolve_prompts(prompts, scene.categories())
     model = _model(args.clip) if args.clip in ("vit-b32", "tiny") else args.clip
     return run_bench(scene, specs, settings, model, args.json,
                      [m.strip() for m in args.modes.split(",") if m.strip()])

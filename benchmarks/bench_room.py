@@ -22,7 +22,8 @@ import torch
 from lasst.atomic import write_json
 from lasst.bench import cpu_name
 from lasst.clip import load_clip
-from lasst.pipeline import parse_prompts, stylize
+from lasst.pipeline import stylize
+from lasst.prompts import resolve_prompts
 from lasst.settings import StylizeSettings
 from lasst.synthetic import make_room
 
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = StylizeSettings.from_dict(overrides)
     scene = make_room(target_vertices=args.vertices, second="bed")
     prompts = dict(p.split("=", 1) for p in (args.prompt or DEFAULT_PROMPTS))
-    specs = parse_prompts(prompts, scene)
+    specs = resolve_prompts(prompts, scene.categories())
     model = _model(args.clip) if args.clip in ("vit-b32", "tiny") else args.clip
 
     t0 = time.perf_counter()

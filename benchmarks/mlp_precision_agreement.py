@@ -23,7 +23,8 @@ import numpy as np
 
 from lasst.atomic import write_json
 from lasst.clip import load_clip
-from lasst.pipeline import parse_prompts, stylize
+from lasst.pipeline import stylize
+from lasst.prompts import resolve_prompts
 from lasst.settings import StylizeSettings
 from lasst.synthetic import make_room
 
@@ -51,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     scene = make_room(target_vertices=args.vertices)
     model = _model(args.clip) if args.clip in ("vit-b32", "tiny") else args.clip
     clip = load_clip(model, "cpu")
-    spec = parse_prompts({args.category: args.prompt}, scene)[0]
+    spec = resolve_prompts({args.category: args.prompt}, scene.categories())[0]
     mask = scene.labels == spec.category.id
     runs = {}
     plans = (("float32", 0, "float32", 0), ("bfloat16", 0, "bfloat16", 0),

@@ -140,7 +140,7 @@ def settings_from_args(args: argparse.Namespace) -> StylizeSettings:
 
 def _load_inputs(args: argparse.Namespace):
     """Scene, prompt specs and settings, validated before any model is loaded."""
-    from .pipeline import parse_prompts
+    from .prompts import resolve_prompts
     from .scene import load_scene
 
     prompts = _parse_pairs(args.prompt, "--prompt")
@@ -153,7 +153,7 @@ def _load_inputs(args: argparse.Namespace):
     settings = settings_from_args(args)
     labels = args.predicted_labels or args.labels
     scene = load_scene(args.scene, labels=labels)
-    specs = parse_prompts(prompts, scene)
+    specs = resolve_prompts(prompts, scene.categories())
     resolved = [f"'{key}' -> {spec.category.name} ({spec.category.id}), "
                 f"{int((scene.labels == spec.category.id).sum())} vertices: {spec.label}"
                 for key, spec in zip(prompts, specs)]

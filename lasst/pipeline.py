@@ -16,26 +16,24 @@ import shutil
 import tempfile
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import torch
 
-from .categories import Category, resolve_category
 from .clip import ClipAugment, ClipGuide, bf16_is_fast
 from .losses import forbidden_loss, hsv_loss, rgb_loss, semantic_loss
+from .prompts import PromptSpec, resolve_prompts
 from .render import (Cameras, Fragments, HitFragments, RenderContext, face_labels, grid_image,
                      interpolate, rasterize_hits)
+from .report import REPORT_FILE, CategoryReport, RunReport
 from .scene import Scene, write_obj
 from .settings import StylizeSettings
 from .vcdn import VCDN, stylized_colors
 from .views import (CategoryNotVisibleError, ViewSearch, jittered_lasst_cameras,
                     overview_cameras, search_lasst_views, text2mesh_cameras)
-
-IMAGE_PREFIX = "image:"
-
 
 class Cancelled(Exception):
     """Raised inside `stylize` when `should_cancel()` returned True."""
@@ -51,37 +49,6 @@ class ProgressEvent:
     loss: float
 
 
-@dataclass(frozen=True)
-class PromptSpec:
-    """One category to restyle: a text prompt or a style image."""
-
-    category: Category
-    text: str | None = None
-    image: Path | None = None
-
-    @property
-    def label(self) -> str:
-        return self.text if self.text is not None else f"{IMAGE_PREFIX}{self.image}"
-
-
-@dataclass
-class CategoryReport:
-    name: str
-    id: int
-    prompt: str
-    vertices: int
-    views_found: int
-    view_candidates: int
-    search_rounds: int
-    ratio_bounds: list[float]
-    iterations: int
-    preprocess_seconds: float
-    optimize_seconds: float
-    final_losses: dict[str, float]
-    clip_score: float
-    clip_score_before: float
-
-
 @dataclass
 class StylizeResult:
     """colors: (n, 3) float32 final vertex colours, in the input's vertex order."""
@@ -95,39 +62,6 @@ class StylizeResult:
     device: str
     warnings: list[str] = field(default_factory=list)
     mlp_precision: str = "float32"   # what the VCDN ran in (settings.mlp_precision may say auto)
-
-
-def parse_prompts(prompts: dict[str, str], scene: Scene) -> list[PromptSpec]:
-    """Resolve `{category: prompt}` against the scene; raise ValueError with a clear message for
-    an unknown category, a category absent from the scene, an empty prompt or a missing image."""
-    if not prompts:
-        raise ValueError("no prompt given; use e.g. --prompt floor=\"wooden floor\"")
-    present = scene.categories()
-    specs: list[PromptSpec] = []
-    seen: set[int] = set()
-    for key, value in prompts.items():
-        cat = resolve_category(key)
-        if cat.id == 0:
-            raise ValueError("category 'unlabelled' (0) cannot be given a prompt")
-        if cat.id not in present:
-            listing = ", ".join(f"{resolve_category(i).name} ({i}): {n} vertices"
-                                for i, n in sorted(present.items(), key=lambda kv: -kv[1]))
-            raise ValueError(f"category '{cat.name}' ({cat.id}) is not in this scene; present: "
-                             f"{listing or 'none (every vertex is unlabelled)'}")
-        if cat.id in seen:
-            raise ValueError(f"category '{cat.name}' is given more than one prompt")
-        seen.add(cat.id)
-        text = (value or "").strip()
-        if not text:
-            raise ValueError(f"the prompt for '{cat.name}' is empty")
-        if text.startswith(IMAGE_PREFIX):
-            path = Path(text[len(IMAGE_PREFIX):]).expanduser()
-            if not path.is_file():
-                raise ValueError(f"style image for '{cat.name}' not found: {path}")
-            specs.append(PromptSpec(cat, image=path))
-        else:
-            specs.append(PromptSpec(cat, text=text))
-    return specs
 
 
 def normalize_vertices(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -221,7 +155,7 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
     Only the category's vertices change (all vertices with mask="none"); every other vertex
     keeps its colour exactly.
     """
-    specs = prompts if isinstance(prompts, list) else parse_prompts(prompts, scene)
+    specs = prompts if isinstance(prompts, list) else resolve_prompts(prompts, scene.categories())
     configure_threads(settings)
     log = log or (lambda msg: None)
     session = _Session(scene, settings, clip)
@@ -503,10 +437,10 @@ class CategoryRun:
             views_found=len(search.views) if search else 0,
             view_candidates=search.candidates if search else 0,
             search_rounds=search.rounds if search else 0,
-            ratio_bounds=[round(b, 4) for b in search.bounds] if search else [],
+            ratio_bounds=tuple(round(b, 4) for b in search.bounds) if search else (),
             iterations=self.settings.iterations,
             preprocess_seconds=round(self.preprocess_seconds, 3),
-            optimize_seconds=round(self.optimize_seconds, 3), final_losses=self.losses,
+            optimize_seconds=round(self.optimize_seconds, 3), final_losses=dict(self.losses),
             clip_score=score, clip_score_before=self.score_before)
         return final.detach(), report
 
@@ -549,21 +483,14 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def build_report(result: StylizeResult) -> dict:
-    return {
-        "categories": [asdict(c) for c in result.categories],
-        "settings": result.settings.to_dict(),
-        "model_id": result.model_id,
-        "seed": result.settings.seed,
-        "precision": result.precision,
-        "mlp_precision": result.mlp_precision,
-        "device": result.device,
-        "vertices": int(len(result.scene.vertices)),
-        "faces": int(len(result.scene.faces)),
-        "source": result.scene.source,
-        "warnings": result.warnings,
-        "versions": package_versions(),
-    }
+def build_report(result: StylizeResult) -> RunReport:
+    return RunReport(
+        categories=tuple(result.categories), settings=result.settings, model_id=result.model_id,
+        seed=result.settings.seed, precision=result.precision,
+        mlp_precision=result.mlp_precision, device=result.device,
+        vertices=int(len(result.scene.vertices)), faces=int(len(result.scene.faces)),
+        source=result.scene.source, warnings=tuple(result.warnings),
+        versions=package_versions())
 
 
 def render_overview(scene: Scene, colors: np.ndarray, size: int = 256) -> np.ndarray:
@@ -575,7 +502,7 @@ def render_overview(scene: Scene, colors: np.ndarray, size: int = 256) -> np.nda
     return grid_image(images, columns=3)
 
 
-def write_outputs(result: StylizeResult, directory: Path) -> dict:
+def write_outputs(result: StylizeResult, directory: Path) -> RunReport:
     """Write the four outputs into `directory` (which must exist); returns the report."""
     from PIL import Image
 
@@ -584,11 +511,11 @@ def write_outputs(result: StylizeResult, directory: Path) -> dict:
     Image.fromarray(render_overview(scene, scene.colors)).save(directory / "before.png")
     Image.fromarray(render_overview(scene, result.colors)).save(directory / "after.png")
     report = build_report(result)
-    (directory / "report.json").write_text(json.dumps(report, indent=2))
+    (directory / REPORT_FILE).write_text(json.dumps(report.to_json(), indent=2))
     return report
 
 
-OUTPUT_FILES = ("scene.obj", "before.png", "after.png", "report.json")
+OUTPUT_FILES = ("scene.obj", "before.png", "after.png", REPORT_FILE)
 
 
 def _give_default_modes(directory: Path) -> None:
@@ -605,19 +532,20 @@ def run_to_directory(scene: Scene, prompts: dict[str, str] | list[PromptSpec],
                      progress: Callable[[ProgressEvent], None] | None = None,
                      should_cancel: Callable[[], bool] | None = None,
                      log: Callable[[str], None] | None = None) -> dict:
-    """Stylise and write the outputs; all-or-nothing.
+    """Stylise and write the outputs; all-or-nothing. Returns the report as written
+    (`RunReport.to_json()`; `RunReport.from_json` turns it back into the typed report).
 
     Everything is written into a temporary directory beside `out_dir`; only a finished result is
     moved into place (a rename when `out_dir` does not exist yet, else file by file with
     `report.json` last). On any exception nothing new appears in `out_dir`.
     """
     out_dir = Path(out_dir)
-    specs = prompts if isinstance(prompts, list) else parse_prompts(prompts, scene)
+    specs = prompts if isinstance(prompts, list) else resolve_prompts(prompts, scene.categories())
     result = stylize(scene, specs, settings, clip, progress, should_cancel, log)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     try:
-        report = write_outputs(result, tmp)
+        report = write_outputs(result, tmp).to_json()
         _give_default_modes(tmp)
         if not out_dir.exists():
             os.rename(tmp, out_dir)

@@ -5,8 +5,9 @@ import pytest
 import torch
 
 from lasst.pipeline import (Cancelled, ProgressEvent, _Session, normalize_vertices,
-                            parse_prompts, run_to_directory, stylize)
+                            run_to_directory, stylize)
 from lasst.render import rasterize
+from lasst.report import RunReport
 from lasst.scene import read_obj
 from lasst.settings import StylizeSettings
 from lasst.views import CategoryNotVisibleError, ViewSet, jittered_lasst_cameras
@@ -104,21 +105,6 @@ def test_style_image_prompt(small_room, tiny_clip, tmp_path):
     assert res.categories[0].prompt == f"image:{path}"
 
 
-def test_prompt_validation(small_room):
-    with pytest.raises(ValueError, match="not in this scene; present: wall"):
-        parse_prompts({"toilet": "golden toilet"}, small_room)
-    with pytest.raises(ValueError, match="unknown category"):
-        parse_prompts({"spaceship": "x"}, small_room)
-    with pytest.raises(ValueError, match="empty"):
-        parse_prompts({"floor": "  "}, small_room)
-    with pytest.raises(ValueError, match="not found"):
-        parse_prompts({"floor": "image:/no/such.png"}, small_room)
-    specs = parse_prompts({"fridge": "steel"}, small_room)
-    assert specs[0].category.name == "refrigerator"
-    with pytest.raises(ValueError, match="more than one prompt"):
-        parse_prompts({"fridge": "steel", "24": "chrome"}, small_room)
-
-
 def test_invisible_category_is_reported(small_room, tiny_clip):
     s = _settings(ratio_min=0.98, ratio_max=0.99, search_rounds=2, search_candidates=10)
     with pytest.raises(CategoryNotVisibleError, match="picture"):
@@ -151,6 +137,9 @@ def test_run_to_directory_writes_four_outputs(small_room, tiny_clip, tmp_path):
     for key in ("name", "id", "vertices", "views_found", "iterations", "preprocess_seconds",
                 "optimize_seconds", "final_losses", "clip_score"):
         assert key in cat
+    typed = RunReport.read(out / "report.json")
+    assert typed.to_json() == stored and typed.settings == _settings()
+    assert typed.categories[0].name == "floor"
     # a second run into the same directory replaces the files and leaves no temporary dirs
     run_to_directory(small_room, {"floor": "marble floor"}, _settings(), tiny_clip, out)
     assert [p.name for p in tmp_path.iterdir()] == ["result"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import statistics
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..atomic import atomic_open, write_json
+from ..report import RunReport
 from ..settings import StylizeSettings
 from .spec import DATASETS, PlannedJob, SkippedJobs
 
@@ -51,48 +53,51 @@ class CategoryScores:
     preprocess_seconds: float
 
 
-def _number(cat: Mapping[str, Any], key: str, where: str) -> float:
-    value = cat.get(key)
+def _score(typed: Any, raw: Mapping[str, Any], key: str) -> float | None:
+    """Score `key` of a category: the typed report's field, or, for a report written by a newer
+    lasst than the typed reader knows, the raw JSON's number; None when neither has it."""
+    value = getattr(typed, key, None)
+    if value is None:
+        value = raw.get(key)
+    if value is None:
+        return None
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{where}: '{key}' must be a number; got {value!r}")
+        raise ValueError(f"report category '{typed.name}': '{key}' must be a number; got "
+                         f"{value!r}")
     return float(value)
 
 
-def read_report_scores(report: Mapping[str, Any]) -> tuple[list[CategoryScores], str]:
-    """(per-category scores, device) of one report.json dict: the one place the report's keys
-    are read here, so switching to a typed report reader is a change to this function only.
+def read_report_scores(report: Mapping[str, Any] | RunReport | str
+                       ) -> tuple[list[CategoryScores], str]:
+    """(per-category scores, device) of one report (its dict, JSON text or `RunReport`),
+    read through `lasst.report.RunReport`: the one place report fields are read here.
 
     Falls back to `clip_score` for the evaluation score (and leaves the training score empty)
     only for reports that predate `clip_score_eval`/`clip_score_train`.
     """
-    if not isinstance(report, Mapping):
-        raise ValueError(f"a report must be an object; got {type(report).__name__}")
-    cats = report.get("categories")
-    if not isinstance(cats, list) or not cats:
+    if isinstance(report, RunReport):
+        typed, raw = report, report.to_json()
+    else:
+        if isinstance(report, str):
+            report = json.loads(report)
+        typed = RunReport.from_json(report)
+        raw = report
+    if not typed.categories:
         raise ValueError("the report has no categories")
-    device = report.get("device")
-    if not isinstance(device, str):
-        raise ValueError(f"the report's device must be text; got {device!r}")
+    raw_cats = raw.get("categories") or []
     out = []
-    for i, cat in enumerate(cats):
-        where = f"report category {i}"
-        if not isinstance(cat, Mapping):
-            raise ValueError(f"{where} must be an object; got {cat!r}")
-        if "clip_score_eval" in cat:
-            eval_key = "clip_score_eval"
-        elif "clip_score" in cat:
-            eval_key = "clip_score"
-        else:
-            raise ValueError(f"{where} has neither clip_score_eval nor clip_score")
-        train = _number(cat, "clip_score_train", where) if "clip_score_train" in cat else None
+    for i, cat in enumerate(typed.categories):
+        raw_cat = raw_cats[i] if i < len(raw_cats) and isinstance(raw_cats[i], Mapping) else {}
+        evaluated = _score(cat, raw_cat, "clip_score_eval")
+        source = "clip_score_eval"
+        if evaluated is None:
+            evaluated, source = float(cat.clip_score), "clip_score"
         out.append(CategoryScores(
-            name=str(cat.get("name", "")), id=int(cat.get("id", 0)),
-            prompt=str(cat.get("prompt", "")),
-            clip_score_eval=_number(cat, eval_key, where), clip_score_train=train,
-            clip_score_eval_from=eval_key,
-            optimize_seconds=_number(cat, "optimize_seconds", where),
-            preprocess_seconds=_number(cat, "preprocess_seconds", where)))
-    return out, device
+            name=cat.name, id=cat.id, prompt=cat.prompt, clip_score_eval=evaluated,
+            clip_score_train=_score(cat, raw_cat, "clip_score_train"),
+            clip_score_eval_from=source, optimize_seconds=float(cat.optimize_seconds),
+            preprocess_seconds=float(cat.preprocess_seconds)))
+    return out, typed.device
 
 
 @dataclass(frozen=True)

@@ -174,16 +174,21 @@ def test_bad_input_gets_one_sentence():
 # --- Table 2 from reports ------------------------------------------------------------------------
 
 def _report(device, cats, legacy=False):
+    """A complete report.json dict with the given (eval, train, optimise s, preprocess s) per
+    category; `legacy`: written before the train/eval split (only clip_score)."""
     out = []
     for i, (ev, tr, opt, pre) in enumerate(cats):
-        c = {"name": f"c{i}", "id": i + 1, "prompt": f"p{i}", "optimize_seconds": opt,
-             "preprocess_seconds": pre}
-        if legacy:
-            c["clip_score"] = ev
-        else:
+        c = {"name": f"c{i}", "id": i + 1, "prompt": f"p{i}", "vertices": 10, "views_found": 5,
+             "view_candidates": 40, "search_rounds": 1, "ratio_bounds": [0.25, 0.7],
+             "iterations": 3, "optimize_seconds": opt, "preprocess_seconds": pre,
+             "final_losses": {"total": 1.0}, "clip_score": ev, "clip_score_before": 0.0}
+        if not legacy:
             c.update(clip_score_eval=ev, clip_score_train=tr, clip_score=ev)
         out.append(c)
-    return {"categories": out, "device": device, "settings": {}}
+    return {"categories": out, "device": device, "settings": StylizeSettings().to_dict(),
+            "model_id": "tiny", "seed": 0, "precision": "float32", "mlp_precision": "float32",
+            "vertices": 100, "faces": 200, "source": "synthetic", "warnings": [],
+            "versions": {}}
 
 
 # (run, variant) -> report. base: new reports (eval and train); regularization=none: reports
@@ -214,11 +219,19 @@ def test_report_adapter_reads_new_and_legacy_reports():
     cats, _ = read_report_scores(REPORTS[(1, "regularization=none")])
     assert (cats[0].clip_score_eval, cats[0].clip_score_train,
             cats[0].clip_score_eval_from) == (0.2, None, "clip_score")
-    assert "neither clip_score_eval nor clip_score" in _message(
-        lambda: read_report_scores({"device": "cpu", "categories": [
-            {"optimize_seconds": 1, "preprocess_seconds": 1}]}))
-    assert "no categories" in _message(lambda: read_report_scores({"device": "cpu",
-                                                                   "categories": []}))
+    broken = _report("cpu", [(0.1, None, 1.0, 1.0)], legacy=True)
+    del broken["categories"][0]["clip_score"]
+    assert "clip_score is missing" in _message(lambda: read_report_scores(broken))
+    broken = _report("cpu", [(0.1, 0.2, 1.0, 1.0)])
+    broken["categories"][0]["clip_score_train"] = "high"
+    assert "'clip_score_train' must be a number; got 'high'" in _message(
+        lambda: read_report_scores(broken))
+    assert "no categories" in _message(lambda: read_report_scores(_report("cpu", [])))
+    # a typed report and its JSON text read the same
+    from lasst.report import RunReport
+    legacy = REPORTS[(1, "regularization=none")]
+    assert read_report_scores(RunReport.from_json(legacy)) == read_report_scores(legacy) == \
+        read_report_scores(json.dumps(legacy))
 
 
 def test_table2_cells_against_hand_computed_values(records):

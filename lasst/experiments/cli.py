@@ -89,8 +89,13 @@ def _run(args: argparse.Namespace, max_jobs: int) -> int:
     clip = load_clip(model, first.device, first.precision)
     log.info("loaded CLIP %s on %s (%s) in %.1f s", model, clip.device, clip.precision,
              time.perf_counter() - start)
-    outcome = run_experiment(exp, out, clip, max_jobs=max_jobs, quiet=args.quiet,
-                             log=log.warning)
+    try:
+        outcome = run_experiment(exp, out, clip, max_jobs=max_jobs, quiet=args.quiet,
+                                 log=log.warning)
+    except KeyboardInterrupt:
+        print(f"lasst: interrupted; the jobs finished so far are kept in {out}: run the same "
+              f"command again to resume", file=sys.stderr)
+        return 130
     # The summary is printed even with --quiet: it is the command's result.
     print(f"lasst: {len(outcome.ran)} jobs run, {len(outcome.reused)} already finished, "
           f"{len(outcome.failures)} failed; wrote {out}", file=sys.stderr)

@@ -13,8 +13,8 @@ compute its tables with the same functions.
 - `plots.plot_table2(rows, path)`, `plots.plot_results(rows, path)` (matplotlib, imported on use).
 """
 
-from .spec import (DEFAULT_MAX_JOBS, PAPER_VARIANTS, ComparisonPair, ExperimentPlan, ExperimentSpec, PlannedJob,
-                   RunSpec, SceneRef, SkippedJobs, Variant, comparison_pairs, content_key,
+from .spec import (DEFAULT_MAX_JOBS, PAPER_VARIANTS, ComparisonPair, ExperimentPlan,
+                   ExperimentSpec, PlannedJob, RunSpec, SceneRef, SkippedJobs, Variant, comparison_pairs, content_key,
                    expand, plan)
 from .tables import (RUNS_FIELDS, TABLE2_FIELDS, CategoryScores, JobRecord, csv_text, job_record,
                      read_report_scores, runs_rows, table2, table2_json, write_csv, write_tables)

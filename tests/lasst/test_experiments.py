@@ -151,7 +151,8 @@ def test_bad_input_gets_one_sentence():
         "variants 'base' and 'same' have the same settings":
             lambda: spec(variants=(Variant("base"), Variant("same", (("mask", "gt"),)))),
         "the experiment expands to no job (scene 'b' has no predicted labels)":
-            lambda: plan(ExperimentSpec("t", RUNS[1:2], variants=(Variant("p", (("mask", "predicted"),)),))),
+            lambda: plan(ExperimentSpec("t", RUNS[1:2],
+                                        variants=(Variant("p", (("mask", "predicted"),)),))),
         "the experiment expands to 32 jobs, more than the maximum of 31":
             lambda: plan(spec(seeds=(0, 1)), max_jobs=31),
         "run 0: unknown scene 'nope'":
@@ -348,7 +349,7 @@ def test_results_picture_takes_plain_rows(tmp_path):
         plot_results([], tmp_path / "empty.png")
 
 
-# --- the example file and the layering rule --------------------------------------------------------
+# --- the example file and the layering rule ---------------------------------------------------
 
 def test_paper_example_is_the_paper_matrix():
     from pathlib import Path

@@ -108,8 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_settings_options(be)
 
     from .labeling.command import add_label_parser
+    from .experiments.cli import add_experiment_parser
 
     add_label_parser(sub)
+    add_experiment_parser(sub)
 
     # Listed for --help; dispatched before parsing (they have their own options and --help).
     sub.add_parser("serve", help="run the job service with an embedded worker "
@@ -152,7 +154,7 @@ def settings_from_args(args: argparse.Namespace) -> StylizeSettings:
 
 def _load_inputs(args: argparse.Namespace):
     """Scene, prompt specs and settings, validated before any model is loaded."""
-    from .pipeline import parse_prompts
+    from .prompts import resolve_prompts
     from .scene import load_scene
 
     prompts = _parse_pairs(args.prompt, "--prompt")
@@ -165,7 +167,7 @@ def _load_inputs(args: argparse.Namespace):
     settings = settings_from_args(args)
     labels = args.predicted_labels or args.labels
     scene = load_scene(args.scene, labels=labels, up=args.up, densify=args.densify)
-    specs = parse_prompts(prompts, scene)
+    specs = resolve_prompts(prompts, scene.categories())
     resolved = [f"'{key}' -> {spec.category.name} ({spec.category.id}), "
                 f"{int((scene.labels == spec.category.id).sum())} vertices: {spec.label}"
                 for key, spec in zip(prompts, specs)]
@@ -291,6 +293,10 @@ def main(argv: list[str] | None = None) -> int:
             from .labeling.command import cmd_label
 
             return cmd_label(args)
+        if args.command == "experiment":
+            from .experiments.cli import cmd_experiment
+
+            return cmd_experiment(args)
         return cmd_stylize(args) if args.command == "stylize" else cmd_bench(args)
     except (CliError, ValueError, ModelUnavailableError) as exc:
         print(f"lasst: error: {exc}", file=sys.stderr)

@@ -237,21 +237,35 @@ def cmd_bench(args: argparse.Namespace) -> int:
                      [m.strip() for m in args.modes.split(",") if m.strip()])
 
 
+#: Entry-point group of the commands another package provides (the job service registers
+#: `serve` and `worker` in its pyproject.toml); each is `main(argv) -> int` with its own options.
+COMMAND_GROUP = "lasst.commands"
+#: Those commands, with the extra that installs their package.
+SERVICE_COMMANDS = {"serve": "server", "worker": "server"}
+
+
 def _service_command(command: str, rest: list[str]) -> int:
-    """`serve` / `worker` live in the service package and parse their own options."""
-    try:
-        from server import cli as server_cli
-    except ImportError as exc:
-        print(f"lasst: error: '{command}' needs the service extras "
-              f"(pip install 'lasst[server]'): {exc}", file=sys.stderr)
+    """Run a command registered under COMMAND_GROUP; lasst itself never imports the service."""
+    from importlib.metadata import entry_points
+
+    hint = f"pip install 'lasst[{SERVICE_COMMANDS[command]}]'"
+    found = [ep for ep in entry_points(group=COMMAND_GROUP) if ep.name == command]
+    if not found:
+        print(f"lasst: error: '{command}' is part of the job service, which is not installed "
+              f"({hint})", file=sys.stderr)
         return 2
-    fn = server_cli.serve_main if command == "serve" else server_cli.worker_main
+    try:
+        fn = found[0].load()
+    except ImportError as exc:
+        print(f"lasst: error: '{command}' needs the job service's packages ({hint}): {exc}",
+              file=sys.stderr)
+        return 2
     return int(fn(rest) or 0)
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in ("serve", "worker"):
+    if argv and argv[0] in SERVICE_COMMANDS:
         return _service_command(argv[0], argv[1:])
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     parser = build_parser()

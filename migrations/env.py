@@ -6,10 +6,10 @@ from logging.config import fileConfig
 from alembic import context
 from sqlalchemy import pool
 
-from server.db import Base, make_engine
-from server.settings import Settings
+from server.core.db import Base, make_engine
+from server.core.settings import Settings
 
-import server.models  # noqa: F401  (registers the tables on Base.metadata)
+import server.core.models  # noqa: F401  (registers the tables on Base.metadata)
 
 try:  # the study app's tables live on the same Base, when that package is present
     import study_app.models  # noqa: F401

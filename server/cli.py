@@ -5,8 +5,9 @@ directory, the API in this process and one real Celery worker in a child process
 dies) executing the same task code as a deployment's workers. ``lasst worker`` starts a worker
 against whatever ``LASST_DATABASE_URL`` / ``LASST_BROKER_URL`` / ``LASST_DATA_DIR`` name.
 
-``lasst/cli.py`` calls :func:`serve_main` and :func:`worker_main` lazily; ``python -m server.cli
-serve|worker ...`` works as well.
+``lasst serve`` / ``lasst worker`` find :func:`serve_main` and :func:`worker_main` through the
+``lasst.commands`` entry points this package registers (``pyproject.toml``); ``python -m
+server.cli serve|worker ...`` works as well.
 """
 from __future__ import annotations
 
@@ -21,38 +22,10 @@ import threading
 import time
 from pathlib import Path
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+from server.core import lifecycle, queue
+from server.core.migrate import REPO_ROOT, upgrade_database
+
 log = logging.getLogger("lasst.serve")
-
-
-# --- migrations --------------------------------------------------------------------------------
-def alembic_config(database_url: str | None = None):
-    from alembic.config import Config
-
-    ini = REPO_ROOT / "alembic.ini"
-    script_location = REPO_ROOT / "migrations"
-    if not script_location.is_dir():
-        raise SystemExit(f"lasst: the migrations directory is missing ({script_location})")
-    cfg = Config(str(ini)) if ini.is_file() else Config()
-    cfg.set_main_option("script_location", str(script_location))
-    cfg.attributes["configure_logger"] = False
-    if database_url:
-        cfg.set_main_option("sqlalchemy.url", database_url.replace("%", "%%"))
-    return cfg
-
-
-def upgrade_database(database_url: str | None = None) -> None:
-    alembic_logger = logging.getLogger("alembic")
-    level = alembic_logger.level
-    alembic_logger.setLevel(logging.WARNING)
-    try:
-        from alembic import command
-
-        from server.settings import get_settings
-
-        command.upgrade(alembic_config(database_url or get_settings().resolved_database_url), "head")
-    finally:
-        alembic_logger.setLevel(level)
 
 
 # --- worker ------------------------------------------------------------------------------------
@@ -82,13 +55,14 @@ def worker_main(argv: list[str] | None = None) -> int:
         os.environ["LASST_DEVICE"] = args.device
     if args.concurrency < 1:
         raise SystemExit("lasst worker: --concurrency must be at least 1")
-    from server.settings import get_settings, reset_settings_cache
+    from server.core.settings import get_settings, reset_settings_cache
 
     reset_settings_cache()
     settings = get_settings()
-    settings.ensure_dirs()
+    settings.storage.ensure_dirs()
     logging.basicConfig(level=args.loglevel.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from worker.app import QUEUE, celery_app
+    from server.core.queue import QUEUE
+    from worker.app import celery_app
 
     hostname = args.hostname or f"lasst@{socket.gethostname()}.{os.getpid()}"
     celery_argv = [
@@ -135,16 +109,15 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def requeue_dead_local_jobs() -> list[str]:
+def requeue_dead_local_jobs() -> None:
     """Running jobs owned by a process of this host that no longer exists go back to queued."""
     from sqlalchemy import select
 
-    from server import services
-    from server.db import session_scope
-    from server.models import Job
+    from server.core.db import session_scope
+    from server.core.models import Job
+    from server.core.settings import get_settings
 
     host = socket.gethostname()
-    out: list[str] = []
     with session_scope() as session:
         workers = set(session.scalars(select(Job.worker).where(Job.status == "running")))
         for w in workers:
@@ -152,8 +125,7 @@ def requeue_dead_local_jobs() -> list[str]:
                 continue
             h, _, pid = w.rpartition(":")
             if h == host and pid.isdigit() and not _pid_alive(int(pid)):
-                out.extend(services.requeue_jobs_of_worker(session, w))
-    return out
+                lifecycle.recover(session, get_settings(), worker=w, resend="none")
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
@@ -204,17 +176,16 @@ class WorkerSupervisor:
             self.proc = self._spawn()
 
     @staticmethod
-    def _requeue(pid: int) -> None:
-        from server import services
-        from server.db import session_scope
+    def _requeue(pid: int, resend: str = "queued") -> None:
+        """The dead worker's running jobs back to queued; by default every queued job is sent
+        again, as the dead worker may have taken a message it never claimed."""
+        from server.core.db import session_scope
+        from server.core.settings import get_settings
 
         try:
             with session_scope() as session:
-                services.requeue_jobs_of_worker(session, services.worker_name(pid))
-                # Also re-send queued jobs: the dead worker may have taken a message it never
-                # claimed (the SQLite broker does not redeliver). Duplicates are dropped.
-                ids = services.queued_job_ids(session)
-            services.enqueue_many(ids)
+                lifecycle.recover(session, get_settings(), worker=lifecycle.worker_name(pid),
+                                  resend=resend)
         except Exception as exc:  # noqa: BLE001
             print(f"lasst serve: could not requeue the worker's jobs: {exc}", file=sys.stderr)
 
@@ -230,14 +201,7 @@ class WorkerSupervisor:
             proc.kill()
             proc.wait()
         # A job interrupted by the shutdown runs again on the next start.
-        try:
-            from server import services
-            from server.db import session_scope
-
-            with session_scope() as session:
-                services.requeue_jobs_of_worker(session, services.worker_name(proc.pid))
-        except Exception:  # noqa: BLE001
-            pass
+        self._requeue(proc.pid, resend="none")
 
 
 def _lock_data_dir(data_dir: Path):
@@ -263,14 +227,14 @@ def serve_main(argv: list[str] | None = None) -> int:
     args = _serve_parser().parse_args(argv)
     if args.data_dir:
         os.environ["LASST_DATA_DIR"] = str(Path(args.data_dir).expanduser().resolve())
-    from server.settings import get_settings, reset_settings_cache
+    from server.core.settings import get_settings, reset_settings_cache
 
     reset_settings_cache()
     try:
         settings = get_settings()
     except Exception as exc:  # noqa: BLE001 - pydantic's message names the bad variable
         raise SystemExit(f"lasst serve: bad configuration: {exc}") from None
-    settings.ensure_dirs()
+    settings.storage.ensure_dirs()
     os.environ["LASST_DATA_DIR"] = str(settings.data_dir)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
@@ -283,11 +247,8 @@ def serve_main(argv: list[str] | None = None) -> int:
     if not args.no_worker:
         if settings.resolved_broker_url.startswith("sqla+"):
             # Messages of a previous run are re-sent by the startup recovery from the jobs table.
-            from worker.app import celery_app
-
             try:
-                with celery_app.connection_for_write() as conn:
-                    celery_app.amqp.TaskConsumer(conn).purge()
+                queue.purge()
             except Exception as exc:  # noqa: BLE001
                 log.warning("could not purge the embedded broker: %s", exc)
         env = dict(os.environ)

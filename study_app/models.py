@@ -1,4 +1,4 @@
-"""Tables of the user-study toolbox, on the service's ``server.db.Base``.
+"""Tables of the user-study toolbox, on the service's ``server.core.db.Base``.
 
 Created only by the Alembic revision ``migrations/versions/0002_study_app.py``. Participants
 never see a database id: trials and meshes are addressed by random tokens (``Trial.token``,
@@ -15,8 +15,8 @@ from sqlalchemy import (JSON, Boolean, CheckConstraint, Float, ForeignKey, Integ
                         UniqueConstraint)
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
-import server.models  # noqa: F401  (scenes and jobs, referenced by foreign keys)
-from server.db import Base, UTCDateTime, utcnow
+import server.core.models  # noqa: F401  (scenes and jobs, referenced by foreign keys)
+from server.core.db import Base, UTCDateTime, utcnow
 
 
 def new_id() -> str:

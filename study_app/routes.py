@@ -1,4 +1,5 @@
-"""HTTP routes of the study toolbox, mounted into the service's FastAPI app by ``include_study``.
+"""HTTP routes of the study toolbox, mounted into the service's app (``server.app``) by
+``include_study``.
 
 * ``admin_router``: ``/studies...`` JSON and CSV, guarded by the service's API token.
 * ``participant_router``: ``/study/{study_id}...`` HTML pages, the choice endpoint and the
@@ -26,10 +27,11 @@ from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from sqlalchemy import select
 
-from server.deps import SessionDep, SettingsDep, require_token
-from study_app import services
+from server.core.deps import SessionDep, SettingsDep, require_token
+from server.core.errors import Invalid, NotFound, ServiceError
 from study_app.models import Participant, Study
 from study_app.schemas import ChoiceIn, StudyCreate
+from study_app.services import assets, pairs, participation, results, studies
 
 log = logging.getLogger(__name__)
 
@@ -56,36 +58,36 @@ def _bool_query(value: str | None, name: str) -> bool | None:
         return True
     if v in ("0", "false", "no", "off"):
         return False
-    raise services.StudyError(f"{name} must be true or false, got {value!r}")
+    raise Invalid(f"{name} must be true or false, got {value!r}")
 
 
 @admin_router.post("/studies", status_code=status.HTTP_201_CREATED,
                    summary="Create an A/B study; its pairs are gathered from succeeded jobs")
 def create_study(spec: StudyCreate, session: SessionDep, settings: SettingsDep) -> dict:
-    study, added = services.create_study(session, spec, settings.data_dir)
-    detail = services.study_detail(session, study)
+    study, added = studies.create_study(session, spec, settings.storage)
+    detail = studies.study_detail(session, study)
     detail["pairs_added"] = added
     return detail
 
 
 @admin_router.get("/studies", summary="List studies")
 def list_studies(session: SessionDep) -> list[dict]:
-    return [services.study_summary(s)
+    return [studies.study_summary(s)
             for s in session.scalars(select(Study).order_by(Study.created_at)).all()]
 
 
 @admin_router.get("/studies/{study_id}", summary="A study: pairs, participants, choices so far")
 def get_study(study_id: str, session: SessionDep) -> dict:
-    return services.study_detail(session, services.get_study(session, study_id))
+    return studies.study_detail(session, studies.get_study(session, study_id))
 
 
 @admin_router.post("/studies/{study_id}/pairs/refresh",
                    summary="Add the pairs of jobs that succeeded since the study was created")
 def refresh_pairs(study_id: str, session: SessionDep, settings: SettingsDep) -> dict:
-    study = services.get_study(session, study_id)
-    added = services.add_pairs(session, study, settings.data_dir)
+    study = studies.get_study(session, study_id)
+    added = pairs.add_pairs(session, study, settings.storage)
     session.commit()
-    return {"pairs_added": added, **services.study_detail(session, study)}
+    return {"pairs_added": added, **studies.study_detail(session, study)}
 
 
 @admin_router.get("/studies/{study_id}/results",
@@ -93,24 +95,24 @@ def refresh_pairs(study_id: str, session: SessionDep, settings: SettingsDep) -> 
 def get_results(study_id: str, session: SessionDep,
                 exclude: Annotated[str | None, Query(description="apply the exclusion rule "
                                                      "(default: the study's setting)")] = None) -> dict:
-    study = services.get_study(session, study_id)
-    return services.results(session, study, _bool_query(exclude, "exclude"))
+    study = studies.get_study(session, study_id)
+    return results.results(session, study, _bool_query(exclude, "exclude"))
 
 
 @admin_router.get("/studies/{study_id}/results.csv", response_class=PlainTextResponse,
                   summary="The preference table as CSV: one row per comparison")
 def get_results_csv(study_id: str, session: SessionDep,
                     exclude: str | None = None) -> Response:
-    study = services.get_study(session, study_id)
-    res = services.results(session, study, _bool_query(exclude, "exclude"))
-    return _csv(services.results_csv(res), f"study-{study.id}-results.csv")
+    study = studies.get_study(session, study_id)
+    res = results.results(session, study, _bool_query(exclude, "exclude"))
+    return _csv(results.results_csv(res), f"study-{study.id}-results.csv")
 
 
 @admin_router.get("/studies/{study_id}/choices.csv", response_class=PlainTextResponse,
                   summary="Every choice, one row each")
 def get_choices_csv(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
-    study = services.get_study(session, study_id)
-    return _csv(services.choices_csv(session, study, _bool_query(exclude, "exclude")),
+    study = studies.get_study(session, study_id)
+    return _csv(results.choices_csv(session, study, _bool_query(exclude, "exclude")),
                 f"study-{study.id}-choices.csv")
 
 
@@ -137,22 +139,31 @@ def _set_cookie(resp: Response, request: Request, study: Study, participant: Par
 
 
 def _participant(request: Request, session, study: Study) -> Participant | None:
-    return services.find_participant(session, study, request.cookies.get(COOKIE))
+    return participation.find_participant(session, study, request.cookies.get(COOKIE))
 
 
 def _to_trial(study: Study) -> RedirectResponse:
     return RedirectResponse(f"/study/{study.id}/trial", status_code=status.HTTP_303_SEE_OTHER)
 
 
+def _to_consent(study: Study) -> RedirectResponse:
+    return RedirectResponse(f"/study/{study.id}", status_code=status.HTTP_303_SEE_OTHER)
+
+
+def _enter(request: Request, study: Study, participant: Participant) -> RedirectResponse:
+    """On to the participant's trial, remembering them in the study's cookie."""
+    resp = _to_trial(study)
+    _set_cookie(resp, request, study, participant)
+    return resp
+
+
 @participant_router.get("/{study_id}", response_class=HTMLResponse, summary="Consent page")
 def consent_page(study_id: str, request: Request, session: SessionDep,
                  pid: Annotated[str | None, Query(max_length=255)] = None) -> Response:
-    study = services.get_study(session, study_id)
-    known = services.find_external(session, study, pid) if pid else None
+    study = studies.get_study(session, study_id)
+    known = participation.find_external(session, study, pid) if pid else None
     if known is not None:  # a crowdsourcing site sends the same id again: resume
-        resp = _to_trial(study)
-        _set_cookie(resp, request, study, known)
-        return resp
+        return _enter(request, study, known)
     current = _participant(request, session, study)
     return _page(request, "consent.html", study, pid=pid or "", current=current, error=None)
 
@@ -160,35 +171,31 @@ def consent_page(study_id: str, request: Request, session: SessionDep,
 @participant_router.post("/{study_id}/consent", summary="I agree: enrol and start")
 def consent(study_id: str, request: Request, session: SessionDep,
             pid: Annotated[str, Form(max_length=255)] = "") -> Response:
-    study = services.get_study(session, study_id)
-    participant = services.enrol(session, study, external_id=pid or None,
-                                 user_agent=request.headers.get("user-agent"))
-    resp = _to_trial(study)
-    _set_cookie(resp, request, study, participant)
-    return resp
+    study = studies.get_study(session, study_id)
+    participant = participation.enrol(session, study, external_id=pid or None,
+                                      user_agent=request.headers.get("user-agent"))
+    return _enter(request, study, participant)
 
 
 @participant_router.post("/{study_id}/resume", summary="Continue with a participant code")
 def resume(study_id: str, request: Request, session: SessionDep,
            code: Annotated[str, Form(max_length=64)] = "") -> Response:
-    study = services.get_study(session, study_id)
-    participant = services.find_participant(session, study, code)
+    study = studies.get_study(session, study_id)
+    participant = participation.find_participant(session, study, code)
     if participant is None:
         return _page(request, "consent.html", study, status_code=404, pid="", current=None,
                      error="We do not know this participant code. Please check it and try again.")
-    resp = _to_trial(study)
-    _set_cookie(resp, request, study, participant)
-    return resp
+    return _enter(request, study, participant)
 
 
 @participant_router.get("/{study_id}/trial", response_class=HTMLResponse,
                         summary="The participant's current trial (or a break, or the end)")
 def trial_page(study_id: str, request: Request, session: SessionDep) -> Response:
-    study = services.get_study(session, study_id)
+    study = studies.get_study(session, study_id)
     participant = _participant(request, session, study)
     if participant is None:
-        return RedirectResponse(f"/study/{study.id}", status_code=status.HTTP_303_SEE_OTHER)
-    st = services.state(session, study, participant)
+        return _to_consent(study)
+    st = participation.state(session, study, participant)
     groups_total = study.groups_per_participant
     if st.kind == "empty":
         return _page(request, "error.html", study, status_code=503,
@@ -198,8 +205,8 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
     if st.kind == "break":
         return _page(request, "break.html", study, participant=participant, group=st.group,
                      groups_total=groups_total)
-    services.mark_shown(session, st.trial)
-    view = services.trial_view(session, study, st.trial)
+    participation.mark_shown(session, st.trial)
+    view = participation.trial_view(session, study, st.trial)
     base = f"/study/{study.id}"
     config = {
         "trial": st.trial.token,
@@ -216,25 +223,25 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
 
 @participant_router.post("/{study_id}/next", summary="Start the next group after a break")
 def next_group(study_id: str, request: Request, session: SessionDep) -> Response:
-    study = services.get_study(session, study_id)
+    study = studies.get_study(session, study_id)
     participant = _participant(request, session, study)
     if participant is None:
-        return RedirectResponse(f"/study/{study.id}", status_code=status.HTTP_303_SEE_OTHER)
-    st = services.state(session, study, participant)
+        return _to_consent(study)
+    st = participation.state(session, study, participant)
     if st.kind == "break":
-        services.draw_next_group(session, study, participant)
+        participation.draw_next_group(session, study, participant)
     return _to_trial(study)
 
 
 @participant_router.post("/{study_id}/choice", summary="Record the choice of one trial (idempotent)")
 def post_choice(study_id: str, body: ChoiceIn, request: Request, session: SessionDep) -> JSONResponse:
-    study = services.get_study(session, study_id)
+    study = studies.get_study(session, study_id)
     participant = _participant(request, session, study)
     if participant is None:
         return JSONResponse({"detail": "no participant: open the study link first"},
                             status_code=status.HTTP_403_FORBIDDEN)
-    choice, created = services.record_choice(session, participant, body.trial, body.side,
-                                             body.response_ms)
+    choice, created = participation.record_choice(session, participant, body.trial, body.side,
+                                                  body.response_ms)
     return JSONResponse({"recorded": True, "duplicate": not created, "side": choice.side,
                          "next": f"/study/{study.id}/trial"},
                         status_code=status.HTTP_201_CREATED if created else status.HTTP_200_OK)
@@ -244,10 +251,10 @@ def post_choice(study_id: str, body: ChoiceIn, request: Request, session: Sessio
                         response_class=Response)
 def asset(study_id: str, token: str, request: Request, session: SessionDep,
           settings: SettingsDep) -> Response:
-    study = services.get_study(session, study_id)
+    study = studies.get_study(session, study_id)
     if _participant(request, session, study) is None:
-        raise services.NotFound("no such asset")
-    path = services.asset_file(session, study, token, settings.data_dir)
+        raise NotFound("no such asset")
+    path = assets.asset_file(session, study, token, settings.storage)
     headers = {"Cache-Control": "private, max-age=86400", "Vary": "Accept-Encoding"}
     if "gzip" in request.headers.get("accept-encoding", "").lower():
         return FileResponse(path, media_type="model/gltf-binary",
@@ -263,11 +270,12 @@ def _wants_html(request: Request) -> bool:
             and "/asset/" not in path and "text/html" in request.headers.get("accept", ""))
 
 
-async def _study_error(request: Request, exc: services.StudyError) -> Response:
-    if _wants_html(request):
-        return HTMLResponse(TEMPLATES.get_template("error.html").render(
-            title="Room style study", message=exc.message), status_code=exc.status_code)
-    return JSONResponse({"detail": exc.message}, status_code=exc.status_code)
+def error_page(request: Request, exc: ServiceError) -> Response | None:
+    """A participant's page answers an error as an HTML page; anything else is left to JSON."""
+    if not _wants_html(request):
+        return None
+    return HTMLResponse(TEMPLATES.get_template("error.html").render(
+        title="Room style study", message=exc.detail), status_code=exc.status_code)
 
 
 async def _vendor_missing(request: Request) -> Response:
@@ -288,10 +296,6 @@ def include_study(app: FastAPI) -> None:
         log.warning("three.js not found under %s: the study viewer needs `npm ci`", three)
         app.add_api_route("/study/vendor/three/{path:path}", _vendor_missing,
                           include_in_schema=False)
-    app.add_exception_handler(services.StudyError, _study_error)
     app.include_router(admin_router)
     app.include_router(participant_router)
 
-
-#: The name ``server.app`` looks for (``study_app.routes.mount(app)``).
-mount = include_study

@@ -18,15 +18,21 @@ import logging
 import shutil
 import threading
 import time
-from typing import Any
+from typing import Any, Callable
 
 from celery.exceptions import SoftTimeLimitExceeded
 from celery.signals import worker_process_init, worker_ready, worker_shutdown
 
-from server import services
-from server.db import session_scope
-from server.settings import Settings, get_settings
-from worker.app import TASK_NAME, celery_app
+from lasst.report import RunReport
+
+from server.core import lifecycle
+from server.core.db import session_scope
+from server.core.errors import ServiceError
+from server.core.queue import TASK_NAME
+from server.core.rows import get_scene
+from server.core.scene_files import load_scene_for_job
+from server.core.settings import Settings, get_settings
+from worker.app import celery_app
 
 log = logging.getLogger("lasst.worker")
 
@@ -67,11 +73,11 @@ def _start_preload() -> None:
 class JobMonitor(threading.Thread):
     """Writes progress + heartbeat, reads the cancel flag, enforces the soft time limit."""
 
-    def __init__(self, settings: Settings, job_id: str, attempt: int) -> None:
-        super().__init__(name=f"monitor-{job_id[:8]}", daemon=True)
+    def __init__(self, settings: Settings, claim: lifecycle.Claim) -> None:
+        super().__init__(name=f"monitor-{claim.job.id[:8]}", daemon=True)
         self.settings = settings
-        self.job_id = job_id
-        self.attempt = attempt
+        self.claim = claim
+        self.job_id = claim.job.id
         self.interval = settings.progress_interval_s
         self.heartbeat_every = max(self.interval, min(5.0, settings.heartbeat_stale_s / 4))
         self.started = time.monotonic()
@@ -112,7 +118,7 @@ class JobMonitor(threading.Thread):
         now = time.monotonic()
         with session_scope() as session:
             if latest != self._written or now - self._last_write >= self.heartbeat_every:
-                owned, cancel = services.heartbeat(session, self.job_id, self.attempt, latest)
+                owned, cancel = lifecycle.heartbeat(session, self.claim, latest)
                 self._written = latest
                 self._last_write = now
                 if not owned:
@@ -120,7 +126,7 @@ class JobMonitor(threading.Thread):
                     self.cancel.set()
                     return
             else:
-                cancel = services.cancel_requested(session, self.job_id)
+                cancel = lifecycle.cancel_requested(session, self.job_id)
         if cancel:
             self.cancel.set()
 
@@ -134,83 +140,51 @@ class JobMonitor(threading.Thread):
         return self._latest
 
 
-def _summaries(report: dict[str, Any], started: float, queued_s: float | None):
-    cats = report.get("categories") or []
-    scores = [c["clip_score"] for c in cats if isinstance(c.get("clip_score"), (int, float))]
-    clip_score = float(sum(scores) / len(scores)) if scores else None
-    timings: dict[str, Any] = {
-        "queued_s": queued_s,
-        "total_s": round(time.monotonic() - started, 3) if started else None,
-        "categories": [
-            {
-                "name": c.get("name"),
-                "preprocess_s": c.get("preprocess_seconds"),
-                "optimize_s": c.get("optimize_seconds"),
-                "clip_score": c.get("clip_score"),
-            }
-            for c in cats
-        ],
-    }
-    return clip_score, timings
+def _outcome(job_id: str, attempt: int, ok: bool, status: str) -> str:
+    """``status`` once recorded; ``skipped`` when the attempt had lost the job."""
+    if not ok:
+        log.warning("job %s: attempt %d lost ownership; result not recorded", job_id, attempt)
+        return "skipped"
+    log.info("job %s: %s", job_id, status)
+    return status
 
 
 def execute_job(job_id: str, worker: str | None = None) -> str:
     """Run one job to a final status; returns that status, or ``skipped``."""
-    import json
-
     settings = get_settings()
-    worker = worker or services.worker_name()
+    storage = settings.storage
+    worker = worker or lifecycle.worker_name()
     with session_scope() as session:
-        claim = services.claim_job(session, settings, job_id, worker)
+        claim = lifecycle.claim(session, settings, job_id, worker)
     if claim is None:
         log.info("job %s: not claimable (finished, cancelled or running elsewhere); skipped", job_id)
         return "skipped"
     job, attempt = claim.job, claim.attempt
     log.info("job %s: attempt %d started on %s", job_id, attempt, worker)
     started = time.monotonic()
-    queued_s = None
-    if job.started_at and job.created_at:
-        queued_s = round((job.started_at - job.created_at).total_seconds(), 3)
 
-    results_root = settings.results_dir
-    results_root.mkdir(parents=True, exist_ok=True)
-    out_dir = results_root / job.id
-    rel_out = f"results/{job.id}"
-    for stale in results_root.glob(f".{job.id}.tmp-*"):
-        shutil.rmtree(stale, ignore_errors=True)
-
-    def finish(status: str, **kw: Any) -> str:
+    def record(status: str, transition: Callable[[Any], bool]) -> str:
         with session_scope() as session:
-            ok = services.finish_job(session, job.id, attempt, status, **kw)
-        if not ok:
-            log.warning("job %s: attempt %d lost ownership; result not recorded", job_id, attempt)
-            return "skipped"
-        log.info("job %s: %s", job_id, status)
-        return status
+            ok = transition(session)
+        return _outcome(job_id, attempt, ok, status)
 
-    report_path = out_dir / "report.json"
-    if report_path.is_file():
-        # A killed attempt finished writing but died before recording it: adopt that result.
-        try:
-            report = json.loads(report_path.read_text())
-        except (OSError, ValueError):
-            report = None
-        if report is not None:
-            clip_score, timings = _summaries(report, 0.0, queued_s)
-            cats = report.get("categories") or []
-            progress = None
-            if cats:
-                last = cats[-1]
-                progress = {"category_index": len(cats), "category_count": len(cats),
-                            "category_name": str(last.get("name", ""))[:64],
-                            "iteration": last.get("iterations"), "iterations": last.get("iterations")}
-            return finish("succeeded", clip_score=clip_score, timings=timings, result_dir=rel_out,
-                          progress=progress)
+    def fail(error: str, progress: dict[str, Any] | None = None) -> str:
+        return record("failed", lambda s: lifecycle.fail(s, claim, error, progress))
+
+    storage.results_dir.mkdir(parents=True, exist_ok=True)
+    storage.remove_partial_results(job.id)
+    out_dir = storage.result_dir(job.id)
+    with session_scope() as session:
+        adopted = lifecycle.adopt(session, storage, claim)
+    if adopted is not None:
+        # A killed attempt finished writing but died before recording it: that result stands.
+        return _outcome(job_id, attempt, adopted, "succeeded")
     if out_dir.exists():
         shutil.rmtree(out_dir, ignore_errors=True)
 
-    monitor = JobMonitor(settings, job.id, attempt)
+    monitor = JobMonitor(settings, claim)
     monitor.start()
+    time_limit = f"time limit of {settings.soft_time_limit_s} s exceeded"
     try:
         from lasst.clip import ModelUnavailableError
         from lasst.pipeline import Cancelled, run_to_directory
@@ -219,46 +193,45 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
 
         try:
             with session_scope() as session:
-                scene_row = services.get_scene(session, job.scene_id)
-            scene = services.load_scene_for_job(settings, scene_row, job.settings.get("mask", "gt"))
+                scene_row = get_scene(session, job.scene_id)
+            scene = load_scene_for_job(storage, scene_row, job.settings.get("mask", "gt"))
             st = StylizeSettings.from_dict(job.settings).replace(
                 device=settings.device, threads=settings.threads
             )
             clip = _get_clip(settings.clip_model, settings.device, st.precision)
-            report = run_to_directory(
+            report = RunReport.from_json(run_to_directory(
                 scene, dict(job.prompts), st, clip, out_dir,
                 progress=monitor.on_progress, should_cancel=monitor.should_cancel,
                 log=lambda msg: log.info("job %s: %s", job_id, msg),
-            )
+            ))
         except Cancelled:
             monitor.stop()
             if monitor.lost:
                 return "skipped"
             if monitor.timed_out:
-                return finish("failed", error=f"time limit of {settings.soft_time_limit_s} s exceeded",
-                              progress=monitor.last_progress)
-            return finish("cancelled", progress=monitor.last_progress)
+                return fail(time_limit, monitor.last_progress)
+            return record("cancelled", lambda s: lifecycle.cancelled(s, claim, monitor.last_progress))
         except SoftTimeLimitExceeded:
-            return finish("failed", error=f"time limit of {settings.soft_time_limit_s} s exceeded",
-                          progress=monitor.last_progress)
-        except services.ServiceError as exc:
-            return finish("failed", error=exc.detail)
+            return fail(time_limit, monitor.last_progress)
+        except ServiceError as exc:
+            return fail(exc.detail)
         except (SceneError, ModelUnavailableError, ValueError) as exc:
-            return finish("failed", error=str(exc))
+            return fail(str(exc))
         except MemoryError:
-            return finish("failed", error="out of memory")
+            return fail("out of memory")
         except Exception as exc:  # noqa: BLE001 - recorded on the job, full trace in the log
             log.exception("job %s failed", job_id)
-            return finish("failed", error=f"internal error: {type(exc).__name__}: {exc}")
+            return fail(f"internal error: {type(exc).__name__}: {exc}")
         monitor.stop()
         if monitor.lost:
             return "skipped"
-        clip_score, timings = _summaries(report, started, queued_s)
         final = dict(monitor.last_progress or {})
         if final.get("iterations"):
             final["iteration"] = final["iterations"]
-        return finish("succeeded", clip_score=clip_score, timings=timings, result_dir=rel_out,
-                      progress=final or None)
+        total_s = round(time.monotonic() - started, 3)
+        return record("succeeded", lambda s: lifecycle.succeed(
+            s, claim, report, result_dir=storage.result_ref(job.id), total_s=total_s,
+            progress=final or None))
     finally:
         monitor.stop()
 
@@ -277,10 +250,8 @@ _reaper_stop = threading.Event()
 
 
 def reap_once(settings: Settings | None = None) -> list[str]:
-    settings = settings or get_settings()
     with session_scope() as session:
-        ids = services.requeue_stale_jobs(session, settings)
-    return services.enqueue_many(ids)
+        return lifecycle.recover(session, settings or get_settings())
 
 
 def _reaper_loop() -> None:

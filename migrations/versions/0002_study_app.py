@@ -9,7 +9,7 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-from server.db import UTCDateTime
+from server.core.db import UTCDateTime
 
 
 revision = '0002_study_app'

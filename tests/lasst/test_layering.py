@@ -12,7 +12,7 @@ def test_library_imports_no_service_package():
         "import sys\n"
         "import lasst, lasst.scene, lasst.categories, lasst.settings, lasst.render, lasst.views,"
         " lasst.vcdn, lasst.losses, lasst.clip, lasst.pipeline, lasst.synthetic, lasst.testing,"
-        " lasst.cli, lasst.bench\n"
+        " lasst.cli, lasst.bench, lasst.prompts, lasst.report\n"
         f"bad = [m for m in sys.modules if m.split('.')[0] in {WEB_OR_QUEUE!r}]\n"
         "print(','.join(sorted(bad)))\n"
     )

@@ -10,12 +10,15 @@ Set ``LASST_TEST_PG_URL`` / ``LASST_TEST_REDIS_URL`` to point them elsewhere.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import pytest
 
 from lasst_server_testlib import (
     PG_BASE,
     REDIS_URL,
+    REPO,
     TOKEN,
     Service,
     Worker,
@@ -58,6 +61,18 @@ def redis_url():
 
 
 @pytest.fixture(scope="session")
+def service_metadata(tmp_path_factory):
+    """The package metadata pip would install from this checkout's pyproject.toml (entry points
+    included), in a directory to put before site-packages on PYTHONPATH: `lasst serve` finds the
+    service through it even where the shared environment installed an older checkout."""
+    out = tmp_path_factory.mktemp("metadata")
+    subprocess.run([sys.executable, "-c", "from setuptools import setup; setup()", "-q",
+                    "egg_info", "--egg-base", str(out)], cwd=REPO, check=True,
+                   capture_output=True, timeout=120)
+    return out
+
+
+@pytest.fixture(scope="session")
 def tiny_clip(tmp_path_factory):
     from lasst.testing import save_tiny_clip
 
@@ -69,7 +84,7 @@ def pg_service(pg_schema, redis_url, tiny_clip, tmp_path_factory):
     """The API on PostgreSQL + Redis, migrated with Alembic; no worker (tests start their own)."""
     from alembic import command
 
-    from server.cli import alembic_config
+    from server.core.migrate import alembic_config
 
     data_dir = tmp_path_factory.mktemp("data")
     db_url = pg_url_for_schema(pg_schema)

@@ -11,8 +11,8 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from alembic.script import ScriptDirectory
 
-from server.cli import alembic_config
-from server.db import Base, make_engine
+from server.core.migrate import alembic_config
+from server.core.db import Base, make_engine
 
 PG_BASE = os.environ.get("LASST_TEST_PG_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 
@@ -44,12 +44,8 @@ def _tables(url: str) -> set[str]:
 
 
 def _diff(url: str) -> list:
-    import server.models  # noqa: F401
-
-    try:
-        import study_app.models  # noqa: F401
-    except ImportError:
-        pass
+    import server.core.models  # noqa: F401
+    import study_app.models  # noqa: F401
     engine = make_engine(url)
     try:
         with engine.connect() as conn:

@@ -6,8 +6,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pytest
-
 BEFORE = Path(__file__).with_name("openapi_before.json")
 
 

@@ -21,20 +21,8 @@ FAST = {"image_size": 64, "max_views": 6, "min_views": 3, "search_candidates": 3
 
 
 def _serve_command() -> list[str]:
-    """`python -m lasst serve` once lasst's CLI forwards options to it; else server.cli directly."""
-    try:
-        import contextlib
-        import io
-
-        from lasst.cli import build_parser
-
-        with contextlib.redirect_stderr(io.StringIO()):
-            args = build_parser().parse_args(["serve", "--port", "1", "--data-dir", "x"])
-        if getattr(args, "command", None) == "serve" and (REPO / "lasst" / "__main__.py").is_file():
-            return [sys.executable, "-m", "lasst", "serve"]
-    except (ImportError, SystemExit, AttributeError):
-        pass
-    return [sys.executable, "-m", "server.cli", "serve"]
+    """`lasst serve`, found through the `lasst.commands` entry point (see `serve_env`)."""
+    return [sys.executable, "-m", "lasst", "serve"]
 
 
 class Serve:
@@ -107,11 +95,12 @@ class Serve:
 
 
 @pytest.fixture()
-def serve_env(tiny_clip):
+def serve_env(tiny_clip, service_metadata):
     env = {k: v for k, v in os.environ.items() if not k.startswith("LASST_")}
     env.update(LASST_CLIP_MODEL=str(tiny_clip), LASST_DEVICE="cpu", LASST_THREADS="1",
                LASST_PROGRESS_INTERVAL_S="0.2", HF_HUB_OFFLINE="1", PYTHONUNBUFFERED="1",
-               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), str(service_metadata),
+                                                        os.environ.get("PYTHONPATH")])))
     return env
 
 

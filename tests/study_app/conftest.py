@@ -40,7 +40,7 @@ def pg_url():
         c.execute(text(f'CREATE SCHEMA "{schema}"'))
     url = f"{PG_BASE}?options=-csearch_path%3D{schema}"
     yield url
-    from server.db import dispose_engines
+    from server.core.db import dispose_engines
 
     dispose_engines()
     with admin.connect() as c:
@@ -61,8 +61,8 @@ def study_env(pg_url, tmp_path_factory):
     }
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
-    from server.db import dispose_engines
-    from server.settings import reset_settings_cache
+    from server.core.db import dispose_engines
+    from server.core.settings import reset_settings_cache
 
     reset_settings_cache()
     dispose_engines()
@@ -88,7 +88,7 @@ def study_env(pg_url, tmp_path_factory):
 
 @pytest.fixture
 def session(study_env):
-    from server.db import get_sessionmaker
+    from server.core.db import get_sessionmaker
 
     s = get_sessionmaker()()
     yield s

@@ -31,7 +31,7 @@ class World:
     def scene(self, dataset: str = "scannet", seed: int = 0):
         from lasst.scene import write_obj
         from lasst.synthetic import make_room
-        from server.models import Scene
+        from server.core.models import Scene
 
         room = self.rooms.get(seed)
         if room is None:
@@ -54,7 +54,7 @@ class World:
             **overrides):
         from lasst.scene import write_obj
         from lasst.settings import StylizeSettings
-        from server.models import Job
+        from server.core.models import Job
 
         settings = StylizeSettings.from_dict({"iterations": 50, **overrides}).to_dict()
         jid = str(uuid.uuid4())

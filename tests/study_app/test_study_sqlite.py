@@ -19,8 +19,8 @@ def sqlite_env(study_env, tmp_path, monkeypatch, room_cache):
     from alembic import command
     from alembic.config import Config
 
-    from server.db import dispose_engines, get_sessionmaker
-    from server.settings import reset_settings_cache
+    from server.core.db import dispose_engines, get_sessionmaker
+    from server.core.settings import reset_settings_cache
 
     url = f"sqlite:///{tmp_path / 'lasst.sqlite3'}"
     monkeypatch.setenv("LASST_DATABASE_URL", url)
@@ -79,6 +79,6 @@ def test_sqlite_group_and_downgrade(sqlite_env):
         res = admin.get(f"/studies/{sid}/results", headers=auth).json()
         assert sum(row["cells"]["all"]["n"] for row in res["table"]) == 18
     world.session.close()
-    from server.db import dispose_engines
+    from server.core.db import dispose_engines
     dispose_engines()
     command.downgrade(cfg, "0001_scenes_jobs")

@@ -1,13 +1,12 @@
 """SQLAlchemy 2 models of the job service. Tables are created only by Alembic (``migrations/``).
 
-File paths are stored relative to ``LASST_DATA_DIR`` so that servers and workers on different
-machines can mount the shared storage at different places.
+File paths are stored relative to ``LASST_DATA_DIR`` (see ``server.core.storage``).
 """
 from __future__ import annotations
 
 import datetime as dt
 import uuid
-from typing import Any
+from typing import Any, Literal, get_args
 
 from sqlalchemy import (
     JSON,
@@ -22,11 +21,18 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
-from server.db import Base, UTCDateTime, utcnow
+from server.core.db import Base, UTCDateTime, utcnow
 
-DATASETS = ("scannet", "scenenn", "other")
-JOB_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+#: Where a scan comes from; results are reported per dataset (the paper's Table 1 columns).
+Dataset = Literal["scannet", "scenenn", "other"]
+DATASETS: tuple[str, ...] = get_args(Dataset)
+JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+JOB_STATUSES: tuple[str, ...] = get_args(JobStatus)
 TERMINAL_STATUSES = ("succeeded", "failed", "cancelled")
+
+
+def _one_of(column: str, values: tuple[str, ...]) -> str:
+    return f"{column} IN ({', '.join(repr(v) for v in values)})"
 
 
 def new_id() -> str:
@@ -36,13 +42,12 @@ def new_id() -> str:
 class Scene(Base):
     __tablename__ = "scenes"
     __table_args__ = (
-        CheckConstraint("dataset IN ('scannet', 'scenenn', 'other')", name="dataset"),
+        CheckConstraint(_one_of("dataset", DATASETS), name="dataset"),
     )
 
     id: Mapped[str] = mapped_column(String(36), primary_key=True, default=new_id)
     dataset: Mapped[str] = mapped_column(String(16), nullable=False, index=True)
     name: Mapped[str] = mapped_column(String(255), nullable=False, default="")
-    # Relative to the data dir.
     mesh_path: Mapped[str] = mapped_column(String(1024), nullable=False)
     labels_path: Mapped[str | None] = mapped_column(String(1024), nullable=True)
     predicted_labels_path: Mapped[str | None] = mapped_column(String(1024), nullable=True)
@@ -62,9 +67,7 @@ class Scene(Base):
 class Job(Base):
     __tablename__ = "jobs"
     __table_args__ = (
-        CheckConstraint(
-            "status IN ('queued', 'running', 'succeeded', 'failed', 'cancelled')", name="status"
-        ),
+        CheckConstraint(_one_of("status", JOB_STATUSES), name="status"),
         Index("ix_jobs_status_created_at", "status", "created_at"),
     )
 

@@ -12,12 +12,13 @@ import shutil
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.requests import ClientDisconnect, Request
 
-from server.services import ServiceError
+from server.core.errors import BadRequest, Invalid, TooLarge, UnsupportedMediaType
 
 HEAD_BYTES = 64
 
@@ -37,6 +38,9 @@ class StagedUpload:
     fields: dict[str, str] = field(default_factory=dict)
     files: dict[str, StagedFile] = field(default_factory=dict)
 
+    def uploaded(self, name: str) -> StagedFile | None:
+        return self.files.get(name)
+
     def cleanup(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
 
@@ -55,7 +59,6 @@ class _Collector:
         self._current_file: StagedFile | None = None
         self._fh = None
         self._text = bytearray()
-        self.error: ServiceError | None = None
 
     # header callbacks
     def on_part_begin(self) -> None:
@@ -78,19 +81,19 @@ class _Collector:
     def on_headers_finished(self) -> None:
         disposition = self._headers.get(b"content-disposition")
         if not disposition:
-            raise ServiceError(400, "a multipart part has no Content-Disposition header")
+            raise BadRequest("a multipart part has no Content-Disposition header")
         _, params = parse_options_header(disposition)
         raw_name = params.get(b"name")
         if raw_name is None:
-            raise ServiceError(400, "a multipart part has no field name")
+            raise BadRequest("a multipart part has no field name")
         name = raw_name.decode("utf-8", "replace")
         filename = params.get(b"filename")
         if name in self.staging.files or name in self.staging.fields:
-            raise ServiceError(422, f"field {name!r} was sent more than once")
+            raise Invalid(f"field {name!r} was sent more than once")
         self._current_name = name
         if name in self.file_fields:
             if filename is None:
-                raise ServiceError(422, f"field {name!r} must be a file")
+                raise Invalid(f"field {name!r} must be a file")
             # Generated name; the client's name only hints at the format later.
             path = self.staging.dir / f"{uuid.uuid4().hex}.part"
             self._current_file = StagedFile(
@@ -99,10 +102,10 @@ class _Collector:
             self._fh = open(path, "wb")
         elif name in self.text_fields:
             if filename is not None:
-                raise ServiceError(422, f"field {name!r} must be a plain value, not a file")
+                raise Invalid(f"field {name!r} must be a plain value, not a file")
         else:
             allowed = ", ".join(sorted(self.file_fields | self.text_fields))
-            raise ServiceError(422, f"unknown field {name!r}; expected: {allowed}")
+            raise Invalid(f"unknown field {name!r}; expected: {allowed}")
 
     def on_part_data(self, data: bytes, start: int, end: int) -> None:
         chunk = data[start:end]
@@ -115,7 +118,7 @@ class _Collector:
         else:
             self._text += chunk
             if len(self._text) > self.max_text:
-                raise ServiceError(422, f"field {self._current_name!r} is too long")
+                raise Invalid(f"field {self._current_name!r} is too long")
 
     def on_part_end(self) -> None:
         if self._current_file is not None:
@@ -126,7 +129,7 @@ class _Collector:
             try:
                 self.staging.fields[self._current_name] = self._text.decode("utf-8")
             except UnicodeDecodeError:
-                raise ServiceError(422, f"field {self._current_name!r} is not UTF-8 text") from None
+                raise Invalid(f"field {self._current_name!r} is not UTF-8 text") from None
         self._current_name = None
         self._current_file = None
 
@@ -138,7 +141,7 @@ class _Collector:
 
 async def receive_multipart(
     request: Request,
-    staging_root: Path,
+    new_staging_dir: Callable[[], Path],
     max_bytes: int,
     file_fields: set[str],
     text_fields: set[str],
@@ -148,23 +151,21 @@ async def receive_multipart(
     content_type = request.headers.get("content-type", "")
     ctype, params = parse_options_header(content_type)
     if ctype != b"multipart/form-data":
-        raise ServiceError(415, "send the scene as multipart/form-data")
+        raise UnsupportedMediaType("send the scene as multipart/form-data")
     boundary = params.get(b"boundary")
     if not boundary:
-        raise ServiceError(400, "multipart/form-data without a boundary")
+        raise BadRequest("multipart/form-data without a boundary")
     cap_mb = max_bytes / (1024 * 1024)
     declared = request.headers.get("content-length")
     if declared is not None:
         try:
             declared_n = int(declared)
         except ValueError:
-            raise ServiceError(400, "Content-Length is not a number") from None
+            raise BadRequest("Content-Length is not a number") from None
         if declared_n > max_bytes:
-            raise ServiceError(413, f"upload larger than the limit of {cap_mb:g} MB")
+            raise TooLarge(f"upload larger than the limit of {cap_mb:g} MB")
 
-    staging_root.mkdir(parents=True, exist_ok=True)
-    staging = StagedUpload(dir=staging_root / f"staging-{uuid.uuid4().hex}")
-    staging.dir.mkdir()
+    staging = StagedUpload(dir=new_staging_dir())
     collector = _Collector(staging, file_fields, text_fields, max_text)
     callbacks = {
         name: getattr(collector, name)
@@ -179,20 +180,20 @@ async def receive_multipart(
         async for chunk in request.stream():
             received += len(chunk)
             if received > max_bytes:
-                raise ServiceError(413, f"upload larger than the limit of {cap_mb:g} MB")
+                raise TooLarge(f"upload larger than the limit of {cap_mb:g} MB")
             if chunk:
                 parser.write(chunk)
         parser.finalize()
         if collector._current_name is not None:
-            raise ServiceError(400, "the multipart body ended in the middle of a part")
+            raise BadRequest("the multipart body ended in the middle of a part")
     except FormParserError as exc:
         collector.close()
         staging.cleanup()
-        raise ServiceError(400, f"malformed multipart body: {exc}") from None
+        raise BadRequest(f"malformed multipart body: {exc}") from None
     except ClientDisconnect:
         collector.close()
         staging.cleanup()
-        raise ServiceError(400, "the client disconnected during the upload") from None
+        raise BadRequest("the client disconnected during the upload") from None
     except BaseException:
         collector.close()
         staging.cleanup()

@@ -14,7 +14,7 @@ from pathlib import Path
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-TOKEN_FILE_NAME = "api_token"
+from server.core.storage import Storage
 
 
 class Settings(BaseSettings):
@@ -120,26 +120,14 @@ class Settings(BaseSettings):
         return int(self.max_upload_mb * 1024 * 1024)
 
     @property
-    def scenes_dir(self) -> Path:
-        return self.data_dir / "scenes"
-
-    @property
-    def results_dir(self) -> Path:
-        return self.data_dir / "results"
-
-    @property
-    def uploads_dir(self) -> Path:
-        return self.data_dir / "uploads"
-
-    def ensure_dirs(self) -> None:
-        for d in (self.data_dir, self.scenes_dir, self.results_dir, self.uploads_dir):
-            d.mkdir(parents=True, exist_ok=True)
+    def storage(self) -> Storage:
+        return Storage(self.data_dir)
 
     def resolve_api_token(self, create: bool = True) -> str:
         """The bearer token: LASST_API_TOKEN, else the one saved in the data dir (made on first use)."""
         if self.api_token:
             return self.api_token
-        path = self.data_dir / TOKEN_FILE_NAME
+        path = self.storage.token_file
         if path.exists():
             token = path.read_text().strip()
             if token:
@@ -148,7 +136,7 @@ class Settings(BaseSettings):
             raise RuntimeError(f"no API token: set LASST_API_TOKEN or create {path}")
         self.data_dir.mkdir(parents=True, exist_ok=True)
         token = secrets.token_urlsafe(32)
-        tmp = path.with_name(f".{TOKEN_FILE_NAME}.{os.getpid()}.tmp")
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as fh:
             fh.write(token + "\n")

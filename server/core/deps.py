@@ -1,7 +1,6 @@
-"""Annotated FastAPI dependencies: ``SettingsDep``, ``SessionDep``, ``TokenDep``.
+"""FastAPI dependencies shared by the rooms: ``SettingsDep``, ``SessionDep``, ``require_token``.
 
-``TokenDep`` (or ``dependencies=[Depends(require_token)]`` on a router) guards an endpoint with
-the bearer token; the study app uses it for its admin routes.
+``dependencies=[Depends(require_token)]`` on a router guards its endpoints with the bearer token.
 """
 from __future__ import annotations
 
@@ -12,8 +11,8 @@ from fastapi import Depends, HTTPException, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
-from server.db import get_session
-from server.settings import Settings, get_settings
+from server.core.db import get_session
+from server.core.settings import Settings, get_settings
 
 _bearer = HTTPBearer(auto_error=False, description="the API token printed by `lasst serve`")
 
@@ -21,15 +20,11 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
 
 
-def api_token(settings: SettingsDep) -> str:
-    return settings.resolve_api_token(create=True)
-
-
 def require_token(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> str:
-    expected = api_token(settings)
+    expected = settings.resolve_api_token(create=True)
     given = credentials.credentials if credentials is not None else ""
     if (
         credentials is None
@@ -42,6 +37,3 @@ def require_token(
             headers={"WWW-Authenticate": "Bearer"},
         )
     return given
-
-
-TokenDep = Annotated[str, Depends(require_token)]

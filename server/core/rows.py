@@ -1,0 +1,39 @@
+"""Reading scene and job rows as the typed views every room shares."""
+from __future__ import annotations
+
+from typing import Any, TypeVar
+
+from pydantic import BaseModel
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from server.core.errors import not_found
+from server.core.models import Job, Scene
+from server.core.schemas import JobStored, SceneStored
+
+View = TypeVar("View", bound=BaseModel)
+
+
+def get_scene(session: Session, scene_id: str) -> SceneStored:
+    row = session.get(Scene, scene_id)
+    if row is None:
+        raise not_found("scene", scene_id)
+    return SceneStored.model_validate(row)
+
+
+def get_job(session: Session, job_id: str) -> JobStored:
+    row = session.get(Job, job_id)
+    if row is None:
+        raise not_found("job", job_id)
+    session.refresh(row)
+    return JobStored.model_validate(row)
+
+
+def page(session: Session, model: Any, view: type[View], limit: int, offset: int,
+         **equal: Any) -> tuple[list[View], int]:
+    """One page of ``model`` rows, newest first, filtered by the given column values (None: any)."""
+    conditions = [getattr(model, column) == value for column, value in equal.items() if value]
+    total = session.scalar(select(func.count()).select_from(model).where(*conditions)) or 0
+    rows = session.scalars(select(model).where(*conditions)
+                           .order_by(model.created_at.desc(), model.id).limit(limit).offset(offset))
+    return [view.model_validate(r) for r in rows], total

@@ -1,0 +1,53 @@
+"""Reading a stored scene's files with lasst, exactly as ``lasst stylize`` reads them.
+
+Shared by the scenes room (validating an upload) and the worker (loading a job's scene).
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from server.core.errors import Invalid
+from server.core.schemas import SceneStored
+from server.core.storage import Storage
+
+
+def load_scene_files(mesh: Path, labels: Path | None, predicted: Path | None):
+    """Returns (scene, predicted labels or None); lasst's ``SceneError``/``ValueError`` on bad files."""
+    from lasst.scene import load_labels, load_scene
+
+    scene = load_scene(mesh, labels=labels)
+    predicted_labels = None
+    if predicted is not None:
+        predicted_labels = load_labels(predicted, scene.n_vertices)
+    return scene, predicted_labels
+
+
+def category_counts(counts: dict[int, int]) -> list[dict[str, Any]]:
+    """``[{"id", "name", "vertices"}]`` of every labelled category, as scene rows store them."""
+    from lasst.categories import category_name
+
+    return [
+        {"id": int(cid), "name": category_name(int(cid)), "vertices": int(n)}
+        for cid, n in sorted(counts.items())
+        if int(cid) != 0
+    ]
+
+
+PREDICTED_MISSING = "mask 'predicted' needs a scene uploaded with predicted labels"
+
+
+def load_scene_for_job(storage: Storage, scene_row: SceneStored, mask: str):
+    """The ``lasst.scene.Scene`` a job runs on: ground-truth labels, or the predicted ones."""
+    mesh = storage.resolve(scene_row.mesh_path)
+    labels = storage.resolve(scene_row.labels_path) if scene_row.labels_path else None
+    predicted = None
+    if mask == "predicted":
+        if not scene_row.predicted_labels_path:
+            raise Invalid(PREDICTED_MISSING)
+        predicted = storage.resolve(scene_row.predicted_labels_path)
+    scene, predicted_labels = load_scene_files(mesh, labels, predicted)
+    if predicted_labels is not None:
+        scene = dataclasses.replace(scene, labels=predicted_labels)
+    return scene

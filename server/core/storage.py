@@ -1,0 +1,107 @@
+"""Every path of the service's data directory, from one object.
+
+Rows store paths relative to ``LASST_DATA_DIR`` so that servers and workers on different machines
+can mount the shared storage at different places; ``Storage.resolve`` turns them back into
+paths. Layout::
+
+    <data_dir>/scenes/<scene id>/mesh.ply ...     uploaded files of a scene
+    <data_dir>/results/<job id>/scene.obj ...     a job's outputs (RESULT_FILES)
+    <data_dir>/results/.<job id>.tmp-*            a run still writing (or a killed one)
+    <data_dir>/uploads/staging-*                  uploads being received
+    <data_dir>/study_cache/<token>.glb.gz         viewer meshes of the study toolbox
+    <data_dir>/api_token                          the generated bearer token
+"""
+from __future__ import annotations
+
+import shutil
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+from lasst.pipeline import OUTPUT_FILES
+from lasst.report import REPORT_FILE
+
+#: The stylised mesh among the pipeline's outputs.
+RESULT_MESH = next(name for name in OUTPUT_FILES if name.endswith(".obj"))
+#: The API's name of each result file -> the file the pipeline writes (lasst's one list).
+RESULT_FILES: dict[str, str] = {
+    ("result.obj" if name == RESULT_MESH else name): name for name in OUTPUT_FILES
+}
+
+
+def _under(name: str) -> property:
+    return property(lambda self: self.data_dir / name, doc=f"<data_dir>/{name}")
+
+
+@dataclass(frozen=True)
+class Storage:
+    data_dir: Path
+
+    scenes_dir = _under("scenes")
+    results_dir = _under("results")
+    uploads_dir = _under("uploads")
+    study_cache_dir = _under("study_cache")
+    token_file = _under("api_token")
+
+    def ensure_dirs(self) -> None:
+        for d in (self.data_dir, self.scenes_dir, self.results_dir, self.uploads_dir):
+            d.mkdir(parents=True, exist_ok=True)
+
+    def resolve(self, stored: str) -> Path:
+        """A path as a row stores it (relative to the data directory; absolute ones kept)."""
+        p = Path(stored)
+        return p if p.is_absolute() else self.data_dir / p
+
+    # --- scenes ---------------------------------------------------------------------------------
+    def scene_dir(self, scene_id: str) -> Path:
+        return self.scenes_dir / scene_id
+
+    def scene_file_ref(self, scene_id: str, name: str) -> str:
+        """What a scene row stores for one of its files."""
+        return str(Path("scenes") / scene_id / name)
+
+    def new_staging_dir(self) -> Path:
+        self.uploads_dir.mkdir(parents=True, exist_ok=True)
+        d = self.uploads_dir / f"staging-{uuid.uuid4().hex}"
+        d.mkdir()
+        return d
+
+    def remove_stale_staging(self, older_than_s: float = 3600.0) -> None:
+        """Uploads a crashed server left half-written (live uploads are younger than this)."""
+        now = time.time()
+        for d in self.uploads_dir.glob("staging-*"):
+            try:
+                if now - d.stat().st_mtime > older_than_s:
+                    shutil.rmtree(d, ignore_errors=True)
+            except OSError:
+                pass
+
+    # --- job results ----------------------------------------------------------------------------
+    def result_dir(self, job_id: str) -> Path:
+        return self.results_dir / job_id
+
+    def report_file(self, job_id: str) -> Path:
+        return self.result_dir(job_id) / REPORT_FILE
+
+    def result_ref(self, job_id: str) -> str:
+        """What a job row stores as its ``result_dir``."""
+        return f"results/{job_id}"
+
+    def remove_partial_results(self, job_id: str) -> None:
+        """What an earlier, killed attempt left: temporary directories of the run."""
+        for stale in self.results_dir.glob(f".{job_id}.tmp-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+
+    def result_file(self, result_dir: str | None, name: str = RESULT_MESH) -> Path | None:
+        """One output file of a job (``name`` as the pipeline writes it), or None before a result."""
+        if not result_dir:
+            return None
+        return self.resolve(result_dir) / name
+
+    # --- study viewer cache ---------------------------------------------------------------------
+    def viewer_mesh(self, token: str) -> Path:
+        return self.study_cache_dir / f"{token}.glb.gz"
+
+    def health_probe(self) -> Path:
+        return self.data_dir / f".health-{uuid.uuid4().hex}"

@@ -1,0 +1,80 @@
+"""``/jobs``: submit a stylisation, follow it, cancel it, download its results."""
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Query, status
+from fastapi.responses import FileResponse
+
+from server.core import lifecycle
+from server.core.deps import SessionDep, SettingsDep
+from server.core.models import JobStatus
+from server.jobs import service
+from server.jobs.schemas import JobCreate, JobList, JobPublic
+
+router = APIRouter()
+
+
+@router.post("/jobs", response_model=JobPublic, status_code=status.HTTP_202_ACCEPTED, tags=["jobs"])
+def create_job(
+    body: JobCreate,
+    settings: SettingsDep,
+    session: SessionDep,
+    idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None,
+):
+    """Queue a stylisation. A retry with the same `Idempotency-Key` returns the same job."""
+    job, _ = service.submit_job(session, settings, body, idempotency_key)
+    return JobPublic.from_stored(job)
+
+
+@router.get("/jobs", response_model=JobList, tags=["jobs"])
+def list_jobs(
+    session: SessionDep,
+    status_: Annotated[JobStatus | None, Query(alias="status")] = None,
+    scene_id: str | None = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+):
+    items, total = service.list_jobs(session, limit, offset, status_, scene_id)
+    return JobList(items=[JobPublic.from_stored(j) for j in items], total=total, limit=limit,
+                   offset=offset)
+
+
+@router.get("/jobs/{job_id}", response_model=JobPublic, tags=["jobs"])
+def get_job(job_id: str, session: SessionDep):
+    return JobPublic.from_stored(service.get_job(session, job_id))
+
+
+@router.post("/jobs/{job_id}/cancel", response_model=JobPublic, tags=["jobs"],
+             status_code=status.HTTP_202_ACCEPTED)
+def cancel_job(job_id: str, session: SessionDep):
+    """A queued job is cancelled at once; a running one stops at its next iteration."""
+    return JobPublic.from_stored(lifecycle.request_cancel(session, job_id))
+
+
+#: API name of a result file -> (route name, media type, description).
+RESULT_ROUTES = {
+    "result.obj": ("result_obj", "text/plain; charset=utf-8",
+                   "The restyled mesh: `v x y z r g b` lines, the input's vertex order and faces."),
+    "before.png": ("result_before", "image/png", None),
+    "after.png": ("result_after", "image/png", None),
+    "report.json": ("result_report", "application/json", None),
+}
+
+
+def _add_result_route(name: str) -> None:
+    route_name, media_type, description = RESULT_ROUTES[name]
+
+    def download(job_id: str, session: SessionDep, settings: SettingsDep) -> FileResponse:
+        job = service.get_job(session, job_id)
+        path = service.result_file(settings.storage, job, name)
+        filename = f"{job_id}-{name}" if name == "result.obj" else None
+        return FileResponse(path, media_type=media_type, filename=filename)
+
+    router.add_api_route(f"/jobs/{{job_id}}/{name}", download, methods=["GET"], name=route_name,
+                         description=description or "", tags=["results"],
+                         response_class=FileResponse)
+
+
+for _name in RESULT_ROUTES:
+    _add_result_route(_name)

@@ -1,0 +1,149 @@
+"""Request and response shapes of the jobs room."""
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from server.core.job_settings import DEFAULTS, SERVER_OWNED_SETTINGS, Mask, Regularization, Sampling
+from server.core.models import JobStatus
+from server.core.schemas import JobStored
+from server.core.storage import RESULT_FILES
+
+#: Settings a request gives as top-level fields, not in ``options``.
+TOP_LEVEL_SETTINGS = ("sampling", "mask", "regularization", "iterations", "seed", "forbidden")
+
+
+class JobCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    scene_id: str = Field(max_length=36)
+    prompts: dict[str, str] = Field(
+        description='{category: prompt}, category by NYU40 name, alias or id, e.g. {"floor": "wooden floor"}',
+        min_length=1,
+        max_length=41,
+    )
+    forbidden: list[str] | None = Field(
+        default=None, description="negative prompts; default: the method's four", max_length=32
+    )
+    sampling: Sampling = DEFAULTS["sampling"]
+    mask: Mask = DEFAULTS["mask"]
+    regularization: Regularization = DEFAULTS["regularization"]
+    iterations: int | None = Field(default=None, ge=1,
+                                   description=f"per category; default {DEFAULTS['iterations']}")
+    seed: int | None = Field(default=None, ge=0, le=2**31 - 1)
+    options: dict[str, Any] = Field(
+        default_factory=dict,
+        description="further StylizeSettings fields (e.g. image_size, lr); device, threads and "
+        "precision are the server's",
+    )
+
+    @field_validator("prompts")
+    @classmethod
+    def _prompts(cls, v: dict[str, str]) -> dict[str, str]:
+        """What only the API refuses; every other prompt rule is ``lasst.prompts``'."""
+        out: dict[str, str] = {}
+        for key, prompt in v.items():
+            text = prompt.strip()
+            if len(text) > 1000:
+                raise ValueError(f"the prompt for {key.strip()!r} is longer than 1000 characters")
+            if text.lower().startswith("image:"):
+                raise ValueError("style-image prompts are not accepted over the API; use text")
+            out[key.strip()] = text
+        return out
+
+    @field_validator("forbidden")
+    @classmethod
+    def _forbidden(cls, v: list[str] | None) -> list[str] | None:
+        if v is None:
+            return None
+        out = [s.strip() for s in v]
+        if any(not s for s in out):
+            raise ValueError("forbidden prompts must not be empty")
+        if any(len(s) > 1000 for s in out):
+            raise ValueError("a forbidden prompt is longer than 1000 characters")
+        return out
+
+    @field_validator("options")
+    @classmethod
+    def _options(cls, v: dict[str, Any]) -> dict[str, Any]:
+        owned = sorted(SERVER_OWNED_SETTINGS & set(v))
+        if owned:
+            raise ValueError(f"setting(s) chosen by the server, not by a job: {', '.join(owned)}")
+        clash = sorted(set(TOP_LEVEL_SETTINGS) & set(v))
+        if clash:
+            raise ValueError(f"give {', '.join(clash)} as top-level field(s), not in options")
+        return v
+
+
+class JobProgress(BaseModel):
+    category_index: int | None = Field(default=None, description="1-based index of the category being styled")
+    category_count: int | None = None
+    category_name: str | None = None
+    iteration: int | None = None
+    iterations: int | None = None
+    loss: float | None = None
+
+
+class JobPublic(BaseModel):
+    id: str
+    scene_id: str
+    status: JobStatus
+    prompts: dict[str, str]
+    forbidden: list[str]
+    settings: dict[str, Any] = Field(description="every StylizeSettings value the job runs with")
+    clip_model: str
+    progress: JobProgress
+    timings: dict[str, Any] | None = Field(
+        default=None, description="seconds: queued, total, and per category preprocessing/optimisation"
+    )
+    clip_score: float | None = Field(default=None, description="mean CLIP score over the categories")
+    error: str | None
+    cancel_requested: bool
+    attempts: int
+    created_at: dt.datetime
+    started_at: dt.datetime | None
+    finished_at: dt.datetime | None
+    results: dict[str, str] | None = Field(
+        default=None, description="download URLs, once the job succeeded"
+    )
+
+    @classmethod
+    def from_stored(cls, j: JobStored) -> "JobPublic":
+        results = None
+        if j.status == "succeeded":
+            results = {name: f"/jobs/{j.id}/{name}" for name in RESULT_FILES}
+        return cls(
+            id=j.id,
+            scene_id=j.scene_id,
+            status=j.status,
+            prompts=j.prompts,
+            forbidden=j.forbidden,
+            settings=j.settings,
+            clip_model=j.clip_model,
+            progress=JobProgress(
+                category_index=j.category_index,
+                category_count=j.category_count,
+                category_name=j.category_name,
+                iteration=j.iteration,
+                iterations=j.iterations,
+                loss=j.loss,
+            ),
+            timings=j.timings,
+            clip_score=j.clip_score,
+            error=j.error,
+            cancel_requested=j.cancel_requested,
+            attempts=j.attempts,
+            created_at=j.created_at,
+            started_at=j.started_at,
+            finished_at=j.finished_at,
+            results=results,
+        )
+
+
+class JobList(BaseModel):
+    items: list[JobPublic]
+    total: int
+    limit: int
+    offset: int

@@ -1,0 +1,143 @@
+"""The jobs room's service: turn a request into a queued job, list jobs, find result files.
+
+Status changes (cancel, and everything the worker does) belong to ``server.core.lifecycle``.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from server.core import lifecycle
+from server.core.db import utcnow
+from server.core.errors import Conflict, Gone, Invalid, not_found
+from server.core.job_settings import full_settings
+from server.core.models import Job, new_id
+from server.core.rows import get_job, get_scene, page
+from server.core.scene_files import PREDICTED_MISSING
+from server.core.schemas import JobStored, SceneStored
+from server.core.settings import Settings
+from server.core.storage import RESULT_FILES, Storage
+from server.jobs.schemas import JobCreate
+
+__all__ = ["get_job", "list_jobs", "result_file", "submit_job"]
+
+
+def _request_hash(body: JobCreate) -> str:
+    payload = json.dumps(body.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def build_job_settings(settings: Settings, body: JobCreate) -> dict[str, Any]:
+    """The request over lasst's defaults: every value the job runs with."""
+    values: dict[str, Any] = dict(body.options)
+    values.update(sampling=body.sampling, mask=body.mask, regularization=body.regularization)
+    for name in ("iterations", "seed", "forbidden"):
+        if getattr(body, name) is not None:
+            values[name] = getattr(body, name)
+    job_settings = full_settings(values)
+    if job_settings["iterations"] > settings.max_iterations:
+        raise Invalid(f"iterations must be at most {settings.max_iterations} on this server")
+    if job_settings["image_size"] > 1024:
+        raise Invalid("image_size must be at most 1024")
+    return job_settings
+
+
+def _resolve_prompts(scene: SceneStored, body: JobCreate) -> dict[str, str]:
+    """``{NYU40 name: prompt}``, checked by lasst against the categories the job's labels have."""
+    from lasst.prompts import PromptError, resolve_prompts
+
+    predicted = body.mask == "predicted"
+    if predicted and scene.predicted_categories is None:
+        raise Invalid(PREDICTED_MISSING)
+    present = scene.predicted_categories if predicted else scene.categories
+    try:
+        specs = resolve_prompts(body.prompts, {c.id: c.vertices for c in present})
+    except PromptError as exc:
+        raise Invalid(f"with the scene's predicted labels: {exc}" if predicted else str(exc)) from None
+    return {spec.category.name: spec.label for spec in specs}
+
+
+def _by_idempotency_key(session: Session, key: str, req_hash: str) -> JobStored | None:
+    row = session.scalar(select(Job).where(Job.idempotency_key == key))
+    if row is None:
+        return None
+    if row.request_hash and row.request_hash != req_hash:
+        raise Conflict("this Idempotency-Key was already used for a different request")
+    return JobStored.model_validate(row)
+
+
+def create_job(session: Session, settings: Settings, body: JobCreate,
+               idempotency_key: str | None = None) -> tuple[JobStored, bool]:
+    """Insert a queued job; returns (job, created). ``submit_job`` also sends it."""
+    if idempotency_key is not None:
+        idempotency_key = idempotency_key.strip()
+        if not idempotency_key or len(idempotency_key) > 255:
+            raise Invalid("Idempotency-Key must be 1 to 255 characters")
+    req_hash = _request_hash(body)
+    if idempotency_key:
+        existing = _by_idempotency_key(session, idempotency_key, req_hash)
+        if existing is not None:
+            return existing, False
+    scene = get_scene(session, body.scene_id)
+    prompts = _resolve_prompts(scene, body)
+    job_settings = build_job_settings(settings, body)
+    now = utcnow()
+    row = Job(
+        id=new_id(),
+        scene_id=scene.id,
+        prompts=prompts,
+        forbidden=list(job_settings["forbidden"]),
+        settings=job_settings,
+        clip_model=settings.clip_model,
+        status="queued",
+        iterations=job_settings["iterations"],
+        category_count=len(prompts),
+        idempotency_key=idempotency_key or None,
+        request_hash=req_hash,
+        cancel_requested=False,
+        attempts=0,
+        created_at=now,
+        enqueued_at=now,
+    )
+    session.add(row)
+    try:
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        if idempotency_key:
+            existing = _by_idempotency_key(session, idempotency_key, req_hash)
+            if existing is not None:
+                return existing, False
+        raise
+    return JobStored.model_validate(row), True
+
+
+def submit_job(session: Session, settings: Settings, body: JobCreate,
+               idempotency_key: str | None = None) -> tuple[JobStored, bool]:
+    """Create the job and send it (a job the broker cannot take is not kept: 503)."""
+    job, created = create_job(session, settings, body, idempotency_key)
+    if created:
+        lifecycle.enqueue_new(session, job.id)
+    return job, created
+
+
+def list_jobs(session: Session, limit: int, offset: int, status: str | None = None,
+              scene_id: str | None = None):
+    return page(session, Job, JobStored, limit, offset, status=status, scene_id=scene_id)
+
+
+def result_file(storage: Storage, job: JobStored, name: str) -> Path:
+    if name not in RESULT_FILES:
+        raise not_found("result file", name)
+    if job.status != "succeeded" or not job.result_dir:
+        raise Conflict(f"job {job.id!r} is {job.status}; results exist once it succeeded")
+    path = storage.result_file(job.result_dir, RESULT_FILES[name])
+    if not path.is_file():
+        raise Gone(f"the result file {name} of job {job.id!r} is missing from storage")
+    return path

@@ -1,0 +1,95 @@
+"""``/scenes``: upload a labelled room, list and read scenes."""
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, status
+from fastapi.concurrency import run_in_threadpool
+
+from server.core.deps import SessionDep, SettingsDep
+from server.core.errors import Invalid
+from server.core.models import DATASETS, Dataset
+from server.scenes import service
+from server.scenes.schemas import SceneCreate, SceneList, ScenePublic
+from server.scenes.uploads import receive_multipart
+
+router = APIRouter(tags=["scenes"])
+
+SCENE_UPLOAD_SCHEMA = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["mesh"],
+                    "properties": {
+                        "mesh": {"type": "string", "format": "binary",
+                                 "description": "PLY or OBJ mesh (ScanNet: the _vh_clean_2.ply)"},
+                        "labels": {"type": "string", "format": "binary",
+                                   "description": "optional: .labels.ply, .txt (one int per line), .npy or SceneNN .xml"},
+                        "predicted_labels": {"type": "string", "format": "binary",
+                                             "description": "optional: predicted labels (.txt or .npy), used by mask='predicted'"},
+                        "dataset": {"type": "string", "enum": list(DATASETS), "default": "other"},
+                        "name": {"type": "string", "maxLength": 255},
+                    },
+                }
+            }
+        },
+    }
+}
+
+
+@router.post(
+    "/scenes",
+    response_model=ScenePublic,
+    status_code=status.HTTP_201_CREATED,
+    openapi_extra=SCENE_UPLOAD_SCHEMA,
+    summary="Upload a labelled mesh",
+)
+async def create_scene(request: Request, settings: SettingsDep, session: SessionDep):
+    """Multipart upload, streamed to disk under `LASST_MAX_UPLOAD_MB`; validated like the CLI."""
+    storage = settings.storage
+    staged = await receive_multipart(
+        request,
+        storage.new_staging_dir,
+        settings.max_upload_bytes,
+        file_fields={"mesh", "labels", "predicted_labels"},
+        text_fields={"dataset", "name"},
+    )
+    try:
+        if "mesh" not in staged.files:
+            raise Invalid("the upload has no 'mesh' file")
+        try:
+            meta = SceneCreate(
+                dataset=staged.fields.get("dataset", "other") or "other",
+                name=staged.fields.get("name", ""),
+            )
+        except ValueError as exc:
+            raise Invalid(f"dataset must be one of {', '.join(DATASETS)}; name at most 255 "
+                          "characters") from exc
+
+        stored = await run_in_threadpool(
+            service.create_scene, session, storage, meta, staged.dir,
+            staged.uploaded("mesh"), staged.uploaded("labels"), staged.uploaded("predicted_labels"),
+        )
+    finally:
+        staged.cleanup()
+    return ScenePublic.from_stored(stored)
+
+
+@router.get("/scenes", response_model=SceneList)
+def list_scenes(
+    session: SessionDep,
+    dataset: Dataset | None = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+):
+    items, total = service.list_scenes(session, limit, offset, dataset)
+    return SceneList(items=[ScenePublic.from_stored(s) for s in items], total=total, limit=limit,
+                     offset=offset)
+
+
+@router.get("/scenes/{scene_id}", response_model=ScenePublic)
+def get_scene(scene_id: str, session: SessionDep):
+    return ScenePublic.from_stored(service.get_scene(session, scene_id))

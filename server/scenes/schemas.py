@@ -1,0 +1,62 @@
+"""Request and response shapes of the scenes room."""
+from __future__ import annotations
+
+import datetime as dt
+
+from pydantic import BaseModel, Field, field_validator
+
+from server.core.models import Dataset
+from server.core.schemas import CategoryCount, SceneStored
+
+
+class SceneCreate(BaseModel):
+    """The non-file fields of ``POST /scenes`` (files arrive as multipart parts)."""
+
+    dataset: Dataset = "other"
+    name: str = Field(default="", max_length=255)
+
+    @field_validator("name")
+    @classmethod
+    def _strip(cls, v: str) -> str:
+        return v.strip()
+
+
+class ScenePublic(BaseModel):
+    id: str
+    dataset: Dataset
+    name: str
+    num_vertices: int
+    num_faces: int
+    has_colors: bool
+    has_labels: bool
+    has_predicted_labels: bool
+    categories: list[CategoryCount] = Field(description="categories present (ground truth)")
+    predicted_categories: list[CategoryCount] | None = Field(
+        default=None, description="categories present in the predicted labels, if uploaded"
+    )
+    warnings: list[str]
+    created_at: dt.datetime
+
+    @classmethod
+    def from_stored(cls, s: SceneStored) -> "ScenePublic":
+        return cls(
+            id=s.id,
+            dataset=s.dataset,
+            name=s.name,
+            num_vertices=s.num_vertices,
+            num_faces=s.num_faces,
+            has_colors=s.has_colors,
+            has_labels=len(s.categories) > 0,
+            has_predicted_labels=s.predicted_labels_path is not None,
+            categories=s.categories,
+            predicted_categories=s.predicted_categories,
+            warnings=s.warnings,
+            created_at=s.created_at,
+        )
+
+
+class SceneList(BaseModel):
+    items: list[ScenePublic]
+    total: int
+    limit: int
+    offset: int

@@ -1,0 +1,127 @@
+"""Imports only go downwards, for every package of the repository.
+
+    lasst                      the library: no web, database or queue code
+      ^
+    server.core                settings, db, models, storage, errors, the queue's contract, the
+      ^                        job lifecycle: what every room shares
+    rooms                      server.health, server.scenes, server.jobs, worker, study_app: each
+      ^                        imports lasst and server.core, never another room
+    server.app, server.cli     the composition root: builds the app, runs the commands
+
+Checked on the source (every ``import`` statement, inside functions too, relative ones resolved,
+and ``import_module("...")`` with a literal name), so a lazy upward import fails as well.
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("lasst", "server", "worker", "study_app")
+
+#: (layer, its units); a unit is a module prefix. A unit may import its own modules and any unit
+#: of a lower layer, nothing else.
+LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("library", ("lasst",)),
+    ("server core", ("server.core",)),
+    ("rooms", ("server.health", "server.scenes", "server.jobs", "worker", "study_app")),
+    ("composition root", ("server.app", "server.cli", "server")),
+)
+UNITS = {unit: rank for rank, (_, units) in enumerate(LAYERS) for unit in units}
+#: Units that are one module, not a prefix: the bare ``server`` package (its ``__init__``).
+SINGLE_MODULES = {"server"}
+
+
+def unit_of(module: str) -> str | None:
+    """The unit a module belongs to: its longest matching prefix."""
+    best = None
+    for unit in UNITS:
+        inside = module == unit or (unit not in SINGLE_MODULES and module.startswith(unit + "."))
+        if inside and (best is None or len(unit) > len(best)):
+            best = unit
+    return best
+
+
+def imported_modules(module: str, source: str, is_package: bool = False) -> list[tuple[int, str]]:
+    """(line, module) of every import of one of the repository's packages in ``source``."""
+    package = module if is_package else module.rpartition(".")[0]
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        targets: list[str] = []
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                parent = ".".join(parts[: len(parts) - node.level + 1])
+                base = f"{parent}.{base}" if base else parent
+            targets = [f"{base}.{alias.name}" for alias in node.names]
+        elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", None))
+              == "import_module" and node.args and isinstance(node.args[0], ast.Constant)
+              and isinstance(node.args[0].value, str)):
+            targets = [node.args[0].value]
+        found += [(node.lineno, t) for t in targets if t.split(".")[0] in PACKAGES]
+    return found
+
+
+def violations(sources: dict[str, str], packages: frozenset[str] = frozenset()) -> list[str]:
+    """Every import in ``sources`` ({module name: source}) that does not go downwards."""
+    out = []
+    for module, source in sorted(sources.items()):
+        unit = unit_of(module)
+        if unit is None:
+            out.append(f"{module}: belongs to no layer; add its package to LAYERS")
+            continue
+        for line, target in imported_modules(module, source, module in packages):
+            target_unit = unit_of(target)
+            if target_unit is None:
+                out.append(f"{module}:{line} imports {target}, which belongs to no layer")
+            elif target_unit != unit and UNITS[target_unit] >= UNITS[unit]:
+                way = "sideways" if UNITS[target_unit] == UNITS[unit] else "upwards"
+                out.append(f"{module}:{line} imports {target} ({way}: {unit} -> {target_unit})")
+    return out
+
+
+def repository_sources() -> tuple[dict[str, str], frozenset[str]]:
+    sources, packages = {}, set()
+    for top in PACKAGES:
+        for path in sorted((REPO / top).rglob("*.py")):
+            parts = list(path.relative_to(REPO).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+                packages.add(".".join(parts))
+            sources[".".join(parts)] = path.read_text(encoding="utf-8")
+    return sources, frozenset(packages)
+
+
+def test_every_import_goes_downwards():
+    sources, packages = repository_sources()
+    assert {"lasst.cli", "server.core.lifecycle", "server.app", "worker.tasks",
+            "study_app.routes"} <= set(sources)
+    problems = violations(sources, packages)
+    assert not problems, "imports that do not go downwards:\n" + "\n".join(problems)
+
+
+def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
+    bad = {
+        "lasst.cli": "def serve():\n    from server import cli\n",
+        "server.core.db": "from worker.app import celery_app\n",
+        "server.core.queue": "from ..jobs import service\n",
+        "server.jobs.service": "import study_app.services.pairs\n",
+        "study_app.routes": "import importlib\nimportlib.import_module('server.app')\n",
+        "worker.tasks": "from server.scenes.service import create_scene\n",
+    }
+    found = violations(bad)
+    assert len(found) == len(bad), found
+    assert any("sideways" in f for f in found) and any("upwards" in f for f in found)
+    good = {
+        "server.app": "from server.jobs.routes import router\nfrom study_app import routes\n",
+        "server.jobs.routes": "from server.jobs import service\nfrom server.core import lifecycle\n",
+        "worker.tasks": "from server.core.lifecycle import claim\nfrom lasst.report import RunReport\n",
+        "server.core.lifecycle": "from . import queue\nfrom lasst.report import RunReport\n",
+        "study_app.services.pairs": "from study_app.services.assets import asset_token\n",
+    }
+    assert violations(good) == []
+    assert violations({"server.experiments.routes": "x = 1\n"}) == [
+        "server.experiments.routes: belongs to no layer; add its package to LAYERS"]

@@ -28,15 +28,36 @@ from server.core.migrate import REPO_ROOT, upgrade_database
 log = logging.getLogger("lasst.serve")
 
 
+def _parser(prog: str, description: str, data_dir_help: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    p.add_argument("--data-dir", default=None, help=data_dir_help)
+    return p
+
+
+def _settings(command: str, data_dir: str | None, log_level: str):
+    """The service's settings for this process (``--data-dir`` wins), its directories made."""
+    from server.core.settings import get_settings, reset_settings_cache
+
+    if data_dir:
+        os.environ["LASST_DATA_DIR"] = str(Path(data_dir).expanduser().resolve())
+    reset_settings_cache()
+    try:
+        settings = get_settings()
+    except Exception as exc:  # noqa: BLE001 - pydantic's message names the bad variable
+        raise SystemExit(f"lasst {command}: bad configuration: {exc}") from None
+    settings.storage.ensure_dirs()
+    logging.basicConfig(level=log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return settings
+
+
 # --- worker ------------------------------------------------------------------------------------
 def _worker_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="lasst worker",
-        description="Start a job worker (Celery) on this machine against the configured database, "
-        "broker and storage (LASST_DATABASE_URL, LASST_BROKER_URL, LASST_DATA_DIR). Any "
-        "further arguments are passed to `celery worker`.",
-    )
-    p.add_argument("--data-dir", help="shared storage directory (sets LASST_DATA_DIR)")
+    p = _parser("lasst worker",
+                "Start a job worker (Celery) on this machine against the configured database, "
+                "broker and storage (LASST_DATABASE_URL, LASST_BROKER_URL, LASST_DATA_DIR). Any "
+                "further arguments are passed to `celery worker`.",
+                "shared storage directory (sets LASST_DATA_DIR)")
     p.add_argument("--pool", default="prefork", choices=("prefork", "solo", "threads"),
                    help="Celery pool; prefork enforces the hard time limit (default: prefork)")
     p.add_argument("--concurrency", type=int, default=1,
@@ -49,18 +70,11 @@ def _worker_parser() -> argparse.ArgumentParser:
 
 def worker_main(argv: list[str] | None = None) -> int:
     args, passthrough = _worker_parser().parse_known_args(argv)
-    if args.data_dir:
-        os.environ["LASST_DATA_DIR"] = str(Path(args.data_dir).expanduser().resolve())
     if args.device:
         os.environ["LASST_DEVICE"] = args.device
     if args.concurrency < 1:
         raise SystemExit("lasst worker: --concurrency must be at least 1")
-    from server.core.settings import get_settings, reset_settings_cache
-
-    reset_settings_cache()
-    settings = get_settings()
-    settings.storage.ensure_dirs()
-    logging.basicConfig(level=args.loglevel.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    _settings("worker", args.data_dir, args.loglevel)
     from server.core.queue import QUEUE
     from worker.app import celery_app
 
@@ -82,15 +96,14 @@ def worker_main(argv: list[str] | None = None) -> int:
 
 # --- serve -------------------------------------------------------------------------------------
 def _serve_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="lasst serve",
-        description="Run the job service on this machine with no outside service: SQLite and the "
-        "data directory for storage, a Celery worker in a child process. Prints the URL and the "
-        "API token (LASST_API_TOKEN, or generated and saved in the data directory).",
-    )
+    p = _parser("lasst serve",
+                "Run the job service on this machine with no outside service: SQLite and the "
+                "data directory for storage, a Celery worker in a child process. Prints the URL "
+                "and the API token (LASST_API_TOKEN, or generated and saved in the data "
+                "directory).",
+                "default: $LASST_DATA_DIR or ./.lasst-data")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)
-    p.add_argument("--data-dir", default=None, help="default: $LASST_DATA_DIR or ./.lasst-data")
     p.add_argument("--no-worker", action="store_true",
                    help="serve the API only (workers started elsewhere with `lasst worker`)")
     p.add_argument("--worker-pool", default="solo", choices=("prefork", "solo"),
@@ -225,18 +238,8 @@ def _lock_data_dir(data_dir: Path):
 
 def serve_main(argv: list[str] | None = None) -> int:
     args = _serve_parser().parse_args(argv)
-    if args.data_dir:
-        os.environ["LASST_DATA_DIR"] = str(Path(args.data_dir).expanduser().resolve())
-    from server.core.settings import get_settings, reset_settings_cache
-
-    reset_settings_cache()
-    try:
-        settings = get_settings()
-    except Exception as exc:  # noqa: BLE001 - pydantic's message names the bad variable
-        raise SystemExit(f"lasst serve: bad configuration: {exc}") from None
-    settings.storage.ensure_dirs()
+    settings = _settings("serve", args.data_dir, args.log_level)
     os.environ["LASST_DATA_DIR"] = str(settings.data_dir)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
     lock = _lock_data_dir(settings.data_dir)  # noqa: F841 - held until the process exits
     upgrade_database(settings.resolved_database_url)

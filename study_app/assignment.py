@@ -6,7 +6,7 @@ balances the left/right position of setting A inside the group (half of the tria
 left, the odd one out decided by a coin). Counting assignments rather than answers keeps
 concurrent participants from all drawing the same under-judged pairs; the service runs this
 inside a transaction that holds a lock on the study row, so two participants never draw from
-the same stale counts (see ``services.next_group``).
+the same stale counts (see ``services.participation.draw_next_group``).
 
 Everything here is pure (no database) so it can be tested over many simulated participants.
 """

@@ -23,6 +23,11 @@ def new_id() -> str:
     return str(uuid.uuid4())
 
 
+def _kept_reference(type_, target: str):
+    """A required foreign key whose target may not be deleted while this row exists."""
+    return mapped_column(type_, ForeignKey(target, ondelete="RESTRICT"), nullable=False)
+
+
 def new_token() -> str:
     # Hex only: no letters beyond a-f, so a token can never spell a setting name by chance.
     return secrets.token_hex(16)
@@ -99,19 +104,13 @@ class Pair(Base):
         String(36), ForeignKey("studies.id", ondelete="CASCADE"), nullable=False, index=True)
     comparison_id: Mapped[int] = mapped_column(
         Integer, ForeignKey("study_comparisons.id", ondelete="CASCADE"), nullable=False, index=True)
-    scene_id: Mapped[str] = mapped_column(
-        String(36), ForeignKey("scenes.id", ondelete="RESTRICT"), nullable=False)
-    job_a_id: Mapped[str] = mapped_column(
-        String(36), ForeignKey("jobs.id", ondelete="RESTRICT"), nullable=False)
-    job_b_id: Mapped[str] = mapped_column(
-        String(36), ForeignKey("jobs.id", ondelete="RESTRICT"), nullable=False)
+    scene_id: Mapped[str] = _kept_reference(String(36), "scenes.id")
+    job_a_id: Mapped[str] = _kept_reference(String(36), "jobs.id")
+    job_b_id: Mapped[str] = _kept_reference(String(36), "jobs.id")
     prompt: Mapped[str] = mapped_column(Text, nullable=False)
-    asset_original: Mapped[str] = mapped_column(
-        String(32), ForeignKey("study_assets.token", ondelete="RESTRICT"), nullable=False)
-    asset_a: Mapped[str] = mapped_column(
-        String(32), ForeignKey("study_assets.token", ondelete="RESTRICT"), nullable=False)
-    asset_b: Mapped[str] = mapped_column(
-        String(32), ForeignKey("study_assets.token", ondelete="RESTRICT"), nullable=False)
+    asset_original: Mapped[str] = _kept_reference(String(32), "study_assets.token")
+    asset_a: Mapped[str] = _kept_reference(String(32), "study_assets.token")
+    asset_b: Mapped[str] = _kept_reference(String(32), "study_assets.token")
     # Regular (non-catch) trials handed out so far: the balance counter of the group drawing.
     assigned_count: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)

@@ -142,6 +142,12 @@ def _participant(request: Request, session, study: Study) -> Participant | None:
     return participation.find_participant(session, study, request.cookies.get(COOKIE))
 
 
+def _study_and_participant(request: Request, session, study_id: str
+                           ) -> tuple[Study, Participant | None]:
+    study = studies.get_study(session, study_id)
+    return study, _participant(request, session, study)
+
+
 def _to_trial(study: Study) -> RedirectResponse:
     return RedirectResponse(f"/study/{study.id}/trial", status_code=status.HTTP_303_SEE_OTHER)
 
@@ -191,8 +197,7 @@ def resume(study_id: str, request: Request, session: SessionDep,
 @participant_router.get("/{study_id}/trial", response_class=HTMLResponse,
                         summary="The participant's current trial (or a break, or the end)")
 def trial_page(study_id: str, request: Request, session: SessionDep) -> Response:
-    study = studies.get_study(session, study_id)
-    participant = _participant(request, session, study)
+    study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
         return _to_consent(study)
     st = participation.state(session, study, participant)
@@ -223,8 +228,7 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
 
 @participant_router.post("/{study_id}/next", summary="Start the next group after a break")
 def next_group(study_id: str, request: Request, session: SessionDep) -> Response:
-    study = studies.get_study(session, study_id)
-    participant = _participant(request, session, study)
+    study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
         return _to_consent(study)
     st = participation.state(session, study, participant)
@@ -235,8 +239,7 @@ def next_group(study_id: str, request: Request, session: SessionDep) -> Response
 
 @participant_router.post("/{study_id}/choice", summary="Record the choice of one trial (idempotent)")
 def post_choice(study_id: str, body: ChoiceIn, request: Request, session: SessionDep) -> JSONResponse:
-    study = studies.get_study(session, study_id)
-    participant = _participant(request, session, study)
+    study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
         return JSONResponse({"detail": "no participant: open the study link first"},
                             status_code=status.HTTP_403_FORBIDDEN)

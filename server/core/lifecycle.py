@@ -30,7 +30,7 @@ from lasst.report import RunReport
 from server.core import queue
 from server.core.db import utcnow
 from server.core.errors import Conflict, Unavailable
-from server.core.models import TERMINAL_STATUSES, Job
+from server.core.models import TERMINAL_STATUSES, Job, new_id
 from server.core.rows import get_job
 from server.core.schemas import JobStored
 from server.core.settings import Settings
@@ -42,6 +42,13 @@ log = logging.getLogger("lasst.server")
 def worker_name(pid: int | None = None) -> str:
     """How a worker process signs the jobs it owns: ``<host>:<pid>``."""
     return f"{socket.gethostname()}:{pid if pid is not None else os.getpid()}"
+
+
+def new_job(**fields: Any) -> Job:
+    """An unsaved job row in the lifecycle's first state (queued, never attempted)."""
+    now = utcnow()
+    return Job(id=new_id(), status="queued", attempts=0, cancel_requested=False, created_at=now,
+               enqueued_at=now, **fields)
 
 
 # --- sending -------------------------------------------------------------------------------------

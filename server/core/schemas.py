@@ -14,6 +14,11 @@ from pydantic import BaseModel, ConfigDict, Field
 from server.core.models import Dataset, JobStatus
 
 
+def shared_fields(source: BaseModel, target: type[BaseModel]) -> dict[str, Any]:
+    """The values of ``source``'s fields that ``target`` has too (a stored row -> its public view)."""
+    return {name: getattr(source, name) for name in target.model_fields if name in type(source).model_fields}
+
+
 class ErrorResponse(BaseModel):
     detail: str = Field(description="One human-readable sentence saying what is wrong.")
 

@@ -19,14 +19,19 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from lasst.pipeline import OUTPUT_FILES
 from lasst.report import REPORT_FILE
 
-#: The stylised mesh among the pipeline's outputs.
-RESULT_MESH = next(name for name in OUTPUT_FILES if name.endswith(".obj"))
-#: The API's name of each result file -> the file the pipeline writes (lasst's one list).
+#: The stylised mesh a run writes.
+RESULT_MESH = "scene.obj"
+#: The service's one list of result files: the API's name -> the file ``lasst.pipeline`` writes.
+#: It is not read from ``lasst.pipeline.OUTPUT_FILES`` because importing the pipeline loads torch,
+#: which neither the API process nor a prefork worker's parent may do; a test checks that the two
+#: name the same files.
 RESULT_FILES: dict[str, str] = {
-    ("result.obj" if name == RESULT_MESH else name): name for name in OUTPUT_FILES
+    "result.obj": RESULT_MESH,
+    "before.png": "before.png",
+    "after.png": "after.png",
+    "report.json": REPORT_FILE,
 }
 
 

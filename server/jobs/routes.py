@@ -9,6 +9,7 @@ from fastapi.responses import FileResponse
 from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import JobStatus
+from server.core.storage import RESULT_FILES, RESULT_MESH
 from server.jobs import service
 from server.jobs.schemas import JobCreate, JobList, JobPublic
 
@@ -52,29 +53,29 @@ def cancel_job(job_id: str, session: SessionDep):
     return JobPublic.from_stored(lifecycle.request_cancel(session, job_id))
 
 
-#: API name of a result file -> (route name, media type, description).
-RESULT_ROUTES = {
-    "result.obj": ("result_obj", "text/plain; charset=utf-8",
-                   "The restyled mesh: `v x y z r g b` lines, the input's vertex order and faces."),
-    "before.png": ("result_before", "image/png", None),
-    "after.png": ("result_after", "image/png", None),
-    "report.json": ("result_report", "application/json", None),
-}
+MEDIA_TYPES = {".obj": "text/plain; charset=utf-8", ".png": "image/png",
+               ".json": "application/json"}
+MESH_DESCRIPTION = "The restyled mesh: `v x y z r g b` lines, the input's vertex order and faces."
 
 
 def _add_result_route(name: str) -> None:
-    route_name, media_type, description = RESULT_ROUTES[name]
+    """``GET /jobs/{id}/<name>`` for one of the result files (``RESULT_FILES``)."""
+    stem, _, suffix = name.partition(".")
+    media_type = MEDIA_TYPES["." + suffix]
+    is_mesh = RESULT_FILES[name] == RESULT_MESH
+    # The routes' names (and so their OpenAPI operation ids) are result_obj, result_before, ...
+    route_name = "result_obj" if is_mesh else f"result_{stem}"
 
     def download(job_id: str, session: SessionDep, settings: SettingsDep) -> FileResponse:
         job = service.get_job(session, job_id)
         path = service.result_file(settings.storage, job, name)
-        filename = f"{job_id}-{name}" if name == "result.obj" else None
+        filename = f"{job_id}-{name}" if is_mesh else None
         return FileResponse(path, media_type=media_type, filename=filename)
 
     router.add_api_route(f"/jobs/{{job_id}}/{name}", download, methods=["GET"], name=route_name,
-                         description=description or "", tags=["results"],
+                         description=MESH_DESCRIPTION if is_mesh else "", tags=["results"],
                          response_class=FileResponse)
 
 
-for _name in RESULT_ROUTES:
+for _name in RESULT_FILES:
     _add_result_route(_name)

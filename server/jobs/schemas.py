@@ -8,7 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from server.core.job_settings import DEFAULTS, SERVER_OWNED_SETTINGS, Mask, Regularization, Sampling
 from server.core.models import JobStatus
-from server.core.schemas import JobStored
+from server.core.schemas import JobStored, shared_fields
 from server.core.storage import RESULT_FILES
 
 #: Settings a request gives as top-level fields, not in ``options``.
@@ -114,32 +114,8 @@ class JobPublic(BaseModel):
         results = None
         if j.status == "succeeded":
             results = {name: f"/jobs/{j.id}/{name}" for name in RESULT_FILES}
-        return cls(
-            id=j.id,
-            scene_id=j.scene_id,
-            status=j.status,
-            prompts=j.prompts,
-            forbidden=j.forbidden,
-            settings=j.settings,
-            clip_model=j.clip_model,
-            progress=JobProgress(
-                category_index=j.category_index,
-                category_count=j.category_count,
-                category_name=j.category_name,
-                iteration=j.iteration,
-                iterations=j.iterations,
-                loss=j.loss,
-            ),
-            timings=j.timings,
-            clip_score=j.clip_score,
-            error=j.error,
-            cancel_requested=j.cancel_requested,
-            attempts=j.attempts,
-            created_at=j.created_at,
-            started_at=j.started_at,
-            finished_at=j.finished_at,
-            results=results,
-        )
+        return cls(**shared_fields(j, cls), progress=JobProgress(**shared_fields(j, JobProgress)),
+                   results=results)
 
 
 class JobList(BaseModel):

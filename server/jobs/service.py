@@ -14,10 +14,9 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.core import lifecycle
-from server.core.db import utcnow
 from server.core.errors import Conflict, Gone, Invalid, not_found
 from server.core.job_settings import full_settings
-from server.core.models import Job, new_id
+from server.core.models import Job
 from server.core.rows import get_job, get_scene, page
 from server.core.scene_files import PREDICTED_MISSING
 from server.core.schemas import JobStored, SceneStored
@@ -87,23 +86,16 @@ def create_job(session: Session, settings: Settings, body: JobCreate,
     scene = get_scene(session, body.scene_id)
     prompts = _resolve_prompts(scene, body)
     job_settings = build_job_settings(settings, body)
-    now = utcnow()
-    row = Job(
-        id=new_id(),
+    row = lifecycle.new_job(
         scene_id=scene.id,
         prompts=prompts,
         forbidden=list(job_settings["forbidden"]),
         settings=job_settings,
         clip_model=settings.clip_model,
-        status="queued",
         iterations=job_settings["iterations"],
         category_count=len(prompts),
         idempotency_key=idempotency_key or None,
         request_hash=req_hash,
-        cancel_requested=False,
-        attempts=0,
-        created_at=now,
-        enqueued_at=now,
     )
     session.add(row)
     try:

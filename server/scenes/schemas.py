@@ -6,7 +6,7 @@ import datetime as dt
 from pydantic import BaseModel, Field, field_validator
 
 from server.core.models import Dataset
-from server.core.schemas import CategoryCount, SceneStored
+from server.core.schemas import CategoryCount, SceneStored, shared_fields
 
 
 class SceneCreate(BaseModel):
@@ -39,20 +39,8 @@ class ScenePublic(BaseModel):
 
     @classmethod
     def from_stored(cls, s: SceneStored) -> "ScenePublic":
-        return cls(
-            id=s.id,
-            dataset=s.dataset,
-            name=s.name,
-            num_vertices=s.num_vertices,
-            num_faces=s.num_faces,
-            has_colors=s.has_colors,
-            has_labels=len(s.categories) > 0,
-            has_predicted_labels=s.predicted_labels_path is not None,
-            categories=s.categories,
-            predicted_categories=s.predicted_categories,
-            warnings=s.warnings,
-            created_at=s.created_at,
-        )
+        return cls(**shared_fields(s, cls), has_labels=len(s.categories) > 0,
+                   has_predicted_labels=s.predicted_labels_path is not None)
 
 
 class SceneList(BaseModel):

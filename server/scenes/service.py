@@ -17,12 +17,14 @@ from sqlalchemy.orm import Session
 from server.core.db import utcnow
 from server.core.errors import Invalid, TooLarge
 from server.core.models import Scene
-from server.core.rows import get_scene, page  # noqa: F401  (the routes read scenes through here)
+from server.core.rows import get_scene, page
 from server.core.scene_files import category_counts, load_scene_files
 from server.core.schemas import SceneStored
 from server.core.storage import Storage
 from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile
+
+__all__ = ["create_scene", "get_scene", "list_scenes"]
 
 MESH_SUFFIXES = (".ply", ".obj")
 LABEL_SUFFIXES = (".labels.ply", ".ply", ".txt", ".npy", ".xml")

@@ -16,7 +16,7 @@ from study_app.services.pairs import setting_label
 from study_app.stats import preference
 
 CHOICES_COLUMNS = [
-    # The columns issue 4 asks for, in this order ...
+    # What each choice compared and chose, in this order ...
     "participant", "group", "trial", "comparison", "scene", "dataset", "prompt",
     "left_setting", "right_setting", "chosen_setting", "chose_a", "response_ms", "created_at",
     # ... then bookkeeping that makes the file self-contained.

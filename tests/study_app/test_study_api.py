@@ -361,3 +361,22 @@ def test_csv_columns_and_results_match_choices(world, app):
     for r in rows:
         assert r["chosen_setting"] in (r["left_setting"], r["right_setting"])
         assert int(r["response_ms"]) >= 100
+
+
+def test_a_mesh_that_cannot_be_converted_is_a_clear_4xx(world, app, study_env):
+    build_two_comparison_world(world, n_scenes=1, prompt_sets=1)
+    with TestClient(app) as admin:
+        st = make_study(admin, group_size=2)
+    # The results broke on disk after the study was made.
+    for obj in (study_env["data_dir"] / "results").glob("*/scene.obj"):
+        obj.write_text("v 0 0 0\nf 1 2 3\n")
+    c = new_client(app)
+    enrol(c, st["id"])
+    _, cfg = trial_config(c, st["id"])
+    original = c.get(cfg["meshes"]["original"])
+    assert original.status_code == 200
+    for side in ("left", "right"):
+        r = c.get(cfg["meshes"][side])
+        assert r.status_code == 422, (r.status_code, r.text)
+        assert r.headers["content-type"].startswith("application/json")
+        assert "cannot be shown in the viewer" in r.json()["detail"]

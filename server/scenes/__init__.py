@@ -1,0 +1,1 @@
+"""The scenes room: ``/scenes``, uploading and reading labelled rooms."""

@@ -1,4 +1,4 @@
-"""Tables of the user-study toolbox, on the service's ``server.db.Base``.
+"""Tables of the user-study toolbox, on the service's ``server.core.db.Base``.
 
 Created only by the Alembic revision ``migrations/versions/0002_study_app.py``. Participants
 never see a database id: trials and meshes are addressed by random tokens (``Trial.token``,
@@ -15,12 +15,17 @@ from sqlalchemy import (JSON, Boolean, CheckConstraint, Float, ForeignKey, Integ
                         UniqueConstraint)
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
-import server.models  # noqa: F401  (scenes and jobs, referenced by foreign keys)
-from server.db import Base, UTCDateTime, utcnow
+import server.core.models  # noqa: F401  (scenes and jobs, referenced by foreign keys)
+from server.core.db import Base, UTCDateTime, utcnow
 
 
 def new_id() -> str:
     return str(uuid.uuid4())
+
+
+def _kept_reference(type_, target: str):
+    """A required foreign key whose target may not be deleted while this row exists."""
+    return mapped_column(type_, ForeignKey(target, ondelete="RESTRICT"), nullable=False)
 
 
 def new_token() -> str:
@@ -99,19 +104,13 @@ class Pair(Base):
         String(36), ForeignKey("studies.id", ondelete="CASCADE"), nullable=False, index=True)
     comparison_id: Mapped[int] = mapped_column(
         Integer, ForeignKey("study_comparisons.id", ondelete="CASCADE"), nullable=False, index=True)
-    scene_id: Mapped[str] = mapped_column(
-        String(36), ForeignKey("scenes.id", ondelete="RESTRICT"), nullable=False)
-    job_a_id: Mapped[str] = mapped_column(
-        String(36), ForeignKey("jobs.id", ondelete="RESTRICT"), nullable=False)
-    job_b_id: Mapped[str] = mapped_column(
-        String(36), ForeignKey("jobs.id", ondelete="RESTRICT"), nullable=False)
+    scene_id: Mapped[str] = _kept_reference(String(36), "scenes.id")
+    job_a_id: Mapped[str] = _kept_reference(String(36), "jobs.id")
+    job_b_id: Mapped[str] = _kept_reference(String(36), "jobs.id")
     prompt: Mapped[str] = mapped_column(Text, nullable=False)
-    asset_original: Mapped[str] = mapped_column(
-        String(32), ForeignKey("study_assets.token", ondelete="RESTRICT"), nullable=False)
-    asset_a: Mapped[str] = mapped_column(
-        String(32), ForeignKey("study_assets.token", ondelete="RESTRICT"), nullable=False)
-    asset_b: Mapped[str] = mapped_column(
-        String(32), ForeignKey("study_assets.token", ondelete="RESTRICT"), nullable=False)
+    asset_original: Mapped[str] = _kept_reference(String(32), "study_assets.token")
+    asset_a: Mapped[str] = _kept_reference(String(32), "study_assets.token")
+    asset_b: Mapped[str] = _kept_reference(String(32), "study_assets.token")
     # Regular (non-catch) trials handed out so far: the balance counter of the group drawing.
     assigned_count: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)

@@ -1,7 +1,8 @@
-# One image for the API server and the workers of a deployment (see docs/service.md).
+# One image for the API server, the workers and the CLI (see docs/service.md):
 #
 #   docker compose build                  # torch from the default index: the CUDA build (GPU workers)
 #   docker compose build --build-arg TORCH_INDEX_URL=<PyTorch's CPU wheel index>   # small CPU image
+#   docker run --rm -v "$PWD:/work" lasst:latest lasst stylize /work/room.ply --prompt floor="wooden floor" -o /work/out
 #
 # The study viewer's three.js comes from npm (package-lock.json), never from a CDN.
 
@@ -18,9 +19,12 @@ ENV PYTHONUNBUFFERED=1 \
     LASST_DATA_DIR=/data \
     HF_HOME=/data/hf-cache
 WORKDIR /app
+# The Debian packages whose libraries the wheels load (scripts/check-shared-libs checks this).
+COPY scripts/system-packages.txt /tmp/system-packages.txt
 RUN apt-get update -qq \
- && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends libgomp1 \
- && rm -rf /var/lib/apt/lists/*
+ && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+        $(sed 's/#.*//' /tmp/system-packages.txt) \
+ && rm -rf /var/lib/apt/lists/* /tmp/system-packages.txt
 RUN pip install ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} "$TORCH_SPEC"
 COPY pyproject.toml README.md alembic.ini ./
 COPY lasst ./lasst

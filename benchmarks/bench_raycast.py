@@ -219,9 +219,16 @@ def worker(data_path: Path, strategies: list[str], out_path: Path) -> None:
 
 
 def single_sided_room(target_vertices: int, seed: int):
-    """make_room with walls and floor reduced to the faces that look into the room."""
+    """make_room with walls and floor reduced to the faces that look into the room, about
+    `target_vertices` vertices after the cut."""
     from lasst.synthetic import make_room
     scene = make_room(seed=seed, target_vertices=target_vertices)
+    kept = len(_cut(scene)[0])
+    scene = make_room(seed=seed, target_vertices=int(target_vertices * target_vertices / kept))
+    return _cut(scene)
+
+
+def _cut(scene):
     v, f, lab = scene.vertices, scene.faces, scene.labels
     tri = v[f]
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -306,7 +313,8 @@ def install(venv: Path, requirements: list[str]) -> dict:
     base = du_bytes(sp)
     base_pkgs = set(_pip_list(py))
     t0 = time.perf_counter()
-    subprocess.run([str(py), "-m", "pip", "install", "--quiet", *requirements], check=True)
+    subprocess.run([str(py), "-m", "pip", "install", "--quiet", *requirements], check=True,
+                   cwd=venv)
     seconds = time.perf_counter() - t0
     total = du_bytes(sp) - base
     numpy_bytes = sum(du_bytes(p) for p in sp.glob("numpy*") if p.is_dir())
@@ -351,6 +359,8 @@ def summarise(name: str, strategy: str, t: dict, agree: dict, room: dict) -> dic
             "ms_per_224_view": round(per_train / views * 1e3, 2),
             "cpu_ms_per_iteration": round(statistics.median(t["train_cpu_s"]) * 1e3, 1),
             "ms_per_64_view": round(per_search_view * 1e3, 3),
+            "cpu_ms_per_64_view": round(statistics.median(t["search_cpu_s"])
+                                        / room["search_candidates_per_round"] * 1e3, 3),
             "search_s_per_category": search,
             "search_s_median_category": round(statistics.median(search.values()), 3),
             **agree}
@@ -379,18 +389,29 @@ def main() -> None:
               f"and floor); search candidates per category: "
               f"{ {k: v['candidates'] for k, v in room['search'].items()} }", flush=True)
         installs, timings, arrays = {}, {}, {}
-        for name in args.candidates.split(","):
-            reqs, strategies = CANDIDATES[name]
-            venv = workdir / f"venv-{name}"
+        names = args.candidates.split(",")
+        for name in names:
+            reqs, _ = CANDIDATES[name]
             print(f"{name}: installing {' '.join(reqs)} in a clean venv", flush=True)
-            installs[name] = install(venv, reqs)
-            out = workdir / f"{name}.json"
-            subprocess.run([str(venv / "bin" / "python"), __file__, "--worker", str(data),
-                            ",".join(strategies), str(out)], check=True)
-            timings[name] = json.loads(out.read_text())
-            with np.load(out.with_suffix(".npz")) as z:
-                arrays.update({f"{name}:{k}": z[k] for k in z.files})
-            shutil.rmtree(venv)
+            installs[name] = install(workdir / f"venv-{name}", reqs)
+        # Two passes in opposite orders; each strategy keeps its faster pass (a shared machine's
+        # load drifts, and this spreads it over the candidates alike).
+        for order in (names, names[::-1]):
+            for name in order:
+                out = workdir / f"{name}.json"
+                subprocess.run([str(workdir / f"venv-{name}" / "bin" / "python"), __file__,
+                                "--worker", str(data), ",".join(CANDIDATES[name][1]), str(out)],
+                               check=True)
+                got = json.loads(out.read_text())
+                for strategy, t in got.items():
+                    old = timings.setdefault(name, {}).get(strategy)
+                    if old is None or (statistics.median(t["train_wall_s"])
+                                       < statistics.median(old["train_wall_s"])):
+                        timings[name][strategy] = t
+                with np.load(out.with_suffix(".npz")) as z:
+                    arrays.update({f"{name}:{k}": z[k] for k in z.files})
+        for name in names:
+            shutil.rmtree(workdir / f"venv-{name}")
         ref = "open3d:open3d-allhits"
         rows = []
         for name, per in timings.items():
@@ -402,14 +423,23 @@ def main() -> None:
                          "same_search_face": round(float((arrays[f"{key}/search_face"]
                                                           == arrays[f"{ref}/search_face"]).mean()), 5)}
                 both = (f == f_ref) & (f >= 0)
-                if strategy.startswith("warp"):
-                    b = arrays[f"{key}/train_bary"]   # warp's (u, v, w) weight vertices 0, 1, 2
-                else:
-                    b = arrays[f"{key}/train_bary"]
+                b = arrays[f"{key}/train_bary"]
                 agree["max_bary_diff"] = round(float(np.abs(b[both] - arrays[f"{ref}/train_bary"][both])
                                                      .max()) if both.any() else 0.0, 5)
                 rows.append(summarise(name, strategy, t, agree, room))
-        # How much culling changes the image: the first hit, whatever its side, vs the culled one.
+        # What culling changes: the plain first hit (today's renderer) against the culled one.
+        import open3d as o3d
+        with np.load(data) as z:
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(o3d.core.Tensor(z["vertices"]),
+                                o3d.core.Tensor(z["faces"].astype(np.uint32)))
+            first = scene.cast_rays(o3d.core.Tensor(z["train"][0].reshape(-1, 6)))
+            prim = first["primitive_ids"].numpy().astype(np.int64)
+            prim[prim == o3d.t.geometry.RaycastingScene.INVALID_ID] = -1
+        room["pixels_changed_by_culling"] = round(float(
+            (prim != arrays[f"{ref}/train_face"]).mean()), 4)
+        print(f"culling changes {room['pixels_changed_by_culling']:.1%} of the pixels of the "
+              f"first iteration's views", flush=True)
         result = {"machine": machine(), "room": room, "installs": installs, "results": rows}
         for r in rows:
             print(f"{r['package']:<11} {r['strategy']:<15} {r['ms_per_iteration_5_views']:>8.1f} ms "

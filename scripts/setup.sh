@@ -49,7 +49,8 @@ if ! "$PY" -c "import torch" 2>/dev/null; then
 fi
 "$PY" -m pip install --quiet -e ".[$EXTRAS]"
 
-if [ -f package-lock.json ]; then
+# A node_modules that is a symlink is another checkout's: npm ci would empty it, so leave it.
+if [ -f package-lock.json ] && [ ! -L node_modules ]; then
     if [ ! -d node_modules/three ] || [ package-lock.json -nt node_modules/.package-lock.json ]; then
         npm ci --no-audit --no-fund --loglevel=error
     fi

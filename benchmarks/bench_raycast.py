@@ -297,6 +297,10 @@ def make_inputs(args, workdir: Path) -> tuple[Path, dict]:
     return data, room
 
 
+# The candidates' environments must not see the checkout (PYTHONPATH) or anything else.
+CLEAN_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+
+
 def du_bytes(path: Path) -> int:
     out = subprocess.run(["du", "-sb", str(path)], capture_output=True, text=True, check=True)
     return int(out.stdout.split()[0])
@@ -314,7 +318,7 @@ def install(venv: Path, requirements: list[str]) -> dict:
     base_pkgs = set(_pip_list(py))
     t0 = time.perf_counter()
     subprocess.run([str(py), "-m", "pip", "install", "--quiet", *requirements], check=True,
-                   cwd=venv)
+                   cwd=venv, env=CLEAN_ENV)
     seconds = time.perf_counter() - t0
     total = du_bytes(sp) - base
     numpy_bytes = sum(du_bytes(p) for p in sp.glob("numpy*") if p.is_dir())
@@ -401,7 +405,7 @@ def main() -> None:
                 out = workdir / f"{name}.json"
                 subprocess.run([str(workdir / f"venv-{name}" / "bin" / "python"), __file__,
                                 "--worker", str(data), ",".join(CANDIDATES[name][1]), str(out)],
-                               check=True)
+                               check=True, env=CLEAN_ENV)
                 got = json.loads(out.read_text())
                 for strategy, t in got.items():
                     old = timings.setdefault(name, {}).get(strategy)

@@ -367,6 +367,10 @@ def summarise(name: str, strategy: str, t: dict, agree: dict, room: dict) -> dic
                                         / room["search_candidates_per_round"] * 1e3, 3),
             "search_s_per_category": search,
             "search_s_median_category": round(statistics.median(search.values()), 3),
+            "search_cpu_s_per_category": {
+                cat: round(c["candidates"] * statistics.median(t["search_cpu_s"])
+                           / room["search_candidates_per_round"], 3)
+                for cat, c in room["search"].items()},
             **agree}
 
 
@@ -416,7 +420,14 @@ def main() -> None:
                     arrays.update({f"{name}:{k}": z[k] for k in z.files})
         for name in names:
             shutil.rmtree(workdir / f"venv-{name}")
-        ref = "open3d:open3d-allhits"
+        # Reference: Open3D's every-hit listing, nearest front-facing hit, in this process.
+        with np.load(data) as z:
+            reference = _make_caster("open3d-allhits", z["vertices"], z["faces"], z["normals"])
+            f0, b0 = reference(z["train"][0].reshape(-1, 6))
+            arrays["ref/train_face"], arrays["ref/train_bary"] = f0, b0
+            arrays["ref/search_face"] = np.concatenate(
+                [reference(b.reshape(-1, 6))[0] for b in z["search"]])
+        ref = "ref"
         rows = []
         for name, per in timings.items():
             for strategy, t in per.items():

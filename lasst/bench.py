@@ -1,13 +1,16 @@
 """`lasst bench`: time the released code's compute pattern against lasst's fast path.
 
-Both modes run in one process on the same scene, model, prompts and seed, through the same
-stage methods as `stylize` (`lasst.pipeline.CategoryRun`):
+The modes run in one process on the same scene, model, prompts and seed, through the same
+stage methods as `stylize` (`lasst.optimize.CategoryRun`):
 
 - `reference`: float32 CLIP with trainable weights (weight gradients computed), the model's
   default attention kernel, the MLP with its displacement head on every vertex and masked
   afterwards, views ray-cast in the loop, kornia's augmentation modules, the two augmentation
   batches in two CLIP calls, categories one after another;
-- `fast`: the project's default path for the given settings.
+- `fast`: the project's default path for the given settings;
+- `culling`: the fast path with back faces culled against the same path drawing both sides,
+  the two runs alive at once and their iterations interleaved (A, B, A, B, ...), so that load
+  from other processes falls on both alike.
 
 Medians leave out each mode's first iteration (kernel warm-up). `fast` runs first, so its peak resident memory is measured before the reference model exists.
 The CLIP floor is the image tower's FLOPs for forward plus backward-to-input of one
@@ -17,6 +20,7 @@ precision.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import platform
 import resource
@@ -26,15 +30,92 @@ import time
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
 import torch
+from torch import nn
 
 from .atomic import write_json
 from .clip import ClipGuide, load_clip
-from .pipeline import CategoryRun, PromptSpec, StageTimer, _Session, configure_threads
+from .optimize import CategoryRun, run_targets
+from .prompts import PromptSpec
 from .scene import Scene
+from .session import RunSession, configure_threads
 from .settings import StylizeSettings
+from .vcdn import VCDN, stylized_colors
 
-MODES = ("reference", "fast")
+MODES = ("reference", "fast", "culling")
+
+
+class StageTimer:
+    """Accumulates wall time per named stage of one iteration. On CUDA it synchronises at
+    each stage boundary so the time lands in the stage that spent it."""
+
+    STAGES = ("render", "mlp", "augment", "clip", "loss")
+
+    def __init__(self, device: torch.device) -> None:
+        self.sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+        self.seconds: dict[str, float] = {k: 0.0 for k in self.STAGES}
+
+    def reset(self) -> None:
+        self.seconds = {k: 0.0 for k in self.STAGES}
+
+    @contextlib.contextmanager
+    def __call__(self, stage: str):
+        self.sync()
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.sync()
+            self.seconds[stage] += time.perf_counter() - t
+
+
+class ReferenceSession(RunSession):
+    """The released pattern's session: kornia's augmentation modules themselves."""
+
+    def __init__(self, scene: Scene, settings: StylizeSettings, clip: ClipGuide) -> None:
+        super().__init__(scene, settings, clip)
+        self.augments = self.build_augments(fused=False)
+
+
+class ReferenceCategoryRun(CategoryRun):
+    """The released code's compute pattern, for timing only: the MLP (with its unused
+    displacement head) on every vertex and masked afterwards, Fourier features recomputed
+    every step, views ray-cast in the loop, the augmentation batches in separate CLIP calls.
+    The function optimised is the same as `CategoryRun`'s."""
+
+    def build_network(self, generator: torch.Generator) -> VCDN:
+        net = super().build_network(generator)
+        width = self.settings.mlp_width
+        # built without touching torch's global generator and initialised after the colour
+        # network, so that network is the same as the fast path's
+        with torch.random.fork_rng(devices=[]):
+            head = nn.Sequential(nn.Linear(width, width), nn.ReLU(), nn.Linear(width, width),
+                                 nn.ReLU(), nn.Linear(width, 3))
+        VCDN._init_from(generator, list(head))
+        net.displacement_head = head       # excluded from the optimiser by its name
+        return net
+
+    def prepare_inputs(self) -> None:
+        self.mlp_bf16 = False
+        unit = self.session.unit
+        self.points = torch.from_numpy(unit.astype(np.float32)).to(self.device)
+        mask = np.zeros(len(unit), dtype=bool)
+        mask[self.free] = True
+        self.mask = torch.from_numpy(mask).to(self.device).unsqueeze(1)
+
+    def start_rendering(self) -> None:
+        """Views are ray-cast in the loop."""
+
+    def mlp(self) -> torch.Tensor:
+        hidden = self.net.hidden(self.net.encode(self.points))
+        residual = torch.tanh(self.net.color_head(hidden)) / 2
+        self.net.displacement_head(hidden)             # computed and discarded, as released
+        styled = stylized_colors(self.colors, residual)
+        return torch.where(self.mask, styled, self.colors)
+
+    def augment(self, images: torch.Tensor) -> list[torch.Tensor]:
+        return [augment(images) for augment in self.session.augments]
 
 
 def peak_rss_mb() -> float:
@@ -94,14 +175,16 @@ def _median(values: list[float]) -> float:
 def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: StylizeSettings,
               guide: ClipGuide, log: Callable[[str], None]) -> dict:
     """Run `settings.iterations` iterations per category in `mode`; per-iteration medians."""
-    session = _Session(scene, settings, guide, reference=(mode == "reference"))
+    reference = mode == "reference"
+    session = (ReferenceSession if reference else RunSession)(scene, settings, guide)
+    run_class = ReferenceCategoryRun if reference else CategoryRun
     timer = StageTimer(session.device)
     colors = torch.from_numpy(scene.colors).to(session.device)
     totals: list[float] = []
     stages: dict[str, list[float]] = {k: [] for k in StageTimer.STAGES}
     first_losses, setup = [], 0.0
-    for index, spec in enumerate(specs):
-        run = CategoryRun(session, colors, spec, index, len(specs), log)
+    for index, target in enumerate(run_targets(session, specs)):
+        run = run_class(session, colors, target, index, len(specs), log)
         setup += run.preprocess_seconds
         try:
             for it in range(settings.iterations):
@@ -116,7 +199,7 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
             colors, _ = run.finish()
         finally:
             run.close()
-        log(f"{mode}: {spec.category.name} done, median {_median(totals[-settings.iterations:]):.3f}"
+        log(f"{mode}: {target.name} done, median {_median(totals[-settings.iterations:]):.3f}"
             f" s/iteration")
     # The mode's very first iteration builds kernels (oneDNN, autocast caches): leave it out.
     skip = 1 if len(totals) > 1 else 0
@@ -130,6 +213,44 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
             "first_iteration_loss": first_losses, "peak_rss_mb": round(peak_rss_mb(), 1)}
 
 
+def time_culling(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings,
+                 guide: ClipGuide, log: Callable[[str], None]) -> dict:
+    """The fast path with back faces culled and drawing both sides, the first target's run of
+    each alive at once, iterations interleaved (culled, two-sided, culled, ...); per-iteration
+    medians, each variant's first iteration left out."""
+    variants = {"culled": True, "two_sided": False}
+    runs, timers, totals = {}, {}, {}
+    for name, cull in variants.items():
+        st = settings.replace(cull_back_faces=cull)
+        session = RunSession(scene, st, guide)
+        target = run_targets(session, specs)[0]
+        colors = torch.from_numpy(scene.colors).to(session.device)
+        runs[name] = CategoryRun(session, colors, target, 0, 1, log)
+        timers[name] = StageTimer(session.device)
+        totals[name] = {"iteration": [], **{k: [] for k in StageTimer.STAGES}}
+    try:
+        for it in range(settings.iterations):
+            for name, run in runs.items():
+                timer = timers[name]
+                timer.reset()
+                t = time.perf_counter()
+                run.iteration(it, timer)
+                totals[name]["iteration"].append(time.perf_counter() - t)
+                for k, v in timer.seconds.items():
+                    totals[name][k].append(v)
+    finally:
+        for run in runs.values():
+            run.close()
+    out: dict = {"interleaved": True, "iterations_timed": max(settings.iterations - 1, 1)}
+    for name, series in totals.items():
+        skip = 1 if len(series["iteration"]) > 1 else 0
+        out[name] = {k: _median(v[skip:]) for k, v in series.items()}
+    out["slowdown"] = out["culled"]["iteration"] / out["two_sided"]["iteration"] - 1.0
+    log(f"culling: culled {out['culled']['iteration']:.3f} s, two-sided "
+        f"{out['two_sided']['iteration']:.3f} s per iteration ({100 * out['slowdown']:+.1f}%)")
+    return out
+
+
 def cpu_name() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -141,7 +262,9 @@ def cpu_name() -> str:
 
 
 def format_table(result: dict) -> str:
-    modes = [m for m in MODES if m in result]
+    modes = [m for m in ("reference", "fast") if m in result]
+    if not modes:
+        return format_culling(result)
     rows = [("stage", *modes, "ratio" if len(modes) == 2 else "")]
     keys = ["iteration_s", *StageTimer.STAGES, "outside_clip"]
     for key in keys:
@@ -172,6 +295,22 @@ def format_table(result: dict) -> str:
     if result.get("speedup"):
         lines.append(f"speedup reference/fast: {result['speedup']:.1f}x")
     lines.append(f"device {result['device']}, {result['threads']} threads")
+    if "culling" in result:
+        lines.append(format_culling(result))
+    return "\n".join(lines)
+
+
+def format_culling(result: dict) -> str:
+    c = result["culling"]
+    rows = [("stage", "culled", "two-sided")]
+    for key in ("iteration", *StageTimer.STAGES):
+        rows.append((key, f"{c['culled'][key]:.3f} s", f"{c['two_sided'][key]:.3f} s"))
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    lines = ["  ".join(x.ljust(w) for x, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "-" * len(lines[0]))
+    lines.append(f"culling: {100 * c['slowdown']:+.1f}% per iteration (interleaved, "
+                 f"{c['iterations_timed']} iterations each; device {result['device']}, "
+                 f"{result['threads']} threads)")
     return "\n".join(lines)
 
 
@@ -189,7 +328,7 @@ def _floor(guide: ClipGuide, settings: StylizeSettings) -> dict:
 def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, model_id: str,
               json_path: str | None, modes: list[str],
               log: Callable[[str], None] | None = None) -> int:
-    """Time `modes` (of "reference", "fast"), print the table, write JSON; returns 0."""
+    """Time `modes` (of "reference", "fast", "culling"), print the table, write JSON; returns 0."""
     log = log or (lambda msg: print(msg, file=sys.stderr))
     unknown = [m for m in modes if m not in MODES]
     if unknown or not modes:
@@ -200,7 +339,14 @@ def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, 
                     "categories": {s.category.name: int((scene.labels == s.category.id).sum())
                                    for s in specs},
                     "threads": threads, "machine": cpu_name(), "torch": torch.__version__}
-    for mode in sorted(set(modes), key=lambda m: 0 if m == "fast" else 1):
+    for mode in sorted(set(modes), key=lambda m: MODES.index(m) if m != "reference" else 9):
+        if mode == "culling":
+            guide = load_clip(model_id, settings.device, settings.precision)
+            result["culling"] = time_culling(scene, specs, settings, guide, log)
+            result["device"] = str(guide.device)
+            del guide
+            gc.collect()
+            continue
         if mode == "fast":
             guide = load_clip(model_id, settings.device, settings.precision)
         else:
@@ -215,7 +361,8 @@ def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, 
         del guide
         gc.collect()
     free = max(result["categories"].values())
-    result["vcdn_gflop_per_iteration"] = vcdn_flops(settings, free) / 1e9
+    if "clip_floor_s" in result:
+        result["vcdn_gflop_per_iteration"] = vcdn_flops(settings, free) / 1e9
     result["speedup"] = (result["reference"]["iteration_s"] / result["fast"]["iteration_s"]
                          if "reference" in result and "fast" in result else None)
     result["settings"] = settings.to_dict()

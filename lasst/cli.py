@@ -96,7 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "(reference) and of lasst's default path (fast).")
     _add_scene_options(be)
     be.add_argument("--json", metavar="OUT.json", help="write the measurements as JSON")
-    be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated")
+    be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated: "
+                    "reference, fast, culling (culled against two-sided, interleaved)")
     _add_settings_options(be)
 
     # Listed for --help; dispatched before parsing (they have their own options and --help).

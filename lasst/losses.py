@@ -19,13 +19,17 @@ def rgb_to_hsv(rgb: torch.Tensor) -> torch.Tensor:
 
 
 def hsv_loss(stylized: torch.Tensor, initial: torch.Tensor,
-             weights: tuple[float, float, float]) -> torch.Tensor:
+             weights: tuple[float, float, float], shifted: bool = True) -> torch.Tensor:
     """w_h·mean circular hue distance min(|h1-h2|, 1-|h1-h2|) + w_s·mean|s1-s2| + w_v·mean|v1-v2|.
 
-    stylized, initial: (n, 3) RGB in [0, 1].
+    stylized, initial: (n, 3) RGB in [0, 1]. shifted: convert 0.5·c + 0.5 instead of c, as the
+    released script did (its converter expected colours in [-1, 1]); the hue is unchanged,
+    saturation and value differences shrink.
     """
     if stylized.shape != initial.shape:
         raise ValueError(f"shapes differ: {tuple(stylized.shape)} vs {tuple(initial.shape)}")
+    if shifted:
+        stylized, initial = 0.5 * stylized + 0.5, 0.5 * initial + 0.5
     a, b = rgb_to_hsv(stylized), rgb_to_hsv(initial)
     dh = (a[:, 0] - b[:, 0]).abs()
     dh = torch.minimum(dh, 1 - dh)

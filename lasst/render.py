@@ -2,7 +2,8 @@
 
 Geometry never changes during stylisation, so a rendered pixel is the barycentric blend of its
 triangle's three vertex colours: the image is linear in the colours. `rasterize` ray-casts each
-camera once (Open3D's Embree-backed `RaycastingScene`, no gradients needed) and returns
+camera once (Open3D's Embree-backed `RaycastingScene`, no gradients needed; back faces culled
+by default, as the released renderer does) and returns
 `Fragments` (face id and barycentric weights per pixel); `interpolate` is a differentiable gather
 of vertex colours through those fragments. Fragments can be computed once and reused.
 
@@ -26,14 +27,14 @@ _INVALID_ID = o3d.t.geometry.RaycastingScene.INVALID_ID
 class Cameras:
     """A batch of pinhole cameras.
 
-    eye, target, up: (B, 3) float64 numpy arrays. fov: vertical field of view in radians.
-    image_size: square resolution in pixels.
+    eye, target, up: (B, 3) float64 numpy arrays. fov: vertical field of view in radians, one
+    for the batch or one per camera ((B,) array). image_size: square resolution in pixels.
     """
 
     eye: np.ndarray
     target: np.ndarray
     up: np.ndarray
-    fov: float
+    fov: "float | np.ndarray"
     image_size: int
 
     def __post_init__(self) -> None:
@@ -46,21 +47,24 @@ class Cameras:
                              f"{self.target.shape}, {self.up.shape}")
         if self.image_size < 1:
             raise ValueError(f"image_size must be positive; got {self.image_size}")
+        fov = np.asarray(self.fov, dtype=np.float64)
+        if fov.ndim not in (0, 1) or (fov.ndim == 1 and fov.shape[0] != self.eye.shape[0]):
+            raise ValueError(f"Cameras.fov must be one angle or one per camera; got shape "
+                             f"{fov.shape} for {self.eye.shape[0]} cameras")
+        if not np.all((fov > 0) & (fov < math.pi)):
+            raise ValueError(f"Cameras.fov must lie in (0, pi); got {self.fov}")
+
+    def fov_of(self, index: int) -> float:
+        """The field of view of camera `index`."""
+        return float(np.broadcast_to(np.asarray(self.fov, dtype=np.float64), (len(self),))[index])
 
     def __len__(self) -> int:
         return int(self.eye.shape[0])
 
     def __getitem__(self, index) -> "Cameras":
         idx = np.atleast_1d(np.arange(len(self))[index])
-        return Cameras(self.eye[idx], self.target[idx], self.up[idx], self.fov, self.image_size)
-
-    @staticmethod
-    def concat(items: "list[Cameras]") -> "Cameras":
-        if not items:
-            raise ValueError("need at least one Cameras batch to concatenate")
-        return Cameras(np.concatenate([c.eye for c in items]),
-                       np.concatenate([c.target for c in items]),
-                       np.concatenate([c.up for c in items]), items[0].fov, items[0].image_size)
+        fov = self.fov if np.ndim(self.fov) == 0 else np.asarray(self.fov)[idx]
+        return Cameras(self.eye[idx], self.target[idx], self.up[idx], fov, self.image_size)
 
 
 @dataclass(frozen=True)
@@ -95,13 +99,25 @@ class Fragments:
                          torch.cat([f.bary for f in items]))
 
 
+# Rays continue past at most this many back-facing surfaces; a ray still on a back face after
+# that is left as background (only grazing rays through stacks of thin sheets get there).
+MAX_BACK_FACE_LAYERS = 32
+# How far past a skipped back face a continued ray starts (unit-ball coordinates: float32
+# resolution near 1 is about 1e-7, so this cannot land before the face it skipped).
+_CONTINUE_EPS = 1e-5
+
+
 class RenderContext:
     """Ray-casting state for one fixed mesh (explicit context, as in nvdiffrast).
 
     vertices: (n, 3) float array; faces: (m, 3) int array with indices in [0, n).
+    cull_back_faces: a triangle is seen only from the side its counter-clockwise winding faces
+    (normal (v1 - v0) x (v2 - v0) towards the camera), as the released renderer (Kaolin DIB-R)
+    draws it; a ray that meets a back face continues behind it. False draws both sides.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray,
+                 cull_back_faces: bool = True) -> None:
         vertices = np.asarray(vertices)
         faces = np.asarray(faces)
         if vertices.ndim != 2 or vertices.shape[1] != 3:
@@ -114,11 +130,48 @@ class RenderContext:
             raise ValueError(f"face indices must lie in [0, {len(vertices)}); got range "
                              f"[{faces.min()}, {faces.max()}]")
         self.num_vertices = len(vertices)
+        self.vertices = vertices.astype(np.float32)
         self.faces = torch.from_numpy(faces.astype(np.int64))
         self.faces32 = faces.astype(np.int32)
+        self.cull_back_faces = bool(cull_back_faces)
+        v = vertices.astype(np.float64)
+        self.face_normals = np.cross(v[faces[:, 1]] - v[faces[:, 0]],
+                                     v[faces[:, 2]] - v[faces[:, 0]]).astype(np.float32)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
                                   o3d.core.Tensor(faces.astype(np.uint32)))
+
+    def cast(self, cameras: "Cameras") -> tuple[np.ndarray, np.ndarray]:
+        """One ray per pixel: (face ids (B, H, W) uint32, INVALID_ID where nothing is seen;
+        Open3D's (u, v) of the hit (B, H, W, 2) float32). With culling, the nearest
+        front-facing hit."""
+        rays = look_at_rays(cameras)
+        answer = self._scene.cast_rays(o3d.core.Tensor(rays))
+        prim = answer["primitive_ids"].numpy()
+        uv = answer["primitive_uvs"].numpy()
+        if self.cull_back_faces:
+            self._continue_past_back_faces(rays.reshape(-1, 6), prim.reshape(-1),
+                                           uv.reshape(-1, 2), answer["t_hit"].numpy().reshape(-1))
+        return prim, uv
+
+    def _continue_past_back_faces(self, rays: np.ndarray, prim: np.ndarray, uv: np.ndarray,
+                                  t_hit: np.ndarray) -> None:
+        """Replace, in place, every back-facing hit by the ray's next front-facing one."""
+        idx = np.flatnonzero(prim != _INVALID_ID)
+        for layer in range(MAX_BACK_FACE_LAYERS + 1):
+            facing = np.einsum("ij,ij->i", self.face_normals[prim[idx]], rays[idx, 3:])
+            idx = idx[facing >= 0]          # normal away from the camera (or edge-on)
+            if len(idx) == 0:
+                return
+            if layer == MAX_BACK_FACE_LAYERS:
+                prim[idx] = _INVALID_ID
+                return
+            rays[idx, :3] += (t_hit[idx] + _CONTINUE_EPS)[:, None] * rays[idx, 3:]
+            answer = self._scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays[idx])))
+            prim[idx] = answer["primitive_ids"].numpy()
+            uv[idx] = answer["primitive_uvs"].numpy()
+            t_hit[idx] = answer["t_hit"].numpy()
+            idx = idx[prim[idx] != _INVALID_ID]
 
 
 _DIRECTION_CACHE: dict[tuple[float, int], np.ndarray] = {}
@@ -138,7 +191,7 @@ def camera_directions(fov: float, size: int) -> np.ndarray:
         dirs = np.stack([xs, ys, np.ones((size, size))], axis=-1)
         dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
         dirs.setflags(write=False)
-        if len(_DIRECTION_CACHE) > 16:
+        if len(_DIRECTION_CACHE) > 64:
             _DIRECTION_CACHE.clear()
         _DIRECTION_CACHE[key] = dirs
     return dirs
@@ -164,17 +217,21 @@ def look_at_rays(cameras: Cameras) -> np.ndarray:
     """Rays through pixel centres: (B, H, W, 6) float32, origin xyz then unit direction xyz."""
     size = cameras.image_size
     rot = camera_rotations(cameras)
-    cam_dirs = camera_directions(cameras.fov, size).reshape(-1, 3)
     rays = np.empty((len(cameras), size * size, 6), dtype=np.float32)
     rays[..., :3] = cameras.eye[:, None, :]
-    rays[..., 3:] = cam_dirs @ rot  # (P,3) @ (B,3,3) -> (B,P,3): sum_k d_k * row_k
+    if np.ndim(cameras.fov) == 0:
+        cam_dirs = camera_directions(float(cameras.fov), size).reshape(-1, 3)
+        rays[..., 3:] = cam_dirs @ rot  # (P,3) @ (B,3,3) -> (B,P,3): sum_k d_k * row_k
+    else:
+        # one field of view per camera (the released search's candidates): no cache to share
+        half = np.tan(np.asarray(cameras.fov, dtype=np.float64) / 2)[:, None]      # (B, 1)
+        coords = (np.arange(size) + 0.5) / size * 2 - 1
+        xs = np.tile(coords, size)[None, :] * half                                 # (B, P)
+        ys = -np.repeat(coords, size)[None, :] * half
+        dirs = np.stack([xs, ys, np.ones_like(xs)], axis=-1)
+        dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+        rays[..., 3:] = np.einsum("bpk,bkj->bpj", dirs, rot)
     return rays.reshape(len(cameras), size, size, 6)
-
-
-def _cast(ctx: RenderContext, cameras: Cameras) -> tuple[np.ndarray, np.ndarray]:
-    """(primitive ids (B,H,W) uint32 with INVALID_ID for misses, uvs (B,H,W,2) float32)."""
-    answer = ctx._scene.cast_rays(o3d.core.Tensor(look_at_rays(cameras)))
-    return answer["primitive_ids"].numpy(), answer["primitive_uvs"].numpy()
 
 
 def _barycentrics(uv: np.ndarray) -> np.ndarray:
@@ -187,7 +244,7 @@ def _barycentrics(uv: np.ndarray) -> np.ndarray:
 
 def rasterize(ctx: RenderContext, cameras: Cameras) -> Fragments:
     """Cast one ray per pixel for every camera; returns the per-pixel `Fragments` (CPU)."""
-    prim, uv = _cast(ctx, cameras)
+    prim, uv = ctx.cast(cameras)
     hit = prim != _INVALID_ID
     face_ids = np.where(hit, prim.astype(np.int64), -1)
     bary = _barycentrics(uv)
@@ -215,12 +272,6 @@ class HitFragments:
 
     def __len__(self) -> int:
         return self.shape[0]
-
-    @property
-    def nbytes(self) -> int:
-        extra = 0 if self.pixel is None else self.pixel.numel() * self.pixel.element_size()
-        return (extra + self.vertex_ids.numel() * self.vertex_ids.element_size()
-                + self.bary.numel() * self.bary.element_size())
 
     def to(self, device: torch.device | str, non_blocking: bool = False) -> "HitFragments":
         pixel = None if self.pixel is None else self.pixel.to(device, non_blocking=non_blocking)
@@ -284,7 +335,7 @@ class HitFragments:
 
 def rasterize_hits(ctx: RenderContext, cameras: Cameras) -> HitFragments:
     """`rasterize`, keeping only what covered pixels need (no full-size id maps)."""
-    prim, uv = _cast(ctx, cameras)
+    prim, uv = ctx.cast(cameras)
     b, h, w = prim.shape
     prim = prim.reshape(-1)
     hit = prim != _INVALID_ID

@@ -93,9 +93,31 @@ def _to_jsonable(value: Any) -> Any:
 
 
 @dataclass(frozen=True)
+class KeptView:
+    """One view the search kept: elevation from +z and azimuth around z (radians), the field
+    of view it was measured with (radians) and the category's pixel fraction in it."""
+
+    elevation: float
+    azimuth: float
+    fov: float
+    ratio: float
+
+
+@dataclass(frozen=True)
 class CategoryReport:
-    """What one category's optimisation did. Times in seconds; `ratio_bounds` is the pixel
-    fraction interval the kept views finally satisfied (empty when no view was kept)."""
+    """What one optimisation did (one category, or the whole room with mask=none: name
+    "room", id 0). Times in seconds.
+
+    view search (LASST sampling; zeros and empty with Text2Mesh sampling): `views_found`
+    views kept of `view_candidates` candidates drawn in `search_attempts` attempts;
+    `ratio_bounds` the pixel-fraction bounds in force at the end (the configured ones unless
+    an attempt failed); `views` every kept view.
+    scores: `clip_score_eval` on evaluation views that depend only on the scene, the category
+    and the seed (mean over `scored_categories`, each with its own prompt);
+    `clip_score_before` the same on the input colours; `clip_score_train` the released
+    definition, the negated semantic loss on the augmented training views averaged over the
+    last 10 iterations; `clip_score` = `clip_score_eval`.
+    """
 
     name: str
     id: int
@@ -103,7 +125,6 @@ class CategoryReport:
     vertices: int
     views_found: int
     view_candidates: int
-    search_rounds: int
     ratio_bounds: tuple[float, ...]
     iterations: int
     preprocess_seconds: float
@@ -111,6 +132,11 @@ class CategoryReport:
     final_losses: dict[str, float]
     clip_score: float
     clip_score_before: float
+    search_attempts: int = 0
+    clip_score_eval: float | None = None
+    clip_score_train: float | None = None
+    views: tuple[KeptView, ...] = ()
+    scored_categories: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
         return _to_jsonable(self)

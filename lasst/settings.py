@@ -18,7 +18,12 @@ SAMPLING_CHOICES = ("lasst", "text2mesh")
 MASK_CHOICES = ("gt", "predicted", "none")
 REGULARIZATION_CHOICES = ("hsv", "rgb", "none")
 PRECISION_CHOICES = ("auto", "float32", "bfloat16")
-RATIO_MODE_CHOICES = ("visible", "alone")
+RATIO_MODE_CHOICES = ("alone", "visible")
+SEARCH_FOV_CHOICES = ("released", "training")
+PROGRESSIVE_SCHEDULE_CHOICES = ("released", "half_run")
+BAND_ORDER_CHOICES = ("random", "frequency")
+HSV_INPUT_CHOICES = ("shifted", "plain")
+TEXT2MESH_FRONT_CHOICES = ("x", "z")
 LOOK_AT_CHOICES = ("scene", "category")
 
 DEFAULT_FORBIDDEN = ("human face", "English alphabet", "lighting", "human")
@@ -54,6 +59,10 @@ class StylizeSettings:
         (0.2 / 3, 0.2 / 3, 0.2 / 3),
         "weights of the hue, saturation and value terms; default = 0.2 x their average as in the "
         "released script; the paper's text uses 0.2,0.3,0.3")
+    hsv_input: str = _opt("shifted", "what the HSV regulariser converts: shifted = HSV of "
+                          "0.5*c + 0.5, as the released script (its converter expected colours "
+                          "in [-1, 1]; halves the saturation and value terms), or plain = HSV "
+                          "of c as the paper describes", HSV_INPUT_CHOICES)
     rgb_weight: float = _opt(0.2, "weight of the RGB L1 regulariser (regularization=rgb)")
     # --- CLIP guidance ----------------------------------------------------------------------------
     text_template: str = _opt("a room with {}", "template wrapped around each text prompt")
@@ -62,40 +71,68 @@ class StylizeSettings:
     forbidden_weight: float = _opt(0.1, "weight of the forbidden-prompt term")
     n_views: int = _opt(5, "views rendered per iteration")
     n_augs: int = _opt(2, "independent augmentation batches per iteration")
-    crop_scale: tuple[float, float] = _opt((0.6, 0.9), "RandomResizedCrop scale range")
+    crop_scale: tuple[float, float] = _opt((0.6, 0.9), "RandomResizedCrop scale range of the "
+                                           "first augmentation batch (and of any beyond two)")
+    second_crop_scale: tuple[float, float] = _opt(
+        (0.9, 0.9), "RandomResizedCrop scale range of the second augmentation batch; default = "
+        "the released script's fixed 0.9 ('norm' batch); set it to crop_scale for two batches "
+        "drawn alike")
     perspective_p: float = _opt(0.8, "RandomPerspective probability")
     perspective_distortion: float = _opt(0.5, "RandomPerspective distortion scale")
     # --- network ----------------------------------------------------------------------------------
     fourier_sigma: float = _opt(5.0, "std of the Gaussian Fourier feature matrix B")
     fourier_features: int = _opt(256, "number of Fourier frequencies")
     progressive_encoding: bool = _opt(True, "switch frequency bands on gradually")
+    progressive_schedule: str = _opt(
+        "released", "how fast bands open: released = tau 2n/T steps per band (all 256 open by "
+        "iteration ~187 of 700), half_run = all open at half the run (Text2Mesh's description)",
+        PROGRESSIVE_SCHEDULE_CHOICES)
+    band_order: str = _opt("random", "order in which bands open: random (the released code's "
+                           "order, B as drawn) or frequency (lowest norm first)",
+                           BAND_ORDER_CHOICES)
     mlp_width: int = _opt(256, "MLP width")
     mlp_depth: int = _opt(4, "hidden ReLU layers of the MLP trunk")
     # --- rendering --------------------------------------------------------------------------------
     image_size: int = _opt(224, "render resolution (square)")
     fov: float = _opt(math.pi / 3, "vertical field of view in radians")
     background: tuple[float, float, float] = _opt((0.1, 0.1, 0.1), "background RGB")
+    cull_back_faces: bool = _opt(True, "draw each triangle only from the side its winding faces "
+                                 "(the released renderer; real scans are single-sided with "
+                                 "normals into the room); false draws both sides")
     # --- view sampling ----------------------------------------------------------------------------
     ratio_min: float = _opt(0.25, "lower bound of the category's pixel fraction for a kept view")
     ratio_max: float = _opt(0.70, "upper bound of the category's pixel fraction for a kept view")
-    ratio_mode: str = _opt("visible", "how the fraction is measured: visible (occlusion-aware, in "
-                           "the full room) or alone (category rendered alone, as the reference)",
-                           RATIO_MODE_CHOICES)
-    max_views: int = _opt(100, "views kept by the search")
+    ratio_mode: str = _opt("alone", "how the fraction is measured: alone (the category rendered "
+                           "alone, as the released code) or visible (occlusion-aware: pixels "
+                           "where the category is seen in the full room)", RATIO_MODE_CHOICES)
+    max_views: int = _opt(100, "search attempts; each keeps the first candidate inside the "
+                          "bounds, so at most this many views are kept")
     min_views: int = _opt(5, "fewer kept views than this means the category cannot be styled")
-    search_candidates: int = _opt(100, "candidate views drawn per search round")
+    search_candidates: int = _opt(1000, "candidates one attempt draws at most; only an attempt "
+                                  "whose candidates all fail widens the bounds (0.01 per side)")
+    search_batch: int = _opt(64, "candidates ray-cast together (speed only: the outcome is that "
+                             "of drawing them one by one)")
+    search_fov: str = _opt("released", "field of view of candidate views: released = "
+                           "pi/2 (1 - |N(0, pi/6)|) per candidate, training = fov",
+                           SEARCH_FOV_CHOICES)
     search_image_size: int = _opt(64, "resolution at which candidate views' fractions are "
                                   "measured (selection only; renders for CLIP use image_size)")
-    search_rounds: int = _opt(30, "search rounds; bounds widen by 0.01 per side after each")
     camera_distance: tuple[float, float] = _opt((1.0, 1.0), "range of the camera's distance from "
                                                 "the centre (unit-ball coordinates)")
     look_at: str = _opt("scene", "what the camera looks at: scene centre or category centroid",
                         LOOK_AT_CHOICES)
-    elev_jitter: float = _opt(0.01 * math.pi, "std of the per-iteration elevation jitter")
+    views_with_replacement: bool = _opt(True, "draw each iteration's n_views kept views with "
+                                        "replacement (the released code); false: without, "
+                                        "where enough views are kept")
+    elev_jitter: float = _opt(0.01 * math.pi, "std of the per-iteration elevation jitter "
+                              "(jittered elevation clamped to [0, pi] as released)")
     azim_jitter: float = _opt(0.1 * math.pi, "std of the per-iteration azimuth jitter")
     text2mesh_radius: float = _opt(2.0, "camera radius of Text2Mesh sampling")
-    text2mesh_std: float = _opt(4.0, "Text2Mesh sampling spread (elevation std pi/std, azimuth "
-                                "std 2pi/std)")
+    text2mesh_std: float = _opt(8.0, "Text2Mesh sampling spread (elevation std pi/std, azimuth "
+                                "std 2pi/std); 8 as in the released sampler")
+    text2mesh_front: str = _opt("x", "axis of Text2Mesh's front view: x (the released sampler: "
+                                "eye (r cos e cos a, r sin e, r cos e sin a)) or z (front view "
+                                "on +z)", TEXT2MESH_FRONT_CHOICES)
     # --- execution ---------------------------------------------------------------------------------
     device: str = _opt("auto", "torch device: auto, cpu, cuda, cuda:1, ...")
     precision: str = _opt("auto", "CLIP precision: auto (bfloat16 where fast), float32, bfloat16",
@@ -113,7 +150,8 @@ class StylizeSettings:
                           "views once per category and draw each iteration's views from them "
                           "instead of jittering afresh (a finite sample of the same distribution; "
                           "about 1.4 MB of memory per 224x224 view); must be 0 or >= n_views")
-    score_views: int = _opt(10, "views (from the kept set) used for the final CLIP score")
+    score_views: int = _opt(10, "evaluation views of clip_score_eval (chosen from the scene, "
+                            "the category and the seed only)")
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -123,7 +161,7 @@ class StylizeSettings:
                 raise ValueError(f"{f.name} must be one of {', '.join(choices)}; got {value!r}")
         positive_ints = ("iterations", "lr_step", "n_views", "n_augs", "fourier_features",
                          "mlp_width", "mlp_depth", "image_size", "max_views", "min_views",
-                         "search_candidates", "search_rounds", "search_image_size", "score_views")
+                         "search_candidates", "search_batch", "search_image_size", "score_views")
         for name in positive_ints:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1; got {getattr(self, name)}")
@@ -132,8 +170,10 @@ class StylizeSettings:
         if not 0 <= self.ratio_min < self.ratio_max <= 1:
             raise ValueError(f"need 0 <= ratio_min < ratio_max <= 1; got {self.ratio_min}, "
                              f"{self.ratio_max}")
-        if not 0 < self.crop_scale[0] <= self.crop_scale[1] <= 1:
-            raise ValueError(f"crop_scale must satisfy 0 < lo <= hi <= 1; got {self.crop_scale}")
+        for name in ("crop_scale", "second_crop_scale"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi <= 1:
+                raise ValueError(f"{name} must satisfy 0 < lo <= hi <= 1; got {(lo, hi)}")
         if not 0 < self.fov < math.pi:
             raise ValueError(f"fov must be in (0, pi); got {self.fov}")
         if not 0 < self.camera_distance[0] <= self.camera_distance[1]:

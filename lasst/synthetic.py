@@ -3,6 +3,8 @@
 :func:`make_room` builds an open-top room (floor, walls, table, sofa, refrigerator, chairs, a bed
 or a cabinet, a picture) out of subdivided closed boxes, z up, metres, with NYU40 labels per
 vertex. Every box has its own vertices, so each vertex's label is unambiguous.
+:func:`make_open_room` builds what real scans look like instead: floor and walls as single
+sheets of triangles facing into the room (no thickness, no outside), open at the top.
 
 Writers (each one produces a layout of docs/method.md "File layouts", so every loader path can
 be tested round-trip):
@@ -28,6 +30,7 @@ from lasst.scene import Scene, write_obj
 
 __all__ = [
     "make_room",
+    "make_open_room",
     "label_palette",
     "write_scannet_pair",
     "write_authors_layout",
@@ -170,6 +173,85 @@ def _layout(rng: np.random.Generator, size, second: str | None, with_picture: bo
         px = W * rng.uniform(0.35, 0.65)
         add((px - pw / 2, 0.0, 1.3), (px + pw / 2, 0.03, 1.3 + ph), 11, jitter((0.25, 0.55, 0.35), 0.1))
     return boxes
+
+
+def _sheet(origin, u, v, nu: int, nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """A flat grid of nu x nv quads spanning origin + [0,1]u + [0,1]v, single-sided: every
+    triangle is counter-clockwise seen from the side u x v points to."""
+    i, j = np.meshgrid(np.arange(nu + 1), np.arange(nv + 1), indexing="ij")
+    verts = (np.asarray(origin, float) + (i / nu).reshape(-1, 1) * np.asarray(u, float)
+             + (j / nv).reshape(-1, 1) * np.asarray(v, float))
+    index = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
+    p00, p10 = index[:-1, :-1].ravel(), index[1:, :-1].ravel()
+    p11, p01 = index[1:, 1:].ravel(), index[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
+    return verts, faces
+
+
+def make_open_room(seed: int = 0, resolution: float | None = None,
+                   target_vertices: int | None = None,
+                   size: tuple[float, float, float] = (5.0, 4.0, 2.6),
+                   noise: float = 0.02) -> Scene:
+    """A single-sided, open room like a real scan: the floor (NYU40 2) and four walls (1) are
+    sheets one triangle thick whose normals face into the room, with no ceiling; a table (7)
+    and a refrigerator (24) stand in it as closed, outward-facing boxes. Seen from cameras on
+    the unit sphere of the normalised room (most of them outside the walls), the walls show
+    their backs unless back faces are culled.
+
+    resolution: grid edge length in metres (default 0.1, about 7000 vertices);
+    target_vertices overrides it with the edge that gives about that many (e.g. 150000 for a
+    ScanNet-sized mesh).
+    """
+    W, D, H = (float(x) for x in size)
+    if min(W, D, H) <= 1.0:
+        raise ValueError(f"size must be (width, depth, height) each above 1 m, got {size!r}")
+    rng = np.random.default_rng(seed)
+    boxes = [((W - 0.8, 0.05, 0.0), (W - 0.1, 0.75, 1.8), 24, (0.90, 0.91, 0.93)),
+             ((W / 2 - 0.6, D / 2 - 0.4, 0.0), (W / 2 + 0.6, D / 2 + 0.4, 0.75), 7,
+              (0.42, 0.27, 0.15))]
+    if target_vertices is not None:
+        area = W * D + 2 * (W + D) * H + sum(
+            2 * ((hi[0] - lo[0]) * (hi[1] - lo[1]) + (hi[1] - lo[1]) * (hi[2] - lo[2])
+                 + (hi[0] - lo[0]) * (hi[2] - lo[2])) for lo, hi, _, _ in boxes)
+        if target_vertices < 100:
+            raise ValueError(f"target_vertices must be at least 100, got {target_vertices!r}")
+        resolution = math.sqrt(area / target_vertices)
+    h = 0.1 if resolution is None else float(resolution)
+    if not h > 0:
+        raise ValueError(f"resolution must be a positive edge length in metres, got {h!r}")
+
+    def n(length: float) -> int:
+        return max(1, int(math.ceil(length / h - 1e-9)))
+
+    # (origin, u, v) with u x v pointing into the room
+    sheets = [((0, 0, 0), (W, 0, 0), (0, D, 0), 2, (0.55, 0.40, 0.26)),      # floor, up
+              ((0, 0, 0), (0, 0, H), (W, 0, 0), 1, (0.86, 0.84, 0.78)),      # south, +y
+              ((0, D, 0), (W, 0, 0), (0, 0, H), 1, (0.80, 0.84, 0.86)),      # north, -y
+              ((0, 0, 0), (0, D, 0), (0, 0, H), 1, (0.84, 0.80, 0.76)),      # west, +x
+              ((W, 0, 0), (0, 0, H), (0, D, 0), 1, (0.78, 0.86, 0.80))]      # east, -x
+    verts, faces, cols, labs = [], [], [], []
+    offset = 0
+
+    def add(v, f, label, colour):
+        nonlocal offset
+        verts.append(v)
+        faces.append(f + offset)
+        cols.append(np.asarray(colour) + rng.normal(0.0, noise, size=(len(v), 3)))
+        labs.append(np.full(len(v), label, dtype=np.int64))
+        offset += len(v)
+
+    for origin, u, v, label, colour in sheets:
+        add(*_sheet(origin, u, v, n(np.linalg.norm(u)), n(np.linalg.norm(v))), label, colour)
+    for lo, hi, label, colour in boxes:
+        ext = np.subtract(hi, lo)
+        add(*_box_mesh(np.asarray(lo, float), np.asarray(hi, float), _box_divisions(ext, h)),
+            label, colour)
+    vertices = np.concatenate(verts).astype(np.float32).astype(np.float64)
+    return Scene(vertices=vertices, faces=np.concatenate(faces),
+                 colors=_quantise_colours(np.concatenate(cols)), labels=np.concatenate(labs),
+                 has_colors=True,
+                 source=f"synthetic single-sided open room (seed={seed}, {len(vertices)} "
+                        f"vertices)", warnings=())
 
 
 def _quantise_colours(c: np.ndarray) -> np.ndarray:

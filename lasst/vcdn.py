@@ -24,14 +24,25 @@ def fourier_features(points: torch.Tensor, B: torch.Tensor, band_weights: torch.
     return torch.cat([points, cos, sin], dim=1)
 
 
-def progressive_band_weights(num_bands: int, step: int, total_steps: int,
-                             device: torch.device | None = None) -> torch.Tensor:
-    """Weights (F,) for progressive encoding at `step` of `total_steps`.
+PROGRESSIVE_SCHEDULES = ("released", "half_run")
 
-    Band i (ordered by increasing frequency) ramps linearly from 0 to 1; all bands are fully on
-    by half of the run, as in Text2Mesh's progressive encoding.
+
+def progressive_band_weights(num_bands: int, step: int, total_steps: int,
+                             device: torch.device | None = None,
+                             schedule: str = "released") -> torch.Tensor:
+    """Weights (F,) for progressive encoding at `step` of `total_steps`: band i gets
+    clamp((step - tau i) / tau, 0, 1).
+
+    schedule "released": tau = 2 F / T, the released code's (every band open by step
+    ~187 of 700 for F = 256); "half_run": tau = (T / 2) / F, every band open at half the run.
     """
-    tau = max(total_steps / 2, 1.0) / num_bands  # steps per band
+    if schedule == "released":
+        tau = 2.0 * num_bands / max(total_steps, 1)
+    elif schedule == "half_run":
+        tau = max(total_steps / 2, 1.0) / num_bands
+    else:
+        raise ValueError(f"schedule must be one of {', '.join(PROGRESSIVE_SCHEDULES)}; "
+                         f"got {schedule!r}")
     i = torch.arange(num_bands, device=device, dtype=torch.float32)
     return ((step - tau * i) / tau).clamp(0.0, 1.0)
 
@@ -39,20 +50,27 @@ def progressive_band_weights(num_bands: int, step: int, total_steps: int,
 class VCDN(nn.Module):
     """Maps unit-ball vertex positions (n, 3) to colour residuals (n, 3) in [-0.5, 0.5].
 
-    B ~ N(0, sigma²) of shape (F, 3), sorted by frequency norm so progressive encoding opens the
-    low frequencies first; trunk of `depth` hidden ReLU layers of `width`; colour head of two
+    B ~ N(0, sigma²) of shape (F, 3); with band_order "frequency" its rows are sorted by norm so
+    progressive encoding opens the low frequencies first, with "random" (the released code's
+    effective order: its sort acted on the 3 coordinate rows, not on the frequencies) they
+    open in the order drawn; trunk of `depth` hidden ReLU layers of `width`; colour head of two
     ReLU layers and a zero-initialised linear layer to 3 (so the network starts at residual 0);
     output tanh(x) / 2.
     """
 
     def __init__(self, num_frequencies: int = 256, sigma: float = 5.0, width: int = 256,
                  depth: int = 4, progressive: bool = True, generator: torch.Generator | None = None,
-                 displacement_head: bool = False) -> None:
+                 schedule: str = "released",
+                 band_order: str = "random") -> None:
         super().__init__()
+        if band_order not in ("random", "frequency"):
+            raise ValueError(f"band_order must be random or frequency; got {band_order!r}")
         B = torch.randn(num_frequencies, 3, generator=generator) * sigma
-        B = B[torch.argsort(B.norm(dim=1))]
+        if band_order == "frequency":
+            B = B[torch.argsort(B.norm(dim=1))]
         self.register_buffer("B", B)
         self.progressive = progressive
+        self.schedule = schedule
         self.register_buffer("band_weights", torch.ones(num_frequencies))
         layers: list[nn.Module] = [nn.Linear(3 + 2 * num_frequencies, width), nn.ReLU()]
         for _ in range(depth):
@@ -64,16 +82,6 @@ class VCDN(nn.Module):
         self.color_head = nn.Sequential(nn.Linear(width, width), nn.ReLU(),
                                         nn.Linear(width, width), nn.ReLU(), last)
         self._init_from(generator, list(self.trunk) + list(self.color_head)[:-1])
-        self.displacement_head = None
-        if displacement_head:
-            # The released code's unused second head (benchmarks only: `lasst bench`'s reference
-            # mode computes and discards it). Built without touching torch's global generator
-            # and initialised after the colour network, so that network is the same either way.
-            with torch.random.fork_rng(devices=[]):
-                self.displacement_head = nn.Sequential(
-                    nn.Linear(width, width), nn.ReLU(), nn.Linear(width, width), nn.ReLU(),
-                    nn.Linear(width, 3))
-            self._init_from(generator, list(self.displacement_head))
 
     @staticmethod
     def _init_from(generator: torch.Generator | None, modules: list[nn.Module]) -> None:
@@ -91,7 +99,7 @@ class VCDN(nn.Module):
         """Update progressive-encoding weights for optimisation step `step`."""
         if self.progressive:
             self.band_weights.copy_(progressive_band_weights(
-                self.B.shape[0], step, total_steps, self.B.device))
+                self.B.shape[0], step, total_steps, self.B.device, self.schedule))
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         return self.forward_encoded(self.encode(points))
@@ -108,24 +116,19 @@ class VCDN(nn.Module):
         ones = torch.ones(3, dtype=self.band_weights.dtype, device=self.band_weights.device)
         return torch.cat([ones, self.band_weights, self.band_weights])
 
-    def forward_encoded(self, encoded: torch.Tensor, with_displacement: bool = False):
-        """Residuals from `encode(points)`; the same function as `forward(points)`.
+    def hidden(self, encoded: torch.Tensor) -> torch.Tensor:
+        """The trunk's output (n, width) from `encode(points)`.
 
         The band weights are folded into the first layer's weight columns
         (W·(x∘s) = (W∘s)·x), so the (n, 3 + 2F) features are never rescaled per step.
-        With `with_displacement` (a network built with `displacement_head=True`) it returns
-        (residual, displacement), the second computed only to be discarded by the caller.
         """
         first = self.trunk[0]
         weight = first.weight * self.input_scale() if self.progressive else first.weight
-        hidden = nn.functional.linear(encoded, weight, first.bias)
-        hidden = self.trunk[1:](hidden)
-        residual = torch.tanh(self.color_head(hidden)) / 2
-        if with_displacement:
-            if self.displacement_head is None:
-                raise ValueError("this VCDN was built without a displacement head")
-            return residual, self.displacement_head(hidden)
-        return residual
+        return self.trunk[1:](nn.functional.linear(encoded, weight, first.bias))
+
+    def forward_encoded(self, encoded: torch.Tensor) -> torch.Tensor:
+        """Residuals from `encode(points)`; the same function as `forward(points)`."""
+        return torch.tanh(self.color_head(self.hidden(encoded))) / 2
 
 
 def stylized_colors(initial: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:

@@ -1,7 +1,7 @@
 """Viewpoint sampling: LASST's category-aware search and the Text2Mesh baseline.
 
 All random draws take an explicit `numpy.random.Generator`, created in one seeded place
-(`lasst.pipeline`), so a run can be replayed.
+(`lasst.session`), so a run can be replayed.
 
 Coordinates are those of the normalised mesh (unit ball, z up for scans).
 """
@@ -9,6 +9,7 @@ Coordinates are those of the normalised mesh (unit ball, z up for scans).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,12 +41,14 @@ def lasst_up(eye: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ViewSet:
-    """Kept LASST views: elev, azim, dist (k,) float64 arrays; target (3,) look-at point;
-    ratios (k,) the category's pixel fraction in each."""
+    """Kept LASST views: elev, azim, dist, fov (k,) float64 arrays (fov: the field of view the
+    view was measured with); target (3,) look-at point; ratios (k,) the category's pixel
+    fraction in each."""
 
     elev: np.ndarray
     azim: np.ndarray
     dist: np.ndarray
+    fov: np.ndarray
     target: np.ndarray
     ratios: np.ndarray
 
@@ -58,7 +61,7 @@ class ViewSet:
 
 
 def lasst_cameras(elev: np.ndarray, azim: np.ndarray, dist: np.ndarray, target: np.ndarray,
-                  fov: float, size: int) -> Cameras:
+                  fov: "float | np.ndarray", size: int) -> Cameras:
     # The camera orbits the unit-ball centre and looks at `target` (the centre by default).
     eye = spherical_to_eye(elev, azim, dist)
     look = np.broadcast_to(np.asarray(target, dtype=np.float64), eye.shape).copy()
@@ -67,11 +70,13 @@ def lasst_cameras(elev: np.ndarray, azim: np.ndarray, dist: np.ndarray, target: 
 
 @dataclass(frozen=True)
 class ViewSearch:
-    """Outcome of the LASST view search."""
+    """Outcome of the LASST view search: the kept views, the candidates drawn, the attempts
+    made and the ratio bounds in force at the end (wider than the configured ones only if an
+    attempt failed)."""
 
     views: ViewSet
     candidates: int
-    rounds: int
+    attempts: int
     bounds: tuple[float, float]
 
 
@@ -79,59 +84,110 @@ class CategoryNotVisibleError(ValueError):
     """Too few views show the category within the pixel-fraction bounds."""
 
 
+# Candidates' field of view can come out (numerically) zero; the image of a negative angle
+# is the positive one's turned by 180 degrees, with the same category fraction.
+_MIN_FOV = 1e-3
+
+
+def candidate_fov(settings: StylizeSettings, rng: np.random.Generator, n: int) -> np.ndarray:
+    """Field of view of `n` candidates: the released pi/2 (1 - |N(0, pi/6)|), taken by
+    magnitude, or the training field of view (search_fov="training")."""
+    if settings.search_fov == "training":
+        return np.full(n, settings.fov)
+    fov = np.abs(math.pi / 2 * (1 - np.abs(rng.normal(0.0, math.pi / 6, n))))
+    return np.clip(fov, _MIN_FOV, math.pi / 2)
+
+
+FractionOf = Callable[[Cameras], np.ndarray]
+
+
+def fraction_measure(ctx: RenderContext, face_is_target: torch.Tensor,
+                     alone_ctx: RenderContext | None, ratio_mode: str) -> FractionOf:
+    """The pixel fraction R of a batch of cameras: of `alone_ctx` (the category's faces
+    alone) covering the image ("alone"), or of target faces seen in the full room
+    ("visible")."""
+    if ratio_mode == "alone":
+        if alone_ctx is None:
+            raise ValueError("ratio_mode 'alone' needs the category's own render context")
+        return lambda cams: rasterize(alone_ctx, cams).hit.flatten(1).float().mean(1).numpy()
+    return lambda cams: category_fraction(rasterize(ctx, cams), face_is_target).numpy()
+
+
+def released_search(fraction: FractionOf, settings: StylizeSettings, rng: np.random.Generator,
+                    target: np.ndarray, keep: int | None = None) -> ViewSearch:
+    """The released view search: `max_views` attempts; an attempt draws candidates (upper
+    hemisphere, random field of view) until the first whose fraction lies strictly inside
+    the bounds, which it keeps; an attempt whose `search_candidates` all fail keeps nothing
+    and widens the bounds by 0.01 per side. Candidates are cast `search_batch` at a time and
+    examined in the order drawn, so the outcome is that of drawing them one by one.
+    `keep` stops early once that many views are kept."""
+    lo, hi = settings.ratio_min, settings.ratio_max
+    d_lo, d_hi = settings.camera_distance
+    limit = settings.max_views if keep is None else min(keep, settings.max_views)
+    kept: list[tuple[float, float, float, float, float]] = []
+    attempts = drawn = in_attempt = 0
+    batch: tuple[np.ndarray, ...] = ()
+    pos = 0
+    while attempts < settings.max_views and len(kept) < limit:
+        if not batch or pos == len(batch[0]):
+            n = settings.search_batch
+            elev = rng.uniform(0.0, math.pi / 2, n)
+            azim = rng.uniform(0.0, 2 * math.pi, n)
+            dist = rng.uniform(d_lo, d_hi, n)
+            fov = candidate_fov(settings, rng, n)
+            ratio = fraction(lasst_cameras(elev, azim, dist, target, fov,
+                                           settings.search_image_size))
+            batch, pos = (elev, azim, dist, fov, ratio), 0
+        ratio = batch[4]
+        budget = settings.search_candidates - in_attempt
+        window = ratio[pos:pos + budget]
+        fits = np.flatnonzero((window > lo) & (window < hi))
+        if len(fits):
+            j = pos + int(fits[0])
+            drawn += j - pos + 1
+            kept.append(tuple(float(x[j]) for x in batch))
+            attempts += 1
+            in_attempt = 0
+            pos = j + 1
+            continue
+        drawn += len(window)
+        in_attempt += len(window)
+        pos += len(window)
+        if in_attempt == settings.search_candidates:
+            attempts += 1
+            in_attempt = 0
+            lo, hi = max(0.0, lo - 0.01), min(1.0, hi + 0.01)
+    cols = np.array(kept, dtype=np.float64).reshape(-1, 5)
+    views = ViewSet(cols[:, 0], cols[:, 1], cols[:, 2], cols[:, 3],
+                    np.asarray(target, dtype=np.float64), cols[:, 4])
+    return ViewSearch(views, drawn, attempts, (round(lo, 10), round(hi, 10)))
+
+
 def search_lasst_views(ctx: RenderContext, face_is_target: torch.Tensor,
                        settings: StylizeSettings, rng: np.random.Generator,
                        target: np.ndarray, alone_ctx: RenderContext | None = None) -> ViewSearch:
-    """Draw random upper-hemisphere views; keep those whose category fraction R lies in the
-    bounds; widen the bounds by 0.01 per side after each round that leaves fewer than
-    `max_views`. Raises CategoryNotVisibleError when fewer than `min_views` are found.
-
-    ratio_mode "visible" counts target pixels in the full room (occlusion-aware); "alone" renders
-    `alone_ctx` (the category's faces alone) as the reference did.
-    """
-    lo, hi = settings.ratio_min, settings.ratio_max
-    kept_e, kept_a, kept_d, kept_r = [], [], [], []
-    total = 0
-    rounds = 0
-    n = settings.search_candidates
-    d_lo, d_hi = settings.camera_distance
-    for rounds in range(1, settings.search_rounds + 1):
-        elev = rng.uniform(0.0, math.pi / 2, n)
-        azim = rng.uniform(0.0, 2 * math.pi, n)
-        dist = rng.uniform(d_lo, d_hi, n)
-        cams = lasst_cameras(elev, azim, dist, target, settings.fov, settings.search_image_size)
-        if settings.ratio_mode == "alone":
-            if alone_ctx is None:
-                raise ValueError("ratio_mode 'alone' needs the category's own render context")
-            ratio = rasterize(alone_ctx, cams).hit.flatten(1).float().mean(1).numpy()
-        else:
-            ratio = category_fraction(rasterize(ctx, cams), face_is_target).numpy()
-        total += n
-        ok = (ratio > lo) & (ratio < hi)
-        kept_e.append(elev[ok])
-        kept_a.append(azim[ok])
-        kept_d.append(dist[ok])
-        kept_r.append(ratio[ok])
-        if sum(len(k) for k in kept_e) >= settings.max_views:
-            break
-        lo, hi = max(0.0, lo - 0.01), min(1.0, hi + 0.01)
-    e, a, d, r = (np.concatenate(k)[: settings.max_views] for k in (kept_e, kept_a, kept_d, kept_r))
-    if len(e) < settings.min_views:
+    """`released_search` with the run's measure; raises CategoryNotVisibleError when fewer
+    than `min_views` views are kept."""
+    fraction = fraction_measure(ctx, face_is_target, alone_ctx, settings.ratio_mode)
+    out = released_search(fraction, settings, rng, target)
+    if len(out.views) < settings.min_views:
+        lo, hi = out.bounds
         raise CategoryNotVisibleError(
-            f"only {len(e)} of {total} candidate views show the category in "
+            f"only {len(out.views)} of {out.candidates} candidate views show the category in "
             f"{lo:.2f} < R < {hi:.2f} of the image (need {settings.min_views}); it is too small "
             f"or too hidden to be styled from this mesh")
-    return ViewSearch(ViewSet(e, a, d, np.asarray(target, dtype=np.float64), r), total, rounds,
-                      (lo, hi))
+    return out
 
 
 def jittered_lasst_cameras(views: ViewSet, settings: StylizeSettings, rng: np.random.Generator
                            ) -> Cameras:
-    """Pick `n_views` kept views at random (without replacement where possible) and jitter them:
-    elevation std `elev_jitter`, azimuth std `azim_jitter`."""
+    """Pick `n_views` kept views at random (with replacement, as released, unless
+    `views_with_replacement` is off and enough are kept) and jitter them: elevation std
+    `elev_jitter` clamped to [0, pi], azimuth std `azim_jitter`; rendered at `fov`."""
     k = settings.n_views
-    idx = rng.choice(len(views), size=k, replace=len(views) < k)
-    elev = np.clip(views.elev[idx] + rng.normal(0, settings.elev_jitter, k), 0.0, math.pi / 2)
+    replace = settings.views_with_replacement or len(views) < k
+    idx = rng.choice(len(views), size=k, replace=replace)
+    elev = np.clip(views.elev[idx] + rng.normal(0, settings.elev_jitter, k), 0.0, math.pi)
     azim = views.azim[idx] + rng.normal(0, settings.azim_jitter, k)
     return lasst_cameras(elev, azim, views.dist[idx], views.target, settings.fov,
                          settings.image_size)
@@ -139,19 +195,45 @@ def jittered_lasst_cameras(views: ViewSet, settings: StylizeSettings, rng: np.ra
 
 def text2mesh_cameras(settings: StylizeSettings, rng: np.random.Generator) -> Cameras:
     """Text2Mesh's blind sampling: a front view plus views drawn around it (elevation std
-    pi/std, azimuth std 2pi/std), radius `text2mesh_radius`, fixed up vector +y."""
+    pi/std, azimuth std 2pi/std), radius `text2mesh_radius`, fixed up vector +y. The front
+    view lies on +x (the released sampler: eye (r cos e cos a, r sin e, r cos e sin a)) or
+    on +z (`text2mesh_front="z"`: (r cos e sin a, r sin e, r cos e cos a))."""
     k = settings.n_views
     std = settings.text2mesh_std
     elev = np.concatenate([[0.0], rng.normal(0.0, math.pi / std, k - 1)])
     azim = np.concatenate([[0.0], rng.normal(0.0, 2 * math.pi / std, k - 1)])
     r = settings.text2mesh_radius
-    eye = np.stack([r * np.cos(elev) * np.sin(azim), r * np.sin(elev),
-                    r * np.cos(elev) * np.cos(azim)], axis=-1)
+    along, across = np.cos(azim), np.sin(azim)
+    if settings.text2mesh_front == "z":
+        along, across = across, along
+    eye = np.stack([r * np.cos(elev) * along, r * np.sin(elev), r * np.cos(elev) * across],
+                   axis=-1)
     up = np.tile([0.0, 1.0, 0.0], (k, 1))
     # Looking straight along +-y with up +y is degenerate; nudge such views.
     parallel = np.abs(np.cos(elev)) < 1e-6
-    eye[parallel, 2] += 1e-3
+    eye[parallel, 0 if settings.text2mesh_front == "x" else 2] += 1e-3
     return Cameras(eye, np.zeros_like(eye), up, settings.fov, settings.image_size)
+
+
+# The evaluation views of clip_score_eval: the released search with these fixed parameters,
+# seeded by the run's seed and the category only, so every setting of a scene is scored on
+# the same views.
+EVALUATION_STREAM = 0x6576616C
+EVALUATION_IMAGE_SIZE = 224
+
+
+def evaluation_cameras(alone_ctx: RenderContext, seed: int, category_id: int, count: int
+                       ) -> Cameras:
+    """`count` evaluation views of a category (rendered alone with back faces culled for the
+    fraction), at 224 px and field of view pi/3; whole-room overview views stand in if the
+    category is never seen."""
+    defaults = StylizeSettings()
+    rng = np.random.default_rng([seed, category_id, EVALUATION_STREAM])
+    fraction = fraction_measure(alone_ctx, torch.ones(0, dtype=torch.bool), alone_ctx, "alone")
+    found = released_search(fraction, defaults, rng, np.zeros(3), keep=count)
+    if len(found.views) == 0:
+        return overview_cameras(EVALUATION_IMAGE_SIZE, defaults.fov, count=max(count, 2))
+    return found.views.cameras(np.arange(len(found.views)), defaults.fov, EVALUATION_IMAGE_SIZE)
 
 
 def overview_cameras(size: int, fov: float, count: int = 6, distance: float = 1.9) -> Cameras:

@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from lasst.pipeline import (Cancelled, ProgressEvent, _Session, normalize_vertices,
+from lasst.pipeline import (Cancelled, ProgressEvent, normalize_vertices,
                             run_to_directory, stylize)
 from lasst.render import rasterize
 from lasst.report import RunReport
+from lasst.session import RunSession
 from lasst.scene import read_obj
 from lasst.settings import StylizeSettings
 from lasst.views import CategoryNotVisibleError, ViewSet, jittered_lasst_cameras
@@ -36,14 +37,15 @@ def test_only_target_vertices_change(small_room, tiny_clip):
 def test_non_target_pixels_carry_no_gradient(small_room, tiny_clip):
     """Stop-gradient local awareness: pixels of other categories do not depend on the
     optimised colours."""
-    session = _Session(small_room, _settings(), tiny_clip)
+    session = RunSession(small_room, _settings(), tiny_clip)
     floor = np.flatnonzero(small_room.labels == 2)
     free = torch.from_numpy(floor)
     base = torch.from_numpy(small_room.colors)
     styled = base[free].clone().requires_grad_(True)
     full = base.index_put((free,), styled)
     rng = np.random.default_rng(0)
-    views = ViewSet(np.full(5, 0.6), rng.uniform(0, 6, 5), np.ones(5), np.zeros(3), np.zeros(5))
+    views = ViewSet(np.full(5, 0.6), rng.uniform(0, 6, 5), np.ones(5), np.ones(5), np.zeros(3),
+                    np.zeros(5))
     frags = rasterize(session.ctx, jittered_lasst_cameras(views, _settings(), rng))
     image = session.render(full, frags)                       # (B, 3, H, W)
     vids = frags.vertex_ids
@@ -91,7 +93,8 @@ def test_ablation_settings_run(small_room, tiny_clip, kw):
 
 
 def test_without_mask_every_vertex_is_free(small_room, tiny_clip):
-    res = stylize(small_room, {"floor": "wooden floor"}, _settings(mask="none"), tiny_clip)
+    res = stylize(small_room, {"floor": "wooden floor"},
+                  _settings(mask="none", search_candidates=400), tiny_clip)
     assert res.categories[0].vertices == len(small_room.vertices)
     walls = small_room.labels == 1
     assert np.abs(res.colors[walls] - small_room.colors[walls]).max() > 1e-4
@@ -106,8 +109,9 @@ def test_style_image_prompt(small_room, tiny_clip, tmp_path):
 
 
 def test_invisible_category_is_reported(small_room, tiny_clip):
-    s = _settings(ratio_min=0.98, ratio_max=0.99, search_rounds=2, search_candidates=10)
-    with pytest.raises(CategoryNotVisibleError, match="picture"):
+    s = _settings(ratio_min=0.98, ratio_max=0.99, max_views=6, search_candidates=10)
+    with pytest.raises(CategoryNotVisibleError, match="category 'picture': only 0 of 60 "
+                                                      "candidate views"):
         stylize(small_room, {"picture": "a painting"}, s, tiny_clip)
 
 

@@ -50,12 +50,47 @@ def test_image_orientation_up_is_top_row():
     """+y (the camera's up) appears in the top rows; +x to the right."""
     v = np.array([[0, 0.5, 0], [0.2, 0.9, 0], [-0.2, 0.9, 0],       # triangle above centre
                   [0.5, -0.1, 0], [0.9, 0.1, 0], [0.9, -0.1, 0]])   # triangle right of centre
-    f = np.array([[0, 1, 2], [3, 4, 5]])
+    f = np.array([[0, 1, 2], [3, 5, 4]])   # both counter-clockwise seen from the camera
     frags = rasterize(RenderContext(v, f), _top_camera(size=32, height=2.0))
     rows, cols = np.nonzero((frags.face_ids[0] == 0).numpy())
     assert rows.mean() < 16
     rows, cols = np.nonzero((frags.face_ids[0] == 1).numpy())
     assert cols.mean() > 16
+
+
+def test_back_faces_are_culled_and_rays_continue_behind_them():
+    """A sheet facing away from the camera is not drawn; the ray goes on to the front-facing
+    sheet behind it, whose barycentrics are those of its own hit point."""
+    v, f = _quad()
+    behind = v + [0, 0, -0.5]                       # front-facing, below
+    above = v * [0.5, 0.5, 1] + [0, 0, 0.5]         # smaller sheet above, wound to face down
+    verts = np.concatenate([behind, above])
+    faces = np.concatenate([f, f[:, ::-1] + 4])
+    cam = _top_camera(size=24, height=2.0)
+    culled = rasterize(RenderContext(verts, faces), cam)
+    both = rasterize(RenderContext(verts, faces, cull_back_faces=False), cam)
+    assert (both.face_ids[0] >= 2).any()            # two-sided: the upper sheet is seen
+    assert (culled.face_ids[0] < 2).all()            # culled: never
+    seen_through = (both.face_ids[0] >= 2) & culled.hit[0]
+    assert seen_through.sum() > 20
+    pos = interpolate(torch.from_numpy(verts), culled)[0]
+    np.testing.assert_allclose(pos[culled.hit[0]][:, 2].numpy(), -0.5, atol=1e-5)
+    rays = look_at_rays(cam)[0]
+    t = (-0.5 - rays[..., 2]) / rays[..., 5]
+    expected = rays[..., :3] + t[..., None] * rays[..., 3:]
+    hit = culled.hit[0].numpy()
+    np.testing.assert_allclose(pos.numpy()[hit], expected[hit], atol=1e-4)
+    colors = torch.rand(8, 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda c: interpolate(c, culled, (0.1, 0.1, 0.1)), (colors,))
+
+
+def test_a_mesh_seen_only_from_behind_is_background():
+    v, f = _quad()
+    frags = rasterize(RenderContext(v, f[:, ::-1].copy()), _top_camera(size=16))
+    assert not frags.hit.any()
+    frags = rasterize(RenderContext(v, f[:, ::-1].copy(), cull_back_faces=False),
+                      _top_camera(size=16))
+    assert frags.hit.any()
 
 
 def test_interpolate_gradient_matches_finite_differences():

@@ -30,7 +30,7 @@ def test_rooms_are_never_upside_down(small_room):
     rng = np.random.default_rng(1)
     settings = StylizeSettings(n_views=20, image_size=8)
     from lasst.views import ViewSet
-    views = ViewSet(rng.uniform(0.1, math.pi / 2, 30), rng.uniform(0, 6.2, 30), np.ones(30),
+    views = ViewSet(rng.uniform(0.1, math.pi / 2, 30), rng.uniform(0, 6.2, 30), np.ones(30), np.ones(30),
                     np.zeros(3), np.zeros(30))
     cams = jittered_lasst_cameras(views, settings, rng)
     rays = look_at_rays(cams)

@@ -1,0 +1,317 @@
+"""One category's optimisation (`CategoryRun`): a VCDN restyles the target's vertices against
+CLIP, seen through renders of the whole room from the target's views."""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .clip import bf16_is_fast
+from .losses import forbidden_loss, hsv_loss, rgb_loss, semantic_loss
+from .prompts import PromptError, PromptSpec
+from .render import Cameras, HitFragments, rasterize_hits
+from .report import CategoryReport, KeptView
+from .session import RunSession, seeded
+from .settings import StylizeSettings
+from .vcdn import VCDN, stylized_colors
+from .views import (CategoryNotVisibleError, ViewSearch, jittered_lasst_cameras,
+                    search_lasst_views, text2mesh_cameras)
+
+# clip_score_train averages the training score over this many final iterations.
+TRAIN_SCORE_ITERATIONS = 10
+
+
+@dataclass(frozen=True)
+class RunTarget:
+    """What one optimisation styles: a category (semantic mask) or, with mask="none", the
+    whole room under all prompts joined into one.
+
+    free: vertex indices the network may change. face_is_target: (m,) faces whose pixel
+    fraction selects views. scored: the categories whose evaluation score is reported.
+    """
+
+    name: str
+    id: int
+    spec: PromptSpec
+    free: np.ndarray
+    face_is_target: np.ndarray
+    scored: tuple[PromptSpec, ...]
+
+
+def run_targets(session: RunSession, specs: list[PromptSpec]) -> list[RunTarget]:
+    """Per category, or with mask="none" the released single run: prompts joined ("a room with
+    p1,p2"), every vertex free, views chosen by the whole room's coverage."""
+    labels, n = session.scene.labels, len(session.scene.vertices)
+    if session.settings.mask != "none":
+        return [RunTarget(s.category.name, s.category.id, s, np.flatnonzero(labels == s.category.id),
+                          session.face_label == s.category.id, (s,)) for s in specs]
+    if len(specs) > 1 and any(s.image is not None for s in specs):
+        raise PromptError("mask=none joins the prompts into one text; a style image cannot be "
+                          "joined with other prompts")
+    joint = specs[0] if len(specs) == 1 else PromptSpec(
+        specs[0].category, text=",".join(s.text for s in specs))
+    return [RunTarget("room", 0, joint, np.arange(n), np.ones(len(session.scene.faces), bool),
+                      tuple(specs))]
+
+
+def _no_timer(stage: str):
+    return contextlib.nullcontext()
+
+
+def _leaf(x: torch.Tensor) -> torch.Tensor:
+    return x.detach().requires_grad_(True)
+
+
+class CategoryRun:
+    """One target's optimisation, as small stages that `stylize` and `lasst bench` share.
+
+    An iteration runs the forward stages with a detached leaf between each (MLP -> render ->
+    augment -> CLIP -> loss) and then the backward passes stage by stage in reverse: the same
+    gradients as one `loss.backward()` (the chain rule, applied explicitly), but each stage's
+    forward and backward time can be measured where it is spent.
+    """
+
+    def __init__(self, session: RunSession, colors: torch.Tensor, target: RunTarget, index: int,
+                 count: int, log: Callable[[str], None] | None = None) -> None:
+        log = log or (lambda msg: None)
+        settings, device = session.settings, session.device
+        self.session, self.settings, self.clip, self.device = session, settings, session.clip, device
+        self.target, self.spec, self.index, self.count = target, target.spec, index, count
+        self.colors = colors
+        t0 = time.perf_counter()
+        self.rng, gen = seeded(settings, index)
+        self.free = target.free
+        look = (session.unit[target.free].mean(axis=0) if settings.look_at == "category"
+                else np.zeros(3))
+        self.search: ViewSearch | None = None
+        if settings.sampling == "lasst":
+            alone = (session.alone_context(target.face_is_target)
+                     if settings.ratio_mode == "alone" else None)
+            try:
+                self.search = search_lasst_views(session.ctx, torch.from_numpy(
+                    target.face_is_target), settings, self.rng, look, alone)
+            except CategoryNotVisibleError as exc:
+                raise CategoryNotVisibleError(f"category '{target.name}': {exc}") from None
+            log(f"{target.name}: {len(self.free)} vertices, {len(self.search.views)} views kept "
+                f"of {self.search.candidates} candidates in {self.search.attempts} attempts, "
+                f"bounds {self.search.bounds[0]:.2f}-{self.search.bounds[1]:.2f}")
+        else:
+            log(f"{target.name}: {len(self.free)} vertices, Text2Mesh views")
+
+        self.embedding = session.target_embedding(self.spec)
+        self.free_t = torch.from_numpy(self.free).to(device)
+        self.initial = colors[self.free_t].clone()
+        self.net = self.build_network(gen).to(device)
+        self.mlp_bf16 = mlp_uses_bf16(settings, device)
+        self.prepare_inputs()
+        params = [p for n, p in self.net.named_parameters() if not n.startswith("displacement")]
+        self.optimizer = torch.optim.Adam(params, lr=settings.lr)
+        self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, settings.lr_step,
+                                                         settings.lr_gamma)
+        self.scored = [(s, session.target_embedding(s), session.evaluation_fragments(s.category.id))
+                       for s in target.scored]
+        self.score_before = self.evaluation_score(colors)
+        self.train_scores: collections.deque[float] = collections.deque(
+            maxlen=TRAIN_SCORE_ITERATIONS)
+
+        self.pool: HitFragments | None = None
+        self._executor: ThreadPoolExecutor | None = None
+        self._pending: Future | None = None
+        self.start_rendering()
+        self.preprocess_seconds = time.perf_counter() - t0
+        self.optimize_seconds = 0.0
+        self.losses: dict[str, float] = {}
+
+    # -- set-up a benchmark may replace -------------------------------------------------------
+    def build_network(self, generator: torch.Generator) -> VCDN:
+        s = self.settings
+        return VCDN(s.fourier_features, s.fourier_sigma, s.mlp_width, s.mlp_depth,
+                    s.progressive_encoding, generator=generator, schedule=s.progressive_schedule,
+                    band_order=s.band_order)
+
+    def prepare_inputs(self) -> None:
+        """The Fourier features of the free vertices, computed once (they never change)."""
+        points = torch.from_numpy(self.session.unit[self.free].astype(np.float32)).to(self.device)
+        with torch.no_grad():
+            self.encoded = self.net.encode(points)
+        if self.mlp_bf16:
+            self.encoded = self.encoded.to(torch.bfloat16)
+
+    def start_rendering(self) -> None:
+        if self.settings.view_pool:
+            self.pool = self._build_pool(self.settings.view_pool)
+        elif self.settings.render_ahead:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lasst-raycast")
+
+    # -- stages --------------------------------------------------------------------------------
+    def draw_cameras(self) -> Cameras:
+        """This iteration's views (the only use of the category's view generator in the loop)."""
+        if self.settings.sampling == "lasst":
+            return jittered_lasst_cameras(self.search.views, self.settings, self.rng)
+        return text2mesh_cameras(self.settings, self.rng)
+
+    def _build_pool(self, size: int) -> HitFragments:
+        chunks, drawn = [], 0
+        while drawn < size:
+            cams = self.draw_cameras()
+            cams = cams[: size - drawn]
+            chunks.append(rasterize_hits(self.session.ctx, cams))
+            drawn += len(cams)
+        return HitFragments.concat(chunks)
+
+    def fragments(self, it: int) -> HitFragments:
+        """Fragments of iteration `it`'s views: from the pool, from the ray cast started during
+        the previous iteration, or cast now."""
+        if self.pool is not None:
+            pick = self.rng.choice(len(self.pool), size=self.settings.n_views, replace=False)
+            return self.pool.select(pick).to(self.device, non_blocking=True)
+        if self._executor is None:
+            return rasterize_hits(self.session.ctx, self.draw_cameras()).to(self.device)
+        if self._pending is None:
+            self._pending = self._executor.submit(rasterize_hits, self.session.ctx,
+                                                  self.draw_cameras())
+        frags = self._pending.result()
+        self._pending = None
+        if it + 1 < self.settings.iterations:
+            self._pending = self._executor.submit(rasterize_hits, self.session.ctx,
+                                                  self.draw_cameras())
+        return frags.to(self.device)
+
+    def mlp(self) -> torch.Tensor:
+        """All vertex colours (n, 3) with the target's stylised by the network."""
+        with self._mlp_precision():
+            residual = self.net.forward_encoded(self.encoded)
+        return self.colors.index_put((self.free_t,), stylized_colors(self.initial,
+                                                                    residual.float()))
+
+    def _mlp_precision(self):
+        return (torch.autocast(self.device.type, dtype=torch.bfloat16) if self.mlp_bf16
+                else contextlib.nullcontext())
+
+    def augment(self, images: torch.Tensor) -> list[torch.Tensor]:
+        """The augmentation batches, concatenated into one batch (one CLIP call)."""
+        return [torch.cat([augment(images) for augment in self.session.augments])]
+
+    def loss(self, embeddings: torch.Tensor, full: torch.Tensor
+             ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        settings = self.settings
+        emb = embeddings.view(settings.n_augs, settings.n_views, -1)
+        sem = sum(semantic_loss(emb[b], self.embedding) for b in range(settings.n_augs))
+        loss = sem
+        forb = torch.zeros((), device=self.device)
+        if self.session.forbidden is not None:
+            forb = sum(forbidden_loss(emb[b], self.session.forbidden, settings.forbidden_weight)
+                       for b in range(settings.n_augs))
+            loss = loss + forb
+        reg = regularizer(settings, full[self.free_t], self.initial, self.device)
+        loss = loss + reg
+        return loss, {"semantic": sem, "forbidden": forb, "regularization": reg}
+
+    def iteration(self, it: int, timer=None) -> dict[str, float]:
+        """One optimisation step; returns its losses. `timer(stage)` (a `StageTimer`) is
+        entered around every piece of work."""
+        timer = timer or _no_timer
+        t = time.perf_counter()
+        settings = self.settings
+        self.net.set_step(it, settings.iterations)
+        with timer("render"):
+            frags = self.fragments(it)
+        with timer("mlp"):
+            full = self.mlp()
+        full_in = _leaf(full)
+        with timer("render"):
+            images = self.session.render(full_in, frags)
+        images_in = _leaf(images)
+        with timer("augment"):
+            batches = self.augment(images_in)
+        batches_in = [_leaf(b) for b in batches]
+        with timer("clip"):
+            embs = [self.clip.encode_images(b, normalized=True) for b in batches_in]
+        embs_in = [_leaf(e) for e in embs]
+        with timer("loss"):
+            loss, parts = self.loss(torch.cat(embs_in), full_in)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+        with timer("clip"):
+            torch.autograd.backward(embs, [e.grad for e in embs_in])
+        with timer("augment"):
+            torch.autograd.backward(batches, [b.grad for b in batches_in])
+        with timer("render"):
+            images.backward(images_in.grad)
+        with timer("mlp"):
+            full.backward(full_in.grad)
+        with timer("loss"):
+            self.optimizer.step()
+            self.scheduler.step()
+            self.losses = {"total": loss.item(), **{k: v.item() for k, v in parts.items()}}
+            # the released Table 2 score: the negated semantic loss, per augmentation batch
+            self.train_scores.append(-self.losses["semantic"] / settings.n_augs)
+        self.optimize_seconds += time.perf_counter() - t
+        return self.losses
+
+    def final_colors(self) -> torch.Tensor:
+        with torch.no_grad():
+            return self.mlp().detach()
+
+    def evaluation_score(self, colors: torch.Tensor) -> float:
+        """Mean over the scored categories of cos(mean embedding of its evaluation views, its
+        prompt's embedding)."""
+        scores = [self.session.clip_score(colors, frags, emb) for _, emb, frags in self.scored]
+        return float(np.mean(scores))
+
+    def finish(self) -> tuple[torch.Tensor, CategoryReport]:
+        """The target's final colours (n, 3) and its report."""
+        t = time.perf_counter()
+        final = self.final_colors()
+        self.optimize_seconds += time.perf_counter() - t
+        score = self.evaluation_score(final)
+        search, target = self.search, self.target
+        views = search.views if search else None
+        kept = tuple(KeptView(float(e), float(a), float(f), float(r))
+                     for e, a, f, r in zip(views.elev, views.azim, views.fov, views.ratios)
+                     ) if views is not None else ()
+        train = float(np.mean(self.train_scores)) if self.train_scores else float("nan")
+        report = CategoryReport(
+            name=target.name, id=target.id, prompt=self.spec.label, vertices=int(len(self.free)),
+            views_found=len(kept), view_candidates=search.candidates if search else 0,
+            search_attempts=search.attempts if search else 0,
+            ratio_bounds=tuple(round(b, 4) for b in search.bounds) if search else (),
+            iterations=self.settings.iterations,
+            preprocess_seconds=round(self.preprocess_seconds, 3),
+            optimize_seconds=round(self.optimize_seconds, 3), final_losses=dict(self.losses),
+            clip_score=score, clip_score_before=self.score_before, clip_score_eval=score,
+            clip_score_train=train, views=kept,
+            scored_categories=tuple(s.category.name for s in target.scored))
+        return final.detach(), report
+
+    def close(self) -> None:
+        """Stop the background ray cast (if any)."""
+        if self._executor is not None:
+            if self._pending is not None:
+                self._pending.cancel()
+            self._executor.shutdown(wait=True)
+            self._executor = None
+            self._pending = None
+
+
+def mlp_uses_bf16(settings: StylizeSettings, device: torch.device) -> bool:
+    if settings.mlp_precision == "float32":
+        return False
+    return settings.mlp_precision == "bfloat16" or bf16_is_fast(device)
+
+
+def regularizer(settings: StylizeSettings, styled: torch.Tensor, initial: torch.Tensor,
+                device: torch.device) -> torch.Tensor:
+    if settings.regularization == "hsv":
+        return hsv_loss(styled, initial, settings.hsv_weights,
+                        shifted=settings.hsv_input == "shifted")
+    if settings.regularization == "rgb":
+        return rgb_loss(styled, initial, settings.rgb_weight)
+    return torch.zeros((), device=device)

@@ -1,0 +1,70 @@
+"""What a run leaves behind: `scene.obj`, `before.png`, `after.png` and `report.json`."""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from .render import RenderContext, grid_image, interpolate, rasterize_hits
+from .report import REPORT_FILE, RunReport
+from .scene import Scene, write_obj
+from .session import normalize_vertices
+from .views import overview_cameras
+
+if TYPE_CHECKING:
+    from .pipeline import StylizeResult
+
+OUTPUT_FILES = ("scene.obj", "before.png", "after.png", REPORT_FILE)
+
+
+def package_versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in ("lasst", "torch", "transformers", "kornia", "open3d", "numpy", "plyfile"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def build_report(result: "StylizeResult") -> RunReport:
+    return RunReport(
+        categories=tuple(result.categories), settings=result.settings, model_id=result.model_id,
+        seed=result.settings.seed, precision=result.precision,
+        mlp_precision=result.mlp_precision, device=result.device,
+        vertices=int(len(result.scene.vertices)), faces=int(len(result.scene.faces)),
+        source=result.scene.source, warnings=tuple(result.warnings),
+        versions=package_versions())
+
+
+def render_overview(scene: Scene, colors: np.ndarray, size: int = 256,
+                    cull_back_faces: bool = True) -> np.ndarray:
+    """A 2x3 grid (uint8 HxWx3) of fixed whole-room views with the given vertex colours."""
+    unit, _, _ = normalize_vertices(scene.vertices)
+    ctx = RenderContext(unit, scene.faces, cull_back_faces)
+    frags = rasterize_hits(ctx, overview_cameras(size, math.pi / 3))
+    images = interpolate(torch.from_numpy(colors.astype(np.float32)), frags, (0.1, 0.1, 0.1))
+    return grid_image(images, columns=3)
+
+
+def write_outputs(result: "StylizeResult", directory: Path) -> RunReport:
+    """Write the four outputs into `directory` (which must exist); returns the report."""
+    from PIL import Image
+
+    scene, cull = result.scene, result.settings.cull_back_faces
+    write_obj(directory / "scene.obj", scene.vertices, scene.faces, result.colors)
+    Image.fromarray(render_overview(scene, scene.colors, cull_back_faces=cull)).save(
+        directory / "before.png")
+    Image.fromarray(render_overview(scene, result.colors, cull_back_faces=cull)).save(
+        directory / "after.png")
+    report = build_report(result)
+    (directory / REPORT_FILE).write_text(json.dumps(report.to_json(), indent=2))
+    return report

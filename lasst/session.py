@@ -1,0 +1,136 @@
+"""The environment of one run, shared by every category: the normalised mesh, its render
+contexts, the encoded forbidden prompts, the augmentations, the evaluation views, the seeded
+generators and the thread count."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .clip import ClipAugment, ClipGuide
+from .prompts import PromptSpec
+from .render import Fragments, HitFragments, RenderContext, face_labels, interpolate, rasterize_hits
+from .scene import Scene
+from .settings import StylizeSettings
+from .views import evaluation_cameras
+
+
+def normalize_vertices(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Working copy in the unit ball: (v - mean) / max distance. Returns (unit, centre, scale)."""
+    centre = vertices.mean(axis=0)
+    scale = float(np.linalg.norm(vertices - centre, axis=1).max())
+    if not math.isfinite(scale) or scale <= 0:
+        raise ValueError("the mesh is degenerate: all vertices coincide")
+    return (vertices - centre) / scale, centre, scale
+
+
+def seeded(settings: StylizeSettings, index: int) -> tuple[np.random.Generator, torch.Generator]:
+    """The one place a run's randomness comes from: per category, a numpy generator for views
+    and a torch generator for the network; torch's global generator (kornia's augmentations)
+    is reseeded too."""
+    seed = [settings.seed, index]
+    torch.manual_seed(settings.seed * 1009 + index)
+    return (np.random.default_rng(seed),
+            torch.Generator().manual_seed(settings.seed * 7919 + index))
+
+
+def physical_cores() -> int:
+    """Physical cores this process may run on (hyper-threads counted once)."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return max(1, (os.cpu_count() or 2) // 2)
+    cores = set()
+    for cpu in cpus:
+        base = Path(f"/sys/devices/system/cpu/cpu{cpu}/topology")
+        try:
+            cores.add((base.joinpath("physical_package_id").read_text().strip(),
+                       base.joinpath("core_id").read_text().strip()))
+        except OSError:
+            cores.add(("", str(cpu)))
+    return max(1, len(cores))
+
+
+def configure_threads(settings: StylizeSettings) -> int:
+    """Set torch's intra-op threads: `settings.threads`, or all physical cores for 0 (more
+    threads than cores only add contention in matrix products). Returns the count."""
+    n = settings.threads or physical_cores()
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+    return n
+
+
+class RunSession:
+    """State shared by every category of one run."""
+
+    def __init__(self, scene: Scene, settings: StylizeSettings, clip: ClipGuide) -> None:
+        self.scene = scene
+        self.settings = settings
+        self.clip = clip
+        self.device = clip.device
+        self.unit, self.centre, self.scale = normalize_vertices(scene.vertices)
+        self.ctx = RenderContext(self.unit, scene.faces, settings.cull_back_faces)
+        self.face_label = face_labels(scene.faces, scene.labels)
+        self.forbidden = (clip.encode_text(list(settings.forbidden)) if settings.forbidden
+                          else None)
+        self.augments = self.build_augments(fused=True)
+        self.background = torch.tensor(settings.background, dtype=torch.float32,
+                                       device=self.device)
+        self._evaluation: dict[int, HitFragments] = {}
+
+    def build_augments(self, fused: bool) -> list[ClipAugment]:
+        """One augmentation per batch: the first (and any beyond the second) at crop_scale,
+        the second at second_crop_scale."""
+        s = self.settings
+        scales = [s.second_crop_scale if b == 1 else s.crop_scale for b in range(s.n_augs)]
+        return [ClipAugment(self.clip, scale, s.perspective_p, s.perspective_distortion,
+                            fused=fused) for scale in scales]
+
+    def alone_context(self, face_is_target: np.ndarray, cull: bool | None = None
+                      ) -> RenderContext:
+        """A render context of the target faces alone (the released pixel-fraction measure)."""
+        cull = self.settings.cull_back_faces if cull is None else cull
+        if face_is_target.all() and cull == self.ctx.cull_back_faces:
+            return self.ctx
+        return RenderContext(self.unit, self.scene.faces[face_is_target], cull)
+
+    def render(self, colors: torch.Tensor, fragments: Fragments | HitFragments) -> torch.Tensor:
+        """(B, 3, H, W) renders of per-vertex `colors` (n, 3) through `fragments`."""
+        return interpolate(colors, fragments, self.background).permute(0, 3, 1, 2)
+
+    def target_embedding(self, spec: PromptSpec) -> torch.Tensor:
+        if spec.image is not None:
+            return self.clip.encode_style_image(spec.image)[0]
+        return self.clip.encode_text([self.settings.text_template.format(spec.text)])[0]
+
+    def evaluation_fragments(self, category_id: int) -> HitFragments:
+        """Fragments of the category's evaluation views: chosen from the scene, the category
+        and the seed only, rendered with back faces culled, whatever the run's settings."""
+        frags = self._evaluation.get(category_id)
+        if frags is None:
+            is_cat = self.face_label == category_id
+            alone = RenderContext(self.unit, self.scene.faces[is_cat], True) if is_cat.any() \
+                else None
+            full = self.ctx if self.ctx.cull_back_faces else RenderContext(
+                self.unit, self.scene.faces, True)
+            if alone is None:
+                from .views import EVALUATION_IMAGE_SIZE, overview_cameras
+
+                cams = overview_cameras(EVALUATION_IMAGE_SIZE, math.pi / 3)
+            else:
+                cams = evaluation_cameras(alone, self.settings.seed, category_id,
+                                          self.settings.score_views)
+            frags = rasterize_hits(full, cams)
+            self._evaluation[category_id] = frags
+        return frags
+
+    @torch.no_grad()
+    def clip_score(self, colors: torch.Tensor, fragments: HitFragments,
+                   target: torch.Tensor) -> float:
+        """cos(mean CLIP embedding of the renders, target)."""
+        emb = self.clip.encode_images(self.render(colors, fragments.to(self.device)))
+        return float(torch.nn.functional.cosine_similarity(emb.mean(0), target, dim=0))

@@ -1,4 +1,4 @@
-"""Smoke test of `lasst bench`: both modes, a tiny model, two iterations, the JSON of issue 5."""
+"""Smoke tests of `lasst bench`: its modes, a tiny model, a few iterations, the JSON it writes."""
 
 import json
 
@@ -78,3 +78,59 @@ def test_room_benchmark_prints_the_table(tmp_path, tiny_clip_dir, capsys):
     assert data["device"] == "cpu" and data["settings"]["image_size"] == 64
     printed = capsys.readouterr().out
     assert bench_room.format_room_table(data) in printed and "60 s target" in printed
+
+
+def test_reference_run_has_the_same_colour_network_and_leaves_the_generator(small_room,
+                                                                            tiny_clip):
+    """The reference pattern's displacement head changes neither the colour network nor the
+    draws that follow (torch's global generator)."""
+    import torch
+
+    from lasst.bench import ReferenceCategoryRun, ReferenceSession
+    from lasst.optimize import CategoryRun, run_targets
+    from lasst.prompts import resolve_prompts
+    from lasst.session import RunSession
+    from lasst.settings import StylizeSettings
+
+    s = StylizeSettings(iterations=2, image_size=64, max_views=5, search_image_size=32,
+                        score_views=2, fourier_features=32, mlp_width=64)
+    specs = resolve_prompts({"floor": "wooden floor"}, small_room.categories())
+    colors = torch.from_numpy(small_room.colors)
+    nets, draws, losses = [], [], []
+    for session_class, run_class in ((RunSession, CategoryRun),
+                                     (ReferenceSession, ReferenceCategoryRun)):
+        session = session_class(small_room, s, tiny_clip)
+        run = run_class(session, colors, run_targets(session, specs)[0], 0, 1)
+        try:
+            nets.append(run.net)
+            draws.append(torch.rand(4))
+            losses.append(run.iteration(0)["total"])
+        finally:
+            run.close()
+    fast, ref = nets
+    assert ref.displacement_head is not None and not hasattr(fast, "displacement_head")
+    for a, b in zip(fast.trunk.parameters(), ref.trunk.parameters()):
+        assert torch.equal(a, b)
+    assert torch.equal(draws[0], draws[1])
+    assert abs(losses[0] - losses[1]) < 1e-3
+
+
+def test_bench_culling_mode_times_both_variants_interleaved(tmp_path, small_room, tiny_clip_dir,
+                                                            capsys):
+    obj = tmp_path / "room.obj"
+    write_obj(obj, small_room.vertices, small_room.faces, small_room.colors)
+    labels = tmp_path / "labels.npy"
+    np.save(labels, small_room.labels)
+    out = tmp_path / "bench.json"
+    rc = main(["bench", str(obj), "--labels", str(labels), "--prompt", "floor=wooden floor",
+               "--clip", str(tiny_clip_dir), "--iterations", "3", "--image-size", "64",
+               "--max-views", "10", "--search-image-size", "32", "--score-views", "2",
+               "--fourier-features", "32", "--mlp-width", "64", "--modes", "culling",
+               "--json", str(out)])
+    assert rc == 0
+    c = json.loads(out.read_text())["culling"]
+    assert c["interleaved"] and c["iterations_timed"] == 2
+    for variant in ("culled", "two_sided"):
+        assert c[variant]["iteration"] > 0 and c[variant]["render"] > 0
+    assert c["slowdown"] == c["culled"]["iteration"] / c["two_sided"]["iteration"] - 1
+    assert "culling:" in capsys.readouterr().out

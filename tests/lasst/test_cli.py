@@ -11,7 +11,7 @@ import pytest
 
 from lasst.cli import build_parser
 from lasst.scene import load_scene, read_obj
-from lasst.synthetic import make_room, write_obj_with_labels, write_scannet_pair, write_single_ply
+from lasst.synthetic import make_open_room, make_room, write_obj_with_labels, write_scannet_pair, write_single_ply
 
 QUICK = ["--iterations", "2", "--image-size", "64", "--max-views", "8", "--search-candidates",
          "40", "--search-image-size", "32", "--fourier-features", "16", "--mlp-width", "32"]
@@ -43,8 +43,9 @@ def test_help_documents_every_setting():
 
 
 def test_scannet_sized_room_end_to_end(tmp_path, tiny_clip_dir):
-    """The issue's acceptance run: ~90k vertices / ~170k faces, tiny model, 20 iterations."""
-    room = make_room(seed=0, target_vertices=90000)
+    """A ScanNet-sized single-sided room (~90k vertices / ~170k faces, walls facing in), tiny
+    model, 20 iterations."""
+    room = make_open_room(seed=0, target_vertices=90000)
     assert len(room.vertices) >= 85000 and len(room.faces) >= 165000
     mesh, _ = write_scannet_pair(room, tmp_path)
     out = tmp_path / "out"
@@ -134,10 +135,15 @@ def _labels(d, name, n):
 
 
 EXPECT = {
-    "missing file": "not found", "not a mesh": "", "truncated ply": "", "corrupt ply": "",
+    "missing file": "not found",
+    "not a mesh": "is not a PLY file (it does not start with a 'ply' header)",
+    "truncated ply": "is not a readable PLY file (truncated or corrupt",
+    "corrupt ply": "is not a readable PLY file (truncated or corrupt",
     "ply without faces": "face", "label count": "vertices", "absent category": "present:",
-    "unknown category": "unknown category", "nan coordinates": "", "face out of range": "",
-    "empty prompt": "empty",
+    "unknown category": "unknown category",
+    "nan coordinates": "1 vertex has NaN or infinite coordinates",
+    "face out of range": "face 1 uses vertex index 7, but the file defines only 3 vertices",
+    "empty prompt": "the prompt for 'floor' is empty",
 }
 
 

@@ -1,4 +1,5 @@
 import colorsys
+import math
 
 import numpy as np
 import pytest
@@ -26,8 +27,11 @@ def test_hue_distance_is_circular():
 def test_hsv_loss_reference_value():
     a = torch.tensor([[1.0, 0.0, 0.0]])          # h 0, s 1, v 1
     b = torch.tensor([[0.0, 0.5, 0.5]])          # h 0.5, s 1, v 0.5
-    loss = hsv_loss(a, b, (0.2, 0.3, 0.3))
+    loss = hsv_loss(a, b, (0.2, 0.3, 0.3), shifted=False)
     assert abs(loss.item() - (0.2 * 0.5 + 0.3 * 0.0 + 0.3 * 0.5)) < 1e-6
+    # released input 0.5c + 0.5: (1, .5, .5) h 0 s .5 v 1; (.5, .75, .75) h .5 s 1/3 v .75
+    shifted = hsv_loss(a, b, (0.2, 0.3, 0.3))
+    assert abs(shifted.item() - (0.2 * 0.5 + 0.3 * (0.5 - 1 / 3) + 0.3 * 0.25)) < 1e-6
     assert hsv_loss(b, b, (1, 1, 1)).item() == 0
 
 
@@ -45,8 +49,16 @@ def test_rgb_loss_and_shape_check():
 
 
 def test_semantic_and_forbidden_losses():
+    """Cosines of means, not means of cosines: the embeddings differ in norm and direction so
+    each reading gives another number."""
     target = torch.tensor([1.0, 0.0])
-    emb = torch.tensor([[1.0, 1.0], [1.0, -1.0]])      # mean (1, 0)
-    assert semantic_loss(emb, target).item() == pytest.approx(-1.0)
-    forb = torch.tensor([[0.0, 1.0], [0.0, 3.0]])
-    assert forbidden_loss(emb, forb, 0.1).item() == pytest.approx(-0.1)
+    emb = torch.tensor([[2.0, 0.0], [0.0, 1.0]])        # mean (1, 0.5)
+    # cos((1, .5), (1, 0)) = 0.8944; mean of cosines 0.5; cos of the unit mean 0.7071
+    assert semantic_loss(emb, target).item() == pytest.approx(-2 / math.sqrt(5), abs=1e-6)
+    forb = torch.tensor([[1.0, 0.0], [1.0, 1.0]])        # mean (1, 0.5)
+    # cos(mean image, mean forbidden) = 1; a mean of cosines would give (0.894 + 0.949) / 2
+    assert forbidden_loss(emb, forb, 0.1).item() == pytest.approx(0.0, abs=1e-6)
+    forb2 = torch.tensor([[0.0, 1.0], [0.0, 3.0]])       # mean (0, 2)
+    # cos((1, .5), (0, 2)) = 0.4472 -> 0.1 (0.4472 - 1)
+    assert forbidden_loss(emb, forb2, 0.1).item() == pytest.approx(0.1 * (1 / math.sqrt(5) - 1),
+                                                                   abs=1e-6)

@@ -81,15 +81,28 @@ def test_two_categories_in_sequence(small_room, tiny_clip):
     assert set(np.unique(labels)) <= {2, 6} and {2, 6} <= set(np.unique(labels))
 
 
-@pytest.mark.parametrize("kw", [dict(sampling="text2mesh"), dict(regularization="rgb"),
-                                dict(regularization="none"), dict(ratio_mode="alone"),
-                                dict(look_at="category"), dict(progressive_encoding=False),
-                                dict(forbidden=())])
-def test_ablation_settings_run(small_room, tiny_clip, kw):
+@pytest.fixture(scope="module")
+def default_run(small_room, tiny_clip):
+    return stylize(small_room, {"floor": "wooden floor"}, _settings(), tiny_clip)
+
+
+@pytest.mark.parametrize("kw", [
+    dict(sampling="text2mesh"), dict(regularization="rgb"), dict(regularization="none"),
+    dict(ratio_mode="visible"), dict(look_at="category"), dict(progressive_encoding=False),
+    dict(forbidden=()), dict(hsv_input="plain"), dict(progressive_schedule="half_run"),
+    dict(band_order="frequency"), dict(second_crop_scale=(0.6, 0.9)),
+    dict(views_with_replacement=False), dict(search_fov="training"),
+    dict(cull_back_faces=False), dict(hsv_weights=(0.2, 0.3, 0.3))])
+def test_each_setting_changes_the_result(small_room, tiny_clip, default_run, kw):
+    """Every ablation and fidelity setting takes effect: the same seed with the setting changed
+    gives other colours (an ignored setting would give the default run's exactly)."""
     res = stylize(small_room, {"floor": "wooden floor"}, _settings(**kw), tiny_clip)
     floor = small_room.labels == 2
     assert np.array_equal(res.colors[~floor], small_room.colors[~floor])
     assert np.isfinite(res.categories[0].clip_score)
+    assert np.abs(res.colors - default_run.colors).max() > 1e-6
+    for name, value in kw.items():
+        assert getattr(res.settings, name) == (tuple(value) if isinstance(value, tuple) else value)
 
 
 def test_without_mask_every_vertex_is_free(small_room, tiny_clip):

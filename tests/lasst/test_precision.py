@@ -130,18 +130,7 @@ def test_encoded_forward_is_the_same_function():
     net.set_step(3, 20)                      # some bands half open
     x = torch.rand(40, 3) * 2 - 1
     torch.testing.assert_close(net.forward_encoded(net.encode(x)), net(x))
-    ref = VCDN(num_frequencies=16, width=32, depth=2, generator=torch.Generator().manual_seed(0),
-               displacement_head=True)
-    # the displacement head changes neither the colour network nor torch's global generator
-    assert torch.equal(ref.trunk[0].weight, net.trunk[0].weight)
-    state = torch.random.get_rng_state()
-    VCDN(num_frequencies=16, width=32, depth=2)
-    after_plain = torch.rand(4)
-    torch.random.set_rng_state(state)
-    VCDN(num_frequencies=16, width=32, depth=2, displacement_head=True)
-    assert torch.equal(torch.rand(4), after_plain)
-    res, disp = ref.forward_encoded(ref.encode(x), with_displacement=True)
-    assert res.shape == disp.shape == (40, 3)
+    torch.testing.assert_close(torch.tanh(net.color_head(net.hidden(net.encode(x)))) / 2, net(x))
 
 
 def test_render_ahead_is_exact_and_view_pool_runs(small_room, tiny_clip):

@@ -31,22 +31,27 @@ def test_fourier_features_reference_values():
         fourier_features(torch.rand(4, 2), B)
 
 
-def test_frequencies_sorted_and_seeded():
+def test_frequencies_seeded_and_sorted_on_request():
     a = VCDN(num_frequencies=32, generator=torch.Generator().manual_seed(3))
     b = VCDN(num_frequencies=32, generator=torch.Generator().manual_seed(3))
     norms = a.B.norm(dim=1)
-    assert (norms[1:] >= norms[:-1]).all()
+    assert not (norms[1:] >= norms[:-1]).all()          # released: the order drawn
+    s = VCDN(num_frequencies=32, generator=torch.Generator().manual_seed(3),
+             band_order="frequency")
+    assert (s.B.norm(dim=1)[1:] >= s.B.norm(dim=1)[:-1]).all()
     assert torch.equal(a.B, b.B)
     assert torch.equal(a.trunk[0].weight, b.trunk[0].weight)
 
 
 def test_progressive_encoding_opens_bands_in_order():
-    w0 = progressive_band_weights(8, 0, 100)
-    w_mid = progressive_band_weights(8, 25, 100)
-    w_end = progressive_band_weights(8, 50, 100)
+    w0 = progressive_band_weights(8, 0, 100, schedule="half_run")
+    w_mid = progressive_band_weights(8, 25, 100, schedule="half_run")
+    w_end = progressive_band_weights(8, 50, 100, schedule="half_run")
     assert w0.sum() == 0
     assert (w_mid[:-1] >= w_mid[1:]).all() and 0 < w_mid.sum() < 8
     assert torch.equal(w_end, torch.ones(8))
+    with pytest.raises(ValueError, match="schedule must be one of released, half_run"):
+        progressive_band_weights(8, 0, 100, schedule="linear")
 
 
 def test_gradcheck_float64():

@@ -38,6 +38,7 @@ from .atomic import write_json
 from .clip import ClipGuide, load_clip
 from .optimize import CategoryRun, run_targets
 from .prompts import PromptSpec
+from .render import rasterize_hits
 from .scene import Scene
 from .session import RunSession, configure_threads
 from .settings import StylizeSettings
@@ -245,6 +246,17 @@ def time_culling(scene: Scene, specs: list[PromptSpec], settings: StylizeSetting
     for name, series in totals.items():
         skip = 1 if len(series["iteration"]) > 1 else 0
         out[name] = {k: _median(v[skip:]) for k, v in series.items()}
+    # the ray cast alone (in a run it overlaps the iteration in a background thread): one
+    # iteration's views, both contexts, interleaved
+    cams = runs["culled"].draw_cameras()
+    casts: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(max(5, settings.iterations)):
+        for name, run in runs.items():
+            t = time.perf_counter()
+            rasterize_hits(run.session.ctx, cams)
+            casts[name].append(time.perf_counter() - t)
+    for name in runs:
+        out[name]["raycast"] = _median(casts[name])
     out["slowdown"] = out["culled"]["iteration"] / out["two_sided"]["iteration"] - 1.0
     log(f"culling: culled {out['culled']['iteration']:.3f} s, two-sided "
         f"{out['two_sided']['iteration']:.3f} s per iteration ({100 * out['slowdown']:+.1f}%)")
@@ -303,7 +315,7 @@ def format_table(result: dict) -> str:
 def format_culling(result: dict) -> str:
     c = result["culling"]
     rows = [("stage", "culled", "two-sided")]
-    for key in ("iteration", *StageTimer.STAGES):
+    for key in ("iteration", *StageTimer.STAGES, "raycast"):
         rows.append((key, f"{c['culled'][key]:.3f} s", f"{c['two_sided'][key]:.3f} s"))
     widths = [max(len(r[i]) for r in rows) for i in range(3)]
     lines = ["  ".join(x.ljust(w) for x, w in zip(r, widths)).rstrip() for r in rows]

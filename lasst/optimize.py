@@ -50,7 +50,8 @@ def run_targets(session: RunSession, specs: list[PromptSpec]) -> list[RunTarget]
     p1,p2"), every vertex free, views chosen by the whole room's coverage."""
     labels, n = session.scene.labels, len(session.scene.vertices)
     if session.settings.mask != "none":
-        return [RunTarget(s.category.name, s.category.id, s, np.flatnonzero(labels == s.category.id),
+        return [RunTarget(s.category.name, s.category.id, s,
+                          np.flatnonzero(labels == s.category.id),
                           session.face_label == s.category.id, (s,)) for s in specs]
     if len(specs) > 1 and any(s.image is not None for s in specs):
         raise PromptError("mask=none joins the prompts into one text; a style image cannot be "
@@ -82,7 +83,8 @@ class CategoryRun:
                  count: int, log: Callable[[str], None] | None = None) -> None:
         log = log or (lambda msg: None)
         settings, device = session.settings, session.device
-        self.session, self.settings, self.clip, self.device = session, settings, session.clip, device
+        self.session, self.settings, self.device = session, settings, device
+        self.clip = session.clip
         self.target, self.spec, self.index, self.count = target, target.spec, index, count
         self.colors = colors
         t0 = time.perf_counter()

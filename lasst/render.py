@@ -54,10 +54,6 @@ class Cameras:
         if not np.all((fov > 0) & (fov < math.pi)):
             raise ValueError(f"Cameras.fov must lie in (0, pi); got {self.fov}")
 
-    def fov_of(self, index: int) -> float:
-        """The field of view of camera `index`."""
-        return float(np.broadcast_to(np.asarray(self.fov, dtype=np.float64), (len(self),))[index])
-
     def __len__(self) -> int:
         return int(self.eye.shape[0])
 
@@ -88,15 +84,6 @@ class Fragments:
     def to(self, device: torch.device | str) -> "Fragments":
         return Fragments(self.face_ids.to(device), self.vertex_ids.to(device),
                          self.bary.to(device))
-
-    def __getitem__(self, index) -> "Fragments":
-        return Fragments(self.face_ids[index], self.vertex_ids[index], self.bary[index])
-
-    @staticmethod
-    def concat(items: "list[Fragments]") -> "Fragments":
-        return Fragments(torch.cat([f.face_ids for f in items]),
-                         torch.cat([f.vertex_ids for f in items]),
-                         torch.cat([f.bary for f in items]))
 
 
 # Rays continue past at most this many back-facing surfaces; a ray still on a back face after
@@ -134,9 +121,6 @@ class RenderContext:
         self.faces = torch.from_numpy(faces.astype(np.int64))
         self.faces32 = faces.astype(np.int32)
         self.cull_back_faces = bool(cull_back_faces)
-        v = vertices.astype(np.float64)
-        self.face_normals = np.cross(v[faces[:, 1]] - v[faces[:, 0]],
-                                     v[faces[:, 2]] - v[faces[:, 0]]).astype(np.float32)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
                                   o3d.core.Tensor(faces.astype(np.uint32)))
@@ -150,28 +134,40 @@ class RenderContext:
         prim = answer["primitive_ids"].numpy()
         uv = answer["primitive_uvs"].numpy()
         if self.cull_back_faces:
-            self._continue_past_back_faces(rays.reshape(-1, 6), prim.reshape(-1),
-                                           uv.reshape(-1, 2), answer["t_hit"].numpy().reshape(-1))
+            flat = rays.reshape(-1, 6)
+            back = np.flatnonzero(_back_facing(answer, flat))
+            if len(back):
+                p, u = self._continue(flat[back], answer["t_hit"].numpy().reshape(-1)[back])
+                prim.reshape(-1)[back] = p
+                uv.reshape(-1, 2)[back] = u
         return prim, uv
 
-    def _continue_past_back_faces(self, rays: np.ndarray, prim: np.ndarray, uv: np.ndarray,
-                                  t_hit: np.ndarray) -> None:
-        """Replace, in place, every back-facing hit by the ray's next front-facing one."""
-        idx = np.flatnonzero(prim != _INVALID_ID)
-        for layer in range(MAX_BACK_FACE_LAYERS + 1):
-            facing = np.einsum("ij,ij->i", self.face_normals[prim[idx]], rays[idx, 3:])
-            idx = idx[facing >= 0]          # normal away from the camera (or edge-on)
-            if len(idx) == 0:
-                return
-            if layer == MAX_BACK_FACE_LAYERS:
-                prim[idx] = _INVALID_ID
-                return
-            rays[idx, :3] += (t_hit[idx] + _CONTINUE_EPS)[:, None] * rays[idx, 3:]
-            answer = self._scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays[idx])))
-            prim[idx] = answer["primitive_ids"].numpy()
-            uv[idx] = answer["primitive_uvs"].numpy()
-            t_hit[idx] = answer["t_hit"].numpy()
-            idx = idx[prim[idx] != _INVALID_ID]
+    def _continue(self, rays: np.ndarray, t_hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The next front-facing hit (face ids, uvs) of `rays` (k, 6), each now on a back face
+        at distance `t_hit`; INVALID_ID where there is none."""
+        prim = np.full(len(rays), _INVALID_ID, dtype=np.uint32)
+        uv = np.zeros((len(rays), 2), dtype=np.float32)
+        active = np.arange(len(rays))
+        for _ in range(MAX_BACK_FACE_LAYERS):
+            rays[:, :3] += (t_hit + _CONTINUE_EPS)[:, None] * rays[:, 3:]
+            answer = self._scene.cast_rays(o3d.core.Tensor(rays))
+            back = _back_facing(answer, rays)
+            done = ~back
+            prim[active[done]] = answer["primitive_ids"].numpy()[done]
+            uv[active[done]] = answer["primitive_uvs"].numpy()[done]
+            if not back.any():
+                break
+            active, rays = active[back], np.ascontiguousarray(rays[back])
+            t_hit = answer["t_hit"].numpy()[back]
+        return prim, uv
+
+
+def _back_facing(answer: dict, rays: np.ndarray) -> np.ndarray:
+    """(k,) bool: the ray hit a triangle whose normal points away from the camera (or lies in
+    the ray's plane). Open3D's primitive normals follow the winding, (v1 - v0) x (v2 - v0)."""
+    normals = answer["primitive_normals"].numpy().reshape(-1, 3)
+    facing = np.einsum("ij,ij->i", normals, rays[:, 3:])
+    return (answer["primitive_ids"].numpy().reshape(-1) != _INVALID_ID) & (facing >= 0)
 
 
 _DIRECTION_CACHE: dict[tuple[float, int], np.ndarray] = {}

@@ -132,5 +132,6 @@ def test_bench_culling_mode_times_both_variants_interleaved(tmp_path, small_room
     assert c["interleaved"] and c["iterations_timed"] == 2
     for variant in ("culled", "two_sided"):
         assert c[variant]["iteration"] > 0 and c[variant]["render"] > 0
+        assert c[variant]["raycast"] > 0
     assert c["slowdown"] == c["culled"]["iteration"] / c["two_sided"]["iteration"] - 1
     assert "culling:" in capsys.readouterr().out

@@ -66,8 +66,8 @@ def cast_log(monkeypatch):
         two_sided = RenderContext(self.vertices, self.faces.numpy(), cull_back_faces=False)
         prim2, _ = original(two_sided, cameras)
         back2 = int((_front_facing(two_sided, cameras, prim2) >= 0).sum())
-        log.append({"size": cameras.image_size, "views": len(cameras), "culled": self.cull_back_faces,
-                    "back": back, "back_two_sided": back2})
+        log.append({"size": cameras.image_size, "views": len(cameras),
+                    "culled": self.cull_back_faces, "back": back, "back_two_sided": back2})
         return prim, uv
 
     monkeypatch.setattr(RenderContext, "cast", spy)
@@ -149,7 +149,8 @@ def test_progressive_schedule_against_the_released_formula():
     tau = 2 * 256 / 700                                      # released: tau = 2n/T
     w = progressive_band_weights(256, 100, 700)
     i = torch.arange(256, dtype=torch.float64)
-    torch.testing.assert_close(w.double(), ((100 - tau * i) / tau).clamp(0, 1), atol=1e-5, rtol=0)
+    torch.testing.assert_close(w.double(), ((100 - tau * i) / tau).clamp(0, 1), atol=1e-5,
+                               rtol=0)
     assert w[136].item() == pytest.approx((100 - tau * 136) / tau, abs=1e-5)   # ~0.719
     assert (progressive_band_weights(256, 188, 700) == 1).all()       # all open by ~187
     assert progressive_band_weights(256, 187, 700)[255] < 1

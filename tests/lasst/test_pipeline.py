@@ -90,9 +90,8 @@ def default_run(small_room, tiny_clip):
     dict(sampling="text2mesh"), dict(regularization="rgb"), dict(regularization="none"),
     dict(ratio_mode="visible"), dict(look_at="category"), dict(progressive_encoding=False),
     dict(forbidden=()), dict(hsv_input="plain"), dict(progressive_schedule="half_run"),
-    dict(band_order="frequency"), dict(second_crop_scale=(0.6, 0.9)),
-    dict(views_with_replacement=False), dict(search_fov="training"),
-    dict(cull_back_faces=False), dict(hsv_weights=(0.2, 0.3, 0.3))])
+    dict(second_crop_scale=(0.6, 0.9)), dict(views_with_replacement=False),
+    dict(search_fov="training"), dict(hsv_weights=(0.2, 0.3, 0.3))])
 def test_each_setting_changes_the_result(small_room, tiny_clip, default_run, kw):
     """Every ablation and fidelity setting takes effect: the same seed with the setting changed
     gives other colours (an ignored setting would give the default run's exactly)."""
@@ -103,6 +102,16 @@ def test_each_setting_changes_the_result(small_room, tiny_clip, default_run, kw)
     assert np.abs(res.colors - default_run.colors).max() > 1e-6
     for name, value in kw.items():
         assert getattr(res.settings, name) == (tuple(value) if isinstance(value, tuple) else value)
+
+
+def test_band_order_changes_the_result(small_room, tiny_clip):
+    """Band order matters once bands are partly open (not in 3 steps of 32 bands, and not
+    visibly under bf16): 12 steps in float32. (`cull_back_faces` is checked on the open room
+    in test_fidelity.py: this closed-box room shows no back face.)"""
+    runs = [stylize(small_room, {"floor": "wooden floor"},
+                    _settings(iterations=12, mlp_precision="float32", band_order=order),
+                    tiny_clip).colors for order in ("random", "frequency")]
+    assert np.abs(runs[0] - runs[1]).max() > 1e-6
 
 
 def test_without_mask_every_vertex_is_free(small_room, tiny_clip):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from lasst.render import (Cameras, Fragments, RenderContext, category_fraction, face_labels,
+from lasst.render import (Cameras, RenderContext, category_fraction, face_labels,
                           interpolate, look_at_rays, rasterize)
 
 
@@ -167,11 +167,10 @@ def test_bad_input_messages():
                              1.0, 4))
 
 
-def test_fragments_reuse_and_concat():
+def test_fragments_are_reused_across_colours():
     v, f = _quad()
-    ctx = RenderContext(v, f)
-    a = rasterize(ctx, _top_camera(size=6))
-    both = Fragments.concat([a, a])
-    assert both.face_ids.shape == (2, 6, 6)
-    img = interpolate(torch.rand(4, 3), both)
-    assert torch.equal(img[0], img[1])
+    frags = rasterize(RenderContext(v, f), _top_camera(size=6))
+    a, b = torch.rand(4, 3), torch.rand(4, 3)
+    # the image is linear in the colours: one set of fragments serves every colouring
+    torch.testing.assert_close(interpolate(a + b, frags), interpolate(a, frags)
+                               + interpolate(b, frags))

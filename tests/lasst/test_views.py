@@ -7,7 +7,8 @@ import torch
 from lasst.pipeline import normalize_vertices
 from lasst.render import RenderContext, face_labels, look_at_rays, rasterize
 from lasst.settings import StylizeSettings
-from lasst.views import (CategoryNotVisibleError, jittered_lasst_cameras, lasst_cameras, lasst_up,
+from lasst.views import (CategoryNotVisibleError, jittered_lasst_cameras, lasst_cameras,
+                         lasst_up,
                          overview_cameras, search_lasst_views, spherical_to_eye,
                          text2mesh_cameras)
 
@@ -30,7 +31,8 @@ def test_rooms_are_never_upside_down(small_room):
     rng = np.random.default_rng(1)
     settings = StylizeSettings(n_views=20, image_size=8)
     from lasst.views import ViewSet
-    views = ViewSet(rng.uniform(0.1, math.pi / 2, 30), rng.uniform(0, 6.2, 30), np.ones(30), np.ones(30),
+    views = ViewSet(rng.uniform(0.1, math.pi / 2, 30), rng.uniform(0, 6.2, 30), np.ones(30),
+                    np.ones(30),
                     np.zeros(3), np.zeros(30))
     cams = jittered_lasst_cameras(views, settings, rng)
     rays = look_at_rays(cams)

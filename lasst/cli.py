@@ -238,18 +238,11 @@ def cmd_stylize(args: argparse.Namespace) -> int:
     for line in resolved:
         log.info("category %s", line)
     report = run_to_directory(scene, specs, settings, clip, out, progress=_Progress(args.quiet),
-                              log=log.info)
+                              log=log.info, formats=formats, bake_texture=args.bake_texture)
     for cat in report["categories"]:
         log.info("%s: CLIP score %.4f (before %.4f), %d views, %.1f s + %.1f s", cat["name"],
                  cat["clip_score"], cat["clip_score_before"], cat["views_found"],
                  cat["preprocess_seconds"], cat["optimize_seconds"])
-    if formats or args.bake_texture:
-        from .scene import read_obj_colors
-        from .scene.export import write_result_files
-
-        colors = read_obj_colors(out / "scene.obj")
-        for path in write_result_files(out, scene, colors, formats, bake_texture=args.bake_texture):
-            log.info("wrote %s", path)
     log.info("wrote %s", out)
     return 0
 

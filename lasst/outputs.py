@@ -42,7 +42,7 @@ def build_report(result: "StylizeResult") -> RunReport:
         mlp_precision=result.mlp_precision, device=result.device,
         vertices=int(len(result.scene.vertices)), faces=int(len(result.scene.faces)),
         source=result.scene.source, warnings=tuple(result.warnings),
-        versions=package_versions())
+        versions=package_versions(), labels_predicted=result.scene.label_provenance)
 
 
 def render_overview(scene: Scene, colors: np.ndarray, size: int = 256,
@@ -60,7 +60,8 @@ def write_outputs(result: "StylizeResult", directory: Path) -> RunReport:
     from PIL import Image
 
     scene, cull = result.scene, result.settings.cull_back_faces
-    write_obj(directory / "scene.obj", scene.vertices, scene.faces, result.colors)
+    # in the input file's own frame (a y-up scan was turned to z-up only for the run)
+    write_obj(directory / "scene.obj", scene.input_vertices(), scene.faces, result.colors)
     Image.fromarray(render_overview(scene, scene.colors, cull_back_faces=cull)).save(
         directory / "before.png")
     Image.fromarray(render_overview(scene, result.colors, cull_back_faces=cull)).save(

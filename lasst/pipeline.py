@@ -26,6 +26,7 @@ from .outputs import OUTPUT_FILES, write_outputs
 from .prompts import PromptSpec, resolve_prompts
 from .report import CategoryReport, RunReport
 from .scene import Scene
+from .scene.export import check_formats, write_result_files
 from .session import RunSession, configure_threads, normalize_vertices
 from .settings import StylizeSettings
 
@@ -111,26 +112,36 @@ def run_to_directory(scene: Scene, prompts: dict[str, str] | list[PromptSpec],
                      settings: StylizeSettings, clip: ClipGuide, out_dir: str | Path,
                      progress: Callable[[ProgressEvent], None] | None = None,
                      should_cancel: Callable[[], bool] | None = None,
-                     log: Callable[[str], None] | None = None) -> dict:
+                     log: Callable[[str], None] | None = None,
+                     formats: tuple[str, ...] | list[str] | str = (),
+                     bake_texture: bool = False) -> dict:
     """Stylise and write the outputs; all-or-nothing. Returns the report as written
     (`RunReport.to_json()`; `RunReport.from_json` turns it back into the typed report).
+
+    Besides `OUTPUT_FILES`, `formats` ("glb", "ply") and `bake_texture` add the exports of
+    `lasst.scene.export.write_result_files`, written inside the same temporary directory.
 
     Everything is written into a temporary directory beside `out_dir`; only a finished result is
     moved into place (a rename when `out_dir` does not exist yet, else file by file with
     `report.json` last). On any exception nothing new appears in `out_dir`.
     """
     out_dir = Path(out_dir)
+    extra = check_formats(formats)  # refuse a bad format before the run, not after it
     specs = prompts if isinstance(prompts, list) else resolve_prompts(prompts, scene.categories())
     result = stylize(scene, specs, settings, clip, progress, should_cancel, log)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     try:
         report = write_outputs(result, tmp).to_json()
+        extra_files = [p.name for p in write_result_files(
+            tmp, result.scene, result.colors, [f for f in extra if f != "obj"],
+            bake_texture=bake_texture)]
         _give_default_modes(tmp)
         if not out_dir.exists():
             os.rename(tmp, out_dir)
         else:
-            for name in OUTPUT_FILES:
+            # report.json last: a reader that sees it sees every file it describes
+            for name in [*extra_files, *OUTPUT_FILES]:
                 os.replace(tmp / name, out_dir / name)
     finally:
         if tmp.exists():

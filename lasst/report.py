@@ -163,6 +163,9 @@ class RunReport:
     source: str
     warnings: tuple[str, ...] = ()
     versions: dict[str, str] = field(default_factory=dict)
+    # How the labels were made when `lasst label` predicted them (its sidecar); None for a
+    # scan's own labels.
+    labels_predicted: dict[str, Any] | None = None
 
     @property
     def clip_score(self) -> float | None:

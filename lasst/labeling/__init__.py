@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from lasst.atomic import atomic_open
+from lasst.scene.labelfiles import SIDECAR_FORMAT, read_label_sidecar, sidecar_path
 
-SIDECAR_FORMAT = "lasst-predicted-labels/1"
 
 
 @dataclass(frozen=True)
@@ -26,12 +26,6 @@ class LabelResult:
 
     labels: np.ndarray
     provenance: dict
-
-
-def sidecar_path(labels_path: str | os.PathLike) -> Path:
-    """Where the sidecar of a label file lives: ``labels.txt`` -> ``labels.txt.json``."""
-    p = Path(labels_path)
-    return p.with_name(p.name + ".json")
 
 
 def _file_digest(path: str) -> str | None:
@@ -97,17 +91,4 @@ def write_label_file(path: str | os.PathLike, result: LabelResult) -> tuple[Path
     return dest, side
 
 
-def read_sidecar(labels_path: str | os.PathLike) -> dict | None:
-    """The sidecar of a label file (None when it has none): how its labels were predicted."""
-    import json
-
-    side = sidecar_path(labels_path)
-    if not side.is_file():
-        return None
-    try:
-        data = json.loads(side.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{side} is not a readable label sidecar ({exc})") from None
-    if not isinstance(data, dict) or data.get("format") != SIDECAR_FORMAT:
-        raise ValueError(f"{side} is not a lasst label sidecar (format {SIDECAR_FORMAT})")
-    return data
+read_sidecar = read_label_sidecar

@@ -70,6 +70,8 @@ class Scene:
         frame: for a file whose up axis is not +z, how to write results back in its frame
             (None: the scene's coordinates are the file's).
         texture: for a textured file, its UVs and base-colour image (None otherwise).
+        label_provenance: for labels predicted by ``lasst label``, its sidecar (how they were
+            made); None for labels that came with the scan.
 
     The constructor converts dtypes and validates shapes, finiteness, colour range, label range
     (0..40) and face indices, raising :class:`SceneError`.
@@ -84,6 +86,7 @@ class Scene:
     warnings: tuple[str, ...] = field(default_factory=tuple)
     frame: InputFrame | None = None
     texture: SurfaceTexture | None = None
+    label_provenance: dict | None = None
 
     def __post_init__(self) -> None:
         where = _where(self.source)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import re
 from pathlib import Path
 
@@ -9,6 +11,29 @@ import numpy as np
 
 from lasst.scene.arrays import _check_count, _int_labels
 from lasst.scene.container import SceneError
+
+# The sidecar `lasst label` writes beside a label file: how its labels were predicted.
+SIDECAR_FORMAT = "lasst-predicted-labels/1"
+
+
+def sidecar_path(labels_path: str | os.PathLike) -> Path:
+    """Where the sidecar of a label file lives: ``labels.txt`` -> ``labels.txt.json``."""
+    p = Path(labels_path)
+    return p.with_name(p.name + ".json")
+
+
+def read_label_sidecar(labels_path: str | os.PathLike) -> dict | None:
+    """The sidecar of a label file (None when it has none): how its labels were predicted."""
+    side = sidecar_path(labels_path)
+    if not side.is_file():
+        return None
+    try:
+        data = json.loads(side.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise SceneError(f"{side} is not a readable label sidecar ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != SIDECAR_FORMAT:
+        raise SceneError(f"{side} is not a lasst label sidecar (format {SIDECAR_FORMAT})")
+    return data
 
 
 def _read_label_array(p: Path, n: int) -> np.ndarray:

@@ -12,7 +12,7 @@ import numpy as np
 from lasst.gravity import detect_up_axis, parse_axis, rotation_to_z_up
 from lasst.scene.arrays import _check_count
 from lasst.scene.container import InputFrame, Scene, SceneError, _check_label_range
-from lasst.scene.labelfiles import _read_label_array
+from lasst.scene.labelfiles import _read_label_array, read_label_sidecar
 from lasst.scene.obj import _load_obj_scene
 from lasst.scene.ply import _load_ply_scene, _read_label_ply
 from lasst.scene.textured import GLTF_SUFFIXES, is_textured_file, load_textured_scene
@@ -56,6 +56,14 @@ def load_scene(path: str | os.PathLike, labels: str | os.PathLike | None = None,
             raise SceneError(f"label file not found: {label_path}")
         if not label_path.is_file():
             raise SceneError(f"label file {label_path} is not a regular file")
+    scene = _load_mesh(p, label_path, up, densify)
+    provenance = read_label_sidecar(label_path) if label_path is not None else None
+    return scene if provenance is None else dataclasses.replace(scene,
+                                                                label_provenance=provenance)
+
+
+def _load_mesh(p: Path, label_path: Path | None, up: str | None,
+               densify: float | None) -> Scene:
     kind = _sniff_mesh(p)
     if kind == "textured":
         return load_textured_scene(p, label_path, up=up, densify=densify)

@@ -116,6 +116,14 @@ def test_label_stylize_export_of_a_textured_glb(room, tmp_path, tiny_clip_dir):
                  "-o", str(out)]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["categories"][0]["name"] == "floor"
+    # the run says its labels were predicted, and how (the label file's sidecar)
+    predicted = report["labels_predicted"]
+    assert predicted["predicted"] is True and predicted["labels_file"] == "labels.txt"
+    assert predicted["objects"]["find"][0]["category"] == "sofa"
+    assert predicted["structure"]["up_axis"]
+    # the OBJ is in the input's frame too (the GLB was y-up; the run worked z-up)
+    obj = load_scene(out / "scene.obj", labels=labels)
+    assert np.abs(obj.vertices - room.in_frame("+y")).max() < 1e-4
     exported = _trimesh(out / "scene.glb")
     assert len(exported.vertices) == len(room.vertices)
     assert np.abs(exported.vertices - room.in_frame("+y")).max() < 1e-5

@@ -11,7 +11,10 @@ const statusEl = document.getElementById('status');
 const buttons = Array.from(document.querySelectorAll('button.choice'));
 const syncBox = document.getElementById('sync');
 
-const state = { ready: false, drawn: {}, views: [], syncing: false, shownAt: 0, sent: false };
+const state = {
+  ready: false, drawn: {}, views: [], syncing: false, shownAt: 0, sent: false,
+  pageStart: performance.now(),
+};
 window.studyViewer = state; // read by the browser test (readiness only)
 
 function makeView(key) {
@@ -143,7 +146,9 @@ async function choose(side) {
   if (state.sent || !state.ready) return;
   state.sent = true;
   for (const b of buttons) b.disabled = true;
-  const responseMs = Math.round(performance.now() - state.shownAt);
+  // From the trial's first showing, across reloads: the server's elapsed time when it sent this
+  // page plus this page's own clock since.
+  const responseMs = Math.round((cfg.shownMs || 0) + performance.now() - state.pageStart);
   statusEl.textContent = 'Saving\u2026';
   try {
     const res = await fetch(cfg.choiceUrl, {

@@ -24,6 +24,7 @@ from lasst.scene import read_obj as scene_read_obj
 GLB_MAGIC = 0x46546C67  # "glTF"
 CHUNK_JSON = 0x4E4F534A
 CHUNK_BIN = 0x004E4942
+JSON_BLOCK = 1024
 
 
 class MeshExportError(ValueError):
@@ -97,7 +98,10 @@ def glb_bytes(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> by
             {"bufferView": 2, "componentType": 5125, "count": int(f.size), "type": "SCALAR"},
         ],
     }
-    json_b = _pad(json.dumps(gltf, separators=(",", ":")).encode("utf-8"), b" ")
+    # The JSON chunk is padded to a whole number of JSON_BLOCK bytes: the text of the accessors'
+    # bounds varies by a few characters between meshes of one room, its size then does not.
+    json_raw = json.dumps(gltf, separators=(",", ":")).encode("utf-8")
+    json_b = json_raw + b" " * (-len(json_raw) % JSON_BLOCK)
     bin_b = _pad(binary, b"\x00")
     total = 12 + 8 + len(json_b) + 8 + len(bin_b)
     return b"".join([

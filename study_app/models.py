@@ -1,6 +1,7 @@
 """Tables of the user-study toolbox, on the service's ``server.core.db.Base``.
 
-Created only by the Alembic revision ``migrations/versions/0002_study_app.py``. Participants
+Created only by the Alembic revisions ``migrations/versions/0002_study_app.py`` and
+``0004_study_crowd.py``. Participants
 never see a database id: trials and meshes are addressed by random tokens (``Trial.token``,
 ``Asset.token``), so a URL says nothing about the setting behind it.
 """
@@ -13,6 +14,7 @@ from typing import Any
 
 from sqlalchemy import (JSON, Boolean, CheckConstraint, Float, ForeignKey, Integer, String, Text,
                         UniqueConstraint)
+from sqlalchemy import false as sa_false
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 import server.core.models  # noqa: F401  (scenes and jobs, referenced by foreign keys)
@@ -51,6 +53,16 @@ class Study(Base):
     # Bumped by every group draw: the UPDATE is the lock that serialises draws of one study.
     draw_seq: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+    # open: enrolling and running; paused: nothing new handed out; closed: finished for good.
+    status: Mapped[str] = mapped_column(String(16), nullable=False, default="open",
+                                        server_default="open")
+    # A group not finished this long after it was handed out gives its unanswered pairs back.
+    lease_minutes: Mapped[int] = mapped_column(Integer, nullable=False, default=60,
+                                               server_default="60")
+    platform: Mapped[str] = mapped_column(String(16), nullable=False, default="none",
+                                          server_default="none")
+    completion_url: Mapped[str | None] = mapped_column(Text, nullable=True)
+    return_url: Mapped[str | None] = mapped_column(Text, nullable=True)
 
     comparisons: Mapped[list["Comparison"]] = relationship(
         back_populates="study", order_by="Comparison.position", cascade="all, delete-orphan")
@@ -97,6 +109,7 @@ class Pair(Base):
     __tablename__ = "study_pairs"
     __table_args__ = (
         UniqueConstraint("comparison_id", "job_a_id", "job_b_id", name="uq_study_pairs_jobs"),
+        UniqueConstraint("comparison_id", "context_key", name="uq_study_pairs_context"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
@@ -113,6 +126,8 @@ class Pair(Base):
     asset_b: Mapped[str] = _kept_reference(String(32), "study_assets.token")
     # Regular (non-catch) trials handed out so far: the balance counter of the group drawing.
     assigned_count: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    # Hash of (scene, prompts, forbidden prompts, the settings not compared): one pair per context.
+    context_key: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
 
     comparison: Mapped[Comparison] = relationship()
@@ -134,6 +149,15 @@ class Participant(Base):
     consented_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
     finished_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     user_agent: Mapped[str | None] = mapped_column(String(512), nullable=True)
+    # What a crowd platform's link said besides the participant id (Prolific STUDY_ID/SESSION_ID,
+    # MTurk hitId/assignmentId).
+    platform_study_id: Mapped[str | None] = mapped_column(String(255), nullable=True)
+    platform_session_id: Mapped[str | None] = mapped_column(String(255), nullable=True)
+    # An admin's preview run: walks the real pages, never counted anywhere.
+    is_preview: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False,
+                                             server_default=sa_false())
+    # A keyed hash of the client address of the enrolment (rate limit), never the address itself.
+    enrol_address: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
 
 
 class Group(Base):
@@ -146,6 +170,8 @@ class Group(Base):
     index: Mapped[int] = mapped_column(Integer, nullable=False)  # 1-based
     size: Mapped[int] = mapped_column(Integer, nullable=False)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+    # After this moment the group's unanswered trials no longer hold their pairs (None: no lease).
+    lease_expires_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
 
 class Trial(Base):
@@ -153,6 +179,9 @@ class Trial(Base):
     __table_args__ = (
         UniqueConstraint("group_id", "position", name="uq_study_trials_position"),
         UniqueConstraint("token", name="uq_study_trials_token"),
+        UniqueConstraint("token_original", name="uq_study_trials_token_original"),
+        UniqueConstraint("token_left", name="uq_study_trials_token_left"),
+        UniqueConstraint("token_right", name="uq_study_trials_token_right"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
@@ -168,6 +197,10 @@ class Trial(Base):
     is_catch: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False)
     a_on_left: Mapped[bool] = mapped_column(Boolean, nullable=False)
     first_shown_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    # The names of this trial's three meshes: fresh per trial, so no name repeats for anyone.
+    token_original: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    token_left: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    token_right: Mapped[str | None] = mapped_column(String(32), nullable=True)
 
 
 class Choice(Base):

@@ -10,27 +10,30 @@
   ``/study/vendor/three/jsm`` (the ``examples/jsm`` add-ons).
 
 Nothing a participant receives names a setting: pages carry the prompt and opaque hex tokens,
-meshes are fetched as ``/study/{id}/asset/<token>.glb``.
+meshes are fetched as ``/study/{id}/asset/<name>.glb`` under names fresh for every trial.
 """
 from __future__ import annotations
 
 import gzip
 import logging
 import os
+import secrets
 from pathlib import Path
 from typing import Annotated
+from urllib.parse import quote
 
 from fastapi import APIRouter, Depends, FastAPI, Form, Query, Request, status
 from fastapi.responses import (FileResponse, HTMLResponse, JSONResponse, PlainTextResponse,
                                RedirectResponse, Response)
 from fastapi.staticfiles import StaticFiles
+from fastapi.routing import APIRoute
 from fastapi.templating import Jinja2Templates
 from sqlalchemy import select
 
 from server.core.deps import SessionDep, SettingsDep, require_token
-from server.core.errors import Invalid, NotFound, ServiceError
+from server.core.errors import Gone, Invalid, NotFound, ServiceError
 from study_app.models import Participant, Study
-from study_app.schemas import ChoiceIn, StudyCreate
+from study_app.schemas import ChoiceIn, StudyCreate, StudyStatusUpdate
 from study_app.services import assets, pairs, participation, results, studies
 
 log = logging.getLogger(__name__)
@@ -63,11 +66,39 @@ def _bool_query(value: str | None, name: str) -> bool | None:
 
 @admin_router.post("/studies", status_code=status.HTTP_201_CREATED,
                    summary="Create an A/B study; its pairs are gathered from succeeded jobs")
-def create_study(spec: StudyCreate, session: SessionDep, settings: SettingsDep) -> dict:
+def create_study(spec: StudyCreate, session: SessionDep, settings: SettingsDep,
+                 dry_run: Annotated[str | None, Query(
+                     description="true: answer the study and its design checks without "
+                                 "creating it")] = None) -> dict:
+    if _bool_query(dry_run, "dry_run"):
+        return JSONResponse(studies.dry_run_study(session, spec, settings.storage))
     study, added = studies.create_study(session, spec, settings.storage)
     detail = studies.study_detail(session, study)
     detail["pairs_added"] = added
+    detail["design"] = pairs.design_report(session, study, settings.storage)
     return detail
+
+
+@admin_router.patch("/studies/{study_id}", summary="Open, pause or close a study")
+def update_study(study_id: str, body: StudyStatusUpdate, session: SessionDep) -> dict:
+    study = studies.set_status(session, studies.get_study(session, study_id), body.status)
+    return studies.study_summary(study)
+
+
+@admin_router.delete("/studies/{study_id}", status_code=status.HTTP_204_NO_CONTENT,
+                     response_class=Response,
+                     summary="Delete a study that has no choices yet (409 otherwise)")
+def delete_study(study_id: str, session: SessionDep, settings: SettingsDep) -> Response:
+    studies.delete_study(session, studies.get_study(session, study_id), settings.storage)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@admin_router.get("/studies/{study_id}/participants.csv", response_class=PlainTextResponse,
+                  summary="Every participant: ids, start, finish, duration, answers, exclusion")
+def get_participants_csv(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
+    study = studies.get_study(session, study_id)
+    return _csv(results.participants_csv(session, study, _bool_query(exclude, "exclude")),
+                f"study-{study.id}-participants.csv")
 
 
 @admin_router.get("/studies", summary="List studies")
@@ -122,7 +153,53 @@ def _csv(text: str, filename: str) -> Response:
 
 
 # --- participants ---------------------------------------------------------------------------------
-participant_router = APIRouter(prefix="/study", tags=["study participants"])
+PARTICIPANT_BODY_LIMIT = 64 * 1024  # bytes; a choice or a consent form is a few hundred
+
+
+class CappedBodyRoute(APIRoute):
+    """Participant endpoints read at most ``PARTICIPANT_BODY_LIMIT`` bytes of a body: a larger
+    one is a 413 before anything parses it (the declared length is checked first, then the
+    stream as it arrives)."""
+
+    def get_route_handler(self):
+        handler = super().get_route_handler()
+
+        async def capped(request: Request) -> Response:
+            if request.method in ("POST", "PUT", "PATCH"):
+                too_big = JSONResponse(
+                    {"detail": f"the request body is larger than {PARTICIPANT_BODY_LIMIT // 1024} KB"},
+                    status_code=413)
+                declared = request.headers.get("content-length", "")
+                if declared.isdigit() and int(declared) > PARTICIPANT_BODY_LIMIT:
+                    return too_big
+                body = bytearray()
+                async for chunk in request.stream():
+                    body += chunk
+                    if len(body) > PARTICIPANT_BODY_LIMIT:
+                        return too_big
+                request._body = bytes(body)  # what Starlette's body(), json() and form() read
+            return await handler(request)
+
+        return capped
+
+
+participant_router = APIRouter(prefix="/study", tags=["study participants"],
+                               route_class=CappedBodyRoute)
+
+# URL parameters of each crowd platform: (participant id, platform's study id, session id).
+PLATFORM_PARAMS = {
+    "none": ("pid", None, None),
+    "prolific": ("PROLIFIC_PID", "STUDY_ID", "SESSION_ID"),
+    "mturk": ("workerId", "hitId", "assignmentId"),
+}
+
+
+def platform_ids(study: Study, query) -> tuple[str | None, str | None, str | None]:
+    """(pid, platform study id, session id) from a link's query, by the study's platform."""
+    pid_key, study_key, session_key = PLATFORM_PARAMS[study.platform]
+    pid = query.get(pid_key) or query.get("pid")
+    get = lambda k: query.get(k) if k else None  # noqa: E731
+    return pid, get(study_key), get(session_key)
 
 
 def _page(request: Request, name: str, study: Study, status_code: int = 200, **ctx) -> HTMLResponse:
@@ -163,35 +240,93 @@ def _enter(request: Request, study: Study, participant: Participant) -> Redirect
     return resp
 
 
+def _is_admin(request: Request, settings, token: str | None) -> bool:
+    given = token or ""
+    auth = request.headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        given = auth[7:].strip()
+    expected = settings.resolve_api_token(create=True)
+    return bool(given) and secrets.compare_digest(given.encode(), expected.encode())
+
+
+def _ask_code(request: Request, study: Study, pid: str, status_code: int = 200,
+              error: str | None = None) -> HTMLResponse:
+    return _page(request, "code.html", study, status_code=status_code, pid=pid, error=error)
+
+
 @participant_router.get("/{study_id}", response_class=HTMLResponse, summary="Consent page")
-def consent_page(study_id: str, request: Request, session: SessionDep,
-                 pid: Annotated[str | None, Query(max_length=255)] = None) -> Response:
+def consent_page(study_id: str, request: Request, session: SessionDep, settings: SettingsDep,
+                 pid: Annotated[str | None, Query(max_length=255)] = None,
+                 preview: Annotated[str | None, Query(
+                     description="1 with the admin token (Bearer or token=): a preview run "
+                                 "that records nothing into the results")] = None,
+                 token: Annotated[str | None, Query(max_length=512)] = None) -> Response:
     study = studies.get_study(session, study_id)
-    known = participation.find_external(session, study, pid) if pid else None
-    if known is not None:  # a crowdsourcing site sends the same id again: resume
-        return _enter(request, study, known)
+    if _bool_query(preview, "preview"):
+        if not _is_admin(request, settings, token):
+            raise NotFound("no such study")
+        current = _participant(request, session, study)
+        if current is None or not current.is_preview:
+            current = participation.enrol(session, study, preview=True,
+                                          user_agent=request.headers.get("user-agent"))
+        return _enter(request, study, current)
+    pid, study_ref, session_ref = platform_ids(study, request.query_params)
     current = _participant(request, session, study)
-    return _page(request, "consent.html", study, pid=pid or "", current=current, error=None)
+    known = participation.find_external(session, study, pid) if pid else None
+    if known is not None:
+        if current is not None and current.id == known.id:
+            return _to_trial(study)
+        # A known participant id alone proves nothing: the code (or the cookie) resumes.
+        return _ask_code(request, study, pid)
+    if current is None:
+        participation.check_open(study)
+    return _page(request, "consent.html", study, pid=pid or "", study_ref=study_ref or "",
+                 session_ref=session_ref or "", current=current, error=None)
 
 
 @participant_router.post("/{study_id}/consent", summary="I agree: enrol and start")
-def consent(study_id: str, request: Request, session: SessionDep,
-            pid: Annotated[str, Form(max_length=255)] = "") -> Response:
+def consent(study_id: str, request: Request, session: SessionDep, settings: SettingsDep,
+            pid: Annotated[str, Form(max_length=255)] = "",
+            study_ref: Annotated[str, Form(max_length=255)] = "",
+            session_ref: Annotated[str, Form(max_length=255)] = "") -> Response:
     study = studies.get_study(session, study_id)
-    participant = participation.enrol(session, study, external_id=pid or None,
-                                      user_agent=request.headers.get("user-agent"))
+    if pid and participation.find_external(session, study, pid) is not None:
+        current = _participant(request, session, study)
+        if current is None or current.external_id != pid.strip():
+            return _ask_code(request, study, pid)
+    participant = participation.enrol(
+        session, study, external_id=pid or None, user_agent=request.headers.get("user-agent"),
+        platform_study_id=study_ref or None, platform_session_id=session_ref or None,
+        address=request.client.host if request.client else None,
+        limits=participation.EnrolLimits.from_settings(settings))
     return _enter(request, study, participant)
+
+
+@participant_router.post("/{study_id}/decline", summary="I do not agree: leave the study")
+def decline(study_id: str, request: Request, session: SessionDep) -> Response:
+    study = studies.get_study(session, study_id)
+    if study.return_url:
+        return RedirectResponse(study.return_url, status_code=status.HTTP_303_SEE_OTHER)
+    return _page(request, "declined.html", study)
 
 
 @participant_router.post("/{study_id}/resume", summary="Continue with a participant code")
 def resume(study_id: str, request: Request, session: SessionDep,
-           code: Annotated[str, Form(max_length=64)] = "") -> Response:
+           code: Annotated[str, Form(max_length=64)] = "",
+           pid: Annotated[str, Form(max_length=255)] = "") -> Response:
     study = studies.get_study(session, study_id)
     participant = participation.find_participant(session, study, code)
-    if participant is None:
-        return _page(request, "consent.html", study, status_code=404, pid="", current=None,
-                     error="We do not know this participant code. Please check it and try again.")
+    if participant is None or (pid and participant.external_id != pid.strip()):
+        message = "We do not know this participant code. Please check it and try again."
+        if pid:
+            return _ask_code(request, study, pid, status_code=404, error=message)
+        return _page(request, "consent.html", study, status_code=404, pid="", study_ref="",
+                     session_ref="", current=None, error=message)
     return _enter(request, study, participant)
+
+
+def _completion_url(study: Study, participant: Participant) -> str:
+    return study.completion_url.replace("{code}", quote(participant.completion_code, safe=""))
 
 
 @participant_router.get("/{study_id}/trial", response_class=HTMLResponse,
@@ -200,12 +335,17 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
     study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
         return _to_consent(study)
+    if not participant.is_preview:
+        participation.check_open(study)
     st = participation.state(session, study, participant)
     groups_total = study.groups_per_participant
     if st.kind == "empty":
         return _page(request, "error.html", study, status_code=503,
                      message="There are no rooms to compare yet. Please come back later.")
     if st.kind == "done":
+        if study.completion_url and not participant.is_preview:
+            return RedirectResponse(_completion_url(study, participant),
+                                    status_code=status.HTTP_303_SEE_OTHER)
         return _page(request, "end.html", study, participant=participant)
     if st.kind == "break":
         return _page(request, "break.html", study, participant=participant, group=st.group,
@@ -218,6 +358,7 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
         "position": st.position,
         "count": st.group_trials,
         "meshes": {k: f"{base}/asset/{view[k]}.glb" for k in ("original", "left", "right")},
+        "shownMs": participation.shown_ms(st.trial),
         "choiceUrl": f"{base}/choice",
         "nextUrl": f"{base}/trial",
     }
@@ -231,6 +372,8 @@ def next_group(study_id: str, request: Request, session: SessionDep) -> Response
     study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
         return _to_consent(study)
+    if not participant.is_preview:
+        participation.check_open(study)
     st = participation.state(session, study, participant)
     if st.kind == "break":
         participation.draw_next_group(session, study, participant)
@@ -243,6 +386,8 @@ def post_choice(study_id: str, body: ChoiceIn, request: Request, session: Sessio
     if participant is None:
         return JSONResponse({"detail": "no participant: open the study link first"},
                             status_code=status.HTTP_403_FORBIDDEN)
+    if study.status == "closed" and not participant.is_preview:
+        raise Gone("this study is closed and takes no more answers")
     choice, created = participation.record_choice(session, participant, body.trial, body.side,
                                                   body.response_ms)
     return JSONResponse({"recorded": True, "duplicate": not created, "side": choice.side,
@@ -250,20 +395,21 @@ def post_choice(study_id: str, body: ChoiceIn, request: Request, session: Sessio
                         status_code=status.HTTP_201_CREATED if created else status.HTTP_200_OK)
 
 
-@participant_router.get("/{study_id}/asset/{token}.glb", summary="A mesh for the viewer (GLB)",
+@participant_router.get("/{study_id}/asset/{name}.glb", summary="A mesh for the viewer (GLB)",
                         response_class=Response)
-def asset(study_id: str, token: str, request: Request, session: SessionDep,
+def asset(study_id: str, name: str, request: Request, session: SessionDep,
           settings: SettingsDep) -> Response:
+    """One of the participant's per-trial mesh names. Sent uncompressed and with no validator
+    (ETag, Last-Modified): the size on the wire then follows from the geometry alone, never from
+    how well a condition's colours compress or when its cache file was built."""
     study = studies.get_study(session, study_id)
-    if _participant(request, session, study) is None:
+    participant = _participant(request, session, study)
+    source = participation.trial_asset(session, participant, name) if participant else None
+    if source is None:
         raise NotFound("no such asset")
-    path = assets.asset_file(session, study, token, settings.storage)
-    headers = {"Cache-Control": "private, max-age=86400", "Vary": "Accept-Encoding"}
-    if "gzip" in request.headers.get("accept-encoding", "").lower():
-        return FileResponse(path, media_type="model/gltf-binary",
-                            headers={**headers, "Content-Encoding": "gzip"})
+    path = assets.asset_file(session, study, source, settings.storage)
     return Response(gzip.decompress(path.read_bytes()), media_type="model/gltf-binary",
-                    headers=headers)
+                    headers={"Cache-Control": "private, max-age=86400"})
 
 
 # --- wiring ---------------------------------------------------------------------------------------

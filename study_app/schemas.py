@@ -53,9 +53,40 @@ class StudyCreate(BaseModel):
         default=None, min_length=1, max_length=64,
         description="One completion code for everyone (as crowdsourcing sites give); "
                     "default: a random code per participant")
+    lease_minutes: int = Field(
+        default=60, ge=1, le=7 * 24 * 60,
+        description="A group not finished this many minutes after it was handed out returns its "
+                    "unanswered pairs to the pool")
+    platform: Literal["none", "prolific", "mturk"] = Field(
+        default="none",
+        description="Crowd platform whose link parameters name the participant, study and "
+                    "session: prolific (PROLIFIC_PID, STUDY_ID, SESSION_ID), mturk (workerId, "
+                    "hitId, assignmentId), none (pid)")
+    completion_url: str | None = Field(
+        default=None, min_length=1, max_length=2000,
+        description="Where a finished participant is sent; {code} is replaced by the completion code")
+    return_url: str | None = Field(
+        default=None, min_length=1, max_length=2000,
+        description="Where a participant who does not consent is sent (the platform's return URL)")
     allow_empty: bool = Field(default=False,
                               description="Create the study even if no pair is found yet")
     comparisons: list[ComparisonCreate] = Field(min_length=1, max_length=50)
+
+
+    @field_validator("completion_url", "return_url")
+    @classmethod
+    def _http_url(cls, v: str | None) -> str | None:
+        if v is not None and not v.lower().startswith(("https://", "http://")):
+            raise ValueError(f"must be an http(s) URL, got {v[:40]!r}")
+        return v
+
+
+class StudyStatusUpdate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    status: Literal["open", "paused", "closed"] = Field(
+        description="open: running; paused: nothing new is handed out until reopened; "
+                    "closed: finished, nothing more is recorded")
 
 
 class ChoiceIn(BaseModel):

@@ -1,8 +1,12 @@
-"""Statistics of the A/B preference tables: scipy's exact binomial test and its Wilson interval."""
+"""Statistics of the A/B preference tables: scipy's exact binomial test and its Wilson interval;
+a participant-level bootstrap interval; Bradley-Terry scores (``choix``); majority agreement."""
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
 
 from scipy.stats import binomtest
 
@@ -39,3 +43,66 @@ def preference(k: int, n: int) -> Preference:
     ci = test.proportion_ci(confidence_level=0.95, method="wilson")
     return Preference(k=k, n=n, rate=k / n, ci_low=float(ci.low), ci_high=float(ci.high),
                       p_value=float(test.pvalue))
+
+
+# --- clustering by participant, Bradley-Terry, agreement ------------------------------------------
+BOOTSTRAP_SEED = 20251214  # fixed: the same choices always give the same intervals
+BOOTSTRAP_RESAMPLES = 2000
+
+
+def participant_bootstrap(per_participant: Sequence[tuple[int, int]],
+                          resamples: int = BOOTSTRAP_RESAMPLES,
+                          seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+    """95% percentile interval of the rate of A when participants, not choices, are resampled.
+
+    ``per_participant``: (times A chosen, choices) of each participant who judged the cell. Each
+    resample draws as many participants as there are, with replacement, and takes the pooled
+    rate sum(k) / sum(n); a participant's choices stay together, so the interval widens when
+    participants disagree with each other more than independent choices would. ``(nan, nan)``
+    when there is no choice.
+    """
+    arr = np.asarray([(k, n) for k, n in per_participant if n > 0], dtype=np.int64).reshape(-1, 2)
+    if len(arr) == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(arr), size=(resamples, len(arr)))
+    rates = arr[idx, 0].sum(axis=1) / arr[idx, 1].sum(axis=1)
+    low, high = np.quantile(rates, [0.025, 0.975])
+    return float(low), float(high)
+
+
+def bradley_terry(n_items: int, wins: Sequence[tuple[int, int]], alpha: float = 0.01) -> np.ndarray:
+    """Bradley-Terry log-strengths (mean 0) from (winner, loser) index pairs, by ``choix``'s
+    iterative Luce spectral ranking with a small regularisation ``alpha`` (keeps an item that
+    always wins or always loses finite)."""
+    import choix
+
+    if n_items < 2 or not wins:
+        return np.zeros(n_items)
+    return np.asarray(choix.ilsr_pairwise(n_items, list(wins), alpha=alpha), dtype=float)
+
+
+def bradley_terry_bootstrap(n_items: int, wins_by_participant: Sequence[Sequence[tuple[int, int]]],
+                            resamples: int = 200, seed: int = BOOTSTRAP_SEED,
+                            alpha: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Scores from all choices and a 95% percentile interval per item from participant
+    resamples (each participant's (winner, loser) list kept together)."""
+    people = [list(w) for w in wins_by_participant if w]
+    score = bradley_terry(n_items, [x for w in people for x in w], alpha)
+    if not people:
+        nan = np.full(n_items, np.nan)
+        return score, nan, nan
+    rng = np.random.default_rng(seed)
+    boots = np.empty((resamples, n_items))
+    for b in range(resamples):
+        pick = rng.integers(0, len(people), size=len(people))
+        boots[b] = bradley_terry(n_items, [x for i in pick for x in people[i]], alpha)
+    low, high = np.quantile(boots, [0.025, 0.975], axis=0)
+    return score, low, high
+
+
+def majority_share(k: int, n: int) -> float:
+    """Share of the judgements of one pair that agree with its majority (0.5 on a tie)."""
+    if n <= 0:
+        return math.nan
+    return max(k, n - k) / n

@@ -74,6 +74,17 @@ class Settings(BaseSettings):
         default=3, ge=1, description="A job whose worker died this many times is marked failed."
     )
 
+    # Study participants: enrolments (consents) allowed per window, per client address and per study.
+    study_enrol_per_address: int = Field(
+        default=20, ge=1, description="Enrolments one client address may make in one study per window."
+    )
+    study_enrol_per_study: int = Field(
+        default=1000, ge=1, description="Enrolments one study accepts per window, from all addresses."
+    )
+    study_enrol_window_s: int = Field(
+        default=3600, ge=1, description="The window of the study enrolment limits, in seconds."
+    )
+
     @field_validator("data_dir")
     @classmethod
     def _expand(cls, value: Path) -> Path:

@@ -1,17 +1,19 @@
 """Taking part: participant codes, enrolment, drawing groups of trials, recording choices."""
 from __future__ import annotations
 
+import datetime as dt
+import hashlib
 import random
 import secrets
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import func, select, update
+from sqlalchemy import func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.core.db import utcnow
-from server.core.errors import Conflict, Invalid, NotFound
+from server.core.errors import Conflict, Gone, Invalid, NotFound, ServiceError, Unavailable
 from study_app import assignment
 from study_app.models import Choice, Group, Pair, Participant, Study, Trial, new_token
 
@@ -42,20 +44,90 @@ def find_external(session: Session, study: Study, external_id: str | None) -> Pa
         Participant.study_id == study.id, Participant.external_id == external_id))
 
 
+@dataclass(frozen=True)
+class EnrolLimits:
+    """At most ``per_address`` enrolments from one client address and ``per_study`` in all, per
+    study and per ``window_s`` seconds (from ``server.core.settings.Settings``)."""
+
+    per_address: int
+    per_study: int
+    window_s: int
+
+    @classmethod
+    def from_settings(cls, settings: Any) -> "EnrolLimits":
+        return cls(settings.study_enrol_per_address, settings.study_enrol_per_study,
+                   settings.study_enrol_window_s)
+
+
+def address_key(study: Study, address: str | None) -> str | None:
+    """A per-study hash of a client address: enough to count, never the address itself."""
+    if not address:
+        return None
+    return hashlib.sha256(f"{study.id}|{address}".encode()).hexdigest()[:32]
+
+
+def _clean_id(value: str | None, what: str) -> str | None:
+    if value is None:
+        return None
+    value = value.strip()
+    if not value:
+        return None
+    if len(value) > 255:
+        raise Invalid(f"the {what} in the link must be at most 255 characters, got {len(value)}")
+    return value
+
+
+def check_open(study: Study) -> None:
+    if study.status == "paused":
+        raise Unavailable("this study is paused at the moment; please come back later")
+    if study.status == "closed":
+        raise Gone("this study is closed and takes no more answers")
+
+
 def enrol(session: Session, study: Study, external_id: str | None = None,
-          user_agent: str | None = None) -> Participant:
-    """A new consenting participant (or the existing one with this external id)."""
+          user_agent: str | None = None, *, platform_study_id: str | None = None,
+          platform_session_id: str | None = None, address: str | None = None,
+          limits: EnrolLimits | None = None, preview: bool = False) -> Participant:
+    """A new consenting participant (or the existing one with this external id).
+
+    The enrolment takes the study's row lock first (as group draws do), so the counts of the
+    rate limit and the insert happen one at a time: a flood of consents creates at most the
+    limit, then answers 429.
+    """
+    if not preview:
+        check_open(study)
+    external_id = _clean_id(external_id, "participant id")
+    platform_study_id = _clean_id(platform_study_id, "study id")
+    platform_session_id = _clean_id(platform_session_id, "session id")
     if external_id is not None:
-        external_id = external_id.strip()
-        if not external_id or len(external_id) > 255:
-            raise Invalid("the participant id in the link must be 1 to 255 characters")
         existing = find_external(session, study, external_id)
         if existing is not None:
             return existing
+    key = address_key(study, address)
     for _ in range(5):
+        session.commit()  # the lock must be the first statement of the transaction
+        session.execute(update(Study).where(Study.id == study.id)
+                        .values(draw_seq=Study.draw_seq + 1))
+        if limits is not None and not preview:
+            since = utcnow() - dt.timedelta(seconds=limits.window_s)
+            recent = select(func.count(Participant.id)).where(
+                Participant.study_id == study.id, Participant.consented_at >= since,
+                Participant.is_preview.is_(False))
+            if (session.scalar(recent) or 0) >= limits.per_study:
+                session.rollback()
+                raise ServiceError("this study takes no more participants right now; please "
+                                   "try again later", status_code=429)
+            if key is not None and (session.scalar(
+                    recent.where(Participant.enrol_address == key)) or 0) >= limits.per_address:
+                session.rollback()
+                raise ServiceError("too many enrolments from this address; please try again "
+                                   "later", status_code=429)
         p = Participant(study_id=study.id, code=_random_code(), external_id=external_id,
                         completion_code=study.completion_code or _random_code(8),
-                        user_agent=(user_agent or "")[:512] or None)
+                        user_agent=(user_agent or "")[:512] or None,
+                        platform_study_id=platform_study_id,
+                        platform_session_id=platform_session_id, is_preview=preview,
+                        enrol_address=key)
         session.add(p)
         try:
             session.commit()
@@ -84,11 +156,47 @@ def _latest_group(session: Session, participant: Participant) -> Group | None:
                           .order_by(Group.index.desc()).limit(1))
 
 
+def lease_expired(group: Group, now: dt.datetime | None = None) -> bool:
+    return group.lease_expires_at is not None and group.lease_expires_at <= (now or utcnow())
+
+
 def _open_trial(session: Session, group: Group) -> Trial | None:
+    """The group's first unanswered trial; none once the lease ran out (its pairs went back)."""
+    if lease_expired(group):
+        return None
     return session.scalar(
         select(Trial).outerjoin(Choice, Choice.trial_id == Trial.id)
         .where(Trial.group_id == group.id, Choice.id.is_(None))
         .order_by(Trial.position).limit(1))
+
+
+def balance_counts(session: Session, study: Study, now: dt.datetime | None = None) -> dict[int, int]:
+    """Per pair: regular trials judged plus those handed out whose group's lease still runs.
+
+    An abandoned group stops counting when its lease ends, so its unanswered pairs are drawn
+    again; preview runs never count.
+    """
+    now = now or utcnow()
+    counts = {pid: 0 for pid in session.scalars(select(Pair.id).where(Pair.study_id == study.id))}
+    real = [Participant.study_id == study.id, Participant.is_preview.is_(False),
+            Trial.is_catch.is_(False)]
+    judged = session.execute(
+        select(Trial.pair_id, func.count(Choice.id))
+        .join(Choice, Choice.trial_id == Trial.id)
+        .join(Participant, Trial.participant_id == Participant.id)
+        .where(*real).group_by(Trial.pair_id)).all()
+    live = session.execute(
+        select(Trial.pair_id, func.count(Trial.id))
+        .join(Group, Trial.group_id == Group.id)
+        .join(Participant, Trial.participant_id == Participant.id)
+        .outerjoin(Choice, Choice.trial_id == Trial.id)
+        .where(*real, Choice.id.is_(None),
+               or_(Group.lease_expires_at.is_(None), Group.lease_expires_at > now))
+        .group_by(Trial.pair_id)).all()
+    for pid, n in list(judged) + list(live):
+        if pid in counts:
+            counts[pid] += int(n)
+    return counts
 
 
 def _seen_pairs(session: Session, participant: Participant) -> set[int]:
@@ -107,8 +215,10 @@ def draw_next_group(session: Session, study: Study, participant: Participant,
 
     Serialised per study: the first statement of the transaction is an UPDATE of the study row,
     which holds a row lock on PostgreSQL and the write lock on SQLite until the commit, so the
-    assignment counters are read and bumped by one participant at a time. Idempotent: when the
-    latest group still has open trials, that group is returned and nothing is drawn.
+    balance counts (``balance_counts``: judged plus live) are read by one participant at a time.
+    Idempotent: when the latest group still has open trials, that group is returned and nothing
+    is drawn. The new group's lease runs ``study.lease_minutes`` from now; each of its trials
+    gets three fresh mesh names.
     """
     rng = rng or random.SystemRandom()
     session.commit()  # end any read transaction: the lock must be the first statement
@@ -123,24 +233,24 @@ def draw_next_group(session: Session, study: Study, participant: Participant,
         if done >= study.groups_per_participant:
             session.commit()
             return None
-        rows = session.execute(select(Pair.id, Pair.assigned_count)
-                               .where(Pair.study_id == study.id)).all()
-        counts = {pid: c for pid, c in rows}
+        counts = balance_counts(session, study)
         drawn = assignment.draw_group(counts, _seen_pairs(session, participant),
                                       study.group_size, rng, catch_pool=sorted(counts),
                                       catch_trials=study.catch_trials)
         if not drawn:
             session.commit()
             return None
-        group = Group(participant_id=participant.id, index=done + 1, size=len(drawn))
+        group = Group(participant_id=participant.id, index=done + 1, size=len(drawn),
+                      lease_expires_at=utcnow() + dt.timedelta(minutes=study.lease_minutes))
         session.add(group)
         session.flush()
         for pos, t in enumerate(drawn, 1):
             session.add(Trial(token=new_token(), group_id=group.id, participant_id=participant.id,
                               position=pos, pair_id=t.pair, is_catch=t.is_catch,
-                              a_on_left=t.a_on_left))
+                              a_on_left=t.a_on_left, token_original=new_token(),
+                              token_left=new_token(), token_right=new_token()))
         regular = [t.pair for t in drawn if not t.is_catch]
-        if regular:
+        if regular and not participant.is_preview:
             session.execute(update(Pair).where(Pair.id.in_(regular))
                             .values(assigned_count=Pair.assigned_count + 1))
         session.commit()
@@ -183,14 +293,36 @@ def mark_shown(session: Session, trial: Trial) -> None:
 
 
 def trial_view(session: Session, study: Study, trial: Trial) -> dict[str, Any]:
-    """What the trial page needs: opaque asset tokens per viewport and the prompt."""
+    """What the trial page needs: the trial's own mesh names per viewport and the prompt."""
     pair = session.get(Pair, trial.pair_id)
-    if trial.is_catch:
-        a, b = pair.asset_a, pair.asset_original
-    else:
-        a, b = pair.asset_a, pair.asset_b
+    if trial.token_original is None:  # a trial drawn before mesh names were per trial
+        trial.token_original, trial.token_left, trial.token_right = (
+            new_token(), new_token(), new_token())
+        session.commit()
+    return {"original": trial.token_original, "left": trial.token_left,
+            "right": trial.token_right, "prompt": pair.prompt}
+
+
+def trial_asset(session: Session, participant: Participant, name: str) -> str | None:
+    """The study asset behind one of the participant's per-trial mesh names (None: not theirs)."""
+    trial = session.scalar(select(Trial).where(
+        Trial.participant_id == participant.id,
+        or_(Trial.token_original == name, Trial.token_left == name, Trial.token_right == name)))
+    if trial is None:
+        return None
+    pair = session.get(Pair, trial.pair_id)
+    if name == trial.token_original:
+        return pair.asset_original
+    a, b = (pair.asset_a, pair.asset_original) if trial.is_catch else (pair.asset_a, pair.asset_b)
     left, right = (a, b) if trial.a_on_left else (b, a)
-    return {"original": pair.asset_original, "left": left, "right": right, "prompt": pair.prompt}
+    return left if name == trial.token_left else right
+
+
+def shown_ms(trial: Trial) -> int:
+    """Milliseconds since the trial was first shown (0 before): a reload keeps counting."""
+    if trial.first_shown_at is None:
+        return 0
+    return max(0, int((utcnow() - trial.first_shown_at).total_seconds() * 1000))
 
 
 def record_choice(session: Session, participant: Participant, trial_token: str, side: str,

@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from collections import defaultdict
 from typing import Any, Sequence
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.core.models import DATASETS, Scene
+from server.core.job_settings import comparable_settings
+from server.core.models import DATASETS, Job, Scene
 from study_app.models import Choice, Comparison, Group, Pair, Participant, Study, Trial
 from study_app.services.pairs import setting_label
-from study_app.stats import preference
+from study_app.stats import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, bradley_terry_bootstrap,
+                             majority_share, participant_bootstrap, preference)
 
 CHOICES_COLUMNS = [
     # What each choice compared and chose, in this order ...
@@ -21,7 +24,29 @@ CHOICES_COLUMNS = [
     "left_setting", "right_setting", "chosen_setting", "chose_a", "response_ms", "created_at",
     # ... then bookkeeping that makes the file self-contained.
     "external_id", "is_catch", "chosen_side", "excluded", "pair", "left_job", "right_job",
+    # ... and, added later (appended so that older readers keep their columns):
+    "first_shown_at", "platform_study_id", "platform_session_id",
 ]
+
+PARTICIPANTS_COLUMNS = [
+    "participant", "external_id", "platform_study_id", "platform_session_id", "started_at",
+    "finished_at", "duration_s", "answered", "catch_trials", "catch_failed", "catch_failure_rate",
+    "excluded", "finished",
+]
+
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_cell(value: Any) -> Any:
+    """A text cell a spreadsheet would run as a formula gets a leading apostrophe; numbers stay."""
+    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
+        return "'" + value
+    return value
+
+
+def _writer(buf: io.StringIO):
+    w = csv.writer(buf, lineterminator="\n")
+    return lambda row: w.writerow([csv_cell(v) for v in row])
 
 
 def _choice_records(session: Session, study: Study) -> list[dict[str, Any]]:
@@ -32,7 +57,7 @@ def _choice_records(session: Session, study: Study) -> list[dict[str, Any]]:
          .join(Pair, Trial.pair_id == Pair.id)
          .join(Comparison, Pair.comparison_id == Comparison.id)
          .join(Scene, Pair.scene_id == Scene.id)
-         .where(Participant.study_id == study.id)
+         .where(Participant.study_id == study.id, Participant.is_preview.is_(False))
          .order_by(Participant.id, Group.index, Trial.position))
     out = []
     for ch, tr, gr, pa, pr, co, sc in session.execute(q).all():
@@ -53,7 +78,10 @@ def _choice_records(session: Session, study: Study) -> list[dict[str, Any]]:
             "chose_a": bool(ch.chose_a), "response_ms": ch.response_ms,
             "created_at": ch.created_at, "external_id": pa.external_id or "",
             "is_catch": bool(tr.is_catch), "chosen_side": ch.side, "pair": pr.id,
-            "left_job": left_job, "right_job": right_job,
+            "left_job": left_job, "right_job": right_job, "first_shown_at": tr.first_shown_at,
+            "platform_study_id": pa.platform_study_id or "",
+            "platform_session_id": pa.platform_session_id or "",
+            "a_label": a_label, "b_label": b_label, "job_a": pr.job_a_id, "job_b": pr.job_b_id,
         })
     return out
 
@@ -68,7 +96,8 @@ def participant_quality(session: Session, study: Study, records: Sequence[dict] 
     """
     apply_exclusion = study.exclusion_enabled if apply_exclusion is None else apply_exclusion
     records = _choice_records(session, study) if records is None else records
-    people = session.scalars(select(Participant).where(Participant.study_id == study.id)
+    people = session.scalars(select(Participant).where(Participant.study_id == study.id,
+                                                       Participant.is_preview.is_(False))
                              .order_by(Participant.id)).all()
     stats = {p.id: {"answered": 0, "catch": 0, "failed": 0} for p in people}
     for r in records:
@@ -82,11 +111,16 @@ def participant_quality(session: Session, study: Study, records: Sequence[dict] 
         s = stats[p.id]
         rate = s["failed"] / s["catch"] if s["catch"] else None
         excluded = bool(apply_exclusion and rate is not None and rate > study.max_catch_failure_rate)
+        duration = ((p.finished_at - p.consented_at).total_seconds()
+                    if p.finished_at is not None else None)
         out.append({"participant": p.code, "external_id": p.external_id, "answered": s["answered"],
                     "catch_trials": s["catch"], "catch_failed": s["failed"],
                     "catch_failure_rate": rate, "excluded": excluded,
                     "finished": p.finished_at is not None,
-                    "consented_at": p.consented_at.isoformat()})
+                    "consented_at": p.consented_at.isoformat(),
+                    "finished_at": p.finished_at.isoformat() if p.finished_at else None,
+                    "duration_s": duration, "platform_study_id": p.platform_study_id,
+                    "platform_session_id": p.platform_session_id})
     return out
 
 
@@ -95,8 +129,8 @@ def choices_csv(session: Session, study: Study, apply_exclusion: bool | None = N
     quality = participant_quality(session, study, records, apply_exclusion)
     excluded = {q["participant"] for q in quality if q["excluded"]}
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(CHOICES_COLUMNS)
+    write = _writer(buf)
+    write(CHOICES_COLUMNS)
     for r in records:
         row = dict(r)
         row["chose_a"] = int(r["chose_a"])
@@ -104,7 +138,25 @@ def choices_csv(session: Session, study: Study, apply_exclusion: bool | None = N
         row["excluded"] = int(r["participant"] in excluded)
         row["created_at"] = r["created_at"].isoformat()
         row["response_ms"] = "" if r["response_ms"] is None else r["response_ms"]
-        w.writerow([row[c] for c in CHOICES_COLUMNS])
+        row["first_shown_at"] = r["first_shown_at"].isoformat() if r["first_shown_at"] else ""
+        write([row[c] for c in CHOICES_COLUMNS])
+    return buf.getvalue()
+
+
+def participants_csv(session: Session, study: Study, apply_exclusion: bool | None = None) -> str:
+    """One row per participant: ids, start (consent), finish, total duration, quality."""
+    buf = io.StringIO()
+    write = _writer(buf)
+    write(PARTICIPANTS_COLUMNS)
+    for q in participant_quality(session, study, apply_exclusion=apply_exclusion):
+        row = {**q, "started_at": q["consented_at"], "external_id": q["external_id"] or "",
+               "platform_study_id": q["platform_study_id"] or "",
+               "platform_session_id": q["platform_session_id"] or "",
+               "finished_at": q["finished_at"] or "",
+               "duration_s": "" if q["duration_s"] is None else round(q["duration_s"], 3),
+               "catch_failure_rate": "" if q["catch_failure_rate"] is None else q["catch_failure_rate"],
+               "excluded": int(q["excluded"]), "finished": int(q["finished"])}
+        write([row[c] for c in PARTICIPANTS_COLUMNS])
     return buf.getvalue()
 
 
@@ -124,16 +176,27 @@ def results(session: Session, study: Study, apply_exclusion: bool | None = None)
     datasets = study_datasets(session, study)
     columns = datasets + ["all"]
     counts: dict[tuple[int, str], list[int]] = defaultdict(lambda: [0, 0])
-    for r in records:
-        if r["is_catch"] or r["participant"] in excluded:
-            continue
+    by_person: dict[tuple[int, str], dict[int, list[int]]] = defaultdict(
+        lambda: defaultdict(lambda: [0, 0]))
+    kept = [r for r in records if not r["is_catch"] and r["participant"] not in excluded]
+    for r in kept:
         for col in (r["dataset"], "all"):
             c = counts[(r["comparison_id"], col)]
             c[0] += int(r["chose_a"])
             c[1] += 1
+            p = by_person[(r["comparison_id"], col)][r["participant_id"]]
+            p[0] += int(r["chose_a"])
+            p[1] += 1
     table = []
     for comp in study.comparisons:
-        cells = {col: preference(*counts.get((comp.id, col), (0, 0))).to_dict() for col in columns}
+        cells = {}
+        for col in columns:
+            cell = preference(*counts.get((comp.id, col), (0, 0))).to_dict()
+            low, high = participant_bootstrap(
+                [tuple(v) for v in by_person.get((comp.id, col), {}).values()])
+            cell["boot_ci_low"] = None if math.isnan(low) else low
+            cell["boot_ci_high"] = None if math.isnan(high) else high
+            cells[col] = cell
         table.append({"comparison": comp.name, "setting_a": comp.setting_a,
                       "setting_b": comp.setting_b, "cells": cells})
     return {
@@ -146,7 +209,74 @@ def results(session: Session, study: Study, apply_exclusion: bool | None = None)
             "excluded_participants": sorted(excluded),
         },
         "table": table, "participants": quality,
+        "bootstrap": {"resamples": BOOTSTRAP_RESAMPLES, "seed": BOOTSTRAP_SEED,
+                      "method": "participants resampled with replacement, pooled rate of A, "
+                                "2.5% and 97.5% percentiles"},
+        "bradley_terry": _bradley_terry(session, study, kept),
+        "agreement": _agreement(study, kept),
     }
+
+
+def _condition_labels(session: Session, study: Study, records: Sequence[dict]) -> dict[str, str]:
+    """Each job's condition: its values of every key any comparison compares."""
+    keys = sorted({k for c in study.comparisons for k in c.setting_a})
+    ids = {r["job_a"] for r in records} | {r["job_b"] for r in records}
+    out = {}
+    for job in session.scalars(select(Job).where(Job.id.in_(ids))).all():
+        s = comparable_settings(job.settings)
+        out[job.id] = setting_label({k: s[k] for k in keys if k in s})
+    return out
+
+
+def _bradley_terry(session: Session, study: Study, records: Sequence[dict]) -> dict[str, Any]:
+    """Bradley-Terry scores of the study's conditions over all comparisons, with participant
+    bootstrap intervals. A condition is a job's values of all compared keys, so the full
+    method shared by several comparisons is one item."""
+    labels = _condition_labels(session, study, records)
+    items = sorted({labels[r[k]] for r in records for k in ("job_a", "job_b") if r[k] in labels})
+    index = {name: i for i, name in enumerate(items)}
+    per_person: dict[int, list[tuple[int, int]]] = defaultdict(list)
+    tally = {name: [0, 0] for name in items}
+    for r in records:
+        a, b = labels.get(r["job_a"]), labels.get(r["job_b"])
+        if a is None or b is None:
+            continue
+        win, lose = (a, b) if r["chose_a"] else (b, a)
+        per_person[r["participant_id"]].append((index[win], index[lose]))
+        tally[win][0] += 1
+        tally[win][1] += 1
+        tally[lose][1] += 1
+    score, low, high = bradley_terry_bootstrap(len(items), list(per_person.values()))
+
+    def clean(x):
+        return None if math.isnan(float(x)) else float(x)
+    return {
+        "method": "choix.ilsr_pairwise (alpha 0.01), log-strengths with mean 0; 95% interval "
+                  f"from {200} participant resamples (seed {BOOTSTRAP_SEED})",
+        "items": [{"setting": name, "score": clean(score[i]), "ci_low": clean(low[i]),
+                   "ci_high": clean(high[i]), "wins": tally[name][0], "judged": tally[name][1]}
+                  for i, name in enumerate(items)],
+    }
+
+
+def _agreement(study: Study, records: Sequence[dict]) -> dict[str, Any]:
+    """Per pair: the share of its judgements agreeing with the pair's majority; per comparison
+    the mean over its pairs with at least two judgements."""
+    per_pair: dict[int, list[int]] = defaultdict(lambda: [0, 0])
+    comp_of = {}
+    for r in records:
+        c = per_pair[r["pair"]]
+        c[0] += int(r["chose_a"])
+        c[1] += 1
+        comp_of[r["pair"]] = r["comparison"]
+    pairs = [{"pair": pid, "comparison": comp_of[pid], "n": n, "chose_a": k,
+              "majority_share": majority_share(k, n)} for pid, (k, n) in sorted(per_pair.items())]
+    by_comp = {}
+    for comp in study.comparisons:
+        shares = [p["majority_share"] for p in pairs if p["comparison"] == comp.name and p["n"] >= 2]
+        by_comp[comp.name] = {"pairs": len(shares),
+                              "mean_majority_share": sum(shares) / len(shares) if shares else None}
+    return {"pairs": pairs, "comparisons": by_comp}
 
 
 RESULT_FIELDS = ("rate_a", "n", "k", "ci_low", "ci_high", "p_value")
@@ -154,16 +284,16 @@ RESULT_FIELDS = ("rate_a", "n", "k", "ci_low", "ci_high", "p_value")
 
 def results_csv(res: dict[str, Any]) -> str:
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+    write = _writer(buf)
     header = ["comparison", "setting_a", "setting_b"]
     for col in res["columns"]:
         header += [f"{col}_{f}" for f in RESULT_FIELDS]
-    w.writerow(header)
+    write(header)
     for row in res["table"]:
         line = [row["comparison"], setting_label(row["setting_a"]), setting_label(row["setting_b"])]
         for col in res["columns"]:
             cell = row["cells"][col]
             line += ["" if cell[f] is None else (repr(cell[f]) if isinstance(cell[f], float) else cell[f])
                      for f in RESULT_FIELDS]
-        w.writerow(line)
+        write(line)
     return buf.getvalue()

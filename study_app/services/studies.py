@@ -4,14 +4,15 @@ from __future__ import annotations
 from collections import defaultdict
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session
 
-from server.core.errors import Invalid, NotFound
+from server.core.errors import Conflict, Invalid, NotFound
 from server.core.models import Scene
 from server.core.storage import Storage
-from study_app.models import Choice, Comparison, Pair, Participant, Study, Trial
-from study_app.services.pairs import add_pairs, validate_comparison
+from study_app.models import (Asset, Choice, Comparison, Group, Pair, Participant, Study,
+                              Trial)
+from study_app.services.pairs import add_pairs, design_report, validate_comparison
 from study_app.services.results import participant_quality
 
 DEFAULT_CONSENT = (
@@ -26,8 +27,13 @@ DEFAULT_CONSENT = (
 )
 
 
-def create_study(session: Session, spec: Any, storage: Storage) -> tuple[Study, dict[str, int]]:
-    """Create a study from a validated ``StudyCreate``; pairs are gathered at once."""
+def create_study(session: Session, spec: Any, storage: Storage,
+                 dry_run: bool = False) -> tuple[Study, dict[str, int]]:
+    """Create a study from a validated ``StudyCreate``; pairs are gathered at once.
+
+    ``dry_run``: everything is built and checked but left uncommitted; the caller describes the
+    study (``study_detail``, ``pairs.design_report``) and then rolls back (``dry_run_study``).
+    """
     names = [c.name for c in spec.comparisons]
     if len(set(names)) != len(names):
         raise Invalid("comparison names must be unique within a study")
@@ -44,18 +50,76 @@ def create_study(session: Session, spec: Any, storage: Storage) -> tuple[Study, 
         catch_trials=spec.catch_trials, exclusion_enabled=spec.exclusion.enabled,
         max_catch_failure_rate=spec.exclusion.max_catch_failure_rate,
         completion_code=spec.completion_code, comparisons=comps,
+        lease_minutes=spec.lease_minutes, platform=spec.platform,
+        completion_url=spec.completion_url, return_url=spec.return_url, status="open",
     )
     session.add(study)
     session.flush()
     added = add_pairs(session, study, storage)
-    if sum(added.values()) == 0 and not spec.allow_empty:
+    if sum(added.values()) == 0 and not spec.allow_empty and not dry_run:
         session.rollback()
         raise Invalid(
             "no pairs found for any comparison: a pair needs two succeeded jobs on the same "
             "scene with the same prompts whose settings differ only in the compared key(s) "
             "(set allow_empty to create the study anyway and add pairs later)")
-    session.commit()
+    if not dry_run:
+        session.commit()
     return study, added
+
+
+def dry_run_study(session: Session, spec: Any, storage: Storage) -> dict[str, Any]:
+    """The study ``create_study`` would make, described, with nothing stored."""
+    try:
+        study, added = create_study(session, spec, storage, dry_run=True)
+        out = {**study_detail(session, study), "pairs_added": added,
+               "design": design_report(session, study, storage), "dry_run": True}
+        for key in ("id", "participant_url", "created_at"):
+            out[key] = None
+        if sum(added.values()) == 0 and not spec.allow_empty:
+            out["design"]["warnings"].insert(
+                0, "no pairs found for any comparison: creating this study is refused unless "
+                   "allow_empty is set")
+        return out
+    finally:
+        session.rollback()
+
+
+STATUSES = ("open", "paused", "closed")
+
+
+def set_status(session: Session, study: Study, status: str) -> Study:
+    if status not in STATUSES:
+        raise Invalid(f"status must be one of {', '.join(STATUSES)}, got {status!r}")
+    if study.status == "closed" and status != "closed":
+        raise Conflict("a closed study cannot be reopened: create a new one")
+    study.status = status
+    session.commit()
+    return study
+
+
+def delete_study(session: Session, study: Study, storage: Storage) -> None:
+    """Remove a study nobody has answered yet (an admin's preview answers do not count), with its
+    cached viewer meshes. Rows go in one transaction, children first, so the references that
+    protect jobs and scenes from deletion never see a half-deleted study."""
+    answered = session.scalar(
+        select(func.count(Choice.id)).join(Participant, Choice.participant_id == Participant.id)
+        .where(Participant.study_id == study.id, Participant.is_preview.is_(False))) or 0
+    if answered:
+        raise Conflict(f"the study has {answered} choice(s): it can be closed, not deleted")
+    tokens = list(session.scalars(select(Asset.token).where(Asset.study_id == study.id)).all())
+    people = select(Participant.id).where(Participant.study_id == study.id)
+    session.execute(delete(Choice).where(Choice.participant_id.in_(people)))
+    session.execute(delete(Trial).where(Trial.participant_id.in_(people)))
+    session.execute(delete(Group).where(Group.participant_id.in_(people)))
+    session.execute(delete(Participant).where(Participant.study_id == study.id))
+    session.execute(delete(Pair).where(Pair.study_id == study.id))
+    session.execute(delete(Asset).where(Asset.study_id == study.id))
+    session.execute(delete(Comparison).where(Comparison.study_id == study.id))
+    session.execute(delete(Study).where(Study.id == study.id))
+    session.commit()
+    session.expunge_all()
+    for token in tokens:
+        storage.viewer_mesh(token).unlink(missing_ok=True)
 
 
 def get_study(session: Session, study_id: str) -> Study:
@@ -70,7 +134,8 @@ def study_detail(session: Session, study: Study) -> dict[str, Any]:
     judged = dict(session.execute(
         select(Trial.pair_id, func.count(Choice.id)).join(Choice, Choice.trial_id == Trial.id)
         .join(Participant, Trial.participant_id == Participant.id)
-        .where(Participant.study_id == study.id, Trial.is_catch.is_(False))
+        .where(Participant.study_id == study.id, Participant.is_preview.is_(False),
+               Trial.is_catch.is_(False))
         .group_by(Trial.pair_id)).all())
     pairs = session.execute(select(Pair, Scene.dataset).join(Scene, Pair.scene_id == Scene.id)
                             .where(Pair.study_id == study.id).order_by(Pair.id)).all()
@@ -80,7 +145,7 @@ def study_detail(session: Session, study: Study) -> dict[str, Any]:
         per_comp[comp_names[p.comparison_id]] += 1
     total_choices = session.scalar(
         select(func.count(Choice.id)).join(Participant, Choice.participant_id == Participant.id)
-        .where(Participant.study_id == study.id)) or 0
+        .where(Participant.study_id == study.id, Participant.is_preview.is_(False))) or 0
     return {
         **study_summary(study),
         "comparisons": [{"name": c.name, "setting_a": c.setting_a, "setting_b": c.setting_b,
@@ -105,6 +170,10 @@ def study_summary(study: Study) -> dict[str, Any]:
         "exclusion": {"enabled": study.exclusion_enabled,
                       "max_catch_failure_rate": study.max_catch_failure_rate},
         "completion_code": study.completion_code,
+        "status": study.status, "lease_minutes": study.lease_minutes,
+        "platform": study.platform, "completion_url": study.completion_url,
+        "return_url": study.return_url,
+        "preview_url": f"/study/{study.id}?preview=1",
         "participant_url": f"/study/{study.id}",
         "created_at": study.created_at.isoformat() if study.created_at else None,
     }

@@ -174,10 +174,22 @@ def test_participant_flow_resume_and_end(world, app):
         assert choose(c, sid, cfg, "left" if i % 2 else "right").status_code == 201
     r, cfg = trial_config(c, sid)
     assert cfg is None and "Group 1 of 2 done" in r.text
-    # Another day, another browser: the same external id resumes at the break.
+    # Another day, another browser: the same external id alone is asked for the code ...
     c2 = new_client(app)
     r = c2.get(f"/study/{sid}?pid=EXT-1", follow_redirects=False)
+    assert r.status_code == 200 and "enter the\n     participant code" in r.text
+    assert c2.cookies.get("participant") is None
+    r = c2.post(f"/study/{sid}/consent", data={"pid": "EXT-1"}, follow_redirects=False)
+    assert r.status_code == 200 and c2.cookies.get("participant") is None
+    assert c2.get(f"/study/{sid}/trial", follow_redirects=False).status_code == 303
+    # ... a wrong code with it is refused, the right one resumes at the break.
+    r = c2.post(f"/study/{sid}/resume", data={"code": "AAAAA-AAAAA", "pid": "EXT-1"})
+    assert r.status_code == 404 and c2.cookies.get("participant") is None
+    r = c2.post(f"/study/{sid}/resume", data={"code": code, "pid": "EXT-1"},
+                follow_redirects=False)
     assert r.status_code == 303
+    # The same browser coming back with its pid goes straight on.
+    assert c2.get(f"/study/{sid}?pid=EXT-1", follow_redirects=False).status_code == 303
     r = c2.get(f"/study/{sid}/trial")
     assert "Group 1 of 2 done" in r.text
     r = c2.post(f"/study/{sid}/next", follow_redirects=True)

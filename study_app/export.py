@@ -78,7 +78,7 @@ def glb_bytes(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> by
     offsets = [0, len(pos_b), len(pos_b) + len(col_b)]
     binary = pos_b + col_b + idx_b
     gltf = {
-        "asset": {"version": "2.0", "generator": "lasst study_app"},
+        "asset": {"version": "2.0", "generator": "study viewer"},
         "scene": 0,
         "scenes": [{"nodes": [0]}],
         "nodes": [{"mesh": 0}],

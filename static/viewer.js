@@ -13,7 +13,7 @@ const syncBox = document.getElementById('sync');
 
 const state = {
   ready: false, drawn: {}, views: [], syncing: false, shownAt: 0, sent: false,
-  pageStart: performance.now(),
+  pageStart: performance.now(), box: null, atHome: true,
 };
 window.studyViewer = state; // read by the browser test (readiness only)
 
@@ -73,15 +73,44 @@ function onChange(source) {
   }
 }
 
-function homePose(box) {
+function homePose(box, aspect) {
   const center = box.getCenter(new THREE.Vector3());
   const size = box.getSize(new THREE.Vector3());
   const radius = Math.max(size.length() / 2, 1e-3);
   // Looking down into the (open-top) room from a corner, above the walls.
   const dir = new THREE.Vector3(-0.55, -0.85, 1.05).normalize();
-  const distance = radius / Math.sin(THREE.MathUtils.degToRad(50) / 2);
+  // The bounding sphere fits the narrower of the two fields of view: the vertical one on a wide
+  // canvas, the horizontal one on a tall (phone) canvas.
+  const halfV = THREE.MathUtils.degToRad(50) / 2;
+  const halfH = Math.atan(Math.tan(halfV) * aspect);
+  const distance = radius / Math.sin(Math.min(halfV, halfH));
   return { target: center, position: center.clone().addScaledVector(dir, distance), radius };
 }
+
+function narrowestAspect() {
+  return Math.min(...state.views.map((v) => v.camera.aspect));
+}
+
+function goHome() {
+  // The synchronised views share one pose: it must frame the room in the narrowest of them.
+  const home = homePose(state.box, narrowestAspect());
+  state.syncing = true;
+  for (const v of state.views) { v.home = home; applyHome(v); }
+  state.syncing = false;
+  state.atHome = true;
+}
+
+// For the browser test: the largest |x| or |y| of the room's box corners in each view's
+// normalised device coordinates (<= 1: the whole room is on the canvas).
+state.framing = () => state.views.map((v) => {
+  const b = state.box;
+  let worst = 0;
+  for (const x of [b.min.x, b.max.x]) for (const y of [b.min.y, b.max.y]) for (const z of [b.min.z, b.max.z]) {
+    const p = new THREE.Vector3(x, y, z).project(v.camera);
+    worst = Math.max(worst, Math.abs(p.x), Math.abs(p.y));
+  }
+  return worst;
+});
 
 function applyHome(view) {
   const h = view.home;
@@ -121,17 +150,18 @@ async function start() {
     return;
   }
   // One home pose for all three (they are the same room): the union of the boxes.
-  const box = boxes.reduce((acc, b) => acc.union(b), new THREE.Box3());
-  const home = homePose(box);
-  for (const v of state.views) { v.home = home; applyHome(v); }
+  state.box = boxes.reduce((acc, b) => acc.union(b), new THREE.Box3());
+  goHome();
   renderAll();
   for (const v of state.views) state.drawn[v.key] = true;
-  new ResizeObserver(() => { for (const v of state.views) resize(v); renderAll(); })
-    .observe(document.querySelector('.views'));
+  for (const v of state.views) v.controls.addEventListener('start', () => { state.atHome = false; });
+  new ResizeObserver(() => {
+    for (const v of state.views) resize(v);
+    if (state.atHome) goHome(); // a rotated phone still starts from the whole room
+    renderAll();
+  }).observe(document.querySelector('.views'));
   document.getElementById('reset').addEventListener('click', () => {
-    state.syncing = true;
-    for (const v of state.views) applyHome(v);
-    state.syncing = false;
+    goHome();
     renderAll();
   });
   syncBox.addEventListener('change', () => { if (syncBox.checked) onChange(state.views[0]); });

@@ -237,3 +237,58 @@ def _check_orbit_sync_and_reset(page):
     assert moved["left"] == reset["left"] and moved["right"] == reset["right"]
     page.locator("#sync").check()
     page.get_by_role("button", name="Reset view").click()
+
+
+def test_browser_phone_fits_and_start_view_frames_the_room(world, server):
+    """At 390 x 844 the trial fits down to the buttons without scrolling; the start view shows
+    the whole room in every viewport on a wide, a square-ish and a tall window; the response
+    time of a trial keeps counting across a reload."""
+    _need_browser()
+    from playwright.sync_api import sync_playwright
+
+    build_two_comparison_world(world, n_scenes=1, prompt_sets=1)   # 2 pairs
+    r = httpx.post(f"{server}/studies", headers=AUTH, timeout=60, json={
+        "name": "Phone", "group_size": 2, "groups_per_participant": 1,
+        "comparisons": [{"name": "Sampling", "setting_a": {"sampling": "lasst"},
+                         "setting_b": {"sampling": "text2mesh"}}]})
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    errors: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 390, "height": 844}, device_scale_factor=1)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(f"{server}/study/{sid}")
+            page.get_by_role("button", name="I agree").click()
+            page.wait_for_selector("body[data-ready='1']", timeout=60_000)
+            assert page.evaluate("window.scrollY") == 0
+            for sel in ("#choose-left", "#choose-right", "#view-original canvas",
+                        "#view-left canvas", "#view-right canvas"):
+                box = page.locator(sel).bounding_box()
+                assert box["y"] >= 0 and box["y"] + box["height"] <= 844, (sel, box)
+                assert box["x"] >= 0 and box["x"] + box["width"] <= 390, (sel, box)
+            assert page.locator("#view-left canvas").bounding_box()["height"] > \
+                page.locator("#view-left canvas").bounding_box()["width"]   # a tall canvas
+            framing = page.evaluate("window.studyViewer.framing()")
+            assert max(framing) <= 1.0, framing
+            for key, png in _shots(page).items():
+                assert _drawn_fraction(png) > 0.05, key
+            for size in ({"width": 1400, "height": 500}, {"width": 900, "height": 1000},
+                         {"width": 390, "height": 844}):
+                page.set_viewport_size(size)
+                page.wait_for_timeout(300)
+                framing = page.evaluate("window.studyViewer.framing()")
+                assert max(framing) <= 1.0, (size, framing)
+            # Shown, then reloaded 1.5 s later: the response time counts from the first showing.
+            page.wait_for_timeout(1500)
+            page.reload()
+            page.wait_for_selector("body[data-ready='1']", timeout=60_000)
+            with page.expect_navigation():
+                page.get_by_role("button", name="Room A").click()
+        finally:
+            browser.close()
+    assert not errors, errors
+    rows = list(csv.DictReader(io.StringIO(
+        httpx.get(f"{server}/studies/{sid}/choices.csv", headers=AUTH).text)))
+    assert len(rows) == 1 and int(rows[0]["response_ms"]) >= 1500

@@ -256,14 +256,13 @@ def _ask_code(request: Request, study: Study, pid: str, status_code: int = 200,
 
 @participant_router.get("/{study_id}", response_class=HTMLResponse, summary="Consent page")
 def consent_page(study_id: str, request: Request, session: SessionDep, settings: SettingsDep,
-                 pid: Annotated[str | None, Query(max_length=255)] = None,
-                 preview: Annotated[str | None, Query(
-                     description="1 with the admin token (Bearer or token=): a preview run "
-                                 "that records nothing into the results")] = None,
-                 token: Annotated[str | None, Query(max_length=512)] = None) -> Response:
+                 pid: Annotated[str | None, Query(max_length=255)] = None) -> Response:
+    """Also ``?preview=1`` with the admin token (``Authorization: Bearer`` or ``&token=``): a
+    preview run of the real pages that records nothing into the results; and the crowd
+    platform's own parameters (``PROLIFIC_PID``..., ``workerId``...), read from the query."""
     study = studies.get_study(session, study_id)
-    if _bool_query(preview, "preview"):
-        if not _is_admin(request, settings, token):
+    if _bool_query(request.query_params.get("preview"), "preview"):
+        if not _is_admin(request, settings, request.query_params.get("token")):
             raise NotFound("no such study")
         current = _participant(request, session, study)
         if current is None or not current.is_preview:
@@ -280,8 +279,11 @@ def consent_page(study_id: str, request: Request, session: SessionDep, settings:
         return _ask_code(request, study, pid)
     if current is None:
         participation.check_open(study)
+    # MTurk shows the page before the worker accepts the HIT: nothing may start then.
+    hit_preview = study.platform == "mturk" and session_ref == "ASSIGNMENT_ID_NOT_AVAILABLE"
     return _page(request, "consent.html", study, pid=pid or "", study_ref=study_ref or "",
-                 session_ref=session_ref or "", current=current, error=None)
+                 session_ref=session_ref or "", current=current, error=None,
+                 hit_preview=hit_preview)
 
 
 @participant_router.post("/{study_id}/consent", summary="I agree: enrol and start")
@@ -321,7 +323,7 @@ def resume(study_id: str, request: Request, session: SessionDep,
         if pid:
             return _ask_code(request, study, pid, status_code=404, error=message)
         return _page(request, "consent.html", study, status_code=404, pid="", study_ref="",
-                     session_ref="", current=None, error=message)
+                     session_ref="", current=None, error=message, hit_preview=False)
     return _enter(request, study, participant)
 
 
@@ -395,16 +397,16 @@ def post_choice(study_id: str, body: ChoiceIn, request: Request, session: Sessio
                         status_code=status.HTTP_201_CREATED if created else status.HTTP_200_OK)
 
 
-@participant_router.get("/{study_id}/asset/{name}.glb", summary="A mesh for the viewer (GLB)",
+@participant_router.get("/{study_id}/asset/{token}.glb", summary="A mesh for the viewer (GLB)",
                         response_class=Response)
-def asset(study_id: str, name: str, request: Request, session: SessionDep,
+def asset(study_id: str, token: str, request: Request, session: SessionDep,
           settings: SettingsDep) -> Response:
     """One of the participant's per-trial mesh names. Sent uncompressed and with no validator
     (ETag, Last-Modified): the size on the wire then follows from the geometry alone, never from
     how well a condition's colours compress or when its cache file was built."""
     study = studies.get_study(session, study_id)
     participant = _participant(request, session, study)
-    source = participation.trial_asset(session, participant, name) if participant else None
+    source = participation.trial_asset(session, participant, token) if participant else None
     if source is None:
         raise NotFound("no such asset")
     path = assets.asset_file(session, study, source, settings.storage)

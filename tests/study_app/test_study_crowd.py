@@ -474,6 +474,9 @@ def test_mturk_parameters_and_bad_urls(world, app, session):
     assert (p.external_id, p.platform_study_id, p.platform_session_id) == ("W1", "H1", "A1")
     r = TestClient(app).post(f"/study/{sid}/decline")
     assert r.status_code == 200 and "Nothing was recorded" in r.text
+    # The worker only previews the HIT: no button to start.
+    r = TestClient(app).get(f"/study/{sid}?workerId=W2&assignmentId=ASSIGNMENT_ID_NOT_AVAILABLE")
+    assert r.status_code == 200 and "accept the task first" in r.text and 'id="agree"' not in r.text
     with admin_client(app) as a:
         for bad in ({"platform": "crowdflower"}, {"completion_url": "javascript:alert(1)"}):
             r = a.post("/studies", json={"name": "x", "comparisons": COMPARISONS, **bad},

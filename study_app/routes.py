@@ -296,11 +296,15 @@ def consent(study_id: str, request: Request, session: SessionDep, settings: Sett
         current = _participant(request, session, study)
         if current is None or current.external_id != pid.strip():
             return _ask_code(request, study, pid)
-    participant = participation.enrol(
-        session, study, external_id=pid or None, user_agent=request.headers.get("user-agent"),
-        platform_study_id=study_ref or None, platform_session_id=session_ref or None,
-        address=request.client.host if request.client else None,
-        limits=participation.EnrolLimits.from_settings(settings))
+        return _enter(request, study, current)
+    try:
+        participant = participation.enrol(
+            session, study, external_id=pid or None, user_agent=request.headers.get("user-agent"),
+            platform_study_id=study_ref or None, platform_session_id=session_ref or None,
+            address=request.client.host if request.client else None,
+            limits=participation.EnrolLimits.from_settings(settings), new_only=True)
+    except participation.ExternalIdTaken:  # a concurrent enrolment with the same pid won
+        return _ask_code(request, study, pid)
     return _enter(request, study, participant)
 
 

@@ -87,8 +87,13 @@ def check_open(study: Study) -> None:
 def enrol(session: Session, study: Study, external_id: str | None = None,
           user_agent: str | None = None, *, platform_study_id: str | None = None,
           platform_session_id: str | None = None, address: str | None = None,
-          limits: EnrolLimits | None = None, preview: bool = False) -> Participant:
+          limits: EnrolLimits | None = None, preview: bool = False,
+          new_only: bool = False) -> Participant:
     """A new consenting participant (or the existing one with this external id).
+
+    ``new_only``: an external id that is already taken (also by a concurrent enrolment) is a
+    ``Conflict`` instead: the participant pages then ask for the participant code, since a
+    ``pid`` alone must not hand out someone else's participation.
 
     The enrolment takes the study's row lock first (as group draws do), so the counts of the
     rate limit and the insert happen one at a time: a flood of consents creates at most the
@@ -102,7 +107,7 @@ def enrol(session: Session, study: Study, external_id: str | None = None,
     if external_id is not None:
         existing = find_external(session, study, external_id)
         if existing is not None:
-            return existing
+            return _existing(existing, new_only)
     key = address_key(study, address)
     for _ in range(5):
         session.commit()  # the lock must be the first statement of the transaction
@@ -137,8 +142,18 @@ def enrol(session: Session, study: Study, external_id: str | None = None,
             if external_id is not None:
                 existing = find_external(session, study, external_id)
                 if existing is not None:
-                    return existing
+                    return _existing(existing, new_only)
     raise Conflict("could not allocate a participant code, please retry")  # pragma: no cover
+
+
+class ExternalIdTaken(Conflict):
+    """The participant id of the link belongs to someone who already enrolled."""
+
+
+def _existing(participant: Participant, new_only: bool) -> Participant:
+    if new_only:
+        raise ExternalIdTaken("this participant id has already started: enter the participant code")
+    return participant
 
 
 # --- groups and trials ----------------------------------------------------------------------------

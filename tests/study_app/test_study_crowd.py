@@ -520,3 +520,32 @@ def test_results_gain_bootstrap_bradley_terry_and_agreement(world, app):
     assert len(agreement["pairs"]) == 8 and all(p["n"] == 6 for p in agreement["pairs"])
     for p in agreement["pairs"]:
         assert p["majority_share"] == max(p["chose_a"], 6 - p["chose_a"]) / 6
+
+
+def test_concurrent_consents_with_one_new_pid_let_one_in(world, app, session):
+    from study_app.models import Participant
+
+    build_two_comparison_world(world, n_scenes=1, prompt_sets=1)
+    sid = make_study(app)["id"]
+    results = []
+    lock = threading.Lock()
+    barrier = threading.Barrier(6)
+
+    def consent(i):
+        c = TestClient(app, client=(f"10.2.0.{i}", 1))
+        barrier.wait()
+        r = c.post(f"/study/{sid}/consent", data={"pid": "SAME-PID"}, follow_redirects=False)
+        with lock:
+            results.append((r.status_code, c.cookies.get("participant")))
+
+    threads = [threading.Thread(target=consent, args=(i,)) for i in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    entered = [code for status, code in results if status == 303]
+    assert len(entered) == 1 and entered[0]
+    assert all(status == 200 and code is None for status, code in results if status != 303)
+    session.expire_all()
+    assert session.scalar(select(func.count(Participant.id))
+                          .where(Participant.study_id == sid)) == 1

@@ -118,7 +118,8 @@ def refresh_pairs(study_id: str, session: SessionDep, settings: SettingsDep) -> 
     study = studies.get_study(session, study_id)
     added = pairs.add_pairs(session, study, settings.storage)
     session.commit()
-    return {"pairs_added": added, **studies.study_detail(session, study)}
+    return {"pairs_added": added, **studies.study_detail(session, study),
+            "design": pairs.design_report(session, study, settings.storage)}
 
 
 @admin_router.get("/studies/{study_id}/results",

@@ -71,15 +71,28 @@ def participant_bootstrap(per_participant: Sequence[tuple[int, int]],
     return float(low), float(high)
 
 
-def bradley_terry(n_items: int, wins: Sequence[tuple[int, int]], alpha: float = 0.01) -> np.ndarray:
-    """Bradley-Terry log-strengths (mean 0) from (winner, loser) index pairs, by ``choix``'s
-    iterative Luce spectral ranking with a small regularisation ``alpha`` (keeps an item that
-    always wins or always loses finite)."""
+def _win_matrix(n_items: int, wins: Sequence[tuple[int, int]]) -> np.ndarray:
+    m = np.zeros((n_items, n_items))
+    for winner, loser in wins:
+        m[winner, loser] += 1
+    return m
+
+
+def _fit_dense(wins: np.ndarray, alpha: float) -> np.ndarray:
     import choix
 
+    if wins.sum() == 0:
+        return np.zeros(len(wins))
+    return np.asarray(choix.ilsr_pairwise_dense(wins, alpha=alpha), dtype=float)
+
+
+def bradley_terry(n_items: int, wins: Sequence[tuple[int, int]], alpha: float = 0.01) -> np.ndarray:
+    """Bradley-Terry log-strengths (mean 0) from (winner, loser) index pairs, by ``choix``'s
+    iterative Luce spectral ranking (on the matrix of win counts) with a small regularisation
+    ``alpha`` (keeps an item that always wins or always loses finite)."""
     if n_items < 2 or not wins:
         return np.zeros(n_items)
-    return np.asarray(choix.ilsr_pairwise(n_items, list(wins), alpha=alpha), dtype=float)
+    return _fit_dense(_win_matrix(n_items, wins), alpha)
 
 
 def bradley_terry_bootstrap(n_items: int, wins_by_participant: Sequence[Sequence[tuple[int, int]]],
@@ -87,16 +100,17 @@ def bradley_terry_bootstrap(n_items: int, wins_by_participant: Sequence[Sequence
                             alpha: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Scores from all choices and a 95% percentile interval per item from participant
     resamples (each participant's (winner, loser) list kept together)."""
-    people = [list(w) for w in wins_by_participant if w]
-    score = bradley_terry(n_items, [x for w in people for x in w], alpha)
-    if not people:
+    people = [_win_matrix(n_items, w) for w in wins_by_participant if w]
+    if n_items < 2 or not people:
         nan = np.full(n_items, np.nan)
-        return score, nan, nan
+        return np.zeros(n_items), nan, nan
+    stack = np.stack(people)
+    score = _fit_dense(stack.sum(axis=0), alpha)
     rng = np.random.default_rng(seed)
     boots = np.empty((resamples, n_items))
     for b in range(resamples):
         pick = rng.integers(0, len(people), size=len(people))
-        boots[b] = bradley_terry(n_items, [x for i in pick for x in people[i]], alpha)
+        boots[b] = _fit_dense(stack[pick].sum(axis=0), alpha)
     low, high = np.quantile(boots, [0.025, 0.975], axis=0)
     return score, low, high
 

@@ -23,7 +23,7 @@ from typing import Annotated
 from urllib.parse import quote
 
 from fastapi import APIRouter, Depends, FastAPI, Form, Query, Request, status
-from fastapi.responses import (FileResponse, HTMLResponse, JSONResponse, PlainTextResponse,
+from fastapi.responses import (HTMLResponse, JSONResponse, PlainTextResponse,
                                RedirectResponse, Response)
 from fastapi.staticfiles import StaticFiles
 from fastapi.routing import APIRoute

@@ -15,11 +15,10 @@ import struct
 import threading
 import time
 from collections import Counter
-from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import func, select, text, update
+from sqlalchemy import func, select, update
 
 from study_fixtures import BLIND_WORDS, COMPARISONS, TOKEN, build_two_comparison_world
 

@@ -345,7 +345,8 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
     if not participant.is_preview:
         participation.check_open(study)
     st = participation.state(session, study, participant)
-    groups_total = study.groups_per_participant
+    # "group 1 of 10" only when there are pairs for 10 groups.
+    groups_total = participation.groups_for(session, study)
     if st.kind == "empty":
         return _page(request, "error.html", study, status_code=503,
                      message="There are no rooms to compare yet. Please come back later.")

@@ -224,6 +224,14 @@ def _pairs_left(session: Session, study: Study, participant: Participant) -> int
     return int(total or 0) - len(_seen_pairs(session, participant))
 
 
+def groups_for(session: Session, study: Study) -> int:
+    """How many groups a participant actually gets: the study's number, or fewer when the pairs
+    run out first (each group takes ``group_size`` pairs the participant has not seen)."""
+    total = int(session.scalar(select(func.count()).select_from(Pair)
+                               .where(Pair.study_id == study.id)) or 0)
+    return max(1, min(study.groups_per_participant, -(-total // study.group_size)))
+
+
 def draw_next_group(session: Session, study: Study, participant: Participant,
                     rng: random.Random | None = None) -> Group | None:
     """Give the participant their next group (None when they have no group left).

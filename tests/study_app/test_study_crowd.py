@@ -192,6 +192,15 @@ def test_a_participant_back_after_the_lease_continues_with_a_new_group(world, ap
     assert "Trial 1 of 3" in r.text
 
 
+def test_pages_count_the_groups_the_pairs_allow(world, app):
+    build_two_comparison_world(world, n_scenes=1, prompt_sets=3)   # 6 pairs
+    sid = make_study(app, group_size=4, groups_per_participant=10)["id"]
+    c = TestClient(app)
+    enrol(c, sid)
+    r, _ = trial_config(c, sid)
+    assert "group 1 of 2" in r.text
+
+
 # --- 3. design checks ---------------------------------------------------------------------------
 MASK = {"name": "Mask (gt vs none)", "setting_a": {"mask": "gt"}, "setting_b": {"mask": "none"}}
 

@@ -1,0 +1,3 @@
+import { watchJobs } from './progress.js';
+
+watchJobs(Array.from(document.querySelectorAll('tr[data-job]')));

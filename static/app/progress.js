@@ -1,0 +1,40 @@
+// Live job progress: polls /app/jobs/progress.json for every unfinished job on the page and
+// updates its bar, caption, status and buttons in place.
+const POLL_MS = 1000;
+
+function update(el, p) {
+  const status = el.querySelector('[data-role="status"]');
+  status.textContent = p.status_text;
+  status.className = `status status-${p.status}`;
+  const bar = el.querySelector('[data-role="bar"]');
+  bar.value = p.percent;
+  bar.setAttribute('aria-valuetext', `${p.percent}%: ${p.caption}`);
+  el.querySelector('[data-role="caption"]').textContent = p.caption;
+  const cancel = el.querySelector('[data-role="cancel"]');
+  if (cancel) cancel.hidden = !p.can_cancel;
+  const open = el.querySelector('[data-role="open"]');
+  if (open) open.hidden = p.status !== 'succeeded';
+  el.dataset.terminal = p.terminal ? '1' : '0';
+  el.dataset.status = p.status;
+}
+
+export function watchJobs(elements) {
+  const byId = new Map(elements.map((el) => [el.dataset.job, el]));
+  async function poll() {
+    const ids = [...byId.entries()].filter(([, el]) => el.dataset.terminal !== '1').map(([id]) => id);
+    if (!ids.length) return;
+    try {
+      const res = await fetch(`/app/jobs/progress.json?ids=${ids.join(',')}`, { credentials: 'same-origin', cache: 'no-store' });
+      if (res.status === 401) { window.location.assign('/app/login'); return; }
+      if (res.ok) {
+        for (const p of (await res.json()).jobs) {
+          if (!p.missing && byId.has(p.id)) update(byId.get(p.id), p);
+        }
+      }
+    } catch (err) {
+      console.warn('progress poll failed', err);
+    }
+    setTimeout(poll, POLL_MS);
+  }
+  setTimeout(poll, POLL_MS);
+}

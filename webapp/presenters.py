@@ -1,0 +1,221 @@
+"""What the pages show, computed from the service's stored rows (no HTTP, no templates here)."""
+from __future__ import annotations
+
+import colorsys
+import datetime as dt
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+TERMINAL = ("succeeded", "failed", "cancelled")
+STATUS_TEXT = {"queued": "Queued", "running": "Running", "succeeded": "Done",
+               "failed": "Failed", "cancelled": "Cancelled"}
+
+
+# --- the method's switches -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class Choice:
+    name: str
+    label: str
+    help: str
+    choices: tuple[str, ...]
+    default: str
+
+
+def method_choices() -> list[Choice]:
+    """The new-job form's selects: names, choices, defaults and help text from lasst.settings."""
+    from dataclasses import fields
+
+    from lasst.settings import StylizeSettings
+
+    labels = {"sampling": "View sampling", "mask": "Semantic mask",
+              "regularization": "Colour regulariser"}
+    out = []
+    for f in fields(StylizeSettings):
+        if f.name in labels:
+            out.append(Choice(f.name, labels[f.name], f.metadata["help"],
+                              tuple(f.metadata["choices"]), f.default))
+    return out
+
+
+def default_iterations() -> int:
+    from lasst.settings import StylizeSettings
+
+    return StylizeSettings().iterations
+
+
+def default_seed() -> int:
+    from lasst.settings import StylizeSettings
+
+    return StylizeSettings().seed
+
+
+def parse_options(text: str) -> dict[str, Any]:
+    """``name = value`` lines (values as JSON where they parse, text otherwise); ValueError."""
+    out: dict[str, Any] = {}
+    for number, raw in enumerate(text.splitlines(), 1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        if "=" not in line:
+            raise ValueError(f"other settings, line {number}: expected 'name = value', got {line!r}")
+        name, value = (s.strip() for s in line.split("=", 1))
+        if not name:
+            raise ValueError(f"other settings, line {number}: the setting's name is empty")
+        try:
+            out[name] = json.loads(value)
+        except ValueError:
+            out[name] = value
+    return out
+
+
+# --- scenes --------------------------------------------------------------------------------------
+def category_color(category_id: int) -> str:
+    """A distinct, stable colour per NYU40 id (golden-angle hues), as ``#rrggbb``."""
+    if category_id == 0:
+        return "#9a9a9a"
+    h = (category_id * 0.618033988749895) % 1.0
+    light = 0.50 if category_id % 2 else 0.62
+    r, g, b = colorsys.hls_to_rgb(h, light, 0.65)
+    return "#%02x%02x%02x" % (round(r * 255), round(g * 255), round(b * 255))
+
+
+def legend(categories) -> list[dict[str, Any]]:
+    rows = []
+    for c in categories:
+        cid, name, n = (c.id, c.name, c.vertices) if hasattr(c, "id") else (c["id"], c["name"], c["vertices"])
+        rows.append({"id": int(cid), "name": str(name), "vertices": int(n),
+                     "color": category_color(int(cid))})
+    return sorted(rows, key=lambda r: -r["vertices"])
+
+
+def scene_row(scene) -> dict[str, Any]:
+    return {"id": scene.id, "name": scene.name or scene.id[:8], "dataset": scene.dataset,
+            "vertices": scene.num_vertices, "faces": scene.num_faces,
+            "categories": len(scene.categories),
+            "has_predicted": scene.predicted_labels_path is not None,
+            "created": scene.created_at.strftime("%Y-%m-%d %H:%M")}
+
+
+# --- jobs ----------------------------------------------------------------------------------------
+def _aware(t: dt.datetime | None) -> dt.datetime | None:
+    if t is None:
+        return None
+    return t if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)
+
+
+def duration_text(seconds: float | None) -> str:
+    if seconds is None:
+        return ""
+    s = max(0, int(round(seconds)))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {(s % 3600) // 60:02d} min"
+
+
+def progress(job, now: dt.datetime | None = None) -> dict[str, Any]:
+    """A job's progress as the bar and its caption show it.
+
+    The ETA divides the iterations still to run by the rate measured since the job started
+    (iterations done / seconds running); that includes each category's view search, so it errs
+    on the long side while the first category is being prepared.
+    """
+    now = now or dt.datetime.now(dt.timezone.utc)
+    n = job.category_count or len(job.prompts) or 1
+    per = job.iterations or int(job.settings.get("iterations", 0)) or 1
+    total = n * per
+    index = job.category_index
+    it = job.iteration or 0
+    done = 0
+    if job.status == "succeeded":
+        done = total
+    elif index:
+        done = min(total, (index - 1) * per + it)
+    started = _aware(job.started_at)
+    elapsed = (now - started).total_seconds() if started and job.status == "running" else None
+    rate = done / elapsed if elapsed and elapsed > 0 and done > 0 else None
+    eta_s = (total - done) / rate if rate and job.status == "running" else None
+    parts: list[str] = []
+    if job.status == "running":
+        if index:
+            parts.append(f"category {index} of {n}" + (f" ({job.category_name})" if job.category_name else ""))
+            parts.append(f"iteration {it} of {per}")
+        else:
+            parts.append("preparing")
+        if job.loss is not None:
+            parts.append(f"loss {job.loss:.4f}")
+        if eta_s is not None:
+            parts.append(f"about {duration_text(eta_s)} left")
+    elif job.status == "queued":
+        parts.append("waiting for a worker")
+    elif job.status == "succeeded":
+        total_s = (job.timings or {}).get("total_s")
+        parts.append(f"{n} categor{'y' if n == 1 else 'ies'} × {per} iterations"
+                     + (f" in {duration_text(total_s)}" if total_s is not None else ""))
+    elif job.status == "failed":
+        parts.append(job.error or "failed")
+    elif job.status == "cancelled":
+        parts.append("cancelled" + (f" at category {index} of {n}, iteration {it}" if index else ""))
+    return {
+        "id": job.id, "status": job.status, "status_text": STATUS_TEXT[job.status],
+        "terminal": job.status in TERMINAL, "done": done, "total": total,
+        "percent": round(100.0 * done / total, 1) if total else 0.0,
+        "category_index": index, "category_count": n, "category_name": job.category_name,
+        "iteration": job.iteration, "iterations": per, "loss": job.loss,
+        "rate_per_s": round(rate, 3) if rate else None,
+        "eta_s": round(eta_s, 1) if eta_s is not None else None,
+        "caption": " · ".join(parts), "cancel_requested": job.cancel_requested,
+        "can_cancel": job.status in ("queued", "running") and not job.cancel_requested,
+        "error": job.error,
+    }
+
+
+def job_row(job, scenes_by_id: dict[str, Any]) -> dict[str, Any]:
+    scene = scenes_by_id.get(job.scene_id)
+    return {"id": job.id, "short": job.id[:8], "scene_id": job.scene_id,
+            "scene_name": (scene.name or scene.id[:8]) if scene is not None else job.scene_id[:8],
+            "prompts": job.prompts, "created": job.created_at.strftime("%Y-%m-%d %H:%M:%S"),
+            "progress": progress(job)}
+
+
+def _num(x: Any, digits: int = 4) -> str:
+    if isinstance(x, bool) or x is None:
+        return "–"
+    if isinstance(x, (int, float)):
+        return f"{x:.{digits}f}" if isinstance(x, float) else str(x)
+    return str(x)
+
+
+def report_rows(report_path: Path | None) -> list[dict[str, Any]]:
+    """Per category: vertices, views, losses, CLIP scores before/after, seconds."""
+    if report_path is None:
+        return []
+    report = json.loads(report_path.read_text())
+    rows = []
+    for c in report.get("categories") or []:
+        losses = c.get("final_losses") or {}
+        rows.append({
+            "name": c.get("name"), "prompt": c.get("prompt"), "vertices": c.get("vertices"),
+            "views": c.get("views_found"), "candidates": c.get("view_candidates"),
+            "iterations": c.get("iterations"),
+            "loss": _num(losses.get("total")),
+            "losses": ", ".join(f"{k} {_num(v)}" for k, v in losses.items() if k != "total"),
+            "clip_before": _num(c.get("clip_score_before")), "clip_after": _num(c.get("clip_score")),
+            "preprocess_s": _num(c.get("preprocess_seconds"), 2),
+            "optimize_s": _num(c.get("optimize_seconds"), 2),
+        })
+    return rows
+
+
+def settings_rows(job) -> list[tuple[str, str]]:
+    keys = ("sampling", "mask", "regularization", "iterations", "seed", "image_size", "n_views",
+            "lr")
+    return [(k, str(job.settings.get(k))) for k in keys if k in job.settings] + [
+        ("CLIP model", Path(job.clip_model).name or job.clip_model)]
+
+
+def choice_dicts() -> list[dict[str, Any]]:
+    return [asdict(c) for c in method_choices()]

@@ -1,0 +1,490 @@
+"""The researchers' web app under ``/app``: server-rendered pages over the job service.
+
+``mount(app)`` adds everything to a FastAPI app: the static files (``/app/static`` from
+``static/app``, three.js from ``node_modules/three`` under ``/app/vendor/three/{build,jsm}``),
+two exception handlers (sign-in required, CSRF refused) and ``router``. Pages need the session
+cookie (else a redirect to ``/app/login``); every POST needs the session and its CSRF token
+(else 403). The data endpoints the scripts fetch answer 401 JSON when signed out.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import uuid
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+from fastapi import APIRouter, FastAPI, Request, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
+from fastapi.staticfiles import StaticFiles
+from fastapi.templating import Jinja2Templates
+
+from webapp import auth, geometry, presenters
+from webapp import services_adapter as svc
+from webapp.services_adapter import ServiceError, SessionDep, SettingsDep
+
+log = logging.getLogger("lasst.webapp")
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+STATIC_DIR = REPO_ROOT / "static" / "app"
+TEMPLATES = Jinja2Templates(directory=str(Path(__file__).resolve().parent / "templates"))
+DOWNLOADS = {  # file name -> what the job page calls it
+    "result.obj": "Restyled mesh (OBJ, vertex colours)",
+    "before.png": "Before (PNG)",
+    "after.png": "After (PNG)",
+    "report.json": "Run report (JSON)",
+}
+MEDIA = {".obj": "text/plain; charset=utf-8", ".png": "image/png", ".json": "application/json"}
+
+
+def node_modules_dir() -> Path:
+    return Path(os.environ.get("LASST_NODE_MODULES", REPO_ROOT / "node_modules"))
+
+
+class SignInRequired(Exception):
+    """No valid session cookie; pages redirect to the sign-in, data endpoints answer 401."""
+
+    def __init__(self, page: bool) -> None:
+        super().__init__("sign in first")
+        self.page = page
+
+
+router = APIRouter(prefix="/app", include_in_schema=False)
+
+
+# --- session helpers -----------------------------------------------------------------------------
+def _token(settings) -> str:
+    return svc.api_token(settings)
+
+
+def _session(request: Request, settings) -> auth.AppSession | None:
+    return auth.read_session(request.cookies.get(auth.SESSION_COOKIE), _token(settings))
+
+
+def _signed_in(request: Request, settings, page: bool = True) -> auth.AppSession:
+    sess = _session(request, settings)
+    if sess is None:
+        raise SignInRequired(page)
+    return sess
+
+
+def _post_guard(request: Request, settings, given: str | None) -> auth.AppSession:
+    """A state-changing request: a valid session and its CSRF token, else CsrfError (403)."""
+    sess = _session(request, settings)
+    if sess is None:
+        raise auth.CsrfError("you are signed out; sign in and try again")
+    auth.check_csrf(auth.csrf_token(_token(settings), sess), given)
+    return sess
+
+
+def _secure(request: Request) -> bool:
+    return request.url.scheme == "https"
+
+
+def _no_store(resp: Response) -> Response:
+    resp.headers["Cache-Control"] = "no-store"
+    resp.headers["Referrer-Policy"] = "same-origin"
+    resp.headers["X-Frame-Options"] = "DENY"
+    resp.headers["X-Content-Type-Options"] = "nosniff"
+    return resp
+
+
+def _page(request: Request, name: str, settings, sess: auth.AppSession | None,
+          status_code: int = 200, **ctx: Any) -> HTMLResponse:
+    csrf = auth.csrf_token(_token(settings), sess) if sess is not None else ""
+    resp = TEMPLATES.TemplateResponse(
+        request, name, {"csrf": csrf, "signed_in": sess is not None, **ctx},
+        status_code=status_code)
+    return _no_store(resp)
+
+
+def _error_page(request: Request, settings, sess, exc: ServiceError) -> HTMLResponse:
+    return _page(request, "error.html", settings, sess, status_code=exc.status_code,
+                 title="Not available", message=exc.detail)
+
+
+def _see_other(url: str) -> RedirectResponse:
+    return RedirectResponse(url, status_code=status.HTTP_303_SEE_OTHER)
+
+
+def _wants_json(request: Request) -> bool:
+    return "application/json" in request.headers.get("accept", "")
+
+
+# --- sign-in -------------------------------------------------------------------------------------
+@router.get("", include_in_schema=False)
+@router.get("/", include_in_schema=False)
+def home() -> RedirectResponse:
+    return _see_other("/app/scenes")
+
+
+def _login_page(request: Request, settings, next_path: str, error: str | None = None,
+                status_code: int = 200) -> HTMLResponse:
+    nonce = auth.new_nonce()
+    resp = _page(request, "login.html", settings, None, status_code=status_code,
+                 title="Sign in", login_csrf=auth.login_csrf_token(_token(settings), nonce),
+                 next_path=next_path, error=error)
+    resp.set_cookie(auth.LOGIN_COOKIE, nonce, max_age=auth.LOGIN_MAX_AGE_S, path=auth.COOKIE_PATH,
+                    httponly=True, samesite="strict", secure=_secure(request))
+    return resp
+
+
+@router.get("/login", response_class=HTMLResponse)
+def login_form(request: Request, settings: SettingsDep, next: str | None = None) -> Response:
+    if _session(request, settings) is not None:
+        return _see_other(auth.safe_next(next))
+    return _login_page(request, settings, auth.safe_next(next))
+
+
+@router.post("/login")
+async def login(request: Request, settings: SettingsDep) -> Response:
+    form = await request.form()
+    nonce = request.cookies.get(auth.LOGIN_COOKIE) or ""
+    token = _token(settings)
+    next_path = auth.safe_next(str(form.get("next") or ""))
+    auth.check_csrf(auth.login_csrf_token(token, nonce) if nonce else "", _field(form, auth.CSRF_FIELD))
+    given = _field(form, "token") or ""
+    if not auth.token_matches(given, token):
+        log.info("web app: a sign-in with a wrong token was refused")
+        return _login_page(request, settings, next_path, status_code=401,
+                           error="That is not this server's API token. Copy it from the output "
+                                 "of `lasst serve` or from LASST_API_TOKEN.")
+    _sess, cookie = auth.issue_session(token)
+    resp = _see_other(next_path)
+    resp.set_cookie(auth.SESSION_COOKIE, cookie, max_age=auth.SESSION_MAX_AGE_S,
+                    path=auth.COOKIE_PATH, httponly=True, samesite="strict", secure=_secure(request))
+    resp.delete_cookie(auth.LOGIN_COOKIE, path=auth.COOKIE_PATH)
+    return resp
+
+
+@router.post("/logout")
+async def logout(request: Request, settings: SettingsDep) -> Response:
+    form = await request.form()
+    _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
+    resp = _see_other("/app/login")
+    resp.delete_cookie(auth.SESSION_COOKIE, path=auth.COOKIE_PATH, httponly=True, samesite="strict")
+    return resp
+
+
+def _field(form, name: str) -> str | None:
+    v = form.get(name)
+    return v if isinstance(v, str) else None
+
+
+# --- scenes --------------------------------------------------------------------------------------
+@router.get("/scenes", response_class=HTMLResponse)
+def scenes_page(request: Request, settings: SettingsDep, session: SessionDep) -> Response:
+    sess = _signed_in(request, settings)
+    scenes, total = svc.list_scenes(session)
+    return _page(request, "scenes.html", settings, sess, title="Scenes",
+                 scenes=[presenters.scene_row(s) for s in scenes], total=total,
+                 max_upload_mb=settings.max_upload_mb)
+
+
+@router.post("/scenes")
+async def upload_scene(request: Request, settings: SettingsDep, session: SessionDep) -> Response:
+    """The upload form (multipart, streamed): JSON for the page's script, a redirect otherwise."""
+    sess = _session(request, settings)
+    if sess is None:
+        raise auth.CsrfError("you are signed out; sign in and try again")
+    expected = auth.csrf_token(_token(settings), sess)
+    header = request.headers.get(auth.CSRF_HEADER)
+    if header is not None:
+        auth.check_csrf(expected, header)
+
+    def check_fields(fields: dict[str, str]) -> None:
+        if header is None:
+            auth.check_csrf(expected, fields.get(auth.CSRF_FIELD))
+
+    try:
+        scene = await svc.upload_scene(request, session, settings, check_fields)
+    except ServiceError as exc:
+        if _wants_json(request):
+            return JSONResponse({"detail": exc.detail}, status_code=exc.status_code)
+        scenes, total = await run_in_threadpool(svc.list_scenes, session)
+        return _page(request, "scenes.html", settings, sess, status_code=exc.status_code,
+                     title="Scenes", scenes=[presenters.scene_row(s) for s in scenes],
+                     total=total, max_upload_mb=settings.max_upload_mb, upload_error=exc.detail)
+    url = f"/app/scenes/{scene.id}"
+    if _wants_json(request):
+        return JSONResponse({"id": scene.id, "url": url, "name": scene.name},
+                            status_code=status.HTTP_201_CREATED)
+    return _see_other(url)
+
+
+def _new_job_defaults() -> dict[str, Any]:
+    return {"iterations": presenters.default_iterations(), "seed": presenters.default_seed(),
+            "rows": [], "options": ""}
+
+
+def _scene_page(request: Request, settings, session, sess, scene_id: str, status_code: int = 200,
+                form: dict[str, Any] | None = None, job_error: str | None = None) -> HTMLResponse:
+    try:
+        scene = svc.get_scene(session, scene_id)
+    except ServiceError as exc:
+        return _error_page(request, settings, sess, exc)
+    jobs, _ = svc.list_jobs(session, scene_id=scene.id)
+    legend = presenters.legend(scene.categories)
+    predicted = presenters.legend(scene.predicted_categories or [])
+    form = form or _new_job_defaults()
+    if not form["rows"]:
+        form["rows"] = [{"category": c["name"], "prompt": ""} for c in legend[:2]] or \
+            [{"category": "", "prompt": ""}]
+    config = {"mesh": f"/app/scenes/{scene.id}/mesh.bin",
+              "legend": {str(c["id"]): {"name": c["name"], "color": c["color"]} for c in legend}}
+    return _page(request, "scene.html", settings, sess, status_code=status_code,
+                 title=scene.name or "Scene", scene=presenters.scene_row(scene), raw=scene,
+                 legend=legend, predicted=predicted, config=config,
+                 choices=presenters.method_choices(), form=form, job_error=job_error,
+                 idempotency_key=str(uuid.uuid4()), max_iterations=svc.max_iterations(settings),
+                 jobs=[presenters.job_row(j, {scene.id: scene}) for j in jobs])
+
+
+@router.get("/scenes/{scene_id}", response_class=HTMLResponse)
+def scene_page(scene_id: str, request: Request, settings: SettingsDep,
+               session: SessionDep) -> Response:
+    sess = _signed_in(request, settings)
+    return _scene_page(request, settings, session, sess, scene_id)
+
+
+_MESH_CACHE: dict[tuple[str, int], bytes] = {}  # a few recent scenes, oldest dropped first
+
+
+def _scene_mesh_bytes(settings, scene) -> bytes:
+    path = svc.scene_mesh_path(settings, scene)
+    key = (scene.id, path.stat().st_mtime_ns)
+    cached = _MESH_CACHE.get(key)
+    if cached is None:
+        loaded = svc.load_scene(settings, scene)
+        cached = geometry.gzipped(geometry.pack_mesh(loaded.vertices, loaded.faces, loaded.colors,
+                                                     loaded.labels))
+        _MESH_CACHE[key] = cached
+        while len(_MESH_CACHE) > 8:
+            _MESH_CACHE.pop(next(iter(_MESH_CACHE)))
+    return cached
+
+
+def _binary(request: Request, gz: bytes) -> Response:
+    import gzip as _gzip
+
+    headers = {"Cache-Control": "private, max-age=3600", "Vary": "Accept-Encoding"}
+    if "gzip" in request.headers.get("accept-encoding", "").lower():
+        return Response(gz, media_type="application/octet-stream",
+                        headers={**headers, "Content-Encoding": "gzip"})
+    return Response(_gzip.decompress(gz), media_type="application/octet-stream", headers=headers)
+
+
+@router.get("/scenes/{scene_id}/mesh.bin")
+def scene_mesh(scene_id: str, request: Request, settings: SettingsDep, session: SessionDep) -> Response:
+    """Positions, colours, labels and faces of a scene (format: ``webapp.geometry``)."""
+    _signed_in(request, settings, page=False)
+    scene = svc.get_scene(session, scene_id)
+    return _binary(request, _scene_mesh_bytes(settings, scene))
+
+
+def _job_form(form) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The new-job form as (the values to show again, the ``POST /jobs`` body); ValueError."""
+    categories = [v for v in form.getlist("category") if isinstance(v, str)]
+    prompts = [v for v in form.getlist("prompt") if isinstance(v, str)]
+    rows = [{"category": c, "prompt": p} for c, p in zip(categories, prompts)]
+    shown: dict[str, Any] = {"rows": rows, "iterations": _field(form, "iterations") or "",
+                             "seed": _field(form, "seed") or "", "options": _field(form, "options") or ""}
+    for ch in presenters.method_choices():
+        shown[ch.name] = _field(form, ch.name) or ch.default
+    filled = [r for r in rows if r["category"].strip() or r["prompt"].strip()]
+    if not filled:
+        raise ValueError("give at least one category and its prompt")
+    out: dict[str, str] = {}
+    for r in filled:
+        cat, prompt = r["category"].strip(), r["prompt"].strip()
+        if not cat:
+            raise ValueError(f"choose a category for the prompt {prompt!r}")
+        if not prompt:
+            raise ValueError(f"write a prompt for {cat}")
+        if cat in out:
+            raise ValueError(f"category {cat!r} is chosen more than once")
+        out[cat] = prompt
+    body: dict[str, Any] = {"prompts": out, "options": presenters.parse_options(shown["options"])}
+    for ch in presenters.method_choices():
+        body[ch.name] = shown[ch.name]
+    for name in ("iterations", "seed"):
+        text = str(shown[name]).strip()
+        if text:
+            try:
+                body[name] = int(text)
+            except ValueError:
+                raise ValueError(f"{name} must be a whole number, got {text!r}") from None
+    return shown, body
+
+
+def _validation_sentence(exc: Exception) -> str:
+    errors = getattr(exc, "errors", None)
+    if callable(errors):
+        parts = []
+        for err in errors():
+            loc = ".".join(str(x) for x in err.get("loc", ()))
+            msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+            parts.append(f"{loc}: {msg}" if loc else msg)
+        return "; ".join(parts)
+    return str(exc)
+
+
+@router.post("/scenes/{scene_id}/jobs")
+async def create_job(scene_id: str, request: Request, settings: SettingsDep,
+                     session: SessionDep) -> Response:
+    """The new-job form, submitted through the same service function as ``POST /jobs``."""
+    form = await request.form()
+    sess = _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
+    shown: dict[str, Any] = _new_job_defaults()
+    try:
+        shown, body = _job_form(form)
+        body["scene_id"] = scene_id
+        request_body = svc.job_request(body)
+        key = (_field(form, "idempotency_key") or "").strip() or None
+        job = await run_in_threadpool(svc.submit_job, session, settings, request_body, key)
+    except ServiceError as exc:
+        return await run_in_threadpool(_scene_page, request, settings, session, sess, scene_id,
+                                       exc.status_code, shown, exc.detail)
+    except ValueError as exc:  # pydantic's ValidationError included
+        return await run_in_threadpool(_scene_page, request, settings, session, sess, scene_id,
+                                       422, shown, _validation_sentence(exc))
+    return _see_other(f"/app/jobs/{job.id}")
+
+
+# --- jobs ----------------------------------------------------------------------------------------
+@router.get("/jobs", response_class=HTMLResponse)
+def jobs_page(request: Request, settings: SettingsDep, session: SessionDep) -> Response:
+    sess = _signed_in(request, settings)
+    jobs, total = svc.list_jobs(session)
+    scenes = {}
+    for j in jobs:
+        if j.scene_id not in scenes:
+            try:
+                scenes[j.scene_id] = svc.get_scene(session, j.scene_id)
+            except ServiceError:
+                pass
+    return _page(request, "jobs.html", settings, sess, title="Jobs", total=total,
+                 jobs=[presenters.job_row(j, scenes) for j in jobs])
+
+
+@router.get("/jobs/progress.json")
+def jobs_progress(request: Request, settings: SettingsDep, session: SessionDep,
+                  ids: str = "") -> JSONResponse:
+    """Progress of the given jobs (comma-separated ids, at most 200), polled by the pages."""
+    _signed_in(request, settings, page=False)
+    wanted = [i for i in ids.split(",") if i][:200]
+    out = []
+    for job_id in wanted:
+        try:
+            out.append(presenters.progress(svc.get_job(session, job_id)))
+        except ServiceError:
+            out.append({"id": job_id, "missing": True})
+    return JSONResponse({"jobs": out}, headers={"Cache-Control": "no-store"})
+
+
+@router.get("/jobs/{job_id}", response_class=HTMLResponse)
+def job_page(job_id: str, request: Request, settings: SettingsDep, session: SessionDep) -> Response:
+    sess = _signed_in(request, settings)
+    try:
+        job = svc.get_job(session, job_id)
+        scene = svc.get_scene(session, job.scene_id)
+    except ServiceError as exc:
+        return _error_page(request, settings, sess, exc)
+    report = None
+    downloads = []
+    if job.status == "succeeded":
+        try:
+            report = svc.result_file(settings, job, "report.json")
+        except ServiceError:
+            report = None
+        downloads = [{"name": n, "label": label, "url": f"/app/jobs/{job.id}/files/{n}"}
+                     for n, label in DOWNLOADS.items() if n in svc.RESULT_FILES]
+    config = {"job": job.id, "mesh": f"/app/scenes/{scene.id}/mesh.bin",
+              "colors": f"/app/jobs/{job.id}/colors.bin" if job.status == "succeeded" else None,
+              "progress": f"/app/jobs/progress.json?ids={job.id}"}
+    return _page(request, "job.html", settings, sess, title=f"Job {job.id[:8]}",
+                 job=presenters.job_row(job, {scene.id: scene}), raw=job,
+                 scene=presenters.scene_row(scene), report=presenters.report_rows(report),
+                 settings_rows=presenters.settings_rows(job), downloads=downloads, config=config,
+                 clip_score=job.clip_score)
+
+
+@router.post("/jobs/{job_id}/cancel")
+async def cancel_job(job_id: str, request: Request, settings: SettingsDep,
+                     session: SessionDep) -> Response:
+    form = await request.form()
+    sess = _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
+    back = auth.safe_next(_field(form, "back") or f"/app/jobs/{job_id}")
+    try:
+        await run_in_threadpool(svc.cancel_job, session, job_id)
+    except ServiceError as exc:
+        return _error_page(request, settings, sess, exc)
+    return _see_other(back)
+
+
+@router.get("/jobs/{job_id}/colors.bin")
+def job_colors(job_id: str, request: Request, settings: SettingsDep, session: SessionDep) -> Response:
+    """The result's vertex colours, in its scene's vertex order (format: ``webapp.geometry``)."""
+    from lasst.scene import read_obj_colors
+
+    _signed_in(request, settings, page=False)
+    job = svc.get_job(session, job_id)
+    path = svc.result_file(settings, job, "result.obj")
+    return _binary(request, geometry.gzipped(geometry.pack_colors(read_obj_colors(path))))
+
+
+@router.get("/jobs/{job_id}/files/{name}")
+def job_file(job_id: str, name: str, request: Request, settings: SettingsDep,
+             session: SessionDep) -> Response:
+    _signed_in(request, settings, page=False)
+    if name not in DOWNLOADS:
+        return JSONResponse({"detail": f"no result file called {name!r}"}, status_code=404)
+    job = svc.get_job(session, job_id)
+    path = svc.result_file(settings, job, name)
+    suffix = Path(name).suffix
+    attach = f"{job.id}-{name}" if suffix in (".obj", ".json") else None
+    return FileResponse(path, media_type=MEDIA[suffix], filename=attach,
+                        headers={"Cache-Control": "private, no-cache"})
+
+
+# --- wiring --------------------------------------------------------------------------------------
+async def _sign_in_required(request: Request, exc: SignInRequired) -> Response:
+    if exc.page:
+        target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
+        return _see_other(f"/app/login?next={quote(auth.safe_next(target), safe='/')}")
+    return JSONResponse({"detail": "sign in first: open /app/login"}, status_code=401)
+
+
+async def _csrf_refused(request: Request, exc: auth.CsrfError) -> Response:
+    if _wants_json(request):
+        return JSONResponse({"detail": str(exc)}, status_code=403)
+    resp = TEMPLATES.TemplateResponse(request, "error.html", {
+        "title": "Refused", "message": str(exc), "csrf": "", "signed_in": False}, status_code=403)
+    return _no_store(resp)
+
+
+async def _vendor_missing(request: Request) -> Response:
+    return JSONResponse({"detail": "three.js is not installed on the server: run `npm ci` in the "
+                                   "repository root"}, status_code=503)
+
+
+def mount(app: FastAPI) -> None:
+    """Add the web app to ``app``: static files, three.js, its two error handlers, the router."""
+    app.mount("/app/static", StaticFiles(directory=str(STATIC_DIR)), name="app-static")
+    three = node_modules_dir() / "three"
+    if (three / "build" / "three.module.js").is_file():
+        app.mount("/app/vendor/three/build", StaticFiles(directory=str(three / "build")),
+                  name="app-three-build")
+        app.mount("/app/vendor/three/jsm", StaticFiles(directory=str(three / "examples" / "jsm")),
+                  name="app-three-jsm")
+    else:
+        log.warning("three.js not found under %s: the web app's 3D views need `npm ci`", three)
+        app.add_api_route("/app/vendor/three/{path:path}", _vendor_missing, include_in_schema=False)
+    app.add_exception_handler(SignInRequired, _sign_in_required)
+    app.add_exception_handler(auth.CsrfError, _csrf_refused)
+    app.include_router(router)
+
+
+__all__ = ["mount", "router"]

@@ -194,13 +194,20 @@ async def upload_scene(request: Request, settings: SettingsDep, session: Session
     if header is not None:
         auth.check_csrf(expected, header)
 
+    checked = header is not None
+
     def check_fields(fields: dict[str, str]) -> None:
+        nonlocal checked
         if header is None:
             auth.check_csrf(expected, fields.get(auth.CSRF_FIELD))
+            checked = True
 
     try:
         scene = await svc.upload_scene(request, session, settings, check_fields)
     except ServiceError as exc:
+        if not checked:  # a body that did not even parse has not shown its CSRF token either
+            raise auth.CsrfError("the form's security token is missing or out of date; reload "
+                                 "the page and try again") from None
         if _wants_json(request):
             return JSONResponse({"detail": exc.detail}, status_code=exc.status_code)
         scenes, total = await run_in_threadpool(svc.list_scenes, session)

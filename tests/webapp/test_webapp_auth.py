@@ -1,0 +1,138 @@
+"""Sign-in, session cookie and CSRF of the web app against the real service (no browser)."""
+from __future__ import annotations
+
+import re
+import time
+
+import httpx
+import pytest
+
+from lasst_server_testlib import TOKEN
+
+from webapp import auth
+
+PAGES = ["/app", "/app/scenes", "/app/jobs", "/app/scenes/{scene}", "/app/jobs/{job}"]
+DATA = ["/app/scenes/{scene}/mesh.bin", "/app/jobs/{job}/colors.bin",
+        "/app/jobs/{job}/files/result.obj", "/app/jobs/progress.json?ids={job}"]
+FORMS = ["/app/scenes", "/app/scenes/{scene}/jobs", "/app/jobs/{job}/cancel", "/app/logout",
+         "/app/login"]
+
+
+def _csrf(html: str) -> str:
+    m = re.search(r'name="csrf_token" value="([^"]+)"', html)
+    assert m, "no CSRF field on the page"
+    return m.group(1)
+
+
+def sign_in(base: str) -> httpx.Client:
+    c = httpx.Client(base_url=base, timeout=30)
+    page = c.get("/app/login")
+    assert page.status_code == 200 and "Sign in" in page.text
+    r = c.post("/app/login", data={"token": TOKEN, "csrf_token": _csrf(page.text),
+                                   "next": "/app/jobs"})
+    assert r.status_code == 303 and r.headers["location"] == "/app/jobs", r.text
+    cookie = r.headers["set-cookie"]
+    assert "HttpOnly" in cookie and "SameSite=strict" in cookie.replace("Strict", "strict")
+    assert TOKEN not in cookie
+    return c
+
+
+@pytest.fixture(scope="module")
+def ids(webapp_service, small_room):
+    _, mesh, labels = small_room
+    r = webapp_service.upload_scene(mesh, labels)
+    assert r.status_code == 201, r.text
+    scene = r.json()["id"]
+    job = webapp_service.post_job(scene, {"floor": "a wooden floor"}, iterations=3000).json()["id"]
+    webapp_service.client.post(f"/jobs/{job}/cancel")
+    return {"scene": scene, "job": job}
+
+
+def test_signed_out_pages_redirect_and_data_is_refused(webapp_service, ids):
+    with httpx.Client(base_url=webapp_service.base_url, timeout=30) as c:
+        for path in PAGES:
+            r = c.get(path.format(**ids))
+            if path == "/app":
+                r = c.get(r.headers["location"])
+            assert r.status_code == 303, (path, r.status_code)
+            assert r.headers["location"].startswith("/app/login"), path
+        r = c.get("/app/scenes", follow_redirects=True)
+        assert r.url.path == "/app/login" and "API token" in r.text
+        for path in DATA:
+            r = c.get(path.format(**ids))
+            assert r.status_code == 401, (path, r.status_code)
+        # A bearer token is the JSON API's way in, not the app's.
+        r = c.get("/app/scenes", headers={"Authorization": f"Bearer {TOKEN}"})
+        assert r.status_code == 303
+
+
+def test_every_form_post_without_csrf_is_refused(webapp_service, ids, small_room):
+    _, mesh, labels = small_room
+    before = (webapp_service.count_rows("scenes"), webapp_service.count_rows("jobs"))
+    job_form = {"category": ["floor"], "prompt": ["stone"], "sampling": "lasst", "mask": "gt",
+                "regularization": "hsv", "iterations": "2", "seed": "0"}
+    signed_in = sign_in(webapp_service.base_url)
+    anonymous = httpx.Client(base_url=webapp_service.base_url, timeout=30)
+    try:
+        for client, who in ((anonymous, "signed out"), (signed_in, "signed in")):
+            for path in FORMS:
+                url = path.format(**ids)
+                for token in (None, "forged-token"):
+                    data = dict(job_form) if "jobs" in url and "cancel" not in url else {"token": TOKEN}
+                    if token:
+                        data["csrf_token"] = token
+                    if url == "/app/scenes":
+                        files = {"mesh": (mesh.name, mesh.read_bytes()),
+                                 "labels": (labels.name, labels.read_bytes())}
+                        r = client.post(url, data=data if token else {}, files=files)
+                    else:
+                        r = client.post(url, data=data)
+                    assert r.status_code == 403, (who, url, token, r.status_code, r.text[:200])
+                    assert "security token" in r.text or "signed out" in r.text, r.text[:300]
+        # The header works for scripts only with the right value.
+        r = signed_in.post("/app/scenes", headers={"X-CSRF-Token": "nope", "Accept": "application/json"},
+                           files={"mesh": (mesh.name, mesh.read_bytes())})
+        assert r.status_code == 403 and "security token" in r.json()["detail"]
+        # Still signed in after all that (logout without the token did nothing).
+        assert signed_in.get("/app/scenes").status_code == 200
+    finally:
+        anonymous.close()
+        signed_in.close()
+    assert (webapp_service.count_rows("scenes"), webapp_service.count_rows("jobs")) == before
+    assert webapp_service.client.get(f"/jobs/{ids['job']}").json()["status"] == "cancelled"
+    assert not list((webapp_service.data_dir / "uploads").glob("staging-*"))
+
+
+def test_wrong_token_and_sign_out(webapp_service, ids):
+    with httpx.Client(base_url=webapp_service.base_url, timeout=30) as c:
+        page = c.get("/app/login")
+        r = c.post("/app/login", data={"token": "not-the-token", "csrf_token": _csrf(page.text)})
+        assert r.status_code == 401 and "That is not this server" in r.text
+        assert "lasst_app_session" not in r.headers.get("set-cookie", "")
+    c = sign_in(webapp_service.base_url)
+    try:
+        page = c.get("/app/jobs")
+        assert page.status_code == 200 and "Sign out" in page.text
+        for path in PAGES[1:]:
+            html = c.get(path.format(**ids)).text
+            assert TOKEN not in html, path
+        r = c.post("/app/logout", data={"csrf_token": _csrf(page.text)})
+        assert r.status_code == 303 and r.headers["location"] == "/app/login"
+        assert c.get("/app/jobs").status_code == 303
+    finally:
+        c.close()
+    log = (webapp_service.logs / "api.log").read_text()
+    assert "/app/login" in log  # the access log is on, and still never shows the token
+    assert TOKEN not in log
+
+
+def test_session_cookie_is_signed_with_the_token():
+    sess, cookie = auth.issue_session("token-a")
+    assert auth.read_session(cookie, "token-a") == sess
+    assert auth.read_session(cookie, "token-b") is None  # a new token signs everybody out
+    payload, mac = cookie.split(".")
+    assert auth.read_session(payload[:-2] + "AA." + mac, "token-a") is None
+    old = auth.issue_session("token-a", now=time.time() - auth.SESSION_MAX_AGE_S - 5)[1]
+    assert auth.read_session(old, "token-a") is None
+    assert auth.safe_next("//evil.example/app/") == "/app/scenes"
+    assert auth.safe_next("/app/jobs/1") == "/app/jobs/1"

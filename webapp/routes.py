@@ -291,16 +291,21 @@ def scene_mesh(scene_id: str, request: Request, settings: SettingsDep, session: 
     return _binary(request, _scene_mesh_bytes(settings, scene))
 
 
-def _job_form(form) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The new-job form as (the values to show again, the ``POST /jobs`` body); ValueError."""
+def _shown_form(form) -> dict[str, Any]:
+    """The new-job form's values, to show again when the job is refused."""
     categories = [v for v in form.getlist("category") if isinstance(v, str)]
     prompts = [v for v in form.getlist("prompt") if isinstance(v, str)]
-    rows = [{"category": c, "prompt": p} for c, p in zip(categories, prompts)]
-    shown: dict[str, Any] = {"rows": rows, "iterations": _field(form, "iterations") or "",
+    shown: dict[str, Any] = {"rows": [{"category": c, "prompt": p} for c, p in zip(categories, prompts)],
+                             "iterations": _field(form, "iterations") or "",
                              "seed": _field(form, "seed") or "", "options": _field(form, "options") or ""}
     for ch in presenters.method_choices():
         shown[ch.name] = _field(form, ch.name) or ch.default
-    filled = [r for r in rows if r["category"].strip() or r["prompt"].strip()]
+    return shown
+
+
+def _job_body(shown: dict[str, Any]) -> dict[str, Any]:
+    """The ``POST /jobs`` body the form asks for; ValueError with one sentence."""
+    filled = [r for r in shown["rows"] if r["category"].strip() or r["prompt"].strip()]
     if not filled:
         raise ValueError("give at least one category and its prompt")
     out: dict[str, str] = {}
@@ -323,7 +328,7 @@ def _job_form(form) -> tuple[dict[str, Any], dict[str, Any]]:
                 body[name] = int(text)
             except ValueError:
                 raise ValueError(f"{name} must be a whole number, got {text!r}") from None
-    return shown, body
+    return body
 
 
 def _validation_sentence(exc: Exception) -> str:
@@ -344,9 +349,9 @@ async def create_job(scene_id: str, request: Request, settings: SettingsDep,
     """The new-job form, submitted through the same service function as ``POST /jobs``."""
     form = await request.form()
     sess = _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
-    shown: dict[str, Any] = _new_job_defaults()
+    shown = _shown_form(form)
     try:
-        shown, body = _job_form(form)
+        body = _job_body(shown)
         body["scene_id"] = scene_id
         request_body = svc.job_request(body)
         key = (_field(form, "idempotency_key") or "").strip() or None

@@ -3,7 +3,7 @@
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
-export const BACKGROUND = 0xeef0f3; // keep in sync with --view-bg in app.css
+export const BACKGROUND = 0xe8e8e8; // keep in sync with --view-bg in app.css (and the browser test)
 
 // sRGB bytes -> linear floats (three.js works in linear light and converts on output).
 const LINEAR = new Float32Array(256);

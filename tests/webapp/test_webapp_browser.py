@@ -234,6 +234,16 @@ def test_researcher_session(webapp_service, small_room, shot_dir, tmp_path):
             assert all(len(ln.split()) == 7 for ln in v_lines[:50])
             _shoot(page, shot_dir, "job")
 
+            # --- the scenes list --------------------------------------------------------------------
+            page.get_by_role("link", name="Scenes", exact=True).click()
+            listed = page.locator("#scene-list tbody tr", has_text="Test room")
+            expect(listed).to_have_count(1)
+            for cell, text in zip(listed.first.locator("td").all(),
+                                  ["Test room", "scannet", f"{len(room.vertices):,}",
+                                   f"{len(room.faces):,}", str(len(room_categories(room)))]):
+                expect(cell).to_have_text(text)
+            _shoot(page, shot_dir, "scenes")
+
             # --- a second job, cancelled from the jobs list -----------------------------------------
             page.goto(scene_url)
             page.wait_for_selector("body[data-ready='1']")
@@ -270,7 +280,7 @@ def test_researcher_session(webapp_service, small_room, shot_dir, tmp_path):
     scene_id = scene_url.rsplit("/", 1)[1]
     assert refused == [(401, "/app/login"), (422, "/app/scenes"),
                        (422, f"/app/scenes/{scene_id}/jobs")], refused
-    for name in ("login", "scene", "job", "jobs"):
+    for name in ("login", "scenes", "scene", "job", "jobs"):
         for size in SIZES:
             assert (shot_dir / f"{name}-{size}.png").stat().st_size > 10_000
 

@@ -26,7 +26,7 @@ async function start() {
   const sync = document.getElementById('sync');
   linkViews(state.views, () => sync.checked);
   document.getElementById('reset-view').addEventListener('click', () => { for (const v of state.views) v.home(); });
-  statusEl.textContent = 'Drag, scroll or use the arrow keys in a view; both move together unless you untick the box.';
+  statusEl.textContent = 'Drag to orbit and scroll to zoom (keyboard: Shift+arrows orbit, arrows pan, + and - zoom); both views move together unless you untick the box.';
   state.ready = true;
   document.body.dataset.ready = '1';
 }

@@ -55,6 +55,20 @@ export class RoomView {
     this.controls.listenToKeyEvents(canvas);
     this.controls.keyPanSpeed = 20;
     this.listeners = [];
+    // OrbitControls: arrow keys pan, Shift+arrow keys orbit; + and - zoom, Home resets.
+    canvas.addEventListener('keydown', (e) => {
+      if (e.key === '+' || e.key === '=' || e.key === '-') {
+        const offset = this.camera.position.clone().sub(this.controls.target);
+        offset.multiplyScalar(e.key === '-' ? 1.15 : 1 / 1.15);
+        this.camera.position.copy(this.controls.target).add(offset);
+        this.controls.update();
+        e.preventDefault();
+      } else if (e.key === 'Home') {
+        this.home();
+        for (const f of this.listeners) f(this);
+        e.preventDefault();
+      }
+    });
     this.controls.addEventListener('change', () => { this.render(); for (const f of this.listeners) f(this); });
     new ResizeObserver(() => this.resize()).observe(canvas);
     this.resize();

@@ -213,6 +213,16 @@ def test_researcher_session(webapp_service, small_room, shot_dir, tmp_path):
             assert page.locator("#view-result canvas").screenshot() != results, \
                 "the result view did not follow the original's camera"
             page.get_by_role("button", name="Reset view").click()
+            page.wait_for_timeout(100)
+            home = page.locator("#view-result canvas").screenshot()
+            assert _drawn_fraction(home) == pytest.approx(_drawn_fraction(results), abs=0.01)
+            page.locator("#view-original canvas").focus()  # the keyboard moves both views too
+            for _ in range(4):
+                page.keyboard.press("Shift+ArrowLeft")
+            page.keyboard.press("-")
+            page.wait_for_timeout(150)
+            assert page.locator("#view-result canvas").screenshot() != home
+            page.keyboard.press("Home")
             rows = page.locator("#report tbody tr")
             expect(rows).to_have_count(2)
             expect(rows.nth(0)).to_contain_text("floor")

@@ -8,6 +8,8 @@ cookie (else a redirect to ``/app/login``); every POST needs the session and its
 """
 from __future__ import annotations
 
+import base64
+import hashlib
 import logging
 import os
 import uuid
@@ -37,6 +39,21 @@ DOWNLOADS = {  # file name -> what the job page calls it
     "report.json": "Run report (JSON)",
 }
 MEDIA = {".obj": "text/plain; charset=utf-8", ".png": "image/png", ".json": "application/json"}
+
+
+IMPORT_MAP = ('{"imports": {"three": "/app/vendor/three/build/three.module.js", '
+              '"three/addons/": "/app/vendor/three/jsm/"}}')
+# Scripts only from this server; the one inline script (the import map) allowed by its hash.
+CSP = "; ".join([
+    "default-src 'self'",
+    "script-src 'self' 'sha256-%s'" % base64.b64encode(hashlib.sha256(IMPORT_MAP.encode()).digest()).decode(),
+    "style-src 'self' 'unsafe-inline'",
+    "img-src 'self' data:",
+    "object-src 'none'",
+    "base-uri 'none'",
+    "form-action 'self'",
+    "frame-ancestors 'none'",
+])
 
 
 def node_modules_dir() -> Path:
@@ -88,6 +105,7 @@ def _no_store(resp: Response) -> Response:
     resp.headers["Referrer-Policy"] = "same-origin"
     resp.headers["X-Frame-Options"] = "DENY"
     resp.headers["X-Content-Type-Options"] = "nosniff"
+    resp.headers["Content-Security-Policy"] = CSP
     return resp
 
 
@@ -95,7 +113,7 @@ def _page(request: Request, name: str, settings, sess: auth.AppSession | None,
           status_code: int = 200, **ctx: Any) -> HTMLResponse:
     csrf = auth.csrf_token(_token(settings), sess) if sess is not None else ""
     resp = TEMPLATES.TemplateResponse(
-        request, name, {"csrf": csrf, "signed_in": sess is not None, **ctx},
+        request, name, {"csrf": csrf, "signed_in": sess is not None, "import_map": IMPORT_MAP, **ctx},
         status_code=status_code)
     return _no_store(resp)
 

@@ -113,6 +113,8 @@ def test_wrong_token_and_sign_out(webapp_service, ids):
     try:
         page = c.get("/app/jobs")
         assert page.status_code == 200 and "Sign out" in page.text
+        assert page.headers["cache-control"] == "no-store"
+        assert "script-src 'self' 'sha256-" in page.headers["content-security-policy"]
         for path in PAGES[1:]:
             html = c.get(path.format(**ids)).text
             assert TOKEN not in html, path

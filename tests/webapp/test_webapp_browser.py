@@ -120,9 +120,11 @@ def test_researcher_session(webapp_service, small_room, shot_dir, tmp_path):
             expect(error).to_be_hidden()
             bar = page.locator("#upload-progress")
             expect(bar).to_be_visible()
-            page.wait_for_function(
-                "(() => { const b = document.getElementById('upload-progress');"
-                " return b && b.value > 0 && b.value < 100; })()", timeout=20_000)
+            # (polled from here: the page's CSP forbids the eval that wait_for_function uses)
+            deadline = time.monotonic() + 20
+            while not 0 < page.evaluate("document.getElementById('upload-progress').value") < 100:
+                assert time.monotonic() < deadline, "the upload bar never showed a partial value"
+                page.wait_for_timeout(50)
             page.screenshot(path=str(shot_dir / "upload-progress-desktop.png"))
             page.wait_for_url(f"{base}/app/scenes/*", timeout=60_000)
             cdp.send("Network.emulateNetworkConditions", {

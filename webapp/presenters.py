@@ -147,7 +147,9 @@ def progress(job, now: dt.datetime | None = None) -> dict[str, Any]:
             parts.append("preparing")
         if job.loss is not None:
             parts.append(f"loss {job.loss:.4f}")
-        if eta_s is not None:
+        if job.cancel_requested:
+            parts.append("cancelling: stops at the next iteration")
+        elif eta_s is not None:
             parts.append(f"about {duration_text(eta_s)} left")
     elif job.status == "queued":
         parts.append("waiting for a worker")

@@ -104,6 +104,7 @@ def test_researcher_session(webapp_service, small_room, shot_dir, tmp_path):
             expect(error).to_be_visible()
             message = error.inner_text().strip()
             assert "broken.ply" in message and "Traceback" not in message, message
+            page.screenshot(path=str(shot_dir / "upload-error-desktop.png"))
             assert page.url == f"{base}/app/scenes"
 
             # --- the real upload, slowed down so that the bar visibly moves ----------------------

@@ -43,7 +43,7 @@ def test_progress_of_other_states():
     failed = presenters.progress(_job(status="failed", error="out of memory"), now=NOW)
     assert failed["caption"] == "out of memory" and failed["status_text"] == "Failed"
     asked = presenters.progress(_job(cancel_requested=True), now=NOW)
-    assert not asked["can_cancel"]
+    assert not asked["can_cancel"] and "cancelling" in asked["caption"]
 
 
 def test_mesh_block_round_trips():

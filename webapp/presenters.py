@@ -4,7 +4,7 @@ from __future__ import annotations
 import colorsys
 import datetime as dt
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -217,7 +217,3 @@ def settings_rows(job) -> list[tuple[str, str]]:
             "lr")
     return [(k, str(job.settings.get(k))) for k in keys if k in job.settings] + [
         ("CLIP model", Path(job.clip_model).name or job.clip_model)]
-
-
-def choice_dicts() -> list[dict[str, Any]]:
-    return [asdict(c) for c in method_choices()]

@@ -3,6 +3,21 @@
 The pages call the same service functions as the JSON API (``POST /scenes``, ``POST /jobs``,
 cancel, result files), so a form and a ``curl`` call can never behave differently. When the
 service's modules move, only the imports and the few calls below change.
+
+What it uses of the service today:
+
+* ``server.services``: ``create_scene`` (+ ``UploadedFile``), ``list_scenes``, ``get_scene``,
+  ``load_scene_for_job`` (mask "gt", for the 3D view), ``submit_job`` (what ``POST /jobs``
+  calls: create + enqueue), ``list_jobs``, ``get_job``, ``request_cancel``, ``result_file``,
+  ``ServiceError``;
+* ``server.uploads.receive_multipart`` (the streamed, size-capped upload of ``POST /scenes``);
+* ``server.schemas``: ``JobCreate``, ``SceneCreate``, ``JobStored``, ``SceneStored``,
+  ``RESULT_FILES``; ``server.deps``: ``SessionDep``, ``SettingsDep``;
+  ``server.settings``: ``Settings``, ``get_settings`` (API token, data dir, limits).
+
+``upload_scene`` repeats the few lines of the ``POST /scenes`` route that turn the staged
+upload into ``create_scene``'s arguments; once the scenes service takes a staged upload itself,
+call that instead.
 """
 from __future__ import annotations
 

@@ -138,3 +138,55 @@ def test_session_cookie_is_signed_with_the_token():
     assert auth.read_session(old, "token-a") is None
     assert auth.safe_next("//evil.example/app/") == "/app/scenes"
     assert auth.safe_next("/app/jobs/1") == "/app/jobs/1"
+
+
+def test_forms_work_without_javascript(webapp_service, small_room):
+    """Plain form posts: upload, a refused job shown on the page, a job submitted twice is one job."""
+    _, mesh, labels = small_room
+    c = sign_in(webapp_service.base_url)
+    try:
+        csrf = _csrf(c.get("/app/scenes").text)
+        files = {"mesh": (mesh.name, mesh.read_bytes()), "labels": (labels.name, labels.read_bytes())}
+        r = c.post("/app/scenes", data={"csrf_token": csrf, "dataset": "scannet", "name": "Plain"},
+                   files=files)
+        assert r.status_code == 303 and r.headers["location"].startswith("/app/scenes/"), r.text[:300]
+        scene_url = r.headers["location"]
+        page = c.get(scene_url)
+        assert "Plain" in page.text and "wall (800)" in page.text
+        key = re.search(r'name="idempotency_key" value="([^"]+)"', page.text).group(1)
+        form = {"csrf_token": _csrf(page.text), "idempotency_key": key, "category": ["floor", "sofa"],
+                "prompt": ["a stone floor", ""], "sampling": "text2mesh", "mask": "gt",
+                "regularization": "none", "iterations": "2", "seed": "3",
+                "options": "image_size = 64\nmax_views = 6\nmin_views = 3\nsearch_candidates = 30"}
+        r = c.post(f"{scene_url}/jobs", data=form)
+        assert r.status_code == 422 and "write a prompt for sofa" in r.text
+        assert 'value="a stone floor"' in r.text  # what was typed is kept
+        form["prompt"] = ["a stone floor", "a leather sofa"]
+        form["mask"] = "predicted"
+        r = c.post(f"{scene_url}/jobs", data=form)
+        assert r.status_code == 422 and "predicted labels" in r.text
+        form["mask"] = "gt"
+        first = c.post(f"{scene_url}/jobs", data=form)
+        again = c.post(f"{scene_url}/jobs", data=form)  # a double click
+        assert first.status_code == again.status_code == 303
+        assert first.headers["location"] == again.headers["location"]
+        job_id = first.headers["location"].rsplit("/", 1)[1]
+        job = webapp_service.client.get(f"/jobs/{job_id}").json()
+        assert job["prompts"] == {"floor": "a stone floor", "sofa": "a leather sofa"}
+        assert (job["settings"]["sampling"], job["settings"]["regularization"],
+                job["settings"]["iterations"], job["settings"]["seed"],
+                job["settings"]["image_size"]) == ("text2mesh", "none", 2, 3, 64)
+        job = webapp_service.wait_status(job_id, ("succeeded",), timeout=180)
+        progress = c.get(f"/app/jobs/progress.json?ids={job_id},nope").json()["jobs"]
+        assert progress[0]["percent"] == 100 and progress[0]["status_text"] == "Done"
+        assert progress[1] == {"id": "nope", "missing": True}
+        colors = c.get(f"/app/jobs/{job_id}/colors.bin")
+        assert colors.content[:4] == b"LSC1" and len(colors.content) == 8 + (1514 * 3 + 2)
+        mesh_bin = c.get(f"/app/scenes/{scene_url.rsplit('/', 1)[1]}/mesh.bin",
+                         headers={"Accept-Encoding": "identity"})
+        assert mesh_bin.content[:4] == b"LSM1" and "content-encoding" not in mesh_bin.headers
+        assert c.get(f"/app/jobs/{job_id}/files/secrets.txt").status_code == 404
+        missing = c.get("/app/jobs/00000000-0000-0000-0000-000000000000")
+        assert missing.status_code == 404 and "not found" in missing.text
+    finally:
+        c.close()

@@ -1,11 +1,13 @@
 """The composition root: ``server.app:app``, the one place the FastAPI application is built.
 
-It includes each room's router (health, scenes, jobs, the study toolbox), maps the service's
-error family to HTTP in one handler, and runs the startup recovery of queued jobs. A new room
-is one more ``include_router`` line here.
+It includes each room's router (health, scenes, jobs, the study toolbox) and mounts the
+researchers' web app (``/app``, pages over those rooms' services), maps the service's error
+family to HTTP in one handler, and runs the startup recovery of queued jobs. A new room is one
+more ``include_router`` line here.
 
 Every endpoint needs ``Authorization: Bearer <token>`` except ``/healthz``, ``/docs``,
-``/openapi.json`` and the participant pages of a study. Errors are JSON
+``/openapi.json``, the participant pages of a study and the web app (its own session cookie,
+signed in once with the same token). Errors are JSON
 ``{"detail": "<one sentence>"}`` (HTML on a participant's page).
 """
 from __future__ import annotations
@@ -28,6 +30,7 @@ from server.core.settings import get_settings
 from server.health.routes import router as health_router
 from server.jobs.routes import router as jobs_router
 from server.scenes.routes import router as scenes_router
+from server.webapp import mount as mount_webapp
 from study_app import routes as study_routes
 
 log = logging.getLogger("lasst.server")
@@ -106,6 +109,7 @@ def create_app() -> FastAPI:
     application.include_router(scenes_router, **guarded)
     application.include_router(jobs_router, **guarded)
     study_routes.include_study(application)
+    mount_webapp(application)
     return application
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import gzip
 import logging
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -29,6 +28,7 @@ from sqlalchemy import select
 
 from server.core.deps import SessionDep, SettingsDep, require_token
 from server.core.errors import Invalid, NotFound, ServiceError
+from server.core.threejs import mount_three
 from study_app.models import Participant, Study
 from study_app.schemas import ChoiceIn, StudyCreate
 from study_app.services import assets, pairs, participation, results, studies
@@ -40,10 +40,6 @@ STATIC_DIR = REPO_ROOT / "static"
 TEMPLATES = Jinja2Templates(directory=str(Path(__file__).resolve().parent / "templates"))
 COOKIE = "participant"
 COOKIE_MAX_AGE = 180 * 24 * 3600
-
-
-def node_modules_dir() -> Path:
-    return Path(os.environ.get("LASST_NODE_MODULES", REPO_ROOT / "node_modules"))
 
 
 # --- admin ----------------------------------------------------------------------------------------
@@ -281,24 +277,10 @@ def error_page(request: Request, exc: ServiceError) -> Response | None:
         title="Room style study", message=exc.detail), status_code=exc.status_code)
 
 
-async def _vendor_missing(request: Request) -> Response:
-    return JSONResponse({"detail": "three.js is not installed on the server: run `npm ci` in "
-                                   "the repository root"}, status_code=503)
-
-
 def include_study(app: FastAPI) -> None:
     """Mount the study toolbox into the service's app (static files first, then the routers)."""
     app.mount("/study/static", StaticFiles(directory=str(STATIC_DIR)), name="study-static")
-    three = node_modules_dir() / "three"
-    if (three / "build" / "three.module.js").is_file():
-        app.mount("/study/vendor/three/build", StaticFiles(directory=str(three / "build")),
-                  name="three-build")
-        app.mount("/study/vendor/three/jsm", StaticFiles(directory=str(three / "examples" / "jsm")),
-                  name="three-jsm")
-    else:
-        log.warning("three.js not found under %s: the study viewer needs `npm ci`", three)
-        app.add_api_route("/study/vendor/three/{path:path}", _vendor_missing,
-                          include_in_schema=False)
+    mount_three(app, "/study/vendor/three", "three", "the study viewer")
     app.include_router(admin_router)
     app.include_router(participant_router)
 

@@ -6,6 +6,8 @@
       ^                        job lifecycle: what every room shares
     rooms                      server.health, server.scenes, server.jobs, worker, study_app: each
       ^                        imports lasst and server.core, never another room
+    front ends                 server.webapp: pages over several rooms' services (the same
+      ^                        functions their JSON routes call)
     server.app, server.cli     the composition root: builds the app, runs the commands
 
 Checked on the source (every ``import`` statement, inside functions too, relative ones resolved,
@@ -25,6 +27,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("library", ("lasst",)),
     ("server core", ("server.core",)),
     ("rooms", ("server.health", "server.scenes", "server.jobs", "worker", "study_app")),
+    ("front ends", ("server.webapp",)),
     ("composition root", ("server.app", "server.cli", "server")),
 )
 UNITS = {unit: rank for rank, (_, units) in enumerate(LAYERS) for unit in units}
@@ -111,16 +114,20 @@ def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
         "server.jobs.service": "import study_app.services.pairs\n",
         "study_app.routes": "import importlib\nimportlib.import_module('server.app')\n",
         "worker.tasks": "from server.scenes.service import create_scene\n",
+        "server.scenes.service": "from server.webapp import presenters\n",
     }
     found = violations(bad)
     assert len(found) == len(bad), found
     assert any("sideways" in f for f in found) and any("upwards" in f for f in found)
     good = {
-        "server.app": "from server.jobs.routes import router\nfrom study_app import routes\n",
+        "server.app": "from server.jobs.routes import router\nfrom study_app import routes\n"
+                      "from server.webapp import mount\n",
         "server.jobs.routes": "from server.jobs import service\nfrom server.core import lifecycle\n",
         "worker.tasks": "from server.core.lifecycle import claim\nfrom lasst.report import RunReport\n",
         "server.core.lifecycle": "from . import queue\nfrom lasst.report import RunReport\n",
         "study_app.services.pairs": "from study_app.services.assets import asset_token\n",
+        "server.webapp.services_adapter": "from server.jobs import service\n"
+                                          "from server.scenes.uploads import receive_multipart\n",
     }
     assert violations(good) == []
     assert violations({"server.experiments.routes": "x = 1\n"}) == [

@@ -7,10 +7,9 @@ from fastapi import APIRouter, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 
 from server.core.deps import SessionDep, SettingsDep
-from server.core.errors import Invalid
 from server.core.models import DATASETS, Dataset
 from server.scenes import service
-from server.scenes.schemas import SceneCreate, SceneList, ScenePublic
+from server.scenes.schemas import SceneList, ScenePublic
 from server.scenes.uploads import receive_multipart
 
 router = APIRouter(tags=["scenes"])
@@ -54,25 +53,11 @@ async def create_scene(request: Request, settings: SettingsDep, session: Session
         request,
         storage.new_staging_dir,
         settings.max_upload_bytes,
-        file_fields={"mesh", "labels", "predicted_labels"},
-        text_fields={"dataset", "name"},
+        file_fields=set(service.UPLOAD_FILES),
+        text_fields=set(service.UPLOAD_FIELDS),
     )
     try:
-        if "mesh" not in staged.files:
-            raise Invalid("the upload has no 'mesh' file")
-        try:
-            meta = SceneCreate(
-                dataset=staged.fields.get("dataset", "other") or "other",
-                name=staged.fields.get("name", ""),
-            )
-        except ValueError as exc:
-            raise Invalid(f"dataset must be one of {', '.join(DATASETS)}; name at most 255 "
-                          "characters") from exc
-
-        stored = await run_in_threadpool(
-            service.create_scene, session, storage, meta, staged.dir,
-            staged.uploaded("mesh"), staged.uploaded("labels"), staged.uploaded("predicted_labels"),
-        )
+        stored = await run_in_threadpool(service.create_scene_from_upload, session, storage, staged)
     finally:
         staged.cleanup()
     return ScenePublic.from_stored(stored)

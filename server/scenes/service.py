@@ -16,15 +16,19 @@ from sqlalchemy.orm import Session
 
 from server.core.db import utcnow
 from server.core.errors import Invalid, TooLarge
-from server.core.models import Scene
+from server.core.models import DATASETS, Scene
 from server.core.rows import get_scene, page
 from server.core.scene_files import category_counts, load_scene_files
 from server.core.schemas import SceneStored
 from server.core.storage import Storage
 from server.scenes.schemas import SceneCreate
-from server.scenes.uploads import StagedFile
+from server.scenes.uploads import StagedFile, StagedUpload
 
-__all__ = ["create_scene", "get_scene", "list_scenes"]
+__all__ = ["create_scene", "create_scene_from_upload", "get_scene", "list_scenes"]
+
+#: The parts of a scene upload (``POST /scenes``, and the web app's form with its own extra).
+UPLOAD_FILES = frozenset({"mesh", "labels", "predicted_labels"})
+UPLOAD_FIELDS = frozenset({"dataset", "name"})
 
 MESH_SUFFIXES = (".ply", ".obj")
 LABEL_SUFFIXES = (".labels.ply", ".ply", ".txt", ".npy", ".xml")
@@ -152,6 +156,24 @@ def create_scene(
         shutil.rmtree(final_dir, ignore_errors=True)
         raise
     return SceneStored.model_validate(row)
+
+
+def create_scene_from_upload(session: Session, storage: Storage,
+                             staged: StagedUpload) -> SceneStored:
+    """A scene from a staged upload (``receive_multipart`` with ``UPLOAD_FILES``/``UPLOAD_FIELDS``).
+
+    Checks the upload's fields, then ``create_scene``; the caller removes ``staged``.
+    """
+    if "mesh" not in staged.files:
+        raise Invalid("the upload has no 'mesh' file")
+    try:
+        meta = SceneCreate(dataset=staged.fields.get("dataset", "other") or "other",
+                           name=staged.fields.get("name", ""))
+    except ValueError as exc:
+        raise Invalid(f"dataset must be one of {', '.join(DATASETS)}; name at most 255 "
+                      "characters") from exc
+    return create_scene(session, storage, meta, staged.dir, staged.uploaded("mesh"),
+                        staged.uploaded("labels"), staged.uploaded("predicted_labels"))
 
 
 def list_scenes(session: Session, limit: int, offset: int, dataset: str | None = None):

@@ -1,5 +1,5 @@
-"""Fixtures of the web-app tests: the real service (uvicorn, PostgreSQL, Redis, a Celery worker)
-with the web app mounted, reusing the job-service and study test helpers by import.
+"""Fixtures of the web-app tests: the real service (``server.app:app`` under uvicorn, PostgreSQL,
+Redis, a Celery worker), reusing the job-service and study test helpers by import.
 
 * PostgreSQL: database ``test``, schema ``webapp_<pid>`` of its own, dropped at the end.
 * Redis: the database of ``LASST_TEST_REDIS_DB`` (flushed at start and end).
@@ -66,7 +66,7 @@ def webapp_service(webapp_pg_schema, webapp_redis, webapp_clip, tmp_path_factory
     """The service with the web app, on PostgreSQL + Redis, migrated, and one worker."""
     from alembic import command
 
-    from server.cli import alembic_config
+    from server.core.migrate import alembic_config
 
     data_dir = tmp_path_factory.mktemp("webapp-data")
     db_url = pg_url_for_schema(webapp_pg_schema)
@@ -77,7 +77,7 @@ def webapp_service(webapp_pg_schema, webapp_redis, webapp_clip, tmp_path_factory
     port = free_port()
     api_log = open(logs / "api.log", "ab")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "--app-dir", str(HERE), "webapp_testapp:app",
+        [sys.executable, "-m", "uvicorn", "server.app:app",
          "--host", "127.0.0.1", "--port", str(port), "--log-level", "info"],
         env=env, cwd=HERE.parents[1], stdout=api_log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"

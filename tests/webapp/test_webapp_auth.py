@@ -9,7 +9,7 @@ import pytest
 
 from lasst_server_testlib import TOKEN
 
-from webapp import auth
+from server.webapp import auth
 
 PAGES = ["/app", "/app/scenes", "/app/jobs", "/app/scenes/{scene}", "/app/jobs/{job}"]
 DATA = ["/app/scenes/{scene}/mesh.bin", "/app/jobs/{job}/colors.bin",

@@ -1,7 +1,8 @@
 """The researchers' web app under ``/app``: server-rendered pages over the job service.
 
 ``mount(app)`` adds everything to a FastAPI app: the static files (``/app/static`` from
-``static/app``, three.js from ``node_modules/three`` under ``/app/vendor/three/{build,jsm}``),
+``server/webapp/static``, three.js under ``/app/vendor/three/{build,jsm}`` by
+``server.core.threejs``),
 two exception handlers (sign-in required, CSRF refused) and ``router``. Pages need the session
 cookie (else a redirect to ``/app/login``); every POST needs the session and its CSRF token
 (else 403). The data endpoints the scripts fetch answer 401 JSON when signed out.
@@ -11,7 +12,6 @@ from __future__ import annotations
 import base64
 import hashlib
 import logging
-import os
 import uuid
 from pathlib import Path
 from typing import Any
@@ -23,15 +23,16 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Redirect
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 
-from webapp import auth, geometry, presenters
-from webapp import services_adapter as svc
-from webapp.services_adapter import ServiceError, SessionDep, SettingsDep
+from server.core.threejs import mount_three
+from server.webapp import auth, geometry, presenters
+from server.webapp import services_adapter as svc
+from server.webapp.services_adapter import ServiceError, SessionDep, SettingsDep
 
 log = logging.getLogger("lasst.webapp")
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-STATIC_DIR = REPO_ROOT / "static" / "app"
-TEMPLATES = Jinja2Templates(directory=str(Path(__file__).resolve().parent / "templates"))
+HERE = Path(__file__).resolve().parent
+STATIC_DIR = HERE / "static"
+TEMPLATES = Jinja2Templates(directory=str(HERE / "templates"))
 DOWNLOADS = {  # file name -> what the job page calls it
     "result.obj": "Restyled mesh (OBJ, vertex colours)",
     "before.png": "Before (PNG)",
@@ -54,10 +55,6 @@ CSP = "; ".join([
     "form-action 'self'",
     "frame-ancestors 'none'",
 ])
-
-
-def node_modules_dir() -> Path:
-    return Path(os.environ.get("LASST_NODE_MODULES", REPO_ROOT / "node_modules"))
 
 
 class SignInRequired(Exception):
@@ -303,7 +300,7 @@ def _binary(request: Request, gz: bytes) -> Response:
 
 @router.get("/scenes/{scene_id}/mesh.bin")
 def scene_mesh(scene_id: str, request: Request, settings: SettingsDep, session: SessionDep) -> Response:
-    """Positions, colours, labels and faces of a scene (format: ``webapp.geometry``)."""
+    """Positions, colours, labels and faces of a scene (format: ``server.webapp.geometry``)."""
     _signed_in(request, settings, page=False)
     scene = svc.get_scene(session, scene_id)
     return _binary(request, _scene_mesh_bytes(settings, scene))
@@ -456,7 +453,7 @@ async def cancel_job(job_id: str, request: Request, settings: SettingsDep,
 
 @router.get("/jobs/{job_id}/colors.bin")
 def job_colors(job_id: str, request: Request, settings: SettingsDep, session: SessionDep) -> Response:
-    """The result's vertex colours, in its scene's vertex order (format: ``webapp.geometry``)."""
+    """The result's vertex colours, in its scene's vertex order (format: ``server.webapp.geometry``)."""
     from lasst.scene import read_obj_colors
 
     _signed_in(request, settings, page=False)
@@ -495,23 +492,10 @@ async def _csrf_refused(request: Request, exc: auth.CsrfError) -> Response:
     return _no_store(resp)
 
 
-async def _vendor_missing(request: Request) -> Response:
-    return JSONResponse({"detail": "three.js is not installed on the server: run `npm ci` in the "
-                                   "repository root"}, status_code=503)
-
-
 def mount(app: FastAPI) -> None:
     """Add the web app to ``app``: static files, three.js, its two error handlers, the router."""
     app.mount("/app/static", StaticFiles(directory=str(STATIC_DIR)), name="app-static")
-    three = node_modules_dir() / "three"
-    if (three / "build" / "three.module.js").is_file():
-        app.mount("/app/vendor/three/build", StaticFiles(directory=str(three / "build")),
-                  name="app-three-build")
-        app.mount("/app/vendor/three/jsm", StaticFiles(directory=str(three / "examples" / "jsm")),
-                  name="app-three-jsm")
-    else:
-        log.warning("three.js not found under %s: the web app's 3D views need `npm ci`", three)
-        app.add_api_route("/app/vendor/three/{path:path}", _vendor_missing, include_in_schema=False)
+    mount_three(app, "/app/vendor/three", "app-three", "the web app's 3D views")
     app.add_exception_handler(SignInRequired, _sign_in_required)
     app.add_exception_handler(auth.CsrfError, _csrf_refused)
     app.include_router(router)

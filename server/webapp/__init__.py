@@ -1,7 +1,7 @@
 """The researchers' web app (``/app``): pages over the job service's scenes, jobs and results.
 
-The composition root that builds the FastAPI app calls ``webapp.mount(app)``.
+The composition root (``server.app``) calls ``server.webapp.mount(app)``.
 """
-from webapp.routes import mount, router
+from server.webapp.routes import mount, router
 
 __all__ = ["mount", "router"]

@@ -1,0 +1,48 @@
+"""three.js for the service's pages, from the npm package the repository installs (``npm ci``).
+
+The study's participant pages and the researchers' web app each import three.js from a prefix of
+their own (``/study/vendor/three``, ``/app/vendor/three``), so that each page's import map and
+Content-Security-Policy name only its own paths; both are served by :func:`mount_three`.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+
+log = logging.getLogger("lasst.server")
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def node_modules_dir() -> Path:
+    """``$LASST_NODE_MODULES``, or the repository's ``node_modules``."""
+    return Path(os.environ.get("LASST_NODE_MODULES", REPO_ROOT / "node_modules"))
+
+
+async def _three_missing(request: Request) -> Response:
+    return JSONResponse({"detail": "three.js is not installed on the server: run `npm ci` in "
+                                   "the repository root"}, status_code=503)
+
+
+def mount_three(app: FastAPI, prefix: str, name: str, used_by: str) -> bool:
+    """Serve three.js under ``<prefix>/build`` and its add-ons under ``<prefix>/jsm``.
+
+    Without the npm package every path under ``prefix`` answers 503 with how to install it (a
+    page still loads and says what is missing) and a warning naming ``used_by`` is logged.
+    Returns whether three.js was found.
+    """
+    three = node_modules_dir() / "three"
+    if (three / "build" / "three.module.js").is_file():
+        app.mount(f"{prefix}/build", StaticFiles(directory=str(three / "build")),
+                  name=f"{name}-build")
+        app.mount(f"{prefix}/jsm", StaticFiles(directory=str(three / "examples" / "jsm")),
+                  name=f"{name}-jsm")
+        return True
+    log.warning("three.js not found under %s: %s needs `npm ci`", three, used_by)
+    app.add_api_route(prefix + "/{path:path}", _three_missing, include_in_schema=False)
+    return False

@@ -1,0 +1,122 @@
+"""The web app's only door into the service: every import of a room's or the core's services lives
+here, and each function is one call of the same service function the JSON API's route makes.
+
+* scenes: ``server.scenes.uploads.receive_multipart`` (the streamed, size-capped upload) and
+  ``server.scenes.service.create_scene_from_upload`` (what ``POST /scenes`` calls once the body
+  is staged), ``list_scenes``, ``get_scene``;
+  ``server.core.scene_files.load_scene_for_job`` (mask "gt", for the 3D view);
+* jobs: ``server.jobs.service.submit_job`` (``POST /jobs``: create + send), ``list_jobs``,
+  ``get_job``, ``result_file``; ``server.core.lifecycle.request_cancel``
+  (``POST /jobs/{id}/cancel``); ``server.jobs.schemas.JobCreate`` (the request body);
+* ``server.core``: ``deps`` (``SessionDep``, ``SettingsDep``), ``errors.ServiceError``,
+  ``storage.RESULT_FILES``, ``settings.Settings``.
+
+The web app imports two rooms' services, so it sits above the rooms (``tests/test_import_layers``):
+a front end over them, included by the composition root.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable
+
+from fastapi.concurrency import run_in_threadpool
+from starlette.requests import Request
+
+from server.core import lifecycle
+from server.core.deps import SessionDep, SettingsDep  # noqa: F401 - re-exported for the routes
+from server.core.errors import ServiceError
+from server.core.scene_files import load_scene_for_job
+from server.core.schemas import JobStored, SceneStored
+from server.core.settings import Settings, get_settings  # noqa: F401 - re-exported
+from server.core.storage import RESULT_FILES
+from server.jobs import service as jobs
+from server.jobs.schemas import JobCreate
+from server.scenes import service as scenes
+from server.scenes.uploads import receive_multipart
+
+__all__ = [
+    "RESULT_FILES", "JobStored", "SceneStored", "ServiceError", "SessionDep", "Settings",
+    "SettingsDep", "api_token", "cancel_job", "get_job", "get_scene", "get_settings",
+    "job_request", "list_jobs", "list_scenes", "load_scene", "result_file", "submit_job",
+    "upload_scene",
+]
+
+#: The form's own field besides the upload's.
+CSRF_FIELD = "csrf_token"
+
+
+def api_token(settings: Settings) -> str:
+    """The service's bearer token (the secret the sign-in compares against)."""
+    return settings.resolve_api_token(create=True)
+
+
+# --- scenes --------------------------------------------------------------------------------------
+async def upload_scene(request: Request, session, settings: Settings,
+                       check_fields: Callable[[dict[str, str]], None] | None = None) -> SceneStored:
+    """Stream a multipart upload to disk and create the scene exactly as ``POST /scenes`` does.
+
+    ``check_fields(fields)`` runs on the parsed text fields before anything is created (the
+    form's CSRF check); whatever it raises is raised with the staged files removed.
+    """
+    storage = settings.storage
+    staged = await receive_multipart(
+        request, storage.new_staging_dir, settings.max_upload_bytes,
+        file_fields=set(scenes.UPLOAD_FILES), text_fields=set(scenes.UPLOAD_FIELDS) | {CSRF_FIELD},
+    )
+    try:
+        if check_fields is not None:
+            check_fields(staged.fields)
+        staged.fields.pop(CSRF_FIELD, None)
+        return await run_in_threadpool(scenes.create_scene_from_upload, session, storage, staged)
+    finally:
+        staged.cleanup()
+
+
+def list_scenes(session, limit: int = 500, offset: int = 0) -> tuple[list[SceneStored], int]:
+    return scenes.list_scenes(session, limit, offset, None)
+
+
+def get_scene(session, scene_id: str) -> SceneStored:
+    return scenes.get_scene(session, scene_id)
+
+
+def load_scene(settings: Settings, scene: SceneStored):
+    """The scene's ``lasst.scene.Scene`` (ground-truth labels), loaded as a job loads it."""
+    return load_scene_for_job(settings.storage, scene, "gt")
+
+
+def scene_mesh_path(settings: Settings, scene: SceneStored) -> Path:
+    return settings.storage.resolve(scene.mesh_path)
+
+
+# --- jobs ----------------------------------------------------------------------------------------
+def job_request(values: dict[str, Any]) -> JobCreate:
+    """The ``POST /jobs`` body; pydantic's ValidationError (a ValueError) for a bad one."""
+    return JobCreate(**values)
+
+
+def submit_job(session, settings: Settings, body: JobCreate,
+               idempotency_key: str | None) -> JobStored:
+    job, _created = jobs.submit_job(session, settings, body, idempotency_key)
+    return job
+
+
+def list_jobs(session, limit: int = 200, offset: int = 0,
+              scene_id: str | None = None) -> tuple[list[JobStored], int]:
+    return jobs.list_jobs(session, limit, offset, None, scene_id)
+
+
+def get_job(session, job_id: str) -> JobStored:
+    return jobs.get_job(session, job_id)
+
+
+def cancel_job(session, job_id: str) -> JobStored:
+    return lifecycle.request_cancel(session, job_id)
+
+
+def result_file(settings: Settings, job: JobStored, name: str) -> Path:
+    return jobs.result_file(settings.storage, job, name)
+
+
+def max_iterations(settings: Settings) -> int:
+    return settings.max_iterations

@@ -8,7 +8,8 @@ A run, step by step:
 2. remove what an earlier, killed attempt left (``results/.<id>.tmp-*``, a partial
    ``results/<id>``), or adopt a complete result a killed attempt wrote but could not record;
 3. load the scene and CLIP, run ``lasst.pipeline.run_to_directory`` into ``results/<id>`` (it
-   writes a temporary directory and renames it), while a monitor thread writes progress and a
+   writes a temporary directory and renames it) and write the mesh's exports beside it
+   (``write_exports``), while a monitor thread writes progress and a
    heartbeat at most every ``progress_interval_s`` and watches the cancel flag and the soft limit;
 4. record the final status only if this attempt still owns the job.
 """
@@ -18,6 +19,7 @@ import logging
 import shutil
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 from celery.exceptions import SoftTimeLimitExceeded
@@ -32,6 +34,7 @@ from server.core.queue import TASK_NAME
 from server.core.rows import get_scene
 from server.core.scene_files import load_scene_for_job
 from server.core.settings import Settings, get_settings
+from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MESH
 from worker.app import celery_app
 
 log = logging.getLogger("lasst.worker")
@@ -149,6 +152,24 @@ def _outcome(job_id: str, attempt: int, ok: bool, status: str) -> str:
     return status
 
 
+def write_exports(out_dir: Path, scene) -> None:
+    """The result mesh in the formats of ``EXPORT_FORMATS``, beside the run's ``scene.obj``.
+
+    The one place the service writes them, until ``lasst.pipeline.run_to_directory`` writes them
+    inside its own all-or-nothing directory; each file is written to a temporary name and renamed.
+    """
+    from lasst.scene import read_obj_colors
+    from lasst.scene.export import write_result_files
+
+    colors = read_obj_colors(out_dir / RESULT_MESH)
+    write_result_files(out_dir, scene, colors, EXPORT_FORMATS)
+
+
+def _complete(out_dir: Path) -> bool:
+    """Whether ``out_dir`` holds every result file the API serves."""
+    return all((out_dir / name).is_file() for name in RESULT_FILES.values())
+
+
 def execute_job(job_id: str, worker: str | None = None) -> str:
     """Run one job to a final status; returns that status, or ``skipped``."""
     settings = get_settings()
@@ -174,6 +195,9 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
     storage.results_dir.mkdir(parents=True, exist_ok=True)
     storage.remove_partial_results(job.id)
     out_dir = storage.result_dir(job.id)
+    if out_dir.exists() and not _complete(out_dir):
+        # Killed between the run and its exports: run again rather than adopt a partial result.
+        shutil.rmtree(out_dir, ignore_errors=True)
     with session_scope() as session:
         adopted = lifecycle.adopt(session, storage, claim)
     if adopted is not None:
@@ -204,6 +228,7 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
                 progress=monitor.on_progress, should_cancel=monitor.should_cancel,
                 log=lambda msg: log.info("job %s: %s", job_id, msg),
             ))
+            write_exports(out_dir, scene)
         except Cancelled:
             monitor.stop()
             if monitor.lost:

@@ -55,10 +55,14 @@ def label_scene(scene, find: list[str] | None = None, segmenter=None, *, views: 
     so a later run can load the scene the same way.
     """
     from lasst import __version__
-    from lasst.labeling.objects import label_objects, resolve_find_terms
     from lasst.labeling.structure import label_structure
 
-    targets = resolve_find_terms(find) if find else []
+    targets = []
+    if find:
+        # Only finding objects needs torch: the job service labels structure in its API process.
+        from lasst.labeling.objects import label_objects, resolve_find_terms
+
+        targets = resolve_find_terms(find)
     if targets and segmenter is None:
         raise ValueError("finding objects needs a segmentation model")
     structure = label_structure(scene, up=up, seed=seed)

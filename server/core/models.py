@@ -59,6 +59,9 @@ class Scene(Base):
     # Same shape, from the predicted labels (None when the scene has none).
     predicted_categories: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
     warnings: Mapped[list[str]] = mapped_column(JSON, nullable=False, default=list)
+    # How the labels were predicted (``labels=auto``): the sidecar ``lasst.labeling`` writes
+    # beside the label file (format ``lasst-predicted-labels/1``); None for uploaded labels.
+    labels_provenance: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
 
     jobs: Mapped[list["Job"]] = relationship(back_populates="scene", passive_deletes=True)

@@ -44,6 +44,7 @@ class SceneStored(BaseModel):
     categories: list[CategoryCount]
     predicted_categories: list[CategoryCount] | None
     warnings: list[str]
+    labels_provenance: dict[str, Any] | None = None
     created_at: dt.datetime
 
 

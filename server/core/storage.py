@@ -20,19 +20,29 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lasst.report import REPORT_FILE
+from lasst.scene.export import RESULT_FORMATS
 
 #: The stylised mesh a run writes.
 RESULT_MESH = "scene.obj"
-#: The service's one list of result files: the API's name -> the file ``lasst.pipeline`` writes.
+#: The stylised mesh's engine-ready copies (``lasst.scene.export.write_result_files``). Until
+#: ``lasst.pipeline.run_to_directory`` writes them itself, the worker writes them beside the
+#: run's files (``worker.tasks.write_exports``, the one place).
+EXPORT_FORMATS = ("glb", "ply")
+#: The service's one list of result files: the API's name -> the file a run writes.
 #: It is not read from ``lasst.pipeline.OUTPUT_FILES`` because importing the pipeline loads torch,
 #: which neither the API process nor a prefork worker's parent may do; a test checks that the two
-#: name the same files.
+#: name the same files (``OUTPUT_FILES`` plus the exports).
 RESULT_FILES: dict[str, str] = {
     "result.obj": RESULT_MESH,
+    **{f"result.{fmt}": RESULT_FORMATS[fmt] for fmt in EXPORT_FORMATS},
     "before.png": "before.png",
     "after.png": "after.png",
     "report.json": REPORT_FILE,
 }
+#: What each result file is served as.
+RESULT_MEDIA_TYPES = {".obj": "text/plain; charset=utf-8", ".glb": "model/gltf-binary",
+                      ".ply": "application/octet-stream", ".png": "image/png",
+                      ".json": "application/json"}
 
 
 def _under(name: str) -> property:

@@ -9,7 +9,7 @@ from fastapi.responses import FileResponse
 from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import JobStatus
-from server.core.storage import RESULT_FILES, RESULT_MESH
+from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES, RESULT_MESH
 from server.jobs import service
 from server.jobs.schemas import JobCreate, JobList, JobPublic
 
@@ -53,27 +53,31 @@ def cancel_job(job_id: str, session: SessionDep):
     return JobPublic.from_stored(lifecycle.request_cancel(session, job_id))
 
 
-MEDIA_TYPES = {".obj": "text/plain; charset=utf-8", ".png": "image/png",
-               ".json": "application/json"}
 MESH_DESCRIPTION = "The restyled mesh: `v x y z r g b` lines, the input's vertex order and faces."
+EXPORT_DESCRIPTION = ("The restyled mesh as {fmt}: vertex colours, the input's vertices (order, "
+                      "frame and units) and faces.")
 
 
 def _add_result_route(name: str) -> None:
     """``GET /jobs/{id}/<name>`` for one of the result files (``RESULT_FILES``)."""
     stem, _, suffix = name.partition(".")
-    media_type = MEDIA_TYPES["." + suffix]
+    media_type = RESULT_MEDIA_TYPES["." + suffix]
     is_mesh = RESULT_FILES[name] == RESULT_MESH
-    # The routes' names (and so their OpenAPI operation ids) are result_obj, result_before, ...
-    route_name = "result_obj" if is_mesh else f"result_{stem}"
+    is_export = suffix in EXPORT_FORMATS
+    # The routes' names (and so their OpenAPI operation ids) are result_obj, result_glb,
+    # result_before, ...
+    route_name = f"result_{suffix}" if is_mesh or is_export else f"result_{stem}"
+    description = (MESH_DESCRIPTION if is_mesh else
+                   EXPORT_DESCRIPTION.format(fmt=suffix.upper()) if is_export else "")
 
     def download(job_id: str, session: SessionDep, settings: SettingsDep) -> FileResponse:
         job = service.get_job(session, job_id)
         path = service.result_file(settings.storage, job, name)
-        filename = f"{job_id}-{name}" if is_mesh else None
+        filename = f"{job_id}-{name}" if is_mesh or is_export else None
         return FileResponse(path, media_type=media_type, filename=filename)
 
     router.add_api_route(f"/jobs/{{job_id}}/{name}", download, methods=["GET"], name=route_name,
-                         description=MESH_DESCRIPTION if is_mesh else "", tags=["results"],
+                         description=description, tags=["results"],
                          response_class=FileResponse)
 
 

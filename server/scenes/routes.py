@@ -26,7 +26,14 @@ SCENE_UPLOAD_SCHEMA = {
                         "mesh": {"type": "string", "format": "binary",
                                  "description": "PLY or OBJ mesh (ScanNet: the _vh_clean_2.ply)"},
                         "labels": {"type": "string", "format": "binary",
-                                   "description": "optional: .labels.ply, .txt (one int per line), .npy or SceneNN .xml"},
+                                   "description": "optional: .labels.ply, .txt (one int per line), .npy or SceneNN .xml",
+                                   "anyOf": [
+                                       {"format": "binary", "description": "a label file"},
+                                       {"enum": ["auto"], "description": (
+                                           "predict floor, walls and ceiling from the geometry "
+                                           "during the upload (as `lasst label` does); the "
+                                           "scene's labels_provenance says how")},
+                                   ]},
                         "predicted_labels": {"type": "string", "format": "binary",
                                              "description": "optional: predicted labels (.txt or .npy), used by mask='predicted'"},
                         "dataset": {"type": "string", "enum": list(DATASETS), "default": "other"},

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import datetime as dt
+from typing import Any
 
 from pydantic import BaseModel, Field, field_validator
 
@@ -35,6 +36,12 @@ class ScenePublic(BaseModel):
         default=None, description="categories present in the predicted labels, if uploaded"
     )
     warnings: list[str]
+    labels_provenance: dict[str, Any] | None = Field(
+        default=None,
+        description="set when the labels were predicted on upload (`labels=auto`): how, as the "
+                    "sidecar of `lasst label` records it (format `lasst-predicted-labels/1`: the "
+                    "structure method, up axis, floor and ceiling heights, walls found, vertices "
+                    "per label); null for uploaded labels")
     created_at: dt.datetime
 
     @classmethod

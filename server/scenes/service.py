@@ -6,6 +6,7 @@ or leaves nothing behind.
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import uuid
@@ -27,8 +28,12 @@ from server.scenes.uploads import StagedFile, StagedUpload
 __all__ = ["create_scene", "create_scene_from_upload", "get_scene", "list_scenes"]
 
 #: The parts of a scene upload (``POST /scenes``, and the web app's form with its own extra).
+#: ``labels`` is a file, or the value ``auto`` (predict them: ``AUTO_LABELS``).
 UPLOAD_FILES = frozenset({"mesh", "labels", "predicted_labels"})
-UPLOAD_FIELDS = frozenset({"dataset", "name"})
+UPLOAD_FIELDS = frozenset({"dataset", "name", "labels"})
+AUTO_LABELS = "auto"
+#: Where predicted labels are stored in a scene's directory (their sidecar beside them).
+AUTO_LABELS_FILE = "mesh.txt"
 
 MESH_SUFFIXES = (".ply", ".obj")
 LABEL_SUFFIXES = (".labels.ply", ".ply", ".txt", ".npy", ".xml")
@@ -86,11 +91,17 @@ def create_scene(
     mesh: StagedFile,
     labels: StagedFile | None = None,
     predicted: StagedFile | None = None,
+    auto_labels: bool = False,
 ) -> SceneStored:
     """Validate the staged files, move them under ``scenes/<id>/`` and insert the row.
 
-    On any error nothing is left behind: no row, no file (the caller removes ``staging_dir``).
+    ``auto_labels``: the scene's labels are predicted (``predict_labels``) and written in
+    ``lasst label``'s format, the label file and its sidecar, and the sidecar's record is kept on
+    the row (``labels_provenance``). On any error nothing is left behind: no row, no file (the
+    caller removes ``staging_dir``).
     """
+    if auto_labels and labels is not None:
+        raise Invalid("send either a labels file or labels=auto, not both")
     from lasst.scene import SceneError
 
     scene_id = str(uuid.uuid4())
@@ -114,6 +125,21 @@ def create_scene(
         raise Invalid(_client_message(str(exc), replacements)) from None
     except MemoryError:
         raise TooLarge("the scene is too large to load") from None
+
+    provenance = sidecar = None
+    if auto_labels:
+        from lasst.labeling import read_sidecar, sidecar_path, write_label_file
+
+        try:
+            predicted_result = predict_labels(scene, mesh.filename or "the mesh")
+        except ValueError as exc:
+            raise Invalid("labels=auto could not label the room: "
+                          + _client_message(str(exc), replacements)) from None
+        labels_path = staging_dir / AUTO_LABELS_FILE
+        write_label_file(labels_path, predicted_result)
+        sidecar = sidecar_path(labels_path)
+        provenance = read_sidecar(labels_path)
+        scene = dataclasses.replace(scene, labels=predicted_result.labels)
 
     counts = scene.categories()
     predicted_counts = None
@@ -140,10 +166,11 @@ def create_scene(
         categories=category_counts(counts),
         predicted_categories=predicted_counts,
         warnings=warnings,
+        labels_provenance=provenance,
         created_at=utcnow(),
     )
     # Keep only the files the row names, then move the directory into place and commit.
-    keep = {p for p in (mesh_path, labels_path, predicted_path) if p is not None}
+    keep = {p for p in (mesh_path, labels_path, sidecar, predicted_path) if p is not None}
     for p in staging_dir.iterdir():
         if p not in keep:
             p.unlink(missing_ok=True)
@@ -172,8 +199,26 @@ def create_scene_from_upload(session: Session, storage: Storage,
     except ValueError as exc:
         raise Invalid(f"dataset must be one of {', '.join(DATASETS)}; name at most 255 "
                       "characters") from exc
+    labels_value = staged.fields.get("labels")
+    if labels_value is not None and labels_value.strip().lower() != AUTO_LABELS:
+        raise Invalid(f"labels must be a label file or the value '{AUTO_LABELS}', got "
+                      f"{labels_value[:40]!r}")
     return create_scene(session, storage, meta, staged.dir, staged.uploaded("mesh"),
-                        staged.uploaded("labels"), staged.uploaded("predicted_labels"))
+                        staged.uploaded("labels"), staged.uploaded("predicted_labels"),
+                        auto_labels=labels_value is not None)
+
+
+def predict_labels(scene, mesh_name: str):
+    """Floor, walls and ceiling of an unlabelled room, by ``lasst.labeling`` (geometry only).
+
+    Returns the ``LabelResult``; its provenance names the uploaded file, not the staging path.
+    Runs during the upload: about 0.6 s for a 6k-vertex room and 2.5 s for 250k vertices.
+    """
+    from lasst.labeling import label_scene
+
+    result = label_scene(scene)
+    result.provenance["scene"]["source"] = mesh_name
+    return result
 
 
 def list_scenes(session: Session, limit: int, offset: int, dataset: str | None = None):

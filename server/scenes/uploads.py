@@ -91,7 +91,8 @@ class _Collector:
         if name in self.staging.files or name in self.staging.fields:
             raise Invalid(f"field {name!r} was sent more than once")
         self._current_name = name
-        if name in self.file_fields:
+        # A field in both sets is a file or a plain value (``labels``: a file or ``auto``).
+        if name in self.file_fields and (filename is not None or name not in self.text_fields):
             if filename is None:
                 raise Invalid(f"field {name!r} must be a file")
             # Generated name; the client's name only hints at the format later.

@@ -90,11 +90,31 @@ def legend(categories) -> list[dict[str, Any]]:
     return sorted(rows, key=lambda r: -r["vertices"])
 
 
+def labels_provenance_text(provenance: dict[str, Any] | None) -> str | None:
+    """One sentence on how predicted labels were made (the label sidecar), None for uploaded ones."""
+    if not provenance:
+        return None
+    st = provenance.get("structure") or {}
+    parts = [f"up axis {st.get('up_axis')} ({st.get('up_how')})"]
+    if st.get("floor_height") is not None:
+        parts.append(f"floor at {st['floor_height']:.3g}")
+    if st.get("ceiling_height") is not None:
+        parts.append(f"ceiling at {st['ceiling_height']:.3g}")
+    walls = st.get("walls")
+    if walls is not None:
+        parts.append(f"{walls} wall{'' if walls == 1 else 's'}")
+    how = "floor, walls and ceiling from the geometry"
+    if provenance.get("objects"):
+        how += " and objects by text-prompted segmentation"
+    return f"Labels predicted on upload: {how}; " + ", ".join(parts) + "."
+
+
 def scene_row(scene) -> dict[str, Any]:
     return {"id": scene.id, "name": scene.name or scene.id[:8], "dataset": scene.dataset,
             "vertices": scene.num_vertices, "faces": scene.num_faces,
             "categories": len(scene.categories),
             "has_predicted": scene.predicted_labels_path is not None,
+            "labels_predicted": labels_provenance_text(scene.labels_provenance),
             "created": scene.created_at.strftime("%Y-%m-%d %H:%M")}
 
 

@@ -33,13 +33,15 @@ log = logging.getLogger("lasst.webapp")
 HERE = Path(__file__).resolve().parent
 STATIC_DIR = HERE / "static"
 TEMPLATES = Jinja2Templates(directory=str(HERE / "templates"))
-DOWNLOADS = {  # file name -> what the job page calls it
+DOWNLOADS = {  # file name (one of RESULT_FILES) -> what the job page calls it
     "result.obj": "Restyled mesh (OBJ, vertex colours)",
+    "result.glb": "Restyled mesh (GLB, for Blender, Unity or a web viewer)",
+    "result.ply": "Restyled mesh (PLY, vertex colours)",
     "before.png": "Before (PNG)",
     "after.png": "After (PNG)",
     "report.json": "Run report (JSON)",
 }
-MEDIA = {".obj": "text/plain; charset=utf-8", ".png": "image/png", ".json": "application/json"}
+ATTACHMENTS = (".obj", ".glb", ".ply", ".json")  # downloaded rather than shown
 
 
 IMPORT_MAP = ('{"imports": {"three": "/app/vendor/three/build/three.module.js", '
@@ -471,8 +473,8 @@ def job_file(job_id: str, name: str, request: Request, settings: SettingsDep,
     job = svc.get_job(session, job_id)
     path = svc.result_file(settings, job, name)
     suffix = Path(name).suffix
-    attach = f"{job.id}-{name}" if suffix in (".obj", ".json") else None
-    return FileResponse(path, media_type=MEDIA[suffix], filename=attach,
+    attach = f"{job.id}-{name}" if suffix in ATTACHMENTS else None
+    return FileResponse(path, media_type=svc.RESULT_MEDIA_TYPES[suffix], filename=attach,
                         headers={"Cache-Control": "private, no-cache"})
 
 

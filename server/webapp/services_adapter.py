@@ -9,7 +9,7 @@ here, and each function is one call of the same service function the JSON API's 
   ``get_job``, ``result_file``; ``server.core.lifecycle.request_cancel``
   (``POST /jobs/{id}/cancel``); ``server.jobs.schemas.JobCreate`` (the request body);
 * ``server.core``: ``deps`` (``SessionDep``, ``SettingsDep``), ``errors.ServiceError``,
-  ``storage.RESULT_FILES``, ``settings.Settings``.
+  ``storage.RESULT_FILES`` and ``RESULT_MEDIA_TYPES``, ``settings.Settings``.
 
 The web app imports two rooms' services, so it sits above the rooms (``tests/test_import_layers``):
 a front end over them, included by the composition root.
@@ -24,25 +24,27 @@ from starlette.requests import Request
 
 from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep  # noqa: F401 - re-exported for the routes
-from server.core.errors import ServiceError
+from server.core.errors import Invalid, ServiceError
 from server.core.scene_files import load_scene_for_job
 from server.core.schemas import JobStored, SceneStored
 from server.core.settings import Settings, get_settings  # noqa: F401 - re-exported
-from server.core.storage import RESULT_FILES
+from server.core.storage import RESULT_FILES, RESULT_MEDIA_TYPES
 from server.jobs import service as jobs
 from server.jobs.schemas import JobCreate
 from server.scenes import service as scenes
 from server.scenes.uploads import receive_multipart
 
 __all__ = [
-    "RESULT_FILES", "JobStored", "SceneStored", "ServiceError", "SessionDep", "Settings",
+    "RESULT_FILES", "RESULT_MEDIA_TYPES", "JobStored", "SceneStored", "ServiceError", "SessionDep", "Settings",
     "SettingsDep", "api_token", "cancel_job", "get_job", "get_scene", "get_settings",
     "job_request", "list_jobs", "list_scenes", "load_scene", "result_file", "submit_job",
     "upload_scene",
 ]
 
-#: The form's own field besides the upload's.
+#: The form's own fields besides the upload's: its CSRF token, and where the labels come from
+#: (``file``, or ``auto``: the upload's ``labels=auto``).
 CSRF_FIELD = "csrf_token"
+LABELS_SOURCE_FIELD = "labels_source"
 
 
 def api_token(settings: Settings) -> str:
@@ -61,12 +63,21 @@ async def upload_scene(request: Request, session, settings: Settings,
     storage = settings.storage
     staged = await receive_multipart(
         request, storage.new_staging_dir, settings.max_upload_bytes,
-        file_fields=set(scenes.UPLOAD_FILES), text_fields=set(scenes.UPLOAD_FIELDS) | {CSRF_FIELD},
+        file_fields=set(scenes.UPLOAD_FILES),
+        text_fields=set(scenes.UPLOAD_FIELDS) | {CSRF_FIELD, LABELS_SOURCE_FIELD},
     )
     try:
         if check_fields is not None:
             check_fields(staged.fields)
         staged.fields.pop(CSRF_FIELD, None)
+        source = staged.fields.pop(LABELS_SOURCE_FIELD, "file")
+        for name, f in list(staged.files.items()):
+            if name != "mesh" and f.size == 0 and not f.filename:
+                del staged.files[name]  # a file input left empty, as a plain form sends it
+        if source == scenes.AUTO_LABELS:
+            staged.fields["labels"] = scenes.AUTO_LABELS
+        elif source != "file":
+            raise Invalid(f"labels come from a file or 'auto', got {source[:40]!r}")
         return await run_in_threadpool(scenes.create_scene_from_upload, session, storage, staged)
     finally:
         staged.cleanup()

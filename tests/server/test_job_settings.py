@@ -38,9 +38,12 @@ def test_bad_settings_are_invalid_with_lasst_message():
 
 def test_the_api_serves_every_file_a_run_writes():
     from lasst.pipeline import OUTPUT_FILES
-    from server.core.storage import RESULT_FILES
+    from lasst.scene.export import RESULT_FORMATS
+    from server.core.storage import EXPORT_FORMATS, RESULT_FILES
 
-    assert sorted(RESULT_FILES.values()) == sorted(OUTPUT_FILES)
+    exports = [RESULT_FORMATS[f] for f in EXPORT_FORMATS]
+    assert sorted(RESULT_FILES.values()) == sorted(set(OUTPUT_FILES) | set(exports))
+    assert {"scene.glb", "scene.ply"} <= set(RESULT_FILES.values())
 
 
 def test_the_api_and_the_worker_parent_do_not_load_torch():

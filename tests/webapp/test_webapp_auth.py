@@ -180,6 +180,15 @@ def test_forms_work_without_javascript(webapp_service, small_room):
         progress = c.get(f"/app/jobs/progress.json?ids={job_id},nope").json()["jobs"]
         assert progress[0]["percent"] == 100 and progress[0]["status_text"] == "Done"
         assert progress[1] == {"id": "nope", "missing": True}
+        job_page = c.get(f"/app/jobs/{job_id}").text
+        for name in ("result.obj", "result.glb", "result.ply"):
+            assert f'href="/app/jobs/{job_id}/files/{name}"' in job_page, name
+        assert "Restyled mesh (GLB, for Blender, Unity or a web viewer)" in job_page
+        glb = c.get(f"/app/jobs/{job_id}/files/result.glb")
+        assert glb.status_code == 200 and glb.content[:4] == b"glTF"
+        assert glb.headers["content-type"] == "model/gltf-binary"
+        assert glb.content == webapp_service.client.get(f"/jobs/{job_id}/result.glb").content
+        assert c.get(f"/app/jobs/{job_id}/files/result.ply").content[:3] == b"ply"
         colors = c.get(f"/app/jobs/{job_id}/colors.bin")
         assert colors.content[:4] == b"LSC1" and len(colors.content) == 8 + (1514 * 3 + 2)
         mesh_bin = c.get(f"/app/scenes/{scene_url.rsplit('/', 1)[1]}/mesh.bin",
@@ -188,5 +197,41 @@ def test_forms_work_without_javascript(webapp_service, small_room):
         assert c.get(f"/app/jobs/{job_id}/files/secrets.txt").status_code == 404
         missing = c.get("/app/jobs/00000000-0000-0000-0000-000000000000")
         assert missing.status_code == 404 and "not found" in missing.text
+    finally:
+        c.close()
+
+
+def test_plain_form_upload_predicts_labels(webapp_service, tmp_path):
+    """An unlabelled scan with "Labels come from: a prediction"; the empty file input a plain
+    form sends is ignored, and the scene page says how the labels were made."""
+    from lasst.synthetic_scans import make_scan_room, write_scan_ply
+
+    mesh = write_scan_ply(make_scan_room(seed=4), tmp_path / "my_scan.ply", textured=False)
+    c = sign_in(webapp_service.base_url)
+    try:
+        csrf = _csrf(c.get("/app/scenes").text)
+        # As a browser sends the form: every input, the empty ones as filename="" parts.
+        boundary = "----lasst-form-boundary"
+        parts = [("csrf_token", None, csrf.encode()), ("labels_source", None, b"auto"),
+                 ("name", None, b"My scan"), ("mesh", mesh.name, mesh.read_bytes()),
+                 ("labels", "", b""), ("predicted_labels", "", b"")]
+        body = b"".join(
+            f'--{boundary}\r\nContent-Disposition: form-data; name="{name}"'.encode()
+            + (b"" if filename is None else f'; filename="{filename}"\r\n'
+               "Content-Type: application/octet-stream".encode())
+            + b"\r\n\r\n" + content + b"\r\n" for name, filename, content in parts
+        ) + f"--{boundary}--\r\n".encode()
+        r = c.post("/app/scenes", content=body,
+                   headers={"Content-Type": f"multipart/form-data; boundary={boundary}"})
+        assert r.status_code == 303, r.text[:300]
+        page = c.get(r.headers["location"]).text
+        assert "Labels predicted on upload: floor, walls and ceiling from the geometry" in page
+        assert "ceiling (" in page and "floor (" in page and "wall (" in page
+        scene_id = r.headers["location"].rsplit("/", 1)[1]
+        api = webapp_service.client.get(f"/scenes/{scene_id}").json()
+        assert api["labels_provenance"]["structure"]["up_axis"] == "+z"
+        r = c.post("/app/scenes", data={"csrf_token": _csrf(page), "labels_source": "guess"},
+                   files={"mesh": (mesh.name, mesh.read_bytes())})
+        assert r.status_code == 422 and "labels come from a file or" in r.text
     finally:
         c.close()

@@ -37,7 +37,7 @@ def test_sigkill_mid_job_then_new_worker_completes(pg_service, worker_factory, s
     entries = sorted(p.name for p in results.iterdir() if job_id in p.name)
     assert entries == [job_id], entries  # exactly one result, no temp dir left
     assert sorted(p.name for p in (results / job_id).iterdir()) == [
-        "after.png", "before.png", "report.json", "scene.obj"]
+        "after.png", "before.png", "report.json", "scene.glb", "scene.obj", "scene.ply"]
     assert pg_service.client.get(f"/jobs/{job_id}/result.obj").status_code == 200
 
 
@@ -70,11 +70,16 @@ def test_cancel_running_and_queued(pg_service, worker_factory, scene_id):
     assert q["status"] == "cancelled" and q["attempts"] == 0
 
 
+@pytest.mark.parametrize("exports_written", [True, False])
 def test_rerun_adopts_a_result_written_before_the_crash(pg_service, worker_factory, scene_id,
-                                                        room, tiny_clip):
-    """A worker killed after renaming its result into place, before recording it: the next
-    attempt finds the complete result and records it instead of computing another."""
+                                                        room, tiny_clip, exports_written):
+    """A worker killed after writing its result (the run's directory renamed into place, the
+    GLB and PLY beside it), before recording it: the next attempt finds the complete result and
+    records it instead of computing another. Killed before the exports were written, the result
+    is incomplete and the job runs again."""
     import sqlalchemy as sa
+
+    from worker.tasks import write_exports
 
     from lasst.clip import load_clip
     from lasst.pipeline import run_to_directory
@@ -95,11 +100,15 @@ def test_rerun_adopts_a_result_written_before_the_crash(pg_service, worker_facto
     (results / f".{job['id']}.tmp-crashed").mkdir(parents=True)
     settings = StylizeSettings.from_dict(job["settings"]).replace(device="cpu", threads=1)
     run_to_directory(room, job["prompts"], settings, load_clip(str(tiny_clip), "cpu"), out)
+    if exports_written:
+        write_exports(out, room)
     stamp = (out / "report.json").stat().st_mtime_ns
 
     worker_factory()
     done = pg_service.wait_status(job["id"], ("succeeded",), timeout=60)
     assert done["attempts"] == 2
     assert done["progress"]["iteration"] == 3
-    assert (out / "report.json").stat().st_mtime_ns == stamp  # adopted, not recomputed
+    adopted = (out / "report.json").stat().st_mtime_ns == stamp
+    assert adopted is exports_written  # adopted, not recomputed, only when complete
+    assert pg_service.client.get(f"/jobs/{job['id']}/result.glb").content[:4] == b"glTF"
     assert sorted(p.name for p in results.iterdir() if job["id"] in p.name) == [job["id"]]

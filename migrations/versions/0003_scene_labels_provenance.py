@@ -15,11 +15,11 @@ branch_labels = None
 depends_on = None
 
 
+# Plain ALTER TABLE on both databases (SQLite >= 3.35 drops columns): a batch copy of
+# ``scenes`` would trip the jobs' foreign keys on SQLite.
 def upgrade() -> None:
-    with op.batch_alter_table("scenes") as batch:
-        batch.add_column(sa.Column("labels_provenance", sa.JSON(), nullable=True))
+    op.add_column("scenes", sa.Column("labels_provenance", sa.JSON(), nullable=True))
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("scenes") as batch:
-        batch.drop_column("labels_provenance")
+    op.drop_column("scenes", "labels_provenance")

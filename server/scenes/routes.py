@@ -24,7 +24,9 @@ SCENE_UPLOAD_SCHEMA = {
                     "required": ["mesh"],
                     "properties": {
                         "mesh": {"type": "string", "format": "binary",
-                                 "description": "PLY or OBJ mesh (ScanNet: the _vh_clean_2.ply)"},
+                                 "description": "PLY or OBJ mesh (ScanNet: the _vh_clean_2.ply)",
+                                 "examples": ["a PLY, OBJ (vertex colours) or GLB (a phone scan: "
+                                              "textured, y-up) file"]},
                         "labels": {"type": "string", "format": "binary",
                                    "description": "optional: .labels.ply, .txt (one int per line), .npy or SceneNN .xml",
                                    "anyOf": [

@@ -35,7 +35,7 @@ AUTO_LABELS = "auto"
 #: Where predicted labels are stored in a scene's directory (their sidecar beside them).
 AUTO_LABELS_FILE = "mesh.txt"
 
-MESH_SUFFIXES = (".ply", ".obj")
+MESH_SUFFIXES = (".ply", ".obj", ".glb")
 LABEL_SUFFIXES = (".labels.ply", ".ply", ".txt", ".npy", ".xml")
 PREDICTED_SUFFIXES = (".txt", ".npy")
 
@@ -52,6 +52,8 @@ def _mesh_suffix(filename: str | None, head: bytes) -> str:
     suffix = _suffix_from_name(filename, MESH_SUFFIXES)
     if suffix:
         return suffix
+    if head.startswith(b"glTF"):
+        return ".glb"
     return ".ply" if head.startswith(b"ply") else ".obj"
 
 

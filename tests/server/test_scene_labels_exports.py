@@ -74,6 +74,22 @@ def test_labels_auto_predicts_structure_and_records_how(pg_service, scan_room, s
     assert again["labels_provenance"] == how
 
 
+def test_labels_auto_on_a_textured_yup_glb(pg_service, scan_room, tmp_path):
+    """A phone scan as scanner apps export it: GLB, y-up, textured, several meshes under node
+    transforms, no labels."""
+    from lasst.synthetic_scans import write_scan_glb
+
+    glb = write_scan_glb(scan_room, tmp_path / "scan.glb", up="+y")
+    files = {"mesh": ("scan", glb.read_bytes(), "model/gltf-binary")}  # no suffix: by content
+    r = pg_service.client.post("/scenes", files=files, data={"labels": "auto"})
+    assert r.status_code == 201, r.text
+    scene = r.json()
+    assert scene["num_vertices"] == len(scan_room.vertices) and scene["has_colors"]
+    assert {"wall", "floor", "ceiling"} <= {c["name"] for c in scene["categories"]}
+    assert scene["labels_provenance"]["structure"]["up_axis"] == "+y"  # in the file's own frame
+    assert (pg_service.data_dir / "scenes" / scene["id"] / "mesh.glb").is_file()
+
+
 def test_uploaded_labels_have_no_provenance(pg_service, scannet_pair):
     mesh, labels = scannet_pair
     r = pg_service.upload_scene(mesh, labels)

@@ -8,8 +8,8 @@ A run, step by step:
 2. remove what an earlier, killed attempt left (``results/.<id>.tmp-*``, a partial
    ``results/<id>``), or adopt a complete result a killed attempt wrote but could not record;
 3. load the scene and CLIP, run ``lasst.pipeline.run_to_directory`` into ``results/<id>`` (it
-   writes a temporary directory and renames it) and write the mesh's exports beside it
-   (``write_exports``), while a monitor thread writes progress and a
+   writes the mesh and its exports into a temporary directory and renames it), while a
+   monitor thread writes progress and a
    heartbeat at most every ``progress_interval_s`` and watches the cancel flag and the soft limit;
 4. record the final status only if this attempt still owns the job.
 """
@@ -34,7 +34,7 @@ from server.core.queue import TASK_NAME
 from server.core.rows import get_scene
 from server.core.scene_files import load_scene_for_job
 from server.core.settings import Settings, get_settings
-from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MESH
+from server.core.storage import EXPORT_FORMATS, RESULT_FILES
 from worker.app import celery_app
 
 log = logging.getLogger("lasst.worker")
@@ -152,19 +152,6 @@ def _outcome(job_id: str, attempt: int, ok: bool, status: str) -> str:
     return status
 
 
-def write_exports(out_dir: Path, scene) -> None:
-    """The result mesh in the formats of ``EXPORT_FORMATS``, beside the run's ``scene.obj``.
-
-    The one place the service writes them, until ``lasst.pipeline.run_to_directory`` writes them
-    inside its own all-or-nothing directory; each file is written to a temporary name and renamed.
-    """
-    from lasst.scene import read_obj_colors
-    from lasst.scene.export import write_result_files
-
-    colors = read_obj_colors(out_dir / RESULT_MESH)
-    write_result_files(out_dir, scene, colors, EXPORT_FORMATS)
-
-
 def _complete(out_dir: Path) -> bool:
     """Whether ``out_dir`` holds every result file the API serves."""
     return all((out_dir / name).is_file() for name in RESULT_FILES.values())
@@ -196,7 +183,8 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
     storage.remove_partial_results(job.id)
     out_dir = storage.result_dir(job.id)
     if out_dir.exists() and not _complete(out_dir):
-        # Killed between the run and its exports: run again rather than adopt a partial result.
+        # A result without every file the API serves (written by an older version): run again
+        # rather than adopt it.
         shutil.rmtree(out_dir, ignore_errors=True)
     with session_scope() as session:
         adopted = lifecycle.adopt(session, storage, claim)
@@ -226,9 +214,8 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
             report = RunReport.from_json(run_to_directory(
                 scene, dict(job.prompts), st, clip, out_dir,
                 progress=monitor.on_progress, should_cancel=monitor.should_cancel,
-                log=lambda msg: log.info("job %s: %s", job_id, msg),
+                log=lambda msg: log.info("job %s: %s", job_id, msg), formats=EXPORT_FORMATS,
             ))
-            write_exports(out_dir, scene)
         except Cancelled:
             monitor.stop()
             if monitor.lost:

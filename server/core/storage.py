@@ -24,9 +24,8 @@ from lasst.scene.export import RESULT_FORMATS
 
 #: The stylised mesh a run writes.
 RESULT_MESH = "scene.obj"
-#: The stylised mesh's engine-ready copies (``lasst.scene.export.write_result_files``). Until
-#: ``lasst.pipeline.run_to_directory`` writes them itself, the worker writes them beside the
-#: run's files (``worker.tasks.write_exports``, the one place).
+#: The stylised mesh's engine-ready copies, which the worker asks ``run_to_directory`` for
+#: (``formats=``; written by ``lasst.scene.export.write_result_files``).
 EXPORT_FORMATS = ("glb", "ply")
 #: The service's one list of result files: the API's name -> the file a run writes.
 #: It is not read from ``lasst.pipeline.OUTPUT_FILES`` because importing the pipeline loads torch,

@@ -74,12 +74,12 @@ def test_cancel_running_and_queued(pg_service, worker_factory, scene_id):
 def test_rerun_adopts_a_result_written_before_the_crash(pg_service, worker_factory, scene_id,
                                                         room, tiny_clip, exports_written):
     """A worker killed after writing its result (the run's directory renamed into place, the
-    GLB and PLY beside it), before recording it: the next attempt finds the complete result and
-    records it instead of computing another. Killed before the exports were written, the result
-    is incomplete and the job runs again."""
+    GLB and PLY in it), before recording it: the next attempt finds the complete result and
+    records it instead of computing another. A result without the exports (as an older version
+    wrote them) is incomplete and the job runs again."""
     import sqlalchemy as sa
 
-    from worker.tasks import write_exports
+    from server.core.storage import EXPORT_FORMATS
 
     from lasst.clip import load_clip
     from lasst.pipeline import run_to_directory
@@ -99,9 +99,8 @@ def test_rerun_adopts_a_result_written_before_the_crash(pg_service, worker_facto
     out = results / job["id"]
     (results / f".{job['id']}.tmp-crashed").mkdir(parents=True)
     settings = StylizeSettings.from_dict(job["settings"]).replace(device="cpu", threads=1)
-    run_to_directory(room, job["prompts"], settings, load_clip(str(tiny_clip), "cpu"), out)
-    if exports_written:
-        write_exports(out, room)
+    run_to_directory(room, job["prompts"], settings, load_clip(str(tiny_clip), "cpu"), out,
+                     formats=EXPORT_FORMATS if exports_written else ())
     stamp = (out / "report.json").stat().st_mtime_ns
 
     worker_factory()

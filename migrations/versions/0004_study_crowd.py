@@ -2,7 +2,7 @@
 contexts; participants' platform ids, preview flag and enrolment address hash
 
 Revision ID: 0004_study_crowd
-Revises: 0002_study_app
+Revises: 0003_scene_labels_provenance
 Create Date: 2026-12-14
 """
 from __future__ import annotations
@@ -14,7 +14,7 @@ from server.core.db import UTCDateTime
 
 
 revision = '0004_study_crowd'
-down_revision = '0002_study_app'
+down_revision = '0003_scene_labels_provenance'
 branch_labels = None
 depends_on = None
 

@@ -25,6 +25,7 @@ from server.core.deps import require_token
 from server.core.errors import ServiceError
 from server.core.schemas import ErrorResponse
 from server.core.settings import get_settings
+from server.experiments.routes import router as experiments_router
 from server.health.routes import router as health_router
 from server.jobs.routes import router as jobs_router
 from server.scenes.routes import router as scenes_router
@@ -105,6 +106,7 @@ def create_app() -> FastAPI:
     application.include_router(health_router)
     application.include_router(scenes_router, **guarded)
     application.include_router(jobs_router, **guarded)
+    application.include_router(experiments_router, **guarded)
     study_routes.include_study(application)
     return application
 

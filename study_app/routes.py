@@ -30,8 +30,9 @@ from sqlalchemy import select
 from server.core.deps import SessionDep, SettingsDep, require_token
 from server.core.errors import Invalid, NotFound, ServiceError
 from study_app.models import Participant, Study
-from study_app.schemas import ChoiceIn, StudyCreate
-from study_app.services import assets, pairs, participation, results, studies
+from study_app.schemas import ChoiceIn, ExperimentStudyCreate, StudyCreate
+from study_app.services import (assets, experiment_study, pairs, participation, results,
+                                studies)
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +91,18 @@ def refresh_pairs(study_id: str, session: SessionDep, settings: SettingsDep) -> 
     return {"pairs_added": added, **studies.study_detail(session, study)}
 
 
+@admin_router.post("/experiments/{experiment_id}/study", tags=["experiments"],
+                   summary="The experiment's study: its variants against its base, paired by run "
+                           "and seed (created once; later calls add newly finished pairs)")
+def study_from_experiment(experiment_id: str, session: SessionDep, settings: SettingsDep,
+                          response: Response,
+                          body: ExperimentStudyCreate | None = None) -> dict:
+    study, added, created = experiment_study.study_from_experiment(
+        session, settings.storage, experiment_id, body or ExperimentStudyCreate())
+    response.status_code = status.HTTP_201_CREATED if created else status.HTTP_200_OK
+    return {"created": created, "pairs_added": added, **studies.study_detail(session, study)}
+
+
 @admin_router.get("/studies/{study_id}/results",
                   summary="Preference table (Table 1): rate of A, n, Wilson 95% CI, binomial p")
 def get_results(study_id: str, session: SessionDep,
@@ -106,6 +119,16 @@ def get_results_csv(study_id: str, session: SessionDep,
     study = studies.get_study(session, study_id)
     res = results.results(session, study, _bool_query(exclude, "exclude"))
     return _csv(results.results_csv(res), f"study-{study.id}-results.csv")
+
+
+@admin_router.get("/studies/{study_id}/results.png", response_class=Response,
+                  responses={200: {"content": {"image/png": {}}}},
+                  summary="Table 1's picture: preference rate of A per comparison and dataset, "
+                          "95% interval, the 50% line")
+def get_results_png(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
+    study = studies.get_study(session, study_id)
+    res = results.results(session, study, _bool_query(exclude, "exclude"))
+    return Response(results.results_png(res), media_type="image/png")
 
 
 @admin_router.get("/studies/{study_id}/choices.csv", response_class=PlainTextResponse,

@@ -64,3 +64,21 @@ class ChoiceIn(BaseModel):
     trial: str = Field(min_length=1, max_length=64)
     side: Literal["left", "right"]
     response_ms: int | None = Field(default=None, ge=0, le=7 * 24 * 3600 * 1000)
+
+
+class ExperimentStudyCreate(BaseModel):
+    """``POST /experiments/{id}/study``: the study's settings; its comparisons and pairs come
+    from the experiment (its variants against its base, paired by run and seed)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str | None = Field(default=None, min_length=1, max_length=255,
+                             description="Admin-facing name; default: the experiment's")
+    title: str = Field(default="Room style study", min_length=1, max_length=255,
+                       description="Page title participants see; must not reveal the settings")
+    consent_text: str | None = Field(default=None, max_length=20000)
+    group_size: int = Field(default=30, ge=1, le=500)
+    groups_per_participant: int = Field(default=10, ge=1, le=100)
+    catch_trials: int = Field(default=0, ge=0, le=50)
+    exclusion: ExclusionRule = Field(default_factory=ExclusionRule)
+    completion_code: str | None = Field(default=None, min_length=1, max_length=64)

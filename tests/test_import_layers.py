@@ -24,7 +24,8 @@ PACKAGES = ("lasst", "server", "worker", "study_app")
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("library", ("lasst",)),
     ("server core", ("server.core",)),
-    ("rooms", ("server.health", "server.scenes", "server.jobs", "worker", "study_app")),
+    ("rooms", ("server.health", "server.scenes", "server.jobs", "server.experiments", "worker",
+               "study_app")),
     ("composition root", ("server.app", "server.cli", "server")),
 )
 UNITS = {unit: rank for rank, (_, units) in enumerate(LAYERS) for unit in units}
@@ -123,5 +124,6 @@ def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
         "study_app.services.pairs": "from study_app.services.assets import asset_token\n",
     }
     assert violations(good) == []
-    assert violations({"server.experiments.routes": "x = 1\n"}) == [
-        "server.experiments.routes: belongs to no layer; add its package to LAYERS"]
+    assert violations({"server.reports.routes": "x = 1\n"}) == [
+        "server.reports.routes: belongs to no layer; add its package to LAYERS"]
+    assert violations({"server.experiments.service": "from server.jobs import service\n"})

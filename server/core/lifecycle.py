@@ -20,7 +20,7 @@ import logging
 import os
 import socket
 from dataclasses import dataclass
-from typing import Any, Iterable, Literal
+from typing import Any, Callable, Iterable, Literal
 
 from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session
@@ -73,6 +73,20 @@ def enqueue_new(session: Session, job_id: str) -> None:
     if send([job_id]):
         return
     session.execute(delete(Job).where(Job.id == job_id, Job.status == "queued", Job.attempts == 0))
+    session.commit()
+    raise Unavailable("the job queue (broker) is unreachable; try again later")
+
+
+def enqueue_new_batch(session: Session, job_ids: list[str],
+                      release: Callable[[Session], None]) -> None:
+    """Send just-created jobs that belong together (an experiment's); when the broker does not
+    take every one, ``release`` removes what refers to them, the jobs are removed (a message
+    already sent finds no job and is dropped) and the client is told 503."""
+    if len(send(job_ids)) == len(job_ids):
+        return
+    release(session)
+    session.execute(delete(Job).where(Job.id.in_(job_ids), Job.status == "queued",
+                                      Job.attempts == 0))
     session.commit()
     raise Unavailable("the job queue (broker) is unreachable; try again later")
 

@@ -18,6 +18,7 @@ from sqlalchemy import (
     Integer,
     String,
     Text,
+    UniqueConstraint,
 )
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
@@ -109,3 +110,56 @@ class Job(Base):
     finished_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
     scene: Mapped[Scene] = relationship(back_populates="jobs")
+
+
+# --- experiments: a matrix of runs x variants x seeds expanded into jobs -----------------------
+class Experiment(Base):
+    """One request of ``POST /experiments``: its validated body (``spec``, the shape of
+    ``lasst.experiments.ExperimentSpec.to_dict``) and what the expansion left out (``skipped``).
+    Its jobs are the ``experiment_jobs`` rows; its status is derived from theirs."""
+
+    __tablename__ = "experiments"
+
+    id: Mapped[str] = mapped_column(String(36), primary_key=True, default=new_id)
+    name: Mapped[str] = mapped_column(String(255), nullable=False)
+    spec: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
+    skipped: Mapped[list[dict[str, Any]]] = mapped_column(JSON, nullable=False, default=list)
+    clip_model: Mapped[str] = mapped_column(String(1024), nullable=False, default="")
+    idempotency_key: Mapped[str | None] = mapped_column(String(255), nullable=True, unique=True)
+    request_hash: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    cancel_requested: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False)
+    # The study made from this experiment (``POST /experiments/{id}/study``). No foreign key:
+    # the study's tables belong to the study room, a layer above these models.
+    study_id: Mapped[str | None] = mapped_column(String(36), nullable=True, unique=True)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+
+    jobs: Mapped[list["ExperimentJob"]] = relationship(
+        back_populates="experiment", cascade="all, delete-orphan", passive_deletes=True)
+
+
+class ExperimentJob(Base):
+    """A job as one cell of an experiment: run (index into the spec's runs), variant, seed.
+
+    ``reused``: the job existed (succeeded, same scene, prompts, settings and CLIP model) before
+    the experiment asked for it. One job may be a cell of several experiments."""
+
+    __tablename__ = "experiment_jobs"
+    __table_args__ = (
+        UniqueConstraint("experiment_id", "run", "variant", "seed", name="uq_experiment_jobs_cell"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    experiment_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("experiments.id", ondelete="CASCADE"), nullable=False, index=True)
+    job_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("jobs.id", ondelete="RESTRICT"), nullable=False, index=True)
+    run: Mapped[int] = mapped_column(Integer, nullable=False)
+    variant: Mapped[str] = mapped_column(String(255), nullable=False)
+    variant_index: Mapped[int] = mapped_column(Integer, nullable=False)
+    seed: Mapped[int] = mapped_column(Integer, nullable=False)
+    # lasst.experiments.content_key of the cell: scene, prompts and every setting.
+    content_key: Mapped[str] = mapped_column(String(64), nullable=False, index=True)
+    reused: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False)
+
+    experiment: Mapped[Experiment] = relationship(back_populates="jobs")
+    job: Mapped[Job] = relationship()

@@ -44,6 +44,9 @@ class Settings(BaseSettings):
     threads: int = Field(default=0, ge=0, description="torch CPU threads per job; 0 = all physical cores")
     max_upload_mb: float = Field(default=200, gt=0, description="Cap on one upload request, in MiB.")
     max_iterations: int = Field(default=5000, ge=1, description="Largest `iterations` a job may ask for.")
+    max_experiment_jobs: int = Field(
+        default=500, ge=1, description="Most jobs one experiment may expand to (POST /experiments)."
+    )
 
     # Worker behaviour.
     job_time_limit_s: int = Field(

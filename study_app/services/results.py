@@ -167,3 +167,19 @@ def results_csv(res: dict[str, Any]) -> str:
                      for f in RESULT_FIELDS]
         w.writerow(line)
     return buf.getvalue()
+
+
+def results_png(res: dict[str, Any]) -> bytes:
+    """Table 1 drawn by ``lasst.experiments.plots.plot_results`` (one bar per comparison and
+    dataset, where someone chose)."""
+    import tempfile
+    from pathlib import Path
+
+    from lasst.experiments.plots import plot_results
+
+    rows = [{"comparison": row["comparison"], "dataset": col, **row["cells"][col]}
+            for row in res["table"] for col in res["columns"]]
+    with tempfile.TemporaryDirectory(prefix="lasst-results-") as d:
+        path = Path(d) / "results.png"
+        plot_results(rows, path, title=f"{res['name']}: preference for A (95% interval)")
+        return path.read_bytes()

@@ -65,7 +65,7 @@ def test_upgrade_downgrade(backend, request):
     assert {"scenes", "jobs", "alembic_version"} <= _tables(url)
 
     command.upgrade(cfg, "head")
-    assert {"scenes", "jobs"} <= _tables(url)
+    assert {"scenes", "jobs", "experiments", "experiment_jobs"} <= _tables(url)
     assert _diff(url) == [], "models and migrations disagree"
 
     # The job columns the worker and the study app rely on exist.
@@ -75,6 +75,8 @@ def test_upgrade_downgrade(backend, request):
     assert {"settings", "idempotency_key", "cancel_requested", "attempts", "heartbeat_at",
             "result_dir", "clip_score"} <= cols
 
+    command.downgrade(cfg, "0002_study_app")
+    assert "studies" in _tables(url) and not {"experiments", "experiment_jobs"} & _tables(url)
     command.downgrade(cfg, "base")
     assert _tables(url) <= {"alembic_version"}
     command.upgrade(cfg, "head")

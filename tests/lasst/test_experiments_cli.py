@@ -179,8 +179,8 @@ def test_bad_experiment_is_one_line_and_writes_nothing(experiment_file, tmp_path
 
 
 def test_submit_validates_first_and_reports_an_unreachable_service_in_one_line(experiment_file):
-    # The service side of `submit` (POST /experiments) does not exist yet; what can be checked
-    # now is that a bad file fails before any upload and a dead URL is one line.
+    # Against a real service: tests/server/test_experiments_serve.py. Here: a bad file fails
+    # before any upload and a dead URL is one line.
     bad = experiment_file.parent / "submit-bad.toml"
     bad.write_text(experiment_file.read_text() + '[variants]\nbase = { colour = "red" }\n')
     proc = run_lasst("experiment", "submit", bad, "--url", "http://127.0.0.1:9")

@@ -82,7 +82,10 @@ def enqueue_new_batch(session: Session, job_ids: list[str],
     """Send just-created jobs that belong together (an experiment's); when the broker does not
     take every one, ``release`` removes what refers to them, the jobs are removed (a message
     already sent finds no job and is dropped) and the client is told 503."""
-    if len(send(job_ids)) == len(job_ids):
+    for job_id in job_ids:
+        if not send([job_id]):
+            break           # the broker is down: do not wait on it once per job
+    else:
         return
     release(session)
     session.execute(delete(Job).where(Job.id.in_(job_ids), Job.status == "queued",

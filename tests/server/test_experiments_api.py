@@ -149,3 +149,25 @@ def test_experiment_expands_into_recorded_jobs_and_cancels(pg_service, scenes):
     assert done["counts"]["cancelled"] == 16 and done["remaining_iterations"] == 0
     assert all(c.get(f"/jobs/{cell['job_id']}").json()["status"] == "cancelled"
                for cell in exp["cells"])
+
+
+def test_broker_unreachable_creates_nothing(pg_service, scenes, tmp_path):
+    import httpx
+
+    from lasst_server_testlib import TOKEN, base_env, free_port, start_api, stop_proc
+
+    env = base_env(tmp_path / "data", tmp_path, LASST_DATABASE_URL=pg_service.db_url,
+                   LASST_BROKER_URL=f"redis://127.0.0.1:{free_port()}/5", LASST_API_TOKEN=TOKEN,
+                   LASST_RECOVER_ON_STARTUP="false")
+    proc, url = start_api(env, tmp_path / "api.log")
+    try:
+        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {TOKEN}"},
+                          timeout=120) as client:
+            before = counts(pg_service)
+            r = client.post("/experiments", json=body_for(scenes, variants={"base": {}},
+                                                          seeds=[7, 8]),
+                            headers={"Idempotency-Key": "broker-down"})
+            assert r.status_code == 503 and "broker" in r.json()["detail"], r.text
+            assert counts(pg_service) == before
+    finally:
+        stop_proc(proc)

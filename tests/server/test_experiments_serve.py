@@ -134,8 +134,11 @@ def test_table2_cells_are_the_jobs_own_reports(served):
         assert row["n_runs"] == len(reps) and row["n_categories"] == len(cats)
         assert row["clip_score_eval_mean"] == pytest.approx(statistics.fmean(per_job), abs=1e-12)
         assert row["clip_score_eval_sd"] == pytest.approx(statistics.stdev(per_job), abs=1e-12)
-        train = [statistics.fmean(c["clip_score_train"] for c in r["categories"]) for r in reps]
-        assert row["clip_score_train_mean"] == pytest.approx(statistics.fmean(train), abs=1e-12)
+        if all("clip_score_train" in c for c in cats):
+            train = [statistics.fmean(c["clip_score_train"] for c in r["categories"]) for r in reps]
+            assert row["clip_score_train_mean"] == pytest.approx(statistics.fmean(train), abs=1e-12)
+        else:       # a report of a lasst that records one score only
+            assert row["clip_score_train_mean"] is None
         opt = [c["optimize_seconds"] for c in cats]
         assert row["optimize_seconds_mean"] == pytest.approx(statistics.fmean(opt), abs=1e-12)
         assert row["optimize_seconds_sd"] == pytest.approx(statistics.stdev(opt), abs=1e-12)
@@ -220,7 +223,7 @@ def test_study_from_experiment_pairs_once_and_table1(served):
                     continue
                 r = p.post(f"/study/{sid}/choice", json={"trial": cfg["trial"], "side": side,
                                                          "response_ms": 900})
-                assert r.status_code == 200, r.text
+                assert r.status_code == 201 and r.json()["duplicate"] is False, r.text
                 answered += 1
         finally:
             p.close()

@@ -55,7 +55,9 @@ def experiment_file(tmp_path_factory, tiny_clip):
 def served(env, experiment_file, tmp_path_factory):
     """`lasst serve`, the experiment submitted with `lasst experiment submit` and run to the end;
     yields (serve, experiment as created, experiment finished, progress snapshots)."""
-    s = Serve(tmp_path_factory.mktemp("data"), env)
+    data = tmp_path_factory.mktemp("data")
+    s = Serve(data, env)
+    s.data_dir = data
     try:
         proc = lasst("experiment", "submit", experiment_file, "--url", s.url, "--token", s.token,
                      env=env)
@@ -267,3 +269,58 @@ def test_cli_run_gives_the_same_table2_rows(served, env, experiment_file, tmp_pa
         assert len(a["job_ids"]) == len(b["job_ids"])
     assert local["skipped"] == service["skipped"]
     shutil.rmtree(out)
+
+
+def _wait_final(s, experiment_id, timeout=180):
+    deadline = time.monotonic() + timeout
+    while True:
+        exp = s.client.get(f"/experiments/{experiment_id}").json()
+        if exp["status"] not in ("queued", "running"):
+            return exp
+        assert time.monotonic() < deadline, exp
+        time.sleep(0.3)
+
+
+def test_failed_job_reason_and_cancel_of_a_running_experiment(served, experiment_file):
+    s, _, exp, _ = served
+    c = s.client
+    spec = exp["spec"]
+    # a scene whose stored mesh is damaged after upload: its job fails, with a one-line reason
+    rooms = experiment_file.parent
+    mesh = rooms / "b" / "scene0012_00_vh_clean_2.ply"
+    labels = rooms / "b" / "scene0012_00_vh_clean_2.labels.ply"
+    scene = c.post("/scenes", data={"dataset": "scannet", "name": "broken"}, files={
+        "mesh": (mesh.name, mesh.read_bytes()), "labels": (labels.name, labels.read_bytes())})
+    assert scene.status_code == 201, scene.text
+    stored = s.data_dir / "scenes" / scene.json()["id"] / "mesh.ply"
+    assert stored.is_file()
+    stored.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    body = dict(spec, name="broken", variants={"base": {}}, seeds=[0],
+                runs=[{"scene_id": scene.json()["id"], "prompts": {"floor": "marble floor"}}])
+    r = c.post("/experiments", json=body)
+    assert r.status_code == 202, r.text
+    broken = _wait_final(s, r.json()["id"])
+    assert broken["status"] == "failed" and broken["counts"]["failed"] == 1
+    (failure,) = broken["failures"]
+    assert failure["job_id"] == broken["cells"][0]["job_id"] and failure["variant"] == "base"
+    assert failure["reason"] and "\n" not in failure["reason"]
+    job = c.get(f"/jobs/{failure['job_id']}").json()
+    assert job["error"].startswith(failure["reason"])
+    table = c.get(f"/experiments/{broken['id']}/table2.json").json()
+    assert table["rows"] == [] and [f["job_id"] for f in table["failures"]] == [failure["job_id"]]
+
+    # cancel while a job runs: the running one stops, the queued ones never start
+    body = dict(spec, name="long", variants={"base": {}}, seeds=[10, 11, 12], iterations=400,
+                runs=[spec["runs"][1]])
+    r = c.post("/experiments", json=body)
+    assert r.status_code == 202, r.text
+    long_id = r.json()["id"]
+    deadline = time.monotonic() + 120
+    while not any(v["iterations_done"] > 0 for v in c.get(f"/experiments/{long_id}").json()[
+            "variants"]):
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    r = c.post(f"/experiments/{long_id}/cancel")
+    assert r.status_code == 202 and r.json()["cancel_requested"] is True
+    final = _wait_final(s, long_id)
+    assert final["status"] == "cancelled" and final["counts"]["cancelled"] == 3, final

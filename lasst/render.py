@@ -2,7 +2,7 @@
 
 Geometry never changes during stylisation, so a rendered pixel is the barycentric blend of its
 triangle's three vertex colours: the image is linear in the colours. `rasterize` ray-casts each
-camera once (Open3D's Embree-backed `RaycastingScene`, no gradients needed; back faces culled
+camera once (Embree, through trimesh's binding `embreex`; no gradients needed; back faces culled
 by default, as the released renderer does) and returns
 `Fragments` (face id and barycentric weights per pixel); `interpolate` is a differentiable gather
 of vertex colours through those fragments. Fragments can be computed once and reused.
@@ -17,10 +17,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 import torch
+from embreex import rtcore_scene
+from embreex.mesh_construction import TriangleMesh
 
-_INVALID_ID = o3d.t.geometry.RaycastingScene.INVALID_ID
+# Face id of a ray that hits nothing: Embree's -1 read as uint32 (Open3D's INVALID_ID too).
+INVALID_ID = np.iinfo(np.uint32).max
 
 
 @dataclass(frozen=True)
@@ -121,53 +123,74 @@ class RenderContext:
         self.faces = torch.from_numpy(faces.astype(np.int64))
         self.faces32 = faces.astype(np.int32)
         self.cull_back_faces = bool(cull_back_faces)
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
-                                  o3d.core.Tensor(faces.astype(np.uint32)))
+        # the winding's normals, (v1 - v0) x (v2 - v0): which side of a triangle is its front
+        tri = self.vertices[self.faces32]
+        self._normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        # robust: Embree's watertight mode, so rays through shared edges do not slip between
+        # the two triangles and leave pinholes of background
+        self._scene = rtcore_scene.EmbreeScene(robust=True)
+        TriangleMesh(self._scene, self.vertices, self.faces32)
 
     def cast(self, cameras: "Cameras") -> tuple[np.ndarray, np.ndarray]:
         """One ray per pixel: (face ids (B, H, W) uint32, INVALID_ID where nothing is seen;
-        Open3D's (u, v) of the hit (B, H, W, 2) float32). With culling, the nearest
-        front-facing hit."""
+        the hit's (u, v), the weights of the triangle's second and third vertex,
+        (B, H, W, 2) float32). With culling, the nearest front-facing hit."""
         rays = look_at_rays(cameras)
-        answer = self._scene.cast_rays(o3d.core.Tensor(rays))
-        prim = answer["primitive_ids"].numpy()
-        uv = answer["primitive_uvs"].numpy()
+        face, uv = self.cast_rays(rays.reshape(-1, 6))
+        return face.reshape(rays.shape[:-1]), uv.reshape(rays.shape[:-1] + (2,))
+
+    def cast_rays(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rays (k, 6) float32, origin xyz then direction xyz: (face ids (k,) uint32,
+        INVALID_ID for a miss; (u, v) of the hit (k, 2) float32). With culling, the nearest
+        front-facing hit."""
+        rays = np.asarray(rays, dtype=np.float32)
+        if rays.ndim != 2 or rays.shape[1] != 6:
+            raise ValueError(f"rays must be (k, 6); got {rays.shape}")
+        face, t_hit, uv = self._cast(rays)
         if self.cull_back_faces:
-            flat = rays.reshape(-1, 6)
-            back = np.flatnonzero(_back_facing(answer, flat))
+            back = np.flatnonzero(self._back_facing(face, rays))
             if len(back):
-                p, u = self._continue(flat[back], answer["t_hit"].numpy().reshape(-1)[back])
-                prim.reshape(-1)[back] = p
-                uv.reshape(-1, 2)[back] = u
-        return prim, uv
+                face[back], uv[back] = self._continue(rays[back], t_hit[back])
+        return face, uv
+
+    def _cast(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest hit of each ray, either side: (face ids uint32, INVALID_ID for a miss; t;
+        (u, v))."""
+        # embreex releases the GIL while Embree traces, so the pipeline's background cast runs
+        # beside the model on another core
+        answer = self._scene.run(np.ascontiguousarray(rays[:, :3]),
+                                 np.ascontiguousarray(rays[:, 3:]), output=1)
+        face = answer["primID"].view(np.uint32)
+        uv = np.stack([answer["u"], answer["v"]], axis=1)
+        return face, answer["tfar"], uv
+
+    def _back_facing(self, face: np.ndarray, rays: np.ndarray) -> np.ndarray:
+        """(k,) bool: the ray hit a triangle whose front faces away from the camera (or that
+        lies in the ray's plane)."""
+        hit = face != INVALID_ID
+        back = np.zeros(len(face), dtype=bool)
+        back[hit] = np.einsum("ij,ij->i", self._normals[face[hit].astype(np.int64)],
+                              rays[hit, 3:]) >= 0
+        return back
 
     def _continue(self, rays: np.ndarray, t_hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The next front-facing hit (face ids, uvs) of `rays` (k, 6), each now on a back face
         at distance `t_hit`; INVALID_ID where there is none."""
-        prim = np.full(len(rays), _INVALID_ID, dtype=np.uint32)
+        face = np.full(len(rays), INVALID_ID, dtype=np.uint32)
         uv = np.zeros((len(rays), 2), dtype=np.float32)
         active = np.arange(len(rays))
         for _ in range(MAX_BACK_FACE_LAYERS):
             rays[:, :3] += (t_hit + _CONTINUE_EPS)[:, None] * rays[:, 3:]
-            answer = self._scene.cast_rays(o3d.core.Tensor(rays))
-            back = _back_facing(answer, rays)
+            f, t, u = self._cast(rays)
+            back = self._back_facing(f, rays)
             done = ~back
-            prim[active[done]] = answer["primitive_ids"].numpy()[done]
-            uv[active[done]] = answer["primitive_uvs"].numpy()[done]
+            face[active[done]] = f[done]
+            uv[active[done]] = u[done]
             if not back.any():
                 break
             active, rays = active[back], np.ascontiguousarray(rays[back])
-            t_hit = answer["t_hit"].numpy()[back]
-        return prim, uv
-
-
-def _back_facing(answer: dict, rays: np.ndarray) -> np.ndarray:
-    """(k,) bool: the ray hit a triangle whose normal points away from the camera (or lies in
-    the ray's plane). Open3D's primitive normals follow the winding, (v1 - v0) x (v2 - v0)."""
-    normals = answer["primitive_normals"].numpy().reshape(-1, 3)
-    facing = np.einsum("ij,ij->i", normals, rays[:, 3:])
-    return (answer["primitive_ids"].numpy().reshape(-1) != _INVALID_ID) & (facing >= 0)
+            t_hit = t[back]
+        return face, uv
 
 
 _DIRECTION_CACHE: dict[tuple[float, int], np.ndarray] = {}
@@ -231,7 +254,7 @@ def look_at_rays(cameras: Cameras) -> np.ndarray:
 
 
 def _barycentrics(uv: np.ndarray) -> np.ndarray:
-    # Open3D's (u, v) weight the triangle's second and third vertices.
+    # Embree's (u, v) weight the triangle's second and third vertices.
     bary = np.empty(uv.shape[:-1] + (3,), dtype=np.float32)
     bary[..., 0] = 1.0 - uv[..., 0] - uv[..., 1]
     bary[..., 1:] = uv
@@ -241,7 +264,7 @@ def _barycentrics(uv: np.ndarray) -> np.ndarray:
 def rasterize(ctx: RenderContext, cameras: Cameras) -> Fragments:
     """Cast one ray per pixel for every camera; returns the per-pixel `Fragments` (CPU)."""
     prim, uv = ctx.cast(cameras)
-    hit = prim != _INVALID_ID
+    hit = prim != INVALID_ID
     face_ids = np.where(hit, prim.astype(np.int64), -1)
     bary = _barycentrics(uv)
     bary[~hit] = 0.0
@@ -334,7 +357,7 @@ def rasterize_hits(ctx: RenderContext, cameras: Cameras) -> HitFragments:
     prim, uv = ctx.cast(cameras)
     b, h, w = prim.shape
     prim = prim.reshape(-1)
-    hit = prim != _INVALID_ID
+    hit = prim != INVALID_ID
     bary = _barycentrics(uv.reshape(-1, 2))
     faces = ctx.faces32
     if hit.all():

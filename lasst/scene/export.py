@@ -151,28 +151,25 @@ def bake_colors(uv: np.ndarray, faces: np.ndarray, colors: np.ndarray, size: tup
 
     Each texel centre takes the barycentric blend (in linear light, encoded back to sRGB) of its
     triangle's vertex colours; the triangle is found by casting a ray at the texel through the
-    mesh laid flat in UV space (Open3D). Empty texels next to a chart take the colour of a
-    filled neighbour, ``padding`` rings deep, so bilinear filtering at seams does not bleed in
-    the background.
+    mesh laid flat in UV space (lasst's ray caster, both sides drawn). Empty texels next to a
+    chart take the colour of a filled neighbour, ``padding`` rings deep, so bilinear filtering
+    at seams does not bleed in the background.
     """
-    import open3d as o3d
-
+    from lasst.render import INVALID_ID, RenderContext
     from lasst.scene.textured import linear_to_srgb, srgb_to_linear
 
     h, w = size
     flat = np.concatenate([uv, np.zeros((len(uv), 1))], axis=1).astype(np.float32)
-    cast = o3d.t.geometry.RaycastingScene()
-    cast.add_triangles(o3d.core.Tensor(flat), o3d.core.Tensor(faces.astype(np.uint32)))
+    cast = RenderContext(flat, faces, cull_back_faces=False)
     ys, xs = np.mgrid[0:h, 0:w]
     u = (xs + 0.5) / w
     v = 1.0 - (ys + 0.5) / h
     rays = np.zeros((h, w, 6), dtype=np.float32)
     rays[..., 0], rays[..., 1], rays[..., 2] = u, v, 1.0
     rays[..., 5] = -1.0
-    answer = cast.cast_rays(o3d.core.Tensor(rays))
-    prim = answer["primitive_ids"].numpy()
-    hit = prim != o3d.t.geometry.RaycastingScene.INVALID_ID
-    bary_uv = answer["primitive_uvs"].numpy()
+    prim, bary_uv = cast.cast_rays(rays.reshape(-1, 6))
+    prim, bary_uv = prim.reshape(h, w), bary_uv.reshape(h, w, 2)
+    hit = prim != INVALID_ID
     lin = srgb_to_linear(colors)
     out = np.zeros((h, w, 3))
     tri = faces[prim[hit].astype(np.int64)]

@@ -85,6 +85,31 @@ def _surface_samples(vertices: np.ndarray, faces: np.ndarray, areas: np.ndarray,
     return tri[:, 0] + r1[:, None] * (tri[:, 1] - tri[:, 0]) + r2[:, None] * (tri[:, 2] - tri[:, 0])
 
 
+_RANSAC_HYPOTHESES = 500   # planes tried, in batches
+_RANSAC_BATCH = 50
+
+
+def _ransac_hypotheses(points: np.ndarray, band: float,
+                       rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """``(unit normal, offset)`` of the plane through 3 sampled points that has the most points
+    within ``band``; the hypotheses are scored a batch at a time as one matrix product."""
+    best_count, best = -1, (np.array([0.0, 0.0, 1.0]), 0.0)
+    for _ in range(_RANSAC_HYPOTHESES // _RANSAC_BATCH):
+        tri = points[rng.integers(0, len(points), size=(_RANSAC_BATCH, 3))]   # (k, 3, 3)
+        normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        length = np.linalg.norm(normals, axis=1)
+        ok = length > 1e-12                     # three distinct, non-collinear points
+        if not ok.any():
+            continue
+        normals = normals[ok] / length[ok, None]
+        offsets = -np.einsum("ij,ij->i", normals, tri[ok, 0])
+        counts = (np.abs(points @ normals.T + offsets) < band).sum(axis=0)
+        k = int(counts.argmax())
+        if counts[k] > best_count:
+            best_count, best = int(counts[k]), (normals[k], float(offsets[k]))
+    return best
+
+
 def _ransac_plane(points: np.ndarray, tol: float, seed: int) -> tuple[np.ndarray, float]:
     """``(unit normal, offset)`` of the plane ``n . x + d = 0`` holding the most points.
 
@@ -92,14 +117,7 @@ def _ransac_plane(points: np.ndarray, tol: float, seed: int) -> tuple[np.ndarray
     inliers twice: a loose RANSAC band prefers a slightly tilted plane through a wall and the
     backs of the furniture standing a few centimetres in front of it.
     """
-    import open3d as o3d
-
-    o3d.utility.random.seed(seed)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
-    model, _ = cloud.segment_plane(distance_threshold=tol / 2, ransac_n=3, num_iterations=500)
-    n = np.asarray(model[:3], dtype=np.float64)
-    norm = float(np.linalg.norm(n))
-    n, d = n / norm, float(model[3]) / norm
+    n, d = _ransac_hypotheses(points, tol / 2, np.random.default_rng(seed))
     for _ in range(2):
         near = points[np.abs(points @ n + d) < tol / 2]
         if len(near) < 3:

@@ -27,7 +27,8 @@ def package_versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": platform.python_version()}
-    for name in ("lasst", "torch", "transformers", "kornia", "open3d", "numpy", "plyfile"):
+    for name in ("lasst", "torch", "transformers", "kornia", "embreex", "trimesh", "numpy",
+                 "plyfile"):
         try:
             out[name] = version(name)
         except PackageNotFoundError:

@@ -34,6 +34,25 @@ def _model(kind: str) -> str:
     return str(target)
 
 
+def add_run_options(parser: argparse.ArgumentParser, default_prompts: str) -> None:
+    """The options every benchmark of a synthetic room shares (prompts, model, device, output,
+    settings)."""
+    parser.add_argument("--prompt", action="append", default=None, metavar="CATEGORY=TEXT",
+                        help=f"repeatable (default: {default_prompts})")
+    parser.add_argument("--clip", default="vit-b32",
+                        help="vit-b32 (random weights, ViT-B/32 shape), tiny, or a model dir/id")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--json", default=None, metavar="OUT.json")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="any StylizeSettings field")
+
+
+def settings_from_options(args: argparse.Namespace) -> StylizeSettings:
+    overrides = dict(item.split("=", 1) for item in args.set)
+    overrides.update(iterations=args.iterations, device=args.device)
+    return StylizeSettings.from_dict(overrides)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=8, help="timed iterations per category")
@@ -41,21 +60,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--room", choices=("boxes", "open"), default="boxes",
                         help="boxes: closed thick boxes (make_room); open: single-sided sheets "
                              "facing in, like a real scan (make_open_room)")
-    parser.add_argument("--prompt", action="append", default=None, metavar="CATEGORY=TEXT",
-                        help="repeatable (default: floor=wooden floor)")
-    parser.add_argument("--clip", default="vit-b32",
-                        help="vit-b32 (random weights, ViT-B/32 shape), tiny, or a model dir/id")
     parser.add_argument("--modes", default="reference,fast",
                         help="comma separated: reference, fast, culling")
-    parser.add_argument("--device", default="auto")
-    parser.add_argument("--json", default=None, metavar="OUT.json")
-    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                        help="any StylizeSettings field")
+    add_run_options(parser, "floor=wooden floor")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
-    overrides = dict(item.split("=", 1) for item in args.set)
-    overrides.update(iterations=args.iterations, device=args.device)
-    settings = StylizeSettings.from_dict(overrides)
+    settings = settings_from_options(args)
     scene = (make_open_room(target_vertices=args.vertices) if args.room == "open"
              else make_room(target_vertices=args.vertices))
     prompts = dict(p.split("=", 1) for p in (args.prompt or ["floor=wooden floor"]))

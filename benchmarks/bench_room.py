@@ -24,11 +24,11 @@ from lasst.bench import cpu_name
 from lasst.clip import load_clip
 from lasst.pipeline import stylize
 from lasst.prompts import resolve_prompts
-from lasst.settings import StylizeSettings
 from lasst.synthetic import make_room
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_iteration import _model  # noqa: E402  (the same cached models as the benchmark)
+from bench_iteration import (_model, add_run_options,  # noqa: E402  (shared with that benchmark)
+                             settings_from_options)
 
 DEFAULT_PROMPTS = ("floor=wooden floor", "bed=bed with a red blanket")
 TARGET_SECONDS = 60.0
@@ -69,18 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=700, help="iterations per category")
     parser.add_argument("--vertices", type=int, default=90000, help="synthetic room size")
-    parser.add_argument("--prompt", action="append", default=None, metavar="CATEGORY=TEXT",
-                        help=f"repeatable (default: {', '.join(DEFAULT_PROMPTS)})")
-    parser.add_argument("--clip", default="vit-b32",
-                        help="vit-b32 (random weights, ViT-B/32 shape), tiny, or a model dir/id")
-    parser.add_argument("--device", default="auto")
-    parser.add_argument("--json", default=None, metavar="OUT.json")
-    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                        help="any StylizeSettings field")
+    add_run_options(parser, ", ".join(DEFAULT_PROMPTS))
     args = parser.parse_args(argv)
-    overrides = dict(item.split("=", 1) for item in args.set)
-    overrides.update(iterations=args.iterations, device=args.device)
-    settings = StylizeSettings.from_dict(overrides)
+    settings = settings_from_options(args)
     scene = make_room(target_vertices=args.vertices, second="bed")
     prompts = dict(p.split("=", 1) for p in (args.prompt or DEFAULT_PROMPTS))
     specs = resolve_prompts(prompts, scene.categories())

@@ -38,6 +38,19 @@ def _opt(default: Any, help: str, choices: tuple[str, ...] | None = None, **kw: 
     return field(default=default, metadata=meta, **kw)
 
 
+
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """The TOML file's table; ValueError naming `what` ("config file") when it is missing or
+    not TOML."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ValueError(f"{what} not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{what} {path} is not valid TOML: {exc}") from None
+
+
 @dataclass(frozen=True)
 class StylizeSettings:
     """Every setting of a LASST run. Frozen; build a changed copy with `replace(**changes)`."""
@@ -212,13 +225,7 @@ class StylizeSettings:
     def from_toml(cls, path: str | Path, overrides: dict[str, Any] | None = None
                   ) -> "StylizeSettings":
         """Read settings from a TOML file (top level or a `[stylize]` table)."""
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ValueError(f"config file not found: {path}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"config file {path} is not valid TOML: {exc}") from None
+        data = read_toml(path, "config file")
         data = data.get("stylize", data)
         data = {k: v for k, v in data.items() if not isinstance(v, dict)}
         data.update(overrides or {})

@@ -462,14 +462,13 @@ def write_scannet_pair(
     """
     d = Path(directory)
     mesh = write_ply(d / f"{name}_vh_clean_2.ply", _xyz(scene) + _rgba(_u8(scene.colors)), scene.faces)
-    labels = write_ply(
-        d / f"{name}_vh_clean_2.labels.ply",
-        _xyz(scene)
-        + _rgba(label_palette(scene.labels))
-        + [("label", "ushort", scene.labels.astype(np.uint16))],
-        scene.faces,
-    )
-    return mesh, labels
+    return mesh, _write_labels_ply(scene, d / f"{name}_vh_clean_2.labels.ply")
+
+
+def _write_labels_ply(scene: Scene, path: Path) -> Path:
+    """The labels mesh of the ScanNet release: palette colours, ``ushort label``, faces."""
+    return write_ply(path, _xyz(scene) + _rgba(label_palette(scene.labels))
+                     + [("label", "ushort", scene.labels.astype(np.uint16))], scene.faces)
 
 
 def write_authors_layout(
@@ -489,14 +488,7 @@ def write_authors_layout(
         None,
         comment="",
     )
-    labels = write_ply(
-        d / f"{name}.labels.ply",
-        _xyz(scene)
-        + _rgba(label_palette(scene.labels))
-        + [("label", "ushort", scene.labels.astype(np.uint16))],
-        scene.faces,
-    )
-    return verts, labels
+    return verts, _write_labels_ply(scene, d / f"{name}.labels.ply")
 
 
 def write_single_ply(

@@ -36,7 +36,6 @@ import hashlib
 import json
 import re
 import sys
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from ..atomic import write_json
+from ..settings import read_toml
 from .spec import (DEFAULT_MAX_JOBS, ExperimentPlan, ExperimentSpec, PlannedJob, SceneRef, plan)
 from .tables import JobRecord, job_record, read_report_scores, write_tables
 
@@ -138,13 +138,7 @@ def _load_scene(name: str, table: Any, base: Path) -> LocalScene:
 def read_experiment_file(path: str | Path) -> tuple[dict[str, Any], Path]:
     """The TOML's dict and its directory (relative paths are relative to it)."""
     p = Path(path)
-    try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ValueError(f"experiment file not found: {p}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"experiment file {p} is not valid TOML: {exc}") from None
+    data = read_toml(p, "experiment file")
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
         raise ValueError(f"experiment file {p} has unknown key(s) {', '.join(unknown)}; expected "

@@ -36,11 +36,13 @@ def _save(fig, path: str | Path) -> None:
         fh.write(buf.getvalue())
 
 
+def _distinct(rows: list[Mapping[str, Any]], key: str) -> list[str]:
+    """The values of `key` in the rows, each once, in order of first appearance."""
+    return list(dict.fromkeys(r[key] for r in rows))
+
+
 def _datasets(rows: list[Mapping[str, Any]]) -> list[str]:
-    seen: list[str] = []
-    for r in rows:
-        if r["dataset"] not in seen:
-            seen.append(r["dataset"])
+    seen = _distinct(rows, "dataset")
     # "all" last whatever the order of the rows
     return [d for d in seen if d != "all"] + (["all"] if "all" in seen else [])
 
@@ -50,10 +52,7 @@ def plot_table2(rows: Iterable[Mapping[str, Any]], path: str | Path,
     rows = [r for r in rows if r.get("clip_score_eval_mean") is not None]
     if not rows:
         raise ValueError("Table 2 has no row with a CLIP score to plot")
-    variants: list[str] = []
-    for r in rows:
-        if r["variant"] not in variants:
-            variants.append(r["variant"])
+    variants = _distinct(rows, "variant")
     datasets = _datasets(rows)
     fig = _figure(max(6.0, 1.3 * len(variants) + 2), 4.2)
     ax = fig.add_subplot(1, 1, 1)
@@ -85,10 +84,7 @@ def plot_results(rows: Iterable[Mapping[str, Any]], path: str | Path,
     rows = list(rows)
     if not rows:
         raise ValueError("Table 1 has no row to plot")
-    comparisons: list[str] = []
-    for r in rows:
-        if r["comparison"] not in comparisons:
-            comparisons.append(r["comparison"])
+    comparisons = _distinct(rows, "comparison")
     datasets = _datasets(rows)
     fig = _figure(7.0, max(3.0, 0.6 * len(comparisons) * max(1, len(datasets)) / 2 + 1.5))
     ax = fig.add_subplot(1, 1, 1)

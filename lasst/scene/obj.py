@@ -47,7 +47,7 @@ def _parse_obj(
     try:
         vals = np.array(" ".join(vlines).split(), dtype=np.float64)
     except ValueError:
-        bad = next(i for i, s in enumerate(vlines) if not _all_floats(s))
+        bad = next(i for i, s in enumerate(vlines) if not _parses_as(s, float))
         raise SceneError(f"{p}: vertex {bad + 1} is not numeric: 'v {vlines[bad][:60]}'") from None
     n = len(vlines)
     if np.all(vcount == vcount[0]):
@@ -81,7 +81,7 @@ def _parse_obj(
     try:
         flat = np.array(joined.split(), dtype=np.int64)
     except ValueError:
-        bad = next(i for i, s in enumerate(frows) if not _all_ints(s))
+        bad = next(i for i, s in enumerate(frows) if not _parses_as(s, int))
         raise SceneError(f"{p}: face {bad + 1} has a non-integer index: 'f {flines[bad][:60]}'") from None
     if np.any(flat == 0):
         raise SceneError(f"{p}: face index 0 is invalid (OBJ indices start at 1)")
@@ -108,20 +108,14 @@ def _parse_obj(
     return vertices, faces.astype(np.int64), colours
 
 
-def _all_floats(s: str) -> bool:
+def _parses_as(s: str, kind: type) -> bool:
+    """Whether every whitespace-separated token of `s` parses as `kind` (float or int)."""
     try:
-        [float(x) for x in s.split()]
+        [kind(x) for x in s.split()]
     except ValueError:
         return False
     return True
 
-
-def _all_ints(s: str) -> bool:
-    try:
-        [int(x) for x in s.split()]
-    except ValueError:
-        return False
-    return True
 
 _OBJ_LABEL_SUFFIXES = (".labels.txt", ".labels.npy", "_labels.txt", "_labels.npy", ".txt", ".npy")
 

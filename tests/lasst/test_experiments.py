@@ -225,7 +225,7 @@ def test_report_adapter_reads_new_and_legacy_reports():
     assert "clip_score is missing" in _message(lambda: read_report_scores(broken))
     broken = _report("cpu", [(0.1, 0.2, 1.0, 1.0)])
     broken["categories"][0]["clip_score_train"] = "high"
-    assert "'clip_score_train' must be a number; got 'high'" in _message(
+    assert "clip_score_train must be a number; got 'high'" in _message(
         lambda: read_report_scores(broken))
     assert "no categories" in _message(lambda: read_report_scores(_report("cpu", [])))
     # a typed report and its JSON text read the same

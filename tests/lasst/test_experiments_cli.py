@@ -16,9 +16,11 @@ import pytest
 
 from lasst.synthetic import make_room, write_scannet_pair, write_scenenn
 
-# tiny and fast: the point is the bookkeeping, not the styling
+# tiny and fast: the point is the bookkeeping, not the styling. ratio_max: with mask=none the
+# whole room is the target, and in these small rooms it fills most of every candidate view
 OPTIONS = """
 [options]
+ratio_max = 0.95
 image_size = 32
 n_views = 2
 n_augs = 1

@@ -9,7 +9,9 @@ import numpy as np
 
 from lasst.synthetic import make_room, write_scannet_pair, write_scenenn
 
-OPTIONS = {"image_size": 32, "n_views": 2, "n_augs": 1, "max_views": 6, "min_views": 2,
+# ratio_max: with mask=none the whole room is the target, and in these small rooms it fills most
+# of every candidate view
+OPTIONS = {"ratio_max": 0.95, "image_size": 32, "n_views": 2, "n_augs": 1, "max_views": 6, "min_views": 2,
            "score_views": 2, "search_candidates": 30, "search_image_size": 24,
            "fourier_features": 8, "mlp_width": 16, "mlp_depth": 1, "render_ahead": False}
 

@@ -71,6 +71,12 @@ async def _service_error(request: Request, exc: ServiceError) -> Response:
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
     parts = []
     for err in exc.errors():
+        if err.get("type") == "json_invalid":
+            at = next((x for x in err.get("loc", ()) if isinstance(x, int)), None)
+            where = f" (at character {at})" if at is not None else ""
+            return JSONResponse(status_code=422, content={
+                "detail": f"the request body is not valid JSON{where}: "
+                          f"{err.get('ctx', {}).get('error', 'decode error')}"})
         loc = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body",))
         msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
         parts.append(f"{loc}: {msg}" if loc else msg)

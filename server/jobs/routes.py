@@ -10,6 +10,7 @@ from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import JobStatus
 from server.core.storage import RESULT_FILES, RESULT_MESH
+from server.core.text import JobIdPath, SceneIdQuery
 from server.jobs import service
 from server.jobs.schemas import JobCreate, JobList, JobPublic
 
@@ -32,7 +33,7 @@ def create_job(
 def list_jobs(
     session: SessionDep,
     status_: Annotated[JobStatus | None, Query(alias="status")] = None,
-    scene_id: str | None = None,
+    scene_id: SceneIdQuery = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
     offset: Annotated[int, Query(ge=0)] = 0,
 ):
@@ -42,13 +43,13 @@ def list_jobs(
 
 
 @router.get("/jobs/{job_id}", response_model=JobPublic, tags=["jobs"])
-def get_job(job_id: str, session: SessionDep):
+def get_job(job_id: JobIdPath, session: SessionDep):
     return JobPublic.from_stored(service.get_job(session, job_id))
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=JobPublic, tags=["jobs"],
              status_code=status.HTTP_202_ACCEPTED)
-def cancel_job(job_id: str, session: SessionDep):
+def cancel_job(job_id: JobIdPath, session: SessionDep):
     """A queued job is cancelled at once; a running one stops at its next iteration."""
     return JobPublic.from_stored(lifecycle.request_cancel(session, job_id))
 
@@ -66,7 +67,7 @@ def _add_result_route(name: str) -> None:
     # The routes' names (and so their OpenAPI operation ids) are result_obj, result_before, ...
     route_name = "result_obj" if is_mesh else f"result_{stem}"
 
-    def download(job_id: str, session: SessionDep, settings: SettingsDep) -> FileResponse:
+    def download(job_id: JobIdPath, session: SessionDep, settings: SettingsDep) -> FileResponse:
         job = service.get_job(session, job_id)
         path = service.result_file(settings.storage, job, name)
         filename = f"{job_id}-{name}" if is_mesh else None

@@ -10,6 +10,7 @@ from server.core.job_settings import DEFAULTS, SERVER_OWNED_SETTINGS, Mask, Regu
 from server.core.models import JobStatus
 from server.core.schemas import JobStored, shared_fields
 from server.core.storage import RESULT_FILES
+from server.core.text import (MAX_ID, MAX_KEY, MAX_PROMPT, check_strings_in, check_text, preview)
 
 #: Settings a request gives as top-level fields, not in ``options``.
 TOP_LEVEL_SETTINGS = ("sampling", "mask", "regularization", "iterations", "seed", "forbidden")
@@ -39,15 +40,22 @@ class JobCreate(BaseModel):
         "precision are the server's",
     )
 
+    @field_validator("scene_id")
+    @classmethod
+    def _scene_id(cls, v: str) -> str:
+        return check_text(v, "scene_id", MAX_ID)
+
     @field_validator("prompts")
     @classmethod
     def _prompts(cls, v: dict[str, str]) -> dict[str, str]:
         """What only the API refuses; every other prompt rule is ``lasst.prompts``'."""
         out: dict[str, str] = {}
         for key, prompt in v.items():
-            text = prompt.strip()
-            if len(text) > 1000:
-                raise ValueError(f"the prompt for {key.strip()!r} is longer than 1000 characters")
+            check_text(key, "a category name of prompts", MAX_KEY)
+            where = f"the prompt for {preview(key.strip(), 20)}"
+            text = check_text(prompt, where, 10 * MAX_PROMPT).strip()
+            if len(text) > MAX_PROMPT:
+                raise ValueError(f"{where} is longer than {MAX_PROMPT} characters")
             if text.lower().startswith("image:"):
                 raise ValueError("style-image prompts are not accepted over the API; use text")
             out[key.strip()] = text
@@ -58,16 +66,22 @@ class JobCreate(BaseModel):
     def _forbidden(cls, v: list[str] | None) -> list[str] | None:
         if v is None:
             return None
-        out = [s.strip() for s in v]
+        out = [check_text(s, "a forbidden prompt", 10 * MAX_PROMPT).strip() for s in v]
         if any(not s for s in out):
             raise ValueError("forbidden prompts must not be empty")
-        if any(len(s) > 1000 for s in out):
-            raise ValueError("a forbidden prompt is longer than 1000 characters")
+        if any(len(s) > MAX_PROMPT for s in out):
+            raise ValueError(f"a forbidden prompt is longer than {MAX_PROMPT} characters")
         return out
 
     @field_validator("options")
     @classmethod
     def _options(cls, v: dict[str, Any]) -> dict[str, Any]:
+        check_strings_in(v, "options")
+        unknown = sorted(set(v) - set(DEFAULTS))
+        if unknown:
+            shown = ", ".join(preview(k, 24) for k in unknown[:3])
+            more = f" and {len(unknown) - 3} more" if len(unknown) > 3 else ""
+            raise ValueError(f"unknown setting(s): {shown}{more}")
         owned = sorted(SERVER_OWNED_SETTINGS & set(v))
         if owned:
             raise ValueError(f"setting(s) chosen by the server, not by a job: {', '.join(owned)}")

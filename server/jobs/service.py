@@ -22,6 +22,7 @@ from server.core.scene_files import PREDICTED_MISSING
 from server.core.schemas import JobStored, SceneStored
 from server.core.settings import Settings
 from server.core.storage import RESULT_FILES, Storage
+from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
 from server.jobs.schemas import JobCreate
 
 __all__ = ["get_job", "list_jobs", "result_file", "submit_job"]
@@ -75,9 +76,12 @@ def create_job(session: Session, settings: Settings, body: JobCreate,
                idempotency_key: str | None = None) -> tuple[JobStored, bool]:
     """Insert a queued job; returns (job, created). ``submit_job`` also sends it."""
     if idempotency_key is not None:
+        problem = text_problem(idempotency_key, "Idempotency-Key", MAX_IDEMPOTENCY_KEY)
+        if problem is not None:
+            raise Invalid(problem)
         idempotency_key = idempotency_key.strip()
-        if not idempotency_key or len(idempotency_key) > 255:
-            raise Invalid("Idempotency-Key must be 1 to 255 characters")
+        if not idempotency_key:
+            raise Invalid(f"Idempotency-Key must be 1 to {MAX_IDEMPOTENCY_KEY} characters")
     req_hash = _request_hash(body)
     if idempotency_key:
         existing = _by_idempotency_key(session, idempotency_key, req_hash)

@@ -9,6 +9,7 @@ from fastapi.concurrency import run_in_threadpool
 from server.core.deps import SessionDep, SettingsDep
 from server.core.errors import Invalid
 from server.core.models import DATASETS, Dataset
+from server.core.text import MAX_NAME, SceneIdPath, preview, text_problem
 from server.scenes import service
 from server.scenes.schemas import SceneCreate, SceneList, ScenePublic
 from server.scenes.uploads import receive_multipart
@@ -60,14 +61,13 @@ async def create_scene(request: Request, settings: SettingsDep, session: Session
     try:
         if "mesh" not in staged.files:
             raise Invalid("the upload has no 'mesh' file")
-        try:
-            meta = SceneCreate(
-                dataset=staged.fields.get("dataset", "other") or "other",
-                name=staged.fields.get("name", ""),
-            )
-        except ValueError as exc:
-            raise Invalid(f"dataset must be one of {', '.join(DATASETS)}; name at most 255 "
-                          "characters") from exc
+        dataset = staged.fields.get("dataset", "other") or "other"
+        if dataset not in DATASETS:
+            raise Invalid(f"dataset must be one of {', '.join(DATASETS)}; got {preview(dataset)}")
+        name_problem = text_problem(staged.fields.get("name", ""), "the scene name", MAX_NAME)
+        if name_problem is not None:
+            raise Invalid(name_problem)
+        meta = SceneCreate(dataset=dataset, name=staged.fields.get("name", ""))
 
         stored = await run_in_threadpool(
             service.create_scene, session, storage, meta, staged.dir,
@@ -91,5 +91,5 @@ def list_scenes(
 
 
 @router.get("/scenes/{scene_id}", response_model=ScenePublic)
-def get_scene(scene_id: str, session: SessionDep):
+def get_scene(scene_id: SceneIdPath, session: SessionDep):
     return ScenePublic.from_stored(service.get_scene(session, scene_id))

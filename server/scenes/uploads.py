@@ -19,6 +19,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.requests import ClientDisconnect, Request
 
 from server.core.errors import BadRequest, Invalid, TooLarge, UnsupportedMediaType
+from server.core.text import preview
 
 HEAD_BYTES = 64
 
@@ -89,7 +90,7 @@ class _Collector:
         name = raw_name.decode("utf-8", "replace")
         filename = params.get(b"filename")
         if name in self.staging.files or name in self.staging.fields:
-            raise Invalid(f"field {name!r} was sent more than once")
+            raise Invalid(f"field {preview(name)} was sent more than once")
         self._current_name = name
         if name in self.file_fields:
             if filename is None:
@@ -97,7 +98,7 @@ class _Collector:
             # Generated name; the client's name only hints at the format later.
             path = self.staging.dir / f"{uuid.uuid4().hex}.part"
             self._current_file = StagedFile(
-                field=name, path=path, filename=filename.decode("utf-8", "replace")[:255]
+                field=name, path=path, filename=filename.decode("utf-8", "replace").replace("\x00", "")[:255]
             )
             self._fh = open(path, "wb")
         elif name in self.text_fields:
@@ -105,7 +106,7 @@ class _Collector:
                 raise Invalid(f"field {name!r} must be a plain value, not a file")
         else:
             allowed = ", ".join(sorted(self.file_fields | self.text_fields))
-            raise Invalid(f"unknown field {name!r}; expected: {allowed}")
+            raise Invalid(f"unknown field {preview(name)}; expected: {allowed}")
 
     def on_part_data(self, data: bytes, start: int, end: int) -> None:
         chunk = data[start:end]

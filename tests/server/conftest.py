@@ -126,3 +126,46 @@ def scannet_pair(room, tmp_path_factory):
     from lasst.synthetic import write_scannet_pair
 
     return write_scannet_pair(room, tmp_path_factory.mktemp("scannet"), "scene0001_00")
+
+
+@pytest.fixture(scope="session")
+def sqlite_service(tiny_clip, tmp_path_factory):
+    """The API on SQLite with the SQLite broker (the embedded deployment), migrated with Alembic."""
+    from alembic import command
+
+    from server.core.migrate import alembic_config
+
+    data_dir = tmp_path_factory.mktemp("sqlite-data")
+    db_url = f"sqlite:///{data_dir / 'lasst.sqlite3'}"
+    command.upgrade(alembic_config(db_url), "head")
+    env = base_env(data_dir, tiny_clip, LASST_DATABASE_URL=db_url,
+                   LASST_BROKER_URL=f"sqla+sqlite:///{data_dir / 'broker.sqlite3'}",
+                   LASST_API_TOKEN=TOKEN, LASST_MAX_UPLOAD_MB="1")
+    logs = tmp_path_factory.mktemp("sqlite-logs")
+    proc, url = start_api(env, logs / "api.log")
+    service = Service(url, TOKEN, data_dir, env, db_url)
+    service.logs = logs
+    yield service
+    service.client.close()
+    stop_proc(proc)
+
+
+@pytest.fixture(params=["postgresql", "sqlite"])
+def any_service(request):
+    """Each test that takes it runs twice: on PostgreSQL + Redis and on SQLite."""
+    return request.getfixturevalue("pg_service" if request.param == "postgresql" else "sqlite_service")
+
+
+@pytest.fixture()
+def any_worker(any_service, tmp_path):
+    """A factory of workers for ``any_service``'s database and broker."""
+    workers: list[Worker] = []
+
+    def make(**env: str) -> Worker:
+        w = Worker({**any_service.env, **env}, tmp_path / f"worker{len(workers)}.log").start()
+        workers.append(w)
+        return w
+
+    yield make
+    for w in workers:
+        w.stop()

@@ -1,6 +1,7 @@
 """Auth, bad uploads and bad jobs: 4xx JSON, and nothing left behind (no row, no file)."""
 from __future__ import annotations
 
+import json
 import uuid
 
 import httpx
@@ -139,6 +140,10 @@ def scene_id(pg_service, scannet_pair):
         ({"options": {"device": "cuda"}}, 422, ["server"]),
         ({"options": {"image_size": 0}}, 422, ["image_size"]),
         ({"options": {"no_such_setting": 1}}, 422, ["unknown setting"]),
+        ({"options": {"k" * (1024 * 1024): 1}}, 422, ["longer than 64"]),
+        ({"prompts": {"floor": "wooden \ud800 floor"}}, 422, ["lone surrogate"]),
+        ({"forbidden": ["human\x00face"]}, 422, ["NUL"]),
+        ({"scene_id": "a\x00b"}, 422, ["scene_id", "NUL"]),
         ({"scene_id": str(uuid.uuid4())}, 404, ["not found"]),
     ],
 )
@@ -146,9 +151,36 @@ def test_bad_jobs(pg_service, scene_id, change, code, words):
     before = pg_service.count_rows("jobs")
     body = {"scene_id": scene_id, "prompts": {"floor": "wooden floor"}, "iterations": 3}
     body.update(change)
-    r = pg_service.client.post("/jobs", json=body)
+    # json.dumps escapes lone surrogates as \\udxxx, as a hostile client would send them.
+    r = pg_service.client.post("/jobs", content=json.dumps(body),
+                               headers={"Content-Type": "application/json"})
     _expect(r, code, *words)
     assert pg_service.count_rows("jobs") == before
+
+
+def test_malformed_json_and_short_quotes(pg_service, scene_id):
+    before = pg_service.count_rows("jobs")
+    r = pg_service.client.post("/jobs", content=b'{"scene_id": "x", "prompts": ',
+                               headers={"Content-Type": "application/json"})
+    _expect(r, 422, "not valid JSON", "character")
+    assert not r.json()["detail"][:3].isdigit()
+    big = "k" * (1024 * 1024)
+    r = pg_service.client.post("/jobs", json={"scene_id": scene_id, "prompts": {"floor": "x"},
+                                              "options": {big: 1}})
+    _expect(r, 422)
+    assert len(r.json()["detail"]) < 300
+    assert pg_service.count_rows("jobs") == before
+
+
+def test_bad_dataset_and_long_name_differ(pg_service, scannet_pair, nothing_left):
+    mesh, _ = scannet_pair
+    r1 = _post(pg_service, {"mesh": (mesh.name, mesh.read_bytes())}, data={"dataset": "imagenet"})
+    _expect(r1, 422, "dataset must be one of", "imagenet")
+    r2 = _post(pg_service, {"mesh": (mesh.name, mesh.read_bytes())},
+               data={"dataset": "scannet", "name": "n" * 300})
+    _expect(r2, 422, "name", "longer than 255")
+    assert "dataset" not in r2.json()["detail"]
+    assert len(r2.json()["detail"]) < 200
 
 
 def test_unknown_ids(pg_service):

@@ -1,0 +1,84 @@
+"""The one check of every string a client sends: text, not too long, quoted short.
+
+JSON can carry a lone surrogate (``"\\ud800"``) and a URL a NUL (``%00``): Python holds both as
+``str``, but neither can be encoded as UTF-8 nor stored by PostgreSQL, so such a value must be
+refused before it reaches a row, a log line or an answer. Refusals quote only a short prefix
+(``preview``), so a megabyte of input is never echoed.
+"""
+from __future__ import annotations
+
+import re
+from typing import Annotated, Any
+
+from fastapi import Path, Query
+from pydantic import AfterValidator
+
+#: How much of a refused value an error message shows.
+PREVIEW_CHARS = 40
+
+#: Length caps by kind of string (characters).
+MAX_ID = 64
+MAX_NAME = 255
+MAX_PROMPT = 1000
+MAX_KEY = 64
+MAX_IDEMPOTENCY_KEY = 255
+
+_BAD_CHARS = re.compile("[\x00\ud800-\udfff]")
+
+
+def preview(value: Any, limit: int = PREVIEW_CHARS) -> str:
+    """``repr`` of at most ``limit`` characters of ``value`` (surrogates escaped), marked when cut."""
+    text = value if isinstance(value, str) else str(value)
+    cut = len(text) > limit
+    shown = text[:limit].encode("utf-8", "backslashreplace").decode("utf-8")
+    return repr(shown) + ("..." if cut else "")
+
+
+def text_problem(value: Any, what: str, max_len: int) -> str | None:
+    """Why ``value`` is not acceptable text for ``what`` (one sentence), or None."""
+    if not isinstance(value, str):
+        return f"{what} must be a string; got {type(value).__name__}"
+    bad = _BAD_CHARS.search(value)
+    if bad is not None:
+        kind = "a NUL character" if bad.group() == "\x00" else "a lone surrogate (not UTF-8 text)"
+        return f"{what} contains {kind} at position {bad.start()}: {preview(value)}"
+    if len(value) > max_len:
+        return f"{what} is longer than {max_len} characters: {preview(value)}"
+    return None
+
+
+def check_text(value: Any, what: str, max_len: int) -> str:
+    """``value`` when it is acceptable text, else ``ValueError`` with one sentence."""
+    problem = text_problem(value, what, max_len)
+    if problem is not None:
+        raise ValueError(problem)
+    return value
+
+
+def check_strings_in(value: Any, what: str, max_len: int = MAX_PROMPT, depth: int = 0) -> None:
+    """Every string (keys and values) inside a JSON value, e.g. a job's ``options``."""
+    if depth > 8:
+        raise ValueError(f"{what} is nested too deeply")
+    if isinstance(value, str):
+        check_text(value, what, max_len)
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            check_text(key, f"a key of {what}", MAX_KEY)
+            check_strings_in(item, f"{what}.{key}", max_len, depth + 1)
+    elif isinstance(value, (list, tuple)):
+        for item in value:
+            check_strings_in(item, what, max_len, depth + 1)
+
+
+def _id_checker(what: str):
+    def check(value: str) -> str:
+        return check_text(value, what, MAX_ID)
+    return check
+
+
+#: A path id (``/jobs/{job_id}``): checked text of at most ``MAX_ID`` characters, else 422.
+JobIdPath = Annotated[str, Path(), AfterValidator(_id_checker("the job id"))]
+SceneIdPath = Annotated[str, Path(), AfterValidator(_id_checker("the scene id"))]
+#: An id given as a query filter.
+SceneIdQuery = Annotated[str | None, Query(),
+                         AfterValidator(lambda v: v if v is None else _id_checker("scene_id")(v))]

@@ -151,6 +151,27 @@ def _outcome(job_id: str, attempt: int, ok: bool, status: str) -> str:
 
 def execute_job(job_id: str, worker: str | None = None) -> str:
     """Run one job to a final status; returns that status, or ``skipped``."""
+    outcome = _execute_job(job_id, worker)
+    if outcome == "skipped":
+        _remove_files_of_deleted_job(job_id)
+    return outcome
+
+
+def _remove_files_of_deleted_job(job_id: str) -> None:
+    """A job deleted while it ran may have written its results after the DELETE removed its
+    files: whoever finds the row gone removes them."""
+    from server.core.models import Job
+
+    with session_scope() as session:
+        gone = session.get(Job, job_id) is None
+    if gone:
+        try:
+            get_settings().storage.delete_job_files(job_id)
+        except (OSError, ValueError) as exc:  # a malformed id from a message names no files
+            log.warning("job %s: cannot remove its files: %s", job_id, exc)
+
+
+def _execute_job(job_id: str, worker: str | None = None) -> str:
     settings = get_settings()
     storage = settings.storage
     worker = worker or lifecycle.worker_name()
@@ -261,6 +282,13 @@ def _reaper_loop() -> None:
             ids = reap_once(settings)
             if ids:
                 log.warning("re-queued orphaned jobs: %s", ", ".join(ids))
+            if settings.result_ttl_days:
+                with session_scope() as session:
+                    expired = lifecycle.delete_expired(session, settings.storage,
+                                                       settings.result_ttl_days)
+                if expired:
+                    log.info("deleted %d job(s) older than LASST_RESULT_TTL_DAYS=%g",
+                             len(expired), settings.result_ttl_days)
         except Exception as exc:  # noqa: BLE001
             log.warning("reaper: %s", exc)
         if _reaper_stop.wait(settings.reaper_interval_s):

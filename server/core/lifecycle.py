@@ -100,6 +100,52 @@ def request_cancel(session: Session, job_id: str) -> JobStored:
     return job
 
 
+def discard(session: Session, job_ids: list[str]) -> list[str]:
+    """Cancel the given jobs and delete their rows, in the caller's transaction (not committed).
+
+    A running job's worker finds its row gone at its next heartbeat and stops (its attempt no
+    longer owns anything); the caller removes the files once the transaction committed. Returns
+    the ids that existed.
+    """
+    if not job_ids:
+        return []
+    existing = list(session.scalars(select(Job.id).where(Job.id.in_(job_ids))))
+    session.execute(
+        update(Job).where(Job.id.in_(existing), Job.status.in_(("queued", "running")))
+        .values(status="cancelled", cancel_requested=True, finished_at=utcnow())
+    )
+    session.execute(delete(Job).where(Job.id.in_(existing)))
+    return existing
+
+
+def expired_job_ids(session: Session, older_than: dt.datetime, limit: int = 100) -> list[str]:
+    """Finished jobs (succeeded, failed, cancelled) that finished before ``older_than``."""
+    return list(session.scalars(
+        select(Job.id).where(Job.status.in_(TERMINAL_STATUSES), Job.finished_at < older_than)
+        .order_by(Job.finished_at).limit(limit)))
+
+
+def delete_expired(session: Session, storage: Storage, ttl_days: float) -> list[str]:
+    """Delete finished jobs older than ``ttl_days`` with their files; returns their ids.
+
+    Each job is its own transaction; one a study uses stays (its pairs show its results).
+    """
+    from sqlalchemy.exc import IntegrityError
+
+    cutoff = utcnow() - dt.timedelta(days=ttl_days)
+    deleted: list[str] = []
+    for job_id in expired_job_ids(session, cutoff):
+        try:
+            discard(session, [job_id])
+            session.commit()
+        except IntegrityError:
+            session.rollback()
+            continue
+        storage.delete_job_files(job_id)
+        deleted.append(job_id)
+    return deleted
+
+
 # --- the worker side ---------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Claim:

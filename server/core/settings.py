@@ -74,6 +74,19 @@ class Settings(BaseSettings):
         default=3, ge=1, description="A job whose worker died this many times is marked failed."
     )
 
+    result_ttl_days: float | None = Field(
+        default=None, gt=0,
+        description="When set, each worker's periodic sweep (every reaper interval) deletes "
+        "finished jobs, rows and result files, this many days after they finished; jobs a "
+        "study uses are kept.",
+    )
+    max_job_memory_mb: float | None = Field(
+        default=None, gt=0,
+        description="Largest worst-case peak memory (MiB) a job may need, checked before it is "
+        "queued and again by the worker. Default: what this host can give one worker (its "
+        "memory, or its cgroup's limit, less 1 GiB for the process itself).",
+    )
+
     @field_validator("data_dir")
     @classmethod
     def _expand(cls, value: Path) -> Path:

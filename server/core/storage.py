@@ -39,6 +39,21 @@ def _under(name: str) -> property:
     return property(lambda self: self.data_dir / name, doc=f"<data_dir>/{name}")
 
 
+def _remove_tree(path: Path, parent: Path) -> None:
+    """Delete ``path`` (a directory right under ``parent``): renamed aside first so that a
+    half-deleted directory is never seen under its real name."""
+    if path.parent != parent or path.name in ("", ".", ".."):
+        raise ValueError(f"refusing to delete {path}: not an entry of {parent}")
+    if not path.exists():
+        return
+    doomed = parent / f".{path.name}.deleting-{uuid.uuid4().hex[:8]}"
+    try:
+        path.rename(doomed)
+    except FileNotFoundError:
+        return
+    shutil.rmtree(doomed, ignore_errors=True)
+
+
 @dataclass(frozen=True)
 class Storage:
     data_dir: Path
@@ -65,6 +80,10 @@ class Storage:
     def scene_file_ref(self, scene_id: str, name: str) -> str:
         """What a scene row stores for one of its files."""
         return str(Path("scenes") / scene_id / name)
+
+    def delete_scene_files(self, scene_id: str) -> None:
+        """Remove a scene's uploaded files (idempotent: nothing there is fine)."""
+        _remove_tree(self.scene_dir(scene_id), self.scenes_dir)
 
     def new_staging_dir(self) -> Path:
         self.uploads_dir.mkdir(parents=True, exist_ok=True)
@@ -97,6 +116,11 @@ class Storage:
         """What an earlier, killed attempt left: temporary directories of the run."""
         for stale in self.results_dir.glob(f".{job_id}.tmp-*"):
             shutil.rmtree(stale, ignore_errors=True)
+
+    def delete_job_files(self, job_id: str) -> None:
+        """Remove a job's results and any temporary directory of a run (idempotent)."""
+        self.remove_partial_results(job_id)
+        _remove_tree(self.result_dir(job_id), self.results_dir)
 
     def result_file(self, result_dir: str | None, name: str = RESULT_MESH) -> Path | None:
         """One output file of a job (``name`` as the pipeline writes it), or None before a result."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, status
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 
 from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep
@@ -52,6 +52,16 @@ def get_job(job_id: JobIdPath, session: SessionDep):
 def cancel_job(job_id: JobIdPath, session: SessionDep):
     """A queued job is cancelled at once; a running one stops at its next iteration."""
     return JobPublic.from_stored(lifecycle.request_cancel(session, job_id))
+
+
+@router.delete("/jobs/{job_id}", status_code=status.HTTP_204_NO_CONTENT, tags=["jobs"],
+               response_class=Response)
+def delete_job(job_id: JobIdPath, session: SessionDep, settings: SettingsDep) -> Response:
+    """Delete a job and its result files; a queued or running job is cancelled first. A job that
+    a study shows is refused (409: delete the study first). Deleting an unknown or already deleted
+    job also answers 204."""
+    service.delete_job(session, settings.storage, job_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 MEDIA_TYPES = {".obj": "text/plain; charset=utf-8", ".png": "image/png",

@@ -25,7 +25,12 @@ from server.core.storage import RESULT_FILES, Storage
 from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
 from server.jobs.schemas import JobCreate
 
-__all__ = ["get_job", "list_jobs", "result_file", "submit_job"]
+__all__ = ["delete_job", "get_job", "list_jobs", "result_file", "submit_job"]
+
+#: Why a job or scene a study shows cannot be deleted: the study's assets are the job's own
+#: result files (not copies), so deleting them would break the study's pages and its export.
+USED_BY_STUDY = ("{what} is used by a study (its pairs show it); delete the study first, "
+                 "or keep the {kind}")
 
 
 def _request_hash(body: JobCreate) -> str:
@@ -137,3 +142,19 @@ def result_file(storage: Storage, job: JobStored, name: str) -> Path:
     if not path.is_file():
         raise Gone(f"the result file {name} of job {job.id!r} is missing from storage")
     return path
+
+
+def delete_job(session: Session, storage: Storage, job_id: str) -> bool:
+    """Cancel (if queued or running) and delete a job: its row, then its files.
+
+    One transaction: a job a study uses is refused (409) and left as it was. Deleting a job that
+    does not exist is not an error (returns False): a retried DELETE has the same effect.
+    """
+    try:
+        existed = bool(lifecycle.discard(session, [job_id]))
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict(USED_BY_STUDY.format(what=f"job {job_id!r}", kind="job")) from None
+    storage.delete_job_files(job_id)
+    return existed

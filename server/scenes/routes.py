@@ -5,6 +5,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import Response
 
 from server.core.deps import SessionDep, SettingsDep
 from server.core.errors import Invalid
@@ -93,3 +94,15 @@ def list_scenes(
 @router.get("/scenes/{scene_id}", response_model=ScenePublic)
 def get_scene(scene_id: SceneIdPath, session: SessionDep):
     return ScenePublic.from_stored(service.get_scene(session, scene_id))
+
+
+@router.delete("/scenes/{scene_id}", status_code=status.HTTP_204_NO_CONTENT,
+               response_class=Response)
+def delete_scene(scene_id: SceneIdPath, session: SessionDep, settings: SettingsDep,
+                 cascade: bool = False) -> Response:
+    """Delete a scene and its files. Refused (409) while jobs use it, unless `cascade=true`,
+    which deletes those jobs too (a queued or running one is cancelled first). A scene that a
+    study shows is refused (409: delete the study first). An unknown or already deleted scene
+    also answers 204."""
+    service.delete_scene(session, settings.storage, scene_id, cascade)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

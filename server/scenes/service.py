@@ -12,11 +12,15 @@ import uuid
 from pathlib import Path
 from typing import Iterable
 
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from server.core import lifecycle
+
 from server.core.db import utcnow
-from server.core.errors import Invalid, TooLarge
-from server.core.models import Scene
+from server.core.errors import Conflict, Invalid, TooLarge
+from server.core.models import Job, Scene
 from server.core.rows import get_scene, page
 from server.core.scene_files import category_counts, load_scene_files
 from server.core.schemas import SceneStored
@@ -24,7 +28,7 @@ from server.core.storage import Storage
 from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile
 
-__all__ = ["create_scene", "get_scene", "list_scenes"]
+__all__ = ["create_scene", "delete_scene", "get_scene", "list_scenes"]
 
 MESH_SUFFIXES = (".ply", ".obj")
 LABEL_SUFFIXES = (".labels.ply", ".ply", ".txt", ".npy", ".xml")
@@ -156,3 +160,29 @@ def create_scene(
 
 def list_scenes(session: Session, limit: int, offset: int, dataset: str | None = None):
     return page(session, Scene, SceneStored, limit, offset, dataset=dataset)
+
+
+def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: bool = False) -> bool:
+    """Delete a scene's row and files; with ``cascade`` its jobs too (each cancelled first).
+
+    Without ``cascade`` a scene that jobs use is refused (409). One transaction: when a study
+    uses the scene or one of its jobs, nothing is deleted (409). A scene that does not exist is
+    not an error (returns False), so a retried DELETE has the same effect.
+    """
+    job_ids = list(session.scalars(select(Job.id).where(Job.scene_id == scene_id)))
+    if job_ids and not cascade:
+        raise Conflict(f"scene {scene_id!r} is used by {len(job_ids)} job(s); delete them first "
+                       "or send DELETE /scenes/{id}?cascade=true")
+    try:
+        lifecycle.discard(session, job_ids)
+        existed = session.get(Scene, scene_id) is not None
+        session.query(Scene).filter(Scene.id == scene_id).delete(synchronize_session=False)
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict(f"scene {scene_id!r} or one of its jobs is used by a study (its pairs "
+                       "show it); delete the study first") from None
+    for job_id in job_ids:
+        storage.delete_job_files(job_id)
+    storage.delete_scene_files(scene_id)
+    return existed

@@ -21,7 +21,8 @@ import time
 from typing import Any, Callable
 
 from celery.exceptions import SoftTimeLimitExceeded
-from celery.signals import worker_process_init, worker_ready, worker_shutdown
+from celery.signals import (worker_process_init, worker_process_shutdown, worker_ready,
+                            worker_shutdown)
 
 from lasst.report import RunReport
 
@@ -54,20 +55,74 @@ def _get_clip(model: str, device: str, precision: str):
         return clip
 
 
-def _preload() -> None:
-    """Import the pipeline and load CLIP before the first job arrives; report a missing model."""
-    settings = get_settings()
-    try:
-        import lasst.pipeline  # noqa: F401
+class ModelReporter(threading.Thread):
+    """Loads CLIP before the first job and reports, in this process's heartbeat row, which model
+    it loaded or why it could not (``/healthz`` shows it; ``POST /jobs`` refuses jobs when no
+    live worker has the model)."""
 
-        _get_clip(settings.clip_model, settings.device, "auto")
-        log.info("CLIP model %s loaded", settings.clip_model)
-    except Exception as exc:  # noqa: BLE001 - jobs will fail with the same message
-        log.error("cannot preload the CLIP model: %s", exc)
+    def __init__(self) -> None:
+        super().__init__(name="lasst-model", daemon=True)
+        self.settings = get_settings()
+        self.name_ = lifecycle.worker_name()
+        self.status, self.error = "loading", None
+        self._halt = threading.Event()
+
+    def beat(self) -> None:
+        try:
+            with session_scope() as session:
+                lifecycle.report_worker(session, self.name_, self.settings.clip_model,
+                                        self.status, self.error)
+        except Exception as exc:  # noqa: BLE001 - a DB hiccup must not stop the worker
+            log.warning("worker heartbeat failed: %s", exc)
+
+    def run(self) -> None:
+        settings = self.settings
+        self.beat()
+        try:
+            import lasst.pipeline  # noqa: F401
+
+            _get_clip(settings.clip_model, settings.device, "auto")
+            self.status = "loaded"
+            log.info("CLIP model %s loaded", settings.clip_model)
+        except Exception as exc:  # noqa: BLE001 - jobs will fail with the same message
+            self.status = "failed"
+            self.error = _model_error(settings.clip_model, exc)
+            log.error("cannot preload the CLIP model: %s", self.error)
+        every = max(0.5, min(5.0, settings.heartbeat_stale_s / 4))
+        while True:
+            self.beat()
+            if self._halt.wait(every):
+                return
+
+    def stop(self) -> None:
+        self._halt.set()
+        try:
+            with session_scope() as session:
+                lifecycle.forget_worker(session, self.name_)
+        except Exception as exc:  # noqa: BLE001 - its row goes stale instead
+            log.warning("could not remove this worker's heartbeat row: %s", exc)
+
+
+def _model_error(model: str, exc: BaseException) -> str:
+    from lasst.clip import ModelUnavailableError
+
+    cause = (lifecycle.MODEL_NOT_FOUND if isinstance(exc, ModelUnavailableError)
+             else f"{type(exc).__name__}: {exc}")
+    return lifecycle.model_unavailable(model, cause)
+
+
+_reporter: ModelReporter | None = None
 
 
 def _start_preload() -> None:
-    threading.Thread(target=_preload, name="lasst-preload", daemon=True).start()
+    global _reporter
+    _reporter = ModelReporter()
+    _reporter.start()
+
+
+def _stop_reporter() -> None:
+    if _reporter is not None:
+        _reporter.stop()
 
 
 class JobMonitor(threading.Thread):
@@ -236,7 +291,9 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
             return fail(time_limit, monitor.last_progress)
         except ServiceError as exc:
             return fail(exc.detail)
-        except (SceneError, ModelUnavailableError, ValueError) as exc:
+        except ModelUnavailableError as exc:
+            return fail(_model_error(settings.clip_model, exc))
+        except (SceneError, ValueError) as exc:
             return fail(str(exc))
         except MemoryError:
             return fail("out of memory")
@@ -310,6 +367,12 @@ def _child_init(**_: Any) -> None:
     _start_preload()
 
 
+@worker_process_shutdown.connect
+def _child_shutdown(**_: Any) -> None:
+    _stop_reporter()
+
+
 @worker_shutdown.connect
 def _stop_reaper(**_: Any) -> None:
     _reaper_stop.set()
+    _stop_reporter()

@@ -30,7 +30,7 @@ from lasst.report import RunReport
 from server.core import queue
 from server.core.db import utcnow
 from server.core.errors import Conflict, Unavailable
-from server.core.models import TERMINAL_STATUSES, Job, new_id
+from server.core.models import TERMINAL_STATUSES, Job, WorkerProcess, new_id
 from server.core.rows import get_job
 from server.core.schemas import JobStored
 from server.core.settings import Settings
@@ -144,6 +144,61 @@ def delete_expired(session: Session, storage: Storage, ttl_days: float) -> list[
         storage.delete_job_files(job_id)
         deleted.append(job_id)
     return deleted
+
+
+# --- workers and their model ------------------------------------------------------------------
+def model_help(model: str) -> str:
+    """How an operator of the service provides the CLIP model (the service's variables)."""
+    return (f"provide the CLIP model '{model}' to the workers: set LASST_CLIP_MODEL to a local "
+            "directory saved with CLIPModel.save_pretrained (and its tokenizer), or to a hub id "
+            "already in the Hugging Face cache at HF_HOME, then restart the workers")
+
+
+def model_unavailable(model: str, reason: str | None = None) -> str:
+    """The one sentence a job or a client gets when the model cannot be loaded; ``reason`` is
+    the cause in the service's terms (lasst's own message names the CLI's flag)."""
+    why = f" ({reason[:300]})" if reason else ""
+    return f"the CLIP model '{model}' cannot be loaded{why}; {model_help(model)}"
+
+
+#: The cause of a ``lasst.clip.ModelUnavailableError``, without lasst's advice for CLI users.
+MODEL_NOT_FOUND = ("not a local model directory, not in the Hugging Face cache, and the hub is "
+                   "not reachable")
+
+
+def report_worker(session: Session, name: str, clip_model: str, status: str,
+                  error: str | None = None) -> None:
+    """A worker's heartbeat with its model's state (``loading``, ``loaded``, ``failed``)."""
+    now = utcnow()
+    values = {"clip_model": clip_model[:1024], "model_status": status,
+              "model_error": error[:2000] if error else None, "heartbeat_at": now}
+    res = session.execute(update(WorkerProcess).where(WorkerProcess.name == name).values(**values))
+    if res.rowcount == 0:
+        session.add(WorkerProcess(name=name, started_at=now, **values))
+    session.commit()
+
+
+def forget_worker(session: Session, name: str) -> None:
+    """A worker that stops cleanly removes its row."""
+    session.execute(delete(WorkerProcess).where(WorkerProcess.name == name))
+    session.commit()
+
+
+def live_workers(session: Session, settings: Settings) -> list[WorkerProcess]:
+    """Workers whose heartbeat is younger than ``heartbeat_stale_s``."""
+    cutoff = utcnow() - dt.timedelta(seconds=settings.heartbeat_stale_s)
+    return list(session.scalars(select(WorkerProcess).where(WorkerProcess.heartbeat_at >= cutoff)
+                                .order_by(WorkerProcess.name)))
+
+
+def model_unready(workers: list[WorkerProcess], model: str) -> str | None:
+    """Why no job can run now (every live worker failed to load its model), else None.
+
+    No live worker at all is not a refusal: the job waits in the queue for one to start.
+    """
+    if not workers or any(w.model_status != "failed" for w in workers):
+        return None
+    return workers[0].model_error or model_unavailable(workers[0].clip_model or model)
 
 
 # --- the worker side ---------------------------------------------------------------------------

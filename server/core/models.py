@@ -109,3 +109,27 @@ class Job(Base):
     finished_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
     scene: Mapped[Scene] = relationship(back_populates="jobs")
+
+
+#: What a worker process knows about its CLIP model.
+ModelStatus = Literal["loading", "loaded", "failed"]
+MODEL_STATUSES: tuple[str, ...] = get_args(ModelStatus)
+
+
+class WorkerProcess(Base):
+    """A worker process that runs jobs, and the CLIP model it loaded (or why it could not).
+
+    Written only by that process (``lifecycle.report_worker``) at start and every few seconds;
+    a row whose heartbeat is older than ``heartbeat_stale_s`` is a worker that stopped.
+    """
+
+    __tablename__ = "workers"
+    __table_args__ = (CheckConstraint(_one_of("model_status", MODEL_STATUSES), name="model_status"),)
+
+    name: Mapped[str] = mapped_column(String(255), primary_key=True)
+    clip_model: Mapped[str] = mapped_column(String(1024), nullable=False)
+    model_status: Mapped[str] = mapped_column(String(16), nullable=False)
+    model_error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+    heartbeat_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow,
+                                                      index=True)

@@ -14,4 +14,4 @@ router = APIRouter(tags=["health"])
 @router.get("/healthz", response_model=Health, responses={503: {"model": Health}})
 def healthz(settings: SettingsDep):
     body = service.health(settings)
-    return JSONResponse(status_code=200 if body.status == "ok" else 503, content=body.model_dump())
+    return JSONResponse(status_code=200 if body.status == "ok" else 503, content=body.model_dump(mode="json"))

@@ -14,7 +14,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.core import lifecycle
-from server.core.errors import Conflict, Gone, Invalid, not_found
+from server.core.errors import Conflict, Gone, Invalid, Unavailable, not_found
 from server.core.job_settings import full_settings
 from server.core.models import Job
 from server.core.rows import get_job, get_scene, page
@@ -95,6 +95,9 @@ def create_job(session: Session, settings: Settings, body: JobCreate,
     scene = get_scene(session, body.scene_id)
     prompts = _resolve_prompts(scene, body)
     job_settings = build_job_settings(settings, body)
+    unready = lifecycle.model_unready(lifecycle.live_workers(session, settings), settings.clip_model)
+    if unready is not None:
+        raise Unavailable(f"no worker can run jobs: {unready}")
     row = lifecycle.new_job(
         scene_id=scene.id,
         prompts=prompts,

@@ -29,6 +29,7 @@ from lasst.report import RunReport
 from server.core import lifecycle
 from server.core.db import session_scope
 from server.core.errors import ServiceError
+from server.core.job_settings import check_job_memory
 from server.core.queue import TASK_NAME
 from server.core.rows import get_scene
 from server.core.scene_files import load_scene_for_job
@@ -268,12 +269,16 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
         from lasst.settings import StylizeSettings
 
         try:
-            with session_scope() as session:
-                scene_row = get_scene(session, job.scene_id)
-            scene = load_scene_for_job(storage, scene_row, job.settings.get("mask", "gt"))
+            # Checked again here, before anything is allocated: a row may hold settings no API
+            # of this version would accept (an older server, a hand-made row).
             st = StylizeSettings.from_dict(job.settings).replace(
                 device=settings.device, threads=settings.threads
             )
+            with session_scope() as session:
+                scene_row = get_scene(session, job.scene_id)
+            check_job_memory(job.settings, scene_row.num_vertices, scene_row.num_faces,
+                             settings.max_job_memory_mb)
+            scene = load_scene_for_job(storage, scene_row, job.settings.get("mask", "gt"))
             clip = _get_clip(settings.clip_model, settings.device, st.precision)
             report = RunReport.from_json(run_to_directory(
                 scene, dict(job.prompts), st, clip, out_dir,

@@ -46,3 +46,41 @@ def comparable_settings(settings: dict[str, Any]) -> dict[str, Any]:
     except Invalid:
         full = dict(settings or {})
     return {k: json.loads(canonical(v)) for k, v in full.items() if k not in SERVER_OWNED_SETTINGS}
+
+
+def host_memory_mb() -> float:
+    """What this host can give one worker: its memory or its cgroup's limit, less 1 GiB for the
+    process itself (Python, torch, the model's code), at least 512 MiB."""
+    import os
+
+    sizes = []
+    try:
+        sizes.append(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError):
+        pass
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = open(path).read().strip()
+        except OSError:
+            continue
+        if text.isdigit() and int(text) < 2**60:
+            sizes.append(int(text))
+    if not sizes:
+        return 4096.0
+    return max(512.0, min(sizes) / 2**20 - 1024)
+
+
+def check_job_memory(job_settings: dict[str, Any], n_vertices: int, n_faces: int,
+                     limit_mb: float | None) -> None:
+    """``Invalid`` when the job's worst-case peak memory exceeds ``limit_mb`` (default: the
+    host's, ``host_memory_mb``)."""
+    from lasst.memory import estimate_peak_memory
+
+    limit = limit_mb if limit_mb is not None else host_memory_mb()
+    estimate = estimate_peak_memory(n_vertices, n_faces, job_settings)
+    if estimate.total > limit * 2**20:
+        raise Invalid(
+            f"this job would need up to {estimate.describe()} on this scene of {n_vertices} "
+            f"vertices, more than the {limit:,.0f} MiB a job may use here "
+            "(LASST_MAX_JOB_MEMORY_MB); lower n_views, n_augs, image_size, view_pool or the "
+            "MLP's size")

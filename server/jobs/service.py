@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session
 
 from server.core import lifecycle
 from server.core.errors import Conflict, Gone, Invalid, Unavailable, not_found
-from server.core.job_settings import full_settings
+from server.core.job_settings import check_job_memory, full_settings
 from server.core.models import Job
 from server.core.rows import get_job, get_scene, page
 from server.core.scene_files import PREDICTED_MISSING
@@ -48,8 +48,6 @@ def build_job_settings(settings: Settings, body: JobCreate) -> dict[str, Any]:
     job_settings = full_settings(values)
     if job_settings["iterations"] > settings.max_iterations:
         raise Invalid(f"iterations must be at most {settings.max_iterations} on this server")
-    if job_settings["image_size"] > 1024:
-        raise Invalid("image_size must be at most 1024")
     return job_settings
 
 
@@ -95,6 +93,7 @@ def create_job(session: Session, settings: Settings, body: JobCreate,
     scene = get_scene(session, body.scene_id)
     prompts = _resolve_prompts(scene, body)
     job_settings = build_job_settings(settings, body)
+    check_job_memory(job_settings, scene.num_vertices, scene.num_faces, settings.max_job_memory_mb)
     unready = lifecycle.model_unready(lifecycle.live_workers(session, settings), settings.clip_model)
     if unready is not None:
         raise Unavailable(f"no worker can run jobs: {unready}")

@@ -90,7 +90,7 @@ def pg_service(pg_schema, redis_url, tiny_clip, tmp_path_factory):
     db_url = pg_url_for_schema(pg_schema)
     command.upgrade(alembic_config(db_url), "head")
     env = base_env(data_dir, tiny_clip, LASST_DATABASE_URL=db_url, LASST_BROKER_URL=redis_url,
-                   LASST_API_TOKEN=TOKEN, LASST_MAX_UPLOAD_MB="1")
+                   LASST_API_TOKEN=TOKEN, LASST_MAX_UPLOAD_MB="1", LASST_MAX_JOB_MEMORY_MB="4096")
     logs = tmp_path_factory.mktemp("logs")
     proc, url = start_api(env, logs / "api.log")
     service = Service(url, TOKEN, data_dir, env, db_url)
@@ -140,7 +140,7 @@ def sqlite_service(tiny_clip, tmp_path_factory):
     command.upgrade(alembic_config(db_url), "head")
     env = base_env(data_dir, tiny_clip, LASST_DATABASE_URL=db_url,
                    LASST_BROKER_URL=f"sqla+sqlite:///{data_dir / 'broker.sqlite3'}",
-                   LASST_API_TOKEN=TOKEN, LASST_MAX_UPLOAD_MB="1")
+                   LASST_API_TOKEN=TOKEN, LASST_MAX_UPLOAD_MB="1", LASST_MAX_JOB_MEMORY_MB="4096")
     logs = tmp_path_factory.mktemp("sqlite-logs")
     proc, url = start_api(env, logs / "api.log")
     service = Service(url, TOKEN, data_dir, env, db_url)

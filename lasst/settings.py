@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -29,13 +30,59 @@ LOOK_AT_CHOICES = ("scene", "category")
 DEFAULT_FORBIDDEN = ("human face", "English alphabet", "lighting", "human")
 
 
-def _opt(default: Any, help: str, choices: tuple[str, ...] | None = None, **kw: Any) -> Any:
-    meta = {"help": help}
+def _opt(default: Any, help: str, choices: tuple[str, ...] | None = None, *,
+         min: float | None = None, max: float | None = None, max_length: int | None = None,
+         max_items: int | None = None, **kw: Any) -> Any:
+    """A field with its help, its choices and its bounds (``min``/``max`` for a number or each
+    item of a tuple, ``max_length`` of a string or of each string item, ``max_items`` of a
+    tuple). The bounds keep a run inside a worker's memory and time: the job service refuses a
+    job outside them and checks them again before it runs (``__post_init__``)."""
+    meta: dict[str, Any] = {"help": help}
     if choices is not None:
         meta["choices"] = choices
+    for key, bound in (("min", min), ("max", max), ("max_length", max_length),
+                       ("max_items", max_items)):
+        if bound is not None:
+            meta[key] = bound
     if isinstance(default, (list, tuple)):
         return field(default=tuple(default), metadata=meta, **kw)
     return field(default=default, metadata=meta, **kw)
+
+
+def _short(value: Any, limit: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+#: Python's format fields: ``{}``, ``{0}``, ``{name}``, ``{:>3}`` ...; ``{{`` and ``}}`` escape.
+_FORMAT_FIELD = re.compile(r"\{\{|\}\}|\{[^{}]*\}|[{}]")
+
+
+def check_bounds(f: Any, value: Any) -> None:
+    """``ValueError`` naming the setting and its range when ``value`` is outside ``f``'s bounds."""
+    meta = f.metadata
+    lo, hi = meta.get("min"), meta.get("max")
+    items = value if isinstance(value, tuple) else (value,)
+    if "max_items" in meta and len(items) > meta["max_items"]:
+        raise ValueError(f"{f.name} takes at most {meta['max_items']} items; got {len(items)}")
+    for item in items:
+        if lo is not None or hi is not None:
+            ok = (isinstance(item, (int, float)) and not isinstance(item, bool)
+                  and lo <= item <= hi)  # False for NaN
+            if not ok:
+                raise ValueError(f"{f.name} must be between {lo:g} and {hi:g}; got "
+                                 f"{_short(value)}")
+        if "max_length" in meta and isinstance(item, str) and len(item) > meta["max_length"]:
+            raise ValueError(f"{f.name} must be at most {meta['max_length']} characters; got "
+                             f"{len(item)}")
+
+
+def check_text_template(template: str) -> None:
+    """Exactly one ``{}`` (where the prompt goes) and no other format field."""
+    found = [m.group() for m in _FORMAT_FIELD.finditer(template) if m.group() not in ("{{", "}}")]
+    if found != ["{}"]:
+        raise ValueError("text_template must contain '{}' exactly once and no other '{' or '}'; "
+                         f"got {_short(template)}")
 
 
 @dataclass(frozen=True)
@@ -43,11 +90,12 @@ class StylizeSettings:
     """Every setting of a LASST run. Frozen; build a changed copy with `replace(**changes)`."""
 
     # --- optimisation -------------------------------------------------------------------------
-    iterations: int = _opt(700, "optimisation steps per category")
-    seed: int = _opt(0, "random seed; every random draw of a run comes from it")
-    lr: float = _opt(5e-4, "Adam learning rate")
-    lr_step: int = _opt(100, "StepLR period in iterations")
-    lr_gamma: float = _opt(0.9, "StepLR decay factor")
+    iterations: int = _opt(700, "optimisation steps per category", min=1, max=100000)
+    seed: int = _opt(0, "random seed; every random draw of a run comes from it",
+        min=0, max=4294967295)
+    lr: float = _opt(5e-4, "Adam learning rate", min=1e-08, max=10.0)
+    lr_step: int = _opt(100, "StepLR period in iterations", min=1, max=1000000)
+    lr_gamma: float = _opt(0.9, "StepLR decay factor", min=0.0, max=1.0)
     # --- ablation switches (the paper's Table 1) -----------------------------------------------
     sampling: str = _opt("lasst", "view sampling: lasst (category-aware) or text2mesh (blind)",
                          SAMPLING_CHOICES)
@@ -58,30 +106,36 @@ class StylizeSettings:
     hsv_weights: tuple[float, float, float] = _opt(
         (0.2 / 3, 0.2 / 3, 0.2 / 3),
         "weights of the hue, saturation and value terms; default = 0.2 x their average as in the "
-        "released script; the paper's text uses 0.2,0.3,0.3")
+        "released script; the paper's text uses 0.2,0.3,0.3", min=0.0, max=100.0)
     hsv_input: str = _opt("shifted", "what the HSV regulariser converts: shifted = HSV of "
                           "0.5*c + 0.5, as the released script (its converter expected colours "
                           "in [-1, 1]; halves the saturation and value terms), or plain = HSV "
                           "of c as the paper describes", HSV_INPUT_CHOICES)
-    rgb_weight: float = _opt(0.2, "weight of the RGB L1 regulariser (regularization=rgb)")
+    rgb_weight: float = _opt(0.2, "weight of the RGB L1 regulariser (regularization=rgb)",
+        min=0.0, max=100.0)
     # --- CLIP guidance ----------------------------------------------------------------------------
-    text_template: str = _opt("a room with {}", "template wrapped around each text prompt")
+    text_template: str = _opt("a room with {}", "template wrapped around each text prompt",
+        max_length=200)
     forbidden: tuple[str, ...] = _opt(DEFAULT_FORBIDDEN,
-                                      "negative prompts pushed away from (comma separated)")
-    forbidden_weight: float = _opt(0.1, "weight of the forbidden-prompt term")
-    n_views: int = _opt(5, "views rendered per iteration")
-    n_augs: int = _opt(2, "independent augmentation batches per iteration")
+                                      "negative prompts pushed away from (comma separated)",
+        max_length=1000, max_items=32)
+    forbidden_weight: float = _opt(0.1, "weight of the forbidden-prompt term", min=0.0, max=100.0)
+    n_views: int = _opt(5, "views rendered per iteration", min=1, max=64)
+    n_augs: int = _opt(2, "independent augmentation batches per iteration", min=1, max=32)
     crop_scale: tuple[float, float] = _opt((0.6, 0.9), "RandomResizedCrop scale range of the "
-                                           "first augmentation batch (and of any beyond two)")
+                                           "first augmentation batch (and of any beyond two)",
+        min=0.01, max=1.0)
     second_crop_scale: tuple[float, float] = _opt(
         (0.9, 0.9), "RandomResizedCrop scale range of the second augmentation batch; default = "
         "the released script's fixed 0.9 ('norm' batch); set it to crop_scale for two batches "
-        "drawn alike")
-    perspective_p: float = _opt(0.8, "RandomPerspective probability")
-    perspective_distortion: float = _opt(0.5, "RandomPerspective distortion scale")
+        "drawn alike", min=0.01, max=1.0)
+    perspective_p: float = _opt(0.8, "RandomPerspective probability", min=0.0, max=1.0)
+    perspective_distortion: float = _opt(0.5, "RandomPerspective distortion scale",
+        min=0.0, max=1.0)
     # --- network ----------------------------------------------------------------------------------
-    fourier_sigma: float = _opt(5.0, "std of the Gaussian Fourier feature matrix B")
-    fourier_features: int = _opt(256, "number of Fourier frequencies")
+    fourier_sigma: float = _opt(5.0, "std of the Gaussian Fourier feature matrix B",
+        min=0.0, max=1000.0)
+    fourier_features: int = _opt(256, "number of Fourier frequencies", min=1, max=4096)
     progressive_encoding: bool = _opt(True, "switch frequency bands on gradually")
     progressive_schedule: str = _opt(
         "released", "how fast bands open: released = tau 2n/T steps per band (all 256 open by "
@@ -90,54 +144,63 @@ class StylizeSettings:
     band_order: str = _opt("random", "order in which bands open: random (the released code's "
                            "order, B as drawn) or frequency (lowest norm first)",
                            BAND_ORDER_CHOICES)
-    mlp_width: int = _opt(256, "MLP width")
-    mlp_depth: int = _opt(4, "hidden ReLU layers of the MLP trunk")
+    mlp_width: int = _opt(256, "MLP width", min=1, max=4096)
+    mlp_depth: int = _opt(4, "hidden ReLU layers of the MLP trunk", min=1, max=32)
     # --- rendering --------------------------------------------------------------------------------
-    image_size: int = _opt(224, "render resolution (square)")
-    fov: float = _opt(math.pi / 3, "vertical field of view in radians")
-    background: tuple[float, float, float] = _opt((0.1, 0.1, 0.1), "background RGB")
+    image_size: int = _opt(224, "render resolution (square)", min=16, max=1024)
+    fov: float = _opt(math.pi / 3, "vertical field of view in radians", min=0.01, max=3.13)
+    background: tuple[float, float, float] = _opt((0.1, 0.1, 0.1), "background RGB",
+        min=0.0, max=1.0)
     cull_back_faces: bool = _opt(True, "draw each triangle only from the side its winding faces "
                                  "(the released renderer; real scans are single-sided with "
                                  "normals into the room); false draws both sides")
     # --- view sampling ----------------------------------------------------------------------------
-    ratio_min: float = _opt(0.25, "lower bound of the category's pixel fraction for a kept view")
-    ratio_max: float = _opt(0.70, "upper bound of the category's pixel fraction for a kept view")
+    ratio_min: float = _opt(0.25, "lower bound of the category's pixel fraction for a kept view",
+        min=0.0, max=1.0)
+    ratio_max: float = _opt(0.70, "upper bound of the category's pixel fraction for a kept view",
+        min=0.0, max=1.0)
     ratio_mode: str = _opt("alone", "how the fraction is measured: alone (the category rendered "
                            "alone, as the released code) or visible (occlusion-aware: pixels "
                            "where the category is seen in the full room)", RATIO_MODE_CHOICES)
     max_views: int = _opt(100, "search attempts; each keeps the first candidate inside the "
-                          "bounds, so at most this many views are kept")
-    min_views: int = _opt(5, "fewer kept views than this means the category cannot be styled")
+                          "bounds, so at most this many views are kept", min=1, max=10000)
+    min_views: int = _opt(5, "fewer kept views than this means the category cannot be styled",
+        min=1, max=10000)
     search_candidates: int = _opt(1000, "candidates one attempt draws at most; only an attempt "
-                                  "whose candidates all fail widens the bounds (0.01 per side)")
+                                  "whose candidates all fail widens the bounds (0.01 per side)",
+        min=1, max=100000)
     search_batch: int = _opt(64, "candidates ray-cast together (speed only: the outcome is that "
-                             "of drawing them one by one)")
+                             "of drawing them one by one)", min=1, max=1024)
     search_fov: str = _opt("released", "field of view of candidate views: released = "
                            "pi/2 (1 - |N(0, pi/6)|) per candidate, training = fov",
                            SEARCH_FOV_CHOICES)
     search_image_size: int = _opt(64, "resolution at which candidate views' fractions are "
-                                  "measured (selection only; renders for CLIP use image_size)")
+                                  "measured (selection only; renders for CLIP use image_size)",
+        min=8, max=512)
     camera_distance: tuple[float, float] = _opt((1.0, 1.0), "range of the camera's distance from "
-                                                "the centre (unit-ball coordinates)")
+                                                "the centre (unit-ball coordinates)",
+        min=0.01, max=100.0)
     look_at: str = _opt("scene", "what the camera looks at: scene centre or category centroid",
                         LOOK_AT_CHOICES)
     views_with_replacement: bool = _opt(True, "draw each iteration's n_views kept views with "
                                         "replacement (the released code); false: without, "
                                         "where enough views are kept")
     elev_jitter: float = _opt(0.01 * math.pi, "std of the per-iteration elevation jitter "
-                              "(jittered elevation clamped to [0, pi] as released)")
-    azim_jitter: float = _opt(0.1 * math.pi, "std of the per-iteration azimuth jitter")
-    text2mesh_radius: float = _opt(2.0, "camera radius of Text2Mesh sampling")
+                              "(jittered elevation clamped to [0, pi] as released)",
+        min=0.0, max=6.3)
+    azim_jitter: float = _opt(0.1 * math.pi, "std of the per-iteration azimuth jitter",
+        min=0.0, max=6.3)
+    text2mesh_radius: float = _opt(2.0, "camera radius of Text2Mesh sampling", min=0.01, max=100.0)
     text2mesh_std: float = _opt(8.0, "Text2Mesh sampling spread (elevation std pi/std, azimuth "
-                                "std 2pi/std); 8 as in the released sampler")
+                                "std 2pi/std); 8 as in the released sampler", min=0.01, max=1000.0)
     text2mesh_front: str = _opt("x", "axis of Text2Mesh's front view: x (the released sampler: "
                                 "eye (r cos e cos a, r sin e, r cos e sin a)) or z (front view "
                                 "on +z)", TEXT2MESH_FRONT_CHOICES)
     # --- execution ---------------------------------------------------------------------------------
-    device: str = _opt("auto", "torch device: auto, cpu, cuda, cuda:1, ...")
+    device: str = _opt("auto", "torch device: auto, cpu, cuda, cuda:1, ...", max_length=64)
     precision: str = _opt("auto", "CLIP precision: auto (bfloat16 where fast), float32, bfloat16",
                           PRECISION_CHOICES)
-    threads: int = _opt(0, "CPU threads for torch; 0 = all physical cores")
+    threads: int = _opt(0, "CPU threads for torch; 0 = all physical cores", min=0, max=1024)
     mlp_precision: str = _opt(
         "auto", "VCDN precision: auto (bfloat16 autocast where bf16 matrix products are fast: "
         "AMX or AVX512-BF16 CPUs, CUDA; float32 elsewhere), float32, bfloat16. Not exact but "
@@ -149,16 +212,18 @@ class StylizeSettings:
     view_pool: int = _opt(0, "approximation, off (0) by default: ray-cast this many jittered "
                           "views once per category and draw each iteration's views from them "
                           "instead of jittering afresh (a finite sample of the same distribution; "
-                          "about 1.4 MB of memory per 224x224 view); must be 0 or >= n_views")
+                          "about 1.4 MB of memory per 224x224 view); must be 0 or >= n_views",
+        min=0, max=10000)
     score_views: int = _opt(10, "evaluation views of clip_score_eval (chosen from the scene, "
-                            "the category and the seed only)")
+                            "the category and the seed only)", min=1, max=1000)
 
     def __post_init__(self) -> None:
         for f in fields(self):
             choices = f.metadata.get("choices")
             value = getattr(self, f.name)
             if choices is not None and value not in choices:
-                raise ValueError(f"{f.name} must be one of {', '.join(choices)}; got {value!r}")
+                raise ValueError(f"{f.name} must be one of {', '.join(choices)}; got "
+                                 f"{_short(value)}")
         positive_ints = ("iterations", "lr_step", "n_views", "n_augs", "fourier_features",
                          "mlp_width", "mlp_depth", "image_size", "max_views", "min_views",
                          "search_candidates", "search_batch", "search_image_size", "score_views")
@@ -186,8 +251,10 @@ class StylizeSettings:
                              f"got {self.view_pool}")
         if self.threads < 0:
             raise ValueError(f"threads must be >= 0; got {self.threads}")
-        if "{}" not in self.text_template:
-            raise ValueError(f"text_template must contain '{{}}'; got {self.text_template!r}")
+        check_text_template(self.text_template)
+        # Last, so that the rules above keep their own messages.
+        for f in fields(self):
+            check_bounds(f, getattr(self, f.name))
 
     # -- conversion -------------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -224,6 +224,8 @@ class StylizeSettings:
             if choices is not None and value not in choices:
                 raise ValueError(f"{f.name} must be one of {', '.join(choices)}; got "
                                  f"{_short(value)}")
+            # Each field's own range first: a sentence that names the setting and its bounds.
+            check_bounds(f, value)
         positive_ints = ("iterations", "lr_step", "n_views", "n_augs", "fourier_features",
                          "mlp_width", "mlp_depth", "image_size", "max_views", "min_views",
                          "search_candidates", "search_batch", "search_image_size", "score_views")
@@ -252,9 +254,6 @@ class StylizeSettings:
         if self.threads < 0:
             raise ValueError(f"threads must be >= 0; got {self.threads}")
         check_text_template(self.text_template)
-        # Last, so that the rules above keep their own messages.
-        for f in fields(self):
-            check_bounds(f, getattr(self, f.name))
 
     # -- conversion -------------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

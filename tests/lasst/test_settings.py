@@ -29,7 +29,13 @@ def test_round_trip_dict_and_toml(tmp_path):
 
 @pytest.mark.parametrize("bad, message", [
     ({"sampling": "random"}, "sampling must be one of"),
-    ({"iterations": 0}, "iterations must be at least 1"),
+    ({"iterations": 0}, "iterations must be between 1 and 100000"),
+    ({"fourier_features": 10**9}, "fourier_features must be between 1 and 4096; got 1000000000"),
+    ({"background": [0, 0, 2]}, r"background must be between 0 and 1"),
+    ({"lr": float("nan")}, "lr must be between"),
+    ({"forbidden": ["x"] * 33}, "forbidden takes at most 32 items"),
+    ({"text_template": "{} and {}"}, "text_template must contain '{}' exactly once"),
+    ({"text_template": "a {0}"}, "exactly once"),
     ({"ratio_min": 0.8}, "ratio_min < ratio_max"),
     ({"colour": 1}, "unknown setting"),
     ({"iterations": "many"}, "expects int"),

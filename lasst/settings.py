@@ -147,7 +147,7 @@ class StylizeSettings:
     mlp_width: int = _opt(256, "MLP width", min=1, max=4096)
     mlp_depth: int = _opt(4, "hidden ReLU layers of the MLP trunk", min=1, max=32)
     # --- rendering --------------------------------------------------------------------------------
-    image_size: int = _opt(224, "render resolution (square)", min=16, max=1024)
+    image_size: int = _opt(224, "render resolution (square)", min=1, max=1024)
     fov: float = _opt(math.pi / 3, "vertical field of view in radians", min=0.01, max=3.13)
     background: tuple[float, float, float] = _opt((0.1, 0.1, 0.1), "background RGB",
         min=0.0, max=1.0)

@@ -138,7 +138,7 @@ def test_recover_of_a_dead_worker_resends_every_queued_job(db):
 
 def _report(scores: list[float]) -> RunReport:
     cats = tuple(CategoryReport(name=f"cat{i}", id=i + 1, prompt="p", vertices=10, views_found=5,
-                                view_candidates=9, search_rounds=1, ratio_bounds=(0.2, 0.7),
+                                view_candidates=9, search_attempts=1, ratio_bounds=(0.2, 0.7),
                                 iterations=7, preprocess_seconds=1.5, optimize_seconds=2.5,
                                 final_losses={"total": 0.1}, clip_score=s, clip_score_before=0.1)
                  for i, s in enumerate(scores))

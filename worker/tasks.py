@@ -23,13 +23,15 @@ from pathlib import Path
 from typing import Any, Callable
 
 from celery.exceptions import SoftTimeLimitExceeded
-from celery.signals import worker_process_init, worker_ready, worker_shutdown
+from celery.signals import (worker_process_init, worker_process_shutdown, worker_ready,
+                            worker_shutdown)
 
 from lasst.report import RunReport
 
 from server.core import lifecycle
 from server.core.db import session_scope
 from server.core.errors import ServiceError
+from server.core.job_settings import check_job_memory
 from server.core.queue import TASK_NAME
 from server.core.rows import get_scene
 from server.core.scene_files import load_scene_for_job
@@ -57,20 +59,74 @@ def _get_clip(model: str, device: str, precision: str):
         return clip
 
 
-def _preload() -> None:
-    """Import the pipeline and load CLIP before the first job arrives; report a missing model."""
-    settings = get_settings()
-    try:
-        import lasst.pipeline  # noqa: F401
+class ModelReporter(threading.Thread):
+    """Loads CLIP before the first job and reports, in this process's heartbeat row, which model
+    it loaded or why it could not (``/healthz`` shows it; ``POST /jobs`` refuses jobs when no
+    live worker has the model)."""
 
-        _get_clip(settings.clip_model, settings.device, "auto")
-        log.info("CLIP model %s loaded", settings.clip_model)
-    except Exception as exc:  # noqa: BLE001 - jobs will fail with the same message
-        log.error("cannot preload the CLIP model: %s", exc)
+    def __init__(self) -> None:
+        super().__init__(name="lasst-model", daemon=True)
+        self.settings = get_settings()
+        self.name_ = lifecycle.worker_name()
+        self.status, self.error = "loading", None
+        self._halt = threading.Event()
+
+    def beat(self) -> None:
+        try:
+            with session_scope() as session:
+                lifecycle.report_worker(session, self.name_, self.settings.clip_model,
+                                        self.status, self.error)
+        except Exception as exc:  # noqa: BLE001 - a DB hiccup must not stop the worker
+            log.warning("worker heartbeat failed: %s", exc)
+
+    def run(self) -> None:
+        settings = self.settings
+        self.beat()
+        try:
+            import lasst.pipeline  # noqa: F401
+
+            _get_clip(settings.clip_model, settings.device, "auto")
+            self.status = "loaded"
+            log.info("CLIP model %s loaded", settings.clip_model)
+        except Exception as exc:  # noqa: BLE001 - jobs will fail with the same message
+            self.status = "failed"
+            self.error = _model_error(settings.clip_model, exc)
+            log.error("cannot preload the CLIP model: %s", self.error)
+        every = max(0.5, min(5.0, settings.heartbeat_stale_s / 4))
+        while True:
+            self.beat()
+            if self._halt.wait(every):
+                return
+
+    def stop(self) -> None:
+        self._halt.set()
+        try:
+            with session_scope() as session:
+                lifecycle.forget_worker(session, self.name_)
+        except Exception as exc:  # noqa: BLE001 - its row goes stale instead
+            log.warning("could not remove this worker's heartbeat row: %s", exc)
+
+
+def _model_error(model: str, exc: BaseException) -> str:
+    from lasst.clip import ModelUnavailableError
+
+    cause = (lifecycle.MODEL_NOT_FOUND if isinstance(exc, ModelUnavailableError)
+             else f"{type(exc).__name__}: {exc}")
+    return lifecycle.model_unavailable(model, cause)
+
+
+_reporter: ModelReporter | None = None
 
 
 def _start_preload() -> None:
-    threading.Thread(target=_preload, name="lasst-preload", daemon=True).start()
+    global _reporter
+    _reporter = ModelReporter()
+    _reporter.start()
+
+
+def _stop_reporter() -> None:
+    if _reporter is not None:
+        _reporter.stop()
 
 
 class JobMonitor(threading.Thread):
@@ -159,6 +215,27 @@ def _complete(out_dir: Path) -> bool:
 
 def execute_job(job_id: str, worker: str | None = None) -> str:
     """Run one job to a final status; returns that status, or ``skipped``."""
+    outcome = _execute_job(job_id, worker)
+    if outcome == "skipped":
+        _remove_files_of_deleted_job(job_id)
+    return outcome
+
+
+def _remove_files_of_deleted_job(job_id: str) -> None:
+    """A job deleted while it ran may have written its results after the DELETE removed its
+    files: whoever finds the row gone removes them."""
+    from server.core.models import Job
+
+    with session_scope() as session:
+        gone = session.get(Job, job_id) is None
+    if gone:
+        try:
+            get_settings().storage.delete_job_files(job_id)
+        except (OSError, ValueError) as exc:  # a malformed id from a message names no files
+            log.warning("job %s: cannot remove its files: %s", job_id, exc)
+
+
+def _execute_job(job_id: str, worker: str | None = None) -> str:
     settings = get_settings()
     storage = settings.storage
     worker = worker or lifecycle.worker_name()
@@ -204,12 +281,16 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
         from lasst.settings import StylizeSettings
 
         try:
-            with session_scope() as session:
-                scene_row = get_scene(session, job.scene_id)
-            scene = load_scene_for_job(storage, scene_row, job.settings.get("mask", "gt"))
+            # Checked again here, before anything is allocated: a row may hold settings no API
+            # of this version would accept (an older server, a hand-made row).
             st = StylizeSettings.from_dict(job.settings).replace(
                 device=settings.device, threads=settings.threads
             )
+            with session_scope() as session:
+                scene_row = get_scene(session, job.scene_id)
+            check_job_memory(job.settings, scene_row.num_vertices, scene_row.num_faces,
+                             settings.max_job_memory_mb)
+            scene = load_scene_for_job(storage, scene_row, job.settings.get("mask", "gt"))
             clip = _get_clip(settings.clip_model, settings.device, st.precision)
             report = RunReport.from_json(run_to_directory(
                 scene, dict(job.prompts), st, clip, out_dir,
@@ -227,7 +308,9 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
             return fail(time_limit, monitor.last_progress)
         except ServiceError as exc:
             return fail(exc.detail)
-        except (SceneError, ModelUnavailableError, ValueError) as exc:
+        except ModelUnavailableError as exc:
+            return fail(_model_error(settings.clip_model, exc))
+        except (SceneError, ValueError) as exc:
             return fail(str(exc))
         except MemoryError:
             return fail("out of memory")
@@ -273,6 +356,13 @@ def _reaper_loop() -> None:
             ids = reap_once(settings)
             if ids:
                 log.warning("re-queued orphaned jobs: %s", ", ".join(ids))
+            if settings.result_ttl_days:
+                with session_scope() as session:
+                    expired = lifecycle.delete_expired(session, settings.storage,
+                                                       settings.result_ttl_days)
+                if expired:
+                    log.info("deleted %d job(s) older than LASST_RESULT_TTL_DAYS=%g",
+                             len(expired), settings.result_ttl_days)
         except Exception as exc:  # noqa: BLE001
             log.warning("reaper: %s", exc)
         if _reaper_stop.wait(settings.reaper_interval_s):
@@ -294,6 +384,12 @@ def _child_init(**_: Any) -> None:
     _start_preload()
 
 
+@worker_process_shutdown.connect
+def _child_shutdown(**_: Any) -> None:
+    _stop_reporter()
+
+
 @worker_shutdown.connect
 def _stop_reaper(**_: Any) -> None:
     _reaper_stop.set()
+    _stop_reporter()

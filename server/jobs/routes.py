@@ -4,12 +4,13 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, status
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 
 from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import JobStatus
 from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES, RESULT_MESH
+from server.core.text import JobIdPath, SceneIdQuery
 from server.jobs import service
 from server.jobs.schemas import JobCreate, JobList, JobPublic
 
@@ -32,7 +33,7 @@ def create_job(
 def list_jobs(
     session: SessionDep,
     status_: Annotated[JobStatus | None, Query(alias="status")] = None,
-    scene_id: str | None = None,
+    scene_id: SceneIdQuery = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
     offset: Annotated[int, Query(ge=0)] = 0,
 ):
@@ -42,15 +43,25 @@ def list_jobs(
 
 
 @router.get("/jobs/{job_id}", response_model=JobPublic, tags=["jobs"])
-def get_job(job_id: str, session: SessionDep):
+def get_job(job_id: JobIdPath, session: SessionDep):
     return JobPublic.from_stored(service.get_job(session, job_id))
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=JobPublic, tags=["jobs"],
              status_code=status.HTTP_202_ACCEPTED)
-def cancel_job(job_id: str, session: SessionDep):
+def cancel_job(job_id: JobIdPath, session: SessionDep):
     """A queued job is cancelled at once; a running one stops at its next iteration."""
     return JobPublic.from_stored(lifecycle.request_cancel(session, job_id))
+
+
+@router.delete("/jobs/{job_id}", status_code=status.HTTP_204_NO_CONTENT, tags=["jobs"],
+               response_class=Response)
+def delete_job(job_id: JobIdPath, session: SessionDep, settings: SettingsDep) -> Response:
+    """Delete a job and its result files; a queued or running job is cancelled first. A job that
+    a study shows is refused (409: delete the study first). Deleting an unknown or already deleted
+    job also answers 204."""
+    service.delete_job(session, settings.storage, job_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 MESH_DESCRIPTION = "The restyled mesh: `v x y z r g b` lines, the input's vertex order and faces."
@@ -70,7 +81,7 @@ def _add_result_route(name: str) -> None:
     description = (MESH_DESCRIPTION if is_mesh else
                    EXPORT_DESCRIPTION.format(fmt=suffix.upper()) if is_export else "")
 
-    def download(job_id: str, session: SessionDep, settings: SettingsDep) -> FileResponse:
+    def download(job_id: JobIdPath, session: SessionDep, settings: SettingsDep) -> FileResponse:
         job = service.get_job(session, job_id)
         path = service.result_file(settings.storage, job, name)
         filename = f"{job_id}-{name}" if is_mesh or is_export else None

@@ -11,10 +11,13 @@ from lasst_server_testlib import REPO
 
 def _lasst(args: list[str], pythonpath: list[str], prelude: str = "") -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith("LASST_")}
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *pythonpath])
+    # The given metadata first, and not run from the checkout (`-c` puts the working directory
+    # first on sys.path): it must win over the checkout's own lasst.egg-info, which an editable
+    # install leaves in the repository, entry points included.
+    env["PYTHONPATH"] = os.pathsep.join([*pythonpath, str(REPO)])
     code = f"import sys\n{prelude}\nfrom lasst.cli import main\nsys.exit(main({args!r}))\n"
-    return subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True,
-                          text=True, timeout=120)
+    return subprocess.run([sys.executable, "-c", code], env=env, cwd=pythonpath[0],
+                          capture_output=True, text=True, timeout=120)
 
 
 def test_serve_and_worker_are_found_through_the_entry_points(service_metadata):

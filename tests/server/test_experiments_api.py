@@ -54,7 +54,7 @@ def test_bad_input_is_one_sentence_and_creates_nothing(pg_service, scenes):
                           "the experiment expands to 512 jobs, more than the maximum of 500"),
         "server's setting": (dict(options={"device": "cuda"}),
                              "setting(s) chosen by the server, not by an experiment: device"),
-        "too many iterations": (dict(iterations=10**6), "iterations must be at most 5000"),
+        "too many iterations": (dict(iterations=6000), "iterations must be at most 5000"),
         "style image": (dict(runs=[{"scene_id": scenes["b"], "prompts": {"floor": "image:/x"}}]),
                         "style-image prompts are not accepted"),
     }

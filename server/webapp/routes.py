@@ -504,3 +504,248 @@ def mount(app: FastAPI) -> None:
 
 
 __all__ = ["mount", "router"]
+
+
+# --- experiments and studies ---------------------------------------------------------------------
+# The same service functions as /experiments and /studies (through the adapter); the pictures and
+# CSVs are served here, under the session cookie, never by linking the bearer-token API.
+def _experiment_summary(view: dict[str, Any]) -> dict[str, Any]:
+    """What the pages and their polling script show of an experiment's view."""
+    n = max(1, view["jobs"])
+    done = sum(v["iterations_done"] for v in view["variants"])
+    total = sum(v["iterations_total"] for v in view["variants"])
+    counts = {s: c for s, c in view["counts"].items() if c}
+    return {
+        "id": view["id"], "name": view["name"], "status": view["status"],
+        "status_text": presenters.STATUS_TEXT.get(view["status"], view["status"]),
+        "jobs": view["jobs"], "reused": view["reused"], "study_id": view["study_id"],
+        "counts": counts,
+        "counts_text": ", ".join(f"{c} {presenters.STATUS_TEXT.get(s, s).lower()}"
+                                 for s, c in counts.items()) or "no jobs",
+        "percent": round(100 * done / total) if total else (100 if view["jobs"] else 0),
+        "finished_share": sum(c for s, c in view["counts"].items()
+                              if s in ("succeeded", "failed", "cancelled")) / n,
+        "eta_text": ("about " + presenters.duration_text(view["eta_seconds"])
+                     if view["eta_seconds"] is not None and view["status"] in ("queued", "running")
+                     else ("measured once a job has run" if view["status"] in ("queued", "running")
+                           else "finished")),
+        "terminal": view["status"] not in ("queued", "running"),
+        "variants": [{"variant": v["variant"], "jobs": v["jobs"],
+                      "percent": round(100 * v["progress"]),
+                      "text": f'{v["iterations_done"]} of {v["iterations_total"]} iterations'}
+                     for v in view["variants"]],
+        "cells": [{**c, "status_text": presenters.STATUS_TEXT.get(c["status"], c["status"])}
+                  for c in view["cells"]],
+        "failures": view["failures"],
+    }
+
+
+def _grid(view: dict[str, Any]) -> dict[str, Any]:
+    """Runs x variants; each grid cell holds that run's and variant's cells (one per seed)."""
+    runs: list[int] = []
+    variants = [v["variant"] for v in view["variants"]]
+    table: dict[tuple[int, str], list[dict[str, Any]]] = {}
+    for c in view["cells"]:
+        if c["run"] not in runs:
+            runs.append(c["run"])
+        table.setdefault((c["run"], c["variant"]), []).append(c)
+    return {"runs": runs, "variants": variants,
+            "rows": [{"run": r, "cells": [table.get((r, v), []) for v in variants]} for r in runs]}
+
+
+def _fmt(x: Any, digits: int = 4) -> str:
+    if x is None or x == "":
+        return "–"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+TABLE2_SHOWN = (("variant", "Variant"), ("dataset", "Dataset"), ("n_runs", "Runs"),
+                ("clip_score_eval_mean", "CLIP score (mean)"), ("clip_score_eval_sd", "CLIP score (sd)"),
+                ("optimize_seconds_mean", "Seconds (mean)"))
+
+
+@router.get("/experiments", response_class=HTMLResponse)
+def experiments_page(request: Request, settings: SettingsDep, session: SessionDep) -> Response:
+    sess = _signed_in(request, settings)
+    views, total = svc.list_experiments(session)
+    return _page(request, "experiments.html", settings, sess, title="Experiments",
+                 experiments=[_experiment_summary(v) for v in views], total=total)
+
+
+@router.get("/experiments/{experiment_id}", response_class=HTMLResponse)
+def experiment_page(experiment_id: str, request: Request, settings: SettingsDep,
+                    session: SessionDep) -> Response:
+    sess = _signed_in(request, settings)
+    try:
+        view = svc.experiment_view(session, experiment_id)
+        _exp, rows, _records, body = svc.experiment_tables(session, settings, experiment_id)
+    except ServiceError as exc:
+        return _error_page(request, settings, sess, exc)
+    table2 = [[_fmt(r.get(k)) for k, _ in TABLE2_SHOWN] for r in rows]
+    return _page(request, "experiment.html", settings, sess, title=view["name"],
+                 exp=_experiment_summary(view), grid=_grid(view), table2=table2,
+                 table2_head=[label for _, label in TABLE2_SHOWN],
+                 table_failures=body.get("failures", []), skipped=view["skipped"],
+                 config={"status": f"/app/experiments/{view['id']}/status.json"})
+
+
+@router.get("/experiments/{experiment_id}/status.json")
+def experiment_status(experiment_id: str, request: Request, settings: SettingsDep,
+                      session: SessionDep) -> JSONResponse:
+    """The experiment's counts, progress and cells, polled by its page."""
+    _signed_in(request, settings, page=False)
+    view = svc.experiment_view(session, experiment_id)
+    return JSONResponse(_experiment_summary(view), headers={"Cache-Control": "no-store"})
+
+
+def _download(text: str, filename: str) -> Response:
+    return Response(text, media_type="text/csv; charset=utf-8",
+                    headers={"Content-Disposition": f'attachment; filename="{filename}"',
+                             "Cache-Control": "private, no-cache"})
+
+
+@router.get("/experiments/{experiment_id}/table2.png")
+def experiment_table2_png(experiment_id: str, request: Request, settings: SettingsDep,
+                          session: SessionDep) -> Response:
+    _signed_in(request, settings, page=False)
+    exp, rows, _, _ = svc.experiment_tables(session, settings, experiment_id)
+    return Response(svc.experiment_table2_png(rows, exp.name), media_type="image/png",
+                    headers={"Cache-Control": "private, no-cache"})
+
+
+@router.get("/experiments/{experiment_id}/table2.csv")
+def experiment_table2_csv(experiment_id: str, request: Request, settings: SettingsDep,
+                          session: SessionDep) -> Response:
+    _signed_in(request, settings, page=False)
+    exp, rows, _, _ = svc.experiment_tables(session, settings, experiment_id)
+    return _download(svc.experiment_table2_csv(rows), f"experiment-{exp.id}-table2.csv")
+
+
+@router.get("/experiments/{experiment_id}/runs.csv")
+def experiment_runs_csv(experiment_id: str, request: Request, settings: SettingsDep,
+                        session: SessionDep) -> Response:
+    _signed_in(request, settings, page=False)
+    exp, _, records, _ = svc.experiment_tables(session, settings, experiment_id)
+    return _download(svc.experiment_runs_csv(records), f"experiment-{exp.id}-runs.csv")
+
+
+@router.post("/experiments/{experiment_id}/study")
+async def experiment_study(experiment_id: str, request: Request, settings: SettingsDep,
+                           session: SessionDep) -> Response:
+    """The "Create the study" button: ``POST /experiments/{id}/study`` with its defaults."""
+    form = await request.form()
+    sess = _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
+    try:
+        study, _added, _created = await run_in_threadpool(
+            svc.study_from_experiment, session, settings, experiment_id)
+    except ServiceError as exc:
+        return _error_page(request, settings, sess, exc)
+    return _see_other(f"/app/studies/{study.id}")
+
+
+@router.post("/experiments/{experiment_id}/cancel")
+async def experiment_cancel(experiment_id: str, request: Request, settings: SettingsDep,
+                            session: SessionDep) -> Response:
+    form = await request.form()
+    sess = _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
+    try:
+        await run_in_threadpool(svc.cancel_experiment, session, experiment_id)
+    except ServiceError as exc:
+        return _error_page(request, settings, sess, exc)
+    return _see_other(f"/app/experiments/{experiment_id}")
+
+
+def _pct(x: Any) -> str:
+    return "–" if x is None else f"{100 * x:.0f}%"
+
+
+def _study_summary(session, study) -> dict[str, Any]:
+    """Participants, choices per pair and Table 1 of a study, as its page and script show them."""
+    detail = svc.study_detail(session, study)
+    res = svc.study_results(session, study)
+    people = detail["participants"]
+    table1 = []
+    for row in res["table"]:
+        for col in res["columns"]:
+            c = row["cells"][col]
+            table1.append({"comparison": row["comparison"], "dataset": col, "n": c["n"],
+                           "k": c["k"], "rate": _pct(c["rate_a"]),
+                           "ci": (f'{_pct(c["ci_low"])} – {_pct(c["ci_high"])}'
+                                  if c["ci_low"] is not None else "–"),
+                           "p": _fmt(c["p_value"], 3)})
+    return {
+        "id": study.id, "name": detail["name"], "title": detail["title"],
+        "status": detail["status"], "participant_url": detail["participant_url"],
+        "started": len(people), "finished": sum(1 for p in people if p["finished"]),
+        "choices": detail["choices"],
+        "comparisons": [{"name": c["name"], "pairs": c["pairs"],
+                         "choices": detail["choices_by_comparison"].get(c["name"], 0)}
+                        for c in detail["comparisons"]],
+        "pairs": [{"id": p["id"], "comparison": p["comparison"], "dataset": p["dataset"],
+                   "prompt": p["prompt"], "assigned": p["assigned"], "judged": p["judged"]}
+                  for p in detail["pairs"]],
+        "table1": table1,
+    }
+
+
+@router.get("/studies", response_class=HTMLResponse)
+def studies_page(request: Request, settings: SettingsDep, session: SessionDep) -> Response:
+    sess = _signed_in(request, settings)
+    rows = []
+    for d in svc.list_studies(session):
+        people = d["participants"]
+        rows.append({"id": d["id"], "name": d["name"], "status": d["status"],
+                     "pairs": len(d["pairs"]), "started": len(people),
+                     "finished": sum(1 for p in people if p["finished"]), "choices": d["choices"]})
+    return _page(request, "studies.html", settings, sess, title="Studies", studies=rows)
+
+
+@router.get("/studies/{study_id}", response_class=HTMLResponse)
+def study_page(study_id: str, request: Request, settings: SettingsDep,
+               session: SessionDep) -> Response:
+    sess = _signed_in(request, settings)
+    try:
+        study = svc.get_study(session, study_id)
+    except ServiceError as exc:
+        return _error_page(request, settings, sess, exc)
+    summary = _study_summary(session, study)
+    return _page(request, "study.html", settings, sess, title=summary["name"], study=summary,
+                 participant_link=str(request.base_url).rstrip("/") + summary["participant_url"],
+                 config={"status": f"/app/studies/{study.id}/status.json",
+                         "picture": f"/app/studies/{study.id}/results.png"})
+
+
+@router.get("/studies/{study_id}/status.json")
+def study_status(study_id: str, request: Request, settings: SettingsDep,
+                 session: SessionDep) -> JSONResponse:
+    """Participants, choices per pair and Table 1, polled by the study page."""
+    _signed_in(request, settings, page=False)
+    study = svc.get_study(session, study_id)
+    return JSONResponse(_study_summary(session, study), headers={"Cache-Control": "no-store"})
+
+
+@router.get("/studies/{study_id}/results.png")
+def study_results_png(study_id: str, request: Request, settings: SettingsDep,
+                      session: SessionDep) -> Response:
+    _signed_in(request, settings, page=False)
+    study = svc.get_study(session, study_id)
+    return Response(svc.study_results_png(svc.study_results(session, study)),
+                    media_type="image/png", headers={"Cache-Control": "no-store"})
+
+
+@router.get("/studies/{study_id}/{name}")
+def study_csv(study_id: str, name: str, request: Request, settings: SettingsDep,
+              session: SessionDep) -> Response:
+    _signed_in(request, settings, page=False)
+    if name not in ("results.csv", "choices.csv", "participants.csv"):
+        return JSONResponse({"detail": f"no study file called {name!r}"}, status_code=404)
+    study = svc.get_study(session, study_id)
+    if name == "results.csv":
+        text = svc.study_results_csv(svc.study_results(session, study))
+    elif name == "choices.csv":
+        text = svc.study_choices_csv(session, study)
+    else:
+        text = svc.study_participants_csv(session, study)
+    return _download(text, f"study-{study.id}-{name}")

@@ -131,3 +131,132 @@ def result_file(settings: Settings, job: JobStored, name: str) -> Path:
 
 def max_iterations(settings: Settings) -> int:
     return settings.max_iterations
+
+
+# --- experiments and studies ---------------------------------------------------------------------
+# The same service calls as ``/experiments`` (server.experiments.routes) and the study room's
+# ``/studies`` and ``POST /experiments/{id}/study`` (study_app.routes).
+__all__ += [
+    "cancel_experiment", "study_choices_csv", "experiment_runs_csv", "experiment_tables",
+    "experiment_table2_csv", "experiment_table2_png", "experiment_view", "get_study",
+    "list_experiments", "list_studies", "study_detail", "study_from_experiment",
+    "study_participants_csv", "study_results", "study_results_csv", "study_results_png",
+]
+
+
+def list_experiments(session, limit: int = 100, offset: int = 0) -> tuple[list[dict[str, Any]], int]:
+    """``GET /experiments``: each experiment's view (counts, progress, cells)."""
+    from server.experiments import service as experiments
+
+    rows, total = experiments.list_experiments(session, limit, offset)
+    return [experiments.experiment_view(session, e) for e in rows], total
+
+
+def experiment_view(session, experiment_id: str) -> dict[str, Any]:
+    """``GET /experiments/{id}``."""
+    from server.experiments import service as experiments
+
+    return experiments.experiment_view(session, experiments.get_experiment(session, experiment_id))
+
+
+def cancel_experiment(session, experiment_id: str) -> dict[str, Any]:
+    """``POST /experiments/{id}/cancel``."""
+    from server.experiments import service as experiments
+
+    exp = experiments.cancel_experiment(session, experiments.get_experiment(session, experiment_id))
+    return experiments.experiment_view(session, exp)
+
+
+def experiment_tables(session, settings: Settings, experiment_id: str):
+    """(experiment, Table 2 rows, job records, table2.json) as the table routes compute them."""
+    from server.experiments import service as experiments
+
+    exp = experiments.get_experiment(session, experiment_id)
+    rows, records, body = experiments.tables(session, settings.storage, exp)
+    return exp, rows, records, body
+
+
+def experiment_table2_csv(rows: list[dict[str, Any]]) -> str:
+    from server.experiments import service as experiments
+
+    return experiments.table2_csv(rows)
+
+
+def experiment_runs_csv(records) -> str:
+    from server.experiments import service as experiments
+
+    return experiments.runs_csv(records)
+
+
+def experiment_table2_png(rows: list[dict[str, Any]], name: str) -> bytes:
+    """``GET /experiments/{id}/table2.png`` (409 while no job has succeeded)."""
+    from server.experiments import service as experiments
+
+    return experiments.table2_png(rows, name)
+
+
+def study_from_experiment(session, settings: Settings, experiment_id: str,
+                          values: dict[str, Any] | None = None):
+    """``POST /experiments/{id}/study``: (study, pairs added, created)."""
+    from study_app.schemas import ExperimentStudyCreate
+    from study_app.services import experiment_study
+
+    return experiment_study.study_from_experiment(session, settings.storage, experiment_id,
+                                                  ExperimentStudyCreate(**(values or {})))
+
+
+def list_studies(session) -> list[dict[str, Any]]:
+    """``GET /studies``, each with its detail (pairs, participants, choices)."""
+    from sqlalchemy import select
+
+    from study_app.models import Study
+    from study_app.services import studies
+
+    rows = session.scalars(select(Study).order_by(Study.created_at)).all()
+    return [studies.study_detail(session, s) for s in rows]
+
+
+def get_study(session, study_id: str):
+    from study_app.services import studies
+
+    return studies.get_study(session, study_id)
+
+
+def study_detail(session, study) -> dict[str, Any]:
+    """``GET /studies/{id}``."""
+    from study_app.services import studies
+
+    return studies.study_detail(session, study)
+
+
+def study_results(session, study) -> dict[str, Any]:
+    """``GET /studies/{id}/results`` (Table 1, the study's own exclusion setting)."""
+    from study_app.services import results
+
+    return results.results(session, study)
+
+
+def study_results_csv(res: dict[str, Any]) -> str:
+    from study_app.services import results
+
+    return results.results_csv(res)
+
+
+def study_results_png(res: dict[str, Any]) -> bytes:
+    from study_app.services import results
+
+    return results.results_png(res)
+
+
+def study_choices_csv(session, study) -> str:
+    """``GET /studies/{id}/choices.csv``."""
+    from study_app.services import results
+
+    return results.choices_csv(session, study)
+
+
+def study_participants_csv(session, study) -> str:
+    """``GET /studies/{id}/participants.csv``."""
+    from study_app.services import results
+
+    return results.participants_csv(session, study)

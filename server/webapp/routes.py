@@ -584,8 +584,9 @@ def experiment_page(experiment_id: str, request: Request, settings: SettingsDep,
     except ServiceError as exc:
         return _error_page(request, settings, sess, exc)
     table2 = [[_fmt(r.get(k)) for k, _ in TABLE2_SHOWN] for r in rows]
+    summary = _experiment_summary(view)
     return _page(request, "experiment.html", settings, sess, title=view["name"],
-                 exp=_experiment_summary(view), grid=_grid(view), table2=table2,
+                 exp=summary, grid=_grid(summary), table2=table2,
                  table2_head=[label for _, label in TABLE2_SHOWN],
                  table_failures=body.get("failures", []), skipped=view["skipped"],
                  config={"status": f"/app/experiments/{view['id']}/status.json"})

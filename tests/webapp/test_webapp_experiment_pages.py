@@ -22,7 +22,7 @@ from test_experiments_serve import _trial
 from test_study_browser import CHROMIUM, CHROMIUM_ARGS, _need_browser
 from test_webapp_browser import SIZES, _shoot, shot_dir  # noqa: F401 - shot_dir is a fixture
 
-pytestmark = [pytest.mark.browser, pytest.mark.slow]
+pytestmark = pytest.mark.browser
 
 
 def _experiment(service, tmp_path) -> dict:

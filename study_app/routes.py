@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, FastAPI, Form, Query, Request, status
-from fastapi.responses import (FileResponse, HTMLResponse, JSONResponse, PlainTextResponse,
-                               RedirectResponse, Response)
+from fastapi.responses import (HTMLResponse, JSONResponse, PlainTextResponse,
+                               RedirectResponse, Response, StreamingResponse)
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from sqlalchemy import select
@@ -257,13 +257,19 @@ def asset(study_id: str, token: str, request: Request, session: SessionDep,
     study = studies.get_study(session, study_id)
     if _participant(request, session, study) is None:
         raise NotFound("no such asset")
-    path = assets.asset_file(session, study, token, settings.storage)
+    storage = settings.storage
+    key = assets.asset_file(session, study, token, storage)
     headers = {"Cache-Control": "private, max-age=86400", "Vary": "Accept-Encoding"}
     if "gzip" in request.headers.get("accept-encoding", "").lower():
-        return FileResponse(path, media_type="model/gltf-binary",
-                            headers={**headers, "Content-Encoding": "gzip"})
-    return Response(gzip.decompress(path.read_bytes()), media_type="model/gltf-binary",
-                    headers=headers)
+        return storage.response(key, "model/gltf-binary",
+                                headers={**headers, "Content-Encoding": "gzip"})
+
+    def inflated():
+        with storage.open(key) as raw, gzip.GzipFile(fileobj=raw, mode="rb") as gz:
+            while chunk := gz.read(1024 * 1024):
+                yield chunk
+
+    return StreamingResponse(inflated(), media_type="model/gltf-binary", headers=headers)
 
 
 # --- wiring ---------------------------------------------------------------------------------------

@@ -7,15 +7,16 @@ A run, step by step:
    or owned by a live worker is dropped;
 2. remove what an earlier, killed attempt left (``results/.<id>.tmp-*``, a partial
    ``results/<id>``), or adopt a complete result a killed attempt wrote but could not record;
-3. load the scene and CLIP, run ``lasst.pipeline.run_to_directory`` into ``results/<id>`` (it
-   writes a temporary directory and renames it), while a monitor thread writes progress and a
-   heartbeat at most every ``progress_interval_s`` and watches the cancel flag and the soft limit;
+3. load the scene (from local copies of its stored files) and CLIP, run
+   ``lasst.pipeline.run_to_directory`` into the storage's ``output_dir`` for ``results/<id>``
+   (the data directory itself, or a local directory sent to the object store afterwards with
+   ``report.json`` last), while a monitor thread writes progress and a heartbeat at most every
+   ``progress_interval_s`` and watches the cancel flag and the soft limit;
 4. record the final status only if this attempt still owns the job.
 """
 from __future__ import annotations
 
 import logging
-import shutil
 import threading
 import time
 from typing import Any, Callable
@@ -23,7 +24,7 @@ from typing import Any, Callable
 from celery.exceptions import SoftTimeLimitExceeded
 from celery.signals import worker_process_init, worker_ready, worker_shutdown
 
-from lasst.report import RunReport
+from lasst.report import REPORT_FILE, RunReport
 
 from server.core import lifecycle
 from server.core.db import session_scope
@@ -171,16 +172,14 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
     def fail(error: str, progress: dict[str, Any] | None = None) -> str:
         return record("failed", lambda s: lifecycle.fail(s, claim, error, progress))
 
-    storage.results_dir.mkdir(parents=True, exist_ok=True)
     storage.remove_partial_results(job.id)
-    out_dir = storage.result_dir(job.id)
+    result_ref = storage.result_ref(job.id)
     with session_scope() as session:
         adopted = lifecycle.adopt(session, storage, claim)
     if adopted is not None:
         # A killed attempt finished writing but died before recording it: that result stands.
         return _outcome(job_id, attempt, adopted, "succeeded")
-    if out_dir.exists():
-        shutil.rmtree(out_dir, ignore_errors=True)
+    storage.delete(result_ref)
 
     monitor = JobMonitor(settings, claim)
     monitor.start()
@@ -199,11 +198,12 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
                 device=settings.device, threads=settings.threads
             )
             clip = _get_clip(settings.clip_model, settings.device, st.precision)
-            report = RunReport.from_json(run_to_directory(
-                scene, dict(job.prompts), st, clip, out_dir,
-                progress=monitor.on_progress, should_cancel=monitor.should_cancel,
-                log=lambda msg: log.info("job %s: %s", job_id, msg),
-            ))
+            with storage.output_dir(result_ref, last=REPORT_FILE) as out_dir:
+                report = RunReport.from_json(run_to_directory(
+                    scene, dict(job.prompts), st, clip, out_dir,
+                    progress=monitor.on_progress, should_cancel=monitor.should_cancel,
+                    log=lambda msg: log.info("job %s: %s", job_id, msg),
+                ))
         except Cancelled:
             monitor.stop()
             if monitor.lost:
@@ -230,7 +230,7 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
             final["iteration"] = final["iterations"]
         total_s = round(time.monotonic() - started, 3)
         return record("succeeded", lambda s: lifecycle.succeed(
-            s, claim, report, result_dir=storage.result_ref(job.id), total_s=total_s,
+            s, claim, report, result_dir=result_ref, total_s=total_s,
             progress=final or None))
     finally:
         monitor.stop()

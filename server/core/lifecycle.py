@@ -222,7 +222,8 @@ def adopt(session: Session, storage: Storage, claim: Claim) -> bool | None:
     Returns None when there is none to adopt (no readable report), else what ``succeed`` says.
     """
     try:
-        report = RunReport.read(storage.report_file(claim.job.id))
+        with storage.open(storage.report_key(claim.job.id)) as fh:
+            report = RunReport.from_json(fh.read())
     except (OSError, ValueError):
         return None
     progress = None

@@ -5,6 +5,7 @@ Shared by the scenes room (validating an upload) and the worker (loading a job's
 from __future__ import annotations
 
 import dataclasses
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -39,15 +40,21 @@ PREDICTED_MISSING = "mask 'predicted' needs a scene uploaded with predicted labe
 
 
 def load_scene_for_job(storage: Storage, scene_row: SceneStored, mask: str):
-    """The ``lasst.scene.Scene`` a job runs on: ground-truth labels, or the predicted ones."""
-    mesh = storage.resolve(scene_row.mesh_path)
-    labels = storage.resolve(scene_row.labels_path) if scene_row.labels_path else None
-    predicted = None
-    if mask == "predicted":
-        if not scene_row.predicted_labels_path:
-            raise Invalid(PREDICTED_MISSING)
-        predicted = storage.resolve(scene_row.predicted_labels_path)
-    scene, predicted_labels = load_scene_files(mesh, labels, predicted)
+    """The ``lasst.scene.Scene`` a job runs on: ground-truth labels, or the predicted ones.
+
+    The files are read from local copies (the files themselves with the local backend), removed
+    once the scene is in memory.
+    """
+    if mask == "predicted" and not scene_row.predicted_labels_path:
+        raise Invalid(PREDICTED_MISSING)
+    with ExitStack() as stack:
+        def local(key: str | None) -> Path | None:
+            return stack.enter_context(storage.local_copy(key)) if key else None
+
+        mesh = local(scene_row.mesh_path)
+        labels = local(scene_row.labels_path)
+        predicted = local(scene_row.predicted_labels_path) if mask == "predicted" else None
+        scene, predicted_labels = load_scene_files(mesh, labels, predicted)
     if predicted_labels is not None:
         scene = dataclasses.replace(scene, labels=predicted_labels)
     return scene

@@ -2,7 +2,8 @@
 
 The embedded default (``lasst serve``) needs no variable at all: the database and the broker are
 SQLite files inside the data directory. A deployment sets ``LASST_DATABASE_URL`` (PostgreSQL) and
-``LASST_BROKER_URL`` (Redis) and points every server and worker at the same ``LASST_DATA_DIR``.
+``LASST_BROKER_URL`` (Redis) and points every server and worker at the same storage: a shared
+``LASST_DATA_DIR`` or an object store (``LASST_STORAGE_URL``).
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from pathlib import Path
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from server.core.storage import Storage
+from server.core.storage import Storage, open_storage
 
 
 class Settings(BaseSettings):
@@ -23,6 +24,12 @@ class Settings(BaseSettings):
     data_dir: Path = Field(
         default=Path(".lasst-data"),
         description="Scenes, results and (embedded mode) the SQLite files live here.",
+    )
+    storage_url: str | None = Field(
+        default=None,
+        description="Where scenes, results and study caches live: unset = the data directory; "
+                    "s3://bucket/prefix = an S3-compatible store (endpoint and credentials from "
+                    "the AWS_* variables).",
     )
     database_url: str | None = Field(
         default=None,
@@ -79,6 +86,16 @@ class Settings(BaseSettings):
     def _expand(cls, value: Path) -> Path:
         return Path(os.path.expanduser(str(value))).resolve()
 
+    @field_validator("storage_url")
+    @classmethod
+    def _check_storage_url(cls, value: str | None) -> str | None:
+        if not value:
+            return None
+        if not value.startswith("s3://") or len(value) <= len("s3://") or value[5] == "/":
+            raise ValueError(f"LASST_STORAGE_URL must be empty (the data directory) or "
+                             f"s3://bucket/prefix, got {value!r}")
+        return value
+
     @model_validator(mode="after")
     def _check_limits(self) -> "Settings":
         if self.job_soft_time_limit_s is not None and self.job_soft_time_limit_s >= self.job_time_limit_s:
@@ -121,7 +138,8 @@ class Settings(BaseSettings):
 
     @property
     def storage(self) -> Storage:
-        return Storage(self.data_dir)
+        """One object per process and configuration (an object-store client is reused)."""
+        return open_storage(self.data_dir, self.storage_url)
 
     def resolve_api_token(self, create: bool = True) -> str:
         """The bearer token: LASST_API_TOKEN, else the one saved in the data dir (made on first use)."""

@@ -1,25 +1,49 @@
-"""Every path of the service's data directory, from one object.
+"""Where the service's files live, behind one object: the local data directory or an object store.
 
-Rows store paths relative to ``LASST_DATA_DIR`` so that servers and workers on different machines
-can mount the shared storage at different places; ``Storage.resolve`` turns them back into
-paths. Layout::
+Rows store *keys*: relative POSIX paths such as ``scenes/<id>/mesh.ply`` or ``results/<id>``.
+The rooms only name keys and call the verbs below, so they do not know which backend holds the
+files. Two backends:
 
-    <data_dir>/scenes/<scene id>/mesh.ply ...     uploaded files of a scene
-    <data_dir>/results/<job id>/scene.obj ...     a job's outputs (RESULT_FILES)
-    <data_dir>/results/.<job id>.tmp-*            a run still writing (or a killed one)
-    <data_dir>/uploads/staging-*                  uploads being received
-    <data_dir>/study_cache/<token>.glb.gz         viewer meshes of the study toolbox
-    <data_dir>/api_token                          the generated bearer token
+* :class:`LocalStorage` (the default): the keys are paths under ``LASST_DATA_DIR``. Servers and
+  workers on several machines may share it over NFS and mount it where they like.
+* ``S3Storage`` (``LASST_STORAGE_URL=s3://bucket/prefix``, in ``server.core.storage_s3``): the keys
+  are objects under ``prefix/`` of an S3-compatible store; no directory is shared between hosts.
+
+Layout of the keys (the same directories on disk for the local backend)::
+
+    scenes/<scene id>/mesh.ply ...      uploaded files of a scene
+    results/<job id>/scene.obj ...      a job's outputs (RESULT_FILES), report.json written last
+    study_cache/<token>.glb.gz          viewer meshes of the study toolbox
+
+What stays on the local disk of each host, whatever the backend (``LASST_DATA_DIR``)::
+
+    <data_dir>/api_token                the generated bearer token
+    <data_dir>/uploads/staging-*        uploads being received (validated before they are stored)
+    <data_dir>/results/.<job id>.tmp-*  a local run still writing (or a killed one)
+    <data_dir>/tmp/                     object-store backend: local copies and outputs being sent
+
+The verbs: ``open`` (a binary stream to read), ``write`` (bytes, a stream or a local file, made
+visible at once when complete), ``exists``, ``size``, ``delete`` (a key and everything under it),
+``local_copy`` (a file as a local path, for readers that need one), ``put_dir`` (a local
+directory becomes a prefix, one named file last), ``output_dir`` (a local directory to fill that
+becomes a prefix) and ``response`` (an HTTP response streaming a file).
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import shutil
+import tempfile
+import threading
 import time
 import uuid
-from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
+from typing import IO, TYPE_CHECKING, BinaryIO, Iterator, Mapping
 
 from lasst.report import REPORT_FILE
+
+if TYPE_CHECKING:  # pragma: no cover
+    from starlette.responses import Response
 
 #: The stylised mesh a run writes.
 RESULT_MESH = "scene.obj"
@@ -34,37 +58,46 @@ RESULT_FILES: dict[str, str] = {
     "report.json": REPORT_FILE,
 }
 
+CHUNK = 1024 * 1024
 
-def _under(name: str) -> property:
-    return property(lambda self: self.data_dir / name, doc=f"<data_dir>/{name}")
+Source = bytes | BinaryIO | IO[bytes] | Path
 
 
-@dataclass(frozen=True)
+def check_key(key: str) -> str:
+    """A key is a relative POSIX path without ``..``; ValueError otherwise."""
+    if not isinstance(key, str) or not key or key.startswith("/") or "\\" in key:
+        raise ValueError(f"a storage key must be a relative path like 'scenes/<id>/mesh.ply', got {key!r}")
+    parts = PurePosixPath(key).parts
+    if any(p in ("", ".", "..") for p in parts):
+        raise ValueError(f"a storage key must not contain '.' or '..' parts, got {key!r}")
+    return str(PurePosixPath(*parts))
+
+
 class Storage:
-    data_dir: Path
+    """The names of the keys and the local directories every backend has; the verbs are abstract."""
 
-    scenes_dir = _under("scenes")
-    results_dir = _under("results")
-    uploads_dir = _under("uploads")
-    study_cache_dir = _under("study_cache")
-    token_file = _under("api_token")
+    #: ``file`` or ``s3``: for messages and /healthz, never for branching in the rooms.
+    kind = "abstract"
+
+    def __init__(self, data_dir: Path) -> None:
+        self.data_dir = Path(data_dir)
+
+    # --- what stays local -----------------------------------------------------------------------
+    @property
+    def token_file(self) -> Path:
+        return self.data_dir / "api_token"
+
+    @property
+    def uploads_dir(self) -> Path:
+        return self.data_dir / "uploads"
+
+    @property
+    def scratch_dir(self) -> Path:
+        return self.data_dir / "tmp"
 
     def ensure_dirs(self) -> None:
-        for d in (self.data_dir, self.scenes_dir, self.results_dir, self.uploads_dir):
+        for d in (self.data_dir, self.uploads_dir):
             d.mkdir(parents=True, exist_ok=True)
-
-    def resolve(self, stored: str) -> Path:
-        """A path as a row stores it (relative to the data directory; absolute ones kept)."""
-        p = Path(stored)
-        return p if p.is_absolute() else self.data_dir / p
-
-    # --- scenes ---------------------------------------------------------------------------------
-    def scene_dir(self, scene_id: str) -> Path:
-        return self.scenes_dir / scene_id
-
-    def scene_file_ref(self, scene_id: str, name: str) -> str:
-        """What a scene row stores for one of its files."""
-        return str(Path("scenes") / scene_id / name)
 
     def new_staging_dir(self) -> Path:
         self.uploads_dir.mkdir(parents=True, exist_ok=True)
@@ -73,40 +106,253 @@ class Storage:
         return d
 
     def remove_stale_staging(self, older_than_s: float = 3600.0) -> None:
-        """Uploads a crashed server left half-written (live uploads are younger than this)."""
+        """Uploads (and local copies) a crashed process left behind; live ones are younger."""
         now = time.time()
-        for d in self.uploads_dir.glob("staging-*"):
+        stale = [*self.uploads_dir.glob("staging-*")]
+        if self.scratch_dir.is_dir():
+            stale.extend(self.scratch_dir.iterdir())
+        for d in stale:
             try:
                 if now - d.stat().st_mtime > older_than_s:
-                    shutil.rmtree(d, ignore_errors=True)
+                    shutil.rmtree(d, ignore_errors=True) if d.is_dir() else d.unlink()
             except OSError:
                 pass
 
-    # --- job results ----------------------------------------------------------------------------
-    def result_dir(self, job_id: str) -> Path:
-        return self.results_dir / job_id
+    @contextlib.contextmanager
+    def _scratch(self) -> Iterator[Path]:
+        self.scratch_dir.mkdir(parents=True, exist_ok=True)
+        d = Path(tempfile.mkdtemp(prefix=f"{os.getpid()}-", dir=self.scratch_dir))
+        try:
+            yield d
+        finally:
+            shutil.rmtree(d, ignore_errors=True)
 
-    def report_file(self, job_id: str) -> Path:
-        return self.result_dir(job_id) / REPORT_FILE
+    # --- keys -----------------------------------------------------------------------------------
+    @staticmethod
+    def scene_prefix(scene_id: str) -> str:
+        return f"scenes/{scene_id}"
 
-    def result_ref(self, job_id: str) -> str:
+    @staticmethod
+    def scene_file_ref(scene_id: str, name: str) -> str:
+        """What a scene row stores for one of its files."""
+        return f"scenes/{scene_id}/{name}"
+
+    @staticmethod
+    def result_ref(job_id: str) -> str:
         """What a job row stores as its ``result_dir``."""
         return f"results/{job_id}"
 
-    def remove_partial_results(self, job_id: str) -> None:
-        """What an earlier, killed attempt left: temporary directories of the run."""
-        for stale in self.results_dir.glob(f".{job_id}.tmp-*"):
-            shutil.rmtree(stale, ignore_errors=True)
-
-    def result_file(self, result_dir: str | None, name: str = RESULT_MESH) -> Path | None:
+    @staticmethod
+    def result_key(result_dir: str | None, name: str = RESULT_MESH) -> str | None:
         """One output file of a job (``name`` as the pipeline writes it), or None before a result."""
         if not result_dir:
             return None
-        return self.resolve(result_dir) / name
+        return f"{result_dir.rstrip('/')}/{name}"
 
-    # --- study viewer cache ---------------------------------------------------------------------
-    def viewer_mesh(self, token: str) -> Path:
-        return self.study_cache_dir / f"{token}.glb.gz"
+    def report_key(self, job_id: str) -> str:
+        return f"{self.result_ref(job_id)}/{REPORT_FILE}"
 
-    def health_probe(self) -> Path:
-        return self.data_dir / f".health-{uuid.uuid4().hex}"
+    @staticmethod
+    def viewer_mesh_key(token: str) -> str:
+        return f"study_cache/{token}.glb.gz"
+
+    def remove_partial_results(self, job_id: str) -> None:
+        """What an earlier, killed attempt of a local run left: its temporary directories."""
+
+    def describe(self) -> str:
+        """Where the files are, for a person (an absolute path or the store's URL)."""
+        raise NotImplementedError
+
+    # --- the verbs ------------------------------------------------------------------------------
+    def open(self, key: str) -> BinaryIO:
+        """A binary stream of the file (use it in ``with``); FileNotFoundError when absent."""
+        raise NotImplementedError
+
+    def write(self, key: str, source: Source) -> None:
+        """Store bytes, a readable binary stream (read in chunks) or a local file under ``key``;
+        readers see either the previous content or the complete new one."""
+        raise NotImplementedError
+
+    def exists(self, key: str) -> bool:
+        raise NotImplementedError
+
+    def size(self, key: str) -> int:
+        """The file's size in bytes; FileNotFoundError when absent."""
+        raise NotImplementedError
+
+    def delete(self, key: str) -> None:
+        """Remove the file ``key`` and everything under ``key/``; nothing to remove is fine."""
+        raise NotImplementedError
+
+    def local_copy(self, key: str) -> contextlib.AbstractContextManager[Path]:
+        """``with storage.local_copy(key) as path``: the file as a local path of the same name,
+        for readers that need a path (lasst's loaders). Do not modify it; it may be the original.
+        FileNotFoundError when absent."""
+        raise NotImplementedError
+
+    def put_dir(self, prefix: str, local_dir: Path, last: str | None = None) -> None:
+        """Move the files of ``local_dir`` under ``prefix`` (replacing what was there), the file
+        named ``last`` last so that its presence means the rest is complete. ``local_dir`` is
+        gone afterwards."""
+        raise NotImplementedError
+
+    def output_dir(self, prefix: str, last: str | None = None) -> contextlib.AbstractContextManager[Path]:
+        """``with storage.output_dir(prefix) as out``: ``out`` is a local directory path that
+        does not exist yet; what the block creates there is stored under ``prefix`` when the
+        block ends without an exception (``last`` stored last), and nothing otherwise. The
+        block itself must make ``out`` appear atomically (``lasst.pipeline.run_to_directory``
+        does)."""
+        raise NotImplementedError
+
+    def response(self, key: str, media_type: str, filename: str | None = None,
+                 headers: Mapping[str, str] | None = None) -> "Response":
+        """An HTTP response that streams the file; FileNotFoundError when absent."""
+        raise NotImplementedError
+
+    def health_check(self) -> None:
+        """Write and delete a small object; raises when the storage cannot be written."""
+        key = f".health-{uuid.uuid4().hex}"
+        self.write(key, b"ok")
+        self.delete(key)
+
+
+def _copy_stream(source: Source, fh: IO[bytes]) -> None:
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        fh.write(source)
+    elif isinstance(source, Path):
+        with open(source, "rb") as src:
+            shutil.copyfileobj(src, fh, CHUNK)
+    else:
+        shutil.copyfileobj(source, fh, CHUNK)
+
+
+class LocalStorage(Storage):
+    """The keys are paths under the data directory (the on-disk layout of the module docstring)."""
+
+    kind = "file"
+
+    @property
+    def scenes_dir(self) -> Path:
+        return self.data_dir / "scenes"
+
+    @property
+    def results_dir(self) -> Path:
+        return self.data_dir / "results"
+
+    @property
+    def study_cache_dir(self) -> Path:
+        return self.data_dir / "study_cache"
+
+    def ensure_dirs(self) -> None:
+        super().ensure_dirs()
+        for d in (self.scenes_dir, self.results_dir):
+            d.mkdir(parents=True, exist_ok=True)
+
+    def path(self, key: str) -> Path:
+        """The file of a key. Rows written by old versions may hold absolute paths: kept."""
+        if isinstance(key, str) and os.path.isabs(key):
+            return Path(key)
+        return self.data_dir / check_key(key)
+
+    def describe(self) -> str:
+        return str(self.data_dir)
+
+    def remove_partial_results(self, job_id: str) -> None:
+        for stale in self.results_dir.glob(f".{job_id}.tmp-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+
+    def open(self, key: str) -> BinaryIO:
+        path = self.path(key)
+        if path.is_dir():
+            raise FileNotFoundError(f"{key} is a directory")
+        return open(path, "rb")
+
+    def write(self, key: str, source: Source) -> None:
+        path = self.path(key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                _copy_stream(source, fh)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def exists(self, key: str) -> bool:
+        return self.path(key).is_file()
+
+    def size(self, key: str) -> int:
+        path = self.path(key)
+        if not path.is_file():
+            raise FileNotFoundError(key)
+        return path.stat().st_size
+
+    def delete(self, key: str) -> None:
+        path = self.path(key)
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+
+    @contextlib.contextmanager
+    def local_copy(self, key: str) -> Iterator[Path]:
+        path = self.path(key)
+        if not path.is_file():
+            raise FileNotFoundError(f"{key} is not in storage")
+        yield path
+
+    def put_dir(self, prefix: str, local_dir: Path, last: str | None = None) -> None:
+        target = self.path(prefix)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if target.exists():
+            shutil.rmtree(target)
+        try:
+            os.replace(local_dir, target)  # one rename when both are in the data directory
+        except OSError:
+            shutil.copytree(local_dir, target)
+            shutil.rmtree(local_dir, ignore_errors=True)
+
+    @contextlib.contextmanager
+    def output_dir(self, prefix: str, last: str | None = None) -> Iterator[Path]:
+        # The final place itself: the writer renames its complete temporary directory into it.
+        target = self.path(prefix)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        yield target
+
+    def response(self, key: str, media_type: str, filename: str | None = None,
+                 headers: Mapping[str, str] | None = None) -> "Response":
+        from starlette.responses import FileResponse
+
+        path = self.path(key)
+        if not path.is_file():
+            raise FileNotFoundError(f"{key} is not in storage")
+        return FileResponse(path, media_type=media_type, filename=filename, headers=dict(headers or {}))
+
+
+_cache: dict[tuple[str, str | None], Storage] = {}
+_cache_lock = threading.Lock()
+
+
+def open_storage(data_dir: Path, url: str | None = None) -> Storage:
+    """The storage of ``LASST_STORAGE_URL`` (unset: the data directory), one object per process.
+
+    ValueError with one sentence for a URL that names no supported backend or whose client
+    library is not installed.
+    """
+    key = (str(data_dir), url or None)
+    with _cache_lock:
+        storage = _cache.get(key)
+        if storage is None:
+            if not url:
+                storage = LocalStorage(Path(data_dir))
+            elif url.startswith("s3://"):
+                from server.core.storage_s3 import S3Storage
+
+                storage = S3Storage(Path(data_dir), url)
+            else:
+                raise ValueError(f"LASST_STORAGE_URL must be empty (the data directory) or "
+                                 f"s3://bucket/prefix, got {url!r}")
+            _cache[key] = storage
+        return storage

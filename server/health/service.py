@@ -27,9 +27,7 @@ def _database() -> None:
 def _storage(settings: Settings) -> None:
     storage = settings.storage
     storage.ensure_dirs()
-    probe = storage.health_probe()
-    probe.write_bytes(b"ok")
-    probe.unlink()
+    storage.health_check()
 
 
 def health(settings: Settings) -> Health:

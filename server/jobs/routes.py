@@ -4,7 +4,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, status
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 
 from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep
@@ -66,11 +66,15 @@ def _add_result_route(name: str) -> None:
     # The routes' names (and so their OpenAPI operation ids) are result_obj, result_before, ...
     route_name = "result_obj" if is_mesh else f"result_{stem}"
 
-    def download(job_id: str, session: SessionDep, settings: SettingsDep) -> FileResponse:
+    def download(job_id: str, session: SessionDep, settings: SettingsDep) -> Response:
         job = service.get_job(session, job_id)
-        path = service.result_file(settings.storage, job, name)
+        key = service.result_key(settings.storage, job, name)
         filename = f"{job_id}-{name}" if is_mesh else None
-        return FileResponse(path, media_type=media_type, filename=filename)
+        try:
+            # Streamed from the storage in chunks, never read whole into memory.
+            return settings.storage.response(key, media_type, filename=filename)
+        except FileNotFoundError:
+            raise service.missing_result(job, name) from None
 
     router.add_api_route(f"/jobs/{{job_id}}/{name}", download, methods=["GET"], name=route_name,
                          description=MESH_DESCRIPTION if is_mesh else "", tags=["results"],

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select
@@ -24,7 +23,7 @@ from server.core.settings import Settings
 from server.core.storage import RESULT_FILES, Storage
 from server.jobs.schemas import JobCreate
 
-__all__ = ["get_job", "list_jobs", "result_file", "submit_job"]
+__all__ = ["get_job", "list_jobs", "result_key", "submit_job"]
 
 
 def _request_hash(body: JobCreate) -> str:
@@ -124,12 +123,17 @@ def list_jobs(session: Session, limit: int, offset: int, status: str | None = No
     return page(session, Job, JobStored, limit, offset, status=status, scene_id=scene_id)
 
 
-def result_file(storage: Storage, job: JobStored, name: str) -> Path:
+def result_key(storage: Storage, job: JobStored, name: str) -> str:
+    """The storage key of one result file (``name`` as the API calls it) of a succeeded job."""
     if name not in RESULT_FILES:
         raise not_found("result file", name)
     if job.status != "succeeded" or not job.result_dir:
         raise Conflict(f"job {job.id!r} is {job.status}; results exist once it succeeded")
-    path = storage.result_file(job.result_dir, RESULT_FILES[name])
-    if not path.is_file():
-        raise Gone(f"the result file {name} of job {job.id!r} is missing from storage")
-    return path
+    key = storage.result_key(job.result_dir, RESULT_FILES[name])
+    if not storage.exists(key):
+        raise missing_result(job, name)
+    return key
+
+
+def missing_result(job: JobStored, name: str) -> Gone:
+    return Gone(f"the result file {name} of job {job.id!r} is missing from storage")

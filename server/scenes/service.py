@@ -1,13 +1,12 @@
 """The scenes room's service: validate an uploaded room with lasst and store it.
 
-An upload arrives as files staged on disk (``server.scenes.uploads``); ``create_scene`` reads
-them exactly as ``lasst stylize`` does, moves them under ``scenes/<id>/`` and inserts the row,
-or leaves nothing behind.
+An upload arrives as files staged on the local disk (``server.scenes.uploads``); ``create_scene``
+reads them exactly as ``lasst stylize`` does, stores them under ``scenes/<id>/`` and inserts the
+row, or leaves nothing behind.
 """
 from __future__ import annotations
 
 import os
-import shutil
 import uuid
 from pathlib import Path
 from typing import Iterable
@@ -120,8 +119,6 @@ def create_scene(
         predicted_counts = category_counts({int(i): int(c) for i, c in zip(ids, n)})
     warnings = [_client_message(w, replacements) for w in scene.warnings]
 
-    final_dir = storage.scene_dir(scene_id)
-    final_dir.parent.mkdir(parents=True, exist_ok=True)
     rel = lambda p: storage.scene_file_ref(scene_id, p.name) if p is not None else None  # noqa: E731
     row = Scene(
         id=scene_id,
@@ -138,18 +135,20 @@ def create_scene(
         warnings=warnings,
         created_at=utcnow(),
     )
-    # Keep only the files the row names, then move the directory into place and commit.
+    # Keep only the files the row names, then store the directory (a rename on the local
+    # backend, streamed uploads to an object store) and commit.
     keep = {p for p in (mesh_path, labels_path, predicted_path) if p is not None}
     for p in staging_dir.iterdir():
         if p not in keep:
             p.unlink(missing_ok=True)
-    os.replace(staging_dir, final_dir)
+    prefix = storage.scene_prefix(scene_id)
     try:
+        storage.put_dir(prefix, staging_dir)
         session.add(row)
         session.commit()
     except BaseException:
         session.rollback()
-        shutil.rmtree(final_dir, ignore_errors=True)
+        storage.delete(prefix)
         raise
     return SceneStored.model_validate(row)
 

@@ -77,8 +77,8 @@ def find_pairs(session: Session, setting_a: dict, setting_b: dict,
             side = "b"
         else:
             continue
-        obj = storage.result_file(job.result_dir)
-        if obj is None or not obj.is_file():
+        obj = storage.result_key(job.result_dir)
+        if obj is None or not storage.exists(obj):
             continue
         rest = {k: v for k, v in s.items() if k not in keys}
         key = (job.scene_id, canonical(job.prompts), canonical(sorted(job.forbidden or [])), canonical(rest))

@@ -3,6 +3,7 @@ SQLite database migrated by Alembic and the embedded SQLite broker."""
 from __future__ import annotations
 
 import datetime as dt
+import json
 import socket
 
 import pytest
@@ -156,8 +157,7 @@ def test_succeed_records_scores_and_adopt_reads_a_written_report(db):
     job_id = _job(session)
     claim = lifecycle.claim(session, settings, job_id, "w1")
     assert lifecycle.adopt(session, storage, claim) is None  # nothing written yet
-    storage.result_dir(job_id).mkdir(parents=True)
-    _report([0.25, 0.35]).write(storage.report_file(job_id))
+    storage.write(storage.report_key(job_id), json.dumps(_report([0.25, 0.35]).to_json()).encode())
     assert lifecycle.adopt(session, storage, claim) is True
     job = get_job(session, job_id)
     assert job.status == "succeeded" and job.result_dir == f"results/{job_id}"

@@ -23,10 +23,14 @@ if TYPE_CHECKING:  # pragma: no cover
 
 try:
     import boto3
+    from boto3.s3.transfer import TransferConfig
     from botocore.config import Config
     from botocore.exceptions import ClientError
 except ImportError:  # pragma: no cover - the message names the extra
     boto3 = None
+
+
+MULTIPART = 8 * 1024 * 1024
 
 
 def _missing(exc: Exception) -> bool:
@@ -54,6 +58,32 @@ class _BodyReader(io.RawIOBase):
         super().close()
 
 
+class _FullReads:
+    """A stream whose ``read(n)`` returns n bytes until the end: the transfer cuts a
+    non-seekable stream into parts with single reads, and S3 refuses parts under 5 MiB."""
+
+    def __init__(self, raw) -> None:
+        self._raw = raw
+
+    def seekable(self) -> bool:
+        return False
+
+    def readable(self) -> bool:
+        return True
+
+    def read(self, n: int = -1) -> bytes:
+        if n is None or n < 0:
+            return self._raw.read()
+        parts, got = [], 0
+        while got < n:
+            chunk = self._raw.read(n - got)
+            if not chunk:
+                break
+            parts.append(chunk)
+            got += len(chunk)
+        return b"".join(parts)
+
+
 class S3Storage(Storage):
     kind = "s3"
 
@@ -70,6 +100,11 @@ class S3Storage(Storage):
         self.client = client or boto3.session.Session().client(
             "s3", config=Config(retries={"max_attempts": 5, "mode": "standard"},
                                 max_pool_connections=32))
+        # Parts of 8 MiB, four in flight, at most two more read ahead from a stream: what one
+        # transfer holds in memory is bounded whatever the file's size.
+        self.transfer = TransferConfig(multipart_threshold=MULTIPART, multipart_chunksize=MULTIPART,
+                                       max_concurrency=4)
+        self.transfer.max_in_memory_upload_chunks = 2
 
     def describe(self) -> str:
         return self.url
@@ -92,9 +127,12 @@ class S3Storage(Storage):
         if isinstance(source, (bytes, bytearray, memoryview)):
             self.client.put_object(Bucket=self.bucket, Key=name, Body=bytes(source))
         elif isinstance(source, Path):
-            self.client.upload_file(str(source), self.bucket, name)
+            self.client.upload_file(str(source), self.bucket, name, Config=self.transfer)
         else:
-            self.client.upload_fileobj(source, self.bucket, name)
+            seekable = getattr(source, "seekable", None)
+            if not (seekable and seekable()):
+                source = _FullReads(source)
+            self.client.upload_fileobj(source, self.bucket, name, Config=self.transfer)
 
     def _head(self, key: str) -> dict | None:
         try:
@@ -129,7 +167,8 @@ class S3Storage(Storage):
         with self._scratch() as d:
             path = d / Path(check_key(key)).name
             try:
-                self.client.download_file(self.bucket, self._name(key), str(path))
+                self.client.download_file(self.bucket, self._name(key), str(path),
+                                          Config=self.transfer)
             except ClientError as exc:
                 if _missing(exc):
                     raise FileNotFoundError(f"{key} is not in storage") from None

@@ -43,9 +43,9 @@ def _settings(command: str, data_dir: str | None, log_level: str):
     reset_settings_cache()
     try:
         settings = get_settings()
+        settings.storage.ensure_dirs()
     except Exception as exc:  # noqa: BLE001 - pydantic's message names the bad variable
         raise SystemExit(f"lasst {command}: bad configuration: {exc}") from None
-    settings.storage.ensure_dirs()
     logging.basicConfig(level=log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     return settings
@@ -108,7 +108,10 @@ def _serve_parser() -> argparse.ArgumentParser:
                    help="serve the API only (workers started elsewhere with `lasst worker`)")
     p.add_argument("--worker-pool", default="solo", choices=("prefork", "solo"),
                    help="pool of the embedded worker (default solo)")
-    p.add_argument("--log-level", default="info")
+    p.add_argument("--log-level", default="info",
+                   help="info (default), debug (adds one access line per HTTP request), warning")
+    p.add_argument("--access-log", action="store_true",
+                   help="log every HTTP request (on by default only with --log-level debug)")
     return p
 
 
@@ -155,18 +158,22 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child before e
 class WorkerSupervisor:
     """Keeps one worker child process alive; on its death, its running jobs are queued again."""
 
-    def __init__(self, env: dict[str, str], pool: str) -> None:
+    def __init__(self, env: dict[str, str], pool: str, loglevel: str = "INFO") -> None:
         self.env = env
         self.pool = pool
+        self.loglevel = loglevel
         self.proc: subprocess.Popen | None = None
         self._stopping = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="lasst-worker-supervisor", daemon=True)
 
     def _spawn(self) -> subprocess.Popen:
         cmd = [sys.executable, "-m", "server.cli", "worker", f"--pool={self.pool}", "--concurrency=1",
-               "--loglevel=INFO"]
+               f"--loglevel={self.loglevel}"]
         preexec = _die_with_parent if sys.platform.startswith("linux") else None
-        return subprocess.Popen(cmd, env=self.env, cwd=str(REPO_ROOT), preexec_fn=preexec)
+        # Its own session: Ctrl-C on the terminal reaches `lasst serve` alone, which then stops
+        # the worker (the worker would otherwise stop by itself and look like a crash).
+        return subprocess.Popen(cmd, env=self.env, cwd=str(REPO_ROOT), preexec_fn=preexec,
+                                start_new_session=True)
 
     def start(self) -> None:
         self.proc = self._spawn()
@@ -207,12 +214,19 @@ class WorkerSupervisor:
         proc = self.proc
         if proc is None or proc.poll() is not None:
             return
-        proc.send_signal(signal.SIGTERM)
+        # A second Ctrl-C while the worker finishes: stop it at once.
+        previous = {sig: signal.signal(sig, lambda *_: proc.kill())
+                    for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
-            proc.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         # A job interrupted by the shutdown runs again on the next start.
         self._requeue(proc.pid, resend="none")
 
@@ -236,17 +250,41 @@ def _lock_data_dir(data_dir: Path):
     return fh
 
 
+_held_lock = None
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def serve_main(argv: list[str] | None = None) -> int:
+    """Runs until Ctrl-C (SIGINT) or SIGTERM, then stops the worker and exits with status 0."""
     args = _serve_parser().parse_args(argv)
+    # SIGTERM (docker stop, systemd) ends like Ctrl-C; uvicorn re-raises the signal that stopped
+    # it once it is done, which lands here as KeyboardInterrupt as well.
+    signal.signal(signal.SIGTERM, _interrupt)
+    running: list[WorkerSupervisor] = []
+    try:
+        _serve(args, running)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for supervisor in running:
+            supervisor.stop()
+    print("lasst serve: stopped", flush=True)
+    return 0
+
+
+def _serve(args: argparse.Namespace, running: list[WorkerSupervisor]) -> None:
     settings = _settings("serve", args.data_dir, args.log_level)
     os.environ["LASST_DATA_DIR"] = str(settings.data_dir)
 
-    lock = _lock_data_dir(settings.data_dir)  # noqa: F841 - held until the process exits
+    global _held_lock
+    _held_lock = _lock_data_dir(settings.data_dir)  # held until the process exits
     upgrade_database(settings.resolved_database_url)
     token = settings.resolve_api_token(create=True)
     requeue_dead_local_jobs()
 
-    supervisor = None
     if not args.no_worker:
         if settings.resolved_broker_url.startswith("sqla+"):
             # Messages of a previous run are re-sent by the startup recovery from the jobs table.
@@ -256,7 +294,8 @@ def serve_main(argv: list[str] | None = None) -> int:
                 log.warning("could not purge the embedded broker: %s", exc)
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH")]))
-        supervisor = WorkerSupervisor(env, args.worker_pool)
+        supervisor = WorkerSupervisor(env, args.worker_pool, args.log_level.upper())
+        running.append(supervisor)
         supervisor.start()
 
     import uvicorn
@@ -265,18 +304,20 @@ def serve_main(argv: list[str] | None = None) -> int:
     url = f"http://{shown_host}:{args.port}"
     print(f"lasst serve: {url}  (API docs: {url}/docs)", flush=True)
     print(f"lasst serve: API token: {token}", flush=True)
-    print(f"lasst serve: data directory: {settings.data_dir}", flush=True)
+    if settings.api_token:
+        print("lasst serve: token from LASST_API_TOKEN", flush=True)
+    else:
+        print(f"lasst serve: token file: {settings.storage.token_file.resolve()}", flush=True)
+    print(f"lasst serve: data directory: {settings.data_dir.resolve()}", flush=True)
+    if settings.storage.kind != "file":
+        print(f"lasst serve: scenes and results stored in {settings.storage.describe()}", flush=True)
     if args.no_worker:
         print("lasst serve: no embedded worker; start workers with `lasst worker`", flush=True)
-    config = uvicorn.Config("server.app:app", host=args.host, port=args.port,
-                            log_level=args.log_level.lower())
-    server = uvicorn.Server(config)
-    try:
-        server.run()
-    finally:
-        if supervisor is not None:
-            supervisor.stop()
-    return 0
+    print("lasst serve: press Ctrl-C to stop", flush=True)
+    level = args.log_level.lower()
+    config = uvicorn.Config("server.app:app", host=args.host, port=args.port, log_level=level,
+                            access_log=args.access_log or level in ("debug", "trace"))
+    uvicorn.Server(config).run()
 
 
 def main(argv: list[str] | None = None) -> int:

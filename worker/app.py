@@ -8,4 +8,6 @@ from __future__ import annotations
 from server.core.queue import make_celery
 
 celery_app = make_celery(include=("worker.tasks",))
+# What a library prints (not our log lines) is logged at INFO: it is not a warning.
+celery_app.conf.worker_redirect_stdouts_level = "INFO"
 app = celery_app  # `celery -A worker.app` finds `app`

@@ -17,12 +17,13 @@ A run, step by step:
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from typing import Any, Callable
 
 from celery.exceptions import SoftTimeLimitExceeded
-from celery.signals import worker_process_init, worker_ready, worker_shutdown
+from celery.signals import after_setup_logger, worker_process_init, worker_ready, worker_shutdown
 
 from lasst.report import REPORT_FILE, RunReport
 
@@ -37,6 +38,22 @@ from worker.app import celery_app
 
 log = logging.getLogger("lasst.worker")
 
+# A worker's log is read by people: no progress bars of the model's loading (Celery would log
+# each redraw of one as a line); each job's outcome is our own line, not Celery's
+# "Task ... succeeded in 3 s: 'failed'" for a job that failed inside its lifecycle.
+os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")
+_TRACE_LOGGER = "celery.app.trace"
+
+
+@after_setup_logger.connect
+def _quiet_task_trace(loglevel=None, **_: Any) -> None:
+    level = logging.getLevelName(loglevel) if isinstance(loglevel, str) else loglevel
+    if not isinstance(level, int) or level > logging.DEBUG:
+        logging.getLogger(_TRACE_LOGGER).setLevel(logging.WARNING)
+
+
+logging.getLogger(_TRACE_LOGGER).setLevel(logging.WARNING)
+
 _clip_cache: dict[tuple[str, str, str], Any] = {}
 _clip_lock = threading.Lock()
 
@@ -50,8 +67,17 @@ def _get_clip(model: str, device: str, precision: str):
         clip = _clip_cache.get(key)
         if clip is None:
             _clip_cache.clear()
+            try:
+                from transformers.utils import logging as hf_logging
+
+                hf_logging.disable_progress_bar()
+            except ImportError:  # pragma: no cover - lasst.clip names the missing package
+                pass
+            started = time.monotonic()
             clip = load_clip(model, device, precision)
             _clip_cache[key] = clip
+            log.info("CLIP model %s loaded on %s in %.1f s", model, device,
+                     time.monotonic() - started)
         return clip
 
 
@@ -62,12 +88,18 @@ def _preload() -> None:
         import lasst.pipeline  # noqa: F401
 
         _get_clip(settings.clip_model, settings.device, "auto")
-        log.info("CLIP model %s loaded", settings.clip_model)
     except Exception as exc:  # noqa: BLE001 - jobs will fail with the same message
         log.error("cannot preload the CLIP model: %s", exc)
 
 
+_preload_started = threading.Event()
+
+
 def _start_preload() -> None:
+    """Once per process (a solo worker sends both signals that call this)."""
+    if _preload_started.is_set():
+        return
+    _preload_started.set()
     threading.Thread(target=_preload, name="lasst-preload", daemon=True).start()
 
 
@@ -141,12 +173,15 @@ class JobMonitor(threading.Thread):
         return self._latest
 
 
-def _outcome(job_id: str, attempt: int, ok: bool, status: str) -> str:
+def _outcome(job_id: str, attempt: int, ok: bool, status: str, detail: str = "",
+             elapsed_s: float | None = None) -> str:
     """``status`` once recorded; ``skipped`` when the attempt had lost the job."""
     if not ok:
         log.warning("job %s: attempt %d lost ownership; result not recorded", job_id, attempt)
         return "skipped"
-    log.info("job %s: %s", job_id, status)
+    took = f" after {elapsed_s:.1f} s" if elapsed_s is not None else ""
+    log.log(logging.WARNING if status == "failed" else logging.INFO, "job %s: %s%s%s", job_id,
+            status, took, f": {detail}" if detail else "")
     return status
 
 
@@ -164,13 +199,13 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
     log.info("job %s: attempt %d started on %s", job_id, attempt, worker)
     started = time.monotonic()
 
-    def record(status: str, transition: Callable[[Any], bool]) -> str:
+    def record(status: str, transition: Callable[[Any], bool], detail: str = "") -> str:
         with session_scope() as session:
             ok = transition(session)
-        return _outcome(job_id, attempt, ok, status)
+        return _outcome(job_id, attempt, ok, status, detail, time.monotonic() - started)
 
     def fail(error: str, progress: dict[str, Any] | None = None) -> str:
-        return record("failed", lambda s: lifecycle.fail(s, claim, error, progress))
+        return record("failed", lambda s: lifecycle.fail(s, claim, error, progress), error)
 
     storage.remove_partial_results(job.id)
     result_ref = storage.result_ref(job.id)

@@ -9,7 +9,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from server.core.errors import Invalid
+from server.core.errors import Gone, Invalid
 from server.core.schemas import SceneStored
 from server.core.storage import Storage
 
@@ -49,7 +49,12 @@ def load_scene_for_job(storage: Storage, scene_row: SceneStored, mask: str):
         raise Invalid(PREDICTED_MISSING)
     with ExitStack() as stack:
         def local(key: str | None) -> Path | None:
-            return stack.enter_context(storage.local_copy(key)) if key else None
+            if not key:
+                return None
+            try:
+                return stack.enter_context(storage.local_copy(key))
+            except FileNotFoundError:
+                raise Gone(f"the files of scene {scene_row.id!r} are missing from storage") from None
 
         mesh = local(scene_row.mesh_path)
         labels = local(scene_row.labels_path)

@@ -20,7 +20,7 @@ import pytest
 from lasst_server_testlib import (TOKEN, Worker, base_env, free_port, pg_url_for_schema, start_api,
                                   stop_proc, u8, wait_http)
 
-boto3 = pytest.importorskip("boto3", reason="the s3 extra: pip install 'lasst[s3]'")
+import boto3  # the test extra brings it with moto
 
 BUCKET = "lasst-test"
 PREFIX = "deploy-a"

@@ -304,6 +304,12 @@ def _reaper_loop() -> None:
 
 @worker_ready.connect
 def _start_reaper(sender=None, **_: Any) -> None:
+    settings = get_settings()
+    try:
+        # Local copies and outputs a killed worker of this host left (none is younger than a job).
+        settings.storage.remove_stale_staging(older_than_s=max(3600.0, settings.job_time_limit_s))
+    except OSError as exc:
+        log.warning("could not remove stale temporary files: %s", exc)
     threading.Thread(target=_reaper_loop, name="lasst-reaper", daemon=True).start()
     # Preload here only where jobs run in this process (solo/threads pools); a prefork parent
     # must not load torch before forking, its children preload in worker_process_init.

@@ -15,7 +15,7 @@ from pathlib import Path
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from server.core.storage import Storage, open_storage
+from server.core.storage import Storage, check_storage_url, open_storage
 
 
 class Settings(BaseSettings):
@@ -89,12 +89,7 @@ class Settings(BaseSettings):
     @field_validator("storage_url")
     @classmethod
     def _check_storage_url(cls, value: str | None) -> str | None:
-        if not value:
-            return None
-        if not value.startswith("s3://") or len(value) <= len("s3://") or value[5] == "/":
-            raise ValueError(f"LASST_STORAGE_URL must be empty (the data directory) or "
-                             f"s3://bucket/prefix, got {value!r}")
-        return value
+        return check_storage_url(value)
 
     @model_validator(mode="after")
     def _check_limits(self) -> "Settings":

@@ -331,6 +331,16 @@ class LocalStorage(Storage):
         return FileResponse(path, media_type=media_type, filename=filename, headers=dict(headers or {}))
 
 
+def check_storage_url(url: str | None) -> str | None:
+    """``LASST_STORAGE_URL``: empty (the data directory) or ``s3://bucket[/prefix]``."""
+    if not url:
+        return None
+    if not url.startswith("s3://") or len(url) <= len("s3://") or url[len("s3://")] == "/":
+        raise ValueError(f"LASST_STORAGE_URL must be empty (the data directory) or "
+                         f"s3://bucket/prefix, got {url!r}")
+    return url
+
+
 _cache: dict[tuple[str, str | None], Storage] = {}
 _cache_lock = threading.Lock()
 
@@ -341,18 +351,16 @@ def open_storage(data_dir: Path, url: str | None = None) -> Storage:
     ValueError with one sentence for a URL that names no supported backend or whose client
     library is not installed.
     """
-    key = (str(data_dir), url or None)
+    url = check_storage_url(url)
+    key = (str(data_dir), url)
     with _cache_lock:
         storage = _cache.get(key)
         if storage is None:
-            if not url:
+            if url is None:
                 storage = LocalStorage(Path(data_dir))
-            elif url.startswith("s3://"):
+            else:
                 from server.core.storage_s3 import S3Storage
 
                 storage = S3Storage(Path(data_dir), url)
-            else:
-                raise ValueError(f"LASST_STORAGE_URL must be empty (the data directory) or "
-                                 f"s3://bucket/prefix, got {url!r}")
             _cache[key] = storage
         return storage

@@ -151,3 +151,13 @@ def test_sigterm_and_ctrl_c_before_and_after_start_exit_0(tiny_clip, service_met
     out = head + out
     assert proc.returncode == 0 and b"Traceback" not in out, out.decode()
     assert b"lasst serve: stopped" in out
+
+
+def test_a_bad_storage_url_is_one_sentence(tiny_clip, service_metadata, tmp_path):
+    env = dict(_env(tiny_clip, service_metadata), LASST_STORAGE_URL="ftp://host/bucket")
+    for command in ("serve", "worker"):
+        r = subprocess.run([sys.executable, "-m", "lasst", command, "--data-dir", str(tmp_path)],
+                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+        assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+        assert "LASST_STORAGE_URL must be empty (the data directory) or s3://bucket/prefix, got " \
+               "'ftp://host/bucket'" in r.stderr, r.stderr

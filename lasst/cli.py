@@ -104,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "(reference) and of lasst's default path (fast).")
     _add_scene_options(be)
     be.add_argument("--json", metavar="OUT.json", help="write the measurements as JSON")
-    be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated")
+    be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated: "
+                    "reference, fast, culling (culled against two-sided, interleaved)")
     _add_settings_options(be)
 
     from .labeling.command import add_label_parser
@@ -237,18 +238,11 @@ def cmd_stylize(args: argparse.Namespace) -> int:
     for line in resolved:
         log.info("category %s", line)
     report = run_to_directory(scene, specs, settings, clip, out, progress=_Progress(args.quiet),
-                              log=log.info)
+                              log=log.info, formats=formats, bake_texture=args.bake_texture)
     for cat in report["categories"]:
         log.info("%s: CLIP score %.4f (before %.4f), %d views, %.1f s + %.1f s", cat["name"],
                  cat["clip_score"], cat["clip_score_before"], cat["views_found"],
                  cat["preprocess_seconds"], cat["optimize_seconds"])
-    if formats or args.bake_texture:
-        from .scene import read_obj_colors
-        from .scene.export import write_result_files
-
-        colors = read_obj_colors(out / "scene.obj")
-        for path in write_result_files(out, scene, colors, formats, bake_texture=args.bake_texture):
-            log.info("wrote %s", path)
     log.info("wrote %s", out)
     return 0
 

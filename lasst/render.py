@@ -2,7 +2,8 @@
 
 Geometry never changes during stylisation, so a rendered pixel is the barycentric blend of its
 triangle's three vertex colours: the image is linear in the colours. `rasterize` ray-casts each
-camera once (Open3D's Embree-backed `RaycastingScene`, no gradients needed) and returns
+camera once (Open3D's Embree-backed `RaycastingScene`, no gradients needed; back faces culled
+by default, as the released renderer does) and returns
 `Fragments` (face id and barycentric weights per pixel); `interpolate` is a differentiable gather
 of vertex colours through those fragments. Fragments can be computed once and reused.
 
@@ -26,14 +27,14 @@ _INVALID_ID = o3d.t.geometry.RaycastingScene.INVALID_ID
 class Cameras:
     """A batch of pinhole cameras.
 
-    eye, target, up: (B, 3) float64 numpy arrays. fov: vertical field of view in radians.
-    image_size: square resolution in pixels.
+    eye, target, up: (B, 3) float64 numpy arrays. fov: vertical field of view in radians, one
+    for the batch or one per camera ((B,) array). image_size: square resolution in pixels.
     """
 
     eye: np.ndarray
     target: np.ndarray
     up: np.ndarray
-    fov: float
+    fov: "float | np.ndarray"
     image_size: int
 
     def __post_init__(self) -> None:
@@ -46,21 +47,20 @@ class Cameras:
                              f"{self.target.shape}, {self.up.shape}")
         if self.image_size < 1:
             raise ValueError(f"image_size must be positive; got {self.image_size}")
+        fov = np.asarray(self.fov, dtype=np.float64)
+        if fov.ndim not in (0, 1) or (fov.ndim == 1 and fov.shape[0] != self.eye.shape[0]):
+            raise ValueError(f"Cameras.fov must be one angle or one per camera; got shape "
+                             f"{fov.shape} for {self.eye.shape[0]} cameras")
+        if not np.all((fov > 0) & (fov < math.pi)):
+            raise ValueError(f"Cameras.fov must lie in (0, pi); got {self.fov}")
 
     def __len__(self) -> int:
         return int(self.eye.shape[0])
 
     def __getitem__(self, index) -> "Cameras":
         idx = np.atleast_1d(np.arange(len(self))[index])
-        return Cameras(self.eye[idx], self.target[idx], self.up[idx], self.fov, self.image_size)
-
-    @staticmethod
-    def concat(items: "list[Cameras]") -> "Cameras":
-        if not items:
-            raise ValueError("need at least one Cameras batch to concatenate")
-        return Cameras(np.concatenate([c.eye for c in items]),
-                       np.concatenate([c.target for c in items]),
-                       np.concatenate([c.up for c in items]), items[0].fov, items[0].image_size)
+        fov = self.fov if np.ndim(self.fov) == 0 else np.asarray(self.fov)[idx]
+        return Cameras(self.eye[idx], self.target[idx], self.up[idx], fov, self.image_size)
 
 
 @dataclass(frozen=True)
@@ -85,23 +85,26 @@ class Fragments:
         return Fragments(self.face_ids.to(device), self.vertex_ids.to(device),
                          self.bary.to(device))
 
-    def __getitem__(self, index) -> "Fragments":
-        return Fragments(self.face_ids[index], self.vertex_ids[index], self.bary[index])
 
-    @staticmethod
-    def concat(items: "list[Fragments]") -> "Fragments":
-        return Fragments(torch.cat([f.face_ids for f in items]),
-                         torch.cat([f.vertex_ids for f in items]),
-                         torch.cat([f.bary for f in items]))
+# Rays continue past at most this many back-facing surfaces; a ray still on a back face after
+# that is left as background (only grazing rays through stacks of thin sheets get there).
+MAX_BACK_FACE_LAYERS = 32
+# How far past a skipped back face a continued ray starts (unit-ball coordinates: float32
+# resolution near 1 is about 1e-7, so this cannot land before the face it skipped).
+_CONTINUE_EPS = 1e-5
 
 
 class RenderContext:
     """Ray-casting state for one fixed mesh (explicit context, as in nvdiffrast).
 
     vertices: (n, 3) float array; faces: (m, 3) int array with indices in [0, n).
+    cull_back_faces: a triangle is seen only from the side its counter-clockwise winding faces
+    (normal (v1 - v0) x (v2 - v0) towards the camera), as the released renderer (Kaolin DIB-R)
+    draws it; a ray that meets a back face continues behind it. False draws both sides.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray,
+                 cull_back_faces: bool = True) -> None:
         vertices = np.asarray(vertices)
         faces = np.asarray(faces)
         if vertices.ndim != 2 or vertices.shape[1] != 3:
@@ -114,11 +117,57 @@ class RenderContext:
             raise ValueError(f"face indices must lie in [0, {len(vertices)}); got range "
                              f"[{faces.min()}, {faces.max()}]")
         self.num_vertices = len(vertices)
+        self.vertices = vertices.astype(np.float32)
         self.faces = torch.from_numpy(faces.astype(np.int64))
         self.faces32 = faces.astype(np.int32)
+        self.cull_back_faces = bool(cull_back_faces)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
                                   o3d.core.Tensor(faces.astype(np.uint32)))
+
+    def cast(self, cameras: "Cameras") -> tuple[np.ndarray, np.ndarray]:
+        """One ray per pixel: (face ids (B, H, W) uint32, INVALID_ID where nothing is seen;
+        Open3D's (u, v) of the hit (B, H, W, 2) float32). With culling, the nearest
+        front-facing hit."""
+        rays = look_at_rays(cameras)
+        answer = self._scene.cast_rays(o3d.core.Tensor(rays))
+        prim = answer["primitive_ids"].numpy()
+        uv = answer["primitive_uvs"].numpy()
+        if self.cull_back_faces:
+            flat = rays.reshape(-1, 6)
+            back = np.flatnonzero(_back_facing(answer, flat))
+            if len(back):
+                p, u = self._continue(flat[back], answer["t_hit"].numpy().reshape(-1)[back])
+                prim.reshape(-1)[back] = p
+                uv.reshape(-1, 2)[back] = u
+        return prim, uv
+
+    def _continue(self, rays: np.ndarray, t_hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The next front-facing hit (face ids, uvs) of `rays` (k, 6), each now on a back face
+        at distance `t_hit`; INVALID_ID where there is none."""
+        prim = np.full(len(rays), _INVALID_ID, dtype=np.uint32)
+        uv = np.zeros((len(rays), 2), dtype=np.float32)
+        active = np.arange(len(rays))
+        for _ in range(MAX_BACK_FACE_LAYERS):
+            rays[:, :3] += (t_hit + _CONTINUE_EPS)[:, None] * rays[:, 3:]
+            answer = self._scene.cast_rays(o3d.core.Tensor(rays))
+            back = _back_facing(answer, rays)
+            done = ~back
+            prim[active[done]] = answer["primitive_ids"].numpy()[done]
+            uv[active[done]] = answer["primitive_uvs"].numpy()[done]
+            if not back.any():
+                break
+            active, rays = active[back], np.ascontiguousarray(rays[back])
+            t_hit = answer["t_hit"].numpy()[back]
+        return prim, uv
+
+
+def _back_facing(answer: dict, rays: np.ndarray) -> np.ndarray:
+    """(k,) bool: the ray hit a triangle whose normal points away from the camera (or lies in
+    the ray's plane). Open3D's primitive normals follow the winding, (v1 - v0) x (v2 - v0)."""
+    normals = answer["primitive_normals"].numpy().reshape(-1, 3)
+    facing = np.einsum("ij,ij->i", normals, rays[:, 3:])
+    return (answer["primitive_ids"].numpy().reshape(-1) != _INVALID_ID) & (facing >= 0)
 
 
 _DIRECTION_CACHE: dict[tuple[float, int], np.ndarray] = {}
@@ -138,7 +187,7 @@ def camera_directions(fov: float, size: int) -> np.ndarray:
         dirs = np.stack([xs, ys, np.ones((size, size))], axis=-1)
         dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
         dirs.setflags(write=False)
-        if len(_DIRECTION_CACHE) > 16:
+        if len(_DIRECTION_CACHE) > 64:
             _DIRECTION_CACHE.clear()
         _DIRECTION_CACHE[key] = dirs
     return dirs
@@ -164,17 +213,21 @@ def look_at_rays(cameras: Cameras) -> np.ndarray:
     """Rays through pixel centres: (B, H, W, 6) float32, origin xyz then unit direction xyz."""
     size = cameras.image_size
     rot = camera_rotations(cameras)
-    cam_dirs = camera_directions(cameras.fov, size).reshape(-1, 3)
     rays = np.empty((len(cameras), size * size, 6), dtype=np.float32)
     rays[..., :3] = cameras.eye[:, None, :]
-    rays[..., 3:] = cam_dirs @ rot  # (P,3) @ (B,3,3) -> (B,P,3): sum_k d_k * row_k
+    if np.ndim(cameras.fov) == 0:
+        cam_dirs = camera_directions(float(cameras.fov), size).reshape(-1, 3)
+        rays[..., 3:] = cam_dirs @ rot  # (P,3) @ (B,3,3) -> (B,P,3): sum_k d_k * row_k
+    else:
+        # one field of view per camera (the released search's candidates): no cache to share
+        half = np.tan(np.asarray(cameras.fov, dtype=np.float64) / 2)[:, None]      # (B, 1)
+        coords = (np.arange(size) + 0.5) / size * 2 - 1
+        xs = np.tile(coords, size)[None, :] * half                                 # (B, P)
+        ys = -np.repeat(coords, size)[None, :] * half
+        dirs = np.stack([xs, ys, np.ones_like(xs)], axis=-1)
+        dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+        rays[..., 3:] = np.einsum("bpk,bkj->bpj", dirs, rot)
     return rays.reshape(len(cameras), size, size, 6)
-
-
-def _cast(ctx: RenderContext, cameras: Cameras) -> tuple[np.ndarray, np.ndarray]:
-    """(primitive ids (B,H,W) uint32 with INVALID_ID for misses, uvs (B,H,W,2) float32)."""
-    answer = ctx._scene.cast_rays(o3d.core.Tensor(look_at_rays(cameras)))
-    return answer["primitive_ids"].numpy(), answer["primitive_uvs"].numpy()
 
 
 def _barycentrics(uv: np.ndarray) -> np.ndarray:
@@ -187,7 +240,7 @@ def _barycentrics(uv: np.ndarray) -> np.ndarray:
 
 def rasterize(ctx: RenderContext, cameras: Cameras) -> Fragments:
     """Cast one ray per pixel for every camera; returns the per-pixel `Fragments` (CPU)."""
-    prim, uv = _cast(ctx, cameras)
+    prim, uv = ctx.cast(cameras)
     hit = prim != _INVALID_ID
     face_ids = np.where(hit, prim.astype(np.int64), -1)
     bary = _barycentrics(uv)
@@ -215,12 +268,6 @@ class HitFragments:
 
     def __len__(self) -> int:
         return self.shape[0]
-
-    @property
-    def nbytes(self) -> int:
-        extra = 0 if self.pixel is None else self.pixel.numel() * self.pixel.element_size()
-        return (extra + self.vertex_ids.numel() * self.vertex_ids.element_size()
-                + self.bary.numel() * self.bary.element_size())
 
     def to(self, device: torch.device | str, non_blocking: bool = False) -> "HitFragments":
         pixel = None if self.pixel is None else self.pixel.to(device, non_blocking=non_blocking)
@@ -284,7 +331,7 @@ class HitFragments:
 
 def rasterize_hits(ctx: RenderContext, cameras: Cameras) -> HitFragments:
     """`rasterize`, keeping only what covered pixels need (no full-size id maps)."""
-    prim, uv = _cast(ctx, cameras)
+    prim, uv = ctx.cast(cameras)
     b, h, w = prim.shape
     prim = prim.reshape(-1)
     hit = prim != _INVALID_ID

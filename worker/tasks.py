@@ -10,7 +10,8 @@ A run, step by step:
 3. load the scene (from local copies of its stored files) and CLIP, run
    ``lasst.pipeline.run_to_directory`` into the storage's ``output_dir`` for ``results/<id>``
    (the data directory itself, or a local directory sent to the object store afterwards with
-   ``report.json`` last), while a monitor thread writes progress and a heartbeat at most every
+   ``report.json`` last; the run writes the mesh and its exports into a temporary directory and
+   renames it), while a monitor thread writes progress and a heartbeat at most every
    ``progress_interval_s`` and watches the cancel flag and the soft limit;
 4. record the final status only if this attempt still owns the job.
 """
@@ -34,6 +35,7 @@ from server.core.queue import TASK_NAME
 from server.core.rows import get_scene
 from server.core.scene_files import load_scene_for_job
 from server.core.settings import Settings, get_settings
+from server.core.storage import EXPORT_FORMATS, RESULT_FILES, Storage
 from worker.app import celery_app
 
 log = logging.getLogger("lasst.worker")
@@ -185,6 +187,11 @@ def _outcome(job_id: str, attempt: int, ok: bool, status: str, detail: str = "",
     return status
 
 
+def _complete(storage: Storage, result_ref: str) -> bool:
+    """Whether the result under ``result_ref`` holds every file the API serves."""
+    return all(storage.exists(storage.result_key(result_ref, name)) for name in RESULT_FILES.values())
+
+
 def execute_job(job_id: str, worker: str | None = None) -> str:
     """Run one job to a final status; returns that status, or ``skipped``."""
     settings = get_settings()
@@ -209,6 +216,10 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
 
     storage.remove_partial_results(job.id)
     result_ref = storage.result_ref(job.id)
+    if storage.exists(storage.report_key(job.id)) and not _complete(storage, result_ref):
+        # A result without every file the API serves (written by an older version): run again
+        # rather than adopt it.
+        storage.delete(result_ref)
     with session_scope() as session:
         adopted = lifecycle.adopt(session, storage, claim)
     if adopted is not None:
@@ -238,6 +249,7 @@ def execute_job(job_id: str, worker: str | None = None) -> str:
                     scene, dict(job.prompts), st, clip, out_dir,
                     progress=monitor.on_progress, should_cancel=monitor.should_cancel,
                     log=lambda msg: log.info("job %s: %s", job_id, msg),
+                    formats=EXPORT_FORMATS,
                 ))
         except Cancelled:
             monitor.stop()

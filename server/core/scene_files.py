@@ -36,6 +36,25 @@ def category_counts(counts: dict[int, int]) -> list[dict[str, Any]]:
     ]
 
 
+def _sidecar_beside(storage: Storage, labels_key: str, labels: Path) -> None:
+    """Put the stored sidecar of predicted labels (``lasst label``'s provenance, which
+    ``load_scene`` reads beside the label file) next to a local copy of the label file.
+
+    With the local backend the copy is the stored file itself and its sidecar is already there.
+    """
+    from lasst.scene.labelfiles import sidecar_path
+
+    local = sidecar_path(labels)
+    if local.exists():
+        return
+    try:
+        with storage.open(sidecar_path(labels_key).as_posix()) as src:
+            data = src.read()
+    except FileNotFoundError:
+        return
+    local.write_bytes(data)
+
+
 PREDICTED_MISSING = "mask 'predicted' needs a scene uploaded with predicted labels"
 
 
@@ -58,6 +77,8 @@ def load_scene_for_job(storage: Storage, scene_row: SceneStored, mask: str):
 
         mesh = local(scene_row.mesh_path)
         labels = local(scene_row.labels_path)
+        if labels is not None:
+            _sidecar_beside(storage, scene_row.labels_path, labels)
         predicted = local(scene_row.predicted_labels_path) if mask == "predicted" else None
         scene, predicted_labels = load_scene_files(mesh, labels, predicted)
     if predicted_labels is not None:

@@ -41,22 +41,31 @@ from pathlib import Path, PurePosixPath
 from typing import IO, TYPE_CHECKING, BinaryIO, Iterator, Mapping
 
 from lasst.report import REPORT_FILE
+from lasst.scene.export import RESULT_FORMATS
 
 if TYPE_CHECKING:  # pragma: no cover
     from starlette.responses import Response
 
 #: The stylised mesh a run writes.
 RESULT_MESH = "scene.obj"
-#: The service's one list of result files: the API's name -> the file ``lasst.pipeline`` writes.
+#: The stylised mesh's engine-ready copies, which the worker asks ``run_to_directory`` for
+#: (``formats=``; written by ``lasst.scene.export.write_result_files``).
+EXPORT_FORMATS = ("glb", "ply")
+#: The service's one list of result files: the API's name -> the file a run writes.
 #: It is not read from ``lasst.pipeline.OUTPUT_FILES`` because importing the pipeline loads torch,
 #: which neither the API process nor a prefork worker's parent may do; a test checks that the two
-#: name the same files.
+#: name the same files (``OUTPUT_FILES`` plus the exports).
 RESULT_FILES: dict[str, str] = {
     "result.obj": RESULT_MESH,
+    **{f"result.{fmt}": RESULT_FORMATS[fmt] for fmt in EXPORT_FORMATS},
     "before.png": "before.png",
     "after.png": "after.png",
     "report.json": REPORT_FILE,
 }
+#: What each result file is served as.
+RESULT_MEDIA_TYPES = {".obj": "text/plain; charset=utf-8", ".glb": "model/gltf-binary",
+                      ".ply": "application/octet-stream", ".png": "image/png",
+                      ".json": "application/json"}
 
 CHUNK = 1024 * 1024
 

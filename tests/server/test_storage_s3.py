@@ -166,9 +166,12 @@ def test_put_dir_sends_the_last_file_last(s3_storage, monkeypatch):
 
 def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_clip, scannet_pair,
                                         room, tmp_path):
-    """Upload, a job run by a worker that shares no directory with the server, result download,
-    and a study's viewer assets, every file through the object store."""
+    """Upload (a scan's labels and labels=auto), jobs run by a worker that shares no directory
+    with the server, result download (API and web app), and a study's viewer assets, every file
+    through the object store."""
     from lasst.scene import read_obj
+
+    from server.core.storage import RESULT_FILES
 
     from study_app.export import parse_glb
 
@@ -201,6 +204,17 @@ def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_cl
         assert bad.status_code == 422 and _objects(client) == stored
         assert _files(server_dir) == []
 
+        # labels=auto: the predicted label file and its sidecar are stored side by side.
+        r = http.post("/scenes", data={"dataset": "other", "labels": "auto"},
+                      files={"mesh": (mesh.name, mesh.read_bytes())})
+        assert r.status_code == 201, r.text
+        auto_scene = r.json()
+        auto_files = {k.rsplit("/", 1)[1]
+                      for k in _objects(client, f"{PREFIX}/scenes/{auto_scene['id']}/")}
+        assert auto_files == {"mesh.ply", "mesh.txt", "mesh.txt.json"}
+        assert auto_scene["labels_provenance"]["predicted"] is True
+        assert _files(server_dir) == []
+
         worker = Worker(base_env(worker_dir, tiny_clip, **shared), tmp_path / "worker.log").start()
         body = {"scene_id": scene["id"], "prompts": {"floor": "wooden floor"}, "iterations": 4,
                 "seed": 1, "options": {"image_size": 64, "max_views": 6, "min_views": 3,
@@ -210,14 +224,21 @@ def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_cl
             r = http.post("/jobs", json=dict(body, regularization=regularization))
             assert r.status_code == 202, r.text
             jobs.append(r.json()["id"])
-        for job_id in jobs:
+        # On the predicted labels (regularization rgb: outside the study's comparison below).
+        r = http.post("/jobs", json=dict(body, scene_id=auto_scene["id"], regularization="rgb"))
+        assert r.status_code == 202, r.text
+        auto_job = r.json()["id"]
+        for job_id in [*jobs, auto_job]:
             deadline = time.monotonic() + 180
             while (job := http.get(f"/jobs/{job_id}").json())["status"] in ("queued", "running"):
                 assert time.monotonic() < deadline, job
                 time.sleep(0.2)
             assert job["status"] == "succeeded", (job, (tmp_path / "worker.log").read_text()[-3000:])
             results = {k.rsplit("/", 1)[1] for k in _objects(client, f"{PREFIX}/results/{job_id}/")}
-            assert results == {"scene.obj", "before.png", "after.png", "report.json"}
+            assert results == set(RESULT_FILES.values())
+        # The worker read the sidecar from the store: the report says how the labels were made.
+        assert (http.get(f"/jobs/{auto_job}/report.json").json()["labels_predicted"]
+                == auto_scene["labels_provenance"])
 
         r = http.get(f"/jobs/{jobs[0]}/result.obj")
         assert r.status_code == 200
@@ -233,9 +254,30 @@ def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_cl
         assert http.get(f"/jobs/{jobs[0]}/report.json").json()["categories"][0]["name"] == "floor"
         assert http.get(f"/jobs/{jobs[1]}/after.png").content.startswith(b"\x89PNG")
 
+        glb_key = f"{PREFIX}/results/{jobs[0]}/{RESULT_FILES['result.glb']}"
+        glb = client.get_object(Bucket=BUCKET, Key=glb_key)["Body"].read()
+        assert http.get(f"/jobs/{jobs[0]}/result.glb").content == glb
+
+        # The web app serves the same files from the store.
+        app = httpx.Client(base_url=url, timeout=60)
+        login = app.get("/app/login")
+        csrf = re.search(r'name="csrf_token" value="([^"]+)"', login.text).group(1)
+        r = app.post("/app/login", data={"token": TOKEN, "csrf_token": csrf, "next": "/app/jobs"})
+        assert r.status_code == 303, r.text
+        r = app.get(f"/app/jobs/{jobs[0]}/files/result.glb")
+        assert r.status_code == 200 and r.content == glb
+        assert r.headers["content-type"] == "model/gltf-binary"
+        assert f'{jobs[0]}-result.glb' in r.headers["content-disposition"]
+        page = app.get(f"/app/jobs/{jobs[0]}")
+        assert page.status_code == 200 and "wooden floor" in page.text  # its report's rows
+        for data_url in (f"/app/jobs/{jobs[0]}/colors.bin", f"/app/scenes/{scene['id']}/mesh.bin"):
+            r = app.get(data_url)
+            assert r.status_code == 200 and len(r.content) > len(room.vertices), data_url
+
         # A result that vanished from the store is a 410, not a server error.
         client.delete_object(Bucket=BUCKET, Key=f"{PREFIX}/results/{jobs[1]}/before.png")
         assert http.get(f"/jobs/{jobs[1]}/before.png").status_code == 410
+        assert app.get(f"/app/jobs/{jobs[1]}/files/before.png").status_code == 410
 
         # The study toolbox: its viewer meshes are built from the stored files and cached there.
         r = http.post("/studies", json={"name": "s3", "group_size": 1, "comparisons": [

@@ -168,6 +168,11 @@ class Storage:
     def remove_partial_results(self, job_id: str) -> None:
         """What an earlier, killed attempt of a local run left: its temporary directories."""
 
+    def delete_job_files(self, job_id: str) -> None:
+        """A job's results and what a run of it on this host left half-written (idempotent)."""
+        self.remove_partial_results(job_id)
+        self.delete(self.result_ref(job_id))
+
     def describe(self) -> str:
         """Where the files are, for a person (an absolute path or the store's URL)."""
         raise NotImplementedError
@@ -301,7 +306,14 @@ class LocalStorage(Storage):
     def delete(self, key: str) -> None:
         path = self.path(key)
         if path.is_dir():
-            shutil.rmtree(path, ignore_errors=True)
+            # Renamed aside first, so that a half-deleted directory (a scene, a result) is never
+            # seen under its real name.
+            doomed = path.parent / f".{path.name}.deleting-{uuid.uuid4().hex[:8]}"
+            try:
+                path.rename(doomed)
+            except FileNotFoundError:
+                return
+            shutil.rmtree(doomed, ignore_errors=True)
         else:
             path.unlink(missing_ok=True)
 

@@ -13,17 +13,23 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.core import lifecycle
-from server.core.errors import Conflict, Gone, Invalid, not_found
-from server.core.job_settings import full_settings
+from server.core.errors import Conflict, Gone, Invalid, Unavailable, not_found
+from server.core.job_settings import check_job_memory, full_settings
 from server.core.models import Job
 from server.core.rows import get_job, get_scene, page
 from server.core.scene_files import PREDICTED_MISSING
 from server.core.schemas import JobStored, SceneStored
 from server.core.settings import Settings
 from server.core.storage import RESULT_FILES, Storage
+from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
 from server.jobs.schemas import JobCreate
 
-__all__ = ["get_job", "list_jobs", "result_key", "submit_job"]
+__all__ = ["delete_job", "get_job", "list_jobs", "result_key", "submit_job"]
+
+#: Why a job or scene a study shows cannot be deleted: the study's assets are the job's own
+#: result files (not copies), so deleting them would break the study's pages and its export.
+USED_BY_STUDY = ("{what} is used by a study (its pairs show it); delete the study first, "
+                 "or keep the {kind}")
 
 
 def _request_hash(body: JobCreate) -> str:
@@ -41,8 +47,6 @@ def build_job_settings(settings: Settings, body: JobCreate) -> dict[str, Any]:
     job_settings = full_settings(values)
     if job_settings["iterations"] > settings.max_iterations:
         raise Invalid(f"iterations must be at most {settings.max_iterations} on this server")
-    if job_settings["image_size"] > 1024:
-        raise Invalid("image_size must be at most 1024")
     return job_settings
 
 
@@ -74,9 +78,12 @@ def create_job(session: Session, settings: Settings, body: JobCreate,
                idempotency_key: str | None = None) -> tuple[JobStored, bool]:
     """Insert a queued job; returns (job, created). ``submit_job`` also sends it."""
     if idempotency_key is not None:
+        problem = text_problem(idempotency_key, "Idempotency-Key", MAX_IDEMPOTENCY_KEY)
+        if problem is not None:
+            raise Invalid(problem)
         idempotency_key = idempotency_key.strip()
-        if not idempotency_key or len(idempotency_key) > 255:
-            raise Invalid("Idempotency-Key must be 1 to 255 characters")
+        if not idempotency_key:
+            raise Invalid(f"Idempotency-Key must be 1 to {MAX_IDEMPOTENCY_KEY} characters")
     req_hash = _request_hash(body)
     if idempotency_key:
         existing = _by_idempotency_key(session, idempotency_key, req_hash)
@@ -85,6 +92,10 @@ def create_job(session: Session, settings: Settings, body: JobCreate,
     scene = get_scene(session, body.scene_id)
     prompts = _resolve_prompts(scene, body)
     job_settings = build_job_settings(settings, body)
+    check_job_memory(job_settings, scene.num_vertices, scene.num_faces, settings.max_job_memory_mb)
+    unready = lifecycle.model_unready(lifecycle.live_workers(session, settings), settings.clip_model)
+    if unready is not None:
+        raise Unavailable(f"no worker can run jobs: {unready}")
     row = lifecycle.new_job(
         scene_id=scene.id,
         prompts=prompts,
@@ -137,3 +148,19 @@ def result_key(storage: Storage, job: JobStored, name: str) -> str:
 
 def missing_result(job: JobStored, name: str) -> Gone:
     return Gone(f"the result file {name} of job {job.id!r} is missing from storage")
+
+
+def delete_job(session: Session, storage: Storage, job_id: str) -> bool:
+    """Cancel (if queued or running) and delete a job: its row, then its files.
+
+    One transaction: a job a study uses is refused (409) and left as it was. Deleting a job that
+    does not exist is not an error (returns False): a retried DELETE has the same effect.
+    """
+    try:
+        existed = bool(lifecycle.discard(session, [job_id]))
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict(USED_BY_STUDY.format(what=f"job {job_id!r}", kind="job")) from None
+    storage.delete_job_files(job_id)
+    return existed

@@ -5,9 +5,11 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import Response
 
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import DATASETS, Dataset
+from server.core.text import SceneIdPath
 from server.scenes import service
 from server.scenes.schemas import SceneList, ScenePublic
 from server.scenes.uploads import receive_multipart
@@ -85,5 +87,17 @@ def list_scenes(
 
 
 @router.get("/scenes/{scene_id}", response_model=ScenePublic)
-def get_scene(scene_id: str, session: SessionDep):
+def get_scene(scene_id: SceneIdPath, session: SessionDep):
     return ScenePublic.from_stored(service.get_scene(session, scene_id))
+
+
+@router.delete("/scenes/{scene_id}", status_code=status.HTTP_204_NO_CONTENT,
+               response_class=Response)
+def delete_scene(scene_id: SceneIdPath, session: SessionDep, settings: SettingsDep,
+                 cascade: bool = False) -> Response:
+    """Delete a scene and its files. Refused (409) while jobs use it, unless `cascade=true`,
+    which deletes those jobs too (a queued or running one is cancelled first). A scene that a
+    study shows is refused (409: delete the study first). An unknown or already deleted scene
+    also answers 204."""
+    service.delete_scene(session, settings.storage, scene_id, cascade)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

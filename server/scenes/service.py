@@ -12,19 +12,24 @@ import uuid
 from pathlib import Path
 from typing import Iterable
 
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from server.core import lifecycle
+
 from server.core.db import utcnow
-from server.core.errors import Invalid, TooLarge
-from server.core.models import DATASETS, Scene
+from server.core.errors import Conflict, Invalid, TooLarge
+from server.core.models import DATASETS, Job, Scene
 from server.core.rows import get_scene, page
 from server.core.scene_files import category_counts, load_scene_files
 from server.core.schemas import SceneStored
 from server.core.storage import Storage
+from server.core.text import MAX_NAME, preview, text_problem
 from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile, StagedUpload
 
-__all__ = ["create_scene", "create_scene_from_upload", "get_scene", "list_scenes"]
+__all__ = ["create_scene", "create_scene_from_upload", "delete_scene", "get_scene", "list_scenes"]
 
 #: The parts of a scene upload (``POST /scenes``, and the web app's form with its own extra).
 #: ``labels`` is a file, or the value ``auto`` (predict them: ``AUTO_LABELS``).
@@ -194,16 +199,17 @@ def create_scene_from_upload(session: Session, storage: Storage,
     """
     if "mesh" not in staged.files:
         raise Invalid("the upload has no 'mesh' file")
-    try:
-        meta = SceneCreate(dataset=staged.fields.get("dataset", "other") or "other",
-                           name=staged.fields.get("name", ""))
-    except ValueError as exc:
-        raise Invalid(f"dataset must be one of {', '.join(DATASETS)}; name at most 255 "
-                      "characters") from exc
+    dataset = staged.fields.get("dataset", "other") or "other"
+    if dataset not in DATASETS:
+        raise Invalid(f"dataset must be one of {', '.join(DATASETS)}; got {preview(dataset)}")
+    name_problem = text_problem(staged.fields.get("name", ""), "the scene name", MAX_NAME)
+    if name_problem is not None:
+        raise Invalid(name_problem)
+    meta = SceneCreate(dataset=dataset, name=staged.fields.get("name", ""))
     labels_value = staged.fields.get("labels")
     if labels_value is not None and labels_value.strip().lower() != AUTO_LABELS:
         raise Invalid(f"labels must be a label file or the value '{AUTO_LABELS}', got "
-                      f"{labels_value[:40]!r}")
+                      f"{preview(labels_value)}")
     return create_scene(session, storage, meta, staged.dir, staged.uploaded("mesh"),
                         staged.uploaded("labels"), staged.uploaded("predicted_labels"),
                         auto_labels=labels_value is not None)
@@ -224,3 +230,29 @@ def predict_labels(scene, mesh_name: str):
 
 def list_scenes(session: Session, limit: int, offset: int, dataset: str | None = None):
     return page(session, Scene, SceneStored, limit, offset, dataset=dataset)
+
+
+def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: bool = False) -> bool:
+    """Delete a scene's row and files; with ``cascade`` its jobs too (each cancelled first).
+
+    Without ``cascade`` a scene that jobs use is refused (409). One transaction: when a study
+    uses the scene or one of its jobs, nothing is deleted (409). A scene that does not exist is
+    not an error (returns False), so a retried DELETE has the same effect.
+    """
+    job_ids = list(session.scalars(select(Job.id).where(Job.scene_id == scene_id)))
+    if job_ids and not cascade:
+        raise Conflict(f"scene {scene_id!r} is used by {len(job_ids)} job(s); delete them first "
+                       "or send DELETE /scenes/{id}?cascade=true")
+    try:
+        lifecycle.discard(session, job_ids)
+        existed = session.get(Scene, scene_id) is not None
+        session.query(Scene).filter(Scene.id == scene_id).delete(synchronize_session=False)
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict(f"scene {scene_id!r} or one of its jobs is used by a study (its pairs "
+                       "show it); delete the study first") from None
+    for job_id in job_ids:
+        storage.delete_job_files(job_id)
+    storage.delete(storage.scene_prefix(scene_id))
+    return existed

@@ -17,17 +17,20 @@ from __future__ import annotations
 import gzip
 import logging
 import secrets
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Annotated
 from urllib.parse import quote
 
 from fastapi import APIRouter, Depends, FastAPI, Form, Query, Request, status
 from fastapi.responses import (HTMLResponse, JSONResponse, PlainTextResponse,
-                               RedirectResponse, Response)
+                               RedirectResponse, Response, StreamingResponse)
 from fastapi.staticfiles import StaticFiles
 from fastapi.routing import APIRoute
 from fastapi.templating import Jinja2Templates
 from sqlalchemy import select
+from starlette.background import BackgroundTask
 
 from server.core.deps import SessionDep, SettingsDep, require_token
 from server.core.errors import Gone, Invalid, NotFound, ServiceError
@@ -434,9 +437,29 @@ def asset(study_id: str, token: str, request: Request, session: SessionDep,
     source = participation.trial_asset(session, participant, token) if participant else None
     if source is None:
         raise NotFound("no such asset")
-    path = assets.asset_file(session, study, source, settings.storage)
-    return Response(gzip.decompress(path.read_bytes()), media_type="model/gltf-binary",
-                    headers={"Cache-Control": "private, max-age=86400"})
+    storage = settings.storage
+    key = assets.asset_file(session, study, source, storage)
+    # The cache holds the GLB gzipped. It is inflated in chunks into a spooled temporary file
+    # (memory for small meshes, the local disk for large ones) so that the response carries
+    # its Content-Length without the mesh ever being held whole in memory.
+    glb = tempfile.SpooledTemporaryFile(max_size=16 * 1024 * 1024)
+    try:
+        with storage.open(key) as raw, gzip.GzipFile(fileobj=raw, mode="rb") as gz:
+            shutil.copyfileobj(gz, glb, 1024 * 1024)
+        size = glb.tell()
+        glb.seek(0)
+    except BaseException:
+        glb.close()
+        raise
+
+    def chunks():
+        while chunk := glb.read(1024 * 1024):
+            yield chunk
+
+    return StreamingResponse(chunks(), media_type="model/gltf-binary",
+                             headers={"Cache-Control": "private, max-age=86400",
+                                      "Content-Length": str(size)},
+                             background=BackgroundTask(glb.close))
 
 
 # --- wiring ---------------------------------------------------------------------------------------

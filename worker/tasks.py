@@ -7,26 +7,27 @@ A run, step by step:
    or owned by a live worker is dropped;
 2. remove what an earlier, killed attempt left (``results/.<id>.tmp-*``, a partial
    ``results/<id>``), or adopt a complete result a killed attempt wrote but could not record;
-3. load the scene and CLIP, run ``lasst.pipeline.run_to_directory`` into ``results/<id>`` (it
-   writes the mesh and its exports into a temporary directory and renames it), while a
-   monitor thread writes progress and a
-   heartbeat at most every ``progress_interval_s`` and watches the cancel flag and the soft limit;
+3. load the scene (from local copies of its stored files) and CLIP, run
+   ``lasst.pipeline.run_to_directory`` into the storage's ``output_dir`` for ``results/<id>``
+   (the data directory itself, or a local directory sent to the object store afterwards with
+   ``report.json`` last; the run writes the mesh and its exports into a temporary directory and
+   renames it), while a monitor thread writes progress and a heartbeat at most every
+   ``progress_interval_s`` and watches the cancel flag and the soft limit;
 4. record the final status only if this attempt still owns the job.
 """
 from __future__ import annotations
 
 import logging
-import shutil
+import os
 import threading
 import time
-from pathlib import Path
 from typing import Any, Callable
 
 from celery.exceptions import SoftTimeLimitExceeded
-from celery.signals import (worker_process_init, worker_process_shutdown, worker_ready,
-                            worker_shutdown)
+from celery.signals import (after_setup_logger, worker_process_init, worker_process_shutdown,
+                            worker_ready, worker_shutdown)
 
-from lasst.report import RunReport
+from lasst.report import REPORT_FILE, RunReport
 
 from server.core import lifecycle
 from server.core.db import session_scope
@@ -36,10 +37,26 @@ from server.core.queue import TASK_NAME
 from server.core.rows import get_scene
 from server.core.scene_files import load_scene_for_job
 from server.core.settings import Settings, get_settings
-from server.core.storage import EXPORT_FORMATS, RESULT_FILES
+from server.core.storage import EXPORT_FORMATS, RESULT_FILES, Storage
 from worker.app import celery_app
 
 log = logging.getLogger("lasst.worker")
+
+# A worker's log is read by people: no progress bars of the model's loading (Celery would log
+# each redraw of one as a line); each job's outcome is our own line, not Celery's
+# "Task ... succeeded in 3 s: 'failed'" for a job that failed inside its lifecycle.
+os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")
+_TRACE_LOGGER = "celery.app.trace"
+
+
+@after_setup_logger.connect
+def _quiet_task_trace(loglevel=None, **_: Any) -> None:
+    level = logging.getLevelName(loglevel) if isinstance(loglevel, str) else loglevel
+    if not isinstance(level, int) or level > logging.DEBUG:
+        logging.getLogger(_TRACE_LOGGER).setLevel(logging.WARNING)
+
+
+logging.getLogger(_TRACE_LOGGER).setLevel(logging.WARNING)
 
 _clip_cache: dict[tuple[str, str, str], Any] = {}
 _clip_lock = threading.Lock()
@@ -54,8 +71,17 @@ def _get_clip(model: str, device: str, precision: str):
         clip = _clip_cache.get(key)
         if clip is None:
             _clip_cache.clear()
+            try:
+                from transformers.utils import logging as hf_logging
+
+                hf_logging.disable_progress_bar()
+            except ImportError:  # pragma: no cover - lasst.clip names the missing package
+                pass
+            started = time.monotonic()
             clip = load_clip(model, device, precision)
             _clip_cache[key] = clip
+            log.info("CLIP model %s loaded on %s in %.1f s", model, device,
+                     time.monotonic() - started)
         return clip
 
 
@@ -86,8 +112,7 @@ class ModelReporter(threading.Thread):
             import lasst.pipeline  # noqa: F401
 
             _get_clip(settings.clip_model, settings.device, "auto")
-            self.status = "loaded"
-            log.info("CLIP model %s loaded", settings.clip_model)
+            self.status = "loaded"  # _get_clip logged it once, with its device and time
         except Exception as exc:  # noqa: BLE001 - jobs will fail with the same message
             self.status = "failed"
             self.error = _model_error(settings.clip_model, exc)
@@ -119,7 +144,10 @@ _reporter: ModelReporter | None = None
 
 
 def _start_preload() -> None:
+    """Once per process (a solo worker sends both signals that call this)."""
     global _reporter
+    if _reporter is not None:
+        return
     _reporter = ModelReporter()
     _reporter.start()
 
@@ -199,18 +227,21 @@ class JobMonitor(threading.Thread):
         return self._latest
 
 
-def _outcome(job_id: str, attempt: int, ok: bool, status: str) -> str:
+def _outcome(job_id: str, attempt: int, ok: bool, status: str, detail: str = "",
+             elapsed_s: float | None = None) -> str:
     """``status`` once recorded; ``skipped`` when the attempt had lost the job."""
     if not ok:
         log.warning("job %s: attempt %d lost ownership; result not recorded", job_id, attempt)
         return "skipped"
-    log.info("job %s: %s", job_id, status)
+    took = f" after {elapsed_s:.1f} s" if elapsed_s is not None else ""
+    log.log(logging.WARNING if status == "failed" else logging.INFO, "job %s: %s%s%s", job_id,
+            status, took, f": {detail}" if detail else "")
     return status
 
 
-def _complete(out_dir: Path) -> bool:
-    """Whether ``out_dir`` holds every result file the API serves."""
-    return all((out_dir / name).is_file() for name in RESULT_FILES.values())
+def _complete(storage: Storage, result_ref: str) -> bool:
+    """Whether the result under ``result_ref`` holds every file the API serves."""
+    return all(storage.exists(storage.result_key(result_ref, name)) for name in RESULT_FILES.values())
 
 
 def execute_job(job_id: str, worker: str | None = None) -> str:
@@ -248,28 +279,26 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
     log.info("job %s: attempt %d started on %s", job_id, attempt, worker)
     started = time.monotonic()
 
-    def record(status: str, transition: Callable[[Any], bool]) -> str:
+    def record(status: str, transition: Callable[[Any], bool], detail: str = "") -> str:
         with session_scope() as session:
             ok = transition(session)
-        return _outcome(job_id, attempt, ok, status)
+        return _outcome(job_id, attempt, ok, status, detail, time.monotonic() - started)
 
     def fail(error: str, progress: dict[str, Any] | None = None) -> str:
-        return record("failed", lambda s: lifecycle.fail(s, claim, error, progress))
+        return record("failed", lambda s: lifecycle.fail(s, claim, error, progress), error)
 
-    storage.results_dir.mkdir(parents=True, exist_ok=True)
     storage.remove_partial_results(job.id)
-    out_dir = storage.result_dir(job.id)
-    if out_dir.exists() and not _complete(out_dir):
+    result_ref = storage.result_ref(job.id)
+    if storage.exists(storage.report_key(job.id)) and not _complete(storage, result_ref):
         # A result without every file the API serves (written by an older version): run again
         # rather than adopt it.
-        shutil.rmtree(out_dir, ignore_errors=True)
+        storage.delete(result_ref)
     with session_scope() as session:
         adopted = lifecycle.adopt(session, storage, claim)
     if adopted is not None:
         # A killed attempt finished writing but died before recording it: that result stands.
         return _outcome(job_id, attempt, adopted, "succeeded")
-    if out_dir.exists():
-        shutil.rmtree(out_dir, ignore_errors=True)
+    storage.delete(result_ref)
 
     monitor = JobMonitor(settings, claim)
     monitor.start()
@@ -292,11 +321,13 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
                              settings.max_job_memory_mb)
             scene = load_scene_for_job(storage, scene_row, job.settings.get("mask", "gt"))
             clip = _get_clip(settings.clip_model, settings.device, st.precision)
-            report = RunReport.from_json(run_to_directory(
-                scene, dict(job.prompts), st, clip, out_dir,
-                progress=monitor.on_progress, should_cancel=monitor.should_cancel,
-                log=lambda msg: log.info("job %s: %s", job_id, msg), formats=EXPORT_FORMATS,
-            ))
+            with storage.output_dir(result_ref, last=REPORT_FILE) as out_dir:
+                report = RunReport.from_json(run_to_directory(
+                    scene, dict(job.prompts), st, clip, out_dir,
+                    progress=monitor.on_progress, should_cancel=monitor.should_cancel,
+                    log=lambda msg: log.info("job %s: %s", job_id, msg),
+                    formats=EXPORT_FORMATS,
+                ))
         except Cancelled:
             monitor.stop()
             if monitor.lost:
@@ -325,7 +356,7 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
             final["iteration"] = final["iterations"]
         total_s = round(time.monotonic() - started, 3)
         return record("succeeded", lambda s: lifecycle.succeed(
-            s, claim, report, result_dir=storage.result_ref(job.id), total_s=total_s,
+            s, claim, report, result_dir=result_ref, total_s=total_s,
             progress=final or None))
     finally:
         monitor.stop()
@@ -371,6 +402,12 @@ def _reaper_loop() -> None:
 
 @worker_ready.connect
 def _start_reaper(sender=None, **_: Any) -> None:
+    settings = get_settings()
+    try:
+        # Local copies and outputs a killed worker of this host left (none is younger than a job).
+        settings.storage.remove_stale_staging(older_than_s=max(3600.0, settings.job_time_limit_s))
+    except OSError as exc:
+        log.warning("could not remove stale temporary files: %s", exc)
     threading.Thread(target=_reaper_loop, name="lasst-reaper", daemon=True).start()
     # Preload here only where jobs run in this process (solo/threads pools); a prefork parent
     # must not load torch before forking, its children preload in worker_process_init.

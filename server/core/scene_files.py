@@ -5,10 +5,11 @@ Shared by the scenes room (validating an upload) and the worker (loading a job's
 from __future__ import annotations
 
 import dataclasses
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from server.core.errors import Invalid
+from server.core.errors import Gone, Invalid
 from server.core.schemas import SceneStored
 from server.core.storage import Storage
 
@@ -35,19 +36,51 @@ def category_counts(counts: dict[int, int]) -> list[dict[str, Any]]:
     ]
 
 
+def _sidecar_beside(storage: Storage, labels_key: str, labels: Path) -> None:
+    """Put the stored sidecar of predicted labels (``lasst label``'s provenance, which
+    ``load_scene`` reads beside the label file) next to a local copy of the label file.
+
+    With the local backend the copy is the stored file itself and its sidecar is already there.
+    """
+    from lasst.scene.labelfiles import sidecar_path
+
+    local = sidecar_path(labels)
+    if local.exists():
+        return
+    try:
+        with storage.open(sidecar_path(labels_key).as_posix()) as src:
+            data = src.read()
+    except FileNotFoundError:
+        return
+    local.write_bytes(data)
+
+
 PREDICTED_MISSING = "mask 'predicted' needs a scene uploaded with predicted labels"
 
 
 def load_scene_for_job(storage: Storage, scene_row: SceneStored, mask: str):
-    """The ``lasst.scene.Scene`` a job runs on: ground-truth labels, or the predicted ones."""
-    mesh = storage.resolve(scene_row.mesh_path)
-    labels = storage.resolve(scene_row.labels_path) if scene_row.labels_path else None
-    predicted = None
-    if mask == "predicted":
-        if not scene_row.predicted_labels_path:
-            raise Invalid(PREDICTED_MISSING)
-        predicted = storage.resolve(scene_row.predicted_labels_path)
-    scene, predicted_labels = load_scene_files(mesh, labels, predicted)
+    """The ``lasst.scene.Scene`` a job runs on: ground-truth labels, or the predicted ones.
+
+    The files are read from local copies (the files themselves with the local backend), removed
+    once the scene is in memory.
+    """
+    if mask == "predicted" and not scene_row.predicted_labels_path:
+        raise Invalid(PREDICTED_MISSING)
+    with ExitStack() as stack:
+        def local(key: str | None) -> Path | None:
+            if not key:
+                return None
+            try:
+                return stack.enter_context(storage.local_copy(key))
+            except FileNotFoundError:
+                raise Gone(f"the files of scene {scene_row.id!r} are missing from storage") from None
+
+        mesh = local(scene_row.mesh_path)
+        labels = local(scene_row.labels_path)
+        if labels is not None:
+            _sidecar_beside(storage, scene_row.labels_path, labels)
+        predicted = local(scene_row.predicted_labels_path) if mask == "predicted" else None
+        scene, predicted_labels = load_scene_files(mesh, labels, predicted)
     if predicted_labels is not None:
         scene = dataclasses.replace(scene, labels=predicted_labels)
     return scene

@@ -82,8 +82,8 @@ def _reusable_jobs(session: Session, storage: Storage, scene_ids: set[str],
                               StylizeSettings.from_dict(dict(job.settings)))
         except ValueError:
             continue
-        report = storage.result_file(job.result_dir, REPORT_FILE)
-        if report is not None and report.is_file():
+        report = storage.result_key(job.result_dir, REPORT_FILE)
+        if report is not None and storage.exists(report):
             found[key] = job
     return found
 
@@ -292,9 +292,12 @@ def tables(session: Session, storage: Storage, experiment: Experiment
                              "reason": _first_line(c.job.error)})
         if c.job.status != "succeeded":
             continue
-        path = storage.result_file(c.job.result_dir, REPORT_FILE)
+        key = storage.result_key(c.job.result_dir, REPORT_FILE)
         try:
-            report = json.loads(Path(path).read_text(encoding="utf-8"))
+            if key is None:
+                raise ValueError("the job has no result directory")
+            with storage.open(key) as fh:
+                report = json.load(fh)
             records.append(job_record(c.planned, c.job.id, report, experiment.name))
         except (OSError, TypeError, ValueError) as exc:
             failures.append({"job_id": c.job.id, "run": c.planned.run,

@@ -81,11 +81,15 @@ def _add_result_route(name: str) -> None:
     description = (MESH_DESCRIPTION if is_mesh else
                    EXPORT_DESCRIPTION.format(fmt=suffix.upper()) if is_export else "")
 
-    def download(job_id: JobIdPath, session: SessionDep, settings: SettingsDep) -> FileResponse:
+    def download(job_id: JobIdPath, session: SessionDep, settings: SettingsDep) -> Response:
         job = service.get_job(session, job_id)
-        path = service.result_file(settings.storage, job, name)
+        key = service.result_key(settings.storage, job, name)
         filename = f"{job_id}-{name}" if is_mesh or is_export else None
-        return FileResponse(path, media_type=media_type, filename=filename)
+        try:
+            # Streamed from the storage in chunks, never read whole into memory.
+            return settings.storage.response(key, media_type, filename=filename)
+        except FileNotFoundError:
+            raise service.missing_result(job, name) from None
 
     router.add_api_route(f"/jobs/{{job_id}}/{name}", download, methods=["GET"], name=route_name,
                          description=description, tags=["results"],

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select
@@ -25,7 +24,7 @@ from server.core.storage import RESULT_FILES, Storage
 from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
 from server.jobs.schemas import JobCreate
 
-__all__ = ["delete_job", "get_job", "list_jobs", "result_file", "submit_job"]
+__all__ = ["delete_job", "get_job", "list_jobs", "result_key", "submit_job"]
 
 #: Why a job or scene a study shows cannot be deleted: the study's assets are the job's own
 #: result files (not copies), so deleting them would break the study's pages and its export.
@@ -135,15 +134,20 @@ def list_jobs(session: Session, limit: int, offset: int, status: str | None = No
     return page(session, Job, JobStored, limit, offset, status=status, scene_id=scene_id)
 
 
-def result_file(storage: Storage, job: JobStored, name: str) -> Path:
+def result_key(storage: Storage, job: JobStored, name: str) -> str:
+    """The storage key of one result file (``name`` as the API calls it) of a succeeded job."""
     if name not in RESULT_FILES:
         raise not_found("result file", name)
     if job.status != "succeeded" or not job.result_dir:
         raise Conflict(f"job {job.id!r} is {job.status}; results exist once it succeeded")
-    path = storage.result_file(job.result_dir, RESULT_FILES[name])
-    if not path.is_file():
-        raise Gone(f"the result file {name} of job {job.id!r} is missing from storage")
-    return path
+    key = storage.result_key(job.result_dir, RESULT_FILES[name])
+    if not storage.exists(key):
+        raise missing_result(job, name)
+    return key
+
+
+def missing_result(job: JobStored, name: str) -> Gone:
+    return Gone(f"the result file {name} of job {job.id!r} is missing from storage")
 
 
 def delete_job(session: Session, storage: Storage, job_id: str) -> bool:

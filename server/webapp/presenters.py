@@ -211,11 +211,11 @@ def _num(x: Any, digits: int = 4) -> str:
     return str(x)
 
 
-def report_rows(report_path: Path | None) -> list[dict[str, Any]]:
-    """Per category: vertices, views, losses, CLIP scores before/after, seconds."""
-    if report_path is None:
+def report_rows(report: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """Per category of a parsed ``report.json``: vertices, views, losses, CLIP scores
+    before/after, seconds."""
+    if report is None:
         return []
-    report = json.loads(report_path.read_text())
     rows = []
     for c in report.get("categories") or []:
         losses = c.get("final_losses") or {}

@@ -19,7 +19,7 @@ from urllib.parse import quote
 
 from fastapi import APIRouter, FastAPI, Request, status
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 
@@ -277,8 +277,7 @@ _MESH_CACHE: dict[tuple[str, int], bytes] = {}  # a few recent scenes, oldest dr
 
 
 def _scene_mesh_bytes(settings, scene) -> bytes:
-    path = svc.scene_mesh_path(settings, scene)
-    key = (scene.id, path.stat().st_mtime_ns)
+    key = (scene.id, svc.scene_mesh_size(settings, scene))
     cached = _MESH_CACHE.get(key)
     if cached is None:
         loaded = svc.load_scene(settings, scene)
@@ -425,7 +424,7 @@ def job_page(job_id: str, request: Request, settings: SettingsDep, session: Sess
     downloads = []
     if job.status == "succeeded":
         try:
-            report = svc.result_file(settings, job, "report.json")
+            report = svc.read_report(settings, job)
         except ServiceError:
             report = None
         downloads = [{"name": n, "label": label, "url": f"/app/jobs/{job.id}/files/{n}"}
@@ -460,8 +459,9 @@ def job_colors(job_id: str, request: Request, settings: SettingsDep, session: Se
 
     _signed_in(request, settings, page=False)
     job = svc.get_job(session, job_id)
-    path = svc.result_file(settings, job, "result.obj")
-    return _binary(request, geometry.gzipped(geometry.pack_colors(read_obj_colors(path))))
+    with svc.result_local_copy(settings, job, "result.obj") as path:
+        colors = read_obj_colors(path)
+    return _binary(request, geometry.gzipped(geometry.pack_colors(colors)))
 
 
 @router.get("/jobs/{job_id}/files/{name}")
@@ -471,11 +471,9 @@ def job_file(job_id: str, name: str, request: Request, settings: SettingsDep,
     if name not in DOWNLOADS:
         return JSONResponse({"detail": f"no result file called {name!r}"}, status_code=404)
     job = svc.get_job(session, job_id)
-    path = svc.result_file(settings, job, name)
-    suffix = Path(name).suffix
-    attach = f"{job.id}-{name}" if suffix in ATTACHMENTS else None
-    return FileResponse(path, media_type=svc.RESULT_MEDIA_TYPES[suffix], filename=attach,
-                        headers={"Cache-Control": "private, no-cache"})
+    attach = f"{job.id}-{name}" if Path(name).suffix in ATTACHMENTS else None
+    return svc.result_response(settings, job, name, filename=attach,
+                               headers={"Cache-Control": "private, no-cache"})
 
 
 # --- wiring --------------------------------------------------------------------------------------

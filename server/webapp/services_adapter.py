@@ -6,25 +6,29 @@ here, and each function is one call of the same service function the JSON API's 
   is staged), ``list_scenes``, ``get_scene``;
   ``server.core.scene_files.load_scene_for_job`` (mask "gt", for the 3D view);
 * jobs: ``server.jobs.service.submit_job`` (``POST /jobs``: create + send), ``list_jobs``,
-  ``get_job``, ``result_file``; ``server.core.lifecycle.request_cancel``
+  ``get_job``, ``result_key``; ``server.core.lifecycle.request_cancel``
   (``POST /jobs/{id}/cancel``); ``server.jobs.schemas.JobCreate`` (the request body);
 * ``server.core``: ``deps`` (``SessionDep``, ``SettingsDep``), ``errors.ServiceError``,
-  ``storage.RESULT_FILES`` and ``RESULT_MEDIA_TYPES``, ``settings.Settings``.
+  ``storage.RESULT_FILES`` and ``RESULT_MEDIA_TYPES``, ``settings.Settings``; files are read
+  through the storage's verbs (``size``, ``open``, ``local_copy``, ``response``), so the web app
+  serves from the local data directory and from an object store alike.
 
 The web app imports two rooms' services, so it sits above the rooms (``tests/test_import_layers``):
 a front end over them, included by the composition root.
 """
 from __future__ import annotations
 
+import contextlib
+import json
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from fastapi.concurrency import run_in_threadpool
 from starlette.requests import Request
 
 from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep  # noqa: F401 - re-exported for the routes
-from server.core.errors import Invalid, ServiceError
+from server.core.errors import Gone, Invalid, ServiceError
 from server.core.scene_files import load_scene_for_job
 from server.core.schemas import JobStored, SceneStored
 from server.core.settings import Settings, get_settings  # noqa: F401 - re-exported
@@ -37,8 +41,8 @@ from server.scenes.uploads import receive_multipart
 __all__ = [
     "RESULT_FILES", "RESULT_MEDIA_TYPES", "JobStored", "SceneStored", "ServiceError", "SessionDep", "Settings",
     "SettingsDep", "api_token", "cancel_job", "get_job", "get_scene", "get_settings",
-    "job_request", "list_jobs", "list_scenes", "load_scene", "result_file", "submit_job",
-    "upload_scene",
+    "job_request", "list_jobs", "list_scenes", "load_scene", "read_report", "result_local_copy",
+    "result_response", "scene_mesh_size", "submit_job", "upload_scene",
 ]
 
 #: The form's own fields besides the upload's: its CSRF token, and where the labels come from
@@ -96,8 +100,12 @@ def load_scene(settings: Settings, scene: SceneStored):
     return load_scene_for_job(settings.storage, scene, "gt")
 
 
-def scene_mesh_path(settings: Settings, scene: SceneStored) -> Path:
-    return settings.storage.resolve(scene.mesh_path)
+def scene_mesh_size(settings: Settings, scene: SceneStored) -> int:
+    """The stored mesh's size in bytes (with the scene's id, what the 3D view's cache keys on)."""
+    try:
+        return settings.storage.size(scene.mesh_path)
+    except FileNotFoundError:
+        raise Gone(f"the files of scene {scene.id!r} are missing from storage") from None
 
 
 # --- jobs ----------------------------------------------------------------------------------------
@@ -125,8 +133,39 @@ def cancel_job(session, job_id: str) -> JobStored:
     return lifecycle.request_cancel(session, job_id)
 
 
-def result_file(settings: Settings, job: JobStored, name: str) -> Path:
-    return jobs.result_file(settings.storage, job, name)
+def read_report(settings: Settings, job: JobStored) -> dict[str, Any]:
+    """A succeeded job's ``report.json``, parsed; the ``ServiceError`` of ``GET /jobs/{id}/report.json``
+    otherwise."""
+    key = jobs.result_key(settings.storage, job, "report.json")
+    try:
+        with settings.storage.open(key) as fh:
+            return json.load(fh)
+    except FileNotFoundError:
+        raise jobs.missing_result(job, "report.json") from None
+
+
+@contextlib.contextmanager
+def result_local_copy(settings: Settings, job: JobStored, name: str) -> Iterator[Path]:
+    """``with result_local_copy(settings, job, "result.obj") as path``: one result file as a
+    local path (for lasst's readers); ``ServiceError`` as ``GET /jobs/{id}/<name>`` says."""
+    key = jobs.result_key(settings.storage, job, name)
+    with contextlib.ExitStack() as stack:
+        try:
+            path = stack.enter_context(settings.storage.local_copy(key))
+        except FileNotFoundError:
+            raise jobs.missing_result(job, name) from None
+        yield path
+
+
+def result_response(settings: Settings, job: JobStored, name: str, filename: str | None = None,
+                    headers: dict[str, str] | None = None):
+    """An HTTP response streaming one result file from storage, as ``GET /jobs/{id}/<name>``."""
+    key = jobs.result_key(settings.storage, job, name)
+    media_type = RESULT_MEDIA_TYPES[Path(name).suffix]
+    try:
+        return settings.storage.response(key, media_type, filename=filename, headers=headers)
+    except FileNotFoundError:
+        raise jobs.missing_result(job, name) from None
 
 
 def max_iterations(settings: Settings) -> int:

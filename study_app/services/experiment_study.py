@@ -29,8 +29,8 @@ def _ready(pair: CellPair, storage: Storage) -> bool:
     for cell in (pair.a, pair.b):
         if cell.job.status != "succeeded":
             return False
-        obj = storage.result_file(cell.job.result_dir)
-        if obj is None or not obj.is_file():
+        obj = storage.result_key(cell.job.result_dir)
+        if obj is None or not storage.exists(obj):
             return False
     return True
 

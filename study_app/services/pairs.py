@@ -84,9 +84,9 @@ def context_key(scene_id: str, prompts: Any, forbidden: Any, rest: dict[str, Any
     return hashlib.sha256(raw.encode("utf-8")).hexdigest()
 
 
-def _file_digest(path) -> str:
+def _file_digest(storage: Storage, key: str) -> str:
     h = hashlib.sha256()
-    with open(path, "rb") as f:
+    with storage.open(key) as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
@@ -115,10 +115,10 @@ def search_pairs(session: Session, setting_a: dict, setting_b: dict, storage: St
         else:
             continue
         rest = {k: v for k, v in s.items() if k not in keys}
-        obj = storage.result_file(job.result_dir)
-        if obj is None or not obj.is_file():
+        obj = storage.result_key(job.result_dir)
+        if obj is None or not storage.exists(obj):
             out.unpaired.append({"job": job.id, "scene": job.scene_id, "side": side.upper(),
-                                 "setting": None, "reason": "its result scene.obj is not on disk"})
+                                 "setting": None, "reason": "its result scene.obj is not in storage"})
             continue
         key = context_key(job.scene_id, job.prompts, job.forbidden, rest)
         groups[key][side].append(job)
@@ -132,7 +132,7 @@ def search_pairs(session: Session, setting_a: dict, setting_b: dict, storage: St
 
     def digest(job: Job) -> str:
         if job.id not in digests:
-            digests[job.id] = _file_digest(storage.result_file(job.result_dir))
+            digests[job.id] = _file_digest(storage, storage.result_key(job.result_dir))
         return digests[job.id]
 
     used: set[str] = set()

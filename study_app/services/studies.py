@@ -119,7 +119,7 @@ def delete_study(session: Session, study: Study, storage: Storage) -> None:
     session.commit()
     session.expunge_all()
     for token in tokens:
-        storage.viewer_mesh(token).unlink(missing_ok=True)
+        storage.delete(storage.viewer_mesh_key(token))
 
 
 def get_study(session: Session, study_id: str) -> Study:

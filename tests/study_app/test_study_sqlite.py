@@ -82,3 +82,49 @@ def test_sqlite_group_and_downgrade(sqlite_env):
     from server.core.db import dispose_engines
     dispose_engines()
     command.downgrade(cfg, "0001_scenes_jobs")
+
+
+def test_sqlite_enrolment_flood_creates_at_most_the_limit(sqlite_env, monkeypatch):
+    """The enrolment limits hold on the embedded default's SQLite too, under concurrent consents."""
+    from collections import Counter
+
+    from sqlalchemy import func, select
+
+    from server.app import app
+    from server.core.settings import reset_settings_cache
+    from study_app.models import Participant
+
+    world, _ = sqlite_env
+    build_two_comparison_world(world, n_scenes=1, prompt_sets=1)
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    monkeypatch.setenv("LASST_STUDY_ENROL_PER_ADDRESS", "5")
+    monkeypatch.setenv("LASST_STUDY_ENROL_PER_STUDY", "8")
+    reset_settings_cache()
+    with TestClient(app) as admin:
+        r = admin.post("/studies", headers=auth, json={"name": "flood", "group_size": 2,
+                                                       "groups_per_participant": 1,
+                                                       "comparisons": COMPARISONS})
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        codes = Counter()
+        lock = threading.Lock()
+
+        def flood(host: str, n: int):
+            c = TestClient(app, client=(host, 4000))
+            for _ in range(n):
+                r = c.post(f"/study/{sid}/consent", data={}, follow_redirects=False)
+                with lock:
+                    codes[(host, r.status_code)] += 1
+                c.cookies.clear()
+
+        threads = [threading.Thread(target=flood, args=("10.0.0.1", 10)) for _ in range(3)]
+        threads += [threading.Thread(target=flood, args=("10.0.0.2", 10))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    assert codes[("10.0.0.1", 303)] == 5 and codes[("10.0.0.1", 429)] == 25, codes
+    assert codes[("10.0.0.2", 303)] == 3 and codes[("10.0.0.2", 429)] == 7, codes
+    world.session.expire_all()
+    assert world.session.scalar(select(func.count(Participant.id))
+                                .where(Participant.study_id == sid)) == 8

@@ -113,7 +113,8 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
             for c in exp["cells"]:
                 link = grid.locator(f"a[data-job='{c['job_id']}']")
                 expect(link).to_have_attribute("href", f"/app/jobs/{c['job_id']}")
-            expect(page.locator("#table2-empty")).to_be_visible()   # nothing has finished yet
+            # (whether a job has finished by now depends on the worker the suite already runs, so
+            # the empty-table notice is not asserted; Table 2 is, once the cells are done)
             for c in exp["cells"]:
                 expect(grid.locator(f"a[data-job='{c['job_id']}'] [data-role='status']")
                        ).to_have_text("Done", timeout=300_000)

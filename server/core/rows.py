@@ -5,13 +5,15 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel
 from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.core.errors import not_found
+from server.core.errors import Conflict, not_found
 from server.core.models import Job, Scene
 from server.core.schemas import JobStored, SceneStored
 
 View = TypeVar("View", bound=BaseModel)
+Row = TypeVar("Row")
 
 
 def get_scene(session: Session, scene_id: str) -> SceneStored:
@@ -37,3 +39,30 @@ def page(session: Session, model: Any, view: type[View], limit: int, offset: int
     rows = session.scalars(select(model).where(*conditions)
                            .order_by(model.created_at.desc(), model.id).limit(limit).offset(offset))
     return [view.model_validate(r) for r in rows], total
+
+
+def by_idempotency_key(session: Session, model: type[Row], key: str, req_hash: str) -> Row | None:
+    """The ``model`` row stored under this Idempotency-Key (None: none); the same key sent with
+    another request body is a conflict."""
+    row = session.scalar(select(model).where(model.idempotency_key == key))  # type: ignore[attr-defined]
+    if row is None:
+        return None
+    if row.request_hash and row.request_hash != req_hash:
+        raise Conflict("this Idempotency-Key was already used for a different request")
+    return row
+
+
+def commit_or_existing(session: Session, model: type[Row], key: str | None,
+                       req_hash: str) -> Row | None:
+    """Commit the new row; None when it was stored. A concurrent request with the same
+    Idempotency-Key that committed first makes the insert fail: its row is returned instead."""
+    try:
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        if key:
+            existing = by_idempotency_key(session, model, key, req_hash)
+            if existing is not None:
+                return existing
+        raise
+    return None

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 from sqlalchemy import delete, func, select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from lasst.experiments import (ExperimentSpec, JobRecord, PlannedJob, content_key, csv_text,
@@ -29,6 +28,7 @@ from server.core.db import utcnow
 from server.core.errors import Conflict, Invalid
 from server.core.experiment_cells import Cell, cells, get_experiment, scene_refs
 from server.core.models import JOB_STATUSES, TERMINAL_STATUSES, Experiment, ExperimentJob, Job
+from server.core.rows import by_idempotency_key, commit_or_existing
 from server.core.settings import Settings
 from server.core.storage import Storage
 from server.experiments.schemas import ExperimentCreate
@@ -40,15 +40,6 @@ __all__ = ["cancel_experiment", "create_experiment", "experiment_view", "get_exp
 def _request_hash(body: ExperimentCreate) -> str:
     payload = json.dumps(body.spec_body(), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()
-
-
-def _by_idempotency_key(session: Session, key: str, req_hash: str) -> Experiment | None:
-    row = session.scalar(select(Experiment).where(Experiment.idempotency_key == key))
-    if row is None:
-        return None
-    if row.request_hash and row.request_hash != req_hash:
-        raise Conflict("this Idempotency-Key was already used for a different request")
-    return row
 
 
 def _job_prompts(job: PlannedJob) -> dict[str, str]:
@@ -98,7 +89,7 @@ def create_experiment(session: Session, settings: Settings, body: ExperimentCrea
             raise Invalid("Idempotency-Key must be 1 to 255 characters")
     req_hash = _request_hash(body)
     if idempotency_key:
-        existing = _by_idempotency_key(session, idempotency_key, req_hash)
+        existing = by_idempotency_key(session, Experiment, idempotency_key, req_hash)
         if existing is not None:
             return existing, False
 
@@ -144,15 +135,9 @@ def create_experiment(session: Session, settings: Settings, body: ExperimentCrea
         experiment.jobs.append(ExperimentJob(
             job_id=job_id, run=job.run, variant=job.variant, variant_index=job.variant_index,
             seed=job.seed, content_key=key, reused=reused))
-    try:
-        session.commit()
-    except IntegrityError:
-        session.rollback()
-        if idempotency_key:
-            existing = _by_idempotency_key(session, idempotency_key, req_hash)
-            if existing is not None:
-                return existing, False
-        raise
+    existing = commit_or_existing(session, Experiment, idempotency_key, req_hash)
+    if existing is not None:
+        return existing, False
     experiment_id = experiment.id
 
     def release(s: Session) -> None:

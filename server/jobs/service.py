@@ -8,7 +8,6 @@ import hashlib
 import json
 from typing import Any
 
-from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -16,7 +15,7 @@ from server.core import lifecycle
 from server.core.errors import Conflict, Gone, Invalid, Unavailable, not_found
 from server.core.job_settings import check_job_memory, full_settings
 from server.core.models import Job
-from server.core.rows import get_job, get_scene, page
+from server.core.rows import by_idempotency_key, commit_or_existing, get_job, get_scene, page
 from server.core.scene_files import PREDICTED_MISSING
 from server.core.schemas import JobStored, SceneStored
 from server.core.settings import Settings
@@ -66,12 +65,8 @@ def _resolve_prompts(scene: SceneStored, body: JobCreate) -> dict[str, str]:
 
 
 def _by_idempotency_key(session: Session, key: str, req_hash: str) -> JobStored | None:
-    row = session.scalar(select(Job).where(Job.idempotency_key == key))
-    if row is None:
-        return None
-    if row.request_hash and row.request_hash != req_hash:
-        raise Conflict("this Idempotency-Key was already used for a different request")
-    return JobStored.model_validate(row)
+    row = by_idempotency_key(session, Job, key, req_hash)
+    return None if row is None else JobStored.model_validate(row)
 
 
 def create_job(session: Session, settings: Settings, body: JobCreate,
@@ -108,15 +103,9 @@ def create_job(session: Session, settings: Settings, body: JobCreate,
         request_hash=req_hash,
     )
     session.add(row)
-    try:
-        session.commit()
-    except IntegrityError:
-        session.rollback()
-        if idempotency_key:
-            existing = _by_idempotency_key(session, idempotency_key, req_hash)
-            if existing is not None:
-                return existing, False
-        raise
+    existing = commit_or_existing(session, Job, idempotency_key, req_hash)
+    if existing is not None:
+        return JobStored.model_validate(existing), False
     return JobStored.model_validate(row), True
 
 

@@ -358,15 +358,23 @@ def _completion_url(study: Study, participant: Participant) -> str:
     return study.completion_url.replace("{code}", quote(participant.completion_code, safe=""))
 
 
+def _participant_state(request: Request, session, study_id: str):
+    """The study, its participant (None: not begun, send them to consent) and where they stand;
+    a closed study turns participants away, previews go on."""
+    study, participant = _study_and_participant(request, session, study_id)
+    if participant is None:
+        return study, None, None
+    if not participant.is_preview:
+        participation.check_open(study)
+    return study, participant, participation.state(session, study, participant)
+
+
 @participant_router.get("/{study_id}/trial", response_class=HTMLResponse,
                         summary="The participant's current trial (or a break, or the end)")
 def trial_page(study_id: str, request: Request, session: SessionDep) -> Response:
-    study, participant = _study_and_participant(request, session, study_id)
+    study, participant, st = _participant_state(request, session, study_id)
     if participant is None:
         return _to_consent(study)
-    if not participant.is_preview:
-        participation.check_open(study)
-    st = participation.state(session, study, participant)
     # "group 1 of 10" only when there are pairs for 10 groups.
     groups_total = participation.groups_for(session, study)
     if st.kind == "empty":
@@ -399,12 +407,9 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
 
 @participant_router.post("/{study_id}/next", summary="Start the next group after a break")
 def next_group(study_id: str, request: Request, session: SessionDep) -> Response:
-    study, participant = _study_and_participant(request, session, study_id)
+    study, participant, st = _participant_state(request, session, study_id)
     if participant is None:
         return _to_consent(study)
-    if not participant.is_preview:
-        participation.check_open(study)
-    st = participation.state(session, study, participant)
     if st.kind == "break":
         participation.draw_next_group(session, study, participant)
     return _to_trial(study)

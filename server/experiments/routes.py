@@ -64,6 +64,12 @@ def cancel_experiment(experiment_id: str, session: SessionDep):
     return _public(session, experiment)
 
 
+def _tables(session, settings, experiment_id: str):
+    """The experiment with its Table 2 rows, per-job records and JSON body, for the table routes."""
+    experiment = service.get_experiment(session, experiment_id)
+    return (experiment, *service.tables(session, settings.storage, experiment))
+
+
 def _csv(text: str, filename: str) -> Response:
     return Response(text, media_type="text/csv; charset=utf-8",
                     headers={"Content-Disposition": f'attachment; filename="{filename}"'})
@@ -72,16 +78,14 @@ def _csv(text: str, filename: str) -> Response:
 @router.get("/experiments/{experiment_id}/table2.csv", response_class=Response,
             summary="Table 2: one row per variant and dataset, from the jobs' reports")
 def table2_csv(experiment_id: str, session: SessionDep, settings: SettingsDep) -> Response:
-    experiment = service.get_experiment(session, experiment_id)
-    rows, _, _ = service.tables(session, settings.storage, experiment)
+    experiment, rows, _, _ = _tables(session, settings, experiment_id)
     return _csv(service.table2_csv(rows), f"experiment-{experiment.id}-table2.csv")
 
 
 @router.get("/experiments/{experiment_id}/table2.json",
             summary="Table 2 as JSON, with the skipped cells and the failed jobs")
 def table2_json(experiment_id: str, session: SessionDep, settings: SettingsDep) -> JSONResponse:
-    experiment = service.get_experiment(session, experiment_id)
-    _, _, body = service.tables(session, settings.storage, experiment)
+    _, _, _, body = _tables(session, settings, experiment_id)
     return JSONResponse(body)
 
 
@@ -89,14 +93,12 @@ def table2_json(experiment_id: str, session: SessionDep, settings: SettingsDep) 
             responses={200: {"content": {"image/png": {}}}},
             summary="Table 2's picture: CLIP score per variant and dataset with its spread")
 def table2_png(experiment_id: str, session: SessionDep, settings: SettingsDep) -> Response:
-    experiment = service.get_experiment(session, experiment_id)
-    rows, _, _ = service.tables(session, settings.storage, experiment)
+    experiment, rows, _, _ = _tables(session, settings, experiment_id)
     return Response(service.table2_png(rows, experiment.name), media_type="image/png")
 
 
 @router.get("/experiments/{experiment_id}/runs.csv", response_class=Response,
             summary="One row per succeeded job and category: scores and seconds")
 def runs_csv(experiment_id: str, session: SessionDep, settings: SettingsDep) -> Response:
-    experiment = service.get_experiment(session, experiment_id)
-    _, records, _ = service.tables(session, settings.storage, experiment)
+    experiment, _, records, _ = _tables(session, settings, experiment_id)
     return _csv(service.runs_csv(records), f"experiment-{experiment.id}-runs.csv")

@@ -599,6 +599,12 @@ def experiment_status(experiment_id: str, request: Request, settings: SettingsDe
     return JSONResponse(_experiment_summary(view), headers={"Cache-Control": "no-store"})
 
 
+def _experiment_tables(request: Request, settings, session, experiment_id: str):
+    """The signed-in user's experiment with its Table 2 rows, for the download routes."""
+    _signed_in(request, settings, page=False)
+    return svc.experiment_tables(session, settings, experiment_id)
+
+
 def _download(text: str, filename: str) -> Response:
     return Response(text, media_type="text/csv; charset=utf-8",
                     headers={"Content-Disposition": f'attachment; filename="{filename}"',
@@ -608,8 +614,7 @@ def _download(text: str, filename: str) -> Response:
 @router.get("/experiments/{experiment_id}/table2.png")
 def experiment_table2_png(experiment_id: str, request: Request, settings: SettingsDep,
                           session: SessionDep) -> Response:
-    _signed_in(request, settings, page=False)
-    exp, rows, _, _ = svc.experiment_tables(session, settings, experiment_id)
+    exp, rows, _, _ = _experiment_tables(request, settings, session, experiment_id)
     return Response(svc.experiment_table2_png(rows, exp.name), media_type="image/png",
                     headers={"Cache-Control": "private, no-cache"})
 
@@ -617,16 +622,14 @@ def experiment_table2_png(experiment_id: str, request: Request, settings: Settin
 @router.get("/experiments/{experiment_id}/table2.csv")
 def experiment_table2_csv(experiment_id: str, request: Request, settings: SettingsDep,
                           session: SessionDep) -> Response:
-    _signed_in(request, settings, page=False)
-    exp, rows, _, _ = svc.experiment_tables(session, settings, experiment_id)
+    exp, rows, _, _ = _experiment_tables(request, settings, session, experiment_id)
     return _download(svc.experiment_table2_csv(rows), f"experiment-{exp.id}-table2.csv")
 
 
 @router.get("/experiments/{experiment_id}/runs.csv")
 def experiment_runs_csv(experiment_id: str, request: Request, settings: SettingsDep,
                         session: SessionDep) -> Response:
-    _signed_in(request, settings, page=False)
-    exp, _, records, _ = svc.experiment_tables(session, settings, experiment_id)
+    exp, _, records, _ = _experiment_tables(request, settings, session, experiment_id)
     return _download(svc.experiment_runs_csv(records), f"experiment-{exp.id}-runs.csv")
 
 

@@ -13,6 +13,7 @@ import base64
 import hashlib
 import logging
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -124,6 +125,19 @@ def _error_page(request: Request, settings, sess, exc: ServiceError) -> HTMLResp
 
 def _see_other(url: str) -> RedirectResponse:
     return RedirectResponse(url, status_code=status.HTTP_303_SEE_OTHER)
+
+
+async def _button(request: Request, settings, where: Callable[[Any], str], action: Callable,
+                  *args: Any) -> Response:
+    """A button's POST: the signed-in user whose form carries the CSRF token runs
+    ``action(*args)``, then goes to ``where(result)``; a service error shows the error page."""
+    form = await request.form()
+    sess = _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
+    try:
+        result = await run_in_threadpool(action, *args)
+    except ServiceError as exc:
+        return _error_page(request, settings, sess, exc)
+    return _see_other(where(result))
 
 
 def _wants_json(request: Request) -> bool:
@@ -443,13 +457,8 @@ def job_page(job_id: str, request: Request, settings: SettingsDep, session: Sess
 async def cancel_job(job_id: str, request: Request, settings: SettingsDep,
                      session: SessionDep) -> Response:
     form = await request.form()
-    sess = _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
     back = auth.safe_next(_field(form, "back") or f"/app/jobs/{job_id}")
-    try:
-        await run_in_threadpool(svc.cancel_job, session, job_id)
-    except ServiceError as exc:
-        return _error_page(request, settings, sess, exc)
-    return _see_other(back)
+    return await _button(request, settings, lambda _: back, svc.cancel_job, session, job_id)
 
 
 @router.get("/jobs/{job_id}/colors.bin")
@@ -637,26 +646,15 @@ def experiment_runs_csv(experiment_id: str, request: Request, settings: Settings
 async def experiment_study(experiment_id: str, request: Request, settings: SettingsDep,
                            session: SessionDep) -> Response:
     """The "Create the study" button: ``POST /experiments/{id}/study`` with its defaults."""
-    form = await request.form()
-    sess = _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
-    try:
-        study, _added, _created = await run_in_threadpool(
-            svc.study_from_experiment, session, settings, experiment_id)
-    except ServiceError as exc:
-        return _error_page(request, settings, sess, exc)
-    return _see_other(f"/app/studies/{study.id}")
+    return await _button(request, settings, lambda made: f"/app/studies/{made[0].id}",
+                         svc.study_from_experiment, session, settings, experiment_id)
 
 
 @router.post("/experiments/{experiment_id}/cancel")
 async def experiment_cancel(experiment_id: str, request: Request, settings: SettingsDep,
                             session: SessionDep) -> Response:
-    form = await request.form()
-    sess = _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
-    try:
-        await run_in_threadpool(svc.cancel_experiment, session, experiment_id)
-    except ServiceError as exc:
-        return _error_page(request, settings, sess, exc)
-    return _see_other(f"/app/experiments/{experiment_id}")
+    return await _button(request, settings, lambda _: f"/app/experiments/{experiment_id}",
+                         svc.cancel_experiment, session, experiment_id)
 
 
 def _pct(x: Any) -> str:

@@ -113,13 +113,17 @@ class S3Storage(Storage):
         key = check_key(key)
         return f"{self.prefix}/{key}" if self.prefix else key
 
-    def open(self, key: str) -> BinaryIO:
+    def _get(self, key: str) -> dict:
+        """The object's GetObject answer; a missing key is a FileNotFoundError as on a disk."""
         try:
-            obj = self.client.get_object(Bucket=self.bucket, Key=self._name(key))
+            return self.client.get_object(Bucket=self.bucket, Key=self._name(key))
         except ClientError as exc:
             if _missing(exc):
                 raise FileNotFoundError(f"{key} is not in storage") from None
             raise
+
+    def open(self, key: str) -> BinaryIO:
+        obj = self._get(key)
         return io.BufferedReader(_BodyReader(obj["Body"]), CHUNK)
 
     def write(self, key: str, source: Source) -> None:
@@ -199,12 +203,7 @@ class S3Storage(Storage):
                  headers: Mapping[str, str] | None = None) -> "Response":
         from starlette.responses import StreamingResponse
 
-        try:
-            obj = self.client.get_object(Bucket=self.bucket, Key=self._name(key))
-        except ClientError as exc:
-            if _missing(exc):
-                raise FileNotFoundError(f"{key} is not in storage") from None
-            raise
+        obj = self._get(key)
         body = obj["Body"]
 
         def chunks() -> Iterator[bytes]:

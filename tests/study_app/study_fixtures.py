@@ -108,3 +108,31 @@ COMPARISONS = [
 
 BLIND_WORDS = ["lasst", "text2mesh", "hsv", "rgb", "gt", "predicted", "none",
                "sampling", "mask", "regularization", "regularisation"]
+
+
+def flood_consents(app, study_id: str) -> dict[tuple[str, int], int]:
+    """Concurrent consents to one study: three threads of 10 from one client address and one of
+    10 from another; returns (address, HTTP status) -> count."""
+    import threading
+    from collections import Counter
+
+    from fastapi.testclient import TestClient
+
+    codes: Counter = Counter()
+    lock = threading.Lock()
+
+    def flood(host: str, n: int):
+        c = TestClient(app, client=(host, 4000))
+        for _ in range(n):
+            r = c.post(f"/study/{study_id}/consent", data={}, follow_redirects=False)
+            with lock:
+                codes[(host, r.status_code)] += 1
+            c.cookies.clear()
+
+    threads = [threading.Thread(target=flood, args=("10.0.0.1", 10)) for _ in range(3)]
+    threads += [threading.Thread(target=flood, args=("10.0.0.2", 10))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return codes

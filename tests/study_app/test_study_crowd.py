@@ -14,13 +14,13 @@ import shutil
 import struct
 import threading
 import time
-from collections import Counter
 
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select, update
 
-from study_fixtures import BLIND_WORDS, COMPARISONS, TOKEN, build_two_comparison_world
+from study_fixtures import (BLIND_WORDS, COMPARISONS, TOKEN, build_two_comparison_world,
+                            flood_consents)
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
@@ -397,23 +397,7 @@ def test_enrolment_flood_creates_at_most_the_limit(world, app, session, monkeypa
     monkeypatch.setenv("LASST_STUDY_ENROL_PER_STUDY", "8")
     reset_settings_cache()
     try:
-        codes = Counter()
-        lock = threading.Lock()
-
-        def flood(host: str, n: int):
-            c = TestClient(app, client=(host, 4000))
-            for _ in range(n):
-                r = c.post(f"/study/{sid}/consent", data={}, follow_redirects=False)
-                with lock:
-                    codes[(host, r.status_code)] += 1
-                c.cookies.clear()
-
-        threads = [threading.Thread(target=flood, args=("10.0.0.1", 10)) for _ in range(3)]
-        threads += [threading.Thread(target=flood, args=("10.0.0.2", 10))]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        codes = flood_consents(app, sid)
         assert codes[("10.0.0.1", 303)] == 5 and codes[("10.0.0.1", 429)] == 25
         assert codes[("10.0.0.2", 303)] == 3 and codes[("10.0.0.2", 429)] == 7   # the study's 8
         session.expire_all()

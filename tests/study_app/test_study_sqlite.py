@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from study_fixtures import COMPARISONS, TOKEN, World, build_two_comparison_world
+from study_fixtures import (COMPARISONS, TOKEN, World, build_two_comparison_world,
+                            flood_consents)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -86,8 +87,6 @@ def test_sqlite_group_and_downgrade(sqlite_env):
 
 def test_sqlite_enrolment_flood_creates_at_most_the_limit(sqlite_env, monkeypatch):
     """The enrolment limits hold on the embedded default's SQLite too, under concurrent consents."""
-    from collections import Counter
-
     from sqlalchemy import func, select
 
     from server.app import app
@@ -106,23 +105,7 @@ def test_sqlite_enrolment_flood_creates_at_most_the_limit(sqlite_env, monkeypatc
                                                        "comparisons": COMPARISONS})
         assert r.status_code == 201, r.text
         sid = r.json()["id"]
-        codes = Counter()
-        lock = threading.Lock()
-
-        def flood(host: str, n: int):
-            c = TestClient(app, client=(host, 4000))
-            for _ in range(n):
-                r = c.post(f"/study/{sid}/consent", data={}, follow_redirects=False)
-                with lock:
-                    codes[(host, r.status_code)] += 1
-                c.cookies.clear()
-
-        threads = [threading.Thread(target=flood, args=("10.0.0.1", 10)) for _ in range(3)]
-        threads += [threading.Thread(target=flood, args=("10.0.0.2", 10))]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        codes = flood_consents(app, sid)
     assert codes[("10.0.0.1", 303)] == 5 and codes[("10.0.0.1", 429)] == 25, codes
     assert codes[("10.0.0.2", 303)] == 3 and codes[("10.0.0.2", 429)] == 7, codes
     world.session.expire_all()

@@ -4,6 +4,7 @@
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+import { copyCameraPose } from './shared/camera_pose.js';
 
 const BACKGROUND = 0xe8e8e8; // keep in sync with --view-bg in study.css
 const cfg = JSON.parse(document.getElementById('trial-config').textContent);
@@ -58,13 +59,7 @@ function onChange(source) {
   if (syncBox.checked && !state.syncing) {
     state.syncing = true;
     for (const v of state.views) {
-      if (v === source) continue;
-      v.camera.position.copy(source.camera.position);
-      v.camera.quaternion.copy(source.camera.quaternion);
-      v.camera.zoom = source.camera.zoom;
-      v.camera.updateProjectionMatrix();
-      v.controls.target.copy(source.controls.target);
-      v.controls.update();
+      if (v !== source) copyCameraPose(v, source);
     }
     state.syncing = false;
     renderAll();

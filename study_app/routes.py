@@ -28,13 +28,13 @@ from fastapi.responses import (HTMLResponse, JSONResponse, PlainTextResponse,
                                RedirectResponse, Response, StreamingResponse)
 from fastapi.staticfiles import StaticFiles
 from fastapi.routing import APIRoute
-from fastapi.templating import Jinja2Templates
 from sqlalchemy import select
 from starlette.background import BackgroundTask
 
 from server.core.deps import SessionDep, SettingsDep, require_token
 from server.core.errors import Gone, Invalid, NotFound, ServiceError
-from server.core.threejs import mount_three
+from server.core.pages import page_templates
+from server.core.threejs import STATIC_DIR, mount_three
 from study_app.models import Participant, Study
 from study_app.schemas import ChoiceIn, ExperimentStudyCreate, StudyCreate, StudyStatusUpdate
 from study_app.services import (assets, experiment_study, pairs, participation, results,
@@ -42,9 +42,7 @@ from study_app.services import (assets, experiment_study, pairs, participation, 
 
 log = logging.getLogger(__name__)
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-STATIC_DIR = REPO_ROOT / "static"
-TEMPLATES = Jinja2Templates(directory=str(Path(__file__).resolve().parent / "templates"))
+TEMPLATES = page_templates(Path(__file__).resolve().parent / "templates")
 COOKIE = "participant"
 COOKIE_MAX_AGE = 180 * 24 * 3600
 
@@ -96,9 +94,7 @@ def delete_study(study_id: str, session: SessionDep, settings: SettingsDep) -> R
 @admin_router.get("/studies/{study_id}/participants.csv", response_class=PlainTextResponse,
                   summary="Every participant: ids, start, finish, duration, answers, exclusion")
 def get_participants_csv(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
-    study = studies.get_study(session, study_id)
-    return _csv(results.participants_csv(session, study, _bool_query(exclude, "exclude")),
-                f"study-{study.id}-participants.csv")
+    return _study_csv(session, study_id, exclude, "participants", results.participants_csv)
 
 
 @admin_router.get("/studies", summary="List studies")
@@ -139,16 +135,14 @@ def study_from_experiment(experiment_id: str, session: SessionDep, settings: Set
 def get_results(study_id: str, session: SessionDep,
                 exclude: Annotated[str | None, Query(description="apply the exclusion rule "
                                                      "(default: the study's setting)")] = None) -> dict:
-    study = studies.get_study(session, study_id)
-    return results.results(session, study, _bool_query(exclude, "exclude"))
+    return _study_results(session, study_id, exclude)[1]
 
 
 @admin_router.get("/studies/{study_id}/results.csv", response_class=PlainTextResponse,
                   summary="The preference table as CSV: one row per comparison")
 def get_results_csv(study_id: str, session: SessionDep,
                     exclude: str | None = None) -> Response:
-    study = studies.get_study(session, study_id)
-    res = results.results(session, study, _bool_query(exclude, "exclude"))
+    study, res = _study_results(session, study_id, exclude)
     return _csv(results.results_csv(res), f"study-{study.id}-results.csv")
 
 
@@ -157,17 +151,27 @@ def get_results_csv(study_id: str, session: SessionDep,
                   summary="Table 1's picture: preference rate of A per comparison and dataset, "
                           "95% interval, the 50% line")
 def get_results_png(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
-    study = studies.get_study(session, study_id)
-    res = results.results(session, study, _bool_query(exclude, "exclude"))
-    return Response(results.results_png(res), media_type="image/png")
+    return Response(results.results_png(_study_results(session, study_id, exclude)[1]),
+                    media_type="image/png")
 
 
 @admin_router.get("/studies/{study_id}/choices.csv", response_class=PlainTextResponse,
                   summary="Every choice, one row each")
 def get_choices_csv(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
+    return _study_csv(session, study_id, exclude, "choices", results.choices_csv)
+
+
+def _study_results(session, study_id: str, exclude: str | None):
+    """The study and its preference table, with ``?exclude=`` applied."""
     study = studies.get_study(session, study_id)
-    return _csv(results.choices_csv(session, study, _bool_query(exclude, "exclude")),
-                f"study-{study.id}-choices.csv")
+    return study, results.results(session, study, _bool_query(exclude, "exclude"))
+
+
+def _study_csv(session, study_id: str, exclude: str | None, name: str, table) -> Response:
+    """``study-<id>-<name>.csv``: one row per participant or choice, ``?exclude=`` applied."""
+    study = studies.get_study(session, study_id)
+    return _csv(table(session, study, _bool_query(exclude, "exclude")),
+                f"study-{study.id}-{name}.csv")
 
 
 def _csv(text: str, filename: str) -> Response:

@@ -90,19 +90,10 @@ class Storage:
 
     def __init__(self, data_dir: Path) -> None:
         self.data_dir = Path(data_dir)
-
-    # --- what stays local -----------------------------------------------------------------------
-    @property
-    def token_file(self) -> Path:
-        return self.data_dir / "api_token"
-
-    @property
-    def uploads_dir(self) -> Path:
-        return self.data_dir / "uploads"
-
-    @property
-    def scratch_dir(self) -> Path:
-        return self.data_dir / "tmp"
+        # What stays local whatever the backend: the API token, uploads and scratch files.
+        self.token_file = self.data_dir / "api_token"
+        self.uploads_dir = self.data_dir / "uploads"
+        self.scratch_dir = self.data_dir / "tmp"
 
     def ensure_dirs(self) -> None:
         for d in (self.data_dir, self.uploads_dir):
@@ -245,17 +236,11 @@ class LocalStorage(Storage):
 
     kind = "file"
 
-    @property
-    def scenes_dir(self) -> Path:
-        return self.data_dir / "scenes"
-
-    @property
-    def results_dir(self) -> Path:
-        return self.data_dir / "results"
-
-    @property
-    def study_cache_dir(self) -> Path:
-        return self.data_dir / "study_cache"
+    def __init__(self, data_dir: Path) -> None:
+        super().__init__(data_dir)
+        self.scenes_dir = self.data_dir / "scenes"
+        self.results_dir = self.data_dir / "results"
+        self.study_cache_dir = self.data_dir / "study_cache"
 
     def ensure_dirs(self) -> None:
         super().ensure_dirs()

@@ -17,6 +17,9 @@ from fastapi.staticfiles import StaticFiles
 log = logging.getLogger("lasst.server")
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
+#: The repository's ``static/``: the study's viewer and styles, and ``shared/``, the modules that
+#: both the study's and the web app's viewers import (served by each under its own prefix).
+STATIC_DIR = REPO_ROOT / "static"
 
 
 def node_modules_dir() -> Path:

@@ -1,9 +1,8 @@
 """The researchers' web app under ``/app``: server-rendered pages over the job service.
 
 ``mount(app)`` adds everything to a FastAPI app: the static files (``/app/static`` from
-``server/webapp/static``, three.js under ``/app/vendor/three/{build,jsm}`` by
-``server.core.threejs``),
-two exception handlers (sign-in required, CSRF refused) and ``router``. Pages need the session
+``server/webapp/static``, ``/app/shared`` from the repository's ``static/shared``, three.js under
+``/app/vendor/three/{build,jsm}`` by ``server.core.threejs``), three exception handlers (sign-in required, CSRF refused) and ``router``. Pages need the session
 cookie (else a redirect to ``/app/login``); every POST needs the session and its CSRF token
 (else 403). The data endpoints the scripts fetch answer 401 JSON when signed out.
 """
@@ -13,7 +12,8 @@ import base64
 import hashlib
 import logging
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -22,9 +22,9 @@ from fastapi import APIRouter, FastAPI, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
-from fastapi.templating import Jinja2Templates
 
-from server.core.threejs import mount_three
+from server.core.pages import page_templates
+from server.core.threejs import STATIC_DIR as SHARED_STATIC_DIR, mount_three
 from server.webapp import auth, geometry, presenters
 from server.webapp import services_adapter as svc
 from server.webapp.services_adapter import ServiceError, SessionDep, SettingsDep
@@ -33,7 +33,7 @@ log = logging.getLogger("lasst.webapp")
 
 HERE = Path(__file__).resolve().parent
 STATIC_DIR = HERE / "static"
-TEMPLATES = Jinja2Templates(directory=str(HERE / "templates"))
+TEMPLATES = page_templates(HERE / "templates")
 DOWNLOADS = {  # file name (one of RESULT_FILES) -> what the job page calls it
     "result.obj": "Restyled mesh (OBJ, vertex colours)",
     "result.glb": "Restyled mesh (GLB, for Blender, Unity or a web viewer)",
@@ -118,9 +118,23 @@ def _page(request: Request, name: str, settings, sess: auth.AppSession | None,
     return _no_store(resp)
 
 
-def _error_page(request: Request, settings, sess, exc: ServiceError) -> HTMLResponse:
-    return _page(request, "error.html", settings, sess, status_code=exc.status_code,
-                 title="Not available", message=exc.detail)
+class ShownAsPage(Exception):
+    """A service error met while building a page or running a button: the error page answers."""
+
+    def __init__(self, error: ServiceError, settings, sess: auth.AppSession) -> None:
+        super().__init__(error.detail)
+        self.error, self.settings, self.sess = error, settings, sess
+
+
+@contextmanager
+def _errors_as_page(settings, sess: auth.AppSession) -> Iterator[auth.AppSession]:
+    """``with _errors_as_page(settings, sess) as sess:``: a :class:`ServiceError` raised in the
+    body shows the error page with its status (the data endpoints let it through, to the API's
+    JSON answer)."""
+    try:
+        yield sess
+    except ServiceError as exc:
+        raise ShownAsPage(exc, settings, sess) from exc
 
 
 def _see_other(url: str) -> RedirectResponse:
@@ -133,10 +147,8 @@ async def _button(request: Request, settings, where: Callable[[Any], str], actio
     ``action(*args)``, then goes to ``where(result)``; a service error shows the error page."""
     form = await request.form()
     sess = _post_guard(request, settings, _field(form, auth.CSRF_FIELD))
-    try:
+    with _errors_as_page(settings, sess):
         result = await run_in_threadpool(action, *args)
-    except ServiceError as exc:
-        return _error_page(request, settings, sess, exc)
     return _see_other(where(result))
 
 
@@ -259,10 +271,8 @@ def _new_job_defaults() -> dict[str, Any]:
 
 def _scene_page(request: Request, settings, session, sess, scene_id: str, status_code: int = 200,
                 form: dict[str, Any] | None = None, job_error: str | None = None) -> HTMLResponse:
-    try:
+    with _errors_as_page(settings, sess):
         scene = svc.get_scene(session, scene_id)
-    except ServiceError as exc:
-        return _error_page(request, settings, sess, exc)
     jobs, _ = svc.list_jobs(session, scene_id=scene.id)
     legend = presenters.legend(scene.categories)
     predicted = presenters.legend(scene.predicted_categories or [])
@@ -428,12 +438,9 @@ def jobs_progress(request: Request, settings: SettingsDep, session: SessionDep,
 
 @router.get("/jobs/{job_id}", response_class=HTMLResponse)
 def job_page(job_id: str, request: Request, settings: SettingsDep, session: SessionDep) -> Response:
-    sess = _signed_in(request, settings)
-    try:
+    with _errors_as_page(settings, _signed_in(request, settings)) as sess:
         job = svc.get_job(session, job_id)
         scene = svc.get_scene(session, job.scene_id)
-    except ServiceError as exc:
-        return _error_page(request, settings, sess, exc)
     report = None
     downloads = []
     if job.status == "succeeded":
@@ -493,6 +500,11 @@ async def _sign_in_required(request: Request, exc: SignInRequired) -> Response:
     return JSONResponse({"detail": "sign in first: open /app/login"}, status_code=401)
 
 
+async def _shown_as_page(request: Request, exc: ShownAsPage) -> Response:
+    return _page(request, "error.html", exc.settings, exc.sess, status_code=exc.error.status_code,
+                 title="Not available", message=exc.error.detail)
+
+
 async def _csrf_refused(request: Request, exc: auth.CsrfError) -> Response:
     if _wants_json(request):
         return JSONResponse({"detail": str(exc)}, status_code=403)
@@ -502,10 +514,13 @@ async def _csrf_refused(request: Request, exc: auth.CsrfError) -> Response:
 
 
 def mount(app: FastAPI) -> None:
-    """Add the web app to ``app``: static files, three.js, its two error handlers, the router."""
+    """Add the web app to ``app``: static files, three.js, its three error handlers, the router."""
     app.mount("/app/static", StaticFiles(directory=str(STATIC_DIR)), name="app-static")
+    app.mount("/app/shared", StaticFiles(directory=str(SHARED_STATIC_DIR / "shared")),
+              name="app-shared")
     mount_three(app, "/app/vendor/three", "app-three", "the web app's 3D views")
     app.add_exception_handler(SignInRequired, _sign_in_required)
+    app.add_exception_handler(ShownAsPage, _shown_as_page)
     app.add_exception_handler(auth.CsrfError, _csrf_refused)
     app.include_router(router)
 
@@ -584,12 +599,9 @@ def experiments_page(request: Request, settings: SettingsDep, session: SessionDe
 @router.get("/experiments/{experiment_id}", response_class=HTMLResponse)
 def experiment_page(experiment_id: str, request: Request, settings: SettingsDep,
                     session: SessionDep) -> Response:
-    sess = _signed_in(request, settings)
-    try:
+    with _errors_as_page(settings, _signed_in(request, settings)) as sess:
         view = svc.experiment_view(session, experiment_id)
         _exp, rows, _records, body = svc.experiment_tables(session, settings, experiment_id)
-    except ServiceError as exc:
-        return _error_page(request, settings, sess, exc)
     table2 = [[_fmt(r.get(k)) for k, _ in TABLE2_SHOWN] for r in rows]
     summary = _experiment_summary(view)
     return _page(request, "experiment.html", settings, sess, title=view["name"],
@@ -705,11 +717,8 @@ def studies_page(request: Request, settings: SettingsDep, session: SessionDep) -
 @router.get("/studies/{study_id}", response_class=HTMLResponse)
 def study_page(study_id: str, request: Request, settings: SettingsDep,
                session: SessionDep) -> Response:
-    sess = _signed_in(request, settings)
-    try:
+    with _errors_as_page(settings, _signed_in(request, settings)) as sess:
         study = svc.get_study(session, study_id)
-    except ServiceError as exc:
-        return _error_page(request, settings, sess, exc)
     summary = _study_summary(session, study)
     return _page(request, "study.html", settings, sess, title=summary["name"], study=summary,
                  participant_link=str(request.base_url).rstrip("/") + summary["participant_url"],

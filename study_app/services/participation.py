@@ -189,26 +189,23 @@ def balance_counts(session: Session, study: Study, now: dt.datetime | None = Non
     """Per pair: regular trials judged plus those handed out whose group's lease still runs.
 
     An abandoned group stops counting when its lease ends, so its unanswered pairs are drawn
-    again; preview runs never count.
+    again; preview runs never count. One statement, so that a choice committed meanwhile (under
+    PostgreSQL's read committed, each statement has its own snapshot) moves its trial from live
+    to judged without being counted twice or not at all.
     """
     now = now or utcnow()
     counts = {pid: 0 for pid in session.scalars(select(Pair.id).where(Pair.study_id == study.id))}
-    real = [Participant.study_id == study.id, Participant.is_preview.is_(False),
-            Trial.is_catch.is_(False)]
-    judged = session.execute(
-        select(Trial.pair_id, func.count(Choice.id))
-        .join(Choice, Choice.trial_id == Trial.id)
-        .join(Participant, Trial.participant_id == Participant.id)
-        .where(*real).group_by(Trial.pair_id)).all()
-    live = session.execute(
+    counted = session.execute(
         select(Trial.pair_id, func.count(Trial.id))
         .join(Group, Trial.group_id == Group.id)
         .join(Participant, Trial.participant_id == Participant.id)
         .outerjoin(Choice, Choice.trial_id == Trial.id)
-        .where(*real, Choice.id.is_(None),
-               or_(Group.lease_expires_at.is_(None), Group.lease_expires_at > now))
+        .where(Participant.study_id == study.id, Participant.is_preview.is_(False),
+               Trial.is_catch.is_(False),
+               or_(Choice.id.is_not(None), Group.lease_expires_at.is_(None),
+                   Group.lease_expires_at > now))
         .group_by(Trial.pair_id)).all()
-    for pid, n in list(judged) + list(live):
+    for pid, n in counted:
         if pid in counts:
             counts[pid] += int(n)
     return counts

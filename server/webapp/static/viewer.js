@@ -2,6 +2,7 @@
 // can share one camera pose. Scans are z-up; the mesh arrives in unit-ball coordinates.
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
+import { copyCameraPose } from '../shared/camera_pose.js';
 
 export const BACKGROUND = 0xe8e8e8; // keep in sync with --view-bg in app.css (and the browser test)
 
@@ -94,12 +95,7 @@ export class RoomView {
   }
 
   copyPose(other) {
-    this.camera.position.copy(other.camera.position);
-    this.camera.quaternion.copy(other.camera.quaternion);
-    this.camera.zoom = other.camera.zoom;
-    this.camera.updateProjectionMatrix();
-    this.controls.target.copy(other.controls.target);
-    this.controls.update();
+    copyCameraPose(this, other);
   }
 
   resize() {

@@ -235,3 +235,29 @@ def test_plain_form_upload_predicts_labels(webapp_service, tmp_path):
         assert r.status_code == 422 and "labels come from a file or" in r.text
     finally:
         c.close()
+
+
+def test_missing_things_show_the_error_page_and_data_answers_json(webapp_service, ids):
+    """A page or a button that meets a service error shows the signed-in error page with the
+    error's status; the data endpoints the scripts poll answer the API's JSON."""
+    nobody = "00000000-0000-0000-0000-000000000000"
+    c = sign_in(webapp_service.base_url)
+    try:
+        for path in (f"/app/scenes/{nobody}", f"/app/jobs/{nobody}", f"/app/experiments/{nobody}",
+                     f"/app/studies/{nobody}"):
+            r = c.get(path)
+            assert r.status_code == 404, (path, r.status_code)
+            assert r.headers["content-type"].startswith("text/html"), path
+            assert "<title>Not available · lasst</title>" in r.text, path
+            message = re.search(r'role="alert">([^<]+)</p>', r.text)
+            assert message and ("not found" in message.group(1) or "no such" in message.group(1))
+            assert "Sign out" in r.text, path
+            assert r.headers["cache-control"] == "no-store", path
+        csrf = _csrf(c.get("/app/jobs").text)
+        r = c.post(f"/app/jobs/{nobody}/cancel", data={"csrf_token": csrf})
+        assert r.status_code == 404 and "<title>Not available · lasst</title>" in r.text
+        r = c.get(f"/app/experiments/{nobody}/status.json")
+        assert r.status_code == 404 and r.headers["content-type"] == "application/json"
+        assert "not found" in r.json()["detail"]
+    finally:
+        c.close()

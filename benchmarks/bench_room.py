@@ -1,6 +1,6 @@
 """Whole-room timing: a two-category ScanNet-sized room styled end to end, the GPU target's command.
 
-Issue 5's GPU target is a 2-category room x 700 iterations in at most 60 s on one CUDA GPU.
+The GPU target is a 2-category room x 700 iterations in at most 60 s on one CUDA GPU.
 This runs exactly that through `lasst.pipeline.stylize` (the code behind `lasst stylize`) and
 prints a table: model load, then per category the view search and set-up, the optimisation,
 seconds per iteration, and the total against the target.

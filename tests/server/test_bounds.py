@@ -23,7 +23,7 @@ FIELDS = {f.name: f for f in dataclasses.fields(StylizeSettings)}
 HINTS = typing.get_type_hints(StylizeSettings)
 JOB_OPTIONS = sorted(set(FIELDS) - SERVER_OWNED_SETTINGS - set(TOP_LEVEL_SETTINGS))
 
-#: The issue's cases: each was accepted and then took the worker down or failed at run time.
+#: Requests that were once accepted and then took the worker down or failed at run time.
 UNBOUNDED = [
     ({"fourier_features": 10**9}, ["fourier_features", "between 1 and 4096"]),
     ({"n_augs": 10**6}, ["n_augs", "between 1 and 32"]),

@@ -93,7 +93,7 @@ def test_no_model_reachable_fails_fast(room_files, tmp_path):
 
 
 def _bad_inputs(room, mesh, d: Path):
-    """(name, scene args) for every bad scene input `lasst stylize` must refuse with one line."""
+    """(name, args) for each bad scene, label file or prompt `lasst stylize` refuses in one line."""
     cases = {}
     cases["missing file"] = [d / "nope.ply"]
     notmesh = d / "notes.ply"

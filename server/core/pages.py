@@ -2,7 +2,8 @@
 
 ``page.html`` (in ``server/core/templates``) holds the doctype, the head every page needs and the
 body; each room's ``base.html`` extends it, filling the blocks ``referrer`` (the Referrer-Policy
-of its pages), ``title``, ``page_head`` (its stylesheet, and a ``head`` block for its pages), ``body_attrs`` and ``body``.
+of its pages), ``title``, ``page_head`` (its stylesheet, and a ``head`` block for its pages),
+``body_attrs`` and ``body``.
 """
 from __future__ import annotations
 

@@ -20,6 +20,7 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 #: The repository's ``static/``: the study's viewer and styles, and ``shared/``, the modules that
 #: both the study's and the web app's viewers import (served by each under its own prefix).
 STATIC_DIR = REPO_ROOT / "static"
+SHARED_STATIC_DIR = STATIC_DIR / "shared"
 
 
 def node_modules_dir() -> Path:

@@ -2,8 +2,9 @@
 
 ``mount(app)`` adds everything to a FastAPI app: the static files (``/app/static`` from
 ``server/webapp/static``, ``/app/shared`` from the repository's ``static/shared``, three.js under
-``/app/vendor/three/{build,jsm}`` by ``server.core.threejs``), three exception handlers (sign-in required, CSRF refused) and ``router``. Pages need the session
-cookie (else a redirect to ``/app/login``); every POST needs the session and its CSRF token
+``/app/vendor/three/{build,jsm}`` by ``server.core.threejs``), three exception handlers (sign-in
+required, a service error shown as the error page, CSRF refused) and ``router``. Pages need the
+session cookie (else a redirect to ``/app/login``); every POST needs the session and its CSRF token
 (else 403). The data endpoints the scripts fetch answer 401 JSON when signed out.
 """
 from __future__ import annotations
@@ -24,7 +25,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from fastapi.staticfiles import StaticFiles
 
 from server.core.pages import page_templates
-from server.core.threejs import STATIC_DIR as SHARED_STATIC_DIR, mount_three
+from server.core.threejs import SHARED_STATIC_DIR, mount_three
 from server.webapp import auth, geometry, presenters
 from server.webapp import services_adapter as svc
 from server.webapp.services_adapter import ServiceError, SessionDep, SettingsDep
@@ -508,15 +509,14 @@ async def _shown_as_page(request: Request, exc: ShownAsPage) -> Response:
 async def _csrf_refused(request: Request, exc: auth.CsrfError) -> Response:
     if _wants_json(request):
         return JSONResponse({"detail": str(exc)}, status_code=403)
-    resp = TEMPLATES.TemplateResponse(request, "error.html", {
-        "title": "Refused", "message": str(exc), "csrf": "", "signed_in": False}, status_code=403)
-    return _no_store(resp)
+    return _page(request, "error.html", None, None, status_code=403, title="Refused",
+                 message=str(exc))
 
 
 def mount(app: FastAPI) -> None:
     """Add the web app to ``app``: static files, three.js, its three error handlers, the router."""
     app.mount("/app/static", StaticFiles(directory=str(STATIC_DIR)), name="app-static")
-    app.mount("/app/shared", StaticFiles(directory=str(SHARED_STATIC_DIR / "shared")),
+    app.mount("/app/shared", StaticFiles(directory=str(SHARED_STATIC_DIR)),
               name="app-shared")
     mount_three(app, "/app/vendor/three", "app-three", "the web app's 3D views")
     app.add_exception_handler(SignInRequired, _sign_in_required)

@@ -9,19 +9,30 @@ from lasst.cli import main
 from lasst.scene import write_obj
 
 
-def test_bench_writes_the_measurements(tmp_path, small_room, tiny_clip_dir, tiny_clip, capsys):
+def _room_files(tmp_path, room) -> tuple:
+    """``room`` as an OBJ and a labels ``.npy``."""
     obj = tmp_path / "room.obj"
-    write_obj(obj, small_room.vertices, small_room.faces, small_room.colors)
+    write_obj(obj, room.vertices, room.faces, room.colors)
     labels = tmp_path / "labels.npy"
-    np.save(labels, small_room.labels)
+    np.save(labels, room.labels)
+    return obj, labels
+
+
+def _run_bench(tmp_path, room, clip_dir, *options: str) -> dict:
+    """``lasst bench`` on ``room`` (floor only, a small CLIP-sized set-up); its JSON."""
+    obj, labels = _room_files(tmp_path, room)
     out = tmp_path / "bench.json"
     rc = main(["bench", str(obj), "--labels", str(labels), "--prompt", "floor=wooden floor",
-               "--clip", str(tiny_clip_dir), "--iterations", "2", "--image-size", "64",
-               "--max-views", "10", "--search-candidates", "40", "--search-image-size", "32",
-               "--score-views", "2", "--fourier-features", "32", "--mlp-width", "64",
-               "--json", str(out)])
+               "--clip", str(clip_dir), "--image-size", "64", "--max-views", "10",
+               "--search-image-size", "32", "--score-views", "2", "--fourier-features", "32",
+               "--mlp-width", "64", *options, "--json", str(out)])
     assert rc == 0
-    data = json.loads(out.read_text())
+    return json.loads(out.read_text())
+
+
+def test_bench_writes_the_measurements(tmp_path, small_room, tiny_clip_dir, tiny_clip, capsys):
+    data = _run_bench(tmp_path, small_room, tiny_clip_dir, "--iterations", "2",
+                      "--search-candidates", "40")
     stages = {"render", "mlp", "augment", "clip", "loss"}
     for mode in ("reference", "fast"):
         assert data[mode]["iteration_s"] > 0
@@ -39,10 +50,7 @@ def test_bench_writes_the_measurements(tmp_path, small_room, tiny_clip_dir, tiny
 
 
 def test_bench_rejects_unknown_mode(tmp_path, small_room, tiny_clip_dir, capsys):
-    obj = tmp_path / "room.obj"
-    write_obj(obj, small_room.vertices, small_room.faces, small_room.colors)
-    labels = tmp_path / "labels.npy"
-    np.save(labels, small_room.labels)
+    obj, labels = _room_files(tmp_path, small_room)
     rc = main(["bench", str(obj), "--labels", str(labels), "--prompt", "floor=wooden floor",
                "--clip", str(tiny_clip_dir), "--iterations", "1", "--modes", "fast,turbo"])
     assert rc == 2
@@ -117,18 +125,8 @@ def test_reference_run_has_the_same_colour_network_and_leaves_the_generator(smal
 
 def test_bench_culling_mode_times_both_variants_interleaved(tmp_path, small_room, tiny_clip_dir,
                                                             capsys):
-    obj = tmp_path / "room.obj"
-    write_obj(obj, small_room.vertices, small_room.faces, small_room.colors)
-    labels = tmp_path / "labels.npy"
-    np.save(labels, small_room.labels)
-    out = tmp_path / "bench.json"
-    rc = main(["bench", str(obj), "--labels", str(labels), "--prompt", "floor=wooden floor",
-               "--clip", str(tiny_clip_dir), "--iterations", "3", "--image-size", "64",
-               "--max-views", "10", "--search-image-size", "32", "--score-views", "2",
-               "--fourier-features", "32", "--mlp-width", "64", "--modes", "culling",
-               "--json", str(out)])
-    assert rc == 0
-    c = json.loads(out.read_text())["culling"]
+    c = _run_bench(tmp_path, small_room, tiny_clip_dir, "--iterations", "3",
+                   "--modes", "culling")["culling"]
     assert c["interleaved"] and c["iterations_timed"] == 2
     for variant in ("culled", "two_sided"):
         assert c[variant]["iteration"] > 0 and c[variant]["render"] > 0

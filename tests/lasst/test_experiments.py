@@ -371,22 +371,6 @@ def test_paper_example_is_the_paper_matrix():
     assert base == StylizeSettings(iterations=700, seed=0)   # the released script's defaults
 
 
-def test_experiments_package_imports_no_service_package():
-    import subprocess
-    import sys
-
-    code = ("import sys\n"
-            "import lasst.experiments, lasst.experiments.cli, lasst.experiments.local,"
-            " lasst.experiments.client, lasst.experiments.plots\n"
-            "bad = [m for m in sys.modules if m.split('.')[0] in ('fastapi', 'starlette',"
-            " 'sqlalchemy', 'celery', 'httpx', 'server', 'worker', 'study_app')]\n"
-            "print(','.join(sorted(bad)))\n")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == ""
-
-
 def test_comparison_pairs_pair_each_variant_with_the_base_by_run_and_seed():
     from lasst.experiments import comparison_pairs
 

@@ -217,18 +217,3 @@ def test_label_bad_input_writes_nothing(rooms, tmp_path, capsys, case):
     assert not (tmp_path / "labels.txt").exists()
     assert not sidecar_path(tmp_path / "labels.txt").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".labels")]
-
-
-def test_new_modules_import_no_service_package():
-    import subprocess
-    import sys
-
-    code = ("import sys, lasst.labeling, lasst.labeling.command, lasst.labeling.objects, "
-            "lasst.labeling.segmenter, lasst.labeling.structure, lasst.scene.textured, "
-            "lasst.scene.export, lasst.gravity, lasst.synthetic_scans\n"
-            "print(','.join(sorted(m for m in sys.modules if m.split('.')[0] in "
-            "('fastapi', 'sqlalchemy', 'celery', 'server', 'worker', 'study_app'))))\n")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == ""

@@ -12,7 +12,12 @@ def test_library_imports_no_service_package():
         "import sys\n"
         "import lasst, lasst.scene, lasst.categories, lasst.settings, lasst.render, lasst.views,"
         " lasst.vcdn, lasst.losses, lasst.clip, lasst.pipeline, lasst.synthetic, lasst.testing,"
-        " lasst.cli, lasst.bench, lasst.prompts, lasst.report\n"
+        " lasst.cli, lasst.bench, lasst.prompts, lasst.report, lasst.gravity,"
+        " lasst.synthetic_scans, lasst.scene.textured, lasst.scene.export,"
+        " lasst.labeling, lasst.labeling.command, lasst.labeling.objects,"
+        " lasst.labeling.segmenter, lasst.labeling.structure,"
+        " lasst.experiments, lasst.experiments.cli, lasst.experiments.local,"
+        " lasst.experiments.client, lasst.experiments.plots\n"
         f"bad = [m for m in sys.modules if m.split('.')[0] in {WEB_OR_QUEUE!r}]\n"
         "print(','.join(sorted(bad)))\n"
     )

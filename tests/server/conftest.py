@@ -9,55 +9,32 @@ Set ``LASST_TEST_PG_URL`` / ``LASST_TEST_REDIS_URL`` to point them elsewhere.
 """
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 
 import pytest
 
 from lasst_server_testlib import (
-    PG_BASE,
-    REDIS_URL,
     REPO,
-    TOKEN,
-    Service,
-    Worker,
-    base_env,
+    flushed_redis,
+    fresh_pg_schema,
+    migrated_api,
     pg_url_for_schema,
-    start_api,
-    stop_proc,
+    worker_factory_for,
 )
 
 
 @pytest.fixture(scope="session")
 def pg_schema():
     """A fresh schema in database `test`, dropped afterwards."""
-    import psycopg
-
-    schema = f"lasst_srv_{os.getpid()}"
-    dsn = PG_BASE.replace("postgresql+psycopg://", "postgresql://")
-    try:
-        conn = psycopg.connect(dsn, autocommit=True, connect_timeout=5)
-    except psycopg.OperationalError as exc:
-        pytest.fail(f"PostgreSQL is not reachable at {dsn}: {exc} (start it: pg_ctlcluster 15 main start)")
-    conn.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
-    conn.execute(f'CREATE SCHEMA "{schema}"')
-    yield schema
-    conn.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
-    conn.close()
+    with fresh_pg_schema("lasst_srv") as schema:
+        yield schema
 
 
 @pytest.fixture(scope="session")
 def redis_url():
-    import redis
-
-    r = redis.Redis.from_url(REDIS_URL, socket_connect_timeout=3)
-    try:
-        r.flushdb()
-    except redis.exceptions.ConnectionError as exc:
-        pytest.fail(f"Redis is not reachable at {REDIS_URL}: {exc} (start it: redis-server --daemonize yes)")
-    yield REDIS_URL
-    r.flushdb()
+    with flushed_redis() as url:
+        yield url
 
 
 @pytest.fixture(scope="session")
@@ -82,36 +59,16 @@ def tiny_clip(tmp_path_factory):
 @pytest.fixture(scope="session")
 def pg_service(pg_schema, redis_url, tiny_clip, tmp_path_factory):
     """The API on PostgreSQL + Redis, migrated with Alembic; no worker (tests start their own)."""
-    from alembic import command
-
-    from server.core.migrate import alembic_config
-
-    data_dir = tmp_path_factory.mktemp("data")
-    db_url = pg_url_for_schema(pg_schema)
-    command.upgrade(alembic_config(db_url), "head")
-    env = base_env(data_dir, tiny_clip, LASST_DATABASE_URL=db_url, LASST_BROKER_URL=redis_url,
-                   LASST_API_TOKEN=TOKEN, LASST_MAX_UPLOAD_MB="1", LASST_MAX_JOB_MEMORY_MB="4096")
-    logs = tmp_path_factory.mktemp("logs")
-    proc, url = start_api(env, logs / "api.log")
-    service = Service(url, TOKEN, data_dir, env, db_url)
-    service.logs = logs
-    yield service
-    service.client.close()
-    stop_proc(proc)
+    with migrated_api(tmp_path_factory.mktemp("data"), tiny_clip, pg_url_for_schema(pg_schema),
+                      redis_url, tmp_path_factory.mktemp("logs"), LASST_MAX_UPLOAD_MB="1",
+                      LASST_MAX_JOB_MEMORY_MB="4096") as service:
+        yield service
 
 
 @pytest.fixture()
 def worker_factory(pg_service, tmp_path):
-    workers: list[Worker] = []
-
-    def make() -> Worker:
-        w = Worker(pg_service.env, tmp_path / f"worker{len(workers)}.log").start()
-        workers.append(w)
-        return w
-
-    yield make
-    for w in workers:
-        w.stop()
+    with worker_factory_for(pg_service, tmp_path) as make:
+        yield make
 
 
 @pytest.fixture(scope="session")
@@ -131,23 +88,12 @@ def scannet_pair(room, tmp_path_factory):
 @pytest.fixture(scope="session")
 def sqlite_service(tiny_clip, tmp_path_factory):
     """The API on SQLite with the SQLite broker (the embedded deployment), migrated with Alembic."""
-    from alembic import command
-
-    from server.core.migrate import alembic_config
-
     data_dir = tmp_path_factory.mktemp("sqlite-data")
-    db_url = f"sqlite:///{data_dir / 'lasst.sqlite3'}"
-    command.upgrade(alembic_config(db_url), "head")
-    env = base_env(data_dir, tiny_clip, LASST_DATABASE_URL=db_url,
-                   LASST_BROKER_URL=f"sqla+sqlite:///{data_dir / 'broker.sqlite3'}",
-                   LASST_API_TOKEN=TOKEN, LASST_MAX_UPLOAD_MB="1", LASST_MAX_JOB_MEMORY_MB="4096")
-    logs = tmp_path_factory.mktemp("sqlite-logs")
-    proc, url = start_api(env, logs / "api.log")
-    service = Service(url, TOKEN, data_dir, env, db_url)
-    service.logs = logs
-    yield service
-    service.client.close()
-    stop_proc(proc)
+    with migrated_api(data_dir, tiny_clip, f"sqlite:///{data_dir / 'lasst.sqlite3'}",
+                      f"sqla+sqlite:///{data_dir / 'broker.sqlite3'}",
+                      tmp_path_factory.mktemp("sqlite-logs"), LASST_MAX_UPLOAD_MB="1",
+                      LASST_MAX_JOB_MEMORY_MB="4096") as service:
+        yield service
 
 
 @pytest.fixture(params=["postgresql", "sqlite"])
@@ -159,13 +105,5 @@ def any_service(request):
 @pytest.fixture()
 def any_worker(any_service, tmp_path):
     """A factory of workers for ``any_service``'s database and broker."""
-    workers: list[Worker] = []
-
-    def make(**env: str) -> Worker:
-        w = Worker({**any_service.env, **env}, tmp_path / f"worker{len(workers)}.log").start()
-        workers.append(w)
-        return w
-
-    yield make
-    for w in workers:
-        w.stop()
+    with worker_factory_for(any_service, tmp_path) as make:
+        yield make

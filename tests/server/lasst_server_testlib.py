@@ -15,6 +15,8 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -60,6 +62,33 @@ def base_env(data_dir: Path, clip_dir: Path, **extra: str) -> dict[str, str]:
     return env
 
 
+def cli_env(clip_dir: Path, metadata_dir: Path, threads: str = "1") -> dict[str, str]:
+    """The environment of a ``lasst`` command (``serve``, ``experiment``) under test: the tiny
+    CLIP, the CPU, ``threads`` threads, offline, and ``metadata_dir`` (the checkout's entry
+    points) before site-packages."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LASST_")}
+    env.update(LASST_CLIP_MODEL=str(clip_dir), LASST_DEVICE="cpu", LASST_THREADS=threads,
+               LASST_PROGRESS_INTERVAL_S="0.2", HF_HUB_OFFLINE="1", PYTHONUNBUFFERED="1",
+               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), str(metadata_dir),
+                                                        os.environ.get("PYTHONPATH")])))
+    return env
+
+
+def wait_healthy(client: httpx.Client, proc: subprocess.Popen, deadline: float,
+                 output: Callable[[], str]) -> None:
+    """Poll ``/healthz`` through ``client`` until it answers 200; fail with ``output()`` when
+    ``proc`` exits first or ``deadline`` (``time.monotonic``) passes."""
+    while True:
+        try:
+            if client.get("/healthz").status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"lasst serve is not healthy (exit {proc.poll()}):\n{output()}")
+        time.sleep(0.2)
+
+
 def wait_http(url: str, timeout: float = 60.0, proc: subprocess.Popen | None = None) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -82,13 +111,13 @@ class Worker:
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> "Worker":
-        self._log = open(self.log_path, "ab")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "celery", "-A", "worker.app", "worker", "--pool=solo",
-             "--concurrency=1", "--queues=lasst", "--without-gossip", "--without-mingle",
-             "--loglevel=INFO", f"--hostname=test-{time.monotonic_ns()}@%h"],
-            env=self.env, cwd=REPO, stdout=self._log, stderr=subprocess.STDOUT,
-        )
+        with open(self.log_path, "ab") as log:  # the child keeps its own descriptor
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "celery", "-A", "worker.app", "worker", "--pool=solo",
+                 "--concurrency=1", "--queues=lasst", "--without-gossip", "--without-mingle",
+                 "--loglevel=INFO", f"--hostname=test-{time.monotonic_ns()}@%h"],
+                env=self.env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+            )
         return self
 
     def kill(self) -> None:
@@ -97,14 +126,8 @@ class Worker:
             self.proc.wait(timeout=10)
 
     def stop(self) -> None:
-        if self.proc and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                self.kill()
-        if getattr(self, "_log", None):
-            self._log.close()
+        if self.proc:
+            stop_proc(self.proc)
 
 
 class Service:
@@ -173,17 +196,99 @@ class Service:
         return job
 
 
-def start_api(env: dict[str, str], log_path: Path) -> tuple[subprocess.Popen, str]:
+def start_api(env: dict[str, str], log_path: Path,
+              log_level: str = "warning") -> tuple[subprocess.Popen, str]:
+    """``uvicorn server.app:app`` on a free port, logging to ``log_path``; answers /healthz."""
     port = free_port()
-    log = open(log_path, "ab")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "server.app:app", "--host", "127.0.0.1", "--port",
-         str(port), "--log-level", "warning"],
-        env=env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
-    )
+    with open(log_path, "ab") as log:  # the child keeps its own descriptor
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "server.app:app", "--host", "127.0.0.1", "--port",
+             str(port), "--log-level", log_level],
+            env=env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+        )
     url = f"http://127.0.0.1:{port}"
     wait_http(url + "/healthz", proc=proc)
     return proc, url
+
+
+@contextmanager
+def migrated_api(data_dir: Path, clip_dir: Path, db_url: str, broker_url: str, logs: Path,
+                 log_level: str = "warning", **extra_env: str) -> Iterator[Service]:
+    """The API on ``db_url`` (migrated to head by Alembic) and ``broker_url``, with the test
+    token, its log in ``logs/api.log``; stopped on exit."""
+    from alembic import command
+
+    from server.core.migrate import alembic_config
+
+    command.upgrade(alembic_config(db_url), "head")
+    env = base_env(data_dir, clip_dir, LASST_DATABASE_URL=db_url, LASST_BROKER_URL=broker_url,
+                   LASST_API_TOKEN=TOKEN, **extra_env)
+    proc, url = start_api(env, logs / "api.log", log_level)
+    service = Service(url, TOKEN, data_dir, env, db_url)
+    service.logs = logs
+    try:
+        yield service
+    finally:
+        service.client.close()
+        stop_proc(proc)
+
+
+@contextmanager
+def fresh_pg_schema(prefix: str) -> Iterator[str]:
+    """A new schema ``<prefix>_<pid>`` in the test database, dropped on exit; a clear failure
+    when PostgreSQL is down."""
+    import psycopg
+    import pytest
+
+    schema = f"{prefix}_{os.getpid()}"
+    dsn = PG_BASE.replace("postgresql+psycopg://", "postgresql://")
+    try:
+        conn = psycopg.connect(dsn, autocommit=True, connect_timeout=5)
+    except psycopg.OperationalError as exc:
+        pytest.fail(f"PostgreSQL is not reachable at {dsn}: {exc} "
+                    "(start it: pg_ctlcluster 15 main start)")
+    try:
+        conn.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
+        conn.execute(f'CREATE SCHEMA "{schema}"')
+        yield schema
+        conn.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
+    finally:
+        conn.close()
+
+
+@contextmanager
+def flushed_redis() -> Iterator[str]:
+    """``REDIS_URL``, its database flushed on entry and on exit; a clear failure when Redis is
+    down."""
+    import pytest
+    import redis
+
+    r = redis.Redis.from_url(REDIS_URL, socket_connect_timeout=3)
+    try:
+        r.flushdb()
+    except redis.exceptions.ConnectionError as exc:
+        pytest.fail(f"Redis is not reachable at {REDIS_URL}: {exc} "
+                    "(start it: redis-server --daemonize yes)")
+    yield REDIS_URL
+    r.flushdb()
+
+
+@contextmanager
+def worker_factory_for(service: Service, log_dir: Path) -> Iterator[Callable[..., Worker]]:
+    """``make(**env)`` starts a worker on ``service``'s database and broker (``env`` added to
+    its environment); every worker made is stopped on exit."""
+    workers: list[Worker] = []
+
+    def make(**env: str) -> Worker:
+        w = Worker({**service.env, **env}, log_dir / f"worker{len(workers)}.log").start()
+        workers.append(w)
+        return w
+
+    try:
+        yield make
+    finally:
+        for w in workers:
+            w.stop()
 
 
 def stop_proc(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 15) -> None:

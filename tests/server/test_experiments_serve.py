@@ -9,22 +9,20 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import re
 import shutil
 import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import httpx
 import pytest
 
 from experiment_rooms import write_experiment
+from lasst_server_testlib import REPO, cli_env
 from test_serve import Serve
 
-REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.slow
 COMPARISONS = ["base vs sampling=text2mesh", "base vs mask=none", "base vs mask=predicted",
                "base vs regularization=rgb", "base vs regularization=none"]
@@ -37,13 +35,8 @@ def lasst(*args, env, timeout=600):
 
 @pytest.fixture(scope="module")
 def env(tiny_clip, service_metadata):
-    e = {k: v for k, v in os.environ.items() if not k.startswith("LASST_")}
     # threads as `lasst experiment run` picks them (0: all physical cores), so both compute alike
-    e.update(LASST_CLIP_MODEL=str(tiny_clip), LASST_DEVICE="cpu", LASST_THREADS="0",
-             LASST_PROGRESS_INTERVAL_S="0.2", HF_HUB_OFFLINE="1", PYTHONUNBUFFERED="1",
-             PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), str(service_metadata),
-                                                      os.environ.get("PYTHONPATH")])))
-    return e
+    return cli_env(tiny_clip, service_metadata, threads="0")
 
 
 @pytest.fixture(scope="module")
@@ -184,6 +177,27 @@ def _trial(c, sid):
     return json.loads(m.group(1)) if m else None
 
 
+def _answer(base: str, study_id: str, side: str) -> int:
+    """One participant answers every trial of the study on ``side``; returns how many."""
+    answered = 0
+    p = httpx.Client(base_url=base, timeout=30, follow_redirects=True)
+    try:
+        assert p.post(f"/study/{study_id}/consent", data={"pid": ""}).status_code == 200
+        while True:
+            cfg = _trial(p, study_id)
+            if cfg is None:
+                if f"/study/{study_id}/next" not in p.get(f"/study/{study_id}/trial").text:
+                    return answered                             # the end page
+                assert p.post(f"/study/{study_id}/next").status_code == 200
+                continue
+            r = p.post(f"/study/{study_id}/choice",
+                       json={"trial": cfg["trial"], "side": side, "response_ms": 900})
+            assert r.status_code == 201 and r.json()["duplicate"] is False, r.text
+            answered += 1
+    finally:
+        p.close()
+
+
 def test_study_from_experiment_pairs_once_and_table1(served):
     s, _, exp, _ = served
     c = s.client
@@ -211,24 +225,7 @@ def test_study_from_experiment_pairs_once_and_table1(served):
 
     # two participants answer every trial: the first always left, the second always right
     sid = study["id"]
-    answered = 0
-    for side in ("left", "right"):
-        p = httpx.Client(base_url=s.url, timeout=30, follow_redirects=True)
-        try:
-            assert p.post(f"/study/{sid}/consent", data={"pid": ""}).status_code == 200
-            while True:
-                cfg = _trial(p, sid)
-                if cfg is None:
-                    if f"/study/{sid}/next" not in p.get(f"/study/{sid}/trial").text:
-                        break                                   # the end page
-                    assert p.post(f"/study/{sid}/next").status_code == 200
-                    continue
-                r = p.post(f"/study/{sid}/choice", json={"trial": cfg["trial"], "side": side,
-                                                         "response_ms": 900})
-                assert r.status_code == 201 and r.json()["duplicate"] is False, r.text
-                answered += 1
-        finally:
-            p.close()
+    answered = sum(_answer(s.url, sid, side) for side in ("left", "right"))
     assert answered == 2 * 13 * 2
     res = c.get(f"/studies/{sid}/results").json()
     assert res["columns"] == ["scannet", "scenenn", "all"]

@@ -16,8 +16,8 @@ import httpx
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
-FAST = {"image_size": 64, "max_views": 6, "min_views": 3, "search_candidates": 30, "score_views": 3}
+from lasst_server_testlib import FAST_OPTIONS as FAST
+from lasst_server_testlib import REPO, cli_env, wait_healthy
 
 
 def _serve_command() -> list[str]:
@@ -54,16 +54,7 @@ class Serve:
                 self.token = m.group(1)
         self.client = httpx.Client(base_url=self.url, headers={"Authorization": f"Bearer {self.token}"},
                                    timeout=30)
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                if self.client.get("/healthz").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("lasst serve is not healthy:\n" + "".join(self.output))
-            time.sleep(0.2)
+        wait_healthy(self.client, self.proc, time.monotonic() + 30, lambda: "".join(self.output))
 
     def _pump(self) -> None:
         for raw in self.proc.stdout:
@@ -96,12 +87,7 @@ class Serve:
 
 @pytest.fixture()
 def serve_env(tiny_clip, service_metadata):
-    env = {k: v for k, v in os.environ.items() if not k.startswith("LASST_")}
-    env.update(LASST_CLIP_MODEL=str(tiny_clip), LASST_DEVICE="cpu", LASST_THREADS="1",
-               LASST_PROGRESS_INTERVAL_S="0.2", HF_HUB_OFFLINE="1", PYTHONUNBUFFERED="1",
-               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), str(service_metadata),
-                                                        os.environ.get("PYTHONPATH")])))
-    return env
+    return cli_env(tiny_clip, service_metadata)
 
 
 def _upload(serve: Serve, mesh: Path, labels: Path) -> dict:

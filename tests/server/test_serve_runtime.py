@@ -13,7 +13,7 @@ from pathlib import Path
 
 import httpx
 
-from lasst_server_testlib import FAST_OPTIONS, REPO, free_port
+from lasst_server_testlib import FAST_OPTIONS, cli_env, free_port, wait_healthy
 
 
 class Terminal:
@@ -33,14 +33,7 @@ class Terminal:
             time.sleep(0.1)
         self.client = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=30,
                                    headers={"Authorization": f"Bearer {m.group(1)}"})
-        while True:
-            try:
-                if self.client.get("/healthz").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert self.proc.poll() is None and time.monotonic() < deadline, self.text
-            time.sleep(0.2)
+        wait_healthy(self.client, self.proc, deadline, lambda: self.text)
 
     def _pump(self) -> None:
         for raw in self.proc.stdout:
@@ -71,19 +64,10 @@ class Terminal:
         return job
 
 
-def _env(tiny_clip, service_metadata) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("LASST_")}
-    env.update(LASST_CLIP_MODEL=str(tiny_clip), LASST_DEVICE="cpu", LASST_THREADS="1",
-               LASST_PROGRESS_INTERVAL_S="0.2", HF_HUB_OFFLINE="1", PYTHONUNBUFFERED="1",
-               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), str(service_metadata),
-                                                        os.environ.get("PYTHONPATH")])))
-    return env
-
-
 def test_ctrl_c_ends_cleanly_and_the_log_of_a_short_job_is_readable(
         tiny_clip, service_metadata, scannet_pair, tmp_path):
     mesh, labels = scannet_pair
-    serve = Terminal(tmp_path, _env(tiny_clip, service_metadata), "--data-dir", "data")
+    serve = Terminal(tmp_path, cli_env(tiny_clip, service_metadata), "--data-dir", "data")
     try:
         data = (tmp_path / "data").resolve()
         assert f"lasst serve: data directory: {data}\n" in serve.text
@@ -127,7 +111,7 @@ def test_ctrl_c_ends_cleanly_and_the_log_of_a_short_job_is_readable(
 
 
 def test_sigterm_and_ctrl_c_before_and_after_start_exit_0(tiny_clip, service_metadata, tmp_path):
-    env = _env(tiny_clip, service_metadata)
+    env = cli_env(tiny_clip, service_metadata)
     serve = Terminal(tmp_path, env, "--data-dir", str(tmp_path / "d1"), "--no-worker",
                      "--access-log")
     serve.client.get("/healthz")
@@ -154,7 +138,7 @@ def test_sigterm_and_ctrl_c_before_and_after_start_exit_0(tiny_clip, service_met
 
 
 def test_a_bad_storage_url_is_one_sentence(tiny_clip, service_metadata, tmp_path):
-    env = dict(_env(tiny_clip, service_metadata), LASST_STORAGE_URL="ftp://host/bucket")
+    env = dict(cli_env(tiny_clip, service_metadata), LASST_STORAGE_URL="ftp://host/bucket")
     for command in ("serve", "worker"):
         r = subprocess.run([sys.executable, "-m", "lasst", command, "--data-dir", str(tmp_path)],
                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)

@@ -87,6 +87,13 @@ def study_env(pg_url, tmp_path_factory):
 
 
 @pytest.fixture
+def app(study_env):
+    """The service's FastAPI app, on the study tests' database and data directory."""
+    from server.app import app as the_app
+    return the_app
+
+
+@pytest.fixture
 def session(study_env):
     from server.core.db import get_sessionmaker
 

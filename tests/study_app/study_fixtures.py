@@ -110,6 +110,17 @@ BLIND_WORDS = ["lasst", "text2mesh", "hsv", "rgb", "gt", "predicted", "none",
                "sampling", "mask", "regularization", "regularisation"]
 
 
+def make_study(client, **kw) -> dict:
+    """``POST /studies`` through ``client`` (a TestClient of the app) with the two comparisons,
+    groups of 30 and two groups each unless ``kw`` says otherwise; the created study."""
+    body = {"name": "Ablations", "group_size": 30, "groups_per_participant": 2,
+            "comparisons": COMPARISONS, **kw}
+    r = client.post("/studies", json=body, headers={"Authorization": f"Bearer {TOKEN}"})
+    if r.status_code != 201:
+        raise AssertionError(f"creating the study answered {r.status_code}: {r.text}")
+    return r.json()
+
+
 def flood_consents(app, study_id: str) -> dict[tuple[str, int], int]:
     """Concurrent consents to one study: three threads of 10 from one client address and one of
     10 from another; returns (address, HTTP status) -> count."""

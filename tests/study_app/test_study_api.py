@@ -11,18 +11,13 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
-from study_fixtures import BLIND_WORDS, COMPARISONS, TOKEN, build_two_comparison_world
+from study_fixtures import (BLIND_WORDS, COMPARISONS, TOKEN, build_two_comparison_world,
+                            make_study)
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 CHOICE_COLUMNS = ["participant", "group", "trial", "comparison", "scene", "dataset", "prompt",
                   "left_setting", "right_setting", "chosen_setting", "chose_a", "response_ms",
                   "created_at"]
-
-
-@pytest.fixture
-def app(study_env):
-    from server.app import app as the_app
-    return the_app
 
 
 @pytest.fixture
@@ -33,14 +28,6 @@ def client(app):
 
 def new_client(app):
     return TestClient(app)
-
-
-def make_study(client, **kw):
-    body = {"name": "Ablations", "group_size": 30, "groups_per_participant": 2,
-            "comparisons": COMPARISONS, **kw}
-    r = client.post("/studies", json=body, headers=AUTH)
-    assert r.status_code == 201, r.text
-    return r.json()
 
 
 def enrol(c, study_id, pid=None):

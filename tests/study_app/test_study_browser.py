@@ -207,15 +207,20 @@ def test_browser_group_of_30(world, server):
     assert sum(int(t["all_n"]) for t in table) == GROUP
 
 
-def _check_orbit_sync_and_reset(page):
-    """Dragging one viewport moves all three while synced; Reset view restores the start."""
-    before = _shots(page)
-    box = page.locator("#view-original canvas").bounding_box()
+def _drag(page, selector: str, dx: float, dy: float, steps: int = 8) -> None:
+    """Press the mouse in the middle of ``selector``, move it by (dx, dy) in ``steps``, release."""
+    box = page.locator(selector).bounding_box()
     cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
     page.mouse.move(cx, cy)
     page.mouse.down()
-    page.mouse.move(cx + 120, cy + 30, steps=8)
+    page.mouse.move(cx + dx, cy + dy, steps=steps)
     page.mouse.up()
+
+
+def _check_orbit_sync_and_reset(page):
+    """Dragging one viewport moves all three while synced; Reset view restores the start."""
+    before = _shots(page)
+    _drag(page, "#view-original canvas", 120, 30)
     page.wait_for_timeout(100)
     after = _shots(page)
     for key in before:
@@ -227,10 +232,7 @@ def _check_orbit_sync_and_reset(page):
         assert _drawn_fraction(reset[key]) == pytest.approx(_drawn_fraction(before[key]), abs=0.01)
     # Unsynced: only the dragged viewport moves.
     page.locator("#sync").uncheck()
-    page.mouse.move(cx, cy)
-    page.mouse.down()
-    page.mouse.move(cx - 100, cy, steps=6)
-    page.mouse.up()
+    _drag(page, "#view-original canvas", -100, 0, steps=6)
     page.wait_for_timeout(100)
     moved = _shots(page)
     assert moved["original"] != reset["original"]

@@ -21,14 +21,9 @@ from sqlalchemy import func, select, update
 
 from study_fixtures import (BLIND_WORDS, COMPARISONS, TOKEN, build_two_comparison_world,
                             flood_consents)
+from study_fixtures import make_study as make_study_with
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-
-
-@pytest.fixture
-def app(study_env):
-    from server.app import app as the_app
-    return the_app
 
 
 def admin_client(app):
@@ -36,12 +31,8 @@ def admin_client(app):
 
 
 def make_study(app, **kw):
-    body = {"name": "Ablations", "group_size": 30, "groups_per_participant": 2,
-            "comparisons": COMPARISONS, **kw}
     with admin_client(app) as c:
-        r = c.post("/studies", json=body, headers=AUTH)
-    assert r.status_code == 201, r.text
-    return r.json()
+        return make_study_with(c, **kw)
 
 
 def enrol(c, sid, query: str = "", form: dict | None = None):

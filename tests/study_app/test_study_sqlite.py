@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from study_fixtures import (COMPARISONS, TOKEN, World, build_two_comparison_world,
+from study_fixtures import (TOKEN, World, build_two_comparison_world, make_study,
                             flood_consents)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -48,11 +48,7 @@ def test_sqlite_group_and_downgrade(sqlite_env):
     build_two_comparison_world(world, n_scenes=2, prompt_sets=2)   # 8 pairs
     auth = {"Authorization": f"Bearer {TOKEN}"}
     with TestClient(app) as admin:
-        r = admin.post("/studies", headers=auth, json={"name": "s", "group_size": 6,
-                                                       "groups_per_participant": 1,
-                                                       "comparisons": COMPARISONS})
-        assert r.status_code == 201, r.text
-        sid = r.json()["id"]
+        sid = make_study(admin, name="s", group_size=6, groups_per_participant=1)["id"]
 
         errors = []
 
@@ -95,16 +91,11 @@ def test_sqlite_enrolment_flood_creates_at_most_the_limit(sqlite_env, monkeypatc
 
     world, _ = sqlite_env
     build_two_comparison_world(world, n_scenes=1, prompt_sets=1)
-    auth = {"Authorization": f"Bearer {TOKEN}"}
     monkeypatch.setenv("LASST_STUDY_ENROL_PER_ADDRESS", "5")
     monkeypatch.setenv("LASST_STUDY_ENROL_PER_STUDY", "8")
     reset_settings_cache()
     with TestClient(app) as admin:
-        r = admin.post("/studies", headers=auth, json={"name": "flood", "group_size": 2,
-                                                       "groups_per_participant": 1,
-                                                       "comparisons": COMPARISONS})
-        assert r.status_code == 201, r.text
-        sid = r.json()["id"]
+        sid = make_study(admin, name="flood", group_size=2, groups_per_participant=1)["id"]
         codes = flood_consents(app, sid)
     assert codes[("10.0.0.1", 303)] == 5 and codes[("10.0.0.1", 429)] == 25, codes
     assert codes[("10.0.0.2", 303)] == 3 and codes[("10.0.0.2", 429)] == 7, codes

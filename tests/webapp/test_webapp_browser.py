@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from lasst_server_testlib import FAST_OPTIONS, TOKEN
-from test_study_browser import CHROMIUM, CHROMIUM_ARGS, _drawn_fraction, _need_browser
+from test_study_browser import CHROMIUM, CHROMIUM_ARGS, _drag, _drawn_fraction, _need_browser
 
 pytestmark = pytest.mark.browser
 
@@ -40,6 +40,19 @@ def _shoot(page, shot_dir: Path, name: str) -> None:
     page.set_viewport_size({"width": 1280, "height": 800})
     page.wait_for_timeout(200)
     assert TOKEN not in page.content(), f"the API token appears on the {name} page"
+
+
+def _new_page(browser, problems: list[str]):
+    """A new context and page at 1280x800 (downloads accepted, 60 s timeouts); uncaught errors
+    and console errors go to ``problems``, except refused requests' "Failed to load resource"
+    (the tests check those themselves)."""
+    context = browser.new_context(viewport={"width": 1280, "height": 800}, accept_downloads=True)
+    page = context.new_page()
+    page.set_default_timeout(60_000)
+    page.on("console", lambda m: problems.append(m.text) if m.type == "error"
+            and not m.text.startswith("Failed to load resource") else None)
+    page.on("pageerror", lambda e: problems.append(str(e)))
+    return context, page
 
 
 def _canvas_fraction(page, selector: str) -> float:
@@ -67,17 +80,11 @@ def test_researcher_session(webapp_service, small_room, shot_dir, tmp_path):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            context = browser.new_context(viewport={"width": 1280, "height": 800},
-                                          accept_downloads=True)
-            page = context.new_page()
-            page.set_default_timeout(60_000)
+            context, page = _new_page(browser, problems)
             refused: list[tuple[int, str]] = []
-            # Refused requests are checked below, one by one; any other console error fails.
-            page.on("console", lambda m: problems.append(m.text) if m.type == "error"
-                    and not m.text.startswith("Failed to load resource") else None)
+            # Refused requests are checked below, one by one.
             page.on("response", lambda r: refused.append((r.status, r.url.replace(base, "")))
                     if r.status >= 400 else None)
-            page.on("pageerror", lambda e: problems.append(str(e)))
 
             # --- sign in ---------------------------------------------------------------------
             page.goto(f"{base}/app/scenes")
@@ -206,12 +213,7 @@ def test_researcher_session(webapp_service, small_room, shot_dir, tmp_path):
                 frac = _drawn_fraction(png)
                 assert frac > 0.05, f"the {key} view drew only {frac:.1%} non-background pixels"
             assert originals != results, "the result looks exactly like the original"
-            vbox = page.locator("#view-original canvas").bounding_box()
-            cx, cy = vbox["x"] + vbox["width"] / 2, vbox["y"] + vbox["height"] / 2
-            page.mouse.move(cx, cy)
-            page.mouse.down()
-            page.mouse.move(cx + 120, cy + 20, steps=8)
-            page.mouse.up()
+            _drag(page, "#view-original canvas", 120, 20)
             page.wait_for_timeout(150)
             assert page.locator("#view-result canvas").screenshot() != results, \
                 "the result view did not follow the original's camera"

@@ -18,9 +18,11 @@ import pytest
 
 from experiment_rooms import OPTIONS, write_rooms
 from lasst_server_testlib import TOKEN
-from test_experiments_serve import _trial
+from test_experiments_serve import _answer
 from test_study_browser import CHROMIUM, CHROMIUM_ARGS, _need_browser
-from test_webapp_browser import SIZES, _shoot, shot_dir  # noqa: F401 - shot_dir is a fixture
+from test_webapp_browser import (  # noqa: F401 - shot_dir is a fixture
+    SIZES, _new_page, _shoot, shot_dir,
+)
 
 pytestmark = pytest.mark.browser
 
@@ -37,27 +39,6 @@ def _experiment(service, tmp_path) -> dict:
     r = service.client.post("/experiments", json=body)
     assert r.status_code == 202, r.text
     return r.json()
-
-
-def _answer(base: str, study_id: str, side: str) -> int:
-    """One participant answers every trial of the study on ``side``; returns how many."""
-    answered = 0
-    p = httpx.Client(base_url=base, timeout=30, follow_redirects=True)
-    try:
-        assert p.post(f"/study/{study_id}/consent", data={"pid": ""}).status_code == 200
-        while True:
-            cfg = _trial(p, study_id)
-            if cfg is None:
-                if f"/study/{study_id}/next" not in p.get(f"/study/{study_id}/trial").text:
-                    return answered
-                assert p.post(f"/study/{study_id}/next").status_code == 200
-                continue
-            r = p.post(f"/study/{study_id}/choice",
-                       json={"trial": cfg["trial"], "side": side, "response_ms": 900})
-            assert r.status_code == 201, r.text
-            answered += 1
-    finally:
-        p.close()
 
 
 def _natural_width(page, selector: str) -> int:
@@ -80,13 +61,7 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            context = browser.new_context(viewport={"width": 1280, "height": 800},
-                                          accept_downloads=True)
-            page = context.new_page()
-            page.set_default_timeout(60_000)
-            page.on("console", lambda m: problems.append(m.text) if m.type == "error"
-                    and not m.text.startswith("Failed to load resource") else None)
-            page.on("pageerror", lambda e: problems.append(str(e)))
+            context, page = _new_page(browser, problems)
 
             # --- sign in, straight into the experiments list ---------------------------------
             page.goto(f"{base}/app/experiments")

@@ -1,197 +1,296 @@
-// Trial viewer of the user study: the original room and the two candidates in three viewports,
-// each an orbit/zoom/pan view, cameras optionally moving together, and the two choice buttons.
-// Everything trial-specific comes from the JSON block #trial-config (opaque mesh URLs only).
+// The one 3D viewer of the service's pages (the study's trials, the web app's scene and job
+// pages): a room from a GLB (the project's one writer: vertex colours, optional `_LABEL` per
+// vertex), lit and drawn both-sided, with orbit / zoom / pan / reset, and views that move
+// together.
+//
+// Needs an import map that names `three` and `three/addons/` (three.js's build and
+// examples/jsm directories, as the pages serve them).
+//
+//   const view = await createViewer(canvasOrElement, {
+//     url,                 // the GLB (required)
+//     fetchOptions,        // given to fetch(): {credentials: 'same-origin'}, {headers: {...}}
+//     background,          // clear colour (default BACKGROUND)
+//     keyboard,            // default true: arrows pan, Shift+arrows orbit, + and - zoom,
+//                          // Home resets (the canvas becomes focusable)
+//   });
+//   view.render(); view.resize(); view.home(); view.dispose();
+//   view.camera, view.controls, view.renderer, view.scene, view.mesh, view.box (world Box3)
+//   view.labels            // Float32Array of the `_LABEL` attribute, or null
+//   view.originalColors()  // linear colours, 3 floats per vertex, as loaded
+//   view.setColors(colours) // linear, 3 floats per vertex; null restores the loaded ones
+//   view.pick(x, y)        // vertex index nearest the surface under client point (x, y), or null
+//   view.labelAt(x, y)     // that vertex's label (0: unlabelled), or null
+//   view.onChange(fn)      // fn(view) after each camera move
+//
+//   // Scene page: colour by category, one legend entry highlighted (others faded):
+//   view.setColors(categoryColors(view.labels, {2: '#8b5a2b', 1: '#c0c0c0'},
+//                                 { highlight: 2, base: null }));   // base: originalColors()
+//                                                                    // keeps the scan's colours
+//   // Job page / study trial: several views of one room, moving together while a box is ticked:
+//   const group = linkViews([original, result], { enabled: () => sync.checked });
+//   group.home();          // one start pose framing the room in the narrowest view
+//
+// Colours are linear light, as three.js works; palette entries are sRGB CSS hex, converted by
+// three.js's own colour management (THREE.Color). The GLB is y-up (its node stands the room
+// upright), so the camera's up is three.js's default +y.
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { copyCameraPose } from './shared/camera_pose.js';
 
-const BACKGROUND = 0xe8e8e8; // keep in sync with --view-bg in study.css
-const cfg = JSON.parse(document.getElementById('trial-config').textContent);
-const statusEl = document.getElementById('status');
-const buttons = Array.from(document.querySelectorAll('button.choice'));
-const syncBox = document.getElementById('sync');
+export const BACKGROUND = 0xe8e8e8; // keep in sync with --view-bg in the pages' CSS
+export const UNLABELLED = '#9a9a9a';
+const FOV = 50;
+// Looking down into the open-top room from a corner, above the walls (y is up).
+const HOME_DIRECTION = new THREE.Vector3(-0.55, 1.05, 0.85).normalize();
+const FADE_TO = new THREE.Color(0xbebebe);
 
-const state = {
-  ready: false, drawn: {}, views: [], syncing: false, shownAt: 0, sent: false,
-  pageStart: performance.now(), box: null, atHome: true,
-};
-window.studyViewer = state; // read by the browser test (readiness only)
-
-function makeView(key) {
-  const figure = document.getElementById(`view-${key}`);
-  const canvas = figure.querySelector('canvas');
-  const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
-  renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
-  const scene = new THREE.Scene();
-  scene.background = new THREE.Color(BACKGROUND);
-  const camera = new THREE.PerspectiveCamera(50, 1, 0.01, 1000);
-  camera.up.set(0, 0, 1); // scans are z-up
-  const headlight = new THREE.DirectionalLight(0xffffff, 0.45 * Math.PI);
-  camera.add(headlight);
-  headlight.position.set(0.3, 0.6, 0.2);
-  scene.add(camera);
-  scene.add(new THREE.AmbientLight(0xffffff, 0.7 * Math.PI));
-  const controls = new OrbitControls(camera, canvas);
-  controls.screenSpacePanning = true;
-  const view = { key, canvas, renderer, scene, camera, controls, home: null };
-  controls.addEventListener('change', () => onChange(view));
-  return view;
-}
-
-function resize(view) {
-  const w = Math.max(1, view.canvas.clientWidth);
-  const h = Math.max(1, view.canvas.clientHeight);
-  view.renderer.setSize(w, h, false);
-  view.camera.aspect = w / h;
-  view.camera.updateProjectionMatrix();
-}
-
-function render(view) {
-  view.renderer.render(view.scene, view.camera);
-}
-
-function renderAll() {
-  for (const v of state.views) render(v);
-}
-
-function onChange(source) {
-  if (syncBox.checked && !state.syncing) {
-    state.syncing = true;
-    for (const v of state.views) {
-      if (v !== source) copyCameraPose(v, source);
-    }
-    state.syncing = false;
-    renderAll();
-  } else {
-    render(source);
+async function fetchGlb(url, fetchOptions) {
+  const res = await fetch(url, { credentials: 'same-origin', ...(fetchOptions || {}) });
+  if (!res.ok) {
+    let detail = `HTTP ${res.status}`;
+    try { detail = (await res.json()).detail || detail; } catch (_) { /* not JSON */ }
+    throw new Error(detail);
   }
+  return res.arrayBuffer();
 }
 
-function homePose(box, aspect) {
+// The start pose for a room whose world box is `box`, seen through a camera of `aspect`: its
+// bounding sphere fits the narrower of the two fields of view (the vertical one on a wide
+// canvas, the horizontal one on a tall phone canvas).
+export function homePose(box, aspect) {
   const center = box.getCenter(new THREE.Vector3());
-  const size = box.getSize(new THREE.Vector3());
-  const radius = Math.max(size.length() / 2, 1e-3);
-  // Looking down into the (open-top) room from a corner, above the walls.
-  const dir = new THREE.Vector3(-0.55, -0.85, 1.05).normalize();
-  // The bounding sphere fits the narrower of the two fields of view: the vertical one on a wide
-  // canvas, the horizontal one on a tall (phone) canvas.
-  const halfV = THREE.MathUtils.degToRad(50) / 2;
+  const radius = Math.max(box.getSize(new THREE.Vector3()).length() / 2, 1e-3);
+  const halfV = THREE.MathUtils.degToRad(FOV) / 2;
   const halfH = Math.atan(Math.tan(halfV) * aspect);
   const distance = radius / Math.sin(Math.min(halfV, halfH));
-  return { target: center, position: center.clone().addScaledVector(dir, distance), radius };
+  return { target: center, position: center.clone().addScaledVector(HOME_DIRECTION, distance), radius };
 }
 
-function narrowestAspect() {
-  return Math.min(...state.views.map((v) => v.camera.aspect));
-}
-
-function goHome() {
-  // The synchronised views share one pose: it must frame the room in the narrowest of them.
-  const home = homePose(state.box, narrowestAspect());
-  state.syncing = true;
-  for (const v of state.views) { v.home = home; applyHome(v); }
-  state.syncing = false;
-  state.atHome = true;
-}
-
-// For the browser test: the largest |x| or |y| of the room's box corners in each view's
-// normalised device coordinates (<= 1: the whole room is on the canvas).
-state.framing = () => state.views.map((v) => {
-  const b = state.box;
-  let worst = 0;
-  for (const x of [b.min.x, b.max.x]) for (const y of [b.min.y, b.max.y]) for (const z of [b.min.z, b.max.z]) {
-    const p = new THREE.Vector3(x, y, z).project(v.camera);
-    worst = Math.max(worst, Math.abs(p.x), Math.abs(p.y));
+// Linear colours (3 floats per vertex) from labels and a palette {id: '#rrggbb'} (ids missing from it get
+// `fallback`). With `highlight` set, every other label is faded towards light grey; with `base`
+// (linear, 3 floats per vertex, e.g. view.originalColors()) the colours are those, only faded.
+export function categoryColors(labels, palette, { highlight = null, base = null, fallback = UNLABELLED } = {}) {
+  if (!labels) throw new Error('this mesh has no labels');
+  const lut = new Map();
+  for (const [id, hex] of Object.entries(palette || {})) lut.set(Number(id), new THREE.Color(hex));
+  const other = new THREE.Color(fallback);
+  const out = new Float32Array(labels.length * 3);
+  const c = new THREE.Color();
+  for (let i = 0; i < labels.length; i++) {
+    const id = labels[i];
+    if (base) c.setRGB(base[3 * i], base[3 * i + 1], base[3 * i + 2], THREE.LinearSRGBColorSpace);
+    else c.copy(lut.get(id) || other);
+    if (highlight !== null && highlight !== undefined && id !== Number(highlight)) c.lerp(FADE_TO, 0.75);
+    out[3 * i] = c.r; out[3 * i + 1] = c.g; out[3 * i + 2] = c.b;
   }
-  return worst;
-});
-
-function applyHome(view) {
-  const h = view.home;
-  view.camera.position.copy(h.position);
-  view.camera.near = h.radius / 100;
-  view.camera.far = h.radius * 100;
-  view.camera.zoom = 1;
-  view.camera.updateProjectionMatrix();
-  view.controls.target.copy(h.target);
-  view.controls.update();
+  return out;
 }
 
-async function load(view, url) {
-  const gltf = await new GLTFLoader().loadAsync(url);
-  let mesh = null;
-  gltf.scene.traverse((o) => { if (o.isMesh && !mesh) mesh = o; });
-  if (!mesh) throw new Error('empty mesh');
-  const geometry = mesh.geometry;
-  geometry.computeVertexNormals();
-  const material = new THREE.MeshLambertMaterial({ vertexColors: true, side: THREE.DoubleSide });
-  const room = new THREE.Mesh(geometry, material);
-  view.scene.add(room);
-  geometry.computeBoundingBox();
-  return geometry.boundingBox.clone();
-}
+class Viewer {
+  constructor(canvas, gltf, { background = BACKGROUND, keyboard = true } = {}) {
+    this.canvas = canvas;
+    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
+    this.renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
+    this.scene = new THREE.Scene();
+    this.scene.background = new THREE.Color(background);
+    this.camera = new THREE.PerspectiveCamera(FOV, 1, 0.01, 1000);
+    const headlight = new THREE.DirectionalLight(0xffffff, 0.45 * Math.PI);
+    headlight.position.set(0.3, 0.2, 0.6);
+    this.camera.add(headlight);
+    this.scene.add(this.camera);
+    this.scene.add(new THREE.AmbientLight(0xffffff, 0.7 * Math.PI));
 
-async function start() {
-  const keys = ['original', 'left', 'right'];
-  state.views = keys.map(makeView);
-  for (const v of state.views) resize(v);
-  let boxes;
-  try {
-    boxes = await Promise.all(state.views.map((v) => load(v, cfg.meshes[v.key])));
-  } catch (err) {
-    statusEl.textContent = 'Could not load the rooms. Please reload the page.';
-    console.error(err);
-    return;
-  }
-  // One home pose for all three (they are the same room): the union of the boxes.
-  state.box = boxes.reduce((acc, b) => acc.union(b), new THREE.Box3());
-  goHome();
-  renderAll();
-  for (const v of state.views) state.drawn[v.key] = true;
-  for (const v of state.views) v.controls.addEventListener('start', () => { state.atHome = false; });
-  new ResizeObserver(() => {
-    for (const v of state.views) resize(v);
-    if (state.atHome) goHome(); // a rotated phone still starts from the whole room
-    renderAll();
-  }).observe(document.querySelector('.views'));
-  document.getElementById('reset').addEventListener('click', () => {
-    goHome();
-    renderAll();
-  });
-  syncBox.addEventListener('change', () => { if (syncBox.checked) onChange(state.views[0]); });
-  for (const b of buttons) b.disabled = false;
-  statusEl.textContent = '';
-  state.shownAt = performance.now();
-  state.ready = true;
-  document.body.dataset.ready = '1';
-}
+    let mesh = null;
+    gltf.scene.traverse((o) => { if (o.isMesh && !mesh) mesh = o; });
+    if (!mesh) throw new Error('the file holds no mesh');
+    this.mesh = mesh;
+    this.geometry = mesh.geometry;
+    if (!this.geometry.getAttribute('normal')) this.geometry.computeVertexNormals();
+    const n = this.geometry.getAttribute('position').count;
+    const loaded = this.geometry.getAttribute('color');
+    this.loadedColors = new Float32Array(n * 3);
+    if (loaded) {
+      for (let i = 0; i < n; i++) {
+        this.loadedColors[3 * i] = loaded.getX(i);
+        this.loadedColors[3 * i + 1] = loaded.getY(i);
+        this.loadedColors[3 * i + 2] = loaded.getZ(i);
+      }
+    } else {
+      this.loadedColors.fill(0.45);
+    }
+    this.geometry.setAttribute('color', new THREE.BufferAttribute(this.loadedColors.slice(), 3));
+    const labels = this.geometry.getAttribute('_label');
+    this.labels = labels ? Float32Array.from({ length: n }, (_, i) => labels.getX(i)) : null;
+    // Scans are open, single-sided surfaces: both sides are drawn.
+    mesh.material = new THREE.MeshLambertMaterial({ vertexColors: true, side: THREE.DoubleSide });
+    this.scene.add(gltf.scene);
+    gltf.scene.updateMatrixWorld(true);
+    this.box = new THREE.Box3().setFromObject(gltf.scene);
 
-async function choose(side) {
-  if (state.sent || !state.ready) return;
-  state.sent = true;
-  for (const b of buttons) b.disabled = true;
-  // From the trial's first showing, across reloads: the server's elapsed time when it sent this
-  // page plus this page's own clock since.
-  const responseMs = Math.round((cfg.shownMs || 0) + performance.now() - state.pageStart);
-  statusEl.textContent = 'Saving\u2026';
-  try {
-    const res = await fetch(cfg.choiceUrl, {
-      method: 'POST',
-      headers: { 'Content-Type': 'application/json' },
-      credentials: 'same-origin',
-      body: JSON.stringify({ trial: cfg.trial, side, response_ms: responseMs }),
+    this.controls = new OrbitControls(this.camera, canvas);
+    this.controls.screenSpacePanning = true;
+    this.listeners = [];
+    this.atHome = true;
+    this.homeFn = () => this.applyPose(homePose(this.box, this.camera.aspect));
+    this.controls.addEventListener('start', () => { this.atHome = false; });
+    this.controls.addEventListener('change', () => this.changed());
+    if (keyboard) this.listenToKeys();
+    this.resizeObserver = new ResizeObserver(() => {
+      this.resize();
+      if (this.atHome) this.home(); // a rotated phone still starts from the whole room
+      this.render();
     });
-    if (!res.ok) throw new Error(`HTTP ${res.status}`);
-    const body = await res.json();
-    window.location.assign(body.next || cfg.nextUrl);
-  } catch (err) {
-    console.error(err);
-    statusEl.textContent = 'Your answer could not be saved. Please try again.';
-    state.sent = false;
-    for (const b of buttons) b.disabled = false;
+    this.resizeObserver.observe(canvas);
+    this.resize();
+    this.home();
+  }
+
+  listenToKeys() {
+    const canvas = this.canvas;
+    if (!canvas.hasAttribute('tabindex')) canvas.tabIndex = 0;
+    this.controls.listenToKeyEvents(canvas);
+    this.controls.keyPanSpeed = 20;
+    canvas.addEventListener('keydown', (e) => {
+      if (e.key === '+' || e.key === '=' || e.key === '-') {
+        const offset = this.camera.position.clone().sub(this.controls.target);
+        offset.multiplyScalar(e.key === '-' ? 1.15 : 1 / 1.15);
+        this.camera.position.copy(this.controls.target).add(offset);
+        this.atHome = false;
+        this.controls.update();
+        e.preventDefault();
+      } else if (e.key === 'Home') {
+        this.home();
+        this.changed();
+        e.preventDefault();
+      }
+    });
+  }
+
+  changed() {
+    this.render();
+    for (const f of this.listeners) f(this);
+  }
+
+  onChange(fn) { this.listeners.push(fn); }
+
+  applyPose(pose) {
+    this.camera.position.copy(pose.position);
+    this.camera.near = pose.radius / 100;
+    this.camera.far = pose.radius * 100;
+    this.camera.zoom = 1;
+    this.camera.updateProjectionMatrix();
+    this.controls.target.copy(pose.target);
+    this.controls.update();
+  }
+
+  // Back to the start pose (the group's, once linked).
+  home() {
+    this.homeFn();
+    this.atHome = true;
+    this.render();
+  }
+
+  resize() {
+    const w = Math.max(1, this.canvas.clientWidth);
+    const h = Math.max(1, this.canvas.clientHeight);
+    this.renderer.setSize(w, h, false);
+    this.camera.aspect = w / h;
+    this.camera.updateProjectionMatrix();
+  }
+
+  render() { this.renderer.render(this.scene, this.camera); }
+
+  originalColors() { return this.loadedColors.slice(); }
+
+  setColors(colours) {
+    const attr = this.geometry.getAttribute('color');
+    const src = colours || this.loadedColors;
+    if (src.length !== attr.array.length) {
+      throw new Error(`expected ${attr.array.length / 3} colours, got ${src.length / 3}`);
+    }
+    attr.array.set(src);
+    attr.needsUpdate = true;
+    this.render();
+  }
+
+  pick(clientX, clientY) {
+    const r = this.canvas.getBoundingClientRect();
+    const ndc = new THREE.Vector2(((clientX - r.left) / r.width) * 2 - 1, -((clientY - r.top) / r.height) * 2 + 1);
+    const ray = new THREE.Raycaster();
+    ray.setFromCamera(ndc, this.camera);
+    const hit = ray.intersectObject(this.mesh, false)[0];
+    if (!hit || !hit.face) return null;
+    const local = this.mesh.worldToLocal(hit.point.clone());
+    const pos = this.geometry.getAttribute('position');
+    const p = new THREE.Vector3();
+    let best = null;
+    let bestD = Infinity;
+    for (const v of [hit.face.a, hit.face.b, hit.face.c]) {
+      const d = p.fromBufferAttribute(pos, v).distanceToSquared(local);
+      if (d < bestD) { bestD = d; best = v; }
+    }
+    return best;
+  }
+
+  labelAt(clientX, clientY) {
+    const v = this.pick(clientX, clientY);
+    return v === null ? null : (this.labels ? this.labels[v] : 0);
+  }
+
+  dispose() {
+    this.resizeObserver.disconnect();
+    this.controls.dispose();
+    this.geometry.dispose();
+    this.mesh.material.dispose();
+    this.renderer.dispose();
   }
 }
 
-for (const b of buttons) b.addEventListener('click', () => choose(b.dataset.side));
-start();
+// A viewer in `container` (a canvas, or an element whose first canvas is used; one is added if
+// it holds no canvas) showing the GLB at `options.url`. Rejects with the server's sentence when the
+// fetch fails.
+export async function createViewer(container, options = {}) {
+  if (!options.url) throw new Error('createViewer needs options.url');
+  let canvas = container instanceof HTMLCanvasElement ? container : container.querySelector('canvas');
+  if (!canvas) {
+    canvas = document.createElement('canvas');
+    container.appendChild(canvas);
+  }
+  const data = await fetchGlb(options.url, options.fetchOptions);
+  const gltf = await new GLTFLoader().parseAsync(data, '');
+  return new Viewer(canvas, gltf, options);
+}
+
+// Views of one room that keep one camera pose while `enabled()` is true, and share one start
+// pose: the union of their boxes framed in the narrowest of them.
+export function linkViews(views, { enabled = () => true } = {}) {
+  let busy = false;
+  const group = {
+    views,
+    box() { return views.reduce((acc, v) => acc.union(v.box), new THREE.Box3()); },
+    home() {
+      const pose = homePose(group.box(), Math.min(...views.map((v) => v.camera.aspect)));
+      busy = true;
+      for (const v of views) { v.applyPose(pose); v.atHome = true; v.render(); }
+      busy = false;
+    },
+    renderAll() { for (const v of views) v.render(); },
+    // Give every view the pose of `source` (e.g. when moving together is switched back on).
+    follow(source) {
+      busy = true;
+      for (const o of views) if (o !== source) { copyCameraPose(o, source); o.atHome = source.atHome; o.render(); }
+      busy = false;
+    },
+  };
+  for (const v of views) {
+    v.homeFn = () => group.home();
+    v.controls.addEventListener('start', () => { if (enabled()) for (const o of views) o.atHome = false; });
+    v.onChange((source) => {
+      if (busy || !enabled()) return;
+      group.follow(source);
+    });
+  }
+  group.home();
+  return group;
+}

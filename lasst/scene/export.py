@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import io
+import json
 import os
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -96,27 +99,210 @@ def _checked(scene, colors: np.ndarray) -> np.ndarray:
     return np.clip(c, 0.0, 1.0)
 
 
-def _rgba8(c: np.ndarray) -> np.ndarray:
-    return np.concatenate([np.round(c * 255.0), np.full((len(c), 1), 255.0)], axis=1
-                          ).astype(np.uint8)
+# --------------------------------------------------------------------------------------------
+# GLB: the one writer of binary glTF (the CLI's exports, the service's and the study's viewers)
+
+GLB_MAGIC = 0x46546C67  # "glTF"
+_CHUNK_JSON = 0x4E4F534A
+_CHUNK_BIN = 0x004E4942
+#: The JSON chunk is padded to a whole number of these bytes: the text of the accessors' bounds
+#: differs by a few characters between meshes, so its length would otherwise tell them apart
+#: (the study's viewer must not reveal a condition through a file's size).
+JSON_BLOCK = 1024
+#: The custom vertex attribute holding each vertex's NYU40 id (float32, exact below 2**24):
+#: glTF leaves attributes starting with an underscore to the application; three.js's loader
+#: names it ``_label`` on the geometry.
+LABEL_ATTRIBUTE = "_LABEL"
+#: glTF is y-up; lasst's scene frame is z-up: x stays, z becomes y, y becomes -z.
+Y_UP_FROM_SCENE = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+_FLOAT, _USHORT, _UINT = 5126, 5123, 5125
+_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+
+
+def _glb_inputs(vertices, faces, colors, labels, uv):
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+        raise ValueError(f"vertices must have shape (n, 3) with n > 0, got {v.shape}")
+    n = len(v)
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise ValueError(f"faces must have shape (m, 3) with m > 0, got {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"faces must hold integer vertex indices, got dtype {f.dtype}")
+    if f.min() < 0 or f.max() >= n:
+        raise ValueError(f"face indices must lie in 0..{n - 1}, got range {f.min()}..{f.max()}")
+    if not np.isfinite(v).all():
+        raise ValueError("vertices must be finite, got NaN or infinite values")
+    out = {"v": v, "f": f}
+    if colors is not None:
+        c = np.asarray(colors, dtype=np.float64)
+        if c.shape != (n, 3):
+            raise ValueError(f"colors must have shape ({n}, 3), got {c.shape}")
+        if not np.isfinite(c).all():
+            raise ValueError("colors must be finite, got NaN or infinite values")
+        out["c"] = np.clip(c, 0.0, 1.0)
+    if labels is not None:
+        lab = np.asarray(labels)
+        if lab.shape != (n,) or not np.issubdtype(lab.dtype, np.integer):
+            raise ValueError(f"labels must be ({n},) integers, got {lab.shape} {lab.dtype}")
+        if len(lab) and (lab.min() < 0 or lab.max() >= 2 ** 24):
+            raise ValueError(f"labels must lie in 0..{2 ** 24 - 1}, got {lab.min()}..{lab.max()}")
+        out["labels"] = lab
+    if uv is not None:
+        t = np.asarray(uv, dtype=np.float64)
+        if t.shape != (n, 2) or not np.isfinite(t).all():
+            raise ValueError(f"uv must be finite with shape ({n}, 2), got {t.shape}")
+        out["uv"] = t
+    return out
+
+
+def glb_bytes(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None = None, *,
+              labels: np.ndarray | None = None, to_y_up: np.ndarray | None = None,
+              uv: np.ndarray | None = None, texture_png: bytes | None = None) -> bytes:
+    """One triangle mesh as binary glTF 2.0 (GLB), in the vertex order given.
+
+    Args:
+        vertices: ``(n, 3)`` coordinates, stored as float32 ``POSITION``.
+        faces: ``(m, 3)`` 0-based indices, stored as uint32.
+        colors: ``(n, 3)`` sRGB-encoded in [0, 1] (what lasst holds), or None. Stored as
+            ``COLOR_0`` in linear light, as glTF defines it, normalised uint16 RGBA (16 bits keep
+            the dark tones that 8 linear bits band).
+        labels: ``(n,)`` integer ids, stored as the float32 attribute :data:`LABEL_ATTRIBUTE`.
+        to_y_up: ``(3, 3)`` rotation from the vertices' frame to glTF's y-up one, written as the
+            node's matrix (omitted when it is the identity), so that engines and three.js show
+            the room upright while the vertex data stays in the frame given.
+        uv: ``(n, 2)`` texture coordinates with v up (OBJ's convention; flipped for glTF),
+            with ``texture_png`` the PNG of the base-colour texture.
+
+    The JSON chunk's length is a multiple of :data:`JSON_BLOCK`. Raises ``ValueError`` on bad
+    shapes or values.
+    """
+    from lasst.scene.textured import srgb_to_linear
+
+    if (uv is None) != (texture_png is None):
+        raise ValueError("uv and texture_png go together: give both or neither")
+    x = _glb_inputs(vertices, faces, colors, labels, uv)
+    v32 = np.ascontiguousarray(x["v"], dtype="<f4")
+    n = len(v32)
+    blobs: list[bytes] = []
+    views: list[dict] = []
+    accessors: list[dict] = []
+
+    def add(data: bytes, target: int | None = None) -> int:
+        offset = sum(len(b) for b in blobs)
+        blobs.append(data + b"\0" * (-len(data) % 4))   # every view starts 4-byte aligned
+        view = {"buffer": 0, "byteOffset": offset, "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        views.append(view)
+        return len(views) - 1
+
+    def accessor(data: np.ndarray, component: int, kind: str, target: int, **extra) -> int:
+        accessors.append({"bufferView": add(data.tobytes(), target), "componentType": component,
+                          "count": int(len(data)), "type": kind, **extra})
+        return len(accessors) - 1
+
+    attributes = {"POSITION": accessor(v32, _FLOAT, "VEC3", _ARRAY_BUFFER,
+                                       min=[float(a) for a in v32.min(axis=0)],
+                                       max=[float(a) for a in v32.max(axis=0)])}
+    if "c" in x:
+        rgba = np.full((n, 4), 65535, dtype="<u2")
+        rgba[:, :3] = np.round(srgb_to_linear(x["c"]) * 65535.0)
+        attributes["COLOR_0"] = accessor(rgba, _USHORT, "VEC4", _ARRAY_BUFFER, normalized=True)
+    if "uv" in x:
+        st = np.stack([x["uv"][:, 0], 1.0 - x["uv"][:, 1]], axis=1).astype("<f4")
+        attributes["TEXCOORD_0"] = accessor(st, _FLOAT, "VEC2", _ARRAY_BUFFER)
+    if "labels" in x:
+        attributes[LABEL_ATTRIBUTE] = accessor(x["labels"].astype("<f4"), _FLOAT, "SCALAR",
+                                               _ARRAY_BUFFER)
+    indices = accessor(np.ascontiguousarray(x["f"], dtype="<u4").ravel(), _UINT, "SCALAR",
+                       _ELEMENT_ARRAY_BUFFER)
+    primitive = {"attributes": attributes, "indices": indices, "mode": 4}
+    node: dict = {"mesh": 0}
+    if to_y_up is not None:
+        r = np.asarray(to_y_up, dtype=np.float64)
+        if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-9):
+            raise ValueError(f"to_y_up must be a (3, 3) rotation, got {r.tolist()}")
+        if not np.allclose(r, np.eye(3), atol=1e-12):
+            m = np.eye(4)
+            m[:3, :3] = r
+            node["matrix"] = [float(a) for a in m.T.ravel()]   # glTF matrices are column-major
+    gltf: dict = {
+        # A neutral generator name: the study's blindness audit checks the JSON for method names.
+        "asset": {"version": "2.0", "generator": "scene export"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [node],
+        "meshes": [{"primitives": [primitive]}],
+    }
+    if texture_png is not None:
+        image_view = add(bytes(texture_png))
+        gltf.update(
+            images=[{"bufferView": image_view, "mimeType": "image/png"}],
+            samplers=[{"magFilter": 9729, "minFilter": 9987}],
+            textures=[{"sampler": 0, "source": 0}],
+            materials=[{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0},
+                                                 "metallicFactor": 0.0}}])
+        primitive["material"] = 0
+    binary = b"".join(blobs)
+    gltf.update(buffers=[{"byteLength": len(binary)}], bufferViews=views, accessors=accessors)
+    raw = json.dumps(gltf, separators=(",", ":")).encode("utf-8")
+    json_chunk = raw + b" " * (-len(raw) % JSON_BLOCK)
+    total = 12 + 8 + len(json_chunk) + 8 + len(binary)
+    return b"".join([struct.pack("<III", GLB_MAGIC, 2, total),
+                     struct.pack("<II", len(json_chunk), _CHUNK_JSON), json_chunk,
+                     struct.pack("<II", len(binary), _CHUNK_BIN), binary])
+
+
+def parse_glb(data: bytes) -> tuple[dict, bytes]:
+    """The JSON document and the binary chunk of a GLB; ``ValueError`` if it is not one."""
+    if len(data) < 28:
+        raise ValueError(f"a GLB has at least 28 bytes, got {len(data)}")
+    magic, version, total = struct.unpack_from("<III", data, 0)
+    if magic != GLB_MAGIC or version != 2 or total != len(data):
+        raise ValueError(f"not a glTF 2.0 binary of {len(data)} bytes (magic {magic:#x}, "
+                         f"version {version}, length {total})")
+    jlen, jtype = struct.unpack_from("<II", data, 12)
+    if jtype != _CHUNK_JSON or 20 + jlen + 8 > len(data):
+        raise ValueError("the first GLB chunk is not a JSON chunk within the file")
+    doc = json.loads(data[20:20 + jlen])
+    off = 20 + jlen
+    blen, btype = struct.unpack_from("<II", data, off)
+    if btype != _CHUNK_BIN or off + 8 + blen > len(data):
+        raise ValueError("the second GLB chunk is not a binary chunk within the file")
+    return doc, data[off + 8:off + 8 + blen]
+
+
+def scene_to_y_up(scene) -> np.ndarray:
+    """The rotation from ``scene.input_vertices()``'s frame to glTF's y-up frame."""
+    if scene.frame is None:
+        return Y_UP_FROM_SCENE
+    # input = R scene  ->  world = Y scene = Y R^T input
+    return Y_UP_FROM_SCENE @ np.asarray(scene.frame.rotation).T
+
+
+def scene_glb_bytes(scene, colors: np.ndarray | None = None, labels: bool = True) -> bytes:
+    """A scene as GLB: its vertices in the file's own frame, turned upright by the node.
+
+    ``colors`` (sRGB, default the scene's own) are clipped to [0, 1]; ``labels`` adds the
+    scene's labels as :data:`LABEL_ATTRIBUTE`. Every GLB of one scene has the same geometry,
+    bounds and JSON length whatever its colours.
+    """
+    c = scene.colors if colors is None else _checked(scene, colors)
+    return glb_bytes(scene.input_vertices(), scene.faces, c,
+                     labels=np.asarray(scene.labels) if labels else None,
+                     to_y_up=scene_to_y_up(scene))
 
 
 def write_glb(path: str | os.PathLike, scene, colors: np.ndarray) -> Path:
-    """One mesh with vertex colours as GLB, in the input's frame and units, atomically.
+    """One mesh with vertex colours and labels as GLB, in the input's frame, atomically.
 
     Vertices and faces are the scene's, in its order, turned back into the file's frame
-    (``scene.input_vertices()``), so a y-up GLB comes back y-up with the same vertex count.
-    ``COLOR_0`` holds linear-light values, as the glTF specification defines it (lasst's
-    colours are sRGB-encoded and are decoded on writing), 8 bits per channel.
+    (``scene.input_vertices()``), so a y-up GLB comes back y-up with the same vertex count; a
+    file of another up axis gets the node rotation that stands it upright in glTF's y-up world.
+    ``COLOR_0`` holds linear-light values (see :func:`glb_bytes`).
     """
-    import trimesh
-
-    from lasst.scene.textured import srgb_to_linear
-
-    c = _checked(scene, colors)
-    mesh = trimesh.Trimesh(scene.input_vertices(), scene.faces,
-                           vertex_colors=_rgba8(srgb_to_linear(c)), process=False)
-    data = mesh.export(file_type="glb")
+    data = scene_glb_bytes(scene, colors)
     dest = Path(path)
     with atomic_open(dest, "wb") as fh:
         fh.write(data)
@@ -196,7 +382,6 @@ def write_baked_glb(path: str | os.PathLike, scene, colors: np.ndarray,
     from xatlas, whose charts split vertices at their seams, so that file can hold more
     vertices than the input.
     """
-    import trimesh
     from PIL import Image
 
     c = _checked(scene, colors)
@@ -214,12 +399,10 @@ def write_baked_glb(path: str | os.PathLike, scene, colors: np.ndarray,
         uv = uv.astype(np.float64)
         vertices, c = vertices[vmap], c[vmap]
         h = w = size or 1024
-    image = bake_colors(uv, faces, c, (h, w))
-    material = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(image),
-                                                   baseColorFactor=[255, 255, 255, 255])
-    mesh = trimesh.Trimesh(vertices, faces, process=False,
-                           visual=trimesh.visual.TextureVisuals(uv=uv, material=material))
-    data = mesh.export(file_type="glb")
+    png = io.BytesIO()
+    Image.fromarray(bake_colors(uv, faces, c, (h, w))).save(png, format="PNG")
+    data = glb_bytes(vertices, faces, uv=uv, texture_png=png.getvalue(),
+                     to_y_up=scene_to_y_up(scene))
     dest = Path(path)
     with atomic_open(dest, "wb") as fh:
         fh.write(data)

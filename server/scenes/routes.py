@@ -10,6 +10,7 @@ from fastapi.responses import Response
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import DATASETS, Dataset
 from server.core.text import SceneIdPath
+from server.core.viewer_mesh import GLB_MEDIA_TYPE, gz_response
 from server.scenes import service
 from server.scenes.schemas import SceneList, ScenePublic
 from server.scenes.uploads import receive_multipart
@@ -89,6 +90,21 @@ def list_scenes(
 @router.get("/scenes/{scene_id}", response_model=ScenePublic)
 def get_scene(scene_id: SceneIdPath, session: SessionDep):
     return ScenePublic.from_stored(service.get_scene(session, scene_id))
+
+
+@router.get("/scenes/{scene_id}/mesh.glb", response_class=Response,
+            summary="The scene as GLB for a 3D viewer",
+            responses={200: {"content": {GLB_MEDIA_TYPE: {}},
+                             "description": "binary glTF, gzip-encoded when accepted"}})
+def scene_mesh(scene_id: SceneIdPath, request: Request, session: SessionDep,
+               settings: SettingsDep) -> Response:
+    """The scene's mesh as binary glTF: its vertices in the uploaded file's order and frame
+    (the node turns them to glTF's y-up), `COLOR_0` its own colours in linear light, and the
+    NYU40 label of every vertex as the float attribute `_LABEL`. Built on the first request and
+    kept in storage; sent gzip-encoded to a client that accepts it."""
+    storage = settings.storage
+    key = service.scene_mesh_key(session, storage, scene_id)
+    return gz_response(storage, key, request.headers.get("accept-encoding", ""), GLB_MEDIA_TYPE)
 
 
 @router.delete("/scenes/{scene_id}", status_code=status.HTTP_204_NO_CONTENT,

@@ -29,7 +29,8 @@ from server.core.text import MAX_NAME, preview, text_problem
 from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile, StagedUpload
 
-__all__ = ["create_scene", "create_scene_from_upload", "delete_scene", "get_scene", "list_scenes"]
+__all__ = ["create_scene", "create_scene_from_upload", "delete_scene", "get_scene", "list_scenes",
+           "scene_mesh_key"]
 
 #: The parts of a scene upload (``POST /scenes``, and the web app's form with its own extra).
 #: ``labels`` is a file, or the value ``auto`` (predict them: ``AUTO_LABELS``).
@@ -38,6 +39,8 @@ UPLOAD_FIELDS = frozenset({"dataset", "name", "labels"})
 AUTO_LABELS = "auto"
 #: Where predicted labels are stored in a scene's directory (their sidecar beside them).
 AUTO_LABELS_FILE = "mesh.txt"
+#: The viewer's GLB of a scene, built on first request, in its directory (deleted with it).
+VIEWER_MESH_FILE = "viewer.glb.gz"
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb")
 LABEL_SUFFIXES = (".labels.ply", ".ply", ".txt", ".npy", ".xml")
@@ -226,6 +229,16 @@ def predict_labels(scene, mesh_name: str):
     result = label_scene(scene)
     result.provenance["scene"]["source"] = mesh_name
     return result
+
+
+def scene_mesh_key(session: Session, storage: Storage, scene_id: str) -> str:
+    """The storage key of the scene's gzipped GLB for the viewer (original colours, labels as
+    ``_LABEL``), built from its stored files on first use."""
+    from server.core.viewer_mesh import cached_gz, scene_glb
+
+    scene = get_scene(session, scene_id)
+    key = storage.scene_file_ref(scene.id, VIEWER_MESH_FILE)
+    return cached_gz(storage, key, lambda: scene_glb(storage, scene))
 
 
 def list_scenes(session: Session, limit: int, offset: int, dataset: str | None = None):

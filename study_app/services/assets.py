@@ -1,15 +1,14 @@
 """The meshes a participant's browser fetches: opaque tokens and their GLB cache."""
 from __future__ import annotations
 
-import gzip
-import tempfile
-
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.core.errors import Invalid, NotFound
 from server.core.models import Job, Scene
+from server.core.schemas import SceneStored
 from server.core.storage import Storage
+from server.core.viewer_mesh import cached_gz, result_colors, scene_glb
 from study_app.models import Asset, Study, new_token
 
 
@@ -30,14 +29,12 @@ def asset_file(session: Session, study: Study, token: str, storage: Storage) -> 
     """The storage key of the gzip-compressed GLB of one asset token, built on first use and
     cached in the storage (``study_cache/``), so every server sees the same cache.
 
-    A result asset is converted from the job's ``scene.obj``; an original asset from the
-    scene's uploaded mesh (read with ``lasst.scene.load_scene``, which knows every layout). A
-    mesh that cannot be converted is ``Invalid`` (a 422 naming why), never a server error.
+    Both kinds are the scene's geometry in one layout (``server.core.viewer_mesh``): an original
+    with the scene's colours, a result with those of the job's ``scene.obj``. The three meshes
+    of a trial then have the same length and the same JSON, whatever the condition. No labels:
+    the page does not colour by category. A mesh that cannot be converted is ``Invalid`` (a 422
+    naming why), never a server error.
     """
-    from lasst.scene import SceneError, load_scene
-
-    from study_app import export
-
     if not token or len(token) > 32 or not all(c in "0123456789abcdef" for c in token):
         raise NotFound("no such asset")
     asset = session.get(Asset, token)
@@ -46,31 +43,21 @@ def asset_file(session: Session, study: Study, token: str, storage: Storage) -> 
     out = storage.viewer_mesh_key(token)
     if storage.exists(out):
         return out
+    colors = None
+    if asset.job_id is not None:
+        job = session.get(Job, asset.job_id)
+        obj = storage.result_key(job.result_dir) if job is not None else None
+        if obj is None or not storage.exists(obj):
+            raise NotFound("the result behind this asset is no longer in storage")
+        scene = session.get(Scene, job.scene_id)
+    else:
+        scene = session.get(Scene, asset.scene_id)
+    if scene is None:
+        raise NotFound("no such asset")
     try:
         if asset.job_id is not None:
-            job = session.get(Job, asset.job_id)
-            obj = storage.result_key(job.result_dir) if job is not None else None
-            if obj is None or not storage.exists(obj):
-                raise NotFound("the result behind this asset is no longer in storage")
-            with storage.local_copy(obj) as path:
-                vertices, faces, colors = export.read_obj(path)
-        else:
-            scene = session.get(Scene, asset.scene_id)
-            if scene is None:
-                raise NotFound("no such asset")
-            with storage.local_copy(scene.mesh_path) as path:
-                loaded = load_scene(path)
-            vertices, faces, colors = loaded.vertices, loaded.faces, loaded.colors
-        _store_gz(storage, out, export.glb_bytes(vertices, faces, colors))
-        return out
-    except (export.MeshExportError, SceneError) as exc:
+            colors = result_colors(storage, obj)
+        return cached_gz(storage, out, lambda: scene_glb(
+            storage, SceneStored.model_validate(scene), colors, labels=False))
+    except Invalid as exc:
         raise Invalid(f"this mesh cannot be shown in the viewer: {exc}") from None
-
-
-def _store_gz(storage: Storage, key: str, payload: bytes) -> None:
-    """gzip(payload) through a temporary file, then stored in one write."""
-    with tempfile.TemporaryFile() as fh:
-        with gzip.GzipFile(fileobj=fh, mode="wb", compresslevel=6, mtime=0) as gz:
-            gz.write(payload)
-        fh.seek(0)
-        storage.write(key, fh)

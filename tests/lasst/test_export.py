@@ -70,10 +70,13 @@ def test_bake_on_an_xatlas_atlas_without_uvs(room, tmp_path):
     assert len(mesh.vertices) >= scene.n_vertices           # charts split vertices at seams
     image = np.asarray(mesh.visual.material.baseColorTexture.convert("RGB"))
     sampled = sample_texture(image, np.asarray(mesh.visual.uv))
-    # every atlas vertex is a copy of an input vertex: find it by position
+    # every atlas vertex is a copy of an input vertex: find it by position (this scene is z-up,
+    # so the file's node stands it upright in glTF's y-up world, where trimesh reads it)
     from scipy.spatial import cKDTree
 
-    _, idx = cKDTree(room.vertices).query(np.asarray(mesh.vertices))
+    from lasst.scene.export import Y_UP_FROM_SCENE
+
+    _, idx = cKDTree(room.vertices @ Y_UP_FROM_SCENE.T).query(np.asarray(mesh.vertices))
     same = np.abs(sampled - room.colors[idx]).max(axis=1)
     assert np.median(same) < 0.02
 

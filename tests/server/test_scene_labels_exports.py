@@ -150,8 +150,10 @@ def test_auto_labelled_scan_stylised_and_served_as_obj_glb_ply(pg_service, worke
     colors = read_obj_colors(d / "scene.obj")
     source = load_scene(mesh)
 
-    # The exports are in the input's own frame (y-up here), vertex for vertex.
-    tm = trimesh.load(d / "scene.glb", force="mesh", process=False)
+    # The exports hold the input's own vertices (y-up here), vertex for vertex (the GLB's node
+    # carries the turn to glTF's y-up world, so they are read untransformed).
+    tm = trimesh.load(d / "scene.glb", force="scene", process=False)
+    tm = next(iter(tm.geometry.values()))
     assert len(tm.vertices) == scene["num_vertices"]
     assert np.allclose(tm.vertices, source.input_vertices(), atol=1e-5)
     lin = np.round(srgb_to_linear(np.clip(colors, 0, 1)) * 255)

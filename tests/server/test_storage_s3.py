@@ -173,7 +173,7 @@ def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_cl
 
     from server.core.storage import RESULT_FILES
 
-    from study_app.export import parse_glb
+    from lasst.scene.export import parse_glb
 
     aws, client = s3_server
     db_url = pg_url_for_schema(pg_schema)

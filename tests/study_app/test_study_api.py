@@ -297,6 +297,7 @@ def test_trial_page_is_blind(world, app):
             assert "content-disposition" not in asset.headers
         choose(c, sid, cfg)
     pages.append(c.get("/study/static/viewer.js").text)
+    pages.append(c.get("/study/static/trial.js").text)
     pages.append(c.get("/study/static/study.css").text)
     text_all = "\n".join(pages)
     for word in BLIND_WORDS:

@@ -1,0 +1,100 @@
+"""Meshes for the browsers' 3D viewers: a stored scene as GLB, built once and cached gzipped.
+
+The scenes room (``GET /scenes/{id}/mesh.glb``) and the study's assets build the file the same
+way, with lasst's one GLB writer (:func:`lasst.scene.export.scene_glb_bytes`): the scene's
+geometry in its file's frame, stood upright by the node, with its own colours or a result's.
+Every mesh of one room then has the same geometry, bounds and length, whatever its colours.
+"""
+from __future__ import annotations
+
+import gzip
+import tempfile
+from typing import Callable
+
+import numpy as np
+
+from server.core.errors import Gone, Invalid
+from server.core.scene_files import load_scene_for_job
+from server.core.schemas import SceneStored
+from server.core.storage import Storage
+
+GLB_MEDIA_TYPE = "model/gltf-binary"
+
+
+def scene_glb(storage: Storage, scene_row: SceneStored, colors: np.ndarray | None = None,
+              labels: bool = True) -> bytes:
+    """The scene's GLB with its own colours or ``colors`` (sRGB, one row per vertex of the
+    scene) and, with ``labels``, its ground-truth labels as the ``_LABEL`` attribute.
+
+    ``Gone`` when the scene's files are missing from storage; ``Invalid`` (a sentence) when
+    its mesh cannot be read or ``colors`` does not fit it.
+    """
+    from lasst.scene import SceneError
+    from lasst.scene.export import scene_glb_bytes
+
+    try:
+        scene = load_scene_for_job(storage, scene_row, "gt")
+    except (SceneError, ValueError) as exc:
+        raise Invalid(f"the mesh of scene {scene_row.id!r} cannot be read: {exc}") from None
+    if colors is not None and len(colors) != scene.n_vertices:
+        raise Invalid(f"the result has {len(colors)} vertex colours but scene {scene_row.id!r} "
+                      f"has {scene.n_vertices} vertices")
+    return scene_glb_bytes(scene, colors, labels=labels)
+
+
+def result_colors(storage: Storage, obj_key: str) -> np.ndarray:
+    """The vertex colours (sRGB) of a result's ``scene.obj``, in its scene's vertex order."""
+    from lasst.scene import SceneError, read_obj_colors
+
+    try:
+        with storage.local_copy(obj_key) as path:
+            return read_obj_colors(path)
+    except FileNotFoundError:
+        raise Gone("the result mesh is missing from storage") from None
+    except SceneError as exc:
+        raise Invalid(f"the result mesh cannot be read: {exc}") from None
+
+
+def cached_gz(storage: Storage, key: str, build: Callable[[], bytes]) -> str:
+    """``key``, holding gzip(``build()``), written on first use (in one storage write, so a
+    concurrent reader sees no file or the whole one) and reused afterwards."""
+    if storage.exists(key):
+        return key
+    payload = build()
+    with tempfile.TemporaryFile() as fh:
+        with gzip.GzipFile(fileobj=fh, mode="wb", compresslevel=6, mtime=0) as gz:
+            gz.write(payload)
+        fh.seek(0)
+        storage.write(key, fh)
+    return key
+
+
+def accepts_gzip(accept_encoding: str) -> bool:
+    """Whether an ``Accept-Encoding`` header takes gzip (named, or ``*``, without ``q=0``)."""
+    for item in accept_encoding.lower().split(","):
+        name, _, params = item.strip().partition(";")
+        if name.strip() in ("gzip", "*"):
+            q = params.strip()
+            if q.startswith("q="):
+                try:
+                    return float(q[2:]) > 0
+                except ValueError:
+                    return False
+            return True
+    return False
+
+
+def gz_response(storage: Storage, key: str, accept_encoding: str, media_type: str,
+                filename: str | None = None):
+    """The gzipped file ``key`` as an HTTP response: sent as it is with ``Content-Encoding:
+    gzip`` to a client that accepts it, inflated otherwise."""
+    from starlette.responses import Response
+
+    headers = {"Cache-Control": "private, max-age=3600", "Vary": "Accept-Encoding"}
+    if accepts_gzip(accept_encoding):
+        return storage.response(key, media_type, filename=filename,
+                                headers={**headers, "Content-Encoding": "gzip"})
+    if filename:
+        headers["Content-Disposition"] = f'attachment; filename="{filename}"'
+    with storage.open(key) as raw, gzip.GzipFile(fileobj=raw, mode="rb") as gz:
+        return Response(gz.read(), media_type=media_type, headers=headers)

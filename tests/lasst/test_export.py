@@ -1,6 +1,7 @@
 """Engine-ready exports: scene.glb, scene.ply, the baked texture, and label -> stylize -> GLB."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -145,3 +146,136 @@ def test_stylize_rejects_an_unknown_format_before_running(room, tmp_path, capsys
     assert rc == 2
     assert "unknown output format 'fbx'" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+# --- the one GLB writer ---------------------------------------------------------------------
+
+SCANS = Path(__file__).resolve().parents[2].parent / "shared" / "scans"
+
+
+def _read_back(data):
+    """The GLB through trimesh (an independent reader): untransformed geometry, the node's
+    matrix, linear colours in [0, 1] and the ``_LABEL`` attribute."""
+    import trimesh
+
+    loaded = trimesh.load(trimesh.util.wrap_as_stream(data), file_type="glb", force="scene",
+                          process=False)
+    (name, geom), = loaded.geometry.items()
+    node = loaded.graph.geometry_nodes[name][0]
+    matrix, _ = loaded.graph[node]
+    return geom, np.asarray(matrix)
+
+
+def _accessor(data, name):
+    from lasst.scene.export import parse_glb
+
+    doc, binary = parse_glb(data)
+    acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"][name]]
+    view = doc["bufferViews"][acc["bufferView"]]
+    dtype = {5126: "<f4", 5123: "<u2"}[acc["componentType"]]
+    width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
+    flat = np.frombuffer(binary, dtype, acc["count"] * width, view["byteOffset"])
+    return acc, flat.reshape(acc["count"], width)
+
+
+def test_glb_round_trip_of_a_phone_scan(room):
+    from lasst.scene.export import JSON_BLOCK, LABEL_ATTRIBUTE, glb_bytes, parse_glb
+    from lasst.scene.textured import linear_to_srgb, srgb_to_linear
+
+    rng = np.random.default_rng(3)
+    colours = rng.uniform(0, 1, (len(room.vertices), 3))
+    colours[:10] = [0.0, 0.02, 0.04]   # dark tones: 8 linear bits would band them
+    turn = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+    data = glb_bytes(room.vertices, room.faces, colours, labels=room.labels, to_y_up=turn)
+    geom, matrix = _read_back(data)
+    assert np.abs(np.asarray(geom.vertices) - room.vertices).max() < 1e-5
+    assert np.array_equal(np.asarray(geom.faces), room.faces)
+    assert np.allclose(matrix[:3, :3], turn) and np.allclose(matrix[:3, 3], 0)
+    assert np.array_equal(np.asarray(geom.vertex_attributes[LABEL_ATTRIBUTE]).ravel(), room.labels)
+    # COLOR_0 is linear light, 16 bits: decoded back to sRGB within a fraction of a code value
+    acc, rgba = _accessor(data, "COLOR_0")
+    assert acc["normalized"] and acc["type"] == "VEC4" and (rgba[:, 3] == 65535).all()
+    linear = rgba[:, :3] / 65535.0
+    assert np.abs(linear - srgb_to_linear(colours)).max() <= 0.5 / 65535 + 1e-9
+    assert np.abs(linear_to_srgb(linear) - colours).max() < 0.1 / 255
+    doc, binary = parse_glb(data)
+    jlen = int.from_bytes(data[12:16], "little")
+    assert jlen % JSON_BLOCK == 0
+    assert all(v["byteOffset"] % 4 == 0 for v in doc["bufferViews"])
+    pos = doc["accessors"][0]
+    assert np.allclose(pos["min"], room.vertices.min(axis=0), atol=1e-6)
+    assert np.allclose(pos["max"], room.vertices.max(axis=0), atol=1e-6)
+
+
+def test_glbs_of_one_room_have_one_length_and_one_json(room, tmp_path):
+    """What keeps the study blind: a room's GLBs differ only in their colour bytes, and rooms
+    whose bounds print to different lengths still give one JSON length."""
+    from lasst.scene.export import parse_glb, scene_glb_bytes
+
+    scene = load_scene(write_scan_glb(room, tmp_path / "in.glb"))
+    rng = np.random.default_rng(0)
+    a = scene_glb_bytes(scene, rng.uniform(0, 1, (scene.n_vertices, 3)), labels=False)
+    b = scene_glb_bytes(scene, np.full((scene.n_vertices, 3), 0.5), labels=False)
+    assert len(a) == len(b) and a != b
+    assert parse_glb(a)[0] == parse_glb(b)[0] and a[:a.index(b"BIN")] == b[:b.index(b"BIN")]
+    from lasst.scene.export import glb_bytes
+
+    short = glb_bytes(room.vertices.round(1), room.faces, room.colors)
+    long = glb_bytes(room.vertices + 0.123456789, room.faces, room.colors)
+    assert len(short) == len(long)
+
+
+@pytest.mark.parametrize("change,message", [
+    (dict(vertices=np.zeros((4, 2))), r"vertices must have shape \(n, 3\)"),
+    (dict(vertices=np.zeros((0, 3))), r"vertices must have shape \(n, 3\) with n > 0"),
+    (dict(faces=np.zeros((2, 4), dtype=int)), r"faces must have shape \(m, 3\)"),
+    (dict(faces=np.zeros((0, 3), dtype=int)), r"with m > 0"),
+    (dict(faces=np.array([[0, 1, 4]])), r"face indices must lie in 0..3, got range 0..4"),
+    (dict(faces=np.array([[0, 1, -1]])), r"face indices must lie in 0..3"),
+    (dict(faces=np.array([[0.0, 1.0, 2.0]])), r"faces must hold integer vertex indices"),
+    (dict(vertices=np.array([[0, 0, np.nan], [1, 0, 0], [0, 1, 0], [1, 1, 0]])), "finite"),
+    (dict(colors=np.zeros((3, 3))), r"colors must have shape \(4, 3\), got \(3, 3\)"),
+    (dict(colors=np.full((4, 3), np.inf)), "colors must be finite"),
+    (dict(labels=np.zeros(5, dtype=int)), r"labels must be \(4,\) integers"),
+    (dict(labels=np.zeros(4)), r"labels must be \(4,\) integers"),
+    (dict(labels=np.array([0, 1, -2, 3])), r"labels must lie in 0..16777215, got -2..3"),
+    (dict(to_y_up=np.diag([1.0, 2.0, 1.0])), "to_y_up must be a"),
+    (dict(uv=np.zeros((4, 2))), "uv and texture_png go together"),
+    (dict(uv=np.zeros((3, 2)), texture_png=b"png"), r"uv must be finite with shape \(4, 2\)"),
+])
+def test_glb_bad_input_is_one_sentence(change, message):
+    from lasst.scene.export import glb_bytes
+
+    args = dict(vertices=np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]),
+                faces=np.array([[0, 1, 2], [1, 3, 2]]), colors=np.full((4, 3), 0.5))
+    args.update(change)
+    with pytest.raises(ValueError, match=message):
+        glb_bytes(args.pop("vertices"), args.pop("faces"), args.pop("colors"), **args)
+
+
+def test_real_scan_glb_keeps_every_vertex_label_and_colour():
+    """scene0470_00 (67k vertices, small categories such as bag with 251 vertices): the GLB the
+    viewers get holds it vertex for vertex, upright in glTF's y-up world."""
+    if not (SCANS / "scene0470_00").is_dir():
+        pytest.skip(f"the real ScanNet scans are not at {SCANS} (they live in ../shared/scans "
+                    "beside the repository)")
+    from lasst.scene.export import LABEL_ATTRIBUTE, Y_UP_FROM_SCENE, scene_glb_bytes
+    from lasst.scene.textured import srgb_to_linear
+
+    d = SCANS / "scene0470_00"
+    scene = load_scene(d / "scene0470_00_vh_clean_2.ply",
+                       labels=d / "scene0470_00_vh_clean_2.labels.ply")
+    data = scene_glb_bytes(scene)
+    geom, matrix = _read_back(data)
+    assert len(geom.vertices) == scene.n_vertices == 67465
+    assert np.abs(np.asarray(geom.vertices) - scene.vertices).max() < 1e-5
+    assert np.array_equal(np.asarray(geom.faces), scene.faces)
+    assert np.allclose(matrix[:3, :3], Y_UP_FROM_SCENE)
+    labels = np.asarray(geom.vertex_attributes[LABEL_ATTRIBUTE]).ravel().astype(np.int64)
+    assert np.array_equal(labels, scene.labels)
+    assert (labels == 37).sum() == 251                              # the bag survives
+    world = np.asarray(geom.vertices) @ matrix[:3, :3].T
+    floor = labels == 2
+    assert np.median(world[floor, 1]) < np.percentile(world[~floor, 1], 10)   # floor at the bottom
+    _, rgba = _accessor(data, "COLOR_0")
+    assert np.abs(rgba[:, :3] / 65535.0 - srgb_to_linear(scene.colors)).max() < 1e-4

@@ -63,7 +63,8 @@ def test_scene_mesh_glb_is_upright_with_colours_and_labels(pg_service, scannet_p
         assert r.status_code == 201, r.text
         scene = r.json()
         if source is None:
-            source = load_scene(scan, labels=pg_service.data_dir / "scenes" / scene["id"] / "mesh.txt")
+            predicted = pg_service.data_dir / "scenes" / scene["id"] / "mesh.txt"
+            source = load_scene(scan, labels=predicted)
         cache = pg_service.data_dir / "scenes" / scene["id"] / "viewer.glb.gz"
         assert not cache.exists()
         plain = pg_service.client.get(f"/scenes/{scene['id']}/mesh.glb",

@@ -22,6 +22,11 @@
 //   view.labelAt(x, y)     // that vertex's label (0: unlabelled), or null
 //   view.onChange(fn)      // fn(view) after each camera move
 //
+//   // The service's GLBs: GET /scenes/{id}/mesh.glb (the scan's colours, `_LABEL`) and
+//   // GET /jobs/{id}/result.glb (the result's colours, `_LABEL`), one geometry and frame, so
+//   // they line up when linked. fetch() sends same-origin cookies by default; a bearer token
+//   // goes in fetchOptions: {headers: {Authorization: `Bearer ${token}`}}.
+//
 //   // Scene page: colour by category, one legend entry highlighted (others faded):
 //   view.setColors(categoryColors(view.labels, {2: '#8b5a2b', 1: '#c0c0c0'},
 //                                 { highlight: 2, base: null }));   // base: originalColors()

@@ -164,3 +164,19 @@ def test_label_palette():
     assert pal.shape == (41, 3) and pal.dtype == np.uint8
     assert np.array_equal(pal[0], [0, 0, 0])
     assert len({tuple(c) for c in pal.tolist()}) == 41
+
+
+def test_every_name_lasst_synthetic_exported_before_the_split_is_still_there():
+    """The layout writers moved to lasst.synthetic_layouts; lasst.synthetic re-exports them, so
+    ``from lasst.synthetic import make_room, write_scannet_pair`` and the rest keep working."""
+    import lasst.synthetic as synthetic
+    import lasst.synthetic_layouts as layouts
+
+    before = {"make_room", "make_open_room", "label_palette", "write_scannet_pair",
+              "write_authors_layout", "write_single_ply", "write_obj_with_labels",
+              "write_scenenn", "write_ply", "connected_components"}
+    assert set(synthetic.__all__) == before
+    for name in before:
+        assert callable(getattr(synthetic, name)), name
+    for name in layouts.__all__:
+        assert getattr(synthetic, name) is getattr(layouts, name), name

@@ -257,6 +257,11 @@ def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_cl
         glb_key = f"{PREFIX}/results/{jobs[0]}/{RESULT_FILES['result.glb']}"
         glb = client.get_object(Bucket=BUCKET, Key=glb_key)["Body"].read()
         assert http.get(f"/jobs/{jobs[0]}/result.glb").content == glb
+        # The viewer's scene mesh: built from the store on first request, cached in it.
+        viewer = http.get(f"/scenes/{scene['id']}/mesh.glb", headers={"Accept-Encoding": "gzip"})
+        assert viewer.status_code == 200 and viewer.headers["content-encoding"] == "gzip"
+        assert parse_glb(viewer.content)[0]["accessors"][0]["count"] == len(room.vertices)
+        assert f"{PREFIX}/scenes/{scene['id']}/viewer.glb.gz" in _objects(client)
 
         # The web app serves the same files from the store.
         app = httpx.Client(base_url=url, timeout=60)

@@ -1,5 +1,5 @@
-// The camera pose shared by the study's trial viewer and the web app's viewer, which both keep
-// several orbit views of one room looking from the same place.
+// The camera pose that linked views of one room share (static/viewer.js's linkViews: the study's
+// three trial viewports, the web app's original and result), so they look from the same place.
 
 // Give `view` the pose of `source` (each `{camera, controls}`: a PerspectiveCamera and its
 // OrbitControls): position, orientation, zoom and orbit target. The aspect ratio stays the view's

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Header, Query, status
+from fastapi import APIRouter, Header, Query, Request, status
 from fastapi.responses import FileResponse, Response
 
 from server.core import lifecycle
@@ -11,6 +11,7 @@ from server.core.deps import SessionDep, SettingsDep
 from server.core.models import JobStatus
 from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES, RESULT_MESH
 from server.core.text import JobIdPath, SceneIdQuery
+from server.core.viewer_mesh import accepts_gzip, gz_response
 from server.jobs import service
 from server.jobs.schemas import JobCreate, JobList, JobPublic
 
@@ -64,6 +65,8 @@ def delete_job(job_id: JobIdPath, session: SessionDep, settings: SettingsDep) ->
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
+#: The result file the web app's job page shows in 3D (with the scene's ``mesh.glb``).
+VIEWER_RESULT = "result.glb"
 MESH_DESCRIPTION = "The restyled mesh: `v x y z r g b` lines, the input's vertex order and faces."
 EXPORT_DESCRIPTION = ("The restyled mesh as {fmt}: vertex colours, the input's vertices (order, "
                       "frame and units) and faces.")
@@ -81,13 +84,19 @@ def _add_result_route(name: str) -> None:
     description = (MESH_DESCRIPTION if is_mesh else
                    EXPORT_DESCRIPTION.format(fmt=suffix.upper()) if is_export else "")
 
-    def download(job_id: JobIdPath, session: SessionDep, settings: SettingsDep) -> Response:
+    def download(job_id: JobIdPath, request: Request, session: SessionDep,
+                 settings: SettingsDep) -> Response:
         job = service.get_job(session, job_id)
         key = service.result_key(settings.storage, job, name)
         filename = f"{job_id}-{name}" if is_mesh or is_export else None
+        if name == VIEWER_RESULT and accepts_gzip(request.headers.get("accept-encoding", "")):
+            # What the 3D viewers fetch: gzip halves it, cached beside the file.
+            gz = service.result_glb_gz_key(settings.storage, job)
+            return gz_response(settings.storage, gz, "gzip", media_type, filename=filename)
+        vary = {"Vary": "Accept-Encoding"} if name == VIEWER_RESULT else None
         try:
             # Streamed from the storage in chunks, never read whole into memory.
-            return settings.storage.response(key, media_type, filename=filename)
+            return settings.storage.response(key, media_type, filename=filename, headers=vary)
         except FileNotFoundError:
             raise service.missing_result(job, name) from None
 

@@ -23,7 +23,7 @@ from server.core.storage import RESULT_FILES, Storage
 from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
 from server.jobs.schemas import JobCreate
 
-__all__ = ["delete_job", "get_job", "list_jobs", "result_key", "submit_job"]
+__all__ = ["delete_job", "get_job", "list_jobs", "result_glb_gz_key", "result_key", "submit_job"]
 
 #: Why a job or scene a study shows cannot be deleted: the study's assets are the job's own
 #: result files (not copies), so deleting them would break the study's pages and its export.
@@ -133,6 +133,23 @@ def result_key(storage: Storage, job: JobStored, name: str) -> str:
     if not storage.exists(key):
         raise missing_result(job, name)
     return key
+
+
+def result_glb_gz_key(storage: Storage, job: JobStored) -> str:
+    """The storage key of ``result.glb`` gzipped (beside it, deleted with the job's files),
+    written from it on first use: the file a 3D viewer fetches, about half the size."""
+    from server.core.viewer_mesh import cached_gz
+
+    key = result_key(storage, job, "result.glb")
+
+    def read() -> bytes:
+        try:
+            with storage.open(key) as fh:
+                return fh.read()
+        except FileNotFoundError:
+            raise missing_result(job, "result.glb") from None
+
+    return cached_gz(storage, f"{key}.gz", read)
 
 
 def missing_result(job: JobStored, name: str) -> Gone:

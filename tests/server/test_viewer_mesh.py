@@ -135,8 +135,20 @@ def test_result_glb_has_the_scenes_geometry_labels_and_the_results_colours(
     pg_service.wait_status(job["id"], ("succeeded",), timeout=240)
 
     original = pg_service.client.get(f"/scenes/{scene['id']}/mesh.glb").content
-    result = pg_service.client.get(f"/jobs/{job['id']}/result.glb")
+    stored = pg_service.data_dir / "results" / job["id"] / "scene.glb"
+    plain = pg_service.client.get(f"/jobs/{job['id']}/result.glb",
+                                  headers={"Accept-Encoding": "identity"})
+    assert plain.status_code == 200 and "content-encoding" not in plain.headers
+    assert plain.content == stored.read_bytes() and not stored.with_suffix(".glb.gz").exists()
+    result = pg_service.client.get(f"/jobs/{job['id']}/result.glb",
+                                   headers={"Accept-Encoding": "gzip, br"})
     assert result.status_code == 200 and result.headers["content-type"] == "model/gltf-binary"
+    assert result.headers["content-encoding"] == "gzip"
+    assert "accept-encoding" in result.headers["vary"].lower()
+    assert int(result.headers["content-length"]) < 0.8 * len(plain.content)
+    assert result.content == plain.content                # httpx inflates it
+    assert f'{job["id"]}-result.glb' in result.headers["content-disposition"]
+    assert stored.with_suffix(".glb.gz").is_file()          # cached beside the file
     # The job page shows them side by side: the same world geometry and labels.
     assert np.abs(_world_vertices(result.content) - _world_vertices(original)).max() < 1e-5
     assert np.array_equal(_attribute(result.content, "_LABEL"), _attribute(original, "_LABEL"))
@@ -144,3 +156,14 @@ def test_result_glb_has_the_scenes_geometry_labels_and_the_results_colours(
     got = _attribute(result.content, "COLOR_0")[:, :3] / 65535.0
     assert np.abs(got - srgb_to_linear(np.clip(colours, 0, 1))).max() < 1e-4
     assert not np.allclose(got, _attribute(original, "COLOR_0")[:, :3] / 65535.0, atol=1e-3)
+
+
+@pytest.mark.parametrize("header,gzip_ok", [
+    ("gzip", True), ("gzip, deflate, br", True), ("br, gzip;q=0.5", True), ("*", True),
+    ("gzip;q=0", False), ("gzip; q=0", False), ("identity", False), ("", False),
+    ("gzip;q=x", False), ("x-gzip", False),
+])
+def test_accept_encoding_is_read_as_http_says(header, gzip_ok):
+    from server.core.viewer_mesh import accepts_gzip
+
+    assert accepts_gzip(header) is gzip_ok

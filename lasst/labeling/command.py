@@ -29,15 +29,18 @@ def add_label_parser(sub) -> argparse.ArgumentParser:
                     "vertex (the --labels format of stylize) and LABELS.json describing how.")
     la.add_argument("scene", help="mesh: GLB/glTF, OBJ (+MTL), PLY")
     la.add_argument("-o", "--output", required=True, metavar="LABELS.txt",
-                    help="label file to write (its sidecar goes to LABELS.txt.json)")
+                    help="label file to write (its sidecar goes to LABELS.txt.json, the "
+                         "per-vertex confidence to LABELS.txt.confidence.txt)")
     la.add_argument("--find", nargs="+", default=[], metavar="CATEGORY",
                     help="categories to find: NYU40 names or free text (e.g. sofa table lamp)")
     la.add_argument("--segmenter", default=None, metavar="MODEL",
                     help=f"CLIPSeg model: hub id or local directory (default: "
                          f"{DEFAULT_SEGMENTER_MODEL}, or $LASST_SEGMENTER_MODEL)")
     la.add_argument("--views", type=int, default=24, help="views rendered for --find (default 24)")
-    la.add_argument("--min-confidence", type=float, default=0.5,
-                    help="below this fused score a vertex stays unlabelled (default 0.5)")
+    la.add_argument("--min-confidence", type=float, default=None,
+                    help="below this confidence a vertex stays unlabelled, floor, walls and "
+                         "ceiling as well as --find objects (default: 0.5 for objects, every "
+                         "structure label kept); LABELS.txt.confidence.txt holds each vertex's")
     la.add_argument("--device", default="auto", help="torch device for the segmenter")
     add_scan_options(la)
     return la
@@ -46,12 +49,12 @@ def add_label_parser(sub) -> argparse.ArgumentParser:
 def cmd_label(args: argparse.Namespace) -> int:
     import os
 
-    from lasst.labeling import label_scene, write_label_file
+    from lasst.labeling import confidence_path, label_scene, write_label_file
     from lasst.labeling.objects import resolve_find_terms
     from lasst.labeling.segmenter import DEFAULT_SEGMENTER_MODEL, load_segmenter
     from lasst.scene import load_scene
 
-    if not 0.0 <= args.min_confidence <= 1.0:
+    if args.min_confidence is not None and not 0.0 <= args.min_confidence <= 1.0:
         raise ValueError(f"--min-confidence must lie in [0, 1], got {args.min_confidence}")
     if args.views < 1:
         raise ValueError(f"--views must be at least 1, got {args.views}")
@@ -72,5 +75,5 @@ def cmd_label(args: argparse.Namespace) -> int:
              "" if structure["ceiling_height"] is None
              else f", ceiling at {structure['ceiling_height']:.4g}", structure["walls"])
     labels_path, side = write_label_file(args.output, result)
-    log.info("wrote %s and %s", labels_path, side)
+    log.info("wrote %s, %s and %s", labels_path, side, confidence_path(labels_path))
     return 0

@@ -152,9 +152,11 @@ def decide_labels(scores: np.ndarray, weight: np.ndarray, category_ids: list[int
 
 @dataclass(frozen=True)
 class ObjectResult:
-    """Labels ``(n,) int64`` of the found objects (0 elsewhere) and how they were made."""
+    """Labels ``(n,) int64`` of the found objects (0 elsewhere), ``confidence (n,)`` the fused
+    score of each vertex's best prompt (0 where no view saw it), and how they were made."""
 
     labels: np.ndarray
+    confidence: np.ndarray
     targets: tuple[FindTarget, ...]
     views: int
     seen_vertices: int
@@ -196,5 +198,7 @@ def label_objects(scene, targets: list[FindTarget], segmenter, structure_labels:
     scores, weight = fuse_view_scores(scene.n_vertices, normals, centroids, cams, frags, probs)
     labels = decide_labels(scores, weight, [t.category.id for t in targets], min_confidence)
     labels[np.isin(structure_labels, (1, 2, 22))] = 0
-    return ObjectResult(labels=labels, targets=tuple(targets), views=len(cams),
+    confidence = np.where(weight > 0, scores.max(axis=1), 0.0)
+    return ObjectResult(labels=labels, confidence=confidence, targets=tuple(targets),
+                        views=len(cams),
                         seen_vertices=int((weight > 0).sum()))

@@ -1,21 +1,36 @@
-"""Floor, ceiling and walls from geometry alone: the room's large bounding planes.
+"""Floor, ceiling and walls from geometry alone, made to hold on real scans.
+
+Real scans are not the six planes of a box: floors warp by several centimetres, scanner noise
+tilts many small triangles far from their surface, walls bend, are broken by doors, windows and
+furniture, and have geometry scanned beyond them; a scan may stop below the ceiling. So planes
+only seed each surface, which then grows over the smooth connected surface they touch, within
+bands measured on the scan itself.
 
 1. Up: :func:`lasst.gravity.detect_up_axis` (or a given axis). Heights are measured along it.
-2. Floor: Open3D's RANSAC plane fit (``segment_plane``) on points spread evenly over the area of
-   the near-horizontal faces in the lowest 15 % of the room's height; every face lying in that plane (all three
-   corners within the tolerance, normal within 25 degrees of it) is floor.
+   The tolerance ``tol`` is 1 % of the floor-to-top height.
+2. Floor: a RANSAC plane on points spread evenly over the area of the near-horizontal faces in
+   the lowest 15 % of the height; faces within 2 tol of it seed the floor. The floor's band is
+   six robust standard deviations of those faces' heights about the plane (between 2 and 8 tol:
+   the warp of a real floor). The floor is every smooth connected region of faces leaning less
+   than 60 degrees within that band that the seeds hold a fifth of.
 3. Ceiling: the same in the highest 15 %, kept only when it covers at least 30 % of the floor's
    area (phone scans often have no ceiling, and a high shelf is not one).
-4. Walls: RANSAC planes fitted one after another on the near-vertical faces (each fit removes its
-   inliers); a plane is a wall when it is vertical, spans at least half the floor-to-top height
-   and a quarter of it in width, and bounds the room: at most 3 % of the room's vertices lie
-   beyond it (by more than the tolerance). That last test is what separates a wall from the
-   front of a wardrobe, with the room on both sides of it.
-5. Everything else stays unlabelled (0). A vertex takes the class holding most of the area of its
-   faces.
+4. Walls: RANSAC planes fitted one after another on the near-vertical faces (each fit removes
+   its inliers); a plane is a wall when it is vertical, spans half the floor-to-top height and
+   a quarter of it in width, bounds the floor's footprint (at most 5 % of the floor's area
+   beyond it, the floor coming near it: what is scanned beyond a door or window does not count),
+   and has no parallel wall standing just behind it on a surface of its own (furniture lined
+   up in front of a wall). The walls then take the smooth connected regions of steep faces near
+   their planes (within a band measured on their inliers) that their inliers touch; a picture
+   hung in front of a wall is its own surface and stays off it.
+5. Per vertex: a vertex takes the class holding most of the area of its faces; then an
+   unlabelled vertex at the floor's local height (the median of the nearest floor faces),
+   reached from the floor through such vertices, is floor (noisy triangles, the rounded seam
+   between floor and wall). Everything else stays unlabelled (0).
 
-The tolerance is 1 % of the floor-to-top height (2.6 cm in a 2.6 m room): it takes in scanner
-noise and keeps a picture a few centimetres in front of its wall off the wall.
+Each vertex also gets a confidence in [0, 1] (:func:`_vertex_vote`): how much of its faces'
+area carries its label, weighted by how well each face fits (normal and distance to the band's
+centre). Everything is deterministic for a seed.
 """
 
 from __future__ import annotations
@@ -26,14 +41,24 @@ import numpy as np
 
 from lasst.gravity import AXIS_NAMES, AXIS_VECTORS, UpAxis, detect_up_axis, face_geometry, \
     parse_axis
+from lasst.labeling.surfaces import (face_pairs, ransac_plane, regions_touching, robust_spread,
+                                     smooth_regions, surface_samples)
 
 WALL, FLOOR, CEILING = 1, 2, 22
-_HORIZONTAL = 0.9    # |cos| between a face normal and up for a floor or ceiling face
+_HORIZONTAL = 0.9    # |cos| between a face normal and up for a floor or ceiling seed face
+_LEANING = 0.5       # |cos| above which a noisy face can still be part of a floor or ceiling
 _VERTICAL = 0.25     # |cos| below which a face is part of a wall candidate
+_STEEP = 0.6         # |cos| below which a noisy face can still be part of a wall
 _BAND = 0.15         # floor / ceiling candidates: lowest / highest fraction of the height
-_BEYOND = 0.03       # a wall has at most this fraction of the room's vertices behind it
+_FLOOR_BEYOND = 0.05  # a wall has at most this fraction of the floor's area behind it
 _MAX_PLANES = 40
 _SAMPLES = 4000      # area samples each RANSAC fit runs on
+_SEAM = 2            # tolerances: the width of the rounded floor-wall seam
+_SEAM_RISE = 2       # tolerances: how far the seam rises above the floor
+_OPEN_RISE = 1      # tolerances: how far above the local floor height an open floor vertex lies
+_SEED_TOL = 2         # tolerances: plane inliers that seed the floor or ceiling
+_FLOOR_K = 6          # robust deviations: the floor band, for the warp of a real floor
+_SEED_SHARE = 0.2    # a smooth region joins a surface when this share of its area is seed
 
 
 @dataclass(frozen=True)
@@ -42,6 +67,8 @@ class StructureResult:
 
     Attributes:
         labels: ``(n,) int64``: 1 wall, 2 floor, 22 ceiling, 0 everything else.
+        confidence: ``(n,) float`` in [0, 1]: how sure each vertex's label is (see
+            :func:`_vertex_vote`); 0.5 and above for a vertex all of whose faces are structure.
         up: ``(3,)`` the up direction in the scene's frame.
         up_axis: the up axis in the file's own frame (``"+y"`` for a y-up GLB).
         up_how: how the up axis was decided.
@@ -51,6 +78,7 @@ class StructureResult:
     """
 
     labels: np.ndarray
+    confidence: np.ndarray
     up: np.ndarray
     up_axis: str
     up_how: str
@@ -69,87 +97,77 @@ class StructureResult:
                 "vertices": {str(int(i)): int(c) for i, c in zip(ids, counts)}}
 
 
-def _surface_samples(vertices: np.ndarray, faces: np.ndarray, areas: np.ndarray,
-                     count: int, seed: int) -> np.ndarray:
-    """``count`` points spread uniformly over the given faces' area.
+def _vertex_vote(n_vertices: int, faces: np.ndarray, areas: np.ndarray, face_class: np.ndarray,
+                 face_conf: np.ndarray, classes: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Per vertex the class (of ``classes``, ``classes[0]`` = 0) holding the most area among
+    its faces, and its confidence in [0, 1].
 
-    RANSAC counts points, so it would favour finely tessellated furniture over a coarse wall if
-    it were run on vertices or face centroids; on area samples it favours the largest surface.
+    A structure vertex's confidence is the confidence-weighted area of its faces of that class
+    over the area of those faces and its unlabelled ones (a floor-wall corner is no less sure
+    for touching a wall); an unlabelled vertex's is the unlabelled share of its faces' area.
     """
-    rng = np.random.default_rng(seed)
-    pick = rng.choice(len(faces), size=count, p=areas / areas.sum())
-    r1, r2 = rng.random(count), rng.random(count)
-    flip = r1 + r2 > 1
-    r1[flip], r2[flip] = 1 - r1[flip], 1 - r2[flip]
-    tri = vertices[faces[pick]]
-    return tri[:, 0] + r1[:, None] * (tri[:, 1] - tri[:, 0]) + r2[:, None] * (tri[:, 2] - tri[:, 0])
-
-
-_RANSAC_HYPOTHESES = 500   # planes tried, in batches
-_RANSAC_BATCH = 50
-
-
-def _ransac_hypotheses(points: np.ndarray, band: float,
-                       rng: np.random.Generator) -> tuple[np.ndarray, float]:
-    """``(unit normal, offset)`` of the plane through 3 sampled points that has the most points
-    within ``band``; the hypotheses are scored a batch at a time as one matrix product."""
-    best_count, best = -1, (np.array([0.0, 0.0, 1.0]), 0.0)
-    for _ in range(_RANSAC_HYPOTHESES // _RANSAC_BATCH):
-        tri = points[rng.integers(0, len(points), size=(_RANSAC_BATCH, 3))]   # (k, 3, 3)
-        normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        length = np.linalg.norm(normals, axis=1)
-        ok = length > 1e-12                     # three distinct, non-collinear points
-        if not ok.any():
-            continue
-        normals = normals[ok] / length[ok, None]
-        offsets = -np.einsum("ij,ij->i", normals, tri[ok, 0])
-        counts = (np.abs(points @ normals.T + offsets) < band).sum(axis=0)
-        k = int(counts.argmax())
-        if counts[k] > best_count:
-            best_count, best = int(counts[k]), (normals[k], float(offsets[k]))
-    return best
-
-
-def _ransac_plane(points: np.ndarray, tol: float, seed: int) -> tuple[np.ndarray, float]:
-    """``(unit normal, offset)`` of the plane ``n . x + d = 0`` holding the most points.
-
-    RANSAC runs at half the tolerance, then the plane is refitted by least squares to its
-    inliers twice: a loose RANSAC band prefers a slightly tilted plane through a wall and the
-    backs of the furniture standing a few centimetres in front of it.
-    """
-    n, d = _ransac_hypotheses(points, tol / 2, np.random.default_rng(seed))
-    for _ in range(2):
-        near = points[np.abs(points @ n + d) < tol / 2]
-        if len(near) < 3:
-            break
-        centre = near.mean(axis=0)
-        refit = np.linalg.svd(near - centre, full_matrices=False)[2][-1]
-        n = refit if refit @ n >= 0 else -refit
-        d = -float(n @ centre)
-    return n, d
-
-
-def _in_plane(vertices, faces, normals, candidates, n, d, tol) -> np.ndarray:
-    """Candidate faces whose corners lie within ``tol`` of the plane and that face along it."""
-    dist = np.abs(vertices @ n + d)
-    corners = dist[faces].max(axis=1) < tol
-    return candidates & corners & (np.abs(normals @ n) > _HORIZONTAL)
-
-
-def _vertex_vote(n_vertices: int, faces: np.ndarray, areas: np.ndarray,
-                 face_class: np.ndarray, classes: tuple[int, ...]) -> np.ndarray:
-    """Per vertex, the class (of ``classes``) holding the most area among its faces."""
     votes = np.zeros((n_vertices, len(classes)))
+    sure = np.zeros((n_vertices, len(classes)))
     for k, c in enumerate(classes):
         w = np.where(face_class == c, areas, 0.0) + (1e-12 if c == 0 else 0.0)
         for j in range(3):
             np.add.at(votes[:, k], faces[:, j], w)
-    return np.asarray(classes, dtype=np.int64)[votes.argmax(axis=1)]
+            np.add.at(sure[:, k], faces[:, j], w * (face_conf if c else 1.0))
+    best = votes.argmax(axis=1)
+    rows = np.arange(n_vertices)
+    total = votes.sum(axis=1)
+    own = np.where(best == 0, total, votes[rows, best] + votes[:, 0])
+    conf = np.clip(sure[rows, best] / np.maximum(own, 1e-30), 0.0, 1.0)
+    return np.asarray(classes, dtype=np.int64)[best], conf
 
 
 def _axis_name(vector: np.ndarray) -> str:
     best = max(AXIS_NAMES, key=lambda a: float(np.dot(AXIS_VECTORS[a], vector)))
     return best
+
+
+@dataclass(frozen=True)
+class _Mesh:
+    """The room's arrays the steps share, heights along the up direction ``u``."""
+
+    v: np.ndarray
+    f: np.ndarray
+    normals: np.ndarray
+    areas: np.ndarray
+    centroids: np.ndarray
+    u: np.ndarray
+    up_cos: np.ndarray
+    face_h: np.ndarray
+    pairs: np.ndarray
+
+
+def _horizontal_surface(m: _Mesh, band_faces: np.ndarray, tol: float, seed: int
+                        ) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """The floor (or ceiling) grown from a RANSAC plane on the ``band_faces``.
+
+    The plane's inliers seed it; it takes every smooth region of leaning faces (noisy normals)
+    within a band of that plane wide enough for the warp of a real floor. The band is measured
+    on the scan: four robust standard deviations of the seed faces' heights about the plane.
+    Returns ``(faces, per-face confidence, plane height)`` or None when no plane is horizontal.
+    """
+    n, d = ransac_plane(surface_samples(m.v, m.f[band_faces], m.areas[band_faces], _SAMPLES,
+                                        seed), tol, seed)
+    if abs(float(n @ m.u)) < _HORIZONTAL:
+        return None
+    if n @ m.u < 0:
+        n, d = -n, -d
+    res = m.centroids @ n + d
+    near = band_faces & (np.abs(res) < 6 * tol)
+    spread = robust_spread(res[near], m.areas[near]) if near.any() else tol
+    band = float(np.clip(_FLOOR_K * spread, 2 * tol, 8 * tol))
+    seeds = band_faces & (np.abs(res) < _SEED_TOL * tol)
+    cand = (np.abs(m.up_cos) > _LEANING) & (np.abs(res) < band)
+    region = smooth_regions(m.pairs, cand, m.normals, 0.0)
+    faces = regions_touching(region, seeds, m.areas, _SEED_SHARE)
+    lean = np.clip((np.abs(m.up_cos) - _LEANING) / (_HORIZONTAL - _LEANING), 0.0, 1.0)
+    off = np.clip((np.abs(res) - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
+    conf = 0.5 + 0.5 * lean * (1.0 - off)
+    return faces, conf, -d
 
 
 def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureResult:
@@ -180,75 +198,219 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     if span <= 0:
         raise ValueError(f"{scene.source}: the mesh is flat along its up axis {axis}; it is not a room")
     tol = 0.01 * span
-    face_h = centroids @ u
-    up_cos = normals @ u
+    m = _Mesh(v, f, normals, areas, centroids, u, normals @ u, centroids @ u, face_pairs(f))
     face_class = np.zeros(len(f), dtype=np.int64)
+    face_conf = np.zeros(len(f))
 
-    horizontal = np.abs(up_cos) > _HORIZONTAL
-    low = horizontal & (face_h < h0 + _BAND * span)
+    horizontal = np.abs(m.up_cos) > _HORIZONTAL
+    low = horizontal & (m.face_h < h0 + _BAND * span)
     if np.count_nonzero(low) < 3:
         raise ValueError(f"{scene.source}: no floor found: no horizontal faces at the bottom of "
                          f"the mesh along its up axis {axis}")
-    n, d = _ransac_plane(_surface_samples(v, f[low], areas[low], _SAMPLES, seed), tol, seed)
-    if abs(float(n @ u)) < _HORIZONTAL:
-        n, d = u, -float(np.median(face_h[low]))
-    if n @ u < 0:
-        n, d = -n, -d
-    floor = _in_plane(v, f, normals, horizontal, n, d, tol)
+    found_floor = _horizontal_surface(m, low, tol, seed)
+    if found_floor is None:
+        # no plane fits: the lowest horizontal faces' median height is the floor
+        floor_h = float(np.median(m.face_h[low]))
+        floor = low & (np.abs(m.face_h - floor_h) < tol)
+        fconf = np.full(len(f), 0.5)
+    else:
+        floor, fconf, _ = found_floor
+        floor_h = float(np.median(m.face_h[floor])) if floor.any() else h0
     face_class[floor] = FLOOR
-    floor_point = -d * n
+    face_conf[floor] = fconf[floor]
     floor_area = float(areas[floor].sum())
 
-    ceiling_point = None
-    high = horizontal & (face_h > h1 - _BAND * span) & ~floor
+    ceiling_h = None
+    high = horizontal & (m.face_h > h1 - _BAND * span) & ~floor
     if np.count_nonzero(high) >= 3 and areas[high].sum() >= 0.3 * floor_area:
-        cn, cd = _ransac_plane(_surface_samples(v, f[high], areas[high], _SAMPLES, seed + 1),
-                               tol, seed + 1)
-        if abs(float(cn @ u)) >= _HORIZONTAL:
-            ceiling = _in_plane(v, f, normals, high, cn, cd, tol)
+        found_ceiling = _horizontal_surface(m, high, tol, seed + 1)
+        if found_ceiling is not None:
+            ceiling, cconf, _ = found_ceiling
+            ceiling &= face_class == 0
             if areas[ceiling].sum() >= 0.3 * floor_area:
                 face_class[ceiling] = CEILING
-                ceiling_point = -cd * cn
-    top = h1 if ceiling_point is None else float(ceiling_point @ u)
-    floor_h = float(floor_point @ u)
+                face_conf[ceiling] = cconf[ceiling]
+                ceiling_h = float(np.median(m.face_h[ceiling]))
+    top = h1 if ceiling_h is None else ceiling_h
 
-    pool = (np.abs(up_cos) < _VERTICAL) & (face_class == 0)
-    walls = 0
-    vertical_area = float(areas[pool].sum())
-    for i in range(_MAX_PLANES):
-        # what is left is furniture sides and clutter once most of the vertical area is gone
-        if np.count_nonzero(pool) < 10 or areas[pool].sum() <= 0.05 * vertical_area:
-            break
-        wn, wd = _ransac_plane(_surface_samples(v, f[pool], areas[pool], _SAMPLES, seed + 2 + i),
-                               tol, seed + 2 + i)
-        near = pool & (np.abs(centroids @ wn + wd) < tol)
-        inliers = _in_plane(v, f, normals, near, wn, wd, tol)
-        if np.count_nonzero(inliers) == 0:
-            pool &= ~near
-            continue
-        pool &= ~(near | inliers)
-        if abs(float(wn @ u)) > _VERTICAL:
-            continue
-        corner_h = height[f[inliers]]
-        if corner_h.max() - corner_h.min() < 0.5 * (top - floor_h):
-            continue
-        along = np.cross(u, wn)
-        width = v[f[inliers]].reshape(-1, 3) @ along
-        if width.max() - width.min() < 0.25 * (top - floor_h):
-            continue
-        side = v @ wn + wd
-        beyond = min(np.mean(side > tol), np.mean(side < -tol))
-        if beyond > _BEYOND:
-            continue
-        face_class[inliers] = WALL
-        walls += 1
-    labels = _vertex_vote(len(v), f, areas, face_class, (0, WALL, FLOOR, CEILING))
+    walls = _find_walls(m, face_class, face_conf, floor, floor_h, top, tol, seed)
+    labels, confidence = _vertex_vote(len(v), f, areas, face_class, face_conf,
+                                      (0, WALL, FLOOR, CEILING))
+    _floor_by_height(m, labels, confidence, floor, tol)
 
     rotation = np.eye(3) if scene.frame is None else scene.frame.rotation
     up_in = rotation @ u
     input_axis = _axis_name(up_in)
     up_vec = np.asarray(AXIS_VECTORS[input_axis])
-    floor_in = float((rotation @ floor_point) @ up_vec)
-    ceiling_in = None if ceiling_point is None else float((rotation @ ceiling_point) @ up_vec)
-    return StructureResult(labels=labels, up=u, up_axis=input_axis, up_how=how,
-                           floor_height=floor_in, ceiling_height=ceiling_in, walls=walls)
+    sign = float(up_in @ up_vec)
+    floor_in = sign * floor_h
+    ceiling_in = None if ceiling_h is None else sign * ceiling_h
+    return StructureResult(labels=labels, confidence=confidence, up=u, up_axis=input_axis,
+                           up_how=how, floor_height=floor_in, ceiling_height=ceiling_in,
+                           walls=walls)
+
+
+def _floor_by_height(m: _Mesh, labels: np.ndarray, confidence: np.ndarray, floor: np.ndarray,
+                     tol: float) -> None:
+    """Per vertex: an unlabelled vertex at the height of the floor around it is floor.
+
+    Scanner noise tilts many small floor triangles far from horizontal, and a warped floor is
+    no one plane: a vertex is measured against the floor's height near it (the median of the
+    nearest floor faces), within the tolerance; within ``_SEAM`` tolerances of a wall, where a
+    scan rounds the corner between floor and wall, up to ``_SEAM`` tolerances above it.
+    """
+    from scipy.spatial import cKDTree
+
+    if np.count_nonzero(floor) < 8:
+        return
+    ground = m.centroids[floor]
+    side = _any_perpendicular(m.u)
+    plane = np.stack([np.cross(m.u, side), side], axis=1)
+    tree = cKDTree(ground @ plane)
+    h_floor = ground @ m.u
+    k = min(8, len(ground))
+    free = labels == 0
+    heights = m.v[free] @ m.u
+    idx = np.flatnonzero(free)[heights < h_floor.max() + _SEAM_RISE * tol]
+    dist, near = tree.query(m.v[idx] @ plane, k=k)
+    local = np.median(h_floor[near], axis=1)
+    reach = np.median(dist, axis=1) < 10 * max(float(np.median(np.sqrt(m.areas[floor]))), 1e-12)
+    off = m.v[idx] @ m.u - local
+    limit = np.full(len(idx), _OPEN_RISE * tol)
+    wall_v = np.flatnonzero(labels == WALL)
+    if len(wall_v):
+        to_wall, _ = cKDTree(m.v[wall_v] @ plane).query(m.v[idx] @ plane)
+        limit[to_wall < _SEAM * tol] = _SEAM_RISE * tol
+    ok = reach & (off < limit) & (off > -tol)
+    take = np.zeros(len(labels), dtype=bool)
+    take[idx[ok]] = True
+    # only what the floor's own surface reaches: the bottom rim of a box standing on the floor
+    # is at floor height but is the box's
+    take = _connected_to(m.f, take, labels == FLOOR)
+    sure = np.zeros(len(labels))
+    sure[idx] = 0.5 + 0.25 * np.clip(1.0 - np.abs(off) / limit, 0.0, 1.0)
+    labels[take] = FLOOR
+    confidence[take] = sure[take]
+
+
+def _connected_to(faces: np.ndarray, cand: np.ndarray, anchor: np.ndarray) -> np.ndarray:
+    """The ``cand`` vertices joined to an ``anchor`` vertex through mesh edges between
+    ``cand`` or ``anchor`` vertices."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(cand)
+    inside = cand | anchor
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = e[inside[e[:, 0]] & inside[e[:, 1]]]
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    anchored = np.zeros(int(comp.max()) + 1, dtype=bool)
+    anchored[comp[anchor]] = True
+    return cand & anchored[comp]
+
+
+def _any_perpendicular(u: np.ndarray) -> np.ndarray:
+    other = np.eye(3)[int(np.argmin(np.abs(u)))]
+    p = np.cross(u, other)
+    return p / np.linalg.norm(p)
+
+
+def _outermost(m: _Mesh, planes: list, rise: float, tol: float, surface: np.ndarray) -> list:
+    """The planes with no other, parallel and overlapping, standing behind them (by more than the
+    tolerance, less than half the floor-to-top height) on a surface of its own: the
+    back of a sofa and the side of a lamp lined up a few centimetres in front of a wall pass
+    every other test of a wall. Planes fitted to one bent wall lie a few centimetres apart
+    too, but on one smooth surface (``surface``: region id per face, -1 outside any)."""
+    keep = []
+    for i, (n, d, inl) in enumerate(planes):
+        along = np.cross(m.u, n)
+        own = m.centroids[inl] @ along
+        lo, hi = float(own.min()), float(own.max())
+        mine = set(np.unique(surface[inl]).tolist()) - {-1}
+        hidden = False
+        for j, (n2, d2, inl2) in enumerate(planes):
+            if i == j or float(n @ n2) < 0.95:
+                continue
+            behind = float(np.median(m.centroids[inl2] @ n + d))
+            if not -0.5 * rise < behind < -tol:
+                continue
+            if mine & set(np.unique(surface[inl2]).tolist()):
+                continue
+            span2 = m.centroids[inl2] @ along
+            overlap = min(hi, float(span2.max())) - max(lo, float(span2.min()))
+            if overlap > 0.5 * (hi - lo):
+                hidden = True
+                break
+        if not hidden:
+            keep.append(planes[i])
+    return keep
+
+
+def _find_walls(m: _Mesh, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarray,
+                floor_h: float, top: float, tol: float, seed: int) -> int:
+    """Label the walls in ``face_class`` (in place); returns how many wall planes were found.
+
+    RANSAC planes are fitted one after another on the near-vertical faces (each fit removes its
+    inliers). A plane is a wall when it is vertical, spans half the floor-to-top height and a
+    quarter of it in width, and bounds the floor: at most 5 % of the floor's area lies beyond
+    it, and the floor comes near it. Geometry scanned through a door or window beyond a wall
+    does not count against it; the front of a wardrobe, with floor on both sides, fails. Each
+    wall then takes the smooth regions of steep faces near its plane that its inliers touch
+    (walls bend slightly and their normals are noisy; a picture hung in front of a wall is its
+    own surface and stays off it).
+    """
+    pool = (np.abs(m.up_cos) < _VERTICAL) & (face_class == 0)
+    vertical_area = float(m.areas[pool].sum())
+    floor_pts = m.centroids[floor]
+    floor_w = m.areas[floor]
+    floor_total = max(float(floor_w.sum()), 1e-30)
+    rise = top - floor_h
+    planes, seeds = [], np.zeros(len(m.f), dtype=bool)
+    for i in range(_MAX_PLANES):
+        # what is left is furniture sides and clutter once most of the vertical area is gone
+        if np.count_nonzero(pool) < 10 or m.areas[pool].sum() <= 0.05 * vertical_area:
+            break
+        wn, wd = ransac_plane(surface_samples(m.v, m.f[pool], m.areas[pool], _SAMPLES,
+                                              seed + 2 + i), tol, seed + 2 + i)
+        dist = m.centroids @ wn + wd
+        near = pool & (np.abs(dist) < tol)
+        corners = np.abs(m.v[m.f[near]] @ wn + wd).max(axis=1) < tol
+        inliers = np.zeros(len(m.f), dtype=bool)
+        inliers[np.flatnonzero(near)[corners]] = True
+        pool &= ~near
+        if not inliers.any() or abs(float(wn @ m.u)) > _VERTICAL:
+            continue
+        corner_h = m.v[m.f[inliers]].reshape(-1, 3) @ m.u
+        if corner_h.max() - corner_h.min() < 0.5 * rise:
+            continue
+        along = np.cross(m.u, wn)
+        width = m.v[m.f[inliers]].reshape(-1, 3) @ along
+        if width.max() - width.min() < 0.25 * rise:
+            continue
+        if len(floor_pts):
+            side = floor_pts @ wn + wd
+            if np.median(side) < 0:
+                wn, wd, side = -wn, -wd, -side
+            beyond = float(floor_w[side < -2 * tol].sum()) / floor_total
+            if beyond > _FLOOR_BEYOND or float(np.abs(side).min()) > 0.25 * rise:
+                continue
+        planes.append((wn, wd, inliers))
+    steep = (np.abs(m.up_cos) < _STEEP) & (face_class == 0)
+    planes = _outermost(m, planes, rise, tol, smooth_regions(m.pairs, steep, m.normals, 0.5))
+    if not planes:
+        return 0
+    for _, _, inliers in planes:
+        seeds |= inliers
+    dist = np.min(np.abs(np.stack([m.centroids @ n + d for n, d, _ in planes])), axis=0)
+    near_seed = seeds
+    spread = robust_spread(dist[near_seed], m.areas[near_seed])
+    band = float(np.clip(4 * spread, 2 * tol, 5 * tol))
+    cand = (np.abs(m.up_cos) < _STEEP) & (face_class == 0) & (dist < band)
+    region = smooth_regions(m.pairs, cand, m.normals, 0.0)
+    wall = regions_touching(region, seeds, m.areas, _SEED_SHARE)
+    lean = np.clip((_STEEP - np.abs(m.up_cos)) / (_STEEP - _VERTICAL), 0.0, 1.0)
+    off = np.clip((dist - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
+    face_class[wall] = WALL
+    face_conf[wall] = (0.5 + 0.5 * lean * (1.0 - off))[wall]
+    return len(planes)

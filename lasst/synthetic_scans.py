@@ -3,9 +3,15 @@
 :func:`make_scan_room` builds what a scanner app exports: every surface single-sided (floor,
 walls and ceiling face into the room; furniture is open at the bottom, as a scan never sees an
 underside), one texture atlas holding every surface's pattern, per-vertex UVs, NYU40 labels per
-vertex (floor 2, wall 1, ceiling 22, bed 4, sofa 6, table 7, cabinet 3, lamp 35, picture 11),
-z up, metres. Furniture keeps a gap from the walls, a picture hangs a few centimetres in front of
-one wall, and each surface has its own vertices, so every label is unambiguous.
+vertex (floor 2, wall 1, ceiling 22, bed 4, sofa 6, table 7, cabinet 3, lamp 35, picture 11,
+wardrobe 39), z up, metres. Furniture keeps a gap from the walls, a picture hangs a few
+centimetres in front of one wall, and each surface has its own vertices, so every label is
+unambiguous.
+
+The hard cases of real scans are options: ``warp`` bends the floor (a real floor varies by
+7-8 cm in height), ``noise`` jitters every vertex (which tilts small triangles), ``doorway``
+opens the east wall onto a corridor scanned beyond it (its floor and back wall), and
+``wardrobe`` pushes a tall wardrobe flush against the north wall.
 
 Writers put a room into a file in a chosen up-axis frame (``input = scene @ M`` where
 ``M = rotation_to_z_up(up)``):
@@ -103,10 +109,23 @@ def _atlas_tile(index: int, colour, rng: np.random.Generator) -> tuple[np.ndarra
     return (tile * 255).round().astype(np.uint8), np.array([row * _TILE, col * _TILE])
 
 
+def _without(grid, lo, hi):
+    """A grid less its faces whose centroids lie inside the box ``lo``-``hi`` (an opening)."""
+    v, f, uv = grid
+    c = v[f].mean(axis=1)
+    f = f[~((c > np.asarray(lo)) & (c < np.asarray(hi))).all(axis=1)]
+    used = np.unique(f)
+    index = np.full(len(v), -1)
+    index[used] = np.arange(len(used))
+    return v[used], index[f], uv[used]
+
+
 def make_scan_room(seed: int = 0, size: tuple[float, float, float] = (5.0, 4.0, 2.6),
-                   step: float = 0.25, ceiling: bool = True, noise: float = 0.0) -> ScanRoom:
+                   step: float = 0.25, ceiling: bool = True, noise: float = 0.0,
+                   warp: float = 0.0, doorway: bool = False, wardrobe: bool = False) -> ScanRoom:
     """A scan-like room (see the module docstring); ``step`` is the edge length in metres,
-    ``noise`` the std (metres) of the scanner noise added to every vertex position."""
+    ``noise`` the std (metres) of the scanner noise added to every vertex position, ``warp``
+    the floor's height variation (metres, peak to peak)."""
     rng = np.random.default_rng(seed)
     w, d, h = (float(x) for x in size)
     if min(w, d, h) < 2.0:
@@ -118,6 +137,15 @@ def make_scan_room(seed: int = 0, size: tuple[float, float, float] = (5.0, 4.0, 
         ("wall_west", 1, (0.85, 0.8, 0.85), [_grid((0, 0, 0), (0, d, 0), (0, 0, h), (1, 0, 0), step)]),
         ("wall_east", 1, (0.8, 0.8, 0.8), [_grid((w, 0, 0), (0, d, 0), (0, 0, h), (-1, 0, 0), step)]),
     ]
+    if doorway:
+        # a 1 m opening in the east wall; beyond it 1.5 m of corridor floor and its far wall
+        lo, hi = (w - 1, d / 2 - 0.5, -1), (w + 1, d / 2 + 0.5, 2.1)
+        surfaces[4] = (*surfaces[4][:3], [_without(surfaces[4][3][0], lo, hi)])
+        surfaces.append(("corridor_floor", 2, (0.55, 0.45, 0.35),
+                         [_grid((w, d / 2 - 1.0, 0), (1.5, 0, 0), (0, 2.0, 0), (0, 0, 1), step)]))
+        surfaces.append(("corridor_wall", 1, (0.8, 0.8, 0.8),
+                         [_grid((w + 1.5, d / 2 - 1.0, 0), (0, 2.0, 0), (0, 0, h), (-1, 0, 0),
+                                step)]))
     if ceiling:
         surfaces.append(("ceiling", 22, (0.95, 0.95, 0.95),
                          [_grid((0, 0, h), (w, 0, 0), (0, d, 0), (0, 0, -1), step)]))
@@ -130,8 +158,15 @@ def make_scan_room(seed: int = 0, size: tuple[float, float, float] = (5.0, 4.0, 
         ("cabinet", 3, (0.4, 0.3, 0.25), (w / 2 - 0.5 + jitter[3], d - gap - 0.5, 0), (w / 2 + 0.5 + jitter[3], d - gap, 1.2)),
         ("lamp", 35, (0.9, 0.8, 0.3), (w - gap - 0.35, gap, 0), (w - gap, gap + 0.35, 1.5)),
     ]
+    if wardrobe:
+        # flush against the north wall (1 cm), taller than half the room: its front is a wall
+        # in every way but one, the wall standing right behind it
+        furniture.append(("wardrobe", 39, (0.45, 0.35, 0.3), (0.4, d - 0.61, 0), (1.6, d - 0.01, 2.0)))
     for name, label, colour, lo, hi in furniture:
-        surfaces.append((name, label, colour, _open_box(lo, hi, step / 2)))
+        box = _open_box(lo, hi, step / 2)
+        if name == "wardrobe":
+            del box[2]   # its back, against the wall, is never scanned
+        surfaces.append((name, label, colour, box))
     # a picture 4 cm in front of the south wall: a thin box, seen from the room
     surfaces.append(("picture", 11, (0.2, 0.6, 0.3),
                      [_grid((w / 2 - 0.5, 0.04, 1.2), (1.0, 0, 0), (0, 0, 0.7), (0, 1, 0), step / 2)]))
@@ -158,10 +193,15 @@ def make_scan_room(seed: int = 0, size: tuple[float, float, float] = (5.0, 4.0, 
         parts.append(ScanPart(name, start, offset, label))
     uv = np.concatenate(uvs)
     vertices = np.concatenate(verts)
+    labels_all = np.concatenate(labels)
+    if warp > 0:
+        ground = labels_all == 2
+        x, y = vertices[ground, 0], vertices[ground, 1]
+        vertices[ground, 2] += warp / 2 * np.sin(np.pi * x / w) * np.cos(np.pi * y / d)
     vertices = vertices + rng.normal(0.0, noise, vertices.shape) if noise > 0 else vertices
     vertices = vertices.astype(np.float32).astype(np.float64)
     return ScanRoom(vertices=vertices, faces=np.concatenate(faces).astype(np.int64), uv=uv,
-                    image=image, colors=sample_texture(image, uv), labels=np.concatenate(labels),
+                    image=image, colors=sample_texture(image, uv), labels=labels_all,
                     parts=tuple(parts))
 
 

@@ -17,7 +17,7 @@ bands measured on the scan itself.
    area (phone scans often have no ceiling, and a high shelf is not one).
 4. Walls: RANSAC planes fitted one after another on the near-vertical faces (each fit removes
    its inliers); a plane is a wall when it is vertical, spans half the floor-to-top height and
-   a quarter of it in width, bounds the floor's footprint (at most 5 % of the floor's area
+   a quarter of it in width, bounds the floor's footprint (at most 15 % of the floor's area
    beyond it, the floor coming near it: what is scanned beyond a door or window does not count),
    and has no parallel wall standing just behind it on a surface of its own (furniture lined
    up in front of a wall). The walls then take the smooth connected regions of steep faces near
@@ -50,7 +50,7 @@ _LEANING = 0.5       # |cos| above which a noisy face can still be part of a flo
 _VERTICAL = 0.25     # |cos| below which a face is part of a wall candidate
 _STEEP = 0.6         # |cos| below which a noisy face can still be part of a wall
 _BAND = 0.15         # floor / ceiling candidates: lowest / highest fraction of the height
-_FLOOR_BEYOND = 0.05  # a wall has at most this fraction of the floor's area behind it
+_FLOOR_BEYOND = 0.15  # a wall has at most this fraction of the floor's area behind it (a doorway)
 _MAX_PLANES = 40
 _SAMPLES = 4000      # area samples each RANSAC fit runs on
 _SEAM = 2            # tolerances: the width of the rounded floor-wall seam
@@ -353,7 +353,7 @@ def _find_walls(m: _Mesh, face_class: np.ndarray, face_conf: np.ndarray, floor: 
 
     RANSAC planes are fitted one after another on the near-vertical faces (each fit removes its
     inliers). A plane is a wall when it is vertical, spans half the floor-to-top height and a
-    quarter of it in width, and bounds the floor: at most 5 % of the floor's area lies beyond
+    quarter of it in width, and bounds the floor: at most 15 % of the floor's area lies beyond
     it, and the floor comes near it. Geometry scanned through a door or window beyond a wall
     does not count against it; the front of a wardrobe, with floor on both sides, fails. Each
     wall then takes the smooth regions of steep faces near its plane that its inliers touch

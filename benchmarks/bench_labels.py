@@ -1,0 +1,102 @@
+"""Structure labels against the true labels: floor, wall and ceiling IoU, precision and recall.
+
+Scores `lasst label`'s geometry step (`lasst.labeling.label_scene`, labels withheld) on every
+labelled scan it is given, ScanNet folders holding `<scene>_vh_clean_2.ply` and its
+`.labels.ply` (default: `../shared/scans/scene0470_00` beside the repository), and on the
+synthetic scan variants (`lasst.synthetic_scans`, the hard cases of real scans as options), and
+prints a table; `--json` writes the figures too.
+
+    python benchmarks/bench_labels.py --json benchmarks/results/labels.json
+    python benchmarks/bench_labels.py ../shared/scans/scene0470_00 ../shared/scans/scene0000_00
+
+A scan without labels (scene0000_00) is labelled and timed, its vertex fractions shown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lasst.atomic import write_json
+from lasst.bench import cpu_name
+from lasst.labeling import label_scene
+from lasst.labeling.scores import STRUCTURE_CLASSES, class_scores, scannet_mesh, scannet_truth
+from lasst.scene import Scene, load_scene
+from lasst.synthetic_scans import make_scan_room
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_SCANS = (REPO.parent / "shared" / "scans" / "scene0470_00",)
+
+#: The synthetic variants: name -> make_scan_room options.
+SYNTHETIC = {
+    "synthetic plain": dict(seed=0, noise=0.004),
+    "synthetic noisy, no ceiling": dict(seed=1, size=(6.0, 3.5, 2.8), noise=0.01, ceiling=False),
+    "synthetic warped floor 8 cm": dict(seed=4, noise=0.008, warp=0.08),
+    "synthetic doorway, wardrobe": dict(seed=5, noise=0.006, doorway=True, wardrobe=True),
+    "synthetic all hard cases": dict(seed=3, noise=0.008, warp=0.08, doorway=True,
+                                     wardrobe=True, ceiling=False),
+}
+
+
+def _row(name: str, scene, truth: np.ndarray | None) -> dict:
+    start = time.perf_counter()
+    result = label_scene(scene)
+    seconds = time.perf_counter() - start
+    row = {"scan": name, "vertices": int(scene.n_vertices), "seconds": round(seconds, 2),
+           "walls": result.provenance["structure"]["walls"],
+           "fractions": {c: round(float((result.labels == k).mean()), 3)
+                         for c, k in STRUCTURE_CLASSES.items()}}
+    if truth is not None:
+        row["scores"] = class_scores(result.labels, truth)
+    return row
+
+
+def _fmt(x) -> str:
+    return "    -" if x is None else f"{x:5.3f}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scans", nargs="*", default=[str(p) for p in DEFAULT_SCANS],
+                    help="ScanNet scan folders (default: ../shared/scans/scene0470_00)")
+    ap.add_argument("--no-synthetic", action="store_true", help="only the given scans")
+    ap.add_argument("--json", default=None, metavar="PATH", help="also write the figures here")
+    args = ap.parse_args(argv)
+
+    rows = []
+    for folder in args.scans:
+        mesh = scannet_mesh(folder)
+        rows.append(_row(Path(folder).name, load_scene(str(mesh)), scannet_truth(mesh)))
+    if not args.no_synthetic:
+        for name, options in SYNTHETIC.items():
+            room = make_scan_room(**options)
+            scene = Scene(vertices=room.vertices, faces=room.faces, colors=room.colors,
+                          labels=np.zeros(len(room.vertices), dtype=np.int64), source=name)
+            rows.append(_row(name, scene, room.labels))
+
+    head = f"{'scan':32} {'verts':>7} {'secs':>5}"
+    for c in STRUCTURE_CLASSES:
+        head += f" | {c + ' IoU':>11} {'P':>5} {'R':>5}"
+    print(head)
+    for r in rows:
+        line = f"{r['scan']:32} {r['vertices']:7d} {r['seconds']:5.1f}"
+        for c in STRUCTURE_CLASSES:
+            s = r.get("scores", {}).get(c)
+            if s is None:
+                line += f" | {'frac ' + format(r['fractions'][c], '.3f'):>11} {'':5} {'':5}"
+            else:
+                line += f" | {_fmt(s['iou']):>11} {_fmt(s['precision'])} {_fmt(s['recall'])}"
+        print(line)
+    cpu = cpu_name()
+    print(f"\n{cpu}, {dt.date.today().isoformat()}")
+    if args.json:
+        write_json(args.json, {"cpu": cpu, "date": dt.date.today().isoformat(), "rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

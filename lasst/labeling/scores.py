@@ -1,0 +1,52 @@
+"""How predicted structure labels compare with true ones: IoU, precision and recall per class,
+and the true labels of a ScanNet scan (its ``_vh_clean_2.labels.ply``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+#: The structure classes, by NYU40 id.
+STRUCTURE_CLASSES = {"floor": 2, "wall": 1, "ceiling": 22}
+
+
+def class_scores(pred: np.ndarray, truth: np.ndarray) -> dict[str, dict]:
+    """Per structure class ``{iou, precision, recall, predicted, true}``; a score whose
+    denominator is empty (no such vertex predicted, or none true) is None."""
+    pred, truth = np.asarray(pred), np.asarray(truth)
+    if pred.shape != truth.shape:
+        raise ValueError(f"predicted and true labels differ in length: {pred.shape} vs "
+                         f"{truth.shape}")
+    out = {}
+    for name, k in STRUCTURE_CLASSES.items():
+        p, t = pred == k, truth == k
+        both, either = int((p & t).sum()), int((p | t).sum())
+        out[name] = {"iou": both / either if either else None,
+                     "precision": both / int(p.sum()) if p.any() else None,
+                     "recall": both / int(t.sum()) if t.any() else None,
+                     "predicted": int(p.sum()), "true": int(t.sum())}
+    return out
+
+
+def scannet_truth(mesh: str | Path) -> np.ndarray | None:
+    """The NYU40 labels of a ScanNet mesh, read from the ``.labels.ply`` beside it (None when
+    there is none)."""
+    from plyfile import PlyData
+
+    mesh = Path(mesh)
+    labels = mesh.with_name(mesh.name[:-len(".ply")] + ".labels.ply") \
+        if mesh.name.endswith(".ply") else None
+    if labels is None or not labels.is_file():
+        return None
+    vertex = PlyData.read(str(labels))["vertex"]
+    return np.asarray(vertex["label"], dtype=np.int64)
+
+
+def scannet_mesh(folder: str | Path) -> Path:
+    """The ``<scene>_vh_clean_2.ply`` of a ScanNet scan folder."""
+    folder = Path(folder)
+    mesh = folder / f"{folder.name}_vh_clean_2.ply"
+    if not mesh.is_file():
+        raise ValueError(f"{folder} holds no {mesh.name} (a ScanNet scan folder has one)")
+    return mesh

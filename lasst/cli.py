@@ -168,7 +168,7 @@ def _load_inputs(args: argparse.Namespace):
     settings = settings_from_args(args)
     labels = args.predicted_labels or args.labels
     scene = load_scene(args.scene, labels=labels, up=args.up, densify=args.densify)
-    specs = resolve_prompts(prompts, scene.categories())
+    specs = resolve_prompts(prompts, scene.categories(), whole_room=settings.mask == "none")
     resolved = [f"'{key}' -> {spec.category.name} ({spec.category.id}), "
                 f"{int((scene.labels == spec.category.id).sum())} vertices: {spec.label}"
                 for key, spec in zip(prompts, specs)]

@@ -72,7 +72,8 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
     Only the category's vertices change; every other vertex keeps its colour exactly. With
     mask="none", one run with the prompts joined frees every vertex.
     """
-    specs = prompts if isinstance(prompts, list) else resolve_prompts(prompts, scene.categories())
+    specs = prompts if isinstance(prompts, list) else resolve_prompts(
+        prompts, scene.categories(), whole_room=settings.mask == "none")
     configure_threads(settings)
     log = log or (lambda msg: None)
     session = RunSession(scene, settings, clip)
@@ -127,7 +128,8 @@ def run_to_directory(scene: Scene, prompts: dict[str, str] | list[PromptSpec],
     """
     out_dir = Path(out_dir)
     extra = check_formats(formats)  # refuse a bad format before the run, not after it
-    specs = prompts if isinstance(prompts, list) else resolve_prompts(prompts, scene.categories())
+    specs = prompts if isinstance(prompts, list) else resolve_prompts(
+        prompts, scene.categories(), whole_room=settings.mask == "none")
     result = stylize(scene, specs, settings, clip, progress, should_cancel, log)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))

@@ -39,11 +39,13 @@ def _present_listing(present: Mapping[int, int]) -> str:
     return listing or "none (every vertex is unlabelled)"
 
 
-def resolve_prompts(prompts: Mapping[str, str], present: Mapping[int, int]) -> list[PromptSpec]:
+def resolve_prompts(prompts: Mapping[str, str], present: Mapping[int, int], *,
+                    whole_room: bool = False) -> list[PromptSpec]:
     """Resolve `{category name, alias or id: prompt}` against the scene's categories.
 
     present: NYU40 id -> vertex count of the scene (`Scene.categories()`); ids with no vertex
-    count as absent. A prompt `image:PATH` names a style image file. Returns one `PromptSpec`
+    count as absent. whole_room: the run restyles every vertex with the prompts joined
+    (mask="none"), so a category need not be in the scene: an unlabelled scan can be styled. A prompt `image:PATH` names a style image file. Returns one `PromptSpec`
     per entry, in the order given; raises `PromptError` for: no prompt at all, an unknown
     category, the unlabelled category, a category absent from the scene, two entries naming
     one category, an empty prompt, a style image reference without a path or whose file does
@@ -61,7 +63,7 @@ def resolve_prompts(prompts: Mapping[str, str], present: Mapping[int, int]) -> l
             raise PromptError(str(exc)) from None
         if cat.id == 0:
             raise PromptError("category 'unlabelled' (0) cannot be given a prompt")
-        if cat.id not in have:
+        if cat.id not in have and not whole_room:
             raise PromptError(f"category '{cat.name}' ({cat.id}) is not in this scene; present: "
                               f"{_present_listing(have)}")
         if cat.id in seen:

@@ -54,6 +54,12 @@ def read_confidence(labels_path: str | os.PathLike, n_vertices: int | None = Non
     p = confidence_path(labels_path)
     if not p.is_file():
         return None
+    return load_confidence(p, n_vertices)
+
+
+def load_confidence(p: str | os.PathLike, n_vertices: int | None = None) -> np.ndarray:
+    """A confidence file (one number in [0, 1] per line); ``ValueError`` for anything else."""
+    p = Path(p)
     try:
         conf = np.loadtxt(p, dtype=np.float64, ndmin=1)
     except ValueError as exc:

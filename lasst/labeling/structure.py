@@ -142,13 +142,13 @@ class _Mesh:
 
 
 def _horizontal_surface(m: _Mesh, band_faces: np.ndarray, tol: float, seed: int
-                        ) -> tuple[np.ndarray, np.ndarray, float] | None:
+                        ) -> tuple[np.ndarray, np.ndarray] | None:
     """The floor (or ceiling) grown from a RANSAC plane on the ``band_faces``.
 
     The plane's inliers seed it; it takes every smooth region of leaning faces (noisy normals)
     within a band of that plane wide enough for the warp of a real floor. The band is measured
-    on the scan: four robust standard deviations of the seed faces' heights about the plane.
-    Returns ``(faces, per-face confidence, plane height)`` or None when no plane is horizontal.
+    on the scan: ``_FLOOR_K`` robust standard deviations of the band faces' heights about the
+    plane. Returns ``(faces, per-face confidence)`` or None when no plane is horizontal.
     """
     n, d = ransac_plane(surface_samples(m.v, m.f[band_faces], m.areas[band_faces], _SAMPLES,
                                         seed), tol, seed)
@@ -167,7 +167,7 @@ def _horizontal_surface(m: _Mesh, band_faces: np.ndarray, tol: float, seed: int
     lean = np.clip((np.abs(m.up_cos) - _LEANING) / (_HORIZONTAL - _LEANING), 0.0, 1.0)
     off = np.clip((np.abs(res) - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
     conf = 0.5 + 0.5 * lean * (1.0 - off)
-    return faces, conf, -d
+    return faces, conf
 
 
 def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureResult:
@@ -214,7 +214,7 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
         floor = low & (np.abs(m.face_h - floor_h) < tol)
         fconf = np.full(len(f), 0.5)
     else:
-        floor, fconf, _ = found_floor
+        floor, fconf = found_floor
         floor_h = float(np.median(m.face_h[floor])) if floor.any() else h0
     face_class[floor] = FLOOR
     face_conf[floor] = fconf[floor]
@@ -225,7 +225,7 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     if np.count_nonzero(high) >= 3 and areas[high].sum() >= 0.3 * floor_area:
         found_ceiling = _horizontal_surface(m, high, tol, seed + 1)
         if found_ceiling is not None:
-            ceiling, cconf, _ = found_ceiling
+            ceiling, cconf = found_ceiling
             ceiling &= face_class == 0
             if areas[ceiling].sum() >= 0.3 * floor_area:
                 face_class[ceiling] = CEILING

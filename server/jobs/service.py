@@ -58,7 +58,8 @@ def _resolve_prompts(scene: SceneStored, body: JobCreate) -> dict[str, str]:
         raise Invalid(PREDICTED_MISSING)
     present = scene.predicted_categories if predicted else scene.categories
     try:
-        specs = resolve_prompts(body.prompts, {c.id: c.vertices for c in present})
+        specs = resolve_prompts(body.prompts, {c.id: c.vertices for c in present},
+                                whole_room=body.mask == "none")
     except PromptError as exc:
         raise Invalid(f"with the scene's predicted labels: {exc}" if predicted else str(exc)) from None
     return {spec.category.name: spec.label for spec in specs}

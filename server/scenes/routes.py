@@ -11,7 +11,7 @@ from server.core.deps import SessionDep, SettingsDep
 from server.core.models import DATASETS, Dataset
 from server.core.text import SceneIdPath
 from server.scenes import service
-from server.scenes.schemas import SceneList, ScenePublic
+from server.scenes.schemas import PredictedStructure, SceneList, ScenePublic
 from server.scenes.uploads import receive_multipart
 
 router = APIRouter(tags=["scenes"])
@@ -89,6 +89,13 @@ def list_scenes(
 @router.get("/scenes/{scene_id}", response_model=ScenePublic)
 def get_scene(scene_id: SceneIdPath, session: SessionDep):
     return ScenePublic.from_stored(service.get_scene(session, scene_id))
+
+
+@router.get("/scenes/{scene_id}/predicted-structure", response_model=PredictedStructure)
+def get_predicted_structure(scene_id: SceneIdPath, session: SessionDep, settings: SettingsDep):
+    """The floor, walls and ceiling `labels=auto` predicted, with each vertex's confidence.
+    409 for a scene whose labels were uploaded."""
+    return service.predicted_structure(session, settings.storage, scene_id)
 
 
 @router.delete("/scenes/{scene_id}", status_code=status.HTTP_204_NO_CONTENT,

@@ -55,3 +55,15 @@ class SceneList(BaseModel):
     total: int
     limit: int
     offset: int
+
+
+class PredictedStructure(BaseModel):
+    """The labels ``labels=auto`` predicted for a scene, one entry per vertex, for a 3D view."""
+
+    labels: list[int] = Field(description="NYU40 id per vertex: 2 floor, 1 wall, 22 ceiling, "
+                                          "0 unlabelled")
+    confidence: list[float] | None = Field(
+        description="per vertex, in [0, 1]: how sure its label is (for an unlabelled vertex, "
+                    "how sure it is none of floor, wall, ceiling)")
+    provenance: dict[str, Any] = Field(description="how the labels were predicted (the scene's "
+                                                   "labels_provenance)")

@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 from server.core import lifecycle
 
 from server.core.db import utcnow
-from server.core.errors import Conflict, Invalid, TooLarge
+from server.core.errors import Conflict, Gone, Invalid, TooLarge
 from server.core.models import DATASETS, Job, Scene
 from server.core.rows import get_scene, page
 from server.core.scene_files import category_counts, load_scene_files
@@ -29,7 +29,8 @@ from server.core.text import MAX_NAME, preview, text_problem
 from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile, StagedUpload
 
-__all__ = ["create_scene", "create_scene_from_upload", "delete_scene", "get_scene", "list_scenes"]
+__all__ = ["create_scene", "create_scene_from_upload", "delete_scene", "get_scene", "list_scenes",
+           "predicted_structure"]
 
 #: The parts of a scene upload (``POST /scenes``, and the web app's form with its own extra).
 #: ``labels`` is a file, or the value ``auto`` (predict them: ``AUTO_LABELS``).
@@ -38,6 +39,13 @@ UPLOAD_FIELDS = frozenset({"dataset", "name", "labels"})
 AUTO_LABELS = "auto"
 #: Where predicted labels are stored in a scene's directory (their sidecar beside them).
 AUTO_LABELS_FILE = "mesh.txt"
+
+#: How lasst's loader says a mesh came without labels (dropped when labels=auto supplies them).
+NO_LABELS_WARNING = "no semantic labels found"
+#: The way on for an unlabelled scene, added to its upload's warnings.
+UNLABELLED_HINT = (f"the scene has no labels: upload it again with labels={AUTO_LABELS} to "
+                   "predict floor, walls and ceiling from its geometry, or style the whole room "
+                   "at once with mask='none'")
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb")
 LABEL_SUFFIXES = (".labels.ply", ".ply", ".txt", ".npy", ".xml")
@@ -115,15 +123,20 @@ def create_scene(
     mesh_path = staging_dir / ("mesh" + _mesh_suffix(mesh.filename, mesh.head))
     os.replace(mesh.path, mesh_path)
     replacements[str(mesh_path)] = mesh.filename or "the mesh"
+    # lasst's messages name a file by its base name too ("no semantic labels found for
+    # mesh.ply"): the user uploaded their own file, not ours
+    replacements[mesh_path.name] = mesh.filename or "the mesh"
     labels_path = predicted_path = None
     if labels is not None:
         labels_path = staging_dir / ("mesh" + _labels_suffix(labels.filename, labels.head))
         os.replace(labels.path, labels_path)
         replacements[str(labels_path)] = labels.filename or "the labels file"
+        replacements[labels_path.name] = labels.filename or "the labels file"
     if predicted is not None:
         predicted_path = staging_dir / ("predicted_labels" + _predicted_suffix(predicted.filename, predicted.head))
         os.replace(predicted.path, predicted_path)
         replacements[str(predicted_path)] = predicted.filename or "the predicted labels file"
+        replacements[predicted_path.name] = predicted.filename or "the predicted labels file"
 
     try:
         scene, predicted_labels = load_scene_files(mesh_path, labels_path, predicted_path)
@@ -132,9 +145,9 @@ def create_scene(
     except MemoryError:
         raise TooLarge("the scene is too large to load") from None
 
-    provenance = sidecar = None
+    provenance = sidecar = confidence = None
     if auto_labels:
-        from lasst.labeling import read_sidecar, sidecar_path, write_label_file
+        from lasst.labeling import confidence_path, read_sidecar, sidecar_path, write_label_file
 
         try:
             predicted_result = predict_labels(scene, mesh.filename or "the mesh")
@@ -144,6 +157,7 @@ def create_scene(
         labels_path = staging_dir / AUTO_LABELS_FILE
         write_label_file(labels_path, predicted_result)
         sidecar = sidecar_path(labels_path)
+        confidence = confidence_path(labels_path)
         provenance = read_sidecar(labels_path)
         scene = dataclasses.replace(scene, labels=predicted_result.labels)
 
@@ -154,7 +168,10 @@ def create_scene(
 
         ids, n = np.unique(predicted_labels, return_counts=True)
         predicted_counts = category_counts({int(i): int(c) for i, c in zip(ids, n)})
-    warnings = [_client_message(w, replacements) for w in scene.warnings]
+    warnings = [_client_message(w, replacements) for w in scene.warnings
+                if not (auto_labels and w.startswith(NO_LABELS_WARNING))]
+    if labels is None and not auto_labels and not counts:
+        warnings.append(UNLABELLED_HINT)
 
     rel = lambda p: storage.scene_file_ref(scene_id, p.name) if p is not None else None  # noqa: E731
     row = Scene(
@@ -175,7 +192,8 @@ def create_scene(
     )
     # Keep only the files the row names (and the predicted labels' sidecar), then store the
     # directory (a rename on the local backend, streamed uploads to an object store) and commit.
-    keep = {p for p in (mesh_path, labels_path, sidecar, predicted_path) if p is not None}
+    keep = {p for p in (mesh_path, labels_path, sidecar, confidence, predicted_path)
+            if p is not None}
     for p in staging_dir.iterdir():
         if p not in keep:
             p.unlink(missing_ok=True)
@@ -226,6 +244,35 @@ def predict_labels(scene, mesh_name: str):
     result = label_scene(scene)
     result.provenance["scene"]["source"] = mesh_name
     return result
+
+
+def predicted_structure(session: Session, storage: Storage, scene_id: str) -> dict:
+    """The labels ``labels=auto`` predicted for a scene, with each vertex's confidence: what a
+    page shows in its 3D view. ``{"labels": [...], "confidence": [...] or None, "provenance":
+    {...}}``, one entry per vertex; 404 for an unknown scene, 409 for one whose labels were
+    uploaded rather than predicted."""
+    import numpy as np
+
+    from lasst.labeling import load_confidence
+
+    row = get_scene(session, scene_id)
+    if not row.labels_provenance or not row.labels_path:
+        raise Conflict(f"scene {scene_id!r} has no predicted labels; upload its mesh with "
+                       f"labels={AUTO_LABELS} to predict them")
+    try:
+        with storage.local_copy(row.labels_path) as path:
+            labels = np.loadtxt(path, dtype=np.int64, ndmin=1)
+        name = row.labels_provenance.get("confidence_file")
+        confidence = None
+        if name:
+            key = row.labels_path.rsplit("/", 1)[0] + "/" + name
+            with storage.local_copy(key) as conf_path:
+                confidence = load_confidence(conf_path, len(labels))
+    except FileNotFoundError:
+        raise Gone(f"the files of scene {scene_id!r} are missing from storage") from None
+    return {"labels": labels.tolist(),
+            "confidence": None if confidence is None else [round(float(c), 3) for c in confidence],
+            "provenance": row.labels_provenance}
 
 
 def list_scenes(session: Session, limit: int, offset: int, dataset: str | None = None):

@@ -58,7 +58,7 @@ def test_structure_iou_and_up_axis_every_variant(rooms, tmp_path, kind, up, text
         floor = iou(result.labels, room.labels, 2)
         wall = iou(result.labels, room.labels, 1)
         assert floor >= 0.95, (name, floor)
-        assert wall >= 0.85, (name, wall)
+        assert wall >= 0.95, (name, wall)
         if name == "noisy, no ceiling":
             assert result.ceiling_height is None
             assert (result.labels != 22).all()
@@ -172,7 +172,7 @@ def test_label_command_writes_labels_and_sidecar(tiny_clipseg_dir, rooms, tmp_pa
     assert rc == 0
     labels = np.loadtxt(out, dtype=np.int64)
     assert labels.shape == (len(room.vertices),)
-    assert iou(labels, room.labels, 2) >= 0.95 and iou(labels, room.labels, 1) >= 0.85
+    assert iou(labels, room.labels, 2) >= 0.95 and iou(labels, room.labels, 1) >= 0.95
     assert set(np.unique(labels)) <= {0, 1, 2, 6, 22, 35}
     side = read_sidecar(out)
     assert side == json.loads(sidecar_path(out).read_text())

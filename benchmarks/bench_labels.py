@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import os
 import time
 from pathlib import Path
 
@@ -43,10 +44,12 @@ SYNTHETIC = {
 
 
 def _row(name: str, scene, truth: np.ndarray | None) -> dict:
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     result = label_scene(scene)
-    seconds = time.perf_counter() - start
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+    # CPU seconds as well as wall seconds: on a shared machine the wall clock counts the waits
     row = {"scan": name, "vertices": int(scene.n_vertices), "seconds": round(seconds, 2),
+           "cpu_seconds": round(cpu, 2),
            "walls": result.provenance["structure"]["walls"],
            "fractions": {c: round(float((result.labels == k).mean()), 3)
                          for c, k in STRUCTURE_CLASSES.items()}}
@@ -78,12 +81,12 @@ def main(argv=None) -> int:
                           labels=np.zeros(len(room.vertices), dtype=np.int64), source=name)
             rows.append(_row(name, scene, room.labels))
 
-    head = f"{'scan':32} {'verts':>7} {'secs':>5}"
+    head = f"{'scan':32} {'verts':>7} {'secs':>5} {'cpu s':>5}"
     for c in STRUCTURE_CLASSES:
         head += f" | {c + ' IoU':>11} {'P':>5} {'R':>5}"
     print(head)
     for r in rows:
-        line = f"{r['scan']:32} {r['vertices']:7d} {r['seconds']:5.1f}"
+        line = f"{r['scan']:32} {r['vertices']:7d} {r['seconds']:5.1f} {r['cpu_seconds']:5.1f}"
         for c in STRUCTURE_CLASSES:
             s = r.get("scores", {}).get(c)
             if s is None:
@@ -92,9 +95,11 @@ def main(argv=None) -> int:
                 line += f" | {_fmt(s['iou']):>11} {_fmt(s['precision'])} {_fmt(s['recall'])}"
         print(line)
     cpu = cpu_name()
-    print(f"\n{cpu}, {dt.date.today().isoformat()}")
+    load = os.getloadavg()[0]
+    print(f"\n{cpu}, {os.cpu_count()} cores, load average {load:.1f}, {dt.date.today().isoformat()}")
     if args.json:
-        write_json(args.json, {"cpu": cpu, "date": dt.date.today().isoformat(), "rows": rows})
+        write_json(args.json, {"cpu": cpu, "cores": os.cpu_count(), "load_average": round(load, 1),
+                               "date": dt.date.today().isoformat(), "rows": rows})
     return 0
 
 

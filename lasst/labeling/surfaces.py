@@ -42,7 +42,11 @@ def _ransac_hypotheses(points: np.ndarray, band: float,
             continue
         normals = normals[ok] / length[ok, None]
         offsets = -np.einsum("ij,ij->i", normals, tri[ok, 0])
-        counts = (np.abs(points @ normals.T + offsets) < band).sum(axis=0)
+        # written out rather than a matrix product: a threaded BLAS call on a (k, 3) x (3, 50)
+        # product costs several times its arithmetic, and this runs hundreds of times
+        dist = (points[:, :1] * normals[:, 0] + points[:, 1:2] * normals[:, 1]
+                + points[:, 2:] * normals[:, 2] + offsets)
+        counts = (np.abs(dist) < band).sum(axis=0)
         k = int(counts.argmax())
         if counts[k] > best_count:
             best_count, best = int(counts[k]), (normals[k], float(offsets[k]))

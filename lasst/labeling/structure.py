@@ -8,10 +8,11 @@ bands measured on the scan itself.
 
 1. Up: :func:`lasst.gravity.detect_up_axis` (or a given axis). Heights are measured along it.
    The tolerance ``tol`` is 1 % of the floor-to-top height.
-2. Floor: a RANSAC plane on points spread evenly over the area of the near-horizontal faces in
-   the lowest 15 % of the height; faces within 2 tol of it seed the floor. The floor's band is
-   six robust standard deviations of those faces' heights about the plane (between 2 and 8 tol:
-   the warp of a real floor). The floor is every smooth connected region of faces leaning less
+2. Floor: the plane through the densest level of the near-horizontal faces in the lowest 15 %
+   of the height (the height holding the most area, then a trimmed least-squares fit: no random
+   sampling, which tilts the plane of a warped floor from seed to seed); faces within 2 tol of
+   it seed the floor. The floor's band is six robust standard deviations of those faces'
+   heights about the plane (between 2 and 8 tol: the warp of a real floor). The floor is every smooth connected region of faces leaning less
    than 60 degrees within that band that the seeds hold a fifth of.
 3. Ceiling: the same in the highest 15 %, kept only when it covers at least 30 % of the floor's
    area (phone scans often have no ceiling, and a high shelf is not one).
@@ -141,6 +142,42 @@ class _Mesh:
     pairs: np.ndarray
 
 
+def _level_plane(m: _Mesh, band_faces: np.ndarray, tol: float) -> tuple[np.ndarray, float]:
+    """``(unit normal along up, offset)`` of the plane through the densest level of the
+    ``band_faces``: the height holding the most area (a histogram peak, tol/2 bins smoothed
+    over three), then a plane fitted by area-weighted least squares to the faces near it,
+    trimmed to three robust deviations, three times (a scan tilted a little stays fitted).
+
+    No random sampling: on a warped floor, planes through three random points tilt one way or
+    another from seed to seed, and the band around them with it.
+    """
+    h = m.face_h[band_faces]
+    w = m.areas[band_faces]
+    pts = m.centroids[band_faces]
+    step = tol / 2
+    index = np.floor((h - h.min()) / step).astype(np.int64)
+    hist = np.bincount(index, weights=w)
+    smooth = np.convolve(hist, np.ones(3), mode="same")
+    peak = h.min() + (int(smooth.argmax()) + 0.5) * step
+    n, d = m.u.astype(np.float64), -peak
+    keep = np.abs(h - peak) < 4 * tol
+    for _ in range(3):
+        if np.count_nonzero(keep) < 3:
+            break
+        ww = w[keep] / w[keep].sum()
+        centre = ww @ pts[keep]
+        diff = (pts[keep] - centre) * np.sqrt(ww)[:, None]
+        fit = np.linalg.svd(diff, full_matrices=False)[2][-1]
+        n = fit if fit @ m.u >= 0 else -fit
+        d = -float(n @ centre)
+        r = pts @ n + d
+        spread = max(robust_spread(r[keep], w[keep]), tol / 4)
+        keep = np.abs(r) < 3 * spread
+    if n @ m.u < 0:
+        n, d = -n, -d
+    return n, d
+
+
 def _horizontal_surface(m: _Mesh, band_faces: np.ndarray, tol: float, seed: int
                         ) -> tuple[np.ndarray, np.ndarray] | None:
     """The floor (or ceiling) grown from a RANSAC plane on the ``band_faces``.
@@ -150,12 +187,9 @@ def _horizontal_surface(m: _Mesh, band_faces: np.ndarray, tol: float, seed: int
     on the scan: ``_FLOOR_K`` robust standard deviations of the band faces' heights about the
     plane. Returns ``(faces, per-face confidence)`` or None when no plane is horizontal.
     """
-    n, d = ransac_plane(surface_samples(m.v, m.f[band_faces], m.areas[band_faces], _SAMPLES,
-                                        seed), tol, seed)
+    n, d = _level_plane(m, band_faces, tol)
     if abs(float(n @ m.u)) < _HORIZONTAL:
         return None
-    if n @ m.u < 0:
-        n, d = -n, -d
     res = m.centroids @ n + d
     near = band_faces & (np.abs(res) < 6 * tol)
     spread = robust_spread(res[near], m.areas[near]) if near.any() else tol

@@ -237,7 +237,8 @@ def predict_labels(scene, mesh_name: str):
     """Floor, walls and ceiling of an unlabelled room, by ``lasst.labeling`` (geometry only).
 
     Returns the ``LabelResult``; its provenance names the uploaded file, not the staging path.
-    Runs during the upload: about 0.6 s for a 6k-vertex room and 2.5 s for 250k vertices.
+    Runs during the upload: about 0.4 CPU seconds for a 6k-vertex room, 1.3 for the 67k-vertex
+    ScanNet scan and 2.3 for 250k vertices.
     """
     from lasst.labeling import label_scene
 

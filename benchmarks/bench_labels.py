@@ -96,7 +96,8 @@ def main(argv=None) -> int:
         print(line)
     cpu = cpu_name()
     load = os.getloadavg()[0]
-    print(f"\n{cpu}, {os.cpu_count()} cores, load average {load:.1f}, {dt.date.today().isoformat()}")
+    print(f"\n{cpu}, {os.cpu_count()} cores, load average {load:.1f}, "
+          f"{dt.date.today().isoformat()}")
     if args.json:
         write_json(args.json, {"cpu": cpu, "cores": os.cpu_count(), "load_average": round(load, 1),
                                "date": dt.date.today().isoformat(), "rows": rows})

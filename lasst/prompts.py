@@ -45,8 +45,9 @@ def resolve_prompts(prompts: Mapping[str, str], present: Mapping[int, int], *,
 
     present: NYU40 id -> vertex count of the scene (`Scene.categories()`); ids with no vertex
     count as absent. whole_room: the run restyles every vertex with the prompts joined
-    (mask="none"), so a category need not be in the scene: an unlabelled scan can be styled. A prompt `image:PATH` names a style image file. Returns one `PromptSpec`
-    per entry, in the order given; raises `PromptError` for: no prompt at all, an unknown
+    (mask="none"), so a category need not be in the scene: an unlabelled scan can be styled.
+    A prompt `image:PATH` names a style image file. Returns one `PromptSpec` per entry, in the
+    order given; raises `PromptError` for: no prompt at all, an unknown
     category, the unlabelled category, a category absent from the scene, two entries naming
     one category, an empty prompt, a style image reference without a path or whose file does
     not exist.

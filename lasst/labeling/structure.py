@@ -12,8 +12,9 @@ bands measured on the scan itself.
    of the height (the height holding the most area, then a trimmed least-squares fit: no random
    sampling, which tilts the plane of a warped floor from seed to seed); faces within 2 tol of
    it seed the floor. The floor's band is six robust standard deviations of those faces'
-   heights about the plane (between 2 and 8 tol: the warp of a real floor). The floor is every smooth connected region of faces leaning less
-   than 60 degrees within that band that the seeds hold a fifth of.
+   heights about the plane (between 2 and 8 tol: the warp of a real floor). The floor is every
+   smooth connected region of faces leaning less than 60 degrees within that band that the
+   seeds hold a fifth of.
 3. Ceiling: the same in the highest 15 %, kept only when it covers at least 30 % of the floor's
    area (phone scans often have no ceiling, and a high shelf is not one).
 4. Walls: RANSAC planes fitted one after another on the near-vertical faces (each fit removes
@@ -21,9 +22,9 @@ bands measured on the scan itself.
    a quarter of it in width, bounds the floor's footprint (at most 15 % of the floor's area
    beyond it, the floor coming near it: what is scanned beyond a door or window does not count),
    and has no parallel wall standing just behind it on a surface of its own (furniture lined
-   up in front of a wall). The walls then take the smooth connected regions of steep faces near
-   their planes (within a band measured on their inliers) that their inliers touch; a picture
-   hung in front of a wall is its own surface and stays off it.
+   up in front of a wall). The walls then take the smooth connected regions of faces steeper
+   than 41 degrees near their planes (within a band measured on their inliers) that their
+   inliers touch; a picture hung in front of a wall is its own surface and stays off it.
 5. Per vertex: a vertex takes the class holding most of the area of its faces; then an
    unlabelled vertex at the floor's local height (the median of the nearest floor faces),
    reached from the floor through such vertices, is floor (noisy triangles, the rounded seam
@@ -49,7 +50,7 @@ WALL, FLOOR, CEILING = 1, 2, 22
 _HORIZONTAL = 0.9    # |cos| between a face normal and up for a floor or ceiling seed face
 _LEANING = 0.5       # |cos| above which a noisy face can still be part of a floor or ceiling
 _VERTICAL = 0.25     # |cos| below which a face is part of a wall candidate
-_STEEP = 0.6         # |cos| below which a noisy face can still be part of a wall
+_STEEP = 0.75        # |cos| below which a noisy face can still be part of a wall
 _BAND = 0.15         # floor / ceiling candidates: lowest / highest fraction of the height
 _FLOOR_BEYOND = 0.15  # a wall has at most this fraction of the floor's area behind it (a doorway)
 _MAX_PLANES = 40
@@ -59,6 +60,7 @@ _SEAM_RISE = 2       # tolerances: how far the seam rises above the floor
 _OPEN_RISE = 1      # tolerances: how far above the local floor height an open floor vertex lies
 _SEED_TOL = 2         # tolerances: plane inliers that seed the floor or ceiling
 _FLOOR_K = 6          # robust deviations: the floor band, for the warp of a real floor
+_WALL_BAND = 5       # tolerances: the widest band a wall takes about its planes (a bend)
 _SEED_SHARE = 0.2    # a smooth region joins a surface when this share of its area is seed
 
 
@@ -439,7 +441,7 @@ def _find_walls(m: _Mesh, face_class: np.ndarray, face_conf: np.ndarray, floor: 
     dist = np.min(np.abs(np.stack([m.centroids @ n + d for n, d, _ in planes])), axis=0)
     near_seed = seeds
     spread = robust_spread(dist[near_seed], m.areas[near_seed])
-    band = float(np.clip(4 * spread, 2 * tol, 5 * tol))
+    band = float(np.clip(4 * spread, 2 * tol, _WALL_BAND * tol))
     cand = (np.abs(m.up_cos) < _STEEP) & (face_class == 0) & (dist < band)
     region = smooth_regions(m.pairs, cand, m.normals, 0.0)
     wall = regions_touching(region, seeds, m.areas, _SEED_SHARE)

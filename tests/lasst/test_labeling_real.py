@@ -43,7 +43,8 @@ def test_real_scan_floor_and_walls_hold(real_run):
     assert side["structure"]["up_axis"] == "+z" and side["structure"]["ceiling_height"] is None
     # the floor of this room is warped: its height was found within the spread of its vertices
     floor_z = load_scene(SCENE0470).vertices[truth == 2, 2]
-    assert np.percentile(floor_z, 5) < side["structure"]["floor_height"] < np.percentile(floor_z, 95)
+    height = side["structure"]["floor_height"]
+    assert np.percentile(floor_z, 5) < height < np.percentile(floor_z, 95)
 
 
 @needs_scan

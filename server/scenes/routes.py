@@ -12,7 +12,7 @@ from server.core.models import DATASETS, Dataset
 from server.core.text import SceneIdPath
 from server.core.viewer_mesh import GLB_MEDIA_TYPE, gz_response
 from server.scenes import service
-from server.scenes.schemas import SceneList, ScenePublic
+from server.scenes.schemas import PredictedStructure, SceneList, ScenePublic
 from server.scenes.uploads import receive_multipart
 
 router = APIRouter(tags=["scenes"])
@@ -105,6 +105,11 @@ def scene_mesh(scene_id: SceneIdPath, request: Request, session: SessionDep,
     storage = settings.storage
     key = service.scene_mesh_key(session, storage, scene_id)
     return gz_response(storage, key, request.headers.get("accept-encoding", ""), GLB_MEDIA_TYPE)
+@router.get("/scenes/{scene_id}/predicted-structure", response_model=PredictedStructure)
+def get_predicted_structure(scene_id: SceneIdPath, session: SessionDep, settings: SettingsDep):
+    """The floor, walls and ceiling `labels=auto` predicted, with each vertex's confidence.
+    409 for a scene whose labels were uploaded."""
+    return service.predicted_structure(session, settings.storage, scene_id)
 
 
 @router.delete("/scenes/{scene_id}", status_code=status.HTTP_204_NO_CONTENT,

@@ -25,6 +25,7 @@ from server.core import lifecycle
 from server.core.db import session_scope
 from server.core.deps import require_token
 from server.core.errors import ServiceError
+from server.core.request_guards import install as install_request_guards
 from server.core.schemas import ErrorResponse
 from server.core.settings import get_settings
 from server.experiments.routes import router as experiments_router
@@ -110,6 +111,7 @@ def create_app() -> FastAPI:
     application.add_exception_handler(ServiceError, _service_error)
     application.add_exception_handler(RequestValidationError, _validation_error)
     application.add_exception_handler(StarletteHTTPException, _http_error)
+    install_request_guards(application)
 
     guarded = {"dependencies": [Depends(require_token)], "responses": ERRORS}
     application.include_router(health_router)

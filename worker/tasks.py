@@ -376,8 +376,13 @@ _reaper_stop = threading.Event()
 
 
 def reap_once(settings: Settings | None = None) -> list[str]:
+    """One pass of the periodic recovery: orphaned running jobs back to the queue, then queued
+    jobs whose messages the broker lost sent again."""
+    settings = settings or get_settings()
     with session_scope() as session:
-        return lifecycle.recover(session, settings or get_settings())
+        sent = lifecycle.recover(session, settings)
+    with session_scope() as session:
+        return sent + lifecycle.resend_stranded(session, settings)
 
 
 def _reaper_loop() -> None:

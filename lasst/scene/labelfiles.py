@@ -85,6 +85,9 @@ def _read_label_array(p: Path, n: int) -> np.ndarray:
                     ) from None
                 if not np.isfinite(x) or x != int(x):
                     raise SceneError(f"{p}: label {i + 1} is not an integer, got {t[:30]!r}")
+                if abs(x) > 2**62:
+                    raise SceneError(f"{p}: label {i + 1} is out of range (NYU40 ids are "
+                                     f"0-40), got {t[:30]!r}")
                 vals.append(int(x))
             lab = np.array(vals, dtype=np.int64)
     _check_count(lab, n, p)

@@ -11,6 +11,7 @@ import numpy as np
 
 from lasst.gravity import detect_up_axis, parse_axis, rotation_to_z_up
 from lasst.scene.arrays import _check_count
+from lasst.scene.budgets import UNBOUNDED, LoadBudget, check_vertices
 from lasst.scene.container import InputFrame, Scene, SceneError, _check_label_range
 from lasst.scene.labelfiles import _read_label_array, read_label_sidecar
 from lasst.scene.obj import _load_obj_scene
@@ -19,7 +20,8 @@ from lasst.scene.textured import GLTF_SUFFIXES, is_textured_file, load_textured_
 
 
 def load_scene(path: str | os.PathLike, labels: str | os.PathLike | None = None, *,
-               up: str | None = None, densify: float | None = None) -> Scene:
+               up: str | None = None, densify: float | None = None,
+               budget: LoadBudget | None = None) -> Scene:
     """Load a labelled mesh from any layout of docs/method.md, or a textured scan.
 
     Args:
@@ -34,6 +36,9 @@ def load_scene(path: str | os.PathLike, labels: str | os.PathLike | None = None,
             :mod:`lasst.scene.textured`). A scene turned to z-up records it in ``scene.frame``.
         densify: textured scans only: split faces until no edge is longer than this (file
             units) and sample the texture at the new vertices.
+        budget: bounds on what the file may decode to (texels, vertices after instancing, the
+            size of files it names), checked before decoding; None: unbounded. Files a mesh
+            names are read only from beside it either way (:mod:`lasst.scene.budgets`).
 
     Returns:
         a validated :class:`Scene`.
@@ -56,17 +61,18 @@ def load_scene(path: str | os.PathLike, labels: str | os.PathLike | None = None,
             raise SceneError(f"label file not found: {label_path}")
         if not label_path.is_file():
             raise SceneError(f"label file {label_path} is not a regular file")
-    scene = _load_mesh(p, label_path, up, densify)
+    scene = _load_mesh(p, label_path, up, densify, budget)
+    check_vertices(scene.n_vertices, budget or UNBOUNDED, p.name)
     provenance = read_label_sidecar(label_path) if label_path is not None else None
     return scene if provenance is None else dataclasses.replace(scene,
                                                                 label_provenance=provenance)
 
 
 def _load_mesh(p: Path, label_path: Path | None, up: str | None,
-               densify: float | None) -> Scene:
+               densify: float | None, budget: LoadBudget | None) -> Scene:
     kind = _sniff_mesh(p)
     if kind == "textured":
-        return load_textured_scene(p, label_path, up=up, densify=densify)
+        return load_textured_scene(p, label_path, up=up, densify=densify, budget=budget)
     if densify is not None:
         raise SceneError(f"--densify samples a texture, but {p.name} has none (vertex colours)")
     scene = _load_ply_scene(p, label_path) if kind == "ply" else _load_obj_scene(p, label_path)

@@ -83,6 +83,10 @@ def _parse_obj(
     except ValueError:
         bad = next(i for i, s in enumerate(frows) if not _parses_as(s, int))
         raise SceneError(f"{p}: face {bad + 1} has a non-integer index: 'f {flines[bad][:60]}'") from None
+    except OverflowError:
+        bad = next(i for i, s in enumerate(frows) if any(abs(int(x)) >= 2**63 for x in s.split()))
+        raise SceneError(f"{p}: face {bad + 1} uses a vertex index beyond any mesh's: "
+                         f"'f {flines[bad][:60]}'") from None
     if np.any(flat == 0):
         raise SceneError(f"{p}: face index 0 is invalid (OBJ indices start at 1)")
     if np.any(flat < 0):

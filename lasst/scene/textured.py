@@ -34,6 +34,8 @@ import numpy as np
 from lasst.gravity import detect_up_axis, parse_axis, rotation_to_z_up
 from lasst.scene.container import InputFrame, Scene, SceneError, SurfaceTexture, _assemble, \
     _check_label_range
+from lasst.scene.budgets import (UNBOUNDED, LoadBudget, beside, check_gltf, check_side_file,
+                                 check_texels, check_vertices, image_size)
 from lasst.scene.labelfiles import _read_label_array
 
 GLTF_SUFFIXES = (".glb", ".gltf")
@@ -63,9 +65,17 @@ def sample_texture(image: np.ndarray, uv: np.ndarray, factor: np.ndarray | None 
     """
     img = np.asarray(image)
     if img.ndim == 2:
-        img = np.repeat(img[:, :, None], 3, axis=2)
-    lin = srgb_to_linear(img[:, :, :3].astype(np.float64) / 255.0)
-    h, w = lin.shape[:2]
+        img = img[:, :, None]
+    # The four texels of each UV are gathered first and decoded through a 256-entry table, so
+    # memory grows with the vertices, not with the texture (a float copy of a 16-megatexel
+    # image would be 400 MB).
+    if img.dtype == np.uint8:
+        table = srgb_to_linear(np.arange(256, dtype=np.float64) / 255.0)
+        decode = lambda texels: table[texels]  # noqa: E731
+    else:
+        decode = lambda texels: srgb_to_linear(texels.astype(np.float64) / 255.0)  # noqa: E731
+    channels = [min(c, img.shape[2] - 1) for c in range(3)]
+    h, w = img.shape[:2]
     u = np.mod(np.asarray(uv[:, 0], dtype=np.float64), 1.0)
     v = np.mod(np.asarray(uv[:, 1], dtype=np.float64), 1.0)
     x = u * w - 0.5
@@ -76,8 +86,12 @@ def sample_texture(image: np.ndarray, uv: np.ndarray, factor: np.ndarray | None 
     y0 = y0.astype(np.int64)
     x1, y1 = np.mod(x0 + 1, w), np.mod(y0 + 1, h)
     x0, y0 = np.mod(x0, w), np.mod(y0, h)
-    out = ((1 - fx) * (1 - fy) * lin[y0, x0] + fx * (1 - fy) * lin[y0, x1]
-           + (1 - fx) * fy * lin[y1, x0] + fx * fy * lin[y1, x1])
+
+    def at(yy: np.ndarray, xx: np.ndarray) -> np.ndarray:
+        return decode(img[yy, xx][:, channels])
+
+    out = ((1 - fx) * (1 - fy) * at(y0, x0) + fx * (1 - fy) * at(y0, x1)
+           + (1 - fx) * fy * at(y1, x0) + fx * fy * at(y1, x1))
     if factor is not None:
         out = out * np.asarray(factor, dtype=np.float64)[:3]
     return linear_to_srgb(out).astype(np.float32)
@@ -100,27 +114,44 @@ def is_textured_file(p: Path, head: bytes) -> bool:
     return False
 
 
-def _obj_referenced_files(p: Path) -> None:
-    """A missing material library or texture beside an OBJ is an error, not a grey room."""
+#: MTL statements that name a file (trimesh reads the colour maps; the others are refused
+#: alike when they point elsewhere, so no statement probes the disk).
+_MTL_FILE_KEYS = ("map_", "bump", "disp", "decal", "refl", "norm")
+
+
+def _obj_referenced_files(p: Path, budget: LoadBudget) -> None:
+    """The material libraries and textures an OBJ names: beside it, within the budget's sizes
+    and texels; a missing one is an error, not a grey room."""
     text = p.read_text(errors="replace")
+    sizes = []
     for lib in re.findall(r"^\s*mtllib\s+(.+?)\s*$", text, flags=re.M):
-        mtl = p.parent / lib
+        mtl = beside(p, lib, "material file")
         if not mtl.is_file():
             raise SceneError(f"{p} names the material file {lib}, which is missing beside it")
+        check_side_file(mtl, budget, p.name, "material file")
         for line in mtl.read_text(errors="replace").splitlines():
             parts = line.split()
-            if parts and parts[0].lower() in ("map_kd", "map_ka") and len(parts) > 1:
+            if parts and parts[0].lower().startswith(_MTL_FILE_KEYS) and len(parts) > 1:
                 tex = parts[-1]
-                if not (mtl.parent / tex).is_file():
+                path = beside(p, str(Path(lib).parent / tex) if "/" in lib else tex, "texture")
+                if not path.is_file():
                     raise SceneError(f"{mtl.name} names the texture {tex}, which is missing "
                                      f"beside {p.name}")
+                check_side_file(path, budget, p.name, "texture")
+                sizes.append(image_size(path, p.name))
+    check_texels(sizes, budget, p.name)
 
 
-def _ply_referenced_files(p: Path, head: bytes) -> None:
+def _ply_referenced_files(p: Path, head: bytes, budget: LoadBudget) -> None:
+    sizes = []
     for name in re.findall(rb"comment\s+TextureFile\s+(\S+)", head):
         tex = name.decode(errors="replace")
-        if not (p.parent / tex).is_file():
+        path = beside(p, tex, "texture")
+        if not path.is_file():
             raise SceneError(f"{p} names the texture {tex}, which is missing beside it")
+        check_side_file(path, budget, p.name, "texture")
+        sizes.append(image_size(path, p.name))
+    check_texels(sizes, budget, p.name)
 
 
 def _load_trimesh_scene(p: Path):
@@ -232,14 +263,22 @@ def densify_faces(vertices: np.ndarray, faces: np.ndarray, max_edge: float,
 
 
 def load_textured_scene(p: Path, label_path: Path | None, up: str | None = None,
-                        densify: float | None = None) -> Scene:
-    """A :class:`Scene` from a textured (or any trimesh-readable) file; see the module docstring."""
-    head = p.read_bytes()[:65536]
+                        densify: float | None = None, budget: LoadBudget | None = None) -> Scene:
+    """A :class:`Scene` from a textured (or any trimesh-readable) file; see the module docstring.
+
+    ``budget`` bounds what the file decodes to (``lasst.scene.budgets``), checked from headers
+    before trimesh reads it; None bounds nothing but still reads named files only from beside
+    the file."""
+    budget = budget or UNBOUNDED
+    with open(p, "rb") as fh:
+        head = fh.read(65536)
     gltf = p.suffix.lower() in GLTF_SUFFIXES or head[:4] == b"glTF"
     if p.suffix.lower() == ".obj":
-        _obj_referenced_files(p)
+        _obj_referenced_files(p, budget)
     elif head[:3] == b"ply":
-        _ply_referenced_files(p, head)
+        _ply_referenced_files(p, head, budget)
+    elif gltf:
+        check_gltf(p, head, budget)
     loaded = _load_trimesh_scene(p)
     meshes = _meshes_in_file_order(loaded)
     if sum(len(m.faces) for m in meshes) == 0:
@@ -282,6 +321,7 @@ def load_textured_scene(p: Path, label_path: Path | None, up: str | None = None,
         if texture is not None:
             attrs["uv"] = texture.uv
         vertices, faces, attrs = densify_faces(vertices, faces, float(densify), attrs)
+        check_vertices(len(vertices), budget, p.name, " once densified")
         if texture is not None:
             texture = SurfaceTexture(uv=attrs["uv"], image=texture.image)
             colours = sample_texture(texture.image, texture.uv,

@@ -78,14 +78,22 @@ def make_engine(url: str) -> Engine:
         database = parsed.database
         if database and database != ":memory:":
             os.makedirs(os.path.dirname(os.path.abspath(database)), exist_ok=True)
+        pooled = {"pool_timeout": get_settings().db_pool_timeout_s} if (
+            database and database != ":memory:") else {}
         engine = create_engine(
             url,
             connect_args={"check_same_thread": False, "timeout": 30},
             future=True,
+            **pooled,
         )
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine
-    return create_engine(url, pool_pre_ping=True, pool_size=5, max_overflow=5, future=True)
+    settings = get_settings()
+    # A short pool timeout: a request that finds every connection busy is answered 503 with
+    # Retry-After (server.core.request_guards) instead of queueing for half a minute.
+    return create_engine(url, pool_pre_ping=True, pool_size=settings.db_pool_size,
+                         max_overflow=settings.db_max_overflow,
+                         pool_timeout=settings.db_pool_timeout_s, future=True)
 
 
 _lock = threading.Lock()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import typing
 from typing import Any, Literal
 
 from lasst.settings import (MASK_CHOICES, REGULARIZATION_CHOICES, SAMPLING_CHOICES,
@@ -18,6 +19,10 @@ from server.core.errors import Invalid
 #: two jobs differ.
 SERVER_OWNED_SETTINGS = frozenset({"device", "threads", "precision", "mlp_precision"})
 
+_HINTS = typing.get_type_hints(StylizeSettings)
+_TYPE_WORDS = {"bool": "boolean (true or false)", "int": "number", "float": "number",
+               "str": "string"}
+
 #: lasst's default of every setting.
 DEFAULTS: dict[str, Any] = {f.name: f.default for f in dataclasses.fields(StylizeSettings)}
 
@@ -26,9 +31,41 @@ Mask = Literal[MASK_CHOICES]  # type: ignore[valid-type]
 Regularization = Literal[REGULARIZATION_CHOICES]  # type: ignore[valid-type]
 
 
+def _json_type_ok(hint: Any, value: Any) -> bool:
+    """Whether a JSON value has the setting's own type: a boolean for a bool, a number (not a
+    boolean, not a string) for an int or a float, a string for a str, a list of those for a
+    tuple. lasst's ``coerce_setting`` would turn "5" into 5 and true into 1: fine for a command
+    line, not for an API whose clients must send what they mean."""
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, (list, tuple)):
+            return False
+        items = [args[0]] * len(value) if len(args) == 2 and args[1] is Ellipsis else args
+        return len(items) == len(value) and all(_json_type_ok(h, v) for h, v in zip(items, value))
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint in (int, float):
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    return True
+
+
+def check_setting_types(values: dict[str, Any], where: str = "options") -> None:
+    """ValueError (one sentence) for the first setting whose JSON value is not of its type."""
+    for name, value in values.items():
+        hint = _HINTS.get(name)
+        if hint is not None and not _json_type_ok(hint, value):
+            kind = getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
+            raise ValueError(f"{where}: {name} must be a JSON {_TYPE_WORDS.get(kind, kind)}, "
+                             f"got {type(value).__name__} {str(value)[:40]!r}")
+
+
 def full_settings(values: dict[str, Any]) -> dict[str, Any]:
     """Every setting of a run (lasst's defaults filled in), JSON-able; bad values are ``Invalid``."""
     try:
+        check_setting_types(values, "settings")
         return StylizeSettings.from_dict(dict(values)).to_dict()
     except (ValueError, TypeError) as exc:
         raise Invalid(str(exc)) from None

@@ -22,7 +22,7 @@ import socket
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Literal
 
-from sqlalchemy import delete, select, update
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
 from lasst.report import RunReport
@@ -360,6 +360,38 @@ def fail(session: Session, claim: Claim, error: str,
 
 def cancelled(session: Session, claim: Claim, progress: dict[str, Any] | None = None) -> bool:
     return _finish(session, claim, "cancelled", progress=progress)
+
+
+# --- recovery: queued jobs whose message the broker lost --------------------------------------
+def resend_stranded(session: Session, settings: Settings,
+                    waiting: Callable[[], int | None] = queue.waiting_count) -> list[str]:
+    """Send again the queued jobs a broker lost (a Redis restarted without persistence).
+
+    Only when the broker holds fewer messages than there are queued jobs, and only jobs queued
+    longer than ``queued_resend_s``, oldest first, as many as are missing; their ``enqueued_at``
+    moves to now, so each is sent at most once per period. A job whose message was not lost
+    after all gets two, and the second finds nothing to claim: it still runs once.
+    """
+    queued = session.scalar(select(func.count()).select_from(Job).where(Job.status == "queued"))
+    if not queued:
+        return []
+    held = waiting()
+    if held is None or held >= queued:
+        return []
+    cutoff = utcnow() - dt.timedelta(seconds=settings.queued_resend_s)
+    stale = list(session.scalars(
+        select(Job.id).where(Job.status == "queued",
+                             (Job.enqueued_at < cutoff) | Job.enqueued_at.is_(None))
+        .order_by(Job.enqueued_at, Job.created_at).limit(queued - held)))
+    if not stale:
+        return []
+    session.execute(update(Job).where(Job.id.in_(stale), Job.status == "queued")
+                    .values(enqueued_at=utcnow()))
+    session.commit()
+    sent = send(stale)
+    if sent:
+        log.warning("re-sent %d queued job(s) the broker no longer held", len(sent))
+    return sent
 
 
 # --- recovery: jobs whose worker stopped ------------------------------------------------------

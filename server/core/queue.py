@@ -87,6 +87,24 @@ def check_broker(timeout_s: float = 3) -> None:
         conn.ensure_connection(max_retries=0, timeout=timeout_s)
 
 
+def waiting_count() -> int | None:
+    """How many messages the broker holds in the job queue (0 when it lost the queue itself,
+    as a restarted Redis without persistence has); None when it cannot be asked."""
+    from kombu.exceptions import ChannelError
+
+    app = _sender()
+    try:
+        with app.connection_for_write() as conn:
+            conn.ensure_connection(max_retries=0, timeout=3)
+            try:
+                return int(conn.default_channel.queue_declare(queue=QUEUE, passive=True)
+                           .message_count)
+            except ChannelError:
+                return 0
+    except Exception:  # noqa: BLE001 - an unreachable broker: nothing can be sent either
+        return None
+
+
 def purge() -> None:
     """Drop every waiting message (the embedded broker, before the jobs table re-sends them)."""
     app = _sender()

@@ -8,7 +8,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.core.errors import Conflict, not_found
+from server.core.errors import Conflict, Invalid, not_found
 from server.core.models import Job, Scene
 from server.core.schemas import JobStored, SceneStored
 
@@ -31,9 +31,15 @@ def get_job(session: Session, job_id: str) -> JobStored:
     return JobStored.model_validate(row)
 
 
+#: The largest page offset a listing takes: beyond it PostgreSQL's OFFSET (a bigint) would fail.
+MAX_OFFSET = 2**31 - 1
+
+
 def page(session: Session, model: Any, view: type[View], limit: int, offset: int,
          **equal: Any) -> tuple[list[View], int]:
     """One page of ``model`` rows, newest first, filtered by the given column values (None: any)."""
+    if not 0 <= offset <= MAX_OFFSET:
+        raise Invalid(f"offset must be between 0 and {MAX_OFFSET}, got {offset}")
     conditions = [getattr(model, column) == value for column, value in equal.items() if value]
     total = session.scalar(select(func.count()).select_from(model).where(*conditions)) or 0
     rows = session.scalars(select(model).where(*conditions)

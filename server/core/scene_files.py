@@ -15,10 +15,15 @@ from server.core.storage import Storage
 
 
 def load_scene_files(mesh: Path, labels: Path | None, predicted: Path | None):
-    """Returns (scene, predicted labels or None); lasst's ``SceneError``/``ValueError`` on bad files."""
+    """Returns (scene, predicted labels or None); lasst's ``SceneError``/``ValueError`` on bad files.
+
+    The files are read under the service's decoded-size budget (``Settings.scene_budget``:
+    texels, vertices after instancing, files the mesh names), checked before decoding."""
     from lasst.scene import load_labels, load_scene
 
-    scene = load_scene(mesh, labels=labels)
+    from server.core.settings import get_settings
+
+    scene = load_scene(mesh, labels=labels, budget=get_settings().scene_budget)
     predicted_labels = None
     if predicted is not None:
         predicted_labels = load_labels(predicted, scene.n_vertices)

@@ -51,6 +51,30 @@ class Settings(BaseSettings):
     threads: int = Field(default=0, ge=0, description="torch CPU threads per job; 0 = all physical cores")
     max_upload_mb: float = Field(default=200, gt=0, description="Cap on one upload request, in MiB.")
     max_iterations: int = Field(default=5000, ge=1, description="Largest `iterations` a job may ask for.")
+    max_body_mb: float = Field(
+        default=4, gt=0, description="Cap on a JSON or form request body, in MiB (counted while "
+        "it is read; uploads have LASST_MAX_UPLOAD_MB)."
+    )
+    max_texture_mpx: float = Field(
+        default=8, gt=0, description="Most texels (millions) the textures of one uploaded scene "
+        "may hold, read from their headers before anything is decoded."
+    )
+    max_scene_vertices: int = Field(
+        default=4_000_000, ge=1, description="Most vertices an uploaded scene may have once "
+        "every mesh instance of a glTF is placed."
+    )
+    max_side_file_mb: float = Field(
+        default=64, gt=0, description="Cap on each file an uploaded mesh names (an OBJ's "
+        "material library and textures), in MiB."
+    )
+    db_pool_size: int = Field(default=5, ge=1, description="Database connections kept open "
+                              "per API or worker process (PostgreSQL).")
+    db_max_overflow: int = Field(default=5, ge=0, description="Connections opened beyond the "
+                                 "pool under load (PostgreSQL).")
+    db_pool_timeout_s: float = Field(
+        default=5, gt=0, description="How long a request waits for a free database connection "
+        "before it is answered 503 with Retry-After."
+    )
     max_experiment_jobs: int = Field(
         default=500, ge=1, description="Most jobs one experiment may expand to (POST /experiments)."
     )
@@ -79,6 +103,11 @@ class Settings(BaseSettings):
     )
     recover_on_startup: bool = Field(
         default=True, description="On server start, re-send queued jobs and requeue orphaned ones."
+    )
+    queued_resend_s: float = Field(
+        default=120, gt=0, description="A queued job waiting this long while the broker holds "
+        "fewer messages than there are queued jobs is sent again by the workers' periodic "
+        "recovery (a broker restarted without its messages); a duplicate is dropped at claim."
     )
     max_attempts: int = Field(
         default=3, ge=1, description="A job whose worker died this many times is marked failed."
@@ -156,6 +185,22 @@ class Settings(BaseSettings):
     @property
     def max_upload_bytes(self) -> int:
         return int(self.max_upload_mb * 1024 * 1024)
+
+    @property
+    def max_body_bytes(self) -> int:
+        return int(self.max_body_mb * 1024 * 1024)
+
+    @property
+    def scene_budget(self):
+        """What an uploaded scene may decode to (``lasst.scene.budgets.LoadBudget``)."""
+        from lasst.scene.budgets import LoadBudget
+
+        return LoadBudget(max_texels=int(self.max_texture_mpx * 1_000_000),
+                          max_vertices=self.max_scene_vertices,
+                          max_side_file_bytes=int(self.max_side_file_mb * 2**20),
+                          texels_setting="LASST_MAX_TEXTURE_MPX",
+                          vertices_setting="LASST_MAX_SCENE_VERTICES",
+                          side_file_setting="LASST_MAX_SIDE_FILE_MB")
 
     @property
     def storage(self) -> Storage:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import tempfile
 import threading
@@ -82,6 +83,17 @@ def check_key(key: str) -> str:
     return str(PurePosixPath(*parts))
 
 
+_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+
+
+def check_id(ident: str, what: str = "an id") -> str:
+    """A job's or scene's id as it may name files: letters, digits, ``-``, ``_`` (never a path,
+    never a pattern); ValueError otherwise, before any file operation."""
+    if not isinstance(ident, str) or not _ID.fullmatch(ident):
+        raise ValueError(f"{what} must be an id of letters, digits, '-' and '_', got {ident!r:.80}")
+    return ident
+
+
 class Storage:
     """The names of the keys and the local directories every backend has; the verbs are abstract."""
 
@@ -130,17 +142,17 @@ class Storage:
     # --- keys -----------------------------------------------------------------------------------
     @staticmethod
     def scene_prefix(scene_id: str) -> str:
-        return f"scenes/{scene_id}"
+        return f"scenes/{check_id(scene_id, 'a scene id')}"
 
     @staticmethod
     def scene_file_ref(scene_id: str, name: str) -> str:
         """What a scene row stores for one of its files."""
-        return f"scenes/{scene_id}/{name}"
+        return f"scenes/{check_id(scene_id, 'a scene id')}/{name}"
 
     @staticmethod
     def result_ref(job_id: str) -> str:
         """What a job row stores as its ``result_dir``."""
-        return f"results/{job_id}"
+        return f"results/{check_id(job_id, 'a job id')}"
 
     @staticmethod
     def result_key(result_dir: str | None, name: str = RESULT_MESH) -> str | None:
@@ -161,6 +173,7 @@ class Storage:
 
     def delete_job_files(self, job_id: str) -> None:
         """A job's results and what a run of it on this host left half-written (idempotent)."""
+        check_id(job_id, "a job id")
         self.remove_partial_results(job_id)
         self.delete(self.result_ref(job_id))
 
@@ -257,8 +270,13 @@ class LocalStorage(Storage):
         return str(self.data_dir)
 
     def remove_partial_results(self, job_id: str) -> None:
-        for stale in self.results_dir.glob(f".{job_id}.tmp-*"):
-            shutil.rmtree(stale, ignore_errors=True)
+        # Compared by name, never globbed: an id is not a pattern.
+        prefix = f".{check_id(job_id, 'a job id')}.tmp-"
+        if not self.results_dir.is_dir():
+            return
+        for stale in self.results_dir.iterdir():
+            if stale.name.startswith(prefix):
+                shutil.rmtree(stale, ignore_errors=True)
 
     def open(self, key: str) -> BinaryIO:
         path = self.path(key)

@@ -70,9 +70,41 @@ def check_strings_in(value: Any, what: str, max_len: int = MAX_PROMPT, depth: in
             check_strings_in(item, what, max_len, depth + 1)
 
 
+#: What an id (of a job, scene, experiment, study) is made of: it names files and storage keys,
+#: so it is checked as an id before any file operation, never taken as a path or a pattern.
+_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
+
+
+def check_id(value: Any, what: str) -> str:
+    """``value`` when it is an id (letters, digits, ``-`` and ``_``, at most ``MAX_ID``), else
+    ``ValueError`` with one sentence."""
+    check_text(value, what, MAX_ID)
+    if not _ID.fullmatch(value):
+        raise ValueError(f"{what} must be letters, digits, '-' and '_' (an id such as "
+                         f"'3f2c…'), got {preview(value)}")
+    return value
+
+
+def check_prompts(value: dict[str, str]) -> dict[str, str]:
+    """``{category: prompt}`` as the API takes it (``POST /jobs`` and every run of an
+    experiment): text category names and prompts within their caps, no style images; stripped.
+    Every other prompt rule is ``lasst.prompts``'."""
+    out: dict[str, str] = {}
+    for key, prompt in value.items():
+        check_text(key, "a category name of prompts", MAX_KEY)
+        where = f"the prompt for {preview(key.strip(), 20)}"
+        text = check_text(prompt, where, 10 * MAX_PROMPT).strip()
+        if len(text) > MAX_PROMPT:
+            raise ValueError(f"{where} is longer than {MAX_PROMPT} characters")
+        if text.lower().startswith("image:"):
+            raise ValueError("style-image prompts are not accepted over the API; use text")
+        out[key.strip()] = text
+    return out
+
+
 def _id_checker(what: str):
     def check(value: str) -> str:
-        return check_text(value, what, MAX_ID)
+        return check_id(value, what)
     return check
 
 

@@ -9,9 +9,11 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
 
-from server.core.job_settings import SERVER_OWNED_SETTINGS
+from server.core.job_settings import SERVER_OWNED_SETTINGS, check_setting_types
+from server.core.text import (MAX_ID, MAX_NAME, check_prompts, check_strings_in, check_text,
+                              preview)
 from server.core.models import JobStatus
 
 
@@ -30,22 +32,24 @@ class RunCreate(BaseModel):
         max_length=41,
         description='{category: prompt}, category by NYU40 name, alias or id, in styling order')
 
+    @field_validator("scene_id")
+    @classmethod
+    def _scene_id(cls, v: str) -> str:
+        return check_text(v, "scene_id", MAX_ID)
+
     @field_validator("prompts")
     @classmethod
     def _prompts(cls, v: dict[str, str]) -> dict[str, str]:
-        for key, prompt in v.items():
-            text = prompt.strip()
-            if len(text) > 1000:
-                raise ValueError(f"the prompt for {key.strip()!r} is longer than 1000 characters")
-            if text.lower().startswith("image:"):
-                raise ValueError("style-image prompts are not accepted over the API; use text")
+        """The same text rules as ``POST /jobs``'s prompts (the request is stored as sent: the
+        check only refuses)."""
+        check_prompts(v)
         return v
 
 
 class ExperimentCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(min_length=1, max_length=255)
+    name: str = Field(min_length=1, max_length=MAX_NAME)
     runs: list[RunCreate] = Field(max_length=1000, description="one scene with one prompt set each")
     variants: dict[str, dict[str, Any]] | None = Field(
         default=None, max_length=50,
@@ -53,8 +57,11 @@ class ExperimentCreate(BaseModel):
                     "what it changes. Default: the paper's matrix (base = sampling lasst, mask gt, "
                     "regularization hsv; then sampling=text2mesh, mask=none, mask=predicted (only "
                     "on scenes with predicted labels), regularization=rgb, regularization=none)")
-    seeds: list[int] | None = Field(default=None, max_length=100, description="default [0]")
-    iterations: int | None = Field(default=None, ge=1, description="per category; default lasst's")
+    # Strict: "5" and true are not numbers.
+    seeds: list[StrictInt] | None = Field(default=None, max_length=100,
+                                          description="default [0]")
+    iterations: int | None = Field(default=None, ge=1, strict=True,
+                                   description="per category; default lasst's")
     options: dict[str, Any] = Field(
         default_factory=dict,
         description="StylizeSettings fields shared by every job (e.g. image_size); device, "
@@ -64,15 +71,23 @@ class ExperimentCreate(BaseModel):
     @classmethod
     def _variants(cls, v: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]] | None:
         for name, changes in (v or {}).items():
-            if len(name) > 255:
-                raise ValueError("a variant name is longer than 255 characters")
+            check_text(name, "a variant name", MAX_NAME)
+            check_strings_in(changes, f"variant {preview(name, 20)}")
             _no_server_settings(f"variant '{name}'", changes)
+            check_setting_types(changes, f"variant {preview(name, 20)}")
         return v
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        return check_text(v, "the experiment name", MAX_NAME)
 
     @field_validator("options")
     @classmethod
     def _options(cls, v: dict[str, Any]) -> dict[str, Any]:
+        check_strings_in(v, "options")
         _no_server_settings("options", v)
+        check_setting_types(v)
         return v
 
     def spec_body(self) -> dict[str, Any]:

@@ -1,26 +1,48 @@
-"""The health checks: database, broker, storage."""
+"""The health checks: database, broker, storage, and the workers' model.
+
+Each probe runs in this module's own threads with a deadline (``DEADLINE_S``), on its own
+database connections (no pool), so ``/healthz`` answers within a second even while every
+request thread and every pooled connection is busy: a probe that has not answered by then is
+reported as not ok ("no answer within …").
+"""
 from __future__ import annotations
 
+import asyncio
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
-from sqlalchemy import text
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import Engine, make_url
+from sqlalchemy.orm import Session
+from sqlalchemy.pool import NullPool
 
 from server.core import lifecycle, queue
-from server.core.db import get_engine, session_scope
 from server.core.settings import Settings
 from server.health.schemas import Health, HealthCheck, WorkerModel
 
+#: How long the whole check may take (seconds); each probe gets this much.
+DEADLINE_S = 0.8
 
-def _check(probe: Callable[[], None]) -> HealthCheck:
-    try:
-        probe()
-    except Exception as exc:  # noqa: BLE001 - any failure is "not ok"; its type says which
-        return HealthCheck(ok=False, detail=type(exc).__name__)
-    return HealthCheck(ok=True)
+_executor = ThreadPoolExecutor(max_workers=8, thread_name_prefix="lasst-health")
+_engines: dict[str, Engine] = {}
+_lock = threading.Lock()
 
 
-def _database() -> None:
-    with get_engine().connect() as conn:
+def _engine(url: str) -> Engine:
+    """A pool-less engine of its own: the probes never wait for the requests' connections."""
+    with _lock:
+        engine = _engines.get(url)
+        if engine is None:
+            args = {"connect_timeout": 1} if make_url(url).get_backend_name() == "postgresql" else {}
+            if make_url(url).get_backend_name() == "sqlite":
+                args = {"timeout": 1, "check_same_thread": False}
+            engine = _engines[url] = create_engine(url, poolclass=NullPool, connect_args=args)
+        return engine
+
+
+def _database(settings: Settings) -> None:
+    with _engine(settings.resolved_database_url).connect() as conn:
         conn.execute(text("SELECT 1"))
 
 
@@ -33,7 +55,7 @@ def _storage(settings: Settings) -> None:
 def _workers(settings: Settings) -> tuple[HealthCheck, list[WorkerModel]]:
     """The live workers and whether the model is ready (``lifecycle.model_unready``'s rule)."""
     try:
-        with session_scope() as session:
+        with Session(_engine(settings.resolved_database_url)) as session:
             rows = lifecycle.live_workers(session, settings)
             workers = [WorkerModel.model_validate(w, from_attributes=True) for w in rows]
             unready = lifecycle.model_unready(rows, settings.clip_model)
@@ -48,14 +70,37 @@ def _workers(settings: Settings) -> tuple[HealthCheck, list[WorkerModel]]:
                                                          if w.model_status == "loaded"}))), workers
 
 
-def health(settings: Settings) -> Health:
-    db = _check(_database)
-    broker = _check(queue.check_broker)
-    storage = _check(lambda: _storage(settings))
-    model, workers = _workers(settings)
+def _check(probe: Callable[[], None]) -> HealthCheck:
+    try:
+        probe()
+    except Exception as exc:  # noqa: BLE001 - any failure is "not ok"; its type says which
+        return HealthCheck(ok=False, detail=type(exc).__name__)
+    return HealthCheck(ok=True)
+
+
+async def _within_deadline(call: Callable, late):
+    loop = asyncio.get_running_loop()
+    try:
+        return await asyncio.wait_for(loop.run_in_executor(_executor, call), DEADLINE_S)
+    except asyncio.TimeoutError:
+        return late
+
+
+async def health(settings: Settings, details: bool) -> Health:
+    """The service's health; ``details`` (a caller with the token): the live workers by name and
+    the model's state in words, which the public answer leaves out."""
+    late = HealthCheck(ok=False, detail=f"no answer within {DEADLINE_S:g} s")
+    db, broker, storage, (model, workers) = await asyncio.gather(
+        _within_deadline(lambda: _check(lambda: _database(settings)), late),
+        _within_deadline(lambda: _check(lambda: queue.check_broker(DEADLINE_S)), late),
+        _within_deadline(lambda: _check(lambda: _storage(settings)), late),
+        _within_deadline(lambda: _workers(settings), (late, [])),
+    )
     # Only a model that no live worker can load degrades the service; no worker yet does not.
     model_blocks = model.detail is not None and not model.ok and bool(workers) and all(
         w.model_status == "failed" for w in workers)
     ok = db.ok and broker.ok and storage.ok and not model_blocks
+    if not details:
+        model, workers = HealthCheck(ok=model.ok), []
     return Health(status="ok" if ok else "degraded", database=db, broker=broker, storage=storage,
                   model=model, workers=workers)

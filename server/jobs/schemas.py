@@ -6,11 +6,13 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from server.core.job_settings import DEFAULTS, SERVER_OWNED_SETTINGS, Mask, Regularization, Sampling
+from server.core.job_settings import (DEFAULTS, SERVER_OWNED_SETTINGS, Mask, Regularization,
+                                      Sampling, check_setting_types)
 from server.core.models import JobStatus
 from server.core.schemas import JobStored, shared_fields
 from server.core.storage import RESULT_FILES
-from server.core.text import (MAX_ID, MAX_KEY, MAX_PROMPT, check_strings_in, check_text, preview)
+from server.core.text import (MAX_ID, MAX_PROMPT, check_prompts, check_strings_in, check_text,
+                              preview)
 
 #: Settings a request gives as top-level fields, not in ``options``.
 TOP_LEVEL_SETTINGS = ("sampling", "mask", "regularization", "iterations", "seed", "forbidden")
@@ -31,9 +33,10 @@ class JobCreate(BaseModel):
     sampling: Sampling = DEFAULTS["sampling"]
     mask: Mask = DEFAULTS["mask"]
     regularization: Regularization = DEFAULTS["regularization"]
-    iterations: int | None = Field(default=None, ge=1,
+    # Strict: "5" and true are not numbers (pydantic would take both for 5 and 1).
+    iterations: int | None = Field(default=None, ge=1, strict=True,
                                    description=f"per category; default {DEFAULTS['iterations']}")
-    seed: int | None = Field(default=None, ge=0, le=2**31 - 1)
+    seed: int | None = Field(default=None, ge=0, le=2**31 - 1, strict=True)
     options: dict[str, Any] = Field(
         default_factory=dict,
         description="further StylizeSettings fields (e.g. image_size, lr); device, threads and "
@@ -48,18 +51,7 @@ class JobCreate(BaseModel):
     @field_validator("prompts")
     @classmethod
     def _prompts(cls, v: dict[str, str]) -> dict[str, str]:
-        """What only the API refuses; every other prompt rule is ``lasst.prompts``'."""
-        out: dict[str, str] = {}
-        for key, prompt in v.items():
-            check_text(key, "a category name of prompts", MAX_KEY)
-            where = f"the prompt for {preview(key.strip(), 20)}"
-            text = check_text(prompt, where, 10 * MAX_PROMPT).strip()
-            if len(text) > MAX_PROMPT:
-                raise ValueError(f"{where} is longer than {MAX_PROMPT} characters")
-            if text.lower().startswith("image:"):
-                raise ValueError("style-image prompts are not accepted over the API; use text")
-            out[key.strip()] = text
-        return out
+        return check_prompts(v)
 
     @field_validator("forbidden")
     @classmethod
@@ -88,6 +80,7 @@ class JobCreate(BaseModel):
         clash = sorted(set(TOP_LEVEL_SETTINGS) & set(v))
         if clash:
             raise ValueError(f"give {', '.join(clash)} as top-level field(s), not in options")
+        check_setting_types(v)
         return v
 
 

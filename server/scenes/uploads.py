@@ -19,7 +19,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.requests import ClientDisconnect, Request
 
 from server.core.errors import BadRequest, Invalid, TooLarge, UnsupportedMediaType
-from server.core.text import preview
+from server.core.text import preview, text_problem
 
 HEAD_BYTES = 64
 
@@ -129,9 +129,14 @@ class _Collector:
             self.staging.files[self._current_file.field] = self._current_file
         elif self._current_name is not None:
             try:
-                self.staging.fields[self._current_name] = self._text.decode("utf-8")
+                value = self._text.decode("utf-8")
             except UnicodeDecodeError:
                 raise Invalid(f"field {self._current_name!r} is not UTF-8 text") from None
+            # The text rule of every other string a request carries (request_guards).
+            problem = text_problem(value, f"field {self._current_name!r}", self.max_text)
+            if problem is not None:
+                raise Invalid(problem)
+            self.staging.fields[self._current_name] = value
         self._current_name = None
         self._current_file = None
 

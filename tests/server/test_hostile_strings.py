@@ -80,7 +80,7 @@ def test_hostile_path_ids(any_service, path):
     _clean_refusal(r, path[:40])
     assert r.status_code in (404, 422), r.text[:200]
     r = any_service.client.request("DELETE", path.removesuffix("/cancel"))
-    if "%00" in path or len(path) > 1000:
+    if "%00" in path or "%ED" in path or len(path) > 1000:
         _clean_refusal(r, "DELETE " + path[:40])
     else:  # a valid id of no job: deleting it is a no-op (204), as for a deleted one
         assert r.status_code in (204, 405), r.text[:200]

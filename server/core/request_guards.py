@@ -1,0 +1,289 @@
+"""What every request passes before any route sees it: one text rule, the token, a body cap.
+
+``install(app)`` adds :class:`RequestGuard`, a plain ASGI middleware, and the 503 answer of an
+exhausted database pool. For each HTTP request, in this order:
+
+1. **Text.** The path, every query name and value, and every header value must be text without
+   NUL (and the path and query UTF-8), or the answer is a 422 with one sentence. Python holds a
+   NUL or a lone surrogate as a ``str``, but PostgreSQL refuses to store either (a 500) and
+   SQLite stores it silently, so the rule applies before anything can reach a row.
+2. **The token before the body.** A request with a body, to a route whose own dependencies
+   (``dependencies=[...]``: the bearer token) need nothing from the body, has them run first;
+   a refusal (401) is answered without reading a byte of the body, so an unauthenticated
+   client cannot make the server buffer or parse anything.
+3. **The body, counted while read.** A JSON or form body is read under ``LASST_MAX_BODY_MB``
+   (``Content-Length`` first, then chunk by chunk), so no more than the cap is ever held; then
+   every string in it (keys and values of JSON, names and values of a form) goes through the
+   same text rule as the URL. A multipart upload is left to its route, which streams it to disk
+   under its own cap (``LASST_MAX_UPLOAD_MB``) and applies the rule to its fields.
+
+Length caps stay with each field (``server.core.text``); this rule is about what may be stored
+at all.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from contextlib import AsyncExitStack
+from typing import Any, Awaitable, Callable
+from urllib.parse import parse_qsl, unquote_to_bytes
+
+from fastapi import FastAPI, HTTPException
+from starlette.requests import Request
+from starlette.responses import JSONResponse, Response
+
+from server.core.settings import get_settings
+from server.core.text import text_problem
+
+Scope = dict[str, Any]
+Receive = Callable[[], Awaitable[dict[str, Any]]]
+Send = Callable[[dict[str, Any]], Awaitable[None]]
+
+#: The JSON nesting a request may have.
+MAX_JSON_DEPTH = 64
+#: How long a client should wait after a 503 of an exhausted pool (seconds).
+POOL_RETRY_AFTER_S = 2
+_NO_CAP = sys.maxsize
+_BODY_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+
+
+def _header(scope: Scope, name: bytes) -> bytes | None:
+    for key, value in scope.get("headers", ()):
+        if key.lower() == name:
+            return value
+    return None
+
+
+def _text(value: str, what: str) -> str | None:
+    return text_problem(value, what, _NO_CAP)
+
+
+def url_problem(scope: Scope) -> str | None:
+    """Why the request line or a header is not acceptable text (one sentence), or None."""
+    raw_path = scope.get("raw_path") or scope.get("path", "").encode("utf-8", "surrogatepass")
+    try:
+        path = unquote_to_bytes(raw_path).decode("utf-8")
+    except UnicodeDecodeError:
+        return "the request path is not UTF-8 text"
+    problem = _text(path, "the request path")
+    if problem is not None:
+        return problem
+    query = scope.get("query_string", b"")
+    if query:
+        try:
+            pairs = parse_qsl(query.decode("latin-1"), keep_blank_values=True, encoding="utf-8",
+                              errors="strict")
+        except UnicodeDecodeError:
+            return "the query string is not UTF-8 text"
+        for name, value in pairs:
+            problem = _text(name, "a query parameter name") or _text(value, f"query {name[:40]!r}")
+            if problem is not None:
+                return problem
+    for name, value in scope.get("headers", ()):
+        if b"\x00" in value:
+            return f"the header {name.decode('latin-1')[:40]!r} contains a NUL character"
+    return None
+
+
+def json_problem(value: Any) -> str | None:
+    """The first string of a parsed JSON value (keys included) that breaks the text rule."""
+    stack: list[tuple[Any, str, int]] = [(value, "the body", 0)]
+    while stack:
+        item, where, depth = stack.pop()
+        if depth > MAX_JSON_DEPTH:
+            return f"the request body is nested more than {MAX_JSON_DEPTH} levels deep"
+        if isinstance(item, str):
+            problem = _text(item, where)
+            if problem is not None:
+                return problem
+        elif isinstance(item, dict):
+            for key, child in item.items():
+                problem = _text(key, f"a key of {where}")
+                if problem is not None:
+                    return problem
+                stack.append((child, key if where == "the body" else f"{where}.{key}", depth + 1))
+        elif isinstance(item, list):
+            stack.extend((child, f"{where}[{i}]", depth + 1) for i, child in enumerate(item))
+    return None
+
+
+def body_problem(content_type: str, body: bytes) -> str | None:
+    """Why a JSON or form body breaks the text rule, or None (a body that does not parse is
+    left to the route, whose answer names where it breaks)."""
+    if content_type == "application/x-www-form-urlencoded":
+        try:
+            pairs = parse_qsl(body.decode("latin-1"), keep_blank_values=True, encoding="utf-8",
+                              errors="strict")
+        except UnicodeDecodeError:
+            return "the form is not UTF-8 text"
+        for name, value in pairs:
+            problem = _text(name, "a form field name") or _text(value, f"form field {name[:40]!r}")
+            if problem is not None:
+                return problem
+        return None
+    try:
+        parsed = json.loads(body)
+    except RecursionError:
+        return f"the request body is nested more than {MAX_JSON_DEPTH} levels deep"
+    except ValueError:
+        return None
+    return json_problem(parsed)
+
+
+def _is_checked_body(content_type: str) -> bool:
+    """JSON (what FastAPI parses, also when no type is given) and urlencoded forms."""
+    return (not content_type or content_type == "application/json"
+            or content_type.endswith("+json") or content_type == "application/x-www-form-urlencoded")
+
+
+class RequestGuard:
+    """The ASGI middleware of the module docstring.
+
+    The body is guarded inside ``receive``: the first time the application asks for the body
+    (after routing, before FastAPI parses it or solves any dependency) the matched endpoint's
+    own dependencies are run, then the body is read under the cap and checked. A refusal is an
+    ``HTTPException``, which FastAPI passes on from body reading to the app's handler.
+    """
+
+    def __init__(self, app, application: FastAPI) -> None:
+        self.app = app
+        self.application = application
+        self._guards: dict[Any, tuple[str, list]] | None = None
+        self._dependants: dict[tuple[int, int], Any] = {}
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        problem = url_problem(scope)
+        if problem is not None:
+            await _refuse(scope, receive, send, 422, problem)
+            return
+        length = _header(scope, b"content-length")
+        chunked = b"chunked" in (_header(scope, b"transfer-encoding") or b"").lower()
+        try:
+            declared = int(length) if length is not None else None
+        except ValueError:
+            await _refuse(scope, receive, send, 400, "Content-Length is not a number")
+            return
+        if scope["method"] not in _BODY_METHODS or not (chunked or (declared or 0) > 0):
+            await self.app(scope, receive, send)
+            return
+        await self.app(scope, self._guarded_receive(scope, receive, declared), send)
+
+    def _guarded_receive(self, scope: Scope, receive: Receive, declared: int | None) -> Receive:
+        state = {"first": True}
+
+        async def guarded() -> dict[str, Any]:
+            if not state["first"]:
+                return await receive()
+            state["first"] = False
+            await self._run_dependencies(scope)
+            content_type = (_header(scope, b"content-type") or b"").decode("latin-1")
+            content_type = content_type.split(";", 1)[0].strip().lower()
+            if not _is_checked_body(content_type):
+                return await receive()
+            body = await _read_capped(receive, declared, get_settings().max_body_bytes)
+            if body is None:
+                return {"type": "http.disconnect"}
+            problem = body_problem(content_type, body)
+            if problem is not None:
+                raise HTTPException(status_code=422, detail=problem)
+            return {"type": "http.request", "body": body, "more_body": False}
+
+        return guarded
+
+    def _guard_map(self) -> dict[Any, tuple[str, list]]:
+        """endpoint -> (its path, the dependencies it declares with its router's)."""
+        if self._guards is None:
+            guards: dict[Any, tuple[str, list]] = {}
+            _collect(self.application.router.routes, [], guards)
+            self._guards = guards
+        return self._guards
+
+    async def _run_dependencies(self, scope: Scope) -> None:
+        """The matched endpoint's own dependencies (the token), from the headers alone; an
+        ``HTTPException`` (401) when one refuses."""
+        found = self._guard_map().get(scope.get("endpoint"))
+        if not found:
+            return
+        path, dependencies = found
+        from fastapi.dependencies.models import Dependant
+        from fastapi.dependencies.utils import get_dependant, solve_dependencies
+
+        request = Request(scope)
+        async with AsyncExitStack() as stack:
+            for i, dep in enumerate(dependencies):
+                key = (id(scope.get("endpoint")), i)
+                dependant = self._dependants.get(key)
+                if dependant is None:
+                    # solve_dependencies calls what a dependant depends on, not the dependant
+                    # itself: the dependency goes under an empty parent.
+                    dependant = self._dependants[key] = Dependant(
+                        path=path, dependencies=[get_dependant(path=path, call=dep.dependency)])
+                if dependant.body_params:
+                    continue
+                try:
+                    await solve_dependencies(request=request, dependant=dependant,
+                                             async_exit_stack=stack, embed_body_fields=False)
+                except HTTPException as exc:
+                    # The body stays unread: the connection is closed after the answer.
+                    raise HTTPException(exc.status_code, exc.detail,
+                                        headers={**(exc.headers or {}), "Connection": "close"})
+
+
+def _collect(routes, inherited: list, out: dict) -> None:
+    """Every endpoint under ``routes`` with the dependencies its route and routers declare
+    (FastAPI keeps an included router's dependencies on the include, or merged on the route)."""
+    for route in routes:
+        original = getattr(route, "original_router", None)
+        context = getattr(route, "include_context", None)
+        if original is not None and context is not None:
+            _collect(original.routes, inherited + list(getattr(context, "dependencies", None)
+                                                        or ()), out)
+            continue
+        endpoint = getattr(route, "endpoint", None)
+        if endpoint is not None and hasattr(route, "dependencies"):
+            out[endpoint] = (getattr(route, "path_format", "") or "",
+                             inherited + list(route.dependencies or ()))
+        elif getattr(route, "routes", None):
+            _collect(route.routes, inherited, out)
+
+
+async def _read_capped(receive: Receive, declared: int | None, cap: int) -> bytes | None:
+    """The whole body, refused (413) as soon as it is declared or counted beyond ``cap``; None
+    when the client went away."""
+    too_large = (f"the request body is larger than the limit of {cap / 2**20:g} MB "
+                 "(LASST_MAX_BODY_MB)")
+    if declared is not None and declared > cap:
+        raise HTTPException(413, too_large, headers={"Connection": "close"})
+    body = bytearray()
+    while True:
+        message = await receive()
+        if message["type"] == "http.disconnect":
+            return None
+        body += message.get("body", b"")
+        if len(body) > cap:
+            raise HTTPException(413, too_large, headers={"Connection": "close"})
+        if not message.get("more_body", False):
+            return bytes(body)
+
+
+async def _refuse(scope: Scope, receive: Receive, send: Send, status: int, detail: str) -> None:
+    # The connection is closed after a refusal with an unread body: the rest is never read.
+    headers = {"Connection": "close"} if status in (400, 413) else None
+    await JSONResponse({"detail": detail}, status_code=status, headers=headers)(scope, receive, send)
+
+
+async def _pool_exhausted(request: Request, exc: Exception) -> Response:
+    return JSONResponse(
+        {"detail": "the server is busy: every database connection is in use; retry in a moment"},
+        status_code=503, headers={"Retry-After": str(POOL_RETRY_AFTER_S)})
+
+
+def install(app: FastAPI) -> None:
+    """Add the guard and the 503 answer of an exhausted database pool to ``app``."""
+    from sqlalchemy.exc import TimeoutError as PoolTimeout
+
+    app.add_middleware(RequestGuard, application=app)
+    app.add_exception_handler(PoolTimeout, _pool_exhausted)

@@ -152,7 +152,8 @@ def _as_list(doc: dict, key: str) -> list:
 
 
 def _int(value, default: int = 0) -> int:
-    return value if isinstance(value, int) and not isinstance(value, bool) and value >= 0 else default
+    ok = isinstance(value, int) and not isinstance(value, bool) and value >= 0
+    return value if ok else default
 
 
 def check_gltf(p: Path, head: bytes, budget: LoadBudget) -> None:

@@ -133,7 +133,8 @@ def body_problem(content_type: str, body: bytes) -> str | None:
 def _is_checked_body(content_type: str) -> bool:
     """JSON (what FastAPI parses, also when no type is given) and urlencoded forms."""
     return (not content_type or content_type == "application/json"
-            or content_type.endswith("+json") or content_type == "application/x-www-form-urlencoded")
+            or content_type.endswith("+json")
+            or content_type == "application/x-www-form-urlencoded")
 
 
 class RequestGuard:
@@ -272,7 +273,8 @@ async def _read_capped(receive: Receive, declared: int | None, cap: int) -> byte
 async def _refuse(scope: Scope, receive: Receive, send: Send, status: int, detail: str) -> None:
     # The connection is closed after a refusal with an unread body: the rest is never read.
     headers = {"Connection": "close"} if status in (400, 413) else None
-    await JSONResponse({"detail": detail}, status_code=status, headers=headers)(scope, receive, send)
+    response = JSONResponse({"detail": detail}, status_code=status, headers=headers)
+    await response(scope, receive, send)
 
 
 async def _pool_exhausted(request: Request, exc: Exception) -> Response:

@@ -35,11 +35,17 @@ def get_job(session: Session, job_id: str) -> JobStored:
 MAX_OFFSET = 2**31 - 1
 
 
+def check_offset(offset: int) -> int:
+    """A listing's offset, or ``Invalid`` (422) beyond what the database takes."""
+    if not 0 <= offset <= MAX_OFFSET:
+        raise Invalid(f"offset must be between 0 and {MAX_OFFSET}, got {offset}")
+    return offset
+
+
 def page(session: Session, model: Any, view: type[View], limit: int, offset: int,
          **equal: Any) -> tuple[list[View], int]:
     """One page of ``model`` rows, newest first, filtered by the given column values (None: any)."""
-    if not 0 <= offset <= MAX_OFFSET:
-        raise Invalid(f"offset must be between 0 and {MAX_OFFSET}, got {offset}")
+    check_offset(offset)
     conditions = [getattr(model, column) == value for column, value in equal.items() if value]
     total = session.scalar(select(func.count()).select_from(model).where(*conditions)) or 0
     rows = session.scalars(select(model).where(*conditions)

@@ -11,7 +11,6 @@ from fastapi import APIRouter, Header, Query, status
 from fastapi.responses import JSONResponse, Response
 
 from server.core.deps import SessionDep, SettingsDep
-from server.core.rows import MAX_OFFSET
 from server.experiments import service
 from server.experiments.schemas import ExperimentCreate, ExperimentList, ExperimentPublic
 
@@ -43,7 +42,7 @@ def create_experiment(
 def list_experiments(
     session: SessionDep,
     limit: Annotated[int, Query(ge=1, le=100)] = 20,
-    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
+    offset: Annotated[int, Query(ge=0)] = 0,
 ):
     items, total = service.list_experiments(session, limit, offset)
     return ExperimentList(items=[_public(session, e) for e in items], total=total, limit=limit,

@@ -28,7 +28,7 @@ from server.core.db import utcnow
 from server.core.errors import Conflict, Invalid
 from server.core.experiment_cells import Cell, cells, get_experiment, scene_refs
 from server.core.models import JOB_STATUSES, TERMINAL_STATUSES, Experiment, ExperimentJob, Job
-from server.core.rows import by_idempotency_key, commit_or_existing
+from server.core.rows import by_idempotency_key, check_offset, commit_or_existing
 from server.core.settings import Settings
 from server.core.storage import Storage
 from server.experiments.schemas import ExperimentCreate
@@ -150,6 +150,7 @@ def create_experiment(session: Session, settings: Settings, body: ExperimentCrea
 
 
 def list_experiments(session: Session, limit: int, offset: int) -> tuple[list[Experiment], int]:
+    check_offset(offset)
     rows = list(session.scalars(select(Experiment).order_by(Experiment.created_at.desc(),
                                                             Experiment.id)
                                 .limit(limit).offset(offset)))

@@ -34,9 +34,9 @@ def _engine(url: str) -> Engine:
     with _lock:
         engine = _engines.get(url)
         if engine is None:
-            args = {"connect_timeout": 1} if make_url(url).get_backend_name() == "postgresql" else {}
-            if make_url(url).get_backend_name() == "sqlite":
-                args = {"timeout": 1, "check_same_thread": False}
+            backend = make_url(url).get_backend_name()
+            args = ({"connect_timeout": 1} if backend == "postgresql" else
+                    {"timeout": 1, "check_same_thread": False} if backend == "sqlite" else {})
             engine = _engines[url] = create_engine(url, poolclass=NullPool, connect_args=args)
         return engine
 

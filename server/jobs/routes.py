@@ -9,7 +9,6 @@ from fastapi.responses import FileResponse, Response
 from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import JobStatus
-from server.core.rows import MAX_OFFSET
 from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES, RESULT_MESH
 from server.core.text import JobIdPath, SceneIdQuery
 from server.jobs import service
@@ -36,7 +35,7 @@ def list_jobs(
     status_: Annotated[JobStatus | None, Query(alias="status")] = None,
     scene_id: SceneIdQuery = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
+    offset: Annotated[int, Query(ge=0)] = 0,
 ):
     items, total = service.list_jobs(session, limit, offset, status_, scene_id)
     return JobList(items=[JobPublic.from_stored(j) for j in items], total=total, limit=limit,

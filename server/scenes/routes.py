@@ -9,7 +9,6 @@ from fastapi.responses import Response
 
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import DATASETS, Dataset
-from server.core.rows import MAX_OFFSET
 from server.core.text import SceneIdPath
 from server.scenes import service
 from server.scenes.schemas import SceneList, ScenePublic
@@ -80,7 +79,7 @@ def list_scenes(
     session: SessionDep,
     dataset: Dataset | None = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
+    offset: Annotated[int, Query(ge=0)] = 0,
 ):
     items, total = service.list_scenes(session, limit, offset, dataset)
     return SceneList(items=[ScenePublic.from_stored(s) for s in items], total=total, limit=limit,

@@ -39,7 +39,8 @@ def _grid(n: int) -> tuple[np.ndarray, np.ndarray]:
     return v, f
 
 
-def _mesh_document(v: np.ndarray, f: np.ndarray, extra_binary: bytes = b"", uv=None) -> tuple[dict, bytes]:
+def _mesh_document(v: np.ndarray, f: np.ndarray, extra_binary: bytes = b"",
+                   uv=None) -> tuple[dict, bytes]:
     pos, idx = v.astype(np.float32).tobytes(), f.astype(np.uint32).tobytes()
     views = [{"buffer": 0, "byteOffset": 0, "byteLength": len(pos)},
              {"buffer": 0, "byteOffset": len(pos), "byteLength": len(idx)}]
@@ -128,6 +129,7 @@ def test_a_huge_texture_in_a_small_glb_is_refused_before_decoding(tmp_path):
     path = textured_glb(tmp_path / "big-texture.glb", 4000)
     assert path.stat().st_size < 200_000
     growth, error = _peak_growth_mb(path, "LoadBudget()")
+    print(f"4000x4000 texture in {path.stat().st_size} bytes: refused, growth {growth:.1f} MB")
     assert "4000x4000" in error and "texels" in error and "budget" in error, error
     assert growth < 200, f"the refusal cost {growth:.0f} MB"
     # The budget is the caller's: a larger one loads the same file.
@@ -139,7 +141,8 @@ def test_a_glb_instancing_one_mesh_5000_times_is_refused(tmp_path):
     path = instanced_glb(tmp_path / "instances.glb", 5000)
     assert path.stat().st_size < 1_000_000
     growth, error = _peak_growth_mb(path, "LoadBudget()")
-    assert "5000 instances" in error or "instances" in error, error
+    print(f"5,000 instances in {path.stat().st_size} bytes: refused, growth {growth:.1f} MB")
+    assert "mesh instances" in error, error
     assert "vertices" in error and "budget" in error, error
     assert growth < 200, f"the refusal cost {growth:.0f} MB"
     small = load_scene(instanced_glb(tmp_path / "three.glb", 3), budget=LoadBudget())

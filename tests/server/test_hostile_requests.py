@@ -231,6 +231,7 @@ def test_a_200_mb_body_without_a_token_costs_no_memory(own_api):
         sampler.join()
     assert codes == [401, 401, 401], codes
     growth_mb = (peak[0] - before) / 1024
+    print(f"three 200 MB bodies without a token: API growth {growth_mb:.1f} MB")
     assert growth_mb < 50, f"the API grew by {growth_mb:.0f} MB"
     assert httpx.get(url + "/healthz", timeout=10).status_code == 200
 
@@ -324,7 +325,8 @@ def test_huge_label_values_and_face_indices(any_service, room):
 @pytest.mark.parametrize("change", [
     {"iterations": "5"}, {"iterations": True}, {"seed": "1"}, {"seed": False},
     {"options": {"n_views": True}}, {"options": {"lr": "0.01"}}, {"options": {"n_augs": "2"}},
-    {"options": {"image_size": 64.5}}, {"options": {"cull_back_faces": 1}}, {"options": {"hsv_weights": [1, "2", 3]}},
+    {"options": {"image_size": 64.5}}, {"options": {"cull_back_faces": 1}},
+    {"options": {"hsv_weights": [1, "2", 3]}},
 ])
 def test_settings_take_their_own_types_only(any_service, scene, change):
     before = _rows(any_service)

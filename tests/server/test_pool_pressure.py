@@ -70,6 +70,8 @@ def test_200_concurrent_listings_answer_200_or_503(pg_service, scannet_pair, api
     url = api_with()
     answers, health = asyncio.run(_storm(url, pg_service.token, 200))
     codes = [r.status_code for r in answers]
+    print(f"200 concurrent GET /jobs: {codes.count(200)} x 200, {codes.count(503)} x 503, "
+          f"{codes.count(500)} x 500; /healthz slowest {max(health):.3f} s of {len(health)}")
     assert codes.count(500) == 0, codes
     assert set(codes) <= {200, 503}, set(codes)
     assert all("retry-after" in r.headers for r in answers if r.status_code == 503)

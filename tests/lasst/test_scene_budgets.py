@@ -149,7 +149,7 @@ def test_a_glb_instancing_one_mesh_5000_times_is_refused(tmp_path):
     assert small.n_vertices == 3 * 35 * 35
 
 
-def test_budgets_apply_to_every_format(tmp_path):
+def test_the_vertex_budget_is_the_callers(tmp_path):
     path = instanced_glb(tmp_path / "few.glb", 4)
     with pytest.raises(SceneError, match="vertices"):
         load_scene(path, budget=LoadBudget(max_vertices=4000))

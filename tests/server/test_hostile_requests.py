@@ -111,7 +111,7 @@ def test_nul_and_surrogates_are_refused_on_every_route(any_service, method, path
     _still_answers(any_service)
 
 
-def test_nul_in_a_header_value_or_multipart_field(any_service, scannet_pair):
+def test_nul_in_a_multipart_field_and_latin1_headers(any_service, scannet_pair):
     mesh, labels = scannet_pair
     before = _rows(any_service)
     files = set(any_service.stored_files())

@@ -111,11 +111,24 @@ def _set_attention(model, attention: str, device: torch.device) -> str:
     return str(getattr(model.config, "_attn_implementation", None) or "default")
 
 
-def _store_image_tower_in_bf16(model) -> None:
+def auto_precision(device: torch.device) -> str:
+    """CLIP's precision for `precision="auto"`: float16 on CUDA (what OpenAI's `clip.load`
+    keeps there, so the released runs' numbers; tensor cores run it on every CUDA GPU, V100
+    included), bfloat16 on CPUs whose bf16 matrix products are fast, float32 elsewhere."""
+    if device.type == "cuda":
+        return "float16"
+    return "bfloat16" if bf16_is_fast(device) else "float32"
+
+
+_HALF_TYPES = {"bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+def _store_image_tower_in(model, dtype: torch.dtype) -> None:
     """Keep the image tower's matrix weights (linear layers, patch embedding, projection) in
-    bfloat16. Autocast would round them to exactly these values on every call (it caches casts
-    only for weights that require gradients); storing them once saves the copies. Layer norms
-    and embeddings stay float32, as autocast computes them."""
+    `dtype` (bfloat16 or float16). Autocast would round them to exactly these values on every
+    call (it caches casts only for weights that require gradients); storing them once saves
+    the copies. Layer norms and embeddings stay float32, as autocast computes them (OpenAI's
+    float16 model computes its layer norms in float32 too)."""
     vm = model.vision_model
     modules = [m for m in vm.modules() if isinstance(m, torch.nn.Linear)]
     modules.append(model.visual_projection)
@@ -123,7 +136,7 @@ def _store_image_tower_in_bf16(model) -> None:
     if isinstance(conv, torch.nn.Conv2d):
         modules.append(conv)
     for module in modules:
-        module.to(torch.bfloat16)
+        module.to(dtype)
 
 
 def _is_plain_layer(layer) -> bool:
@@ -174,15 +187,16 @@ class ClipGuide:
         self.model_id = model_id
         self.device = device
         if precision == "auto":
-            precision = "bfloat16" if bf16_is_fast(device) else "float32"
-        if precision not in ("float32", "bfloat16"):
-            raise ValueError(f"precision must be auto, float32 or bfloat16; got {precision!r}")
+            precision = auto_precision(device)
+        if precision not in ("float32", "bfloat16", "float16"):
+            raise ValueError(f"precision must be auto, float32, bfloat16 or float16; got "
+                             f"{precision!r}")
         self.precision = precision
         self.image_size = int(model.config.vision_config.image_size)
         self.mean = torch.tensor(mean, device=device).view(1, 3, 1, 1)
         self.std = torch.tensor(std, device=device).view(1, 3, 1, 1)
-        if precision == "bfloat16":
-            _store_image_tower_in_bf16(self.model)
+        if precision in _HALF_TYPES:
+            _store_image_tower_in(self.model, _HALF_TYPES[precision])
 
     def _vision_pooled(self, x: torch.Tensor) -> torch.Tensor:
         """The image tower's pooled output, with the patch embedding (a convolution whose stride
@@ -218,8 +232,8 @@ class ClipGuide:
         return vm.post_layernorm(_class_token_of_layer(layers[-1], hidden))
 
     def autocast(self):
-        if self.precision == "bfloat16":
-            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        if self.precision in _HALF_TYPES:
+            return torch.autocast(self.device.type, dtype=_HALF_TYPES[self.precision])
         return contextlib.nullcontext()
 
     @torch.no_grad()
@@ -296,17 +310,37 @@ def load_clip(model: str = DEFAULT_CLIP_MODEL, device: str | torch.device = "aut
     return ClipGuide(clip, tokenizer, model, dev, precision, mean, std, attention)
 
 
+def crop_box(images: torch.Tensor, box: torch.Tensor, size: int) -> torch.Tensor:
+    """The pixels of `box` ((4, 2) corners x, y: top-left, top-right, bottom-right,
+    bottom-left; whole pixels, the last row and column included) of every image, resized to
+    `size` x `size` bilinearly with corners aligned: how kornia's RandomResizedCrop crops in
+    its default slicing mode (coordinates truncated, the box clipped to the image)."""
+    corners = box.detach().to("cpu", torch.long)
+    h, w = images.shape[-2:]
+    x0, y0 = max(int(corners[0, 0]), 0), max(int(corners[0, 1]), 0)
+    x1, y1 = min(int(corners[1, 0]) + 1, w), min(int(corners[3, 1]) + 1, h)
+    if x1 <= x0 or y1 <= y0:
+        raise ValueError(f"crop box {corners.tolist()} lies outside the {w}x{h} image")
+    patch = images[..., y0:y1, x0:x1]
+    if patch.shape[-2:] == (size, size):
+        return patch
+    return F.interpolate(patch, size=(size, size), mode="bilinear", align_corners=True)
+
+
 class ClipAugment:
     """The two augmentation batches of an iteration, each sharing one draw across its views
     (as torchvision did on a batch): RandomResizedCrop(scale) -> RandomPerspective(p,
     distortion, fill 1) -> CLIP normalisation. Draws come from torch's global generator, seeded
     once per category by the pipeline.
 
-    The random parameters are kornia's own draws (`forward_parameters`, in the order the
-    modules would make them) and the crop is kornia's; the perspective warp samples one
-    shared grid (the draw is the same for the whole batch) with `grid_sample` instead of
-    kornia's general per-image path: the same function to float rounding, a fraction of the
-    overhead. `fused=False` runs the kornia modules themselves (the reference pattern).
+    The random parameters are kornia's own draws (`forward_parameters`, public API, in the
+    order the modules would make them); the crop slices the drawn box and resizes it
+    (`crop_box`, what kornia's slicing crop does), and the perspective warp samples one shared
+    grid (the draw is the same for the whole batch) with `grid_sample` instead of kornia's
+    general per-image path: the same function to float rounding, a fraction of the overhead.
+    `fused=False` runs the kornia modules themselves (the reference pattern).
+    `set_crop_scale` changes the crop's scale range between iterations (the annealed second
+    batch).
     """
 
     def __init__(self, guide: ClipGuide, crop_scale: tuple[float, float], perspective_p: float,
@@ -315,10 +349,19 @@ class ClipAugment:
         self.guide = guide
         self.size = s
         self.fused = fused
-        self.crop = K.RandomResizedCrop((s, s), scale=tuple(crop_scale), same_on_batch=True)
+        self.crop_scale = tuple(float(c) for c in crop_scale)
+        self.crop = K.RandomResizedCrop((s, s), scale=self.crop_scale, same_on_batch=True)
         self.perspective = K.RandomPerspective(distortion_scale=perspective_distortion,
                                                p=perspective_p, same_on_batch=True)
         self._base_grid: torch.Tensor | None = None
+
+    def set_crop_scale(self, scale: tuple[float, float]) -> None:
+        """Crop at `scale` (lo, hi) from the next call on."""
+        scale = (float(scale[0]), float(scale[1]))
+        if scale != self.crop_scale:
+            self.crop_scale = scale
+            self.crop = K.RandomResizedCrop((self.size, self.size), scale=scale,
+                                            same_on_batch=True)
 
     def __call__(self, images: torch.Tensor) -> torch.Tensor:
         """images (B, 3, H, W) in [0, 1] -> one augmented, normalised batch (B, 3, S, S)."""
@@ -327,12 +370,9 @@ class ClipAugment:
             # kornia pads with zeros; shifting by one makes the padding the fill value 1.
             x = self.perspective(x - 1.0) + 1.0
             return self.guide.normalize(x)
-        from kornia.augmentation._2d.geometric.resized_crop import crop_by_indices
-
         s = self.size
         params = self.crop.forward_parameters(images.shape)
-        x = crop_by_indices(images, params["src"].to(images.device), (s, s),
-                            interpolation="bilinear", align_corners=True)
+        x = crop_box(images, params["src"][0], s)
         params = self.perspective.forward_parameters(x.shape)
         if bool(params["batch_prob"].any()):
             grid = self._perspective_grid(params["start_points"][:1], params["end_points"][:1])

@@ -52,7 +52,7 @@ def run_targets(session: RunSession, specs: list[PromptSpec]) -> list[RunTarget]
     if session.settings.mask != "none":
         return [RunTarget(s.category.name, s.category.id, s,
                           np.flatnonzero(labels == s.category.id),
-                          session.face_label == s.category.id, (s,)) for s in specs]
+                          session.category_faces(s.category.id), (s,)) for s in specs]
     if len(specs) > 1 and any(s.image is not None for s in specs):
         raise PromptError("mask=none joins the prompts into one text; a style image cannot be "
                           "joined with other prompts")
@@ -88,7 +88,8 @@ class CategoryRun:
         self.target, self.spec, self.index, self.count = target, target.spec, index, count
         self.colors = colors
         t0 = time.perf_counter()
-        self.rng, gen = seeded(settings, index)
+        # the category's own streams: its result does not depend on the other categories
+        self.rng, gen = seeded(settings, target.id)
         self.free = target.free
         look = (session.unit[target.free].mean(axis=0) if settings.look_at == "category"
                 else np.zeros(3))
@@ -205,7 +206,9 @@ class CategoryRun:
              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         settings = self.settings
         emb = embeddings.view(settings.n_augs, settings.n_views, -1)
-        sem = sum(semantic_loss(emb[b], self.embedding) for b in range(settings.n_augs))
+        sems = [semantic_loss(emb[b], self.embedding) for b in range(settings.n_augs)]
+        self.semantic_first = sems[0].detach()
+        sem = sum(sems)
         loss = sem
         forb = torch.zeros((), device=self.device)
         if self.session.forbidden is not None:
@@ -223,6 +226,7 @@ class CategoryRun:
         t = time.perf_counter()
         settings = self.settings
         self.net.set_step(it, settings.iterations)
+        self.session.set_iteration(it)
         with timer("render"):
             frags = self.fragments(it)
         with timer("mlp"):
@@ -253,12 +257,17 @@ class CategoryRun:
             self.optimizer.step()
             self.scheduler.step()
             self.losses = {"total": loss.item(), **{k: v.item() for k, v in parts.items()}}
-            # the released Table 2 score: the negated semantic loss, per augmentation batch
-            self.train_scores.append(-self.losses["semantic"] / settings.n_augs)
+            # the released Table 2 score: the negated semantic loss of batch 1 (its text_loss)
+            self.train_scores.append(-self.semantic_first.item()
+                                     if settings.train_score == "first_batch"
+                                     else -self.losses["semantic"] / settings.n_augs)
         self.optimize_seconds += time.perf_counter() - t
         return self.losses
 
     def final_colors(self) -> torch.Tensor:
+        """The colours after the last optimiser step, with the progressive encoding one step
+        on (its counter at `iterations`), as the released code exports them."""
+        self.net.set_step(self.settings.iterations, self.settings.iterations)
         with torch.no_grad():
             return self.mlp().detach()
 

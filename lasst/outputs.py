@@ -6,19 +6,15 @@ import json
 import math
 import platform
 from pathlib import Path
-from typing import TYPE_CHECKING
-
 import numpy as np
 import torch
 
 from .render import RenderContext, grid_image, interpolate, rasterize_hits
 from .report import REPORT_FILE, RunReport
+from .result import StylizeResult
 from .scene import Scene, write_obj
 from .session import normalize_vertices
 from .views import overview_cameras
-
-if TYPE_CHECKING:
-    from .pipeline import StylizeResult
 
 OUTPUT_FILES = ("scene.obj", "before.png", "after.png", REPORT_FILE)
 
@@ -36,7 +32,7 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def build_report(result: "StylizeResult") -> RunReport:
+def build_report(result: StylizeResult) -> RunReport:
     return RunReport(
         categories=tuple(result.categories), settings=result.settings, model_id=result.model_id,
         seed=result.settings.seed, precision=result.precision,
@@ -47,26 +43,25 @@ def build_report(result: "StylizeResult") -> RunReport:
 
 
 def render_overview(scene: Scene, colors: np.ndarray, size: int = 256,
-                    cull_back_faces: bool = True) -> np.ndarray:
+                    cull_back_faces: bool = True, cull_rule: str = "face") -> np.ndarray:
     """A 2x3 grid (uint8 HxWx3) of fixed whole-room views with the given vertex colours."""
     unit, _, _ = normalize_vertices(scene.vertices)
-    ctx = RenderContext(unit, scene.faces, cull_back_faces)
+    ctx = RenderContext(unit, scene.faces, cull_back_faces, cull_rule)
     frags = rasterize_hits(ctx, overview_cameras(size, math.pi / 3))
     images = interpolate(torch.from_numpy(colors.astype(np.float32)), frags, (0.1, 0.1, 0.1))
     return grid_image(images, columns=3)
 
 
-def write_outputs(result: "StylizeResult", directory: Path) -> RunReport:
+def write_outputs(result: StylizeResult, directory: Path) -> RunReport:
     """Write the four outputs into `directory` (which must exist); returns the report."""
     from PIL import Image
 
-    scene, cull = result.scene, result.settings.cull_back_faces
+    scene, cull, rule = result.scene, result.settings.cull_back_faces, result.settings.cull_rule
     # in the input file's own frame (a y-up scan was turned to z-up only for the run)
     write_obj(directory / "scene.obj", scene.input_vertices(), scene.faces, result.colors)
-    Image.fromarray(render_overview(scene, scene.colors, cull_back_faces=cull)).save(
-        directory / "before.png")
-    Image.fromarray(render_overview(scene, result.colors, cull_back_faces=cull)).save(
-        directory / "after.png")
+    for name, colors in (("before.png", scene.colors), ("after.png", result.colors)):
+        Image.fromarray(render_overview(scene, colors, cull_back_faces=cull,
+                                        cull_rule=rule)).save(directory / name)
     report = build_report(result)
     (directory / REPORT_FILE).write_text(json.dumps(report.to_json(), indent=2))
     return report

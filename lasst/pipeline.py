@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -25,6 +25,7 @@ from .optimize import CategoryRun, mlp_uses_bf16, run_targets
 from .outputs import OUTPUT_FILES, write_outputs
 from .prompts import PromptSpec, resolve_prompts
 from .report import CategoryReport, RunReport
+from .result import StylizeResult
 from .scene import Scene
 from .scene.export import check_formats, write_result_files
 from .session import RunSession, configure_threads, normalize_vertices
@@ -48,28 +49,17 @@ class ProgressEvent:
     loss: float
 
 
-@dataclass
-class StylizeResult:
-    """colors: (n, 3) float32 final vertex colours, in the input's vertex order."""
-
-    scene: Scene
-    colors: np.ndarray
-    categories: list[CategoryReport]
-    settings: StylizeSettings
-    model_id: str
-    precision: str
-    device: str
-    warnings: list[str] = field(default_factory=list)
-    mlp_precision: str = "float32"   # what the VCDN ran in (settings.mlp_precision may say auto)
-
-
 def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: StylizeSettings,
             clip: ClipGuide, progress: Callable[[ProgressEvent], None] | None = None,
             should_cancel: Callable[[], bool] | None = None,
             log: Callable[[str], None] | None = None) -> StylizeResult:
-    """Restyle each prompted category in turn; each starts from the mesh the previous left.
+    """Restyle each prompted category. By default (category_mode="independent", the released
+    code) every category is optimised from the input mesh, with its own random streams, and
+    the results are combined at the end: a category's colours do not depend on which other
+    categories the run styles. category_mode="in_turn" starts each category from the mesh the
+    previous one left.
 
-    Only the category's vertices change; every other vertex keeps its colour exactly. With
+    Only the categories' vertices change; every other vertex keeps its colour exactly. With
     mask="none", one run with the prompts joined frees every vertex.
     """
     specs = prompts if isinstance(prompts, list) else resolve_prompts(prompts, scene.categories())
@@ -78,9 +68,14 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
     session = RunSession(scene, settings, clip)
     targets = run_targets(session, specs)
     colors = torch.from_numpy(scene.colors.astype(np.float32)).to(session.device)
+    initial = colors
+    in_turn = settings.category_mode == "in_turn"
     reports = []
     for index, target in enumerate(targets):
-        run = CategoryRun(session, colors, target, index, len(targets), log)
+        # categories run one after the other even when independent: on a CPU torch already
+        # uses every core for one (docs/speed.md, "Independent categories")
+        run = CategoryRun(session, colors if in_turn else initial, target, index,
+                          len(targets), log)
         try:
             for it in range(settings.iterations):
                 losses = run.iteration(it)
@@ -89,7 +84,13 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
                                            settings.iterations, losses["total"]))
                 if should_cancel is not None and should_cancel():
                     raise Cancelled(f"cancelled during '{target.name}' at iteration {it + 1}")
-            colors, report = run.finish()
+            final, report = run.finish()
+            if in_turn:
+                colors = final
+            else:
+                # the category's own vertices take its result; the others keep theirs
+                free = torch.from_numpy(target.free).to(session.device)
+                colors = colors.index_copy(0, free, final[free])
         finally:
             run.close()
         reports.append(report)

@@ -21,6 +21,9 @@ import torch
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
+#: Back-face tests: per face and camera (the released renderer's) or per ray.
+CULL_RULES = ("face", "ray")
+
 # Face id of a ray that hits nothing: Embree's -1 read as uint32 (Open3D's INVALID_ID too).
 INVALID_ID = np.iinfo(np.uint32).max
 
@@ -101,12 +104,20 @@ class RenderContext:
 
     vertices: (n, 3) float array; faces: (m, 3) int array with indices in [0, n).
     cull_back_faces: a triangle is seen only from the side its counter-clockwise winding faces
-    (normal (v1 - v0) x (v2 - v0) towards the camera), as the released renderer (Kaolin DIB-R)
-    draws it; a ray that meets a back face continues behind it. False draws both sides.
+    (normal n = (v1 - v0) x (v2 - v0)); a ray that meets a back face continues behind it.
+    False draws both sides.
+    cull_rule: which test makes a face a back face. "face" (default) is the released renderer's
+    (Kaolin DIB-R): one test per face and camera, the sign of n's z in camera coordinates, i.e.
+    n . forward >= 0 for the camera's viewing axis `forward`; a face the camera sees at a
+    grazing angle near the image border is kept or dropped as a whole. "ray" tests each pixel's
+    ray instead (n . ray >= 0), what a ray tracer would do.
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray,
-                 cull_back_faces: bool = True) -> None:
+                 cull_back_faces: bool = True, cull_rule: str = "face") -> None:
+        if cull_rule not in CULL_RULES:
+            raise ValueError(f"cull_rule must be one of {', '.join(CULL_RULES)}; got "
+                             f"{cull_rule!r}")
         vertices = np.asarray(vertices)
         faces = np.asarray(faces)
         if vertices.ndim != 2 or vertices.shape[1] != 3:
@@ -123,6 +134,7 @@ class RenderContext:
         self.faces = torch.from_numpy(faces.astype(np.int64))
         self.faces32 = faces.astype(np.int32)
         self.cull_back_faces = bool(cull_back_faces)
+        self.cull_rule = cull_rule
         # the winding's normals, (v1 - v0) x (v2 - v0): which side of a triangle is its front
         tri = self.vertices[self.faces32]
         self._normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -136,21 +148,33 @@ class RenderContext:
         the hit's (u, v), the weights of the triangle's second and third vertex,
         (B, H, W, 2) float32). With culling, the nearest front-facing hit."""
         rays = look_at_rays(cameras)
-        face, uv = self.cast_rays(rays.reshape(-1, 6))
+        view_dirs = None
+        if self.cull_back_faces and self.cull_rule == "face":
+            # every pixel of a camera shares that camera's viewing axis
+            b, h, w = rays.shape[:3]
+            forward = camera_rotations(cameras)[:, 2].astype(np.float32)
+            view_dirs = np.repeat(forward, h * w, axis=0)
+        face, uv = self.cast_rays(rays.reshape(-1, 6), view_dirs)
         return face.reshape(rays.shape[:-1]), uv.reshape(rays.shape[:-1] + (2,))
 
-    def cast_rays(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def cast_rays(self, rays: np.ndarray, view_dirs: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
         """Rays (k, 6) float32, origin xyz then direction xyz: (face ids (k,) uint32,
         INVALID_ID for a miss; (u, v) of the hit (k, 2) float32). With culling, the nearest
-        front-facing hit."""
+        front-facing hit. `view_dirs` (k, 3): the direction each ray's face test uses (its
+        camera's viewing axis for the per-face rule); None tests the ray's own direction."""
         rays = np.asarray(rays, dtype=np.float32)
         if rays.ndim != 2 or rays.shape[1] != 6:
             raise ValueError(f"rays must be (k, 6); got {rays.shape}")
+        if view_dirs is not None and view_dirs.shape != (len(rays), 3):
+            raise ValueError(f"view_dirs must be ({len(rays)}, 3); got {view_dirs.shape}")
         face, t_hit, uv = self._cast(rays)
         if self.cull_back_faces:
-            back = np.flatnonzero(self._back_facing(face, rays))
+            tests = rays[:, 3:] if view_dirs is None else view_dirs
+            back = np.flatnonzero(self._back_facing(face, tests))
             if len(back):
-                face[back], uv[back] = self._continue(rays[back], t_hit[back])
+                face[back], uv[back] = self._continue(
+                    rays[back], t_hit[back], None if view_dirs is None else view_dirs[back])
         return face, uv
 
     def _cast(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -164,16 +188,16 @@ class RenderContext:
         uv = np.stack([answer["u"], answer["v"]], axis=1)
         return face, answer["tfar"], uv
 
-    def _back_facing(self, face: np.ndarray, rays: np.ndarray) -> np.ndarray:
-        """(k,) bool: the ray hit a triangle whose front faces away from the camera (or that
-        lies in the ray's plane)."""
+    def _back_facing(self, face: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """(k,) bool: the hit triangle's front faces away from `dirs` (k, 3), or is edge-on."""
         hit = face != INVALID_ID
         back = np.zeros(len(face), dtype=bool)
         back[hit] = np.einsum("ij,ij->i", self._normals[face[hit].astype(np.int64)],
-                              rays[hit, 3:]) >= 0
+                              dirs[hit]) >= 0
         return back
 
-    def _continue(self, rays: np.ndarray, t_hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _continue(self, rays: np.ndarray, t_hit: np.ndarray, view_dirs: np.ndarray | None
+                  ) -> tuple[np.ndarray, np.ndarray]:
         """The next front-facing hit (face ids, uvs) of `rays` (k, 6), each now on a back face
         at distance `t_hit`; INVALID_ID where there is none."""
         face = np.full(len(rays), INVALID_ID, dtype=np.uint32)
@@ -182,13 +206,15 @@ class RenderContext:
         for _ in range(MAX_BACK_FACE_LAYERS):
             rays[:, :3] += (t_hit + _CONTINUE_EPS)[:, None] * rays[:, 3:]
             f, t, u = self._cast(rays)
-            back = self._back_facing(f, rays)
+            back = self._back_facing(f, rays[:, 3:] if view_dirs is None else view_dirs)
             done = ~back
             face[active[done]] = f[done]
             uv[active[done]] = u[done]
             if not back.any():
                 break
             active, rays = active[back], np.ascontiguousarray(rays[back])
+            if view_dirs is not None:
+                view_dirs = view_dirs[back]
             t_hit = t[back]
         return face, uv
 
@@ -245,11 +271,12 @@ def look_at_rays(cameras: Cameras) -> np.ndarray:
         # one field of view per camera (the released search's candidates): no cache to share
         half = np.tan(np.asarray(cameras.fov, dtype=np.float64) / 2)[:, None]      # (B, 1)
         coords = (np.arange(size) + 0.5) / size * 2 - 1
-        xs = np.tile(coords, size)[None, :] * half                                 # (B, P)
-        ys = -np.repeat(coords, size)[None, :] * half
-        dirs = np.stack([xs, ys, np.ones_like(xs)], axis=-1)
-        dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
-        rays[..., 3:] = np.einsum("bpk,bkj->bpj", dirs, rot)
+        dirs = np.empty((len(cameras), size * size, 3))
+        dirs[..., 0] = np.tile(coords, size)[None, :] * half                       # (B, P)
+        dirs[..., 1] = -np.repeat(coords, size)[None, :] * half
+        dirs[..., 2] = 1.0
+        dirs /= np.sqrt(dirs[..., 0] ** 2 + dirs[..., 1] ** 2 + 1.0)[..., None]
+        rays[..., 3:] = np.matmul(dirs, rot)
     return rays.reshape(len(cameras), size, size, 6)
 
 
@@ -435,6 +462,17 @@ def face_labels(faces: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """
     a, b, c = (labels[faces[:, i]] for i in range(3))
     return np.where((a == b) | (a == c), a, np.where(b == c, b, a)).astype(np.int64)
+
+
+def category_faces(faces: np.ndarray, labels: np.ndarray, category_id: int,
+                   rule: str = "all") -> np.ndarray:
+    """(m,) bool: the faces of a category. "all": all three vertices carry its label (the
+    released mask); "majority": `face_labels` names it."""
+    if rule == "all":
+        return (labels[faces] == category_id).all(axis=1)
+    if rule == "majority":
+        return face_labels(faces, labels) == category_id
+    raise ValueError(f"category face rule must be all or majority; got {rule!r}")
 
 
 def category_fraction(fragments: Fragments, face_is_target: torch.Tensor) -> torch.Tensor:

@@ -13,7 +13,8 @@ import torch
 
 from .clip import ClipAugment, ClipGuide
 from .prompts import PromptSpec
-from .render import Fragments, HitFragments, RenderContext, face_labels, interpolate, rasterize_hits
+from .render import (Fragments, HitFragments, RenderContext, category_faces, interpolate,
+                     rasterize_hits)
 from .scene import Scene
 from .settings import StylizeSettings
 from .views import evaluation_cameras
@@ -28,14 +29,24 @@ def normalize_vertices(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, fl
     return (vertices - centre) / scale, centre, scale
 
 
-def seeded(settings: StylizeSettings, index: int) -> tuple[np.random.Generator, torch.Generator]:
+# Streams of one category's randomness, told apart in its seed sequence.
+_VIEW_STREAM, _NETWORK_STREAM, _AUGMENT_STREAM = 0, 1, 2
+
+
+def seeded(settings: StylizeSettings, category_id: int
+           ) -> tuple[np.random.Generator, torch.Generator]:
     """The one place a run's randomness comes from: per category, a numpy generator for views
-    and a torch generator for the network; torch's global generator (kornia's augmentations)
-    is reseeded too."""
-    seed = [settings.seed, index]
-    torch.manual_seed(settings.seed * 1009 + index)
-    return (np.random.default_rng(seed),
-            torch.Generator().manual_seed(settings.seed * 7919 + index))
+    and a torch generator for the network, both derived from the seed and the category's id
+    only (not its place in the run), so a category's draws do not depend on which other
+    categories the run styles; torch's global generator (kornia's augmentations) is reseeded
+    the same way."""
+    def state(stream: int) -> int:
+        seq = np.random.SeedSequence([settings.seed, category_id, stream])
+        return int(seq.generate_state(1, dtype=np.uint64)[0] >> 1)
+
+    torch.manual_seed(state(_AUGMENT_STREAM))
+    return (np.random.default_rng([settings.seed, category_id, _VIEW_STREAM]),
+            torch.Generator().manual_seed(state(_NETWORK_STREAM)))
 
 
 def physical_cores() -> int:
@@ -73,22 +84,47 @@ class RunSession:
         self.clip = clip
         self.device = clip.device
         self.unit, self.centre, self.scale = normalize_vertices(scene.vertices)
-        self.ctx = RenderContext(self.unit, scene.faces, settings.cull_back_faces)
-        self.face_label = face_labels(scene.faces, scene.labels)
+        self.ctx = RenderContext(self.unit, scene.faces, settings.cull_back_faces,
+                                 settings.cull_rule)
         self.forbidden = (clip.encode_text(list(settings.forbidden)) if settings.forbidden
                           else None)
         self.augments = self.build_augments(fused=True)
+        self._released_ctx = self.ctx if (settings.cull_back_faces and settings.cull_rule
+                                          == "face") else None
         self.background = torch.tensor(settings.background, dtype=torch.float32,
                                        device=self.device)
         self._evaluation: dict[int, HitFragments] = {}
 
     def build_augments(self, fused: bool) -> list[ClipAugment]:
         """One augmentation per batch: the first (and any beyond the second) at crop_scale,
-        the second at second_crop_scale."""
+        the second by second_crop_schedule (its scale at iteration 0)."""
         s = self.settings
-        scales = [s.second_crop_scale if b == 1 else s.crop_scale for b in range(s.n_augs)]
+        scales = [self.second_crop_at(0) if b == 1 else s.crop_scale for b in range(s.n_augs)]
         return [ClipAugment(self.clip, scale, s.perspective_p, s.perspective_distortion,
                             fused=fused) for scale in scales]
+
+    def second_crop_at(self, iteration: int) -> tuple[float, float]:
+        """The second batch's crop scale range at `iteration` (0-based): annealed, one scale
+        from the highest down by (highest - lowest)/iterations per iteration (the released
+        script); fixed at the highest; or the whole range."""
+        s = self.settings
+        lo, hi = s.second_crop_scale
+        if s.second_crop_schedule == "range":
+            return (lo, hi)
+        if s.second_crop_schedule == "fixed":
+            return (hi, hi)
+        scale = max(lo, hi - iteration * (hi - lo) / s.iterations)
+        return (scale, scale)
+
+    def set_iteration(self, iteration: int) -> None:
+        """Put the augmentations in the state of `iteration` (the second batch's crop)."""
+        if len(self.augments) > 1:
+            self.augments[1].set_crop_scale(self.second_crop_at(iteration))
+
+    def category_faces(self, category_id: int, rule: str | None = None) -> np.ndarray:
+        """(m,) bool faces of a category by `rule` (default: the run's `category_faces`)."""
+        return category_faces(self.scene.faces, self.scene.labels, category_id,
+                              rule or self.settings.category_faces)
 
     def alone_context(self, face_is_target: np.ndarray, cull: bool | None = None
                       ) -> RenderContext:
@@ -96,7 +132,8 @@ class RunSession:
         cull = self.settings.cull_back_faces if cull is None else cull
         if face_is_target.all() and cull == self.ctx.cull_back_faces:
             return self.ctx
-        return RenderContext(self.unit, self.scene.faces[face_is_target], cull)
+        return RenderContext(self.unit, self.scene.faces[face_is_target], cull,
+                             self.settings.cull_rule)
 
     def render(self, colors: torch.Tensor, fragments: Fragments | HitFragments) -> torch.Tensor:
         """(B, 3, H, W) renders of per-vertex `colors` (n, 3) through `fragments`."""
@@ -112,11 +149,13 @@ class RunSession:
         and the seed only, rendered with back faces culled, whatever the run's settings."""
         frags = self._evaluation.get(category_id)
         if frags is None:
-            is_cat = self.face_label == category_id
+            # the released mask and culling rule, whatever the run's settings
+            is_cat = self.category_faces(category_id, "all")
             alone = RenderContext(self.unit, self.scene.faces[is_cat], True) if is_cat.any() \
                 else None
-            full = self.ctx if self.ctx.cull_back_faces else RenderContext(
-                self.unit, self.scene.faces, True)
+            if self._released_ctx is None:
+                self._released_ctx = RenderContext(self.unit, self.scene.faces, True)
+            full = self._released_ctx
             if alone is None:
                 from .views import EVALUATION_IMAGE_SIZE, overview_cameras
 

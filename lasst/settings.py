@@ -18,9 +18,16 @@ from typing import Any, get_args, get_origin, get_type_hints
 SAMPLING_CHOICES = ("lasst", "text2mesh")
 MASK_CHOICES = ("gt", "predicted", "none")
 REGULARIZATION_CHOICES = ("hsv", "rgb", "none")
-PRECISION_CHOICES = ("auto", "float32", "bfloat16")
+PRECISION_CHOICES = ("auto", "float32", "bfloat16", "float16")
+MLP_PRECISION_CHOICES = ("auto", "float32", "bfloat16")
 RATIO_MODE_CHOICES = ("alone", "visible")
-SEARCH_FOV_CHOICES = ("released", "training")
+SEARCH_FOV_CHOICES = ("released", "folded", "training")
+SECOND_CROP_SCHEDULE_CHOICES = ("anneal", "fixed", "range")
+CATEGORY_MODE_CHOICES = ("independent", "in_turn")
+CULL_RULE_CHOICES = ("face", "ray")
+CATEGORY_FACES_CHOICES = ("all", "majority")
+TRAIN_SCORE_CHOICES = ("first_batch", "all_batches")
+TEXT2MESH_UP_CHOICES = ("y", "z")
 PROGRESSIVE_SCHEDULE_CHOICES = ("released", "half_run")
 BAND_ORDER_CHOICES = ("random", "frequency")
 HSV_INPUT_CHOICES = ("shifted", "plain")
@@ -109,6 +116,12 @@ class StylizeSettings:
     lr: float = _opt(5e-4, "Adam learning rate", min=1e-08, max=10.0)
     lr_step: int = _opt(100, "StepLR period in iterations", min=1, max=1000000)
     lr_gamma: float = _opt(0.9, "StepLR decay factor", min=0.0, max=1.0)
+    category_mode: str = _opt(
+        "independent", "how the categories of one run relate: independent = each optimised "
+        "from the input mesh (its renders show the other categories in their input colours) "
+        "and the results combined at the end, as the released code; in_turn = each renders "
+        "the room as the previous categories left it (the paper's wording)",
+        CATEGORY_MODE_CHOICES)
     # --- ablation switches (the paper's Table 1) -----------------------------------------------
     sampling: str = _opt("lasst", "view sampling: lasst (category-aware) or text2mesh (blind)",
                          SAMPLING_CHOICES)
@@ -139,9 +152,14 @@ class StylizeSettings:
                                            "first augmentation batch (and of any beyond two)",
         min=0.01, max=1.0)
     second_crop_scale: tuple[float, float] = _opt(
-        (0.9, 0.9), "RandomResizedCrop scale range of the second augmentation batch; default = "
-        "the released script's fixed 0.9 ('norm' batch); set it to crop_scale for two batches "
-        "drawn alike", min=0.01, max=1.0)
+        (0.6, 0.9), "lowest and highest RandomResizedCrop scale of the second augmentation "
+        "batch (the released script's normmincrop, normmaxcrop); how they are used: "
+        "second_crop_schedule", min=0.01, max=1.0)
+    second_crop_schedule: str = _opt(
+        "anneal", "second batch's crop scale: anneal = one scale that starts at the highest "
+        "and drops by (highest - lowest)/iterations after every iteration (the released "
+        "script); fixed = the highest all run; range = drawn in the range like batch 1",
+        SECOND_CROP_SCHEDULE_CHOICES)
     perspective_p: float = _opt(0.8, "RandomPerspective probability", min=0.0, max=1.0)
     perspective_distortion: float = _opt(0.5, "RandomPerspective distortion scale",
         min=0.0, max=1.0)
@@ -167,9 +185,16 @@ class StylizeSettings:
     cull_back_faces: bool = _opt(True, "draw each triangle only from the side its winding faces "
                                  "(the released renderer; real scans are single-sided with "
                                  "normals into the room); false draws both sides")
+    cull_rule: str = _opt("face", "back-face test: face = one test per face and camera, the "
+                          "sign of the face normal's z in camera coordinates (the released "
+                          "renderer, Kaolin DIB-R); ray = per pixel, normal . ray >= 0",
+                          CULL_RULE_CHOICES)
     # --- view sampling ----------------------------------------------------------------------------
     ratio_min: float = _opt(0.25, "lower bound of the category's pixel fraction for a kept view",
         min=0.0, max=1.0)
+    category_faces: str = _opt("all", "faces of a category for its pixel fraction: all = all "
+                               "three vertices carry its label (the released mask), majority "
+                               "= two of three", CATEGORY_FACES_CHOICES)
     ratio_max: float = _opt(0.70, "upper bound of the category's pixel fraction for a kept view",
         min=0.0, max=1.0)
     ratio_mode: str = _opt("alone", "how the fraction is measured: alone (the category rendered "
@@ -185,8 +210,9 @@ class StylizeSettings:
     search_batch: int = _opt(64, "candidates ray-cast together (speed only: the outcome is that "
                              "of drawing them one by one)", min=1, max=1024)
     search_fov: str = _opt("released", "field of view of candidate views: released = "
-                           "pi/2 (1 - |N(0, pi/6)|) per candidate, training = fov",
-                           SEARCH_FOV_CHOICES)
+                           "pi/2 (1 - |N(0, pi/6)|) clamped to [0, pi] per candidate (a draw "
+                           "past one unit gives 0, a view never kept); folded = the same "
+                           "taken by magnitude; training = fov", SEARCH_FOV_CHOICES)
     search_image_size: int = _opt(64, "resolution at which candidate views' fractions are "
                                   "measured (selection only; renders for CLIP use image_size)",
         min=8, max=512)
@@ -203,23 +229,30 @@ class StylizeSettings:
         min=0.0, max=6.3)
     azim_jitter: float = _opt(0.1 * math.pi, "std of the per-iteration azimuth jitter",
         min=0.0, max=6.3)
+    azim_clamp: bool = _opt(True, "clamp the jittered azimuth to [0, 2pi] as released; false "
+                            "leaves it free (the same angle modulo 2pi)")
     text2mesh_radius: float = _opt(2.0, "camera radius of Text2Mesh sampling", min=0.01, max=100.0)
     text2mesh_std: float = _opt(8.0, "Text2Mesh sampling spread (elevation std pi/std, azimuth "
                                 "std 2pi/std); 8 as in the released sampler", min=0.01, max=1000.0)
     text2mesh_front: str = _opt("x", "axis of Text2Mesh's front view: x (the released sampler: "
                                 "eye (r cos e cos a, r sin e, r cos e sin a)) or z (front view "
                                 "on +z)", TEXT2MESH_FRONT_CHOICES)
+    text2mesh_up: str = _opt("y", "Text2Mesh sampling's up axis: y (the released sampler, "
+                             "made for y-up objects: a z-up room comes out sideways) or z "
+                             "(the same numbers with y and z swapped, up +z, for z-up rooms)",
+                             TEXT2MESH_UP_CHOICES)
     # --- execution ---------------------------------------------------------------------------------
     device: str = _opt("auto", "torch device: auto, cpu, cuda, cuda:1, ...", max_length=64)
-    precision: str = _opt("auto", "CLIP precision: auto (bfloat16 where fast), float32, bfloat16",
-                          PRECISION_CHOICES)
+    precision: str = _opt("auto", "CLIP precision: auto (float16 on CUDA, as OpenAI's loader "
+                          "keeps CLIP there; bfloat16 on CPUs with fast bf16; float32 "
+                          "elsewhere), float32, bfloat16, float16", PRECISION_CHOICES)
     threads: int = _opt(0, "CPU threads for torch; 0 = all physical cores", min=0, max=1024)
     mlp_precision: str = _opt(
         "auto", "VCDN precision: auto (bfloat16 autocast where bf16 matrix products are fast: "
         "AMX or AVX512-BF16 CPUs, CUDA; float32 elsewhere), float32, bfloat16. Not exact but "
         "measured harmless: weight gradients agree with float32 to cosine >= 0.99, and whole runs "
         "differ from float32 no more than float32 does under another thread count "
-        "(benchmarks/results/mlp-precision-agreement.json)", PRECISION_CHOICES)
+        "(benchmarks/results/mlp-precision-agreement.json)", MLP_PRECISION_CHOICES)
     render_ahead: bool = _opt(True, "ray-cast the next iteration's views in a background thread "
                               "while this one runs (exact: same views, same order)")
     view_pool: int = _opt(0, "approximation, off (0) by default: ray-cast this many jittered "
@@ -227,6 +260,10 @@ class StylizeSettings:
                           "instead of jittering afresh (a finite sample of the same distribution; "
                           "about 1.4 MB of memory per 224x224 view); must be 0 or >= n_views",
         min=0, max=10000)
+    train_score: str = _opt("first_batch", "clip_score_train from: first_batch = the negated "
+                            "semantic loss of augmentation batch 1 alone (the released "
+                            "text_loss), all_batches = its mean over the batches",
+                            TRAIN_SCORE_CHOICES)
     score_views: int = _opt(10, "evaluation views of clip_score_eval (chosen from the scene, "
                             "the category and the seed only)", min=1, max=1000)
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .render import Cameras, RenderContext, category_fraction, rasterize
+from .render import INVALID_ID, Cameras, RenderContext
 from .settings import StylizeSettings
 
 
@@ -84,18 +84,21 @@ class CategoryNotVisibleError(ValueError):
     """Too few views show the category within the pixel-fraction bounds."""
 
 
-# Candidates' field of view can come out (numerically) zero; the image of a negative angle
-# is the positive one's turned by 180 degrees, with the same category fraction.
+# With search_fov="folded" a field of view can come out (numerically) zero; the image of a
+# negative angle is the positive one's turned by 180 degrees, with the same category fraction.
 _MIN_FOV = 1e-3
 
 
 def candidate_fov(settings: StylizeSettings, rng: np.random.Generator, n: int) -> np.ndarray:
-    """Field of view of `n` candidates: the released pi/2 (1 - |N(0, pi/6)|), taken by
-    magnitude, or the training field of view (search_fov="training")."""
+    """Field of view of `n` candidates. released: pi/2 (1 - |N(0, pi/6)|) clamped to [0, pi],
+    so a draw past one unit gives 0, a degenerate view (`released_search` counts it as drawn
+    and rejected); folded: the same taken by magnitude; training: `fov`."""
     if settings.search_fov == "training":
         return np.full(n, settings.fov)
-    fov = np.abs(math.pi / 2 * (1 - np.abs(rng.normal(0.0, math.pi / 6, n))))
-    return np.clip(fov, _MIN_FOV, math.pi / 2)
+    fov = math.pi / 2 * (1 - np.abs(rng.normal(0.0, math.pi / 6, n)))
+    if settings.search_fov == "released":
+        return np.clip(fov, 0.0, math.pi)
+    return np.clip(np.abs(fov), _MIN_FOV, math.pi / 2)
 
 
 FractionOf = Callable[[Cameras], np.ndarray]
@@ -106,11 +109,19 @@ def fraction_measure(ctx: RenderContext, face_is_target: torch.Tensor,
     """The pixel fraction R of a batch of cameras: of `alone_ctx` (the category's faces
     alone) covering the image ("alone"), or of target faces seen in the full room
     ("visible")."""
+    # only which face each pixel sees matters here: the ray cast's face ids, no fragments
     if ratio_mode == "alone":
         if alone_ctx is None:
             raise ValueError("ratio_mode 'alone' needs the category's own render context")
-        return lambda cams: rasterize(alone_ctx, cams).hit.flatten(1).float().mean(1).numpy()
-    return lambda cams: category_fraction(rasterize(ctx, cams), face_is_target).numpy()
+        return lambda cams: (alone_ctx.cast(cams)[0] != INVALID_ID).reshape(
+            len(cams), -1).mean(axis=1)
+    target = np.append(np.asarray(face_is_target, dtype=bool), False)   # a miss: not target
+
+    def visible(cams: Cameras) -> np.ndarray:
+        face = ctx.cast(cams)[0].astype(np.int64)
+        face[face == INVALID_ID] = -1
+        return target[face].reshape(len(cams), -1).mean(axis=1)
+    return visible
 
 
 def released_search(fraction: FractionOf, settings: StylizeSettings, rng: np.random.Generator,
@@ -135,8 +146,12 @@ def released_search(fraction: FractionOf, settings: StylizeSettings, rng: np.ran
             azim = rng.uniform(0.0, 2 * math.pi, n)
             dist = rng.uniform(d_lo, d_hi, n)
             fov = candidate_fov(settings, rng, n)
-            ratio = fraction(lasst_cameras(elev, azim, dist, target, fov,
-                                           settings.search_image_size))
+            # a zero field of view sees one point in every pixel: never inside the bounds
+            ratio = np.full(n, np.nan)
+            seen = fov > 0
+            if seen.any():
+                ratio[seen] = fraction(lasst_cameras(elev[seen], azim[seen], dist[seen], target,
+                                                     fov[seen], settings.search_image_size))
             batch, pos = (elev, azim, dist, fov, ratio), 0
         ratio = batch[4]
         budget = settings.search_candidates - in_attempt
@@ -183,12 +198,15 @@ def jittered_lasst_cameras(views: ViewSet, settings: StylizeSettings, rng: np.ra
                            ) -> Cameras:
     """Pick `n_views` kept views at random (with replacement, as released, unless
     `views_with_replacement` is off and enough are kept) and jitter them: elevation std
-    `elev_jitter` clamped to [0, pi], azimuth std `azim_jitter`; rendered at `fov`."""
+    `elev_jitter` clamped to [0, pi], azimuth std `azim_jitter` clamped to [0, 2pi] (as
+    released; free with `azim_clamp` off); rendered at `fov`."""
     k = settings.n_views
     replace = settings.views_with_replacement or len(views) < k
     idx = rng.choice(len(views), size=k, replace=replace)
     elev = np.clip(views.elev[idx] + rng.normal(0, settings.elev_jitter, k), 0.0, math.pi)
     azim = views.azim[idx] + rng.normal(0, settings.azim_jitter, k)
+    if settings.azim_clamp:
+        azim = np.clip(azim, 0.0, 2 * math.pi)
     return lasst_cameras(elev, azim, views.dist[idx], views.target, settings.fov,
                          settings.image_size)
 
@@ -197,7 +215,9 @@ def text2mesh_cameras(settings: StylizeSettings, rng: np.random.Generator) -> Ca
     """Text2Mesh's blind sampling: a front view plus views drawn around it (elevation std
     pi/std, azimuth std 2pi/std), radius `text2mesh_radius`, fixed up vector +y. The front
     view lies on +x (the released sampler: eye (r cos e cos a, r sin e, r cos e sin a)) or
-    on +z (`text2mesh_front="z"`: (r cos e sin a, r sin e, r cos e cos a))."""
+    on +z (`text2mesh_front="z"`: (r cos e sin a, r sin e, r cos e cos a)). The sampler was made
+    for y-up objects; `text2mesh_up="z"` turns the whole rig a quarter turn about x
+    ((x, y, z) -> (x, -z, y), up +z) so a z-up room is seen upright."""
     k = settings.n_views
     std = settings.text2mesh_std
     elev = np.concatenate([[0.0], rng.normal(0.0, math.pi / std, k - 1)])
@@ -212,6 +232,9 @@ def text2mesh_cameras(settings: StylizeSettings, rng: np.random.Generator) -> Ca
     # Looking straight along +-y with up +y is degenerate; nudge such views.
     parallel = np.abs(np.cos(elev)) < 1e-6
     eye[parallel, 0 if settings.text2mesh_front == "x" else 2] += 1e-3
+    if settings.text2mesh_up == "z":
+        eye = np.stack([eye[:, 0], -eye[:, 2], eye[:, 1]], axis=-1)
+        up = np.tile([0.0, 0.0, 1.0], (k, 1))
     return Cameras(eye, np.zeros_like(eye), up, settings.fov, settings.image_size)
 
 

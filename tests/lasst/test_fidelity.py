@@ -42,15 +42,18 @@ def test_open_room_is_single_sided_and_faces_in(open_room):
 
 
 def _front_facing(ctx: RenderContext, cameras, prim: np.ndarray) -> np.ndarray:
-    """n . d per hit pixel (negative: the face looks at the camera), from the context's own
-    vertices and faces."""
-    rays = look_at_rays(cameras).reshape(-1, 6)
+    """n . forward per hit pixel, forward the viewing axis of the pixel's camera (negative:
+    the face looks at the camera by the released renderer's per-face rule), from the
+    context's own vertices and faces."""
+    forward = cameras.target - cameras.eye
+    forward = forward / np.linalg.norm(forward, axis=1, keepdims=True)
+    per_pixel = np.repeat(forward, cameras.image_size ** 2, axis=0)
     prim = prim.reshape(-1)
     hit = prim != np.iinfo(np.uint32).max
     v = ctx.vertices.astype(np.float64)
     f = ctx.faces.numpy()[prim[hit].astype(np.int64)]
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    return (n * rays[hit, 3:]).sum(1)
+    return (n * per_pixel[hit]).sum(1)
 
 
 @pytest.fixture
@@ -179,23 +182,58 @@ def test_hsv_of_shifted_colours_against_hand_computation():
     assert hsv_loss(red, green, (1, 0, 0)).item() == pytest.approx(1 / 3, abs=1e-6)
 
 
-def test_second_batch_crops_at_a_fixed_scale(open_room, tiny_clip):
-    session = RunSession(open_room, StylizeSettings(**SMALL), tiny_clip)
-    first, second = session.augments
-    torch.manual_seed(0)
-    areas = {0: [], 1: []}
-    for b, aug in enumerate((first, second)):
-        for _ in range(200):
-            box = aug.crop.forward_parameters((1, 3, 224, 224))["src"][0]
-            w = float(box[:, 0].max() - box[:, 0].min() + 1)
-            h = float(box[:, 1].max() - box[:, 1].min() + 1)
-            areas[b].append(w * h / 224 ** 2)
-    second_areas, first_areas = np.array(areas[1]), np.array(areas[0])
+def _crop_areas(aug, draws=200):
+    """Areas (fractions of the image) of `draws` crop boxes the augmentation draws."""
+    areas = []
+    for _ in range(draws):
+        box = aug.crop.forward_parameters((1, 3, 224, 224))["src"][0]
+        w = float(box[:, 0].max() - box[:, 0].min() + 1)
+        h = float(box[:, 1].max() - box[:, 1].min() + 1)
+        areas.append(w * h / 224 ** 2)
+    return np.array(areas)
+
+
+def _at_scale(areas, scale):
     # torchvision's rule: area = scale x image, aspect drawn (whole pixels); when ten draws
     # do not fit, the whole image
-    at_scale = np.abs(second_areas - 0.9) < 0.005
-    assert (at_scale | (second_areas == 1.0)).all() and at_scale.mean() > 0.7
-    assert first_areas.min() < 0.7 and first_areas.max() > 0.8
+    near = np.abs(areas - scale) < 0.006
+    return bool((near | (areas == 1.0)).all() and near.mean() > 0.7)
+
+
+def test_second_batch_crop_anneals_from_0_9_to_0_6(open_room, tiny_clip):
+    session = RunSession(open_room, StylizeSettings(**{**SMALL, "iterations": 700}), tiny_clip)
+    first, second = session.augments
+    torch.manual_seed(0)
+    for it, scale in ((0, 0.9), (1, 0.9 - 0.3 / 700), (350, 0.75), (699, 0.6 + 0.3 / 700)):
+        session.set_iteration(it)
+        assert second.crop_scale == pytest.approx((scale, scale), abs=1e-12), it
+        assert _at_scale(_crop_areas(second), scale), it
+        first_areas = _crop_areas(first)
+        assert first_areas.min() < 0.7 and first_areas.max() > 0.8      # batch 1: the range
+
+
+def test_run_anneals_the_second_batch_every_iteration(open_room, tiny_clip, monkeypatch):
+    """The optimisation loop itself moves the second batch's scale on each iteration."""
+    from lasst.clip import ClipAugment
+
+    seen = []
+    original = ClipAugment.__call__
+
+    def spy(self, images):
+        seen.append(self.crop_scale)
+        return original(self, images)
+
+    monkeypatch.setattr(ClipAugment, "__call__", spy)
+    settings = StylizeSettings(**{**SMALL, "iterations": 4}, max_views=5)
+    stylize(open_room, {"floor": "wooden floor"}, settings, tiny_clip)
+    second = [seen[i] for i in range(1, len(seen), 2)]
+    assert np.array(second) == pytest.approx(np.array([(0.9 - 0.3 * t / 4,) * 2
+                                                       for t in range(4)]), abs=1e-12)
+    assert all(seen[i] == (0.6, 0.9) for i in range(0, len(seen), 2))
+    seen.clear()
+    stylize(open_room, {"floor": "wooden floor"},
+            settings.replace(second_crop_schedule="fixed"), tiny_clip)
+    assert [seen[i] for i in range(1, len(seen), 2)] == [(0.9, 0.9)] * 4
 
 
 def test_evaluation_views_do_not_depend_on_sampling_or_mask(open_room, tiny_clip):
@@ -241,8 +279,43 @@ def test_learning_rate_after_a_step_lr_step(open_room, tiny_clip):
     assert lrs == pytest.approx([1e-3, 5e-4, 5e-4, 2.5e-4])
 
 
-def test_next_category_sees_the_styled_mesh_and_keeps_its_own_colours(open_room, tiny_clip):
-    settings = StylizeSettings(**SMALL, max_views=5)
+def _rendered_floor(open_room, tiny_clip, monkeypatch, **kw):
+    """Per category of a floor + fridge run: the floor's colours in the room it rendered."""
+    seen: dict[str, list[torch.Tensor]] = {}
+    original = CategoryRun.iteration
+    floor = torch.from_numpy(open_room.labels == 2)
+
+    def spy(self, it, timer=None):
+        seen.setdefault(self.target.name, []).append(self.mlp().detach()[floor].clone())
+        return original(self, it, timer)
+
+    monkeypatch.setattr(CategoryRun, "iteration", spy)
+    res = stylize(open_room, {"floor": "wooden floor", "refrigerator": "steel"},
+                  StylizeSettings(**SMALL, max_views=5, **kw), tiny_clip)
+    return seen, res
+
+
+def test_later_categories_render_the_input_colours_by_default(open_room, tiny_clip,
+                                                              monkeypatch):
+    seen, res = _rendered_floor(open_room, tiny_clip, monkeypatch)
+    floor = open_room.labels == 2
+    original = torch.from_numpy(open_room.colors[floor])
+    assert not np.array_equal(res.colors[floor], open_room.colors[floor])   # floor was styled
+    assert len(seen["refrigerator"]) == 3
+    assert all(torch.equal(c, original) for c in seen["refrigerator"])
+
+
+def test_in_turn_renders_the_previous_categories_results(open_room, tiny_clip, monkeypatch):
+    seen, res = _rendered_floor(open_room, tiny_clip, monkeypatch, category_mode="in_turn")
+    floor = open_room.labels == 2
+    styled = torch.from_numpy(res.colors[floor])
+    assert not torch.equal(styled, torch.from_numpy(open_room.colors[floor]))
+    assert len(seen["refrigerator"]) == 3
+    assert all(torch.equal(c, styled) for c in seen["refrigerator"])
+
+
+def test_next_category_in_turn_keeps_its_own_initial_colours(open_room, tiny_clip):
+    settings = StylizeSettings(**SMALL, max_views=5, category_mode="in_turn")
     session = RunSession(open_room, settings, tiny_clip)
     floor_t, fridge_t = run_targets(session, resolve_prompts(
         {"floor": "wooden floor", "refrigerator": "steel"}, open_room.categories()))
@@ -259,12 +332,23 @@ def test_next_category_sees_the_styled_mesh_and_keeps_its_own_colours(open_room,
     assert (after_floor[floor] != original[floor]).any()
     nxt = CategoryRun(session, after_floor, fridge_t, 1, 2)
     try:
-        # it renders the room as the floor run left it, and is regularised towards the
-        # fridge's own input colours
-        assert torch.equal(nxt.colors, after_floor)
+        # regularised towards the fridge's own input colours; the floor stays as styled
         assert torch.equal(nxt.initial, original[fridge])
         nxt.iteration(0)
-        full = nxt.mlp()
-        assert torch.equal(full[floor], after_floor[floor])
+        assert torch.equal(nxt.mlp()[floor], after_floor[floor])
     finally:
         nxt.close()
+
+
+def test_a_categorys_result_does_not_depend_on_the_other_categories(open_room, tiny_clip):
+    settings = StylizeSettings(**SMALL, max_views=5)
+    fridge = open_room.labels == 24
+    both = stylize(open_room, {"floor": "wooden floor", "refrigerator": "steel"}, settings,
+                   tiny_clip)
+    alone = stylize(open_room, {"refrigerator": "steel"}, settings, tiny_clip)
+    assert np.array_equal(both.colors[fridge], alone.colors[fridge])
+    assert not np.array_equal(both.colors[fridge], open_room.colors[fridge])
+    # listed the other way round, the same colours again
+    swapped = stylize(open_room, {"refrigerator": "steel", "floor": "wooden floor"}, settings,
+                      tiny_clip)
+    assert np.array_equal(swapped.colors, both.colors)

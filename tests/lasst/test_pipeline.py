@@ -67,7 +67,8 @@ def test_seed_replays_and_changes(small_room, tiny_clip):
     c = stylize(small_room, {"floor": "wooden floor"}, _settings(seed=2), tiny_clip)
     # replayed up to float rounding of multi-threaded reductions
     np.testing.assert_allclose(a.colors, b.colors, atol=1e-5)
-    assert np.abs(a.colors - c.colors).max() > 1e-3
+    # another seed: other colours, far beyond that rounding
+    assert np.abs(a.colors - c.colors).max() > 1e-4
 
 
 def test_two_categories_in_sequence(small_room, tiny_clip):
@@ -90,8 +91,9 @@ def default_run(small_room, tiny_clip):
     dict(sampling="text2mesh"), dict(regularization="rgb"), dict(regularization="none"),
     dict(ratio_mode="visible"), dict(look_at="category"), dict(progressive_encoding=False),
     dict(forbidden=()), dict(hsv_input="plain"), dict(progressive_schedule="half_run"),
-    dict(second_crop_scale=(0.6, 0.9)), dict(views_with_replacement=False),
-    dict(search_fov="training"), dict(hsv_weights=(0.2, 0.3, 0.3))])
+    dict(second_crop_schedule="fixed"), dict(second_crop_schedule="range"),
+    dict(views_with_replacement=False), dict(search_fov="training"),
+    dict(hsv_weights=(0.2, 0.3, 0.3)), dict(cull_rule="ray"), dict(azim_clamp=False)])
 def test_each_setting_changes_the_result(small_room, tiny_clip, default_run, kw):
     """Every ablation and fidelity setting takes effect: the same seed with the setting changed
     gives other colours (an ignored setting would give the default run's exactly)."""

@@ -83,3 +83,51 @@ def test_offline_flag_stops_before_any_request(tmp_path, monkeypatch):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     with pytest.raises(ModelUnavailableError, match="not reachable"):
         load_clip("someone/some-clip")
+
+
+def test_own_crop_is_kornias_crop():
+    """`crop_box` (lasst's own code) against kornia's RandomResizedCrop applied with the same
+    drawn parameters, through kornia's public API."""
+    import kornia.augmentation as K
+
+    from lasst.clip import crop_box
+
+    x = torch.rand(3, 3, 224, 224, generator=torch.Generator().manual_seed(0))
+    torch.manual_seed(1)
+    for scale in ((0.6, 0.9), (0.75, 0.75), (1.0, 1.0)):
+        crop = K.RandomResizedCrop((224, 224), scale=scale, same_on_batch=True)
+        for _ in range(10):
+            params = crop.forward_parameters(x.shape)
+            torch.testing.assert_close(crop_box(x, params["src"][0], 224),
+                                       crop(x, params=params), atol=1e-5, rtol=0)
+
+
+def test_set_crop_scale_draws_at_the_new_scale(tiny_clip):
+    aug = ClipAugment(tiny_clip, (0.9, 0.9), 0.8, 0.5)
+    aug.set_crop_scale((0.6, 0.6))
+    torch.manual_seed(0)
+    box = aug.crop.forward_parameters((1, 3, 224, 224))["src"][0]
+    area = float((box[:, 0].max() - box[:, 0].min() + 1) * (box[:, 1].max() - box[:, 1].min() + 1))
+    assert area / 224 ** 2 == pytest.approx(0.6, abs=0.01) or area == 224 ** 2
+
+
+def test_lasst_uses_no_private_module_of_its_dependencies():
+    """Private modules (a name part starting with '_') change without notice between
+    releases; lasst imports only public ones (its own and the standard library's aside)."""
+    import ast
+    from pathlib import Path
+
+    import lasst
+
+    bad = []
+    for path in Path(lasst.__file__).parent.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module] if isinstance(node, ast.ImportFrom) and node.module
+                     and node.level == 0 else [])
+            for name in names:
+                top = name.split(".")[0]
+                if top not in ("lasst", "__future__") and any(
+                        p.startswith("_") for p in name.split(".")[1:]):
+                    bad.append(f"{path.name}: {name}")
+    assert bad == []

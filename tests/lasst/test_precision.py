@@ -11,6 +11,7 @@ from lasst.clip import ClipAugment, load_clip
 from lasst.losses import forbidden_loss, semantic_loss
 from lasst.render import HitFragments, RenderContext, interpolate, rasterize, rasterize_hits
 from lasst.testing import save_clip_sized
+from lasst.settings import StylizeSettings
 from lasst.vcdn import VCDN
 
 
@@ -30,10 +31,14 @@ def _image_gradient(guide, images, target, forbidden):
     return x.grad.flatten()
 
 
-@pytest.mark.parametrize("attention", ["eager", "sdpa"])
-def test_bf16_image_gradient_matches_float32(wide_clip_dir, attention):
+@pytest.mark.parametrize("attention,precision", [("eager", "bfloat16"), ("sdpa", "bfloat16"),
+                                                 ("eager", "float16")])
+def test_bf16_image_gradient_matches_float32(wide_clip_dir, attention, precision):
     f32 = load_clip(str(wide_clip_dir), "cpu", "float32", attention=attention)
-    b16 = load_clip(str(wide_clip_dir), "cpu", "bfloat16", attention=attention)
+    b16 = load_clip(str(wide_clip_dir), "cpu", precision, attention=attention)
+    assert b16.precision == precision
+    half = {"bfloat16": torch.bfloat16, "float16": torch.float16}[precision]
+    assert b16.model.visual_projection.weight.dtype == half
     gen = torch.Generator().manual_seed(0)
     # smooth, render-like images (random noise would be an unrealistically hard input)
     low = torch.rand(10, 3, 14, 14, generator=gen)
@@ -44,7 +49,7 @@ def test_bf16_image_gradient_matches_float32(wide_clip_dir, attention):
     g32 = _image_gradient(f32, images, target, forbidden)
     g16 = _image_gradient(b16, images, target, forbidden)
     cos = float(F.cosine_similarity(g32, g16, dim=0))
-    assert cos >= 0.99, f"bf16 image-gradient cosine {cos:.4f} < 0.99"
+    assert cos >= 0.99, f"{precision} image-gradient cosine {cos:.4f} < 0.99"
     # and the CLIP weights stay frozen: no weight gradients were computed
     assert all(p.grad is None for p in b16.model.parameters())
 
@@ -170,3 +175,16 @@ def test_bf16_vcdn_gradient_matches_float32():
     for name, g32 in grads[0].items():
         cos = float(F.cosine_similarity(g32, grads[1][name], dim=0))
         assert cos >= 0.99, f"{name}: bf16 gradient cosine {cos:.4f} < 0.99"
+
+
+def test_auto_precision_is_float16_on_cuda_as_openais_loader():
+    from lasst.clip import auto_precision, bf16_is_fast
+
+    assert auto_precision(torch.device("cuda")) == "float16"
+    cpu = torch.device("cpu")
+    assert auto_precision(cpu) == ("bfloat16" if bf16_is_fast(cpu) else "float32")
+    with pytest.raises(ValueError, match="float16"):
+        StylizeSettings(precision="half")
+    assert StylizeSettings(precision="float16").precision == "float16"
+    with pytest.raises(ValueError, match="mlp_precision"):
+        StylizeSettings(mlp_precision="float16")

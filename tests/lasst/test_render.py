@@ -174,3 +174,47 @@ def test_fragments_are_reused_across_colours():
     # the image is linear in the colours: one set of fragments serves every colouring
     torch.testing.assert_close(interpolate(a + b, frags), interpolate(a, frags)
                                + interpolate(b, frags))
+
+
+def _grazing_triangle():
+    """A small triangle near the image's edge of a camera at the origin looking along +z
+    (field of view pi/3), whose normal (-1, 0, 0.3) points away from the viewing axis
+    (n . forward = 0.3 > 0) but towards every ray that meets it (n . p = -0.2 < 0 for each
+    point p of its plane)."""
+    p0 = np.array([0.5, 0.0, 1.0])
+    along, across = np.array([0.3, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])
+    v0 = p0 - 0.2 * along - 0.1 * across
+    v = np.stack([v0, v0 + 0.4 * along, v0 + 0.2 * across])
+    n = np.cross(v[1] - v[0], v[2] - v[0])
+    assert n @ [0, 0, 1] > 0 and n @ (p0 / np.linalg.norm(p0)) < 0
+    cam = Cameras(np.zeros((1, 3)), np.array([[0, 0, 1.0]]), np.array([[0, 1.0, 0]]),
+                  math.pi / 3, 64)
+    return v, np.array([[0, 1, 2]]), cam
+
+
+def test_back_faces_are_culled_per_face_by_default_not_per_ray():
+    v, f, cam = _grazing_triangle()
+    per_face = rasterize(RenderContext(v, f), cam)
+    per_ray = rasterize(RenderContext(v, f, cull_rule="ray"), cam)
+    both = rasterize(RenderContext(v, f, cull_back_faces=False), cam)
+    assert int(both.hit.sum()) > 5                      # the camera sees the triangle
+    assert int(per_ray.hit.sum()) == int(both.hit.sum())
+    assert int(per_face.hit.sum()) == 0                 # Kaolin drops it whole
+    # wound the other way it faces the viewing axis: per face drawn, per ray culled
+    flipped = np.ascontiguousarray(f[:, ::-1])
+    assert int(rasterize(RenderContext(v, flipped), cam).hit.sum()) == int(both.hit.sum())
+    assert int(rasterize(RenderContext(v, flipped, cull_rule="ray"), cam).hit.sum()) == 0
+    with pytest.raises(ValueError, match="cull_rule"):
+        RenderContext(v, f, cull_rule="pixel")
+
+
+def test_category_faces_need_all_three_vertices_by_default():
+    from lasst.render import category_faces
+
+    f = np.array([[0, 1, 2], [1, 2, 3], [2, 3, 4]])
+    labels = np.array([8, 8, 8, 1, 1])
+    assert category_faces(f, labels, 8).tolist() == [True, False, False]
+    assert category_faces(f, labels, 8, "majority").tolist() == [True, True, False]
+    assert category_faces(f, labels, 1).tolist() == [False, False, False]
+    with pytest.raises(ValueError, match="all or majority"):
+        category_faces(f, labels, 8, "any")

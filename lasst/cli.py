@@ -29,7 +29,8 @@ class CliError(Exception):
 
 
 def _add_settings_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("settings (defaults are the paper's; see docs/method.md)")
+    group = parser.add_argument_group(
+        "settings (defaults are the released script's; see docs/method.md)")
     hints = get_type_hints(StylizeSettings)
     for f in dataclasses.fields(StylizeSettings):
         if f.name in _DEDICATED:

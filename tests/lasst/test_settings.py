@@ -17,6 +17,36 @@ def test_defaults_are_the_papers():
     assert sum(s.hsv_weights) == pytest.approx(0.2)
 
 
+def test_fidelity_defaults_are_the_released_scripts():
+    s = StylizeSettings()
+    assert s.category_mode == "independent"              # every category from the input mesh
+    assert (s.cull_back_faces, s.cull_rule) == (True, "face")            # Kaolin's test
+    assert s.category_faces == "all"                     # all three vertices carry the label
+    assert s.search_fov == "released" and s.azim_clamp   # clamped, not folded
+    assert (s.second_crop_scale, s.second_crop_schedule) == ((0.6, 0.9), "anneal")
+    assert s.train_score == "first_batch" and s.text_template == "a room with {}"
+    assert (s.precision, s.text2mesh_up, s.text2mesh_front) == ("auto", "y", "x")
+    assert (s.hsv_input, s.band_order, s.progressive_schedule) == ("shifted", "random",
+                                                                   "released")
+    assert s.azim_jitter == pytest.approx(0.1 * math.pi)
+    assert s.elev_jitter == pytest.approx(0.01 * math.pi)
+
+
+@pytest.mark.parametrize("name, value", [
+    ("category_mode", "in_turn"), ("cull_rule", "ray"), ("category_faces", "majority"),
+    ("search_fov", "folded"), ("second_crop_schedule", "fixed"), ("train_score", "all_batches"),
+    ("precision", "float16"), ("text2mesh_up", "z"), ("azim_clamp", False)])
+def test_each_variant_is_a_named_setting_with_its_option(name, value):
+    from lasst.cli import build_parser
+
+    assert getattr(StylizeSettings.from_dict({name: value}), name) == value
+    with pytest.raises(ValueError, match=name):
+        StylizeSettings.from_dict({name: "nonsense"})
+    flag = "--" + name.replace("_", "-")
+    args = build_parser().parse_args(["stylize", "room.ply", "-o", "out", flag, str(value)])
+    assert getattr(args, f"set_{name}") == str(value)
+
+
 def test_round_trip_dict_and_toml(tmp_path):
     s = StylizeSettings(iterations=12, sampling="text2mesh", hsv_weights=(0.2, 0.3, 0.3))
     assert StylizeSettings.from_dict(s.to_dict()) == s

@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # this checkout's lasst
 
 from lasst.render import INVALID_ID, RenderContext, category_faces, face_labels
 from lasst.scene import load_scene

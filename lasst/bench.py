@@ -197,7 +197,9 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
                     stages[k].append(v)
                 if it == 0:
                     first_losses.append(losses["total"])
-            colors, _ = run.finish()
+            final, _ = run.finish()
+            if settings.category_mode == "in_turn":
+                colors = final
         finally:
             run.close()
         log(f"{mode}: {target.name} done, median {_median(totals[-settings.iterations:]):.3f}"

@@ -22,6 +22,7 @@ pytestmark = pytest.mark.skipif(not PLY.is_file(),
 
 # few, small iterations: the check is on which colours and views come out, not their quality
 FAST = dict(iterations=2, image_size=48, score_views=1, fourier_features=16, mlp_width=32,
+            search_image_size=32,
             seed=12, forbidden=())
 DOOR, FLOOR = 8, 2
 

@@ -239,7 +239,8 @@ class StylizeSettings:
                                 "on +z)", TEXT2MESH_FRONT_CHOICES)
     text2mesh_up: str = _opt("y", "Text2Mesh sampling's up axis: y (the released sampler, "
                              "made for y-up objects: a z-up room comes out sideways) or z "
-                             "(the same numbers with y and z swapped, up +z, for z-up rooms)",
+                             "(the same rig turned a quarter turn about x, up +z: z-up rooms "
+                             "upright)",
                              TEXT2MESH_UP_CHOICES)
     # --- execution ---------------------------------------------------------------------------------
     device: str = _opt("auto", "torch device: auto, cpu, cuda, cuda:1, ...", max_length=64)

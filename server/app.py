@@ -1,38 +1,40 @@
 """The composition root: ``server.app:app``, the one place the FastAPI application is built.
 
-It includes each room's router (health, scenes, jobs, the study toolbox) and mounts the
-researchers' web app (``/app``, pages over those rooms' services), maps the service's error
-family to HTTP in one handler, and runs the startup recovery of queued jobs. A new room is one
-more ``include_router`` line here.
+It includes each room's JSON router (health, scenes, jobs, experiments, the study room's
+``/studies``), guarded by the service's one dependency (``server.core.deps.require_access``: the
+API token or the web app's session cookie), installs the JSON error handlers
+(``server.core.http``) and mounts two sub-applications with handlers of their own: the
+researchers' web app (``/app``) and the study's participant pages (``/study``, whose routes join
+this app's OpenAPI document). It runs the startup recovery of queued jobs. A new room is one more
+``include_router`` line here.
 
-Every endpoint needs ``Authorization: Bearer <token>`` except ``/healthz``, ``/docs``,
-``/openapi.json``, the participant pages of a study and the web app (its own session cookie,
-signed in once with the same token). Errors are JSON
-``{"detail": "<one sentence>"}`` (HTML on a participant's page).
+Every endpoint needs ``Authorization: Bearer <token>`` (or the web app's session) except
+``/healthz``, ``/docs``, ``/openapi.json``, the participant pages of a study and the web app's
+sign-in. Errors are JSON ``{"detail": "<one sentence>"}`` (HTML on a page).
 """
 from __future__ import annotations
 
 import logging
 import threading
 from contextlib import asynccontextmanager
+from typing import Any
 
-from fastapi import Depends, FastAPI, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
-from starlette.exceptions import HTTPException as StarletteHTTPException
+from fastapi import Depends, FastAPI
+from fastapi.openapi.utils import get_openapi
 
 from server.core import lifecycle
 from server.core.db import session_scope
-from server.core.deps import require_token
-from server.core.errors import ServiceError
+from server.core.deps import require_access
+from server.core.http import add_json_handlers
 from server.core.schemas import ErrorResponse
 from server.core.settings import get_settings
 from server.experiments.routes import router as experiments_router
 from server.health.routes import router as health_router
 from server.jobs.routes import router as jobs_router
 from server.scenes.routes import router as scenes_router
-from server.webapp import mount as mount_webapp
-from study_app import routes as study_routes
+from server.webapp.app import mount as mount_webapp
+from study_app.admin import router as studies_router
+from study_app.app import mount as mount_study
 
 log = logging.getLogger("lasst.server")
 
@@ -65,34 +67,22 @@ async def lifespan(app: FastAPI):
     yield
 
 
-async def _service_error(request: Request, exc: ServiceError) -> Response:
-    page = study_routes.error_page(request, exc)
-    if page is not None:
-        return page
-    return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail})
+def _with_mounted_docs(application: FastAPI, mounted: dict[str, FastAPI]):
+    """``application.openapi`` with the paths and schemas of the sub-applications mounted at
+    each prefix, so the service keeps one OpenAPI document."""
+    def openapi() -> dict[str, Any]:
+        if application.openapi_schema is None:
+            doc = get_openapi(title=application.title, version=application.version,
+                              description=application.description, routes=application.routes)
+            for prefix, sub in mounted.items():
+                part = sub.openapi()
+                doc["paths"].update({prefix + path: item for path, item in part["paths"].items()})
+                schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+                schemas.update(part.get("components", {}).get("schemas", {}))
+            application.openapi_schema = doc
+        return application.openapi_schema
 
-
-async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-    parts = []
-    for err in exc.errors():
-        if err.get("type") == "json_invalid":
-            at = next((x for x in err.get("loc", ()) if isinstance(x, int)), None)
-            where = f" (at character {at})" if at is not None else ""
-            return JSONResponse(status_code=422, content={
-                "detail": f"the request body is not valid JSON{where}: "
-                          f"{err.get('ctx', {}).get('error', 'decode error')}"})
-        loc = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body",))
-        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
-        parts.append(f"{loc}: {msg}" if loc else msg)
-    return JSONResponse(status_code=422, content={"detail": "; ".join(parts) or "invalid request"})
-
-
-async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-    return JSONResponse(
-        status_code=exc.status_code,
-        content={"detail": exc.detail if isinstance(exc.detail, str) else str(exc.detail)},
-        headers=getattr(exc, "headers", None),
-    )
+    return openapi
 
 
 def create_app() -> FastAPI:
@@ -107,17 +97,17 @@ def create_app() -> FastAPI:
         ),
         lifespan=lifespan,
     )
-    application.add_exception_handler(ServiceError, _service_error)
-    application.add_exception_handler(RequestValidationError, _validation_error)
-    application.add_exception_handler(StarletteHTTPException, _http_error)
+    add_json_handlers(application)
 
-    guarded = {"dependencies": [Depends(require_token)], "responses": ERRORS}
+    guarded = {"dependencies": [Depends(require_access)], "responses": ERRORS}
     application.include_router(health_router)
     application.include_router(scenes_router, **guarded)
     application.include_router(jobs_router, **guarded)
     application.include_router(experiments_router, **guarded)
-    study_routes.include_study(application)
+    application.include_router(studies_router)
+    study = mount_study(application)
     mount_webapp(application)
+    application.openapi = _with_mounted_docs(application, {"/study": study})
     return application
 
 

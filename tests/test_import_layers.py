@@ -102,7 +102,7 @@ def repository_sources() -> tuple[dict[str, str], frozenset[str]]:
 def test_every_import_goes_downwards():
     sources, packages = repository_sources()
     assert {"lasst.cli", "server.core.lifecycle", "server.app", "worker.tasks",
-            "study_app.routes"} <= set(sources)
+            "study_app.participant"} <= set(sources)
     problems = violations(sources, packages)
     assert not problems, "imports that do not go downwards:\n" + "\n".join(problems)
 
@@ -113,7 +113,7 @@ def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
         "server.core.db": "from worker.app import celery_app\n",
         "server.core.queue": "from ..jobs import service\n",
         "server.jobs.service": "import study_app.services.pairs\n",
-        "study_app.routes": "import importlib\nimportlib.import_module('server.app')\n",
+        "study_app.admin": "import importlib\nimportlib.import_module('server.app')\n",
         "worker.tasks": "from server.scenes.service import create_scene\n",
         "server.scenes.service": "from server.webapp import presenters\n",
     }
@@ -127,7 +127,7 @@ def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
         "worker.tasks": "from server.core.lifecycle import claim\nfrom lasst.report import RunReport\n",
         "server.core.lifecycle": "from . import queue\nfrom lasst.report import RunReport\n",
         "study_app.services.pairs": "from study_app.services.assets import asset_token\n",
-        "server.webapp.services_adapter": "from server.jobs import service\n"
+        "server.webapp.scenes": "from server.jobs import service\n"
                                           "from server.scenes.uploads import receive_multipart\n",
     }
     assert violations(good) == []

@@ -1,16 +1,22 @@
-"""FastAPI dependencies shared by the rooms: ``SettingsDep``, ``SessionDep``, ``require_token``.
+"""FastAPI dependencies shared by the rooms: ``SettingsDep``, ``SessionDep`` and the one way in,
+``require_access``.
 
-``dependencies=[Depends(require_token)]`` on a router guards its endpoints with the bearer token.
+``dependencies=[Depends(require_access)]`` on a router guards its endpoints: a request passes with
+``Authorization: Bearer <token>`` (the API token) or with the web app's session cookie; a
+state-changing request (POST, PATCH, PUT, DELETE) by cookie must also carry the session's CSRF
+token, as the header ``X-CSRF-Token`` or, in a URL-encoded form, the field ``csrf_token``. No
+credentials, or a wrong token, answer 401; a cookie request without its CSRF token 403.
 """
 from __future__ import annotations
 
-import secrets
+from dataclasses import dataclass
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, status
+from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
+from server.core import auth
 from server.core.db import get_session
 from server.core.settings import Settings, get_settings
 
@@ -19,21 +25,77 @@ _bearer = HTTPBearer(auto_error=False, description="the API token printed by `la
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
 
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+UNAUTHORISED = "missing or wrong API token: send 'Authorization: Bearer <token>'"
 
-def require_token(
-    settings: SettingsDep,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-) -> str:
-    expected = settings.resolve_api_token(create=True)
-    given = credentials.credentials if credentials is not None else ""
-    if (
-        credentials is None
-        or credentials.scheme.lower() != "bearer"
-        or not secrets.compare_digest(given.encode(), expected.encode())
-    ):
-        raise HTTPException(
-            status_code=status.HTTP_401_UNAUTHORIZED,
-            detail="missing or wrong API token: send 'Authorization: Bearer <token>'",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
-    return given
+
+@dataclass(frozen=True)
+class Access:
+    """Who is calling: by ``"token"`` (bearer) or by ``"session"`` (the web app's cookie).
+
+    ``csrf`` is the session's CSRF token (what its pages put in their forms; empty for a bearer
+    call). ``csrf_pending``: a multipart body whose token is one of its fields, checked by the
+    route with :meth:`check_csrf` once the fields are parsed (only where the dependency was made
+    with ``csrf_in_multipart=True``).
+    """
+
+    by: str
+    session: auth.AppSession | None = None
+    csrf: str = ""
+    csrf_pending: bool = False
+
+    def check_csrf(self, given: str | None) -> None:
+        """CsrfError unless a cookie caller's ``given`` token is the session's."""
+        if self.session is not None:
+            auth.check_csrf(self.csrf, given)
+
+
+def _content_type(request: Request) -> str:
+    return request.headers.get("content-type", "").split(";")[0].strip().lower()
+
+
+class RequireAccess:
+    """The one auth dependency (see the module's docstring); ``require_access`` is the instance
+    every router uses. ``RequireAccess(csrf_in_multipart=True)`` is for a route that streams a
+    multipart body itself and checks its ``csrf_token`` field (``Access.check_csrf``)."""
+
+    def __init__(self, csrf_in_multipart: bool = False) -> None:
+        self.csrf_in_multipart = csrf_in_multipart
+
+    async def __call__(
+        self,
+        request: Request,
+        settings: SettingsDep,
+        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+    ) -> Access:
+        expected = settings.resolve_api_token(create=True)
+        if request.headers.get("authorization") is not None:
+            if (credentials is not None and credentials.scheme.lower() == "bearer"
+                    and auth.token_matches(credentials.credentials, expected)):
+                return Access(by="token")
+            raise _unauthorised()
+        sess = auth.read_session(request.cookies.get(auth.SESSION_COOKIE), expected)
+        if sess is None:
+            raise _unauthorised()
+        access = Access(by="session", session=sess, csrf=auth.csrf_token(expected, sess))
+        if request.method in SAFE_METHODS:
+            return access
+        given = request.headers.get(auth.CSRF_HEADER)
+        if given is None:
+            kind = _content_type(request)
+            if kind == "application/x-www-form-urlencoded":
+                value = (await request.form()).get(auth.CSRF_FIELD)
+                given = value if isinstance(value, str) else None
+            elif kind == "multipart/form-data" and self.csrf_in_multipart:
+                return Access(by="session", session=sess, csrf=access.csrf, csrf_pending=True)
+        access.check_csrf(given)
+        return access
+
+
+def _unauthorised() -> HTTPException:
+    return HTTPException(status_code=status.HTTP_401_UNAUTHORIZED, detail=UNAUTHORISED,
+                         headers={"WWW-Authenticate": "Bearer"})
+
+
+require_access = RequireAccess()
+AccessDep = Annotated[Access, Depends(require_access)]

@@ -6,6 +6,7 @@ Content-Security-Policy name only its own paths; both are served by :func:`mount
 """
 from __future__ import annotations
 
+import json
 import logging
 import os
 from pathlib import Path
@@ -21,6 +22,13 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 #: both the study's and the web app's viewers import (served by each under its own prefix).
 STATIC_DIR = REPO_ROOT / "static"
 SHARED_STATIC_DIR = STATIC_DIR / "shared"
+
+
+def import_map(prefix: str) -> str:
+    """The inline import map of a page that imports three.js from ``prefix`` (its exact text is
+    what the page's Content-Security-Policy allows by hash)."""
+    return json.dumps({"imports": {"three": f"{prefix}/build/three.module.js",
+                                   "three/addons/": f"{prefix}/jsm/"}})
 
 
 def node_modules_dir() -> Path:

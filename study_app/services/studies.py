@@ -177,3 +177,8 @@ def study_summary(study: Study) -> dict[str, Any]:
         "participant_url": f"/study/{study.id}",
         "created_at": study.created_at.isoformat() if study.created_at else None,
     }
+
+
+def all_studies(session: Session) -> list[Study]:
+    """Every study, oldest first."""
+    return list(session.scalars(select(Study).order_by(Study.created_at)).all())

@@ -9,11 +9,11 @@ import pytest
 
 from lasst_server_testlib import TOKEN
 
-from server.webapp import auth
+from server.core import auth
 
 PAGES = ["/app", "/app/scenes", "/app/jobs", "/app/scenes/{scene}", "/app/jobs/{job}"]
 DATA = ["/app/scenes/{scene}/mesh.bin", "/app/jobs/{job}/colors.bin",
-        "/app/jobs/{job}/files/result.obj", "/app/jobs/progress.json?ids={job}"]
+        "/app/jobs/progress.json?ids={job}", "/jobs/{job}", "/scenes/{scene}"]
 FORMS = ["/app/scenes", "/app/scenes/{scene}/jobs", "/app/jobs/{job}/cancel", "/app/logout",
          "/app/login"]
 
@@ -61,9 +61,38 @@ def test_signed_out_pages_redirect_and_data_is_refused(webapp_service, ids):
         for path in DATA:
             r = c.get(path.format(**ids))
             assert r.status_code == 401, (path, r.status_code)
-        # A bearer token is the JSON API's way in, not the app's.
+        # One way in: the API token opens the pages too, a wrong one does not.
         r = c.get("/app/scenes", headers={"Authorization": f"Bearer {TOKEN}"})
+        assert r.status_code == 200 and "Scenes" in r.text
+        r = c.get("/app/scenes", headers={"Authorization": "Bearer not-the-token"})
         assert r.status_code == 303
+
+
+def test_the_session_cookie_is_a_way_into_the_json_api(webapp_service, ids):
+    """The API's routes take the web app's session like the bearer token; a state-changing call
+    by cookie needs the session's CSRF token (header or form field), else 403 and nothing
+    changes."""
+    c = sign_in(webapp_service.base_url)
+    try:
+        assert c.get(f"/jobs/{ids['job']}").json()["id"] == ids["job"]
+        assert c.get("/scenes").status_code == 200
+        csrf = _csrf(c.get("/app/jobs").text)
+        before = webapp_service.count_rows("jobs")
+        body = {"scene_id": ids["scene"], "prompts": {"floor": "marble"}, "iterations": 1}
+        r = c.post("/jobs", json=body)
+        assert r.status_code == 403 and "security token" in r.json()["detail"]
+        r = c.post("/jobs", json=body, headers={"X-CSRF-Token": "forged"})
+        assert r.status_code == 403
+        assert webapp_service.count_rows("jobs") == before
+        r = c.post(f"/jobs/{ids['job']}/cancel", headers={"X-CSRF-Token": csrf})
+        assert r.status_code in (202, 409), r.text
+        r = c.delete(f"/jobs/{ids['job']}")
+        assert r.status_code == 403
+        # A wrong bearer token is refused even with a valid session beside it.
+        r = c.get(f"/jobs/{ids['job']}", headers={"Authorization": "Bearer nope"})
+        assert r.status_code == 401
+    finally:
+        c.close()
 
 
 def test_every_form_post_without_csrf_is_refused(webapp_service, ids, small_room):
@@ -182,19 +211,19 @@ def test_forms_work_without_javascript(webapp_service, small_room):
         assert progress[1] == {"id": "nope", "missing": True}
         job_page = c.get(f"/app/jobs/{job_id}").text
         for name in ("result.obj", "result.glb", "result.ply"):
-            assert f'href="/app/jobs/{job_id}/files/{name}"' in job_page, name
+            assert f'href="/jobs/{job_id}/{name}"' in job_page, name
         assert "Restyled mesh (GLB, for Blender, Unity or a web viewer)" in job_page
-        glb = c.get(f"/app/jobs/{job_id}/files/result.glb")
+        glb = c.get(f"/jobs/{job_id}/result.glb")  # the API's route, by the session cookie
         assert glb.status_code == 200 and glb.content[:4] == b"glTF"
         assert glb.headers["content-type"] == "model/gltf-binary"
         assert glb.content == webapp_service.client.get(f"/jobs/{job_id}/result.glb").content
-        assert c.get(f"/app/jobs/{job_id}/files/result.ply").content[:3] == b"ply"
+        assert c.get(f"/jobs/{job_id}/result.ply").content[:3] == b"ply"
         colors = c.get(f"/app/jobs/{job_id}/colors.bin")
         assert colors.content[:4] == b"LSC1" and len(colors.content) == 8 + (1514 * 3 + 2)
         mesh_bin = c.get(f"/app/scenes/{scene_url.rsplit('/', 1)[1]}/mesh.bin",
                          headers={"Accept-Encoding": "identity"})
         assert mesh_bin.content[:4] == b"LSM1" and "content-encoding" not in mesh_bin.headers
-        assert c.get(f"/app/jobs/{job_id}/files/secrets.txt").status_code == 404
+        assert c.get(f"/jobs/{job_id}/secrets.txt").status_code == 404
         missing = c.get("/app/jobs/00000000-0000-0000-0000-000000000000")
         assert missing.status_code == 404 and "not found" in missing.text
     finally:

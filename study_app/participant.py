@@ -1,185 +1,54 @@
-"""HTTP routes of the study toolbox, mounted into the service's app (``server.app``) by
-``include_study``.
+"""The study's participant pages, ``/study/{study_id}...``: consent, trials, breaks, the end,
+the choice endpoint and the meshes (``study_app.app`` mounts them as the ``/study``
+sub-application).
 
-* ``admin_router``: ``/studies...`` JSON and CSV, guarded by the service's API token.
-* ``participant_router``: ``/study/{study_id}...`` HTML pages, the choice endpoint and the
-  meshes. A participant is identified by a cookie holding their participant code (scoped to the
-  study's path); they can also type the code, or arrive with ``?pid=<external id>``.
-* Static files: ``/study/static`` (viewer script and styles from ``static/``) and three.js from
-  ``node_modules/three`` (``npm ci``) under ``/study/vendor/three/build`` and
-  ``/study/vendor/three/jsm`` (the ``examples/jsm`` add-ons).
-
-Nothing a participant receives names a setting: pages carry the prompt and opaque hex tokens,
-meshes are fetched as ``/study/{id}/asset/<name>.glb`` under names fresh for every trial.
+A participant is identified by a cookie holding their participant code (scoped to the study's
+path); they can also type the code, or arrive with ``?pid=<external id>``. Nothing a participant
+receives names a setting: pages carry the prompt and opaque hex tokens, meshes are fetched as
+``/study/{id}/asset/<name>.glb`` under names fresh for every trial.
 """
 from __future__ import annotations
 
 import gzip
 import logging
-import secrets
+import re
 import shutil
 import tempfile
 from pathlib import Path
 from typing import Annotated
 from urllib.parse import quote
 
-from fastapi import APIRouter, Depends, FastAPI, Form, Query, Request, status
-from fastapi.responses import (HTMLResponse, JSONResponse, PlainTextResponse,
-                               RedirectResponse, Response, StreamingResponse)
-from fastapi.staticfiles import StaticFiles
+from fastapi import APIRouter, Form, Query, Request, status
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
 from fastapi.routing import APIRoute
-from sqlalchemy import select
 from starlette.background import BackgroundTask
 
-from server.core.deps import SessionDep, SettingsDep, require_token
-from server.core.errors import Gone, Invalid, NotFound, ServiceError
+from server.core import auth
+from server.core.deps import SessionDep, SettingsDep
+from server.core.errors import Gone, NotFound
 from server.core.pages import page_templates
-from server.core.threejs import STATIC_DIR, mount_three
+from server.core.threejs import import_map
+from study_app.admin import bool_query
 from study_app.models import Participant, Study
-from study_app.schemas import ChoiceIn, ExperimentStudyCreate, StudyCreate, StudyStatusUpdate
-from study_app.services import (assets, experiment_study, pairs, participation, results,
-                                studies)
+from study_app.schemas import ChoiceIn
+from study_app.services import assets, participation, studies
 
 log = logging.getLogger(__name__)
 
+PREFIX = "/study"
 TEMPLATES = page_templates(Path(__file__).resolve().parent / "templates")
+IMPORT_MAP = import_map(PREFIX + "/vendor/three")
 COOKIE = "participant"
 COOKIE_MAX_AGE = 180 * 24 * 3600
 
 
-# --- admin ----------------------------------------------------------------------------------------
-admin_router = APIRouter(tags=["studies"], dependencies=[Depends(require_token)])
+def unique_id(route: APIRoute) -> str:
+    """A route's OpenAPI operation id, named by its full path under ``/study`` (as when these
+    routes were part of the service's app)."""
+    return re.sub(r"\W", "_", f"{route.name}{PREFIX}{route.path_format}") + \
+        f"_{sorted(route.methods)[0].lower()}"
 
 
-def _bool_query(value: str | None, name: str) -> bool | None:
-    if value is None:
-        return None
-    v = value.strip().lower()
-    if v in ("1", "true", "yes", "on"):
-        return True
-    if v in ("0", "false", "no", "off"):
-        return False
-    raise Invalid(f"{name} must be true or false, got {value!r}")
-
-
-@admin_router.post("/studies", status_code=status.HTTP_201_CREATED,
-                   summary="Create an A/B study; its pairs are gathered from succeeded jobs")
-def create_study(spec: StudyCreate, session: SessionDep, settings: SettingsDep,
-                 dry_run: Annotated[str | None, Query(
-                     description="true: answer the study and its design checks without "
-                                 "creating it")] = None) -> dict:
-    if _bool_query(dry_run, "dry_run"):
-        return JSONResponse(studies.dry_run_study(session, spec, settings.storage))
-    study, added = studies.create_study(session, spec, settings.storage)
-    detail = studies.study_detail(session, study)
-    detail["pairs_added"] = added
-    detail["design"] = pairs.design_report(session, study, settings.storage)
-    return detail
-
-
-@admin_router.patch("/studies/{study_id}", summary="Open, pause or close a study")
-def update_study(study_id: str, body: StudyStatusUpdate, session: SessionDep) -> dict:
-    study = studies.set_status(session, studies.get_study(session, study_id), body.status)
-    return studies.study_summary(study)
-
-
-@admin_router.delete("/studies/{study_id}", status_code=status.HTTP_204_NO_CONTENT,
-                     response_class=Response,
-                     summary="Delete a study that has no choices yet (409 otherwise)")
-def delete_study(study_id: str, session: SessionDep, settings: SettingsDep) -> Response:
-    studies.delete_study(session, studies.get_study(session, study_id), settings.storage)
-    return Response(status_code=status.HTTP_204_NO_CONTENT)
-
-
-@admin_router.get("/studies/{study_id}/participants.csv", response_class=PlainTextResponse,
-                  summary="Every participant: ids, start, finish, duration, answers, exclusion")
-def get_participants_csv(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
-    return _study_csv(session, study_id, exclude, "participants", results.participants_csv)
-
-
-@admin_router.get("/studies", summary="List studies")
-def list_studies(session: SessionDep) -> list[dict]:
-    return [studies.study_summary(s)
-            for s in session.scalars(select(Study).order_by(Study.created_at)).all()]
-
-
-@admin_router.get("/studies/{study_id}", summary="A study: pairs, participants, choices so far")
-def get_study(study_id: str, session: SessionDep) -> dict:
-    return studies.study_detail(session, studies.get_study(session, study_id))
-
-
-@admin_router.post("/studies/{study_id}/pairs/refresh",
-                   summary="Add the pairs of jobs that succeeded since the study was created")
-def refresh_pairs(study_id: str, session: SessionDep, settings: SettingsDep) -> dict:
-    study = studies.get_study(session, study_id)
-    added = pairs.add_pairs(session, study, settings.storage)
-    session.commit()
-    return {"pairs_added": added, **studies.study_detail(session, study),
-            "design": pairs.design_report(session, study, settings.storage)}
-
-
-@admin_router.post("/experiments/{experiment_id}/study", tags=["experiments"],
-                   summary="The experiment's study: its variants against its base, paired by run "
-                           "and seed (created once; later calls add newly finished pairs)")
-def study_from_experiment(experiment_id: str, session: SessionDep, settings: SettingsDep,
-                          response: Response,
-                          body: ExperimentStudyCreate | None = None) -> dict:
-    study, added, created = experiment_study.study_from_experiment(
-        session, settings.storage, experiment_id, body or ExperimentStudyCreate())
-    response.status_code = status.HTTP_201_CREATED if created else status.HTTP_200_OK
-    return {"created": created, "pairs_added": added, **studies.study_detail(session, study)}
-
-
-@admin_router.get("/studies/{study_id}/results",
-                  summary="Preference table (Table 1): rate of A, n, Wilson 95% CI, binomial p")
-def get_results(study_id: str, session: SessionDep,
-                exclude: Annotated[str | None, Query(description="apply the exclusion rule "
-                                                     "(default: the study's setting)")] = None) -> dict:
-    return _study_results(session, study_id, exclude)[1]
-
-
-@admin_router.get("/studies/{study_id}/results.csv", response_class=PlainTextResponse,
-                  summary="The preference table as CSV: one row per comparison")
-def get_results_csv(study_id: str, session: SessionDep,
-                    exclude: str | None = None) -> Response:
-    study, res = _study_results(session, study_id, exclude)
-    return _csv(results.results_csv(res), f"study-{study.id}-results.csv")
-
-
-@admin_router.get("/studies/{study_id}/results.png", response_class=Response,
-                  responses={200: {"content": {"image/png": {}}}},
-                  summary="Table 1's picture: preference rate of A per comparison and dataset, "
-                          "95% interval, the 50% line")
-def get_results_png(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
-    return Response(results.results_png(_study_results(session, study_id, exclude)[1]),
-                    media_type="image/png")
-
-
-@admin_router.get("/studies/{study_id}/choices.csv", response_class=PlainTextResponse,
-                  summary="Every choice, one row each")
-def get_choices_csv(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
-    return _study_csv(session, study_id, exclude, "choices", results.choices_csv)
-
-
-def _study_results(session, study_id: str, exclude: str | None):
-    """The study and its preference table, with ``?exclude=`` applied."""
-    study = studies.get_study(session, study_id)
-    return study, results.results(session, study, _bool_query(exclude, "exclude"))
-
-
-def _study_csv(session, study_id: str, exclude: str | None, name: str, table) -> Response:
-    """``study-<id>-<name>.csv``: one row per participant or choice, ``?exclude=`` applied."""
-    study = studies.get_study(session, study_id)
-    return _csv(table(session, study, _bool_query(exclude, "exclude")),
-                f"study-{study.id}-{name}.csv")
-
-
-def _csv(text: str, filename: str) -> Response:
-    return Response(text, media_type="text/csv; charset=utf-8",
-                    headers={"Content-Disposition": f'attachment; filename="{filename}"'})
-
-
-# --- participants ---------------------------------------------------------------------------------
 PARTICIPANT_BODY_LIMIT = 64 * 1024  # bytes; a choice or a consent form is a few hundred
 
 
@@ -210,8 +79,8 @@ class CappedBodyRoute(APIRoute):
         return capped
 
 
-participant_router = APIRouter(prefix="/study", tags=["study participants"],
-                               route_class=CappedBodyRoute)
+router = APIRouter(tags=["study participants"], route_class=CappedBodyRoute,
+                   generate_unique_id_function=unique_id)
 
 # URL parameters of each crowd platform: (participant id, platform's study id, session id).
 PLATFORM_PARAMS = {
@@ -230,10 +99,10 @@ def platform_ids(study: Study, query) -> tuple[str | None, str | None, str | Non
 
 
 def _page(request: Request, name: str, study: Study, status_code: int = 200, **ctx) -> HTMLResponse:
-    resp = TEMPLATES.TemplateResponse(request, name, {"study": study, "title": study.title, **ctx},
-                                      status_code=status_code)
+    resp = TEMPLATES.TemplateResponse(
+        request, name, {"study": study, "title": study.title, "import_map": IMPORT_MAP, **ctx},
+        status_code=status_code)
     resp.headers["Cache-Control"] = "no-store"
-    resp.headers["Referrer-Policy"] = "no-referrer"
     return resp
 
 
@@ -268,12 +137,14 @@ def _enter(request: Request, study: Study, participant: Participant) -> Redirect
 
 
 def _is_admin(request: Request, settings, token: str | None) -> bool:
-    given = token or ""
-    auth = request.headers.get("authorization", "")
-    if auth.lower().startswith("bearer "):
-        given = auth[7:].strip()
+    """The researcher: the API token (``Authorization: Bearer`` or ``&token=``) or the web app's
+    session cookie."""
     expected = settings.resolve_api_token(create=True)
-    return bool(given) and secrets.compare_digest(given.encode(), expected.encode())
+    header = request.headers.get("authorization", "")
+    given = header[7:] if header.lower().startswith("bearer ") else token
+    if auth.token_matches(given, expected):
+        return True
+    return auth.read_session(request.cookies.get(auth.SESSION_COOKIE), expected) is not None
 
 
 def _ask_code(request: Request, study: Study, pid: str, status_code: int = 200,
@@ -281,14 +152,14 @@ def _ask_code(request: Request, study: Study, pid: str, status_code: int = 200,
     return _page(request, "code.html", study, status_code=status_code, pid=pid, error=error)
 
 
-@participant_router.get("/{study_id}", response_class=HTMLResponse, summary="Consent page")
+@router.get("/{study_id}", response_class=HTMLResponse, summary="Consent page")
 def consent_page(study_id: str, request: Request, session: SessionDep, settings: SettingsDep,
                  pid: Annotated[str | None, Query(max_length=255)] = None) -> Response:
     """Also ``?preview=1`` with the admin token (``Authorization: Bearer`` or ``&token=``): a
     preview run of the real pages that records nothing into the results; and the crowd
     platform's own parameters (``PROLIFIC_PID``..., ``workerId``...), read from the query."""
     study = studies.get_study(session, study_id)
-    if _bool_query(request.query_params.get("preview"), "preview"):
+    if bool_query(request.query_params.get("preview"), "preview"):
         if not _is_admin(request, settings, request.query_params.get("token")):
             raise NotFound("no such study")
         current = _participant(request, session, study)
@@ -313,7 +184,7 @@ def consent_page(study_id: str, request: Request, session: SessionDep, settings:
                  hit_preview=hit_preview)
 
 
-@participant_router.post("/{study_id}/consent", summary="I agree: enrol and start")
+@router.post("/{study_id}/consent", summary="I agree: enrol and start")
 def consent(study_id: str, request: Request, session: SessionDep, settings: SettingsDep,
             pid: Annotated[str, Form(max_length=255)] = "",
             study_ref: Annotated[str, Form(max_length=255)] = "",
@@ -335,7 +206,7 @@ def consent(study_id: str, request: Request, session: SessionDep, settings: Sett
     return _enter(request, study, participant)
 
 
-@participant_router.post("/{study_id}/decline", summary="I do not agree: leave the study")
+@router.post("/{study_id}/decline", summary="I do not agree: leave the study")
 def decline(study_id: str, request: Request, session: SessionDep) -> Response:
     study = studies.get_study(session, study_id)
     if study.return_url:
@@ -343,7 +214,7 @@ def decline(study_id: str, request: Request, session: SessionDep) -> Response:
     return _page(request, "declined.html", study)
 
 
-@participant_router.post("/{study_id}/resume", summary="Continue with a participant code")
+@router.post("/{study_id}/resume", summary="Continue with a participant code")
 def resume(study_id: str, request: Request, session: SessionDep,
            code: Annotated[str, Form(max_length=64)] = "",
            pid: Annotated[str, Form(max_length=255)] = "") -> Response:
@@ -373,7 +244,7 @@ def _participant_state(request: Request, session, study_id: str):
     return study, participant, participation.state(session, study, participant)
 
 
-@participant_router.get("/{study_id}/trial", response_class=HTMLResponse,
+@router.get("/{study_id}/trial", response_class=HTMLResponse,
                         summary="The participant's current trial (or a break, or the end)")
 def trial_page(study_id: str, request: Request, session: SessionDep) -> Response:
     study, participant, st = _participant_state(request, session, study_id)
@@ -409,7 +280,7 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
                  prompt=view["prompt"], config=config)
 
 
-@participant_router.post("/{study_id}/next", summary="Start the next group after a break")
+@router.post("/{study_id}/next", summary="Start the next group after a break")
 def next_group(study_id: str, request: Request, session: SessionDep) -> Response:
     study, participant, st = _participant_state(request, session, study_id)
     if participant is None:
@@ -419,7 +290,7 @@ def next_group(study_id: str, request: Request, session: SessionDep) -> Response
     return _to_trial(study)
 
 
-@participant_router.post("/{study_id}/choice", summary="Record the choice of one trial (idempotent)")
+@router.post("/{study_id}/choice", summary="Record the choice of one trial (idempotent)")
 def post_choice(study_id: str, body: ChoiceIn, request: Request, session: SessionDep) -> JSONResponse:
     study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
@@ -434,7 +305,7 @@ def post_choice(study_id: str, body: ChoiceIn, request: Request, session: Sessio
                         status_code=status.HTTP_201_CREATED if created else status.HTTP_200_OK)
 
 
-@participant_router.get("/{study_id}/asset/{token}.glb", summary="A mesh for the viewer (GLB)",
+@router.get("/{study_id}/asset/{token}.glb", summary="A mesh for the viewer (GLB)",
                         response_class=Response)
 def asset(study_id: str, token: str, request: Request, session: SessionDep,
           settings: SettingsDep) -> Response:
@@ -469,27 +340,3 @@ def asset(study_id: str, token: str, request: Request, session: SessionDep,
                              headers={"Cache-Control": "private, max-age=86400",
                                       "Content-Length": str(size)},
                              background=BackgroundTask(glb.close))
-
-
-# --- wiring ---------------------------------------------------------------------------------------
-def _wants_html(request: Request) -> bool:
-    path = request.url.path
-    return (path.startswith("/study/") and not path.endswith("/choice")
-            and "/asset/" not in path and "text/html" in request.headers.get("accept", ""))
-
-
-def error_page(request: Request, exc: ServiceError) -> Response | None:
-    """A participant's page answers an error as an HTML page; anything else is left to JSON."""
-    if not _wants_html(request):
-        return None
-    return HTMLResponse(TEMPLATES.get_template("error.html").render(
-        title="Room style study", message=exc.detail), status_code=exc.status_code)
-
-
-def include_study(app: FastAPI) -> None:
-    """Mount the study toolbox into the service's app (static files first, then the routers)."""
-    app.mount("/study/static", StaticFiles(directory=str(STATIC_DIR)), name="study-static")
-    mount_three(app, "/study/vendor/three", "three", "the study viewer")
-    app.include_router(admin_router)
-    app.include_router(participant_router)
-

@@ -1,10 +1,14 @@
-"""Sign-in by session cookie and CSRF tokens, with only the standard library (``hmac``).
+"""Who may call the service: the API token (bearer) or the web app's session cookie, with
+CSRF tokens, using only the standard library (``hmac``).
 
+* :func:`token_matches` is the one comparison of a given token with the service's (constant
+  time); the bearer check, the web app's sign-in and the study's preview all call it.
 * The API token is typed once on ``/app/login``; the server answers with a cookie holding a
   random session id, an issue time and an HMAC-SHA256 over both. The key is derived from the API
   token, so the cookie never carries the token and changing the token signs everybody out.
-* The cookie is ``HttpOnly``, ``SameSite=Strict``, scoped to ``/app`` (``Secure`` over HTTPS) and
-  expires after ``SESSION_MAX_AGE_S``.
+* The cookie is ``HttpOnly``, ``SameSite=Strict``, sent to the whole service (path ``/``, so that
+  the JSON API's downloads which the pages link to are authorised by it; ``Secure`` over HTTPS)
+  and expires after ``SESSION_MAX_AGE_S``.
 * CSRF: every form of a signed-in page carries ``HMAC(key, "csrf:" + session id)`` (hidden
   field ``csrf_token`` or header ``X-CSRF-Token`` for scripts); the sign-in form, which has no
   session yet, is bound the same way to a random nonce cookie set with the form.
@@ -21,7 +25,8 @@ from dataclasses import dataclass
 
 SESSION_COOKIE = "lasst_app_session"
 LOGIN_COOKIE = "lasst_app_login"
-COOKIE_PATH = "/app"
+COOKIE_PATH = "/"
+LOGIN_PATH = "/app/login"
 SESSION_MAX_AGE_S = 12 * 3600
 LOGIN_MAX_AGE_S = 3600
 CSRF_FIELD = "csrf_token"
@@ -47,7 +52,10 @@ class AppSession:
     issued_at: int
 
 
-def token_matches(given: str, api_token: str) -> bool:
+def token_matches(given: str | None, api_token: str) -> bool:
+    """Whether ``given`` (surrounding blanks ignored) is the service's token, in constant time."""
+    if not given or not api_token:
+        return False
     return hmac.compare_digest(given.strip().encode(), api_token.encode())
 
 

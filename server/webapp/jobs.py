@@ -1,0 +1,114 @@
+"""The web app's job pages: the list, one job with its 3D view, its progress (polled by the
+pages) and the cancel button. The result files are the JSON API's ``GET /jobs/{id}/<name>``,
+which the pages link to and the session cookie authorises."""
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from fastapi import APIRouter, Request
+from fastapi.responses import HTMLResponse, JSONResponse, Response
+
+from lasst.scene import read_obj_colors
+
+from server.core import auth, lifecycle
+from server.core.deps import AccessDep, SessionDep, SettingsDep
+from server.core.errors import ServiceError
+from server.core.schemas import JobStored
+from server.core.settings import Settings
+from server.core.storage import RESULT_FILES
+from server.jobs import service as jobs
+from server.scenes import service as scenes
+from server.webapp import geometry, presenters
+from server.webapp.pages import button, errors_as_page, field, page
+from server.webapp.scenes import binary
+
+router = APIRouter()
+
+DOWNLOADS = {  # file name (one of RESULT_FILES) -> what the job page calls it
+    "result.obj": "Restyled mesh (OBJ, vertex colours)",
+    "result.glb": "Restyled mesh (GLB, for Blender, Unity or a web viewer)",
+    "result.ply": "Restyled mesh (PLY, vertex colours)",
+    "before.png": "Before (PNG)",
+    "after.png": "After (PNG)",
+    "report.json": "Run report (JSON)",
+}
+
+
+@router.get("/jobs", response_class=HTMLResponse)
+def jobs_page(request: Request, access: AccessDep, session: SessionDep) -> Response:
+    rows, total = jobs.list_jobs(session, 200, 0)
+    known = {}
+    for j in rows:
+        if j.scene_id not in known:
+            try:
+                known[j.scene_id] = scenes.get_scene(session, j.scene_id)
+            except ServiceError:
+                pass
+    return page(request, "jobs.html", access, title="Jobs", total=total,
+                jobs=[presenters.job_row(j, known) for j in rows])
+
+
+@router.get("/jobs/progress.json")
+def jobs_progress(access: AccessDep, session: SessionDep, ids: str = "") -> JSONResponse:
+    """Progress of the given jobs (comma-separated ids, at most 200), polled by the pages."""
+    out = []
+    for job_id in [i for i in ids.split(",") if i][:200]:
+        try:
+            out.append(presenters.progress(jobs.get_job(session, job_id)))
+        except ServiceError:
+            out.append({"id": job_id, "missing": True})
+    return JSONResponse({"jobs": out}, headers={"Cache-Control": "no-store"})
+
+
+def _report(settings: Settings, job: JobStored) -> dict[str, Any] | None:
+    """A succeeded job's ``report.json``, parsed (None when it cannot be read)."""
+    try:
+        with settings.storage.open(jobs.result_key(settings.storage, job, "report.json")) as fh:
+            return json.load(fh)
+    except (ServiceError, FileNotFoundError, ValueError):
+        return None
+
+
+@router.get("/jobs/{job_id}", response_class=HTMLResponse)
+def job_page(job_id: str, request: Request, access: AccessDep, settings: SettingsDep,
+             session: SessionDep) -> Response:
+    with errors_as_page(access):
+        job = jobs.get_job(session, job_id)
+        scene = scenes.get_scene(session, job.scene_id)
+    report = None
+    downloads = []
+    if job.status == "succeeded":
+        report = _report(settings, job)
+        downloads = [{"name": n, "label": label, "url": f"/jobs/{job.id}/{n}"}
+                     for n, label in DOWNLOADS.items() if n in RESULT_FILES]
+    config = {"job": job.id, "mesh": f"/app/scenes/{scene.id}/mesh.bin",
+              "colors": f"/app/jobs/{job.id}/colors.bin" if job.status == "succeeded" else None,
+              "progress": f"/app/jobs/progress.json?ids={job.id}"}
+    return page(request, "job.html", access, title=f"Job {job.id[:8]}",
+                job=presenters.job_row(job, {scene.id: scene}), raw=job,
+                scene=presenters.scene_row(scene), report=presenters.report_rows(report),
+                settings_rows=presenters.settings_rows(job), downloads=downloads, config=config,
+                clip_score=job.clip_score)
+
+
+@router.post("/jobs/{job_id}/cancel")
+async def cancel_job(job_id: str, request: Request, access: AccessDep,
+                     session: SessionDep) -> Response:
+    back = auth.safe_next(field(await request.form(), "back") or f"/app/jobs/{job_id}")
+    return await button(access, lambda _: back, lifecycle.request_cancel, session, job_id)
+
+
+@router.get("/jobs/{job_id}/colors.bin")
+def job_colors(job_id: str, request: Request, access: AccessDep, settings: SettingsDep,
+               session: SessionDep) -> Response:
+    """The result's vertex colours, in its scene's vertex order (format: ``server.webapp.geometry``)."""
+    job = jobs.get_job(session, job_id)
+    key = jobs.result_key(settings.storage, job, "result.obj")
+    try:
+        with settings.storage.local_copy(key) as path:
+            colors = read_obj_colors(path)
+    except FileNotFoundError:
+        raise jobs.missing_result(job, "result.obj") from None
+    return binary(request, geometry.gzipped(geometry.pack_colors(colors)))
+

@@ -1,0 +1,234 @@
+"""The web app's scene pages: the list with the upload form, one scene with its 3D view and the
+new-job form. The upload and the job form call the same service functions as ``POST /scenes``
+and ``POST /jobs``."""
+from __future__ import annotations
+
+import gzip
+import uuid
+from typing import Any
+
+from fastapi import APIRouter, Depends, Request, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import HTMLResponse, JSONResponse, Response
+
+from server.core.deps import Access, AccessDep, RequireAccess, SessionDep, SettingsDep
+from server.core.errors import Gone, Invalid, ServiceError
+from server.core.http import validation_sentence
+from server.core.scene_files import load_scene_for_job
+from server.core.settings import Settings
+from server.core.schemas import SceneStored
+from server.core import auth
+from server.jobs import service as jobs
+from server.jobs.schemas import JobCreate
+from server.scenes import service as scenes
+from server.scenes.uploads import receive_multipart
+from server.webapp import geometry, presenters
+from server.webapp.pages import errors_as_page, field, page, see_other, wants_json
+
+router = APIRouter()
+
+#: The upload form's own field besides the upload's: where the labels come from (``file``, or
+#: ``auto``: the upload's ``labels=auto``); its CSRF token is ``auth.CSRF_FIELD``.
+LABELS_SOURCE_FIELD = "labels_source"
+#: The upload streams its multipart body itself, so a plain form's CSRF field is checked here.
+upload_access = RequireAccess(csrf_in_multipart=True)
+
+
+def _scenes(session) -> tuple[list[SceneStored], int]:
+    return scenes.list_scenes(session, 500, 0, None)
+
+
+def _scenes_page(request: Request, access: Access, session, settings: Settings,
+                 status_code: int = 200, upload_error: str | None = None) -> HTMLResponse:
+    rows, total = _scenes(session)
+    return page(request, "scenes.html", access, status_code=status_code, title="Scenes",
+                scenes=[presenters.scene_row(s) for s in rows], total=total,
+                max_upload_mb=settings.max_upload_mb, upload_error=upload_error)
+
+
+@router.get("/scenes", response_class=HTMLResponse)
+def scenes_page(request: Request, access: AccessDep, settings: SettingsDep,
+                session: SessionDep) -> Response:
+    return _scenes_page(request, access, session, settings)
+
+
+async def _receive_upload(request: Request, access: Access, session, settings: Settings
+                          ) -> SceneStored:
+    """Stream the multipart upload to disk, check the form's CSRF field when the header did not
+    carry it, and create the scene exactly as ``POST /scenes`` does."""
+    storage = settings.storage
+    try:
+        staged = await receive_multipart(
+            request, storage.new_staging_dir, settings.max_upload_bytes,
+            file_fields=set(scenes.UPLOAD_FILES),
+            text_fields=set(scenes.UPLOAD_FIELDS) | {auth.CSRF_FIELD, LABELS_SOURCE_FIELD})
+    except ServiceError:
+        if access.csrf_pending:  # a body that did not even parse has not shown its CSRF token
+            raise auth.CsrfError("the form's security token is missing or out of date; reload "
+                                 "the page and try again") from None
+        raise
+    try:
+        if access.csrf_pending:
+            access.check_csrf(staged.fields.get(auth.CSRF_FIELD))
+        staged.fields.pop(auth.CSRF_FIELD, None)
+        source = staged.fields.pop(LABELS_SOURCE_FIELD, "file")
+        for name, f in list(staged.files.items()):
+            if name != "mesh" and f.size == 0 and not f.filename:
+                del staged.files[name]  # a file input left empty, as a plain form sends it
+        if source == scenes.AUTO_LABELS:
+            staged.fields["labels"] = scenes.AUTO_LABELS
+        elif source != "file":
+            raise Invalid(f"labels come from a file or 'auto', got {source[:40]!r}")
+        return await run_in_threadpool(scenes.create_scene_from_upload, session, storage, staged)
+    finally:
+        staged.cleanup()
+
+
+@router.post("/scenes")
+async def upload_scene(request: Request, settings: SettingsDep, session: SessionDep,
+                       access: Access = Depends(upload_access)) -> Response:
+    """The upload form (multipart, streamed): JSON for the page's script, a redirect otherwise."""
+    try:
+        scene = await _receive_upload(request, access, session, settings)
+    except ServiceError as exc:
+        if wants_json(request):
+            return JSONResponse({"detail": exc.detail}, status_code=exc.status_code)
+        return await run_in_threadpool(_scenes_page, request, access, session, settings,
+                                       exc.status_code, exc.detail)
+    url = f"/app/scenes/{scene.id}"
+    if wants_json(request):
+        return JSONResponse({"id": scene.id, "url": url, "name": scene.name},
+                            status_code=status.HTTP_201_CREATED)
+    return see_other(url)
+
+
+def _new_job_defaults() -> dict[str, Any]:
+    return {"iterations": presenters.default_iterations(), "seed": presenters.default_seed(),
+            "rows": [], "options": ""}
+
+
+def _scene_page(request: Request, settings: Settings, session, access: Access, scene_id: str,
+                status_code: int = 200, form: dict[str, Any] | None = None,
+                job_error: str | None = None) -> HTMLResponse:
+    with errors_as_page(access):
+        scene = scenes.get_scene(session, scene_id)
+    scene_jobs, _ = jobs.list_jobs(session, 200, 0, None, scene.id)
+    legend = presenters.legend(scene.categories)
+    predicted = presenters.legend(scene.predicted_categories or [])
+    form = form or _new_job_defaults()
+    if not form["rows"]:
+        form["rows"] = [{"category": c["name"], "prompt": ""} for c in legend[:2]] or \
+            [{"category": "", "prompt": ""}]
+    config = {"mesh": f"/app/scenes/{scene.id}/mesh.bin",
+              "legend": {str(c["id"]): {"name": c["name"], "color": c["color"]} for c in legend}}
+    return page(request, "scene.html", access, status_code=status_code,
+                title=scene.name or "Scene", scene=presenters.scene_row(scene), raw=scene,
+                legend=legend, predicted=predicted, config=config,
+                choices=presenters.method_choices(), form=form, job_error=job_error,
+                idempotency_key=str(uuid.uuid4()), max_iterations=settings.max_iterations,
+                jobs=[presenters.job_row(j, {scene.id: scene}) for j in scene_jobs])
+
+
+@router.get("/scenes/{scene_id}", response_class=HTMLResponse)
+def scene_page(scene_id: str, request: Request, access: AccessDep, settings: SettingsDep,
+               session: SessionDep) -> Response:
+    return _scene_page(request, settings, session, access, scene_id)
+
+
+_MESH_CACHE: dict[tuple[str, int], bytes] = {}  # a few recent scenes, oldest dropped first
+
+
+def _scene_mesh_bytes(settings: Settings, scene: SceneStored) -> bytes:
+    try:
+        size = settings.storage.size(scene.mesh_path)
+    except FileNotFoundError:
+        raise Gone(f"the files of scene {scene.id!r} are missing from storage") from None
+    cached = _MESH_CACHE.get((scene.id, size))
+    if cached is None:
+        loaded = load_scene_for_job(settings.storage, scene, "gt")
+        cached = geometry.gzipped(geometry.pack_mesh(loaded.vertices, loaded.faces, loaded.colors,
+                                                     loaded.labels))
+        _MESH_CACHE[(scene.id, size)] = cached
+        while len(_MESH_CACHE) > 8:
+            _MESH_CACHE.pop(next(iter(_MESH_CACHE)))
+    return cached
+
+
+def binary(request: Request, gz: bytes) -> Response:
+    """A gzipped block, sent as is to a client that takes gzip and inflated otherwise."""
+    headers = {"Cache-Control": "private, max-age=3600", "Vary": "Accept-Encoding"}
+    if "gzip" in request.headers.get("accept-encoding", "").lower():
+        return Response(gz, media_type="application/octet-stream",
+                        headers={**headers, "Content-Encoding": "gzip"})
+    return Response(gzip.decompress(gz), media_type="application/octet-stream", headers=headers)
+
+
+@router.get("/scenes/{scene_id}/mesh.bin")
+def scene_mesh(scene_id: str, request: Request, access: AccessDep, settings: SettingsDep,
+               session: SessionDep) -> Response:
+    """Positions, colours, labels and faces of a scene (format: ``server.webapp.geometry``)."""
+    return binary(request, _scene_mesh_bytes(settings, scenes.get_scene(session, scene_id)))
+
+
+def _shown_form(form) -> dict[str, Any]:
+    """The new-job form's values, to show again when the job is refused."""
+    categories = [v for v in form.getlist("category") if isinstance(v, str)]
+    prompts = [v for v in form.getlist("prompt") if isinstance(v, str)]
+    shown: dict[str, Any] = {
+        "rows": [{"category": c, "prompt": p} for c, p in zip(categories, prompts)],
+        "iterations": field(form, "iterations") or "", "seed": field(form, "seed") or "",
+        "options": field(form, "options") or ""}
+    for ch in presenters.method_choices():
+        shown[ch.name] = field(form, ch.name) or ch.default
+    return shown
+
+
+def _job_body(shown: dict[str, Any]) -> dict[str, Any]:
+    """The ``POST /jobs`` body the form asks for; ValueError with one sentence."""
+    filled = [r for r in shown["rows"] if r["category"].strip() or r["prompt"].strip()]
+    if not filled:
+        raise ValueError("give at least one category and its prompt")
+    out: dict[str, str] = {}
+    for r in filled:
+        cat, prompt = r["category"].strip(), r["prompt"].strip()
+        if not cat:
+            raise ValueError(f"choose a category for the prompt {prompt!r}")
+        if not prompt:
+            raise ValueError(f"write a prompt for {cat}")
+        if cat in out:
+            raise ValueError(f"category {cat!r} is chosen more than once")
+        out[cat] = prompt
+    body: dict[str, Any] = {"prompts": out, "options": presenters.parse_options(shown["options"])}
+    for ch in presenters.method_choices():
+        body[ch.name] = shown[ch.name]
+    for name in ("iterations", "seed"):
+        text = str(shown[name]).strip()
+        if text:
+            try:
+                body[name] = int(text)
+            except ValueError:
+                raise ValueError(f"{name} must be a whole number, got {text!r}") from None
+    return body
+
+
+@router.post("/scenes/{scene_id}/jobs")
+async def create_job(scene_id: str, request: Request, access: AccessDep, settings: SettingsDep,
+                     session: SessionDep) -> Response:
+    """The new-job form, submitted through the same service function as ``POST /jobs``."""
+    form = await request.form()
+    shown = _shown_form(form)
+    try:
+        body = _job_body(shown)
+        body["scene_id"] = scene_id
+        request_body = JobCreate(**body)
+        key = (field(form, "idempotency_key") or "").strip() or None
+        job, _ = await run_in_threadpool(jobs.submit_job, session, settings, request_body, key)
+    except ServiceError as exc:
+        return await run_in_threadpool(_scene_page, request, settings, session, access, scene_id,
+                                       exc.status_code, shown, exc.detail)
+    except ValueError as exc:  # pydantic's ValidationError included
+        errors = getattr(exc, "errors", None)
+        sentence = validation_sentence(errors()) if callable(errors) else str(exc)
+        return await run_in_threadpool(_scene_page, request, settings, session, access, scene_id,
+                                       422, shown, sentence)
+    return see_other(f"/app/jobs/{job.id}")

@@ -379,3 +379,36 @@ def test_a_mesh_that_cannot_be_converted_is_a_clear_4xx(world, app, study_env):
         assert r.status_code == 422, (r.status_code, r.text)
         assert r.headers["content-type"].startswith("application/json")
         assert "cannot be shown in the viewer" in r.json()["detail"]
+
+
+def test_every_html_page_has_the_security_headers(world, app):
+    """The study's pages and the web app's (its sign-in, an error page) carry one policy: CSP
+    with ``frame-ancestors 'none'`` and the page's import map by hash, X-Frame-Options,
+    nosniff, a referrer policy; the JSON API's answers are left alone."""
+    import hashlib
+    import base64
+
+    from study_app.participant import IMPORT_MAP
+
+    build_two_comparison_world(world, n_scenes=1, prompt_sets=1)
+    with TestClient(app) as admin:
+        st = make_study(admin, group_size=2)
+        api = admin.get("/studies", headers=AUTH)
+    c = new_client(app)
+    enrol(c, st["id"])
+    trial, _ = trial_config(c, st["id"])
+    gone = c.get("/study/00000000-0000-0000-0000-000000000000", headers={"Accept": "text/html"})
+    login = c.get("/app/login")
+    signed_out = c.post("/app/logout", data={})
+    assert gone.status_code == 404 and signed_out.status_code == 403
+    digest = base64.b64encode(hashlib.sha256(IMPORT_MAP.encode()).digest()).decode()
+    assert IMPORT_MAP in trial.text and f"'sha256-{digest}'" in trial.headers["content-security-policy"]
+    for r, referrer in ((trial, "no-referrer"), (gone, "no-referrer"), (login, "same-origin"),
+                        (signed_out, "same-origin")):
+        assert r.headers["content-type"].startswith("text/html"), r.url
+        csp = r.headers["content-security-policy"]
+        assert "frame-ancestors 'none'" in csp and "default-src 'self'" in csp, r.url
+        assert r.headers["x-frame-options"] == "DENY", r.url
+        assert r.headers["x-content-type-options"] == "nosniff", r.url
+        assert r.headers["referrer-policy"] == referrer, r.url
+    assert "content-security-policy" not in api.headers

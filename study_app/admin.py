@@ -107,7 +107,8 @@ def get_results(study_id: str, session: SessionDep,
                   summary="The preference table as CSV: one row per comparison")
 def get_results_csv(study_id: str, session: SessionDep,
                     exclude: str | None = None) -> Response:
-    study, res = _study_results(session, study_id, exclude)
+    study = studies.get_study(session, study_id)
+    res = results.table1(session, study, bool_query(exclude, "exclude"))
     return _csv(results.results_csv(res), f"study-{study.id}-results.csv")
 
 
@@ -116,8 +117,9 @@ def get_results_csv(study_id: str, session: SessionDep,
                   summary="Table 1's picture: preference rate of A per comparison and dataset, "
                           "95% interval, the 50% line")
 def get_results_png(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
-    return Response(results.results_png(_study_results(session, study_id, exclude)[1]),
-                    media_type="image/png")
+    study = studies.get_study(session, study_id)
+    res = results.table1(session, study, bool_query(exclude, "exclude"))
+    return Response(results.results_png(res), media_type="image/png")
 
 
 @router.get("/studies/{study_id}/choices.csv", response_class=PlainTextResponse,

@@ -1,17 +1,20 @@
-"""Imports only go downwards, for every package of the repository.
+"""Imports only go downwards, for every package of the repository, and no module imports itself
+back through others.
 
     lasst                      the library: no web, database or queue code
       ^
-    server.core                settings, db, models, storage, errors, the queue's contract, the
-      ^                        job lifecycle: what every room shares
-    rooms                      server.health, server.scenes, server.jobs, worker, study_app: each
-      ^                        imports lasst and server.core, never another room
+    server.core                settings, db, models, storage, errors, auth, the queue's contract,
+      ^                        the job lifecycle: what every room shares
+    rooms                      server.health, server.scenes, server.jobs, server.experiments,
+      ^                        worker, study_app: each imports lasst and server.core, and another
+      |                        room only along a declared edge (ROOM_EDGES)
     front ends                 server.webapp: pages over several rooms' services (the same
       ^                        functions their JSON routes call)
     server.app, server.cli     the composition root: builds the app, runs the commands
 
 Checked on the source (every ``import`` statement, inside functions too, relative ones resolved,
-and ``import_module("...")`` with a literal name), so a lazy upward import fails as well.
+and ``import_module("...")`` with a literal name), so a lazy upward import fails as well; and the
+graph of modules has no cycle (of any length, inside a package too).
 """
 from __future__ import annotations
 
@@ -32,6 +35,12 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("composition root", ("server.app", "server.cli", "server")),
 )
 UNITS = {unit: rank for rank, (_, units) in enumerate(LAYERS) for unit in units}
+#: The room -> room imports that are allowed, each with why; every other import between two
+#: rooms is sideways. The graph of these edges has no cycle (checked below).
+ROOM_EDGES: dict[tuple[str, str], str] = {
+    ("study_app", "server.experiments"): "a study made from an experiment pairs its cells "
+                                         "(server.experiments.cells)",
+}
 #: Units that are one module, not a prefix: the bare ``server`` package (its ``__init__``).
 SINGLE_MODULES = {"server"}
 
@@ -81,10 +90,60 @@ def violations(sources: dict[str, str], packages: frozenset[str] = frozenset()) 
             target_unit = unit_of(target)
             if target_unit is None:
                 out.append(f"{module}:{line} imports {target}, which belongs to no layer")
-            elif target_unit != unit and UNITS[target_unit] >= UNITS[unit]:
+            elif (target_unit != unit and UNITS[target_unit] >= UNITS[unit]
+                  and (unit, target_unit) not in ROOM_EDGES):
                 way = "sideways" if UNITS[target_unit] == UNITS[unit] else "upwards"
                 out.append(f"{module}:{line} imports {target} ({way}: {unit} -> {target_unit})")
     return out
+
+
+def module_graph(sources: dict[str, str], packages: frozenset[str] = frozenset()
+                 ) -> dict[str, set[str]]:
+    """module -> the repository's modules it imports (``from a.b import c`` is ``a.b.c`` when
+    that is a module, else ``a.b``; a package's ``__init__`` is the package's name)."""
+    graph: dict[str, set[str]] = {m: set() for m in sources}
+    for module, source in sources.items():
+        for _, target in imported_modules(module, source, module in packages):
+            while target and target not in sources:
+                target = target.rpartition(".")[0]
+            if target and target != module:
+                graph[module].add(target)
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected groups of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                group.append(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                found.append(sorted(group))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
 
 
 def repository_sources() -> tuple[dict[str, str], frozenset[str]]:
@@ -105,6 +164,41 @@ def test_every_import_goes_downwards():
             "study_app.participant"} <= set(sources)
     problems = violations(sources, packages)
     assert not problems, "imports that do not go downwards:\n" + "\n".join(problems)
+
+
+#: Cycles being broken in the library by a change not yet merged here (``StylizeResult`` moves to
+#: ``lasst.result``, so ``lasst.outputs`` no longer names ``lasst.pipeline``, even for typing).
+#: Delete the entry once that change is in; nothing else may be added.
+CYCLES_BEING_BROKEN = [["lasst.outputs", "lasst.pipeline"]]
+
+
+def test_no_module_imports_itself_back():
+    sources, packages = repository_sources()
+    graph = module_graph(sources, packages)
+    assert "server.core.storage_s3" in graph["server.core.storage_open"]
+    assert "server.core.storage_s3" not in graph["server.core.storage"]
+    assert len(CYCLES_BEING_BROKEN) <= 1
+    found = [c for c in cycles(graph) if c not in CYCLES_BEING_BROKEN]
+    assert not found, "import cycles:\n" + "\n".join(" <-> ".join(c) for c in found)
+
+
+def test_the_declared_room_edges_point_one_way():
+    rooms = set(dict(LAYERS)["rooms"])
+    assert all(a in rooms and b in rooms for a, b in ROOM_EDGES), ROOM_EDGES
+    graph = {a: set() for pair in ROOM_EDGES for a in pair}
+    for a, b in ROOM_EDGES:
+        graph[a].add(b)
+    assert cycles(graph) == []
+
+
+def test_the_cycle_check_sees_a_circle():
+    two = {"server.core.storage": "from server.core.storage_s3 import S3Storage\n",
+           "server.core.storage_s3": "from server.core.storage import Storage\n"}
+    assert cycles(module_graph(two)) == [["server.core.storage", "server.core.storage_s3"]]
+    three = {"lasst.a": "from lasst import b\n", "lasst.b": "import lasst.c\n",
+             "lasst.c": "def f():\n    from lasst.a import x\n", "lasst.d": "import lasst.a\n"}
+    assert cycles(module_graph(three)) == [["lasst.a", "lasst.b", "lasst.c"]]
+    assert cycles(module_graph({"lasst.a": "import lasst.b\n", "lasst.b": "x = 1\n"})) == []
 
 
 def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
@@ -134,3 +228,7 @@ def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
     assert violations({"server.reports.routes": "x = 1\n"}) == [
         "server.reports.routes: belongs to no layer; add its package to LAYERS"]
     assert violations({"server.experiments.service": "from server.jobs import service\n"})
+    # A declared edge is allowed one way only.
+    assert violations({"study_app.services.experiment_study":
+                       "from server.experiments.cells import cells\n"}) == []
+    assert violations({"server.experiments.service": "from study_app.models import Study\n"})

@@ -10,8 +10,6 @@ back to a job.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import statistics
 from collections.abc import Iterable, Mapping, Sequence
@@ -22,6 +20,7 @@ from typing import Any
 from ..atomic import atomic_open, write_json
 from ..report import RunReport
 from ..settings import StylizeSettings
+from .csvfile import csv_text
 from .spec import DATASETS, PlannedJob, SkippedJobs
 
 ALL = "all"
@@ -224,27 +223,8 @@ def runs_rows(records: Iterable[JobRecord]) -> list[dict[str, Any]]:
 
 # --- writers -----------------------------------------------------------------------------------
 
-def _cell(value: Any) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return repr(value)  # shortest text that reads back to the same float
-    if isinstance(value, (list, tuple)):
-        return ";".join(str(v) for v in value)
-    return str(value)
-
-
-def csv_text(rows: Iterable[Mapping[str, Any]], fields: Sequence[str]) -> str:
-    """CSV with a header; floats written exactly, None empty, lists joined with ';'."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(fields)
-    for row in rows:
-        w.writerow([_cell(row.get(f)) for f in fields])
-    return buf.getvalue()
-
-
 def write_csv(path: str | Path, rows: Iterable[Mapping[str, Any]], fields: Sequence[str]) -> None:
+    """``csv_text`` (the one writer, with its formula guard) written atomically to ``path``."""
     with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
         fh.write(csv_text(rows, fields))
 

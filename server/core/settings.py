@@ -15,7 +15,8 @@ from pathlib import Path
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from server.core.storage import Storage, check_storage_url, open_storage
+from server.core.storage import Storage
+from server.core.storage_open import check_storage_url, open_storage
 
 
 class Settings(BaseSettings):

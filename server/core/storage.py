@@ -26,7 +26,9 @@ The verbs: ``open`` (a binary stream to read), ``write`` (bytes, a stream or a l
 visible at once when complete), ``exists``, ``size``, ``delete`` (a key and everything under it),
 ``local_copy`` (a file as a local path, for readers that need one), ``put_dir`` (a local
 directory becomes a prefix, one named file last), ``output_dir`` (a local directory to fill that
-becomes a prefix) and ``response`` (an HTTP response streaming a file).
+becomes a prefix) and ``response`` (an HTTP response streaming a file). Which backend a process
+uses is ``server.core.storage_open.open_storage``'s choice (the S3 backend imports this module,
+never the other way round).
 """
 from __future__ import annotations
 
@@ -34,7 +36,6 @@ import contextlib
 import os
 import shutil
 import tempfile
-import threading
 import time
 import uuid
 from pathlib import Path, PurePosixPath
@@ -335,38 +336,3 @@ class LocalStorage(Storage):
         if not path.is_file():
             raise FileNotFoundError(f"{key} is not in storage")
         return FileResponse(path, media_type=media_type, filename=filename, headers=dict(headers or {}))
-
-
-def check_storage_url(url: str | None) -> str | None:
-    """``LASST_STORAGE_URL``: empty (the data directory) or ``s3://bucket[/prefix]``."""
-    if not url:
-        return None
-    if not url.startswith("s3://") or len(url) <= len("s3://") or url[len("s3://")] == "/":
-        raise ValueError(f"LASST_STORAGE_URL must be empty (the data directory) or "
-                         f"s3://bucket/prefix, got {url!r}")
-    return url
-
-
-_cache: dict[tuple[str, str | None], Storage] = {}
-_cache_lock = threading.Lock()
-
-
-def open_storage(data_dir: Path, url: str | None = None) -> Storage:
-    """The storage of ``LASST_STORAGE_URL`` (unset: the data directory), one object per process.
-
-    ValueError with one sentence for a URL that names no supported backend or whose client
-    library is not installed.
-    """
-    url = check_storage_url(url)
-    key = (str(data_dir), url)
-    with _cache_lock:
-        storage = _cache.get(key)
-        if storage is None:
-            if url is None:
-                storage = LocalStorage(Path(data_dir))
-            else:
-                from server.core.storage_s3 import S3Storage
-
-                storage = S3Storage(Path(data_dir), url)
-            _cache[key] = storage
-        return storage

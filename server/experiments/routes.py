@@ -11,7 +11,7 @@ from fastapi import APIRouter, Header, Query, status
 from fastapi.responses import JSONResponse, Response
 
 from server.core.deps import SessionDep, SettingsDep
-from server.experiments import service
+from server.experiments import service, tables
 from server.experiments.schemas import ExperimentCreate, ExperimentList, ExperimentPublic
 
 router = APIRouter(tags=["experiments"])
@@ -65,9 +65,9 @@ def cancel_experiment(experiment_id: str, session: SessionDep):
 
 
 def _tables(session, settings, experiment_id: str):
-    """The experiment with its Table 2 rows, per-job records and JSON body, for the table routes."""
+    """The experiment and its tables (computed once per change of its jobs)."""
     experiment = service.get_experiment(session, experiment_id)
-    return (experiment, *service.tables(session, settings.storage, experiment))
+    return experiment, tables.tables(session, settings.storage, experiment)
 
 
 def _csv(text: str, filename: str) -> Response:
@@ -78,27 +78,26 @@ def _csv(text: str, filename: str) -> Response:
 @router.get("/experiments/{experiment_id}/table2.csv", response_class=Response,
             summary="Table 2: one row per variant and dataset, from the jobs' reports")
 def table2_csv(experiment_id: str, session: SessionDep, settings: SettingsDep) -> Response:
-    experiment, rows, _, _ = _tables(session, settings, experiment_id)
-    return _csv(service.table2_csv(rows), f"experiment-{experiment.id}-table2.csv")
+    experiment, found = _tables(session, settings, experiment_id)
+    return _csv(tables.table2_csv(found.rows), f"experiment-{experiment.id}-table2.csv")
 
 
 @router.get("/experiments/{experiment_id}/table2.json",
             summary="Table 2 as JSON, with the skipped cells and the failed jobs")
 def table2_json(experiment_id: str, session: SessionDep, settings: SettingsDep) -> JSONResponse:
-    _, _, _, body = _tables(session, settings, experiment_id)
-    return JSONResponse(body)
+    return JSONResponse(_tables(session, settings, experiment_id)[1].body)
 
 
 @router.get("/experiments/{experiment_id}/table2.png", response_class=Response,
             responses={200: {"content": {"image/png": {}}}},
             summary="Table 2's picture: CLIP score per variant and dataset with its spread")
 def table2_png(experiment_id: str, session: SessionDep, settings: SettingsDep) -> Response:
-    experiment, rows, _, _ = _tables(session, settings, experiment_id)
-    return Response(service.table2_png(rows, experiment.name), media_type="image/png")
+    experiment, found = _tables(session, settings, experiment_id)
+    return Response(tables.table2_png(found.rows, experiment.name), media_type="image/png")
 
 
 @router.get("/experiments/{experiment_id}/runs.csv", response_class=Response,
             summary="One row per succeeded job and category: scores and seconds")
 def runs_csv(experiment_id: str, session: SessionDep, settings: SettingsDep) -> Response:
-    experiment, _, records, _ = _tables(session, settings, experiment_id)
-    return _csv(service.runs_csv(records), f"experiment-{experiment.id}-runs.csv")
+    experiment, found = _tables(session, settings, experiment_id)
+    return _csv(tables.runs_csv(found.records), f"experiment-{experiment.id}-runs.csv")

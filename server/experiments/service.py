@@ -9,24 +9,20 @@ from __future__ import annotations
 
 import hashlib
 import json
-import tempfile
 from collections import Counter
-from pathlib import Path
 from typing import Any
 
 from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session
 
-from lasst.experiments import (ExperimentSpec, JobRecord, PlannedJob, content_key, csv_text,
-                               job_record, plan, runs_rows, table2, table2_json, RUNS_FIELDS,
-                               TABLE2_FIELDS)
+from lasst.experiments import ExperimentSpec, PlannedJob, content_key, plan
 from lasst.report import REPORT_FILE
 from lasst.settings import StylizeSettings
 
 from server.core import lifecycle
 from server.core.db import utcnow
 from server.core.errors import Conflict, Invalid
-from server.core.experiment_cells import Cell, cells, get_experiment, scene_refs
+from server.experiments.cells import Cell, cells, get_experiment, scene_refs
 from server.core.models import JOB_STATUSES, TERMINAL_STATUSES, Experiment, ExperimentJob, Job
 from server.core.rows import by_idempotency_key, commit_or_existing
 from server.core.settings import Settings
@@ -34,7 +30,7 @@ from server.core.storage import Storage
 from server.experiments.schemas import ExperimentCreate
 
 __all__ = ["cancel_experiment", "create_experiment", "experiment_view", "get_experiment",
-           "list_experiments", "tables"]
+           "list_experiments"]
 
 
 def _request_hash(body: ExperimentCreate) -> str:
@@ -182,7 +178,7 @@ def _status(counts: Counter) -> str:
     return "cancelled" if counts["cancelled"] else "failed"
 
 
-def _first_line(text: str | None) -> str:
+def first_line(text: str | None) -> str:
     lines = (text or "").strip().splitlines()
     return lines[0] if lines else "failed without a message"
 
@@ -237,7 +233,7 @@ def experiment_view(session: Session, experiment: Experiment) -> dict[str, Any]:
         "variants": variants, "remaining_iterations": int(remaining),
         "seconds_per_iteration": per_iteration, "eta_seconds": eta,
         "failures": [{"job_id": c.job.id, "run": c.planned.run, "variant": c.planned.variant,
-                      "seed": c.planned.seed, "reason": _first_line(c.job.error)}
+                      "seed": c.planned.seed, "reason": first_line(c.job.error)}
                      for c in found if c.job.status == "failed"],
         "skipped": [s.to_dict() for s in the_plan.skipped],
         "study_id": experiment.study_id, "spec": experiment.spec,
@@ -261,51 +257,3 @@ def cancel_experiment(session: Session, experiment: Experiment) -> Experiment:
         except Conflict:
             pass    # it finished meanwhile
     return experiment
-
-
-# --- tables ------------------------------------------------------------------------------------
-def tables(session: Session, storage: Storage, experiment: Experiment
-           ) -> tuple[list[dict[str, Any]], list[JobRecord], dict[str, Any]]:
-    """(Table 2 rows, the job records, table2.json) from the succeeded jobs' own reports."""
-    _, the_plan, found = cells(session, experiment)
-    records: list[JobRecord] = []
-    failures = []
-    for c in found:
-        if c.job.status == "failed":
-            failures.append({"job_id": c.job.id, "run": c.planned.run,
-                             "variant": c.planned.variant, "seed": c.planned.seed,
-                             "reason": _first_line(c.job.error)})
-        if c.job.status != "succeeded":
-            continue
-        key = storage.result_key(c.job.result_dir, REPORT_FILE)
-        try:
-            if key is None:
-                raise ValueError("the job has no result directory")
-            with storage.open(key) as fh:
-                report = json.load(fh)
-            records.append(job_record(c.planned, c.job.id, report, experiment.name))
-        except (OSError, TypeError, ValueError) as exc:
-            failures.append({"job_id": c.job.id, "run": c.planned.run,
-                             "variant": c.planned.variant, "seed": c.planned.seed,
-                             "reason": f"its report cannot be read: {exc}"})
-    rows = table2(records)
-    return rows, records, table2_json(experiment.name, rows, the_plan.skipped, failures)
-
-
-def table2_csv(rows: list[dict[str, Any]]) -> str:
-    return csv_text(rows, TABLE2_FIELDS)
-
-
-def runs_csv(records: list[JobRecord]) -> str:
-    return csv_text(runs_rows(records), RUNS_FIELDS)
-
-
-def table2_png(rows: list[dict[str, Any]], name: str) -> bytes:
-    from lasst.experiments.plots import plot_table2
-
-    if not rows:
-        raise Conflict("no job of this experiment has succeeded yet; Table 2 has no row to draw")
-    with tempfile.TemporaryDirectory(prefix="lasst-table2-") as d:
-        path = Path(d) / "table2.png"
-        plot_table2(rows, path, title=f"{name}: CLIP score per variant")
-        return path.read_bytes()

@@ -10,6 +10,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from server.core.deps import AccessDep, SessionDep, SettingsDep
 from server.experiments import service as experiments
+from server.experiments.tables import tables
 from server.webapp import presenters
 from server.webapp.pages import button, download_redirect, errors_as_page, fmt, page
 from study_app.schemas import ExperimentStudyCreate
@@ -87,13 +88,13 @@ def experiment_page(experiment_id: str, request: Request, access: AccessDep,
     with errors_as_page(access):
         exp = experiments.get_experiment(session, experiment_id)
         view = experiments.experiment_view(session, exp)
-        rows, _records, body = experiments.tables(session, settings.storage, exp)
+        found = tables(session, settings.storage, exp)
     summary = experiment_summary(view)
     return page(request, "experiment.html", access, title=view["name"], exp=summary,
                 grid=_grid(summary),
-                table2=[[fmt(r.get(k)) for k, _ in TABLE2_SHOWN] for r in rows],
+                table2=[[fmt(r.get(k)) for k, _ in TABLE2_SHOWN] for r in found.rows],
                 table2_head=[label for _, label in TABLE2_SHOWN],
-                table_failures=body.get("failures", []), skipped=view["skipped"],
+                table_failures=found.body.get("failures", []), skipped=view["skipped"],
                 config={"status": f"/app/experiments/{view['id']}/status.json"})
 
 

@@ -25,7 +25,7 @@ def _pct(x: Any) -> str:
 def study_summary(session, study) -> dict[str, Any]:
     """Participants, choices per pair and Table 1 of a study, as its page and script show them."""
     detail = studies.study_detail(session, study)
-    res = results.results(session, study)
+    res = results.table1(session, study)
     people = detail["participants"]
     table1 = []
     for row in res["table"]:

@@ -1,6 +1,6 @@
 """A study made from an experiment (``POST /experiments/{id}/study``): its comparisons are the
 experiment's variants against its base, its pairs the base's job and the variant's job of the
-same run and seed (``server.core.experiment_cells.cell_pairs``), never a pair found by matching
+same run and seed (``server.experiments.cells.cell_pairs``), never a pair found by matching
 settings across unrelated jobs.
 
 An experiment has at most one study: the first call creates it, every later call returns it and
@@ -15,7 +15,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from server.core.errors import Conflict, Invalid
-from server.core.experiment_cells import CellPair, cell_pairs, cells, get_experiment
+from server.experiments.cells import CellPair, cell_pairs, cells, get_experiment
 from server.core.models import Experiment
 from server.core.storage import Storage
 from study_app.models import Comparison, Pair, Study

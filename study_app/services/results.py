@@ -2,16 +2,17 @@
 Table 1 and the CSV exports."""
 from __future__ import annotations
 
-import csv
-import io
 import math
 from collections import defaultdict
 from typing import Any, Sequence
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from lasst.experiments.csvfile import csv_lines
+
 from server.core.job_settings import comparable_settings
+from server.core.memo import ChangeCache
 from server.core.models import DATASETS, Job, Scene
 from study_app.models import Choice, Comparison, Group, Pair, Participant, Study, Trial
 from study_app.services.pairs import setting_label
@@ -33,21 +34,6 @@ PARTICIPANTS_COLUMNS = [
     "finished_at", "duration_s", "answered", "catch_trials", "catch_failed", "catch_failure_rate",
     "excluded", "finished",
 ]
-
-FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
-
-
-def csv_cell(value: Any) -> Any:
-    """A text cell a spreadsheet would run as a formula gets a leading apostrophe; numbers stay."""
-    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
-        return "'" + value
-    return value
-
-
-def _writer(buf: io.StringIO):
-    w = csv.writer(buf, lineterminator="\n")
-    return lambda row: w.writerow([csv_cell(v) for v in row])
-
 
 def _choice_records(session: Session, study: Study) -> list[dict[str, Any]]:
     q = (select(Choice, Trial, Group, Participant, Pair, Comparison, Scene)
@@ -128,9 +114,7 @@ def choices_csv(session: Session, study: Study, apply_exclusion: bool | None = N
     records = _choice_records(session, study)
     quality = participant_quality(session, study, records, apply_exclusion)
     excluded = {q["participant"] for q in quality if q["excluded"]}
-    buf = io.StringIO()
-    write = _writer(buf)
-    write(CHOICES_COLUMNS)
+    lines = []
     for r in records:
         row = dict(r)
         row["chose_a"] = int(r["chose_a"])
@@ -139,15 +123,13 @@ def choices_csv(session: Session, study: Study, apply_exclusion: bool | None = N
         row["created_at"] = r["created_at"].isoformat()
         row["response_ms"] = "" if r["response_ms"] is None else r["response_ms"]
         row["first_shown_at"] = r["first_shown_at"].isoformat() if r["first_shown_at"] else ""
-        write([row[c] for c in CHOICES_COLUMNS])
-    return buf.getvalue()
+        lines.append([row[c] for c in CHOICES_COLUMNS])
+    return csv_lines(CHOICES_COLUMNS, lines)
 
 
 def participants_csv(session: Session, study: Study, apply_exclusion: bool | None = None) -> str:
     """One row per participant: ids, start (consent), finish, total duration, quality."""
-    buf = io.StringIO()
-    write = _writer(buf)
-    write(PARTICIPANTS_COLUMNS)
+    lines = []
     for q in participant_quality(session, study, apply_exclusion=apply_exclusion):
         row = {**q, "started_at": q["consented_at"], "external_id": q["external_id"] or "",
                "platform_study_id": q["platform_study_id"] or "",
@@ -156,8 +138,8 @@ def participants_csv(session: Session, study: Study, apply_exclusion: bool | Non
                "duration_s": "" if q["duration_s"] is None else round(q["duration_s"], 3),
                "catch_failure_rate": "" if q["catch_failure_rate"] is None else q["catch_failure_rate"],
                "excluded": int(q["excluded"]), "finished": int(q["finished"])}
-        write([row[c] for c in PARTICIPANTS_COLUMNS])
-    return buf.getvalue()
+        lines.append([row[c] for c in PARTICIPANTS_COLUMNS])
+    return csv_lines(PARTICIPANTS_COLUMNS, lines)
 
 
 def study_datasets(session: Session, study: Study) -> list[str]:
@@ -166,10 +148,48 @@ def study_datasets(session: Session, study: Study) -> list[str]:
     return [d for d in DATASETS if d in found] + sorted(found - set(DATASETS))
 
 
-def results(session: Session, study: Study, apply_exclusion: bool | None = None) -> dict[str, Any]:
+_TABLES: ChangeCache[dict[str, Any]] = ChangeCache(size=64)
+
+
+def fingerprint(session: Session, study: Study, apply_exclusion: bool) -> tuple:
+    """What the study's tables are computed from: its choices, participants and pairs (counts,
+    last ids and finishing times) and its exclusion rule."""
+    choices = session.execute(
+        select(func.count(Choice.id), func.max(Choice.id))
+        .join(Trial, Choice.trial_id == Trial.id)
+        .join(Participant, Trial.participant_id == Participant.id)
+        .where(Participant.study_id == study.id)).one()
+    people = session.execute(
+        select(func.count(Participant.id), func.max(Participant.id),
+               func.max(Participant.finished_at))
+        .where(Participant.study_id == study.id)).one()
+    pairs = session.execute(select(func.count(Pair.id), func.max(Pair.id))
+                            .where(Pair.study_id == study.id)).one()
+    return (tuple(choices), tuple(map(str, people)), tuple(pairs), bool(apply_exclusion),
+            study.exclusion_enabled, study.max_catch_failure_rate, study.name)
+
+
+def table1(session: Session, study: Study, apply_exclusion: bool | None = None) -> dict[str, Any]:
     """The paper's Table 1: per comparison and dataset, the rate of choosing A, n, Wilson 95%
-    interval and exact two-sided binomial p-value (H0: 50%), after the exclusion rule."""
+    interval and exact two-sided binomial p-value (H0: 50%), after the exclusion rule; with the
+    participants' quality. No bootstrap runs for it (what ``results.csv``, the picture and the
+    web app show). Computed once per change of the study's choices."""
     apply_exclusion = study.exclusion_enabled if apply_exclusion is None else apply_exclusion
+    return _TABLES.get((study.id, "table1", bool(apply_exclusion)),
+                       fingerprint(session, study, apply_exclusion),
+                       lambda: _table(session, study, apply_exclusion, full=False))
+
+
+def results(session: Session, study: Study, apply_exclusion: bool | None = None) -> dict[str, Any]:
+    """Table 1 with its participant-bootstrap intervals, the Bradley-Terry scores and the
+    agreement per pair (``GET /studies/{id}/results``); computed once per change."""
+    apply_exclusion = study.exclusion_enabled if apply_exclusion is None else apply_exclusion
+    return _TABLES.get((study.id, "results", bool(apply_exclusion)),
+                       fingerprint(session, study, apply_exclusion),
+                       lambda: _table(session, study, apply_exclusion, full=True))
+
+
+def _table(session: Session, study: Study, apply_exclusion: bool, full: bool) -> dict[str, Any]:
     records = _choice_records(session, study)
     quality = participant_quality(session, study, records, apply_exclusion)
     excluded = {q["participant"] for q in quality if q["excluded"]}
@@ -192,14 +212,15 @@ def results(session: Session, study: Study, apply_exclusion: bool | None = None)
         cells = {}
         for col in columns:
             cell = preference(*counts.get((comp.id, col), (0, 0))).to_dict()
-            low, high = participant_bootstrap(
-                [tuple(v) for v in by_person.get((comp.id, col), {}).values()])
-            cell["boot_ci_low"] = None if math.isnan(low) else low
-            cell["boot_ci_high"] = None if math.isnan(high) else high
+            if full:
+                low, high = participant_bootstrap(
+                    [tuple(v) for v in by_person.get((comp.id, col), {}).values()])
+                cell["boot_ci_low"] = None if math.isnan(low) else low
+                cell["boot_ci_high"] = None if math.isnan(high) else high
             cells[col] = cell
         table.append({"comparison": comp.name, "setting_a": comp.setting_a,
                       "setting_b": comp.setting_b, "cells": cells})
-    return {
+    out = {
         "study": study.id, "name": study.name, "datasets": datasets, "columns": columns,
         "exclusion": {
             "applied": bool(apply_exclusion),
@@ -209,12 +230,14 @@ def results(session: Session, study: Study, apply_exclusion: bool | None = None)
             "excluded_participants": sorted(excluded),
         },
         "table": table, "participants": quality,
-        "bootstrap": {"resamples": BOOTSTRAP_RESAMPLES, "seed": BOOTSTRAP_SEED,
-                      "method": "participants resampled with replacement, pooled rate of A, "
-                                "2.5% and 97.5% percentiles"},
-        "bradley_terry": _bradley_terry(session, study, kept),
-        "agreement": _agreement(study, kept),
     }
+    if full:
+        out["bootstrap"] = {"resamples": BOOTSTRAP_RESAMPLES, "seed": BOOTSTRAP_SEED,
+                            "method": "participants resampled with replacement, pooled rate of "
+                                      "A, 2.5% and 97.5% percentiles"}
+        out["bradley_terry"] = _bradley_terry(session, study, kept)
+        out["agreement"] = _agreement(study, kept)
+    return out
 
 
 def _condition_labels(session: Session, study: Study, records: Sequence[dict]) -> dict[str, str]:
@@ -283,20 +306,17 @@ RESULT_FIELDS = ("rate_a", "n", "k", "ci_low", "ci_high", "p_value")
 
 
 def results_csv(res: dict[str, Any]) -> str:
-    buf = io.StringIO()
-    write = _writer(buf)
+    """Table 1 (``table1``'s or ``results``' answer) as CSV: one row per comparison."""
     header = ["comparison", "setting_a", "setting_b"]
     for col in res["columns"]:
         header += [f"{col}_{f}" for f in RESULT_FIELDS]
-    write(header)
+    lines = []
     for row in res["table"]:
         line = [row["comparison"], setting_label(row["setting_a"]), setting_label(row["setting_b"])]
         for col in res["columns"]:
-            cell = row["cells"][col]
-            line += ["" if cell[f] is None else (repr(cell[f]) if isinstance(cell[f], float) else cell[f])
-                     for f in RESULT_FIELDS]
-        write(line)
-    return buf.getvalue()
+            line += [row["cells"][col][f] for f in RESULT_FIELDS]
+        lines.append(line)
+    return csv_lines(header, lines)
 
 
 def results_png(res: dict[str, Any]) -> bytes:

@@ -387,3 +387,38 @@ def test_comparison_pairs_pair_each_variant_with_the_base_by_run_and_seed():
     assert {p.comparison for p in pairs if p.run != 0} == {
         "base vs sampling=text2mesh", "base vs mask=none", "base vs regularization=rgb",
         "base vs regularization=none"}
+
+
+# --- the one CSV writer: hostile text is shown, never run ------------------------------------------
+
+HOSTILE = ("=HYPERLINK(\"http://x\",\"y\")", "+SUM(A1:A2)", "-2+3", "@cmd", "\tTAB", "\rCR")
+
+
+def test_hostile_prompts_and_names_are_neutralised_in_runs_and_table2(tmp_path):
+    """Prompts, the experiment's name and a variant's name that start like a formula get a
+    leading apostrophe in runs.csv and table2.csv; numbers, negative ones included, stay
+    numbers."""
+    from lasst.experiments import csv_cell
+
+    variant = Variant(HOSTILE[0], (("regularization", "rgb"),))
+    s = spec(name="=1+1", variants=(PAPER_VARIANTS[0], variant))
+    jobs = expand(s)
+    records = []
+    for j in jobs:
+        report = _report("cpu", [(-0.25, -0.5, 1.0, 1.0), (0.5, 0.25, 2.0, 1.0)])
+        for c, prompt in zip(report["categories"], HOSTILE[1:]):
+            c["prompt"] = prompt
+        records.append(job_record(j, f"job-{j.run}-{j.variant_index}", report, "=1+1"))
+    write_tables(tmp_path, "=1+1", records)
+    with open(tmp_path / "runs.csv", newline="") as fh:
+        runs = list(csv.DictReader(fh))
+    assert {r["experiment"] for r in runs} == {"'=1+1"}
+    assert {r["prompt"] for r in runs} == {"'+SUM(A1:A2)", "'-2+3"}
+    assert {r["variant"] for r in runs} == {"base", "'" + HOSTILE[0]}
+    assert {float(r["clip_score_eval"]) for r in runs} == {-0.25, 0.5}   # numbers stay numbers
+    with open(tmp_path / "table2.csv", newline="") as fh:
+        t2 = list(csv.DictReader(fh))
+    assert {r["variant"] for r in t2} == {"base", "'" + HOSTILE[0]}
+    assert all(not v.startswith(("=", "+", "@", "\t", "\r")) for r in runs + t2 for v in r.values())
+    assert [csv_cell(h) for h in HOSTILE] == ["'" + h for h in HOSTILE]
+    assert (csv_cell(-0.5), csv_cell(-3), csv_cell("-3"), csv_cell(None)) == ("-0.5", "-3", "'-3", "")

@@ -171,3 +171,36 @@ def test_broker_unreachable_creates_nothing(pg_service, scenes, tmp_path):
             assert counts(pg_service) == before
     finally:
         stop_proc(proc)
+
+
+def test_tables_are_computed_once_per_change_of_the_jobs(pg_service, scenes):
+    """Table 2 (and runs.csv, table2.json) is computed from the jobs once; asking again gives the
+    same tables without re-reading anything, and a change of a job (here: cancelled) computes
+    them anew."""
+    from sqlalchemy import create_engine
+    from sqlalchemy.orm import Session
+
+    from server.core.models import Experiment
+    from server.core.storage import LocalStorage
+    from server.experiments import tables
+
+    c = pg_service.client
+    exp = c.post("/experiments", json=body_for(scenes, name="cached tables")).json()
+    engine = create_engine(pg_service.env["LASST_DATABASE_URL"])
+    storage = LocalStorage(pg_service.data_dir)
+    try:
+        with Session(engine) as s:
+            row = s.get(Experiment, exp["id"])
+            before = tables._CACHE.computed
+            first = tables.tables(s, storage, row)
+            assert tables.tables(s, storage, row) is first
+            assert tables._CACHE.computed == before + 1
+            assert first.rows == [] and first.body["failures"] == []
+        assert c.post(f"/experiments/{exp['id']}/cancel").status_code == 202
+        with Session(engine) as s:
+            row = s.get(Experiment, exp["id"])
+            again = tables.tables(s, storage, row)
+            assert again is not first and tables._CACHE.computed == before + 2
+            assert tables.tables(s, storage, row) is again
+    finally:
+        engine.dispose()

@@ -258,13 +258,14 @@ def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_cl
         glb = client.get_object(Bucket=BUCKET, Key=glb_key)["Body"].read()
         assert http.get(f"/jobs/{jobs[0]}/result.glb").content == glb
 
-        # The web app serves the same files from the store.
+        # The web app's session reads the same files from the store, through the API's route.
         app = httpx.Client(base_url=url, timeout=60)
         login = app.get("/app/login")
         csrf = re.search(r'name="csrf_token" value="([^"]+)"', login.text).group(1)
         r = app.post("/app/login", data={"token": TOKEN, "csrf_token": csrf, "next": "/app/jobs"})
         assert r.status_code == 303, r.text
-        r = app.get(f"/app/jobs/{jobs[0]}/files/result.glb")
+        assert f'href="/jobs/{jobs[0]}/result.glb"' in app.get(f"/app/jobs/{jobs[0]}").text
+        r = app.get(f"/jobs/{jobs[0]}/result.glb")
         assert r.status_code == 200 and r.content == glb
         assert r.headers["content-type"] == "model/gltf-binary"
         assert f'{jobs[0]}-result.glb' in r.headers["content-disposition"]
@@ -277,7 +278,7 @@ def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_cl
         # A result that vanished from the store is a 410, not a server error.
         client.delete_object(Bucket=BUCKET, Key=f"{PREFIX}/results/{jobs[1]}/before.png")
         assert http.get(f"/jobs/{jobs[1]}/before.png").status_code == 410
-        assert app.get(f"/app/jobs/{jobs[1]}/files/before.png").status_code == 410
+        assert app.get(f"/jobs/{jobs[1]}/before.png").status_code == 410  # by the session too
 
         # The study toolbox: its viewer meshes are built from the stored files and cached there.
         r = http.post("/studies", json={"name": "s3", "group_size": 1, "comparisons": [

@@ -412,3 +412,34 @@ def test_every_html_page_has_the_security_headers(world, app):
         assert r.headers["x-content-type-options"] == "nosniff", r.url
         assert r.headers["referrer-policy"] == referrer, r.url
     assert "content-security-policy" not in api.headers
+
+
+def test_table1_is_computed_once_per_choice_and_the_csv_runs_no_bootstrap(world, app):
+    """results.csv, the picture and the web app read Table 1 computed once per change of the
+    study's choices, without the bootstrap intervals and Bradley-Terry fits that only the JSON
+    results print; a new choice computes it anew."""
+    from study_app.services import results
+
+    build_two_comparison_world(world, n_scenes=1, prompt_sets=2)
+    with TestClient(app) as admin:
+        st = make_study(admin, group_size=4)
+        sid = st["id"]
+        before = results._TABLES.computed
+        first = admin.get(f"/studies/{sid}/results.csv", headers=AUTH).text
+        assert admin.get(f"/studies/{sid}/results.csv", headers=AUTH).text == first
+        assert admin.get(f"/studies/{sid}/results.png", headers=AUTH).status_code == 200
+        assert results._TABLES.computed == before + 1
+        study = world.session.get(results.Study, sid)
+        table = results.table1(world.session, study)
+        assert "bradley_terry" not in table and "bootstrap" not in table
+        assert all("boot_ci_low" not in cell for row in table["table"]
+                   for cell in row["cells"].values())
+        full = admin.get(f"/studies/{sid}/results", headers=AUTH).json()
+        assert "bradley_terry" in full and "boot_ci_low" in full["table"][0]["cells"]["all"]
+        assert results._TABLES.computed == before + 2
+        c = new_client(app)
+        enrol(c, sid)
+        _, cfg = trial_config(c, sid)
+        assert choose(c, sid, cfg).status_code == 201
+        admin.get(f"/studies/{sid}/results.csv", headers=AUTH)
+        assert results._TABLES.computed == before + 3

@@ -1,10 +1,10 @@
 """An experiment's cells read back as ``lasst.experiments`` planned jobs, with their job rows.
 
-Shared by the experiments room (status, tables) and the study room (a study made from an
-experiment), since rooms do not import each other. The stored request is expanded again with
-``lasst.experiments.plan`` (deterministic), so a cell's scene, prompts and settings are what the
-library computes, never a second copy of its rules; the ``experiment_jobs`` rows say which job
-holds each cell.
+Used by this room (status, tables) and by the study room, whose study of an experiment pairs its
+cells (``study_app -> server.experiments`` is a declared edge of the import layers). The stored
+request is expanded again with ``lasst.experiments.plan`` (deterministic), so a cell's scene,
+prompts and settings are what the library computes, never a second copy of its rules; the
+``experiment_jobs`` rows say which job holds each cell.
 """
 from __future__ import annotations
 

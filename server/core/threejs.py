@@ -18,10 +18,9 @@ from fastapi.staticfiles import StaticFiles
 log = logging.getLogger("lasst.server")
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-#: The repository's ``static/``: the study's viewer and styles, and ``shared/``, the modules that
-#: both the study's and the web app's viewers import (served by each under its own prefix).
+#: The repository's ``static/``: the service's one viewer module (``viewer.js`` with ``shared/``),
+#: the study's trial script and styles; served by the study and the web app under their prefixes.
 STATIC_DIR = REPO_ROOT / "static"
-SHARED_STATIC_DIR = STATIC_DIR / "shared"
 
 
 def import_map(prefix: str) -> str:

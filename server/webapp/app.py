@@ -1,7 +1,7 @@
 """The web app as a sub-application, mounted at ``/app`` by the composition root.
 
-Its own static files (``/app/static``, ``/app/shared`` from the repository's ``static/shared``,
-three.js under ``/app/vendor/three``), the security headers of its pages
+Its own static files (``/app/static``; ``/app/lib``, the repository's ``static/`` with the
+service's one viewer module ``viewer.js``; three.js under ``/app/vendor/three``), the security headers of its pages
 (``server.core.headers``), its routers by concern (``session``, ``scenes``, ``jobs``,
 ``experiments``, ``studies``) and its own exception handlers:
 
@@ -25,7 +25,7 @@ from server.core import auth
 from server.core.deps import SAFE_METHODS
 from server.core.headers import SecurityHeaders, page_csp
 from server.core.http import add_json_handlers, error_json, http_error
-from server.core.threejs import SHARED_STATIC_DIR, mount_three
+from server.core.threejs import STATIC_DIR as REPO_STATIC_DIR, mount_three
 from server.webapp import experiments, jobs, scenes, session, studies
 from server.webapp.pages import (IMPORT_MAP, STATIC_DIR, THREE_PREFIX, ShownAsPage, page,
                                  see_other, wants_json)
@@ -79,7 +79,7 @@ def create_app() -> FastAPI:
     app.add_exception_handler(auth.CsrfError, _csrf_refused)
     app.add_middleware(SecurityHeaders, csp=page_csp([IMPORT_MAP]), referrer="same-origin")
     app.mount("/static", StaticFiles(directory=str(STATIC_DIR)), name="app-static")
-    app.mount("/shared", StaticFiles(directory=str(SHARED_STATIC_DIR)), name="app-shared")
+    app.mount("/lib", StaticFiles(directory=str(REPO_STATIC_DIR)), name="app-lib")
     mount_three(app, THREE_PREFIX.removeprefix(PREFIX), "app-three", "the web app's 3D views")
     for module in (session, scenes, jobs, experiments, studies):
         app.include_router(module.router, include_in_schema=False)

@@ -1,6 +1,7 @@
 """The web app's job pages: the list, one job with its 3D view, its progress (polled by the
-pages) and the cancel button. The result files are the JSON API's ``GET /jobs/{id}/<name>``,
-which the pages link to and the session cookie authorises."""
+pages) and the cancel button. The result files and the 3D views' meshes are the JSON API's
+(``GET /jobs/{id}/<name>``, ``GET /scenes/{id}/mesh.glb``, ``GET /jobs/{id}/result.glb``), which
+the pages link to and the session cookie authorises."""
 from __future__ import annotations
 
 import json
@@ -8,8 +9,6 @@ from typing import Any
 
 from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
-
-from lasst.scene import read_obj_colors
 
 from server.core import auth, lifecycle
 from server.core.deps import AccessDep, SessionDep, SettingsDep
@@ -19,9 +18,8 @@ from server.core.settings import Settings
 from server.core.storage import RESULT_FILES
 from server.jobs import service as jobs
 from server.scenes import service as scenes
-from server.webapp import geometry, presenters
+from server.webapp import presenters
 from server.webapp.pages import button, errors_as_page, field, page
-from server.webapp.scenes import binary
 
 router = APIRouter()
 
@@ -82,8 +80,8 @@ def job_page(job_id: str, request: Request, access: AccessDep, settings: Setting
         report = _report(settings, job)
         downloads = [{"name": n, "label": label, "url": f"/jobs/{job.id}/{n}"}
                      for n, label in DOWNLOADS.items() if n in RESULT_FILES]
-    config = {"job": job.id, "mesh": f"/app/scenes/{scene.id}/mesh.bin",
-              "colors": f"/app/jobs/{job.id}/colors.bin" if job.status == "succeeded" else None,
+    config = {"job": job.id, "mesh": f"/scenes/{scene.id}/mesh.glb",
+              "result": f"/jobs/{job.id}/result.glb" if job.status == "succeeded" else None,
               "progress": f"/app/jobs/progress.json?ids={job.id}"}
     return page(request, "job.html", access, title=f"Job {job.id[:8]}",
                 job=presenters.job_row(job, {scene.id: scene}), raw=job,
@@ -97,18 +95,4 @@ async def cancel_job(job_id: str, request: Request, access: AccessDep,
                      session: SessionDep) -> Response:
     back = auth.safe_next(field(await request.form(), "back") or f"/app/jobs/{job_id}")
     return await button(access, lambda _: back, lifecycle.request_cancel, session, job_id)
-
-
-@router.get("/jobs/{job_id}/colors.bin")
-def job_colors(job_id: str, request: Request, access: AccessDep, settings: SettingsDep,
-               session: SessionDep) -> Response:
-    """The result's vertex colours, in its scene's vertex order (format: ``server.webapp.geometry``)."""
-    job = jobs.get_job(session, job_id)
-    key = jobs.result_key(settings.storage, job, "result.obj")
-    try:
-        with settings.storage.local_copy(key) as path:
-            colors = read_obj_colors(path)
-    except FileNotFoundError:
-        raise jobs.missing_result(job, "result.obj") from None
-    return binary(request, geometry.gzipped(geometry.pack_colors(colors)))
 

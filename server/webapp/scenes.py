@@ -1,9 +1,8 @@
-"""The web app's scene pages: the list with the upload form, one scene with its 3D view and the
-new-job form. The upload and the job form call the same service functions as ``POST /scenes``
-and ``POST /jobs``."""
+"""The web app's scene pages: the list with the upload form, one scene with its 3D view (the JSON
+API's ``GET /scenes/{id}/mesh.glb`` in ``static/viewer.js``) and the new-job form. The upload and
+the job form call the same service functions as ``POST /scenes`` and ``POST /jobs``."""
 from __future__ import annotations
 
-import gzip
 import uuid
 from typing import Any
 
@@ -12,9 +11,8 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from server.core.deps import Access, AccessDep, RequireAccess, SessionDep, SettingsDep
-from server.core.errors import Gone, Invalid, ServiceError
+from server.core.errors import Invalid, ServiceError
 from server.core.http import validation_sentence
-from server.core.scene_files import load_scene_for_job
 from server.core.settings import Settings
 from server.core.schemas import SceneStored
 from server.core import auth
@@ -22,7 +20,7 @@ from server.jobs import service as jobs
 from server.jobs.schemas import JobCreate
 from server.scenes import service as scenes
 from server.scenes.uploads import receive_multipart
-from server.webapp import geometry, presenters
+from server.webapp import presenters
 from server.webapp.pages import errors_as_page, field, page, see_other, wants_json
 
 router = APIRouter()
@@ -119,7 +117,7 @@ def _scene_page(request: Request, settings: Settings, session, access: Access, s
     if not form["rows"]:
         form["rows"] = [{"category": c["name"], "prompt": ""} for c in legend[:2]] or \
             [{"category": "", "prompt": ""}]
-    config = {"mesh": f"/app/scenes/{scene.id}/mesh.bin",
+    config = {"mesh": f"/scenes/{scene.id}/mesh.glb",
               "legend": {str(c["id"]): {"name": c["name"], "color": c["color"]} for c in legend}}
     return page(request, "scene.html", access, status_code=status_code,
                 title=scene.name or "Scene", scene=presenters.scene_row(scene), raw=scene,
@@ -133,41 +131,6 @@ def _scene_page(request: Request, settings: Settings, session, access: Access, s
 def scene_page(scene_id: str, request: Request, access: AccessDep, settings: SettingsDep,
                session: SessionDep) -> Response:
     return _scene_page(request, settings, session, access, scene_id)
-
-
-_MESH_CACHE: dict[tuple[str, int], bytes] = {}  # a few recent scenes, oldest dropped first
-
-
-def _scene_mesh_bytes(settings: Settings, scene: SceneStored) -> bytes:
-    try:
-        size = settings.storage.size(scene.mesh_path)
-    except FileNotFoundError:
-        raise Gone(f"the files of scene {scene.id!r} are missing from storage") from None
-    cached = _MESH_CACHE.get((scene.id, size))
-    if cached is None:
-        loaded = load_scene_for_job(settings.storage, scene, "gt")
-        cached = geometry.gzipped(geometry.pack_mesh(loaded.vertices, loaded.faces, loaded.colors,
-                                                     loaded.labels))
-        _MESH_CACHE[(scene.id, size)] = cached
-        while len(_MESH_CACHE) > 8:
-            _MESH_CACHE.pop(next(iter(_MESH_CACHE)))
-    return cached
-
-
-def binary(request: Request, gz: bytes) -> Response:
-    """A gzipped block, sent as is to a client that takes gzip and inflated otherwise."""
-    headers = {"Cache-Control": "private, max-age=3600", "Vary": "Accept-Encoding"}
-    if "gzip" in request.headers.get("accept-encoding", "").lower():
-        return Response(gz, media_type="application/octet-stream",
-                        headers={**headers, "Content-Encoding": "gzip"})
-    return Response(gzip.decompress(gz), media_type="application/octet-stream", headers=headers)
-
-
-@router.get("/scenes/{scene_id}/mesh.bin")
-def scene_mesh(scene_id: str, request: Request, access: AccessDep, settings: SettingsDep,
-               session: SessionDep) -> Response:
-    """Positions, colours, labels and faces of a scene (format: ``server.webapp.geometry``)."""
-    return binary(request, _scene_mesh_bytes(settings, scenes.get_scene(session, scene_id)))
 
 
 def _shown_form(form) -> dict[str, Any]:

@@ -276,7 +276,7 @@ def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_cl
         assert f'{jobs[0]}-result.glb' in r.headers["content-disposition"]
         page = app.get(f"/app/jobs/{jobs[0]}")
         assert page.status_code == 200 and "wooden floor" in page.text  # its report's rows
-        for data_url in (f"/app/jobs/{jobs[0]}/colors.bin", f"/app/scenes/{scene['id']}/mesh.bin"):
+        for data_url in (f"/jobs/{jobs[0]}/result.glb", f"/scenes/{scene['id']}/mesh.glb"):
             r = app.get(data_url)
             assert r.status_code == 200 and len(r.content) > len(room.vertices), data_url
 

@@ -1,6 +1,7 @@
 """Sign-in, session cookie and CSRF of the web app against the real service (no browser)."""
 from __future__ import annotations
 
+import json
 import re
 import time
 
@@ -12,8 +13,8 @@ from lasst_server_testlib import TOKEN
 from server.core import auth
 
 PAGES = ["/app", "/app/scenes", "/app/jobs", "/app/scenes/{scene}", "/app/jobs/{job}"]
-DATA = ["/app/scenes/{scene}/mesh.bin", "/app/jobs/{job}/colors.bin",
-        "/app/jobs/progress.json?ids={job}", "/jobs/{job}", "/scenes/{scene}"]
+DATA = ["/app/jobs/progress.json?ids={job}", "/jobs/{job}", "/scenes/{scene}",
+        "/scenes/{scene}/mesh.glb"]
 FORMS = ["/app/scenes", "/app/scenes/{scene}/jobs", "/app/jobs/{job}/cancel", "/app/logout",
          "/app/login"]
 
@@ -218,11 +219,13 @@ def test_forms_work_without_javascript(webapp_service, small_room):
         assert glb.headers["content-type"] == "model/gltf-binary"
         assert glb.content == webapp_service.client.get(f"/jobs/{job_id}/result.glb").content
         assert c.get(f"/jobs/{job_id}/result.ply").content[:3] == b"ply"
-        colors = c.get(f"/app/jobs/{job_id}/colors.bin")
-        assert colors.content[:4] == b"LSC1" and len(colors.content) == 8 + (1514 * 3 + 2)
-        mesh_bin = c.get(f"/app/scenes/{scene_url.rsplit('/', 1)[1]}/mesh.bin",
-                         headers={"Accept-Encoding": "identity"})
-        assert mesh_bin.content[:4] == b"LSM1" and "content-encoding" not in mesh_bin.headers
+        # The 3D views' meshes are the API's GLBs, by the session cookie too.
+        config = json.loads(re.search(r'id="page-config">(.*?)</script>', job_page).group(1))
+        scene_id = scene_url.rsplit("/", 1)[1]
+        assert config["mesh"] == f"/scenes/{scene_id}/mesh.glb"
+        assert config["result"] == f"/jobs/{job_id}/result.glb"
+        for url in (config["mesh"], config["result"]):
+            assert c.get(url).content[:4] == b"glTF", url
         assert c.get(f"/jobs/{job_id}/secrets.txt").status_code == 404
         missing = c.get("/app/jobs/00000000-0000-0000-0000-000000000000")
         assert missing.status_code == 404 and "not found" in missing.text

@@ -1,15 +1,12 @@
-"""What the pages compute without a server: progress and ETA, the mesh block, the form's settings."""
+"""What the pages compute without a server: progress and ETA, the form's settings."""
 from __future__ import annotations
 
 import datetime as dt
-import gzip
-import struct
 from types import SimpleNamespace
 
-import numpy as np
 import pytest
 
-from server.webapp import geometry, presenters
+from server.webapp import presenters
 
 NOW = dt.datetime(2026, 1, 1, 12, 0, 0, tzinfo=dt.timezone.utc)
 
@@ -44,29 +41,6 @@ def test_progress_of_other_states():
     assert failed["caption"] == "out of memory" and failed["status_text"] == "Failed"
     asked = presenters.progress(_job(cancel_requested=True), now=NOW)
     assert not asked["can_cancel"] and "cancelling" in asked["caption"]
-
-
-def test_mesh_block_round_trips():
-    rng = np.random.default_rng(0)
-    v = rng.normal(size=(7, 3)) * 3 + 10
-    f = np.array([[0, 1, 2], [2, 3, 4], [4, 5, 6]])
-    c = rng.uniform(size=(7, 3)).astype(np.float32)
-    lab = np.array([0, 1, 2, 2, 40, 5, 1])
-    data = gzip.decompress(geometry.gzipped(geometry.pack_mesh(v, f, c, lab)))
-    assert data[:4] == b"LSM1"
-    n, m, flags = struct.unpack_from("<III", data, 4)
-    assert (n, m, flags) == (7, 3, 1)
-    off = 16
-    pos = np.frombuffer(data, "<f4", n * 3, off).reshape(n, 3); off += n * 12
-    col = np.frombuffer(data, np.uint8, n * 3, off).reshape(n, 3); off += 24   # 21 padded to 24
-    got_lab = np.frombuffer(data, "<u2", n, off); off += 16                      # 14 padded to 16
-    faces = np.frombuffer(data, "<u4", m * 3, off).reshape(m, 3)
-    assert off + m * 12 == len(data)
-    assert np.linalg.norm(pos, axis=1).max() == pytest.approx(1.0, abs=1e-6)
-    assert np.abs(col.astype(int) - np.round(c * 255)).max() == 0
-    assert got_lab.tolist() == lab.tolist() and faces.tolist() == f.tolist()
-    with pytest.raises(ValueError, match="one entry per vertex"):
-        geometry.pack_mesh(v, f, c, lab[:3])
 
 
 def test_form_choices_come_from_lasst_settings():

@@ -1,13 +1,14 @@
-// Scene page: the room coloured by category, a legend that highlights, hover/click naming the
-// category under the pointer, and the new-job form's add/remove rows.
-import { fetchMesh } from './mesh.js';
-import { RoomView, hexToBytes } from './viewer.js';
+// Scene page: the room (GET /scenes/{id}/mesh.glb, authorised by the session cookie) in the
+// service's one viewer, coloured by category from its `_LABEL` attribute; a legend that
+// highlights, hover/click naming the category under the pointer, and the new-job form's rows.
+import { categoryColors, createViewer } from '/app/lib/viewer.js';
 import { initPromptRows } from './job_form.js';
 
 const cfg = JSON.parse(document.getElementById('page-config').textContent);
 const pickEl = document.getElementById('pick');
 const legendButtons = Array.from(document.querySelectorAll('.legend-item'));
-const state = { ready: false, view: null, mesh: null, highlight: null, mode: 'category' };
+const palette = Object.fromEntries(Object.entries(cfg.legend).map(([id, e]) => [id, e.color]));
+const state = { ready: false, view: null, highlight: null, mode: 'category' };
 window.appViewer = state; // read by the browser test (readiness only)
 
 function categoryName(id) {
@@ -16,43 +17,26 @@ function categoryName(id) {
   return entry ? entry.name : `category ${id}`;
 }
 
-function categoryBytes() {
-  const { n, labels, colors } = state.mesh;
-  const out = new Uint8Array(n * 3);
-  const lut = {};
-  for (const [id, entry] of Object.entries(cfg.legend)) lut[id] = hexToBytes(entry.color);
-  for (let i = 0; i < n; i++) {
-    const id = labels ? labels[i] : 0;
-    let c = lut[id] || [154, 154, 154];
-    if (state.mode === 'scan') c = [colors[3 * i], colors[3 * i + 1], colors[3 * i + 2]];
-    if (state.highlight !== null && id !== state.highlight) {
-      c = [Math.round(c[0] * 0.25 + 190), Math.round(c[1] * 0.25 + 190), Math.round(c[2] * 0.25 + 190)];
-    }
-    out[3 * i] = c[0]; out[3 * i + 1] = c[1]; out[3 * i + 2] = c[2];
-  }
-  return out;
-}
-
 function recolor() {
-  state.view.setColors(categoryBytes());
+  const view = state.view;
+  const base = state.mode === 'scan' ? view.originalColors() : null;
+  view.setColors(categoryColors(view.labels, palette, { highlight: state.highlight, base }));
 }
 
 function describe(clientX, clientY) {
-  const v = state.view.pick(clientX, clientY);
-  if (v === null) return null;
-  return categoryName(state.mesh.labels ? state.mesh.labels[v] : 0);
+  const id = state.view.labelAt(clientX, clientY);
+  return id === null ? null : categoryName(Math.round(id));
 }
 
 async function start() {
   initPromptRows();
   const canvas = document.getElementById('scene-canvas');
   try {
-    state.mesh = await fetchMesh(cfg.mesh);
+    state.view = await createViewer(canvas, { url: cfg.mesh });
   } catch (err) {
     pickEl.textContent = `Could not load the room: ${err.message}`;
     return;
   }
-  state.view = new RoomView(canvas, state.mesh);
   recolor();
   canvas.addEventListener('pointermove', (e) => {
     if (e.buttons) return;

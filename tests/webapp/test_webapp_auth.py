@@ -1,6 +1,7 @@
 """Sign-in, session cookie and CSRF of the web app against the real service (no browser)."""
 from __future__ import annotations
 
+import json
 import re
 import time
 
@@ -9,11 +10,11 @@ import pytest
 
 from lasst_server_testlib import TOKEN
 
-from server.webapp import auth
+from server.core import auth
 
 PAGES = ["/app", "/app/scenes", "/app/jobs", "/app/scenes/{scene}", "/app/jobs/{job}"]
-DATA = ["/app/scenes/{scene}/mesh.bin", "/app/jobs/{job}/colors.bin",
-        "/app/jobs/{job}/files/result.obj", "/app/jobs/progress.json?ids={job}"]
+DATA = ["/app/jobs/progress.json?ids={job}", "/jobs/{job}", "/scenes/{scene}",
+        "/scenes/{scene}/mesh.glb"]
 FORMS = ["/app/scenes", "/app/scenes/{scene}/jobs", "/app/jobs/{job}/cancel", "/app/logout",
          "/app/login"]
 
@@ -61,9 +62,38 @@ def test_signed_out_pages_redirect_and_data_is_refused(webapp_service, ids):
         for path in DATA:
             r = c.get(path.format(**ids))
             assert r.status_code == 401, (path, r.status_code)
-        # A bearer token is the JSON API's way in, not the app's.
+        # One way in: the API token opens the pages too, a wrong one does not.
         r = c.get("/app/scenes", headers={"Authorization": f"Bearer {TOKEN}"})
+        assert r.status_code == 200 and "Scenes" in r.text
+        r = c.get("/app/scenes", headers={"Authorization": "Bearer not-the-token"})
         assert r.status_code == 303
+
+
+def test_the_session_cookie_is_a_way_into_the_json_api(webapp_service, ids):
+    """The API's routes take the web app's session like the bearer token; a state-changing call
+    by cookie needs the session's CSRF token (header or form field), else 403 and nothing
+    changes."""
+    c = sign_in(webapp_service.base_url)
+    try:
+        assert c.get(f"/jobs/{ids['job']}").json()["id"] == ids["job"]
+        assert c.get("/scenes").status_code == 200
+        csrf = _csrf(c.get("/app/jobs").text)
+        before = webapp_service.count_rows("jobs")
+        body = {"scene_id": ids["scene"], "prompts": {"floor": "marble"}, "iterations": 1}
+        r = c.post("/jobs", json=body)
+        assert r.status_code == 403 and "security token" in r.json()["detail"]
+        r = c.post("/jobs", json=body, headers={"X-CSRF-Token": "forged"})
+        assert r.status_code == 403
+        assert webapp_service.count_rows("jobs") == before
+        r = c.post(f"/jobs/{ids['job']}/cancel", headers={"X-CSRF-Token": csrf})
+        assert r.status_code in (202, 409), r.text
+        r = c.delete(f"/jobs/{ids['job']}")
+        assert r.status_code == 403
+        # A wrong bearer token is refused even with a valid session beside it.
+        r = c.get(f"/jobs/{ids['job']}", headers={"Authorization": "Bearer nope"})
+        assert r.status_code == 401
+    finally:
+        c.close()
 
 
 def test_every_form_post_without_csrf_is_refused(webapp_service, ids, small_room):
@@ -182,19 +212,21 @@ def test_forms_work_without_javascript(webapp_service, small_room):
         assert progress[1] == {"id": "nope", "missing": True}
         job_page = c.get(f"/app/jobs/{job_id}").text
         for name in ("result.obj", "result.glb", "result.ply"):
-            assert f'href="/app/jobs/{job_id}/files/{name}"' in job_page, name
+            assert f'href="/jobs/{job_id}/{name}"' in job_page, name
         assert "Restyled mesh (GLB, for Blender, Unity or a web viewer)" in job_page
-        glb = c.get(f"/app/jobs/{job_id}/files/result.glb")
+        glb = c.get(f"/jobs/{job_id}/result.glb")  # the API's route, by the session cookie
         assert glb.status_code == 200 and glb.content[:4] == b"glTF"
         assert glb.headers["content-type"] == "model/gltf-binary"
         assert glb.content == webapp_service.client.get(f"/jobs/{job_id}/result.glb").content
-        assert c.get(f"/app/jobs/{job_id}/files/result.ply").content[:3] == b"ply"
-        colors = c.get(f"/app/jobs/{job_id}/colors.bin")
-        assert colors.content[:4] == b"LSC1" and len(colors.content) == 8 + (1514 * 3 + 2)
-        mesh_bin = c.get(f"/app/scenes/{scene_url.rsplit('/', 1)[1]}/mesh.bin",
-                         headers={"Accept-Encoding": "identity"})
-        assert mesh_bin.content[:4] == b"LSM1" and "content-encoding" not in mesh_bin.headers
-        assert c.get(f"/app/jobs/{job_id}/files/secrets.txt").status_code == 404
+        assert c.get(f"/jobs/{job_id}/result.ply").content[:3] == b"ply"
+        # The 3D views' meshes are the API's GLBs, by the session cookie too.
+        config = json.loads(re.search(r'id="page-config">(.*?)</script>', job_page).group(1))
+        scene_id = scene_url.rsplit("/", 1)[1]
+        assert config["mesh"] == f"/scenes/{scene_id}/mesh.glb"
+        assert config["result"] == f"/jobs/{job_id}/result.glb"
+        for url in (config["mesh"], config["result"]):
+            assert c.get(url).content[:4] == b"glTF", url
+        assert c.get(f"/jobs/{job_id}/secrets.txt").status_code == 404
         missing = c.get("/app/jobs/00000000-0000-0000-0000-000000000000")
         assert missing.status_code == 404 and "not found" in missing.text
     finally:
@@ -259,5 +291,31 @@ def test_missing_things_show_the_error_page_and_data_answers_json(webapp_service
         r = c.get(f"/app/experiments/{nobody}/status.json")
         assert r.status_code == 404 and r.headers["content-type"] == "application/json"
         assert "not found" in r.json()["detail"]
+    finally:
+        c.close()
+
+
+def test_the_web_app_serves_no_file_the_api_serves(webapp_service, ids):
+    """The pages link to the API's files; the web app's own routes are pages, buttons and the
+    JSON its scripts poll, and its old download addresses only redirect to the API's routes."""
+    from fastapi.routing import APIRoute
+
+    from server.webapp.app import create_app
+
+    paths = [r.path for r in create_app().routes if isinstance(r, APIRoute)]
+    assert not [p for p in paths if p.endswith((".csv", ".png", ".glb", ".obj", ".ply", ".bin"))]
+    assert not [p for p in paths if "/files/" in p]
+    c = sign_in(webapp_service.base_url)
+    nobody = "00000000-0000-0000-0000-000000000000"
+    try:
+        for old, api in ((f"/app/experiments/{nobody}/table2.csv", f"/experiments/{nobody}/table2.csv"),
+                         (f"/app/experiments/{nobody}/runs.csv", f"/experiments/{nobody}/runs.csv"),
+                         (f"/app/studies/{nobody}/results.csv", f"/studies/{nobody}/results.csv"),
+                         (f"/app/studies/{nobody}/results.png", f"/studies/{nobody}/results.png")):
+            r = c.get(old, follow_redirects=False)
+            assert r.status_code == 307 and r.headers["location"] == api, old
+        assert c.get(f"/app/experiments/{nobody}/secrets.txt").status_code == 404
+        job_page = c.get(f"/app/jobs/{ids['job']}").text
+        assert "/app/jobs/" + ids["job"] + "/files/" not in job_page
     finally:
         c.close()

@@ -166,11 +166,6 @@ def test_every_import_goes_downwards():
     assert not problems, "imports that do not go downwards:\n" + "\n".join(problems)
 
 
-#: Cycles being broken in the library by a change not yet merged here (``StylizeResult`` moves to
-#: ``lasst.result``, so ``lasst.outputs`` no longer names ``lasst.pipeline``, even for typing).
-#: Delete the entry once that change is in; nothing else may be added.
-
-
 def test_no_module_imports_itself_back():
     sources, packages = repository_sources()
     graph = module_graph(sources, packages)

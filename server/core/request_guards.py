@@ -32,6 +32,7 @@ from fastapi import FastAPI, HTTPException
 from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
 
+from server.core.auth import CsrfError
 from server.core.settings import get_settings
 from server.core.text import text_problem
 
@@ -231,6 +232,9 @@ class RequestGuard:
                     # The body stays unread: the connection is closed after the answer.
                     raise HTTPException(exc.status_code, exc.detail,
                                         headers={**(exc.headers or {}), "Connection": "close"})
+                except CsrfError as exc:
+                    # Raised while FastAPI reads the body, only an HTTPException keeps its status.
+                    raise HTTPException(403, str(exc), headers={"Connection": "close"})
 
 
 def _collect(routes, inherited: list, out: dict) -> None:

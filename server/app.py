@@ -5,7 +5,7 @@ researchers' web app (``/app``, pages over those rooms' services), maps the serv
 family to HTTP in one handler, and runs the startup recovery of queued jobs. A new room is one
 more ``include_router`` line here.
 
-Every endpoint needs ``Authorization: Bearer <token>`` except ``/healthz``, ``/docs``,
+Every endpoint needs ``Authorization: Bearer <token>`` except ``/healthz``, ``/docs``, ``/redoc``,
 ``/openapi.json``, the participant pages of a study and the web app (its own session cookie,
 signed in once with the same token). Errors are JSON
 ``{"detail": "<one sentence>"}`` (HTML on a participant's page).
@@ -22,6 +22,7 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.core import lifecycle
+from server.core.apidocs import mount_api_docs
 from server.core.db import session_scope
 from server.core.deps import require_token
 from server.core.errors import ServiceError
@@ -106,6 +107,8 @@ def create_app() -> FastAPI:
             "<token>`."
         ),
         lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
     )
     application.add_exception_handler(ServiceError, _service_error)
     application.add_exception_handler(RequestValidationError, _validation_error)
@@ -118,6 +121,7 @@ def create_app() -> FastAPI:
     application.include_router(experiments_router, **guarded)
     study_routes.include_study(application)
     mount_webapp(application)
+    mount_api_docs(application)
     return application
 
 

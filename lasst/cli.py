@@ -220,6 +220,7 @@ class _Progress:
 def cmd_stylize(args: argparse.Namespace) -> int:
     from .clip import load_clip
     from .pipeline import run_to_directory
+    from .prompts import check_prompt_tokens, guide_counter, load_token_counter
 
     from .scene.export import check_formats
 
@@ -231,10 +232,16 @@ def cmd_stylize(args: argparse.Namespace) -> int:
     model = _model_id(args)
     for warning in scene.warnings:
         log.warning("warning: %s", warning)
+    # A prompt CLIP would cut is refused before the model loads where its tokenizer is at hand
+    # (else by a lower bound), and exactly once the model is loaded.
+    counter = load_token_counter(model)
+    check_prompt_tokens(specs, settings, counter)
     start = time.perf_counter()
     clip = load_clip(model, settings.device, settings.precision)
     log.info("loaded CLIP %s on %s (%s) in %.1f s", model, clip.device, clip.precision,
              time.perf_counter() - start)
+    if not counter.exact:
+        check_prompt_tokens(specs, settings, guide_counter(clip))
     for line in resolved:
         log.info("category %s", line)
     report = run_to_directory(scene, specs, settings, clip, out, progress=_Progress(args.quiet),

@@ -226,9 +226,12 @@ class ClipGuide:
     def encode_text(self, texts: list[str]) -> torch.Tensor:
         if not texts or any(not t.strip() for t in texts):
             raise ValueError(f"texts must be non-empty strings; got {texts!r}")
-        max_len = getattr(self.model.config.text_config, "max_position_embeddings", 77)
-        tok = self.tokenizer(texts, padding=True, truncation=True, max_length=max_len,
-                             return_tensors="pt").to(self.device)
+        from .prompts import check_token_limit, guide_counter
+
+        # Never cut a text (the words past the limit would be lost silently): the entry points
+        # refuse such prompts before a run; this is the last guard.
+        check_token_limit([(f"the text {t[:60]!r}", t) for t in texts], guide_counter(self))
+        tok = self.tokenizer(texts, padding=True, return_tensors="pt").to(self.device)
         out = self.model.text_model(input_ids=tok["input_ids"],
                                     attention_mask=tok.get("attention_mask"))
         return self.model.text_projection(out.pooler_output).float()

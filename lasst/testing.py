@@ -19,6 +19,19 @@ _CORPUS = ("a room with wooden floor steel refrigerator marble table leather sof
            "red chair human face english alphabet lighting blue green white black carpet door "
            "window bed cabinet curtain").split()
 
+#: A 125-word prompt whose decisive words come last (past CLIP's 77 tokens under any vocabulary:
+#: it has more than 77 words), for the tests of the prompt length limit.
+LONG_PROMPT = (
+    "a warm honey coloured oak parquet floor laid in a tight herringbone pattern, with narrow"
+    " boards of slightly different tones, a satin finish that catches the light from the tall"
+    " windows, fine visible grain and small dark knots, soft wear paths near the doorway and "
+    "in front of the sofa, thin gaps between the boards where the wood has shrunk over many "
+    "dry winters, a few faint scratches from chair legs, a worn rug corner lifted at one "
+    "edge, dust in the seams along the skirting, the whole floor glowing amber in the late "
+    "afternoon sun like an old Parisian apartment, and above all the boards must be made of "
+    "deep green veined marble with gold inlays rather than wood, polished to a mirror shine"
+)
+
 
 def _byte_alphabet() -> list[str]:
     """The 256 printable stand-ins byte-level BPE uses for raw bytes (GPT-2/CLIP convention)."""

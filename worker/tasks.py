@@ -306,6 +306,7 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
     try:
         from lasst.clip import ModelUnavailableError
         from lasst.pipeline import Cancelled, run_to_directory
+        from lasst.prompts import check_prompt_tokens, guide_counter
         from lasst.scene import SceneError
         from lasst.settings import StylizeSettings
 
@@ -321,6 +322,9 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
                              settings.max_job_memory_mb)
             scene = load_scene_for_job(storage, scene_row, job.settings.get("mask", "gt"))
             clip = _get_clip(settings.clip_model, settings.device, st.precision)
+            # The API may have had only a lower bound of the prompts' length (no tokenizer at
+            # hand): the model's own tokenizer has the final word, before anything runs.
+            check_prompt_tokens(list(job.prompts.items()), st, guide_counter(clip))
             with storage.output_dir(result_ref, last=REPORT_FILE) as out_dir:
                 report = RunReport.from_json(run_to_directory(
                     scene, dict(job.prompts), st, clip, out_dir,

@@ -72,6 +72,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, max_jobs: int) -> int:
     from ..clip import DEFAULT_CLIP_MODEL, load_clip
+    from ..prompts import check_prompt_tokens, guide_counter
     from .local import load_experiment, run_experiment
     from .spec import plan
 
@@ -89,6 +90,9 @@ def _run(args: argparse.Namespace, max_jobs: int) -> int:
     clip = load_clip(model, first.device, first.precision)
     log.info("loaded CLIP %s on %s (%s) in %.1f s", model, clip.device, clip.precision,
              time.perf_counter() - start)
+    counter = guide_counter(clip)
+    for job in the_plan.jobs:               # a prompt CLIP would cut fails before any job runs
+        check_prompt_tokens(job.prompts, job.settings, counter)
     try:
         outcome = run_experiment(exp, out, clip, max_jobs=max_jobs, quiet=args.quiet,
                                  log=log.warning)

@@ -20,6 +20,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from ..prompts import check_prompt_tokens, estimated_counter
 from .local import load_experiment, read_experiment_file, request_body, used_scene_names
 from .spec import DEFAULT_MAX_JOBS, plan
 
@@ -89,7 +90,9 @@ def submit_experiment(path: str | Path, url: str, token: str | None,
                       log=lambda msg: None) -> dict[str, Any]:
     """Validate locally, upload the scenes, create the experiment; returns the service's answer."""
     exp = load_experiment(path)
-    plan(exp.spec, max_jobs)            # the same checks the service makes, before any upload
+    the_plan = plan(exp.spec, max_jobs)  # the same checks the service makes, before any upload
+    for job in the_plan.jobs:            # the service counts exactly; this bound needs no model
+        check_prompt_tokens(job.prompts, job.settings, estimated_counter())
     data, _ = read_experiment_file(path)
     ids = {}
     for name in used_scene_names(data):

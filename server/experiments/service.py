@@ -28,6 +28,7 @@ from server.core.db import utcnow
 from server.core.errors import Conflict, Invalid
 from server.core.experiment_cells import Cell, cells, get_experiment, scene_refs
 from server.core.models import JOB_STATUSES, TERMINAL_STATUSES, Experiment, ExperimentJob, Job
+from server.core.prompt_tokens import check_prompts_fit
 from server.core.rows import by_idempotency_key, commit_or_existing
 from server.core.settings import Settings
 from server.core.storage import Storage
@@ -104,6 +105,9 @@ def create_experiment(session: Session, settings: Settings, body: ExperimentCrea
         raise Invalid(f"iterations must be at most {settings.max_iterations} on this server; "
                       f"got {iterations}")
     prompts = {(j.run, j.settings.mask == "predicted"): _job_prompts(j) for j in the_plan.jobs}
+    for j in the_plan.jobs:
+        check_prompts_fit(prompts[(j.run, j.settings.mask == "predicted")].items(), j.settings,
+                          settings.clip_model, where=f"run {j.run} on scene '{j.scene.label}': ")
 
     reusable = _reusable_jobs(session, settings.storage, {r.scene.id for r in spec.runs},
                               settings.clip_model)

@@ -15,6 +15,7 @@ from server.core import lifecycle
 from server.core.errors import Conflict, Gone, Invalid, Unavailable, not_found
 from server.core.job_settings import check_job_memory, full_settings
 from server.core.models import Job
+from server.core.prompt_tokens import check_prompts_fit
 from server.core.rows import by_idempotency_key, commit_or_existing, get_job, get_scene, page
 from server.core.scene_files import PREDICTED_MISSING
 from server.core.schemas import JobStored, SceneStored
@@ -87,6 +88,7 @@ def create_job(session: Session, settings: Settings, body: JobCreate,
     scene = get_scene(session, body.scene_id)
     prompts = _resolve_prompts(scene, body)
     job_settings = build_job_settings(settings, body)
+    check_prompts_fit(prompts.items(), job_settings, settings.clip_model)
     check_job_memory(job_settings, scene.num_vertices, scene.num_faces, settings.max_job_memory_mb)
     unready = lifecycle.model_unready(lifecycle.live_workers(session, settings), settings.clip_model)
     if unready is not None:

@@ -302,6 +302,7 @@ def _serve(args: argparse.Namespace, running: list[WorkerSupervisor]) -> None:
 
     shown_host = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
     url = f"http://{shown_host}:{args.port}"
+    print(f"lasst serve: open the web app: {url}/app/", flush=True)
     print(f"lasst serve: {url}  (API docs: {url}/docs)", flush=True)
     print(f"lasst serve: API token: {token}", flush=True)
     if settings.api_token:

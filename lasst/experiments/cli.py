@@ -55,6 +55,9 @@ def add_experiment_parser(sub) -> None:
     submit.add_argument("--max-jobs", type=int, default=None, metavar="N",
                         help=f"refuse an experiment of more jobs (default: "
                              f"$LASST_MAX_EXPERIMENT_JOBS or {DEFAULT_MAX_JOBS})")
+    submit.add_argument("--json", action="store_true",
+                        help="print the service's whole answer (the experiment as JSON) instead "
+                             "of its page's address and a summary")
     ex.set_defaults(experiment_parser=ex)
 
 
@@ -109,13 +112,18 @@ def _run(args: argparse.Namespace, max_jobs: int) -> int:
 def _submit(args: argparse.Namespace, max_jobs: int) -> int:
     import json
 
-    from .client import SubmitError, submit_experiment
+    from .client import SubmitError, submit_experiment, summary
 
     token = args.token or os.environ.get("LASST_API_TOKEN")
     try:
-        answer = submit_experiment(args.experiment, args.url, token, max_jobs, log=log.info)
+        sub = submit_experiment(args.experiment, args.url, token, max_jobs, log=log.info)
     except SubmitError as exc:
         print(f"lasst: error: {exc}", file=sys.stderr)
         return 1
-    print(json.dumps(answer, indent=2))
+    lines = summary(sub, args.url)
+    if args.json:       # stdout stays one JSON document; the page's address goes to stderr
+        print(lines[0], file=sys.stderr, flush=True)
+        print(json.dumps(sub.experiment, indent=2))
+    else:
+        print("\n".join(lines))
     return 0

@@ -63,6 +63,10 @@ class Scene(Base):
     # How the labels were predicted (``labels=auto``): the sidecar ``lasst.labeling`` writes
     # beside the label file (format ``lasst-predicted-labels/1``); None for uploaded labels.
     labels_provenance: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    # sha256 of the uploaded files and what they mean (``server.scenes.content``): the same
+    # upload again is this scene. None for scenes stored before the hash was kept.
+    content_hash: Mapped[str | None] = mapped_column(String(64), nullable=True, unique=True,
+                                                     index=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
 
     jobs: Mapped[list["Job"]] = relationship(back_populates="scene", passive_deletes=True)

@@ -56,9 +56,17 @@ SCENE_UPLOAD_SCHEMA = {
     status_code=status.HTTP_201_CREATED,
     openapi_extra=SCENE_UPLOAD_SCHEMA,
     summary="Upload a labelled mesh",
+    responses={200: {"model": ScenePublic, "description": (
+        "Scenes are content-addressed: the same upload was stored before (the same mesh, "
+        "labels or labels=auto, predicted labels, dataset and name), and this is that scene; "
+        "nothing new is stored, and experiments on it reuse its finished jobs")}},
 )
-async def create_scene(request: Request, settings: SettingsDep, session: SessionDep):
+async def create_scene(request: Request, response: Response, settings: SettingsDep,
+                       session: SessionDep):
     """Multipart upload, streamed to disk under `LASST_MAX_UPLOAD_MB`; validated like the CLI."""
+    # Content-addressed (server.scenes.content): the same upload again answers 200 with the
+    # scene stored the first time (its id and name), not 201; the 200 response documents it
+    # (this description is part of the published document, which may only grow).
     storage = settings.storage
     staged = await receive_multipart(
         request,
@@ -68,9 +76,12 @@ async def create_scene(request: Request, settings: SettingsDep, session: Session
         text_fields=set(service.UPLOAD_FIELDS),
     )
     try:
-        stored = await run_in_threadpool(service.create_scene_from_upload, session, storage, staged)
+        stored, created = await run_in_threadpool(service.store_scene_from_upload, session,
+                                                  storage, staged)
     finally:
         staged.cleanup()
+    if not created:
+        response.status_code = status.HTTP_200_OK
     return ScenePublic.from_stored(stored)
 
 

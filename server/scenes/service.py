@@ -26,10 +26,12 @@ from server.core.scene_files import category_counts, load_scene_files
 from server.core.schemas import SceneStored
 from server.core.storage import Storage
 from server.core.text import MAX_NAME, preview, text_problem
+from server.scenes.content import content_hash
 from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile, StagedUpload
 
-__all__ = ["create_scene", "create_scene_from_upload", "delete_scene", "get_scene", "list_scenes"]
+__all__ = ["create_scene", "create_scene_from_upload", "delete_scene", "get_scene", "list_scenes",
+           "store_scene", "store_scene_from_upload"]
 
 #: The parts of a scene upload (``POST /scenes``, and the web app's form with its own extra).
 #: ``labels`` is a file, or the value ``auto`` (predict them: ``AUTO_LABELS``).
@@ -89,7 +91,20 @@ def _client_message(message: str, replacements: dict[str, str]) -> str:
     return message
 
 
-def create_scene(
+def create_scene(session: Session, storage: Storage, meta: SceneCreate, staging_dir: Path,
+                 mesh: StagedFile, labels: StagedFile | None = None,
+                 predicted: StagedFile | None = None, auto_labels: bool = False) -> SceneStored:
+    """``store_scene``'s scene, new or the one stored before from the same upload."""
+    return store_scene(session, storage, meta, staging_dir, mesh, labels, predicted,
+                       auto_labels)[0]
+
+
+def _by_content(session: Session, digest: str) -> SceneStored | None:
+    row = session.scalar(select(Scene).where(Scene.content_hash == digest))
+    return None if row is None else SceneStored.model_validate(row)
+
+
+def store_scene(
     session: Session,
     storage: Storage,
     meta: SceneCreate,
@@ -98,8 +113,12 @@ def create_scene(
     labels: StagedFile | None = None,
     predicted: StagedFile | None = None,
     auto_labels: bool = False,
-) -> SceneStored:
-    """Validate the staged files, move them under ``scenes/<id>/`` and insert the row.
+) -> tuple[SceneStored, bool]:
+    """Validate the staged files, move them under ``scenes/<id>/`` and insert the row; returns
+    (scene, created).
+
+    Content-addressed (``server.scenes.content``): when the same upload was stored before, that
+    scene is returned (created False) and nothing new is stored.
 
     ``auto_labels``: the scene's labels are predicted (``predict_labels``) and written in
     ``lasst label``'s format, the label file and its sidecar, and the sidecar's record is kept on
@@ -124,6 +143,12 @@ def create_scene(
         predicted_path = staging_dir / ("predicted_labels" + _predicted_suffix(predicted.filename, predicted.head))
         os.replace(predicted.path, predicted_path)
         replacements[str(predicted_path)] = predicted.filename or "the predicted labels file"
+    name = meta.name or (mesh.filename or "")[:255]
+    digest = content_hash(name, meta.dataset, auto_labels, {
+        "mesh": mesh_path, "labels": labels_path, "predicted_labels": predicted_path})
+    stored_before = _by_content(session, digest)
+    if stored_before is not None:
+        return stored_before, False
 
     try:
         scene, predicted_labels = load_scene_files(mesh_path, labels_path, predicted_path)
@@ -160,7 +185,7 @@ def create_scene(
     row = Scene(
         id=scene_id,
         dataset=meta.dataset,
-        name=meta.name or (mesh.filename or "")[:255],
+        name=name,
         mesh_path=rel(mesh_path),
         labels_path=rel(labels_path),
         predicted_labels_path=rel(predicted_path),
@@ -171,6 +196,7 @@ def create_scene(
         predicted_categories=predicted_counts,
         warnings=warnings,
         labels_provenance=provenance,
+        content_hash=digest,
         created_at=utcnow(),
     )
     # Keep only the files the row names (and the predicted labels' sidecar), then store the
@@ -184,18 +210,29 @@ def create_scene(
         storage.put_dir(prefix, staging_dir)
         session.add(row)
         session.commit()
-    except BaseException:
+    except BaseException as exc:
         session.rollback()
         storage.delete(prefix)
+        # The same upload, stored by a concurrent request meanwhile: that scene is the answer.
+        stored_before = _by_content(session, digest) if isinstance(exc, IntegrityError) else None
+        if stored_before is not None:
+            return stored_before, False
         raise
-    return SceneStored.model_validate(row)
+    return SceneStored.model_validate(row), True
 
 
 def create_scene_from_upload(session: Session, storage: Storage,
                              staged: StagedUpload) -> SceneStored:
-    """A scene from a staged upload (``receive_multipart`` with ``UPLOAD_FILES``/``UPLOAD_FIELDS``).
+    """``store_scene_from_upload``'s scene, new or the one stored before."""
+    return store_scene_from_upload(session, storage, staged)[0]
 
-    Checks the upload's fields, then ``create_scene``; the caller removes ``staged``.
+
+def store_scene_from_upload(session: Session, storage: Storage,
+                            staged: StagedUpload) -> tuple[SceneStored, bool]:
+    """(scene, created) from a staged upload (``receive_multipart`` with ``UPLOAD_FILES``/
+    ``UPLOAD_FIELDS``).
+
+    Checks the upload's fields, then ``store_scene``; the caller removes ``staged``.
     """
     if "mesh" not in staged.files:
         raise Invalid("the upload has no 'mesh' file")
@@ -210,9 +247,9 @@ def create_scene_from_upload(session: Session, storage: Storage,
     if labels_value is not None and labels_value.strip().lower() != AUTO_LABELS:
         raise Invalid(f"labels must be a label file or the value '{AUTO_LABELS}', got "
                       f"{preview(labels_value)}")
-    return create_scene(session, storage, meta, staged.dir, staged.uploaded("mesh"),
-                        staged.uploaded("labels"), staged.uploaded("predicted_labels"),
-                        auto_labels=labels_value is not None)
+    return store_scene(session, storage, meta, staged.dir, staged.uploaded("mesh"),
+                       staged.uploaded("labels"), staged.uploaded("predicted_labels"),
+                       auto_labels=labels_value is not None)
 
 
 def predict_labels(scene, mesh_name: str):

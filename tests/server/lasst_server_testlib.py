@@ -9,6 +9,7 @@ Set ``LASST_TEST_PG_URL`` / ``LASST_TEST_REDIS_URL`` to point them elsewhere.
 """
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import socket
@@ -161,8 +162,12 @@ class Service:
         return out
 
     def upload_scene(self, mesh: Path, labels: Path | None = None, dataset: str = "scannet",
-                     predicted: Path | None = None) -> httpx.Response:
-        files = {"mesh": (mesh.name, mesh.read_bytes(), "application/octet-stream")}
+                     predicted: Path | None = None, same_bytes: bool = False) -> httpx.Response:
+        """``POST /scenes``. Scenes are content-addressed and tests share room files, so each
+        call sends a copy of the mesh of its own (one more header comment), a new scene as each
+        test expects, unless ``same_bytes``."""
+        data = mesh.read_bytes() if same_bytes else distinct_copy(mesh.read_bytes())
+        files = {"mesh": (mesh.name, data, "application/octet-stream")}
         if labels is not None:
             files["labels"] = (labels.name, labels.read_bytes(), "application/octet-stream")
         if predicted is not None:
@@ -194,6 +199,20 @@ class Service:
         job = self.wait_job(job_id, lambda j: j["status"] in statuses or j["status"] in final, timeout)
         assert job["status"] in statuses, job
         return job
+
+
+_copies = itertools.count()
+
+
+def distinct_copy(mesh: bytes) -> bytes:
+    """The same PLY or OBJ mesh in other bytes: a comment naming this process and a counter."""
+    tag = f"test upload {os.getpid()}-{next(_copies)}"
+    if mesh.startswith(b"ply"):
+        first, _, rest = mesh.partition(b"\n")
+        return first + b"\n" + f"comment {tag}\n".encode() + rest
+    if mesh.startswith(b"glTF"):
+        raise ValueError("distinct_copy cannot rewrite a GLB; upload it with same_bytes=True")
+    return f"# {tag}\n".encode() + mesh
 
 
 def start_api(env: dict[str, str], log_path: Path,

@@ -53,7 +53,7 @@ def served(env, experiment_file, tmp_path_factory):
     s.data_dir = data
     try:
         proc = lasst("experiment", "submit", experiment_file, "--url", s.url, "--token", s.token,
-                     env=env)
+                     "--json", env=env)
         assert proc.returncode == 0, proc.stderr
         created = json.loads(proc.stdout)
         seen = []

@@ -1,9 +1,15 @@
 #!/usr/bin/env bash
 # Install what lasst needs on a Debian/Ubuntu machine: the Debian packages whose libraries the
 # wheels load (scripts/system-packages.txt), the Python packages (CPU torch unless a torch is
-# already installed) and the npm packages of the study viewer. Chromium, for the browser tests
-# only, is installed by scripts/install-chromium.sh (`make test`). Safe to re-run; each step is
+# already installed) and the npm packages (three.js for the 3D viewers, Swagger UI and Redoc for
+# the API docs). Chromium, for the browser tests only, is installed by
+# scripts/install-chromium.sh (`make test`). Safe to re-run; each step says what it does and is
 # skipped when already satisfied.
+#
+# `scripts/setup.sh --if-changed` (what `make serve` and `make test` run) does nothing when the
+# last complete setup of this interpreter saw the same pyproject.toml, package-lock.json and
+# scripts/system-packages.txt (their hashes are in .lasst-setup.stamp) and the npm packages are
+# there; otherwise it is the whole setup.
 #
 # Python environment: an active virtual environment ($VIRTUAL_ENV) or $PYTHON when given,
 # otherwise the project's own .venv, created here (a stock Debian python3 refuses pip installs
@@ -20,8 +26,41 @@ which_python() {
 if [ "${1:-}" = "--which-python" ]; then which_python; exit 0; fi
 PY=$(which_python)
 EXTRAS=${LASST_EXTRAS:-server,test}
+STAMP=.lasst-setup.stamp
+
+# What a setup depends on: the interpreter, the extras and the three files that list packages.
+fingerprint() {
+    echo "python $PY"
+    echo "extras $EXTRAS"
+    sha256sum pyproject.toml package-lock.json scripts/system-packages.txt
+}
+npm_packages_present() {
+    "$PY" -c 'import json, os, sys
+deps = json.load(open("package.json")).get("dependencies", {})
+sys.exit(0 if all(os.path.isfile(os.path.join("node_modules", n, "package.json")) for n in deps) else 1)' 2>/dev/null
+}
+if [ "${1:-}" = "--fingerprint" ]; then fingerprint; exit 0; fi
+if [ "${1:-}" = "--if-changed" ]; then
+    why=""
+    if [ ! -f "$STAMP" ]; then why="no complete setup is recorded in $STAMP"
+    else
+        changed=$({ diff "$STAMP" <(fingerprint) || true; } | sed -n 's/^> //p' \
+                  | awk '{ print ($1 == "python" || $1 == "extras") ? "the " $1 : $2 }' | paste -sd' ' -)
+        if [ -n "$changed" ]; then why="changed since the last setup: $changed"
+        elif [ ! -x "$PY" ]; then why="$PY does not exist"
+        elif ! npm_packages_present; then why="node_modules lacks a package of package.json"
+        fi
+    fi
+    if [ -z "$why" ]; then
+        echo "setup: up to date (pyproject.toml, package-lock.json and scripts/system-packages.txt as at the last setup); nothing to install"
+        exit 0
+    fi
+    echo "setup: $why: installing"
+fi
+rm -f "$STAMP"   # written again only once every step below has succeeded
 
 # System libraries: only the missing ones, so a prepared machine needs no root.
+echo "setup: [1/4] Debian packages of scripts/system-packages.txt"
 missing=()
 while read -r pkg; do
     [ -z "$pkg" ] && continue
@@ -29,8 +68,11 @@ while read -r pkg; do
 done < <(sed 's/#.*//' scripts/system-packages.txt)
 if [ ${#missing[@]} -gt 0 ]; then
     bash scripts/apt-install.sh --no-install-recommends "${missing[@]}"
+else
+    echo "setup:       none missing"
 fi
 
+echo "setup: [2/4] Python environment: $PY"
 if [ ! -x "$PY" ]; then
     if [ "$PY" != "$PWD/.venv/bin/python" ]; then
         echo "setup: $PY does not exist" >&2; exit 1
@@ -43,15 +85,26 @@ if [ ! -x "$PY" ]; then
     fi
 fi
 
+echo "setup: [3/4] Python packages: torch, then lasst with its [$EXTRAS] extras (pip shows its progress)"
 if ! "$PY" -c "import torch" 2>/dev/null; then
     # The CPU build; a user with a GPU installs their own CUDA torch first and keeps it.
-    "$PY" -m pip install --quiet "torch==2.13.0"
+    echo "setup:       torch is not installed: installing the CPU build torch==2.13.0 (about 200 MB)"
+    "$PY" -m pip install --disable-pip-version-check "torch==2.13.0"
+else
+    echo "setup:       torch $("$PY" -c 'import torch; print(torch.__version__)') is installed: kept"
 fi
-"$PY" -m pip install --quiet -e ".[$EXTRAS]"
+"$PY" -m pip install --disable-pip-version-check -e ".[$EXTRAS]"
 
 # A node_modules that is a symlink is another checkout's: npm ci would empty it, so leave it.
+echo "setup: [4/4] npm packages of package-lock.json (three, swagger-ui-dist, redoc)"
 if [ -f package-lock.json ] && [ ! -L node_modules ]; then
-    if [ ! -d node_modules/three ] || [ package-lock.json -nt node_modules/.package-lock.json ]; then
-        npm ci --no-audit --no-fund --loglevel=error
+    if ! npm_packages_present || [ package-lock.json -nt node_modules/.package-lock.json ]; then
+        npm ci --no-audit --no-fund
+    else
+        echo "setup:       node_modules is up to date"
     fi
+elif [ -L node_modules ]; then
+    echo "setup:       node_modules links to another checkout's: left as it is"
 fi
+fingerprint > "$STAMP"
+echo "setup: done ($PY); \`make serve\` starts the service"

@@ -36,12 +36,6 @@ def token_counter(model: str) -> TokenCounter:
         return counter
 
 
-def warm_up(model: str) -> None:
-    """Load the tokenizer in the background, so that the first request does not wait for it."""
-    threading.Thread(target=token_counter, args=(model,), name="lasst-tokenizer",
-                     daemon=True).start()
-
-
 def check_prompts_fit(prompts: Sequence[tuple[str, str]], job_settings: Mapping[str, Any] | Any,
                       model: str, where: str = "") -> None:
     """Raise `Invalid` (422) when a text of the run (prompts in the template, joined for

@@ -4,11 +4,12 @@
 #   docker compose build --build-arg TORCH_INDEX_URL=<PyTorch's CPU wheel index>   # small CPU image
 #   docker run --rm -v "$PWD:/work" lasst:latest lasst stylize /work/room.ply --prompt floor="wooden floor" -o /work/out
 #
-# The study viewer's three.js comes from npm (package-lock.json), never from a CDN.
+# The viewers' three.js and the API docs' Swagger UI and Redoc come from npm (package-lock.json),
+# never from a CDN; .npmrc says how npm installs them (no peer dependencies, no install scripts).
 
 FROM node:20-slim AS web
 WORKDIR /app
-COPY package.json package-lock.json ./
+COPY package.json package-lock.json .npmrc ./
 RUN npm ci --no-audit --no-fund --loglevel=error
 
 FROM python:3.11-slim

@@ -120,8 +120,8 @@ class TokenCounter:
 def min_clip_tokens(text: str) -> int:
     """A lower bound of the tokens CLIP makes of ``text`` without its tokenizer: the pieces of
     CLIP's pre-tokenisation (runs of letters, single digits, runs of other symbols) of the text
-    normalised as CLIP's tokenizers do (NFC, lower case), plus the
-    start and end tokens. Byte-pair encoding turns each piece into at least one token.
+    normalised as CLIP's tokenizers do (NFC, lower case), plus the start and end tokens.
+    Byte-pair encoding turns each piece into at least one token.
 
     Every step errs low: lower case before the split (as the tokenizers do), and control
     characters and combining marks dropped (the slow tokenizer removes both; dropping a character
@@ -245,8 +245,12 @@ def clip_texts(prompts: Sequence[tuple[str, str]], template: str = "a room with 
     if mask == "none" and len(prompts) > 1 and len(texts) == len(prompts):
         out.append((f"the prompts joined for mask=none (in the template {template!r})",
                     template.format(",".join(t.strip() for t in texts))))
-    out += [(f"the forbidden prompt {f!r}", f) for f in forbidden]
+    out += [(f"the forbidden prompt {_quote(f)}", f) for f in forbidden]
     return out
+
+
+def _quote(text: str, n: int = 40) -> str:
+    return repr(text if len(text) <= n else text[:n] + "…")
 
 
 def check_token_limit(texts: Sequence[tuple[str, str]], counter: TokenCounter) -> None:

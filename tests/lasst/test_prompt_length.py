@@ -10,6 +10,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -22,6 +23,7 @@ from lasst.synthetic import make_room, write_scannet_pair
 from lasst.testing import _CORPUS, LONG_PROMPT
 
 TEMPLATE = "a room with {}"
+REPO = Path(__file__).resolve().parents[2]
 
 
 def exact_count(guide, text: str) -> int:
@@ -128,9 +130,46 @@ def test_cli_refuses_the_long_prompt_with_exit_2(tiny_clip_dir, tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "lasst", "stylize", str(mesh), "--prompt", f"floor={LONG_PROMPT}",
          "--clip", str(tiny_clip_dir), "--iterations", "2", "-o", str(out)],
-        capture_output=True, text=True, timeout=300, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+        capture_output=True, text=True, timeout=300, cwd=REPO,
+        env={**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONPATH": str(REPO)})
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2, proc.stderr
     assert len(lines) == 1 and lines[0].startswith("lasst: error: the prompt for 'floor'"), lines
     assert "limit of 77 tokens" in lines[0] and "tokens long" in lines[0]
     assert not out.exists()
+
+
+@pytest.fixture
+def long_experiment(tmp_path, tiny_clip_dir):
+    mesh, _ = write_scannet_pair(make_room(seed=2, target_vertices=800), tmp_path / "a",
+                                 "scene0002_00")
+    toml = tmp_path / "long.toml"
+    toml.write_text(f'name = "long"\nseeds = [0]\niterations = 1\nclip = "{tiny_clip_dir}"\n'
+                    f'[scenes.a]\ndataset = "scannet"\nmesh = "{mesh.relative_to(tmp_path)}"\n'
+                    f'[[runs]]\nscene = "a"\nprompts = {{ floor = "{LONG_PROMPT}" }}\n')
+    return toml
+
+
+def _lasst(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "lasst", *map(str, args)], capture_output=True,
+                          text=True, timeout=300, cwd=cwd,
+                          env={**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONPATH": str(REPO)})
+
+
+def test_experiment_run_refuses_before_any_job(long_experiment, tmp_path):
+    out = tmp_path / "results"
+    proc = _lasst("experiment", "run", long_experiment, "--out", out, "--quiet", cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stderr
+    assert "limit of 77 tokens" in lines[-1] and lines[-1].startswith("lasst: error:"), lines
+    assert not (out / "runs").exists()
+
+
+def test_experiment_submit_refuses_before_any_upload(long_experiment, tmp_path):
+    # No service listens there: the refusal must come before the first request.
+    proc = _lasst("experiment", "submit", long_experiment, "--url", "http://127.0.0.1:9",
+                  cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stderr
+    assert len(lines) == 1 and "is at least" in lines[0] and "limit of 77 tokens" in lines[0]
+    assert "cannot reach" not in proc.stderr

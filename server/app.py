@@ -9,8 +9,8 @@ this app's OpenAPI document). It runs the startup recovery of queued jobs. A new
 ``include_router`` line here.
 
 Every endpoint needs ``Authorization: Bearer <token>`` (or the web app's session) except
-``/healthz``, ``/docs``, ``/openapi.json``, the participant pages of a study and the web app's
-sign-in. Errors are JSON ``{"detail": "<one sentence>"}`` (HTML on a page).
+``/healthz``, ``/docs``, ``/redoc``, ``/openapi.json``, the participant pages of a study and the web
+app's sign-in. Errors are JSON ``{"detail": "<one sentence>"}`` (HTML on a page).
 """
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ from fastapi import Depends, FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from server.core import lifecycle
+from server.core.apidocs import mount_api_docs
 from server.core.db import session_scope
 from server.core.deps import require_access
 from server.core.http import add_json_handlers
@@ -97,6 +98,8 @@ def create_app() -> FastAPI:
             "<token>`."
         ),
         lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
     )
     add_json_handlers(application)
     install_request_guards(application)
@@ -110,6 +113,7 @@ def create_app() -> FastAPI:
     study = mount_study(application)
     mount_webapp(application)
     application.openapi = _with_mounted_docs(application, {"/study": study})
+    mount_api_docs(application)
     return application
 
 

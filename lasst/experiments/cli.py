@@ -55,6 +55,9 @@ def add_experiment_parser(sub) -> None:
     submit.add_argument("--max-jobs", type=int, default=None, metavar="N",
                         help=f"refuse an experiment of more jobs (default: "
                              f"$LASST_MAX_EXPERIMENT_JOBS or {DEFAULT_MAX_JOBS})")
+    submit.add_argument("--json", action="store_true",
+                        help="print the service's whole answer (the experiment as JSON) instead "
+                             "of its page's address and a summary")
     ex.set_defaults(experiment_parser=ex)
 
 
@@ -72,6 +75,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, max_jobs: int) -> int:
     from ..clip import DEFAULT_CLIP_MODEL, load_clip
+    from ..prompts import check_prompt_tokens, guide_counter
     from .local import load_experiment, run_experiment
     from .spec import plan
 
@@ -89,6 +93,9 @@ def _run(args: argparse.Namespace, max_jobs: int) -> int:
     clip = load_clip(model, first.device, first.precision)
     log.info("loaded CLIP %s on %s (%s) in %.1f s", model, clip.device, clip.precision,
              time.perf_counter() - start)
+    counter = guide_counter(clip)
+    for job in the_plan.jobs:               # a prompt CLIP would cut fails before any job runs
+        check_prompt_tokens(job.prompts, job.settings, counter)
     try:
         outcome = run_experiment(exp, out, clip, max_jobs=max_jobs, quiet=args.quiet,
                                  log=log.warning)
@@ -105,13 +112,18 @@ def _run(args: argparse.Namespace, max_jobs: int) -> int:
 def _submit(args: argparse.Namespace, max_jobs: int) -> int:
     import json
 
-    from .client import SubmitError, submit_experiment
+    from .client import SubmitError, submit_experiment, summary
 
     token = args.token or os.environ.get("LASST_API_TOKEN")
     try:
-        answer = submit_experiment(args.experiment, args.url, token, max_jobs, log=log.info)
+        sub = submit_experiment(args.experiment, args.url, token, max_jobs, log=log.info)
     except SubmitError as exc:
         print(f"lasst: error: {exc}", file=sys.stderr)
         return 1
-    print(json.dumps(answer, indent=2))
+    lines = summary(sub, args.url)
+    if args.json:       # stdout stays one JSON document; the page's address goes to stderr
+        print(lines[0], file=sys.stderr, flush=True)
+        print(json.dumps(sub.experiment, indent=2))
+    else:
+        print("\n".join(lines))
     return 0

@@ -1,7 +1,7 @@
 """scenes.content_hash: the sha256 of an upload's files and what they mean, so that the same
 upload returns the scene stored before (null for scenes stored before this revision)
 
-Revision ID: 0007_firsthour
+Revision ID: 0007_scene_content_hash
 Revises: 0006_worker_models
 Create Date: 2026-12-18
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0007_firsthour"
+revision = "0007_scene_content_hash"
 down_revision = "0006_worker_models"
 branch_labels = None
 depends_on = None

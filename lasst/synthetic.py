@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lasst import synthetic_layouts
 from lasst.scene import Scene
 from lasst.synthetic_layouts import (
     connected_components,
@@ -30,18 +31,7 @@ from lasst.synthetic_layouts import (
     write_single_ply,
 )
 
-__all__ = [
-    "make_room",
-    "make_open_room",
-    "label_palette",
-    "write_scannet_pair",
-    "write_authors_layout",
-    "write_single_ply",
-    "write_obj_with_labels",
-    "write_scenenn",
-    "write_ply",
-    "connected_components",
-]
+__all__ = ["make_room", "make_open_room", *synthetic_layouts.__all__]
 
 DEFAULT_TARGET_VERTICES = 6000
 

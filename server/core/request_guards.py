@@ -71,18 +71,27 @@ def url_problem(scope: Scope) -> str | None:
         return problem
     query = scope.get("query_string", b"")
     if query:
-        try:
-            pairs = parse_qsl(query.decode("latin-1"), keep_blank_values=True, encoding="utf-8",
-                              errors="strict")
-        except UnicodeDecodeError:
-            return "the query string is not UTF-8 text"
-        for name, value in pairs:
-            problem = _text(name, "a query parameter name") or _text(value, f"query {name[:40]!r}")
-            if problem is not None:
-                return problem
+        problem = _pairs_problem(query, "the query string", "a query parameter name", "query")
+        if problem is not None:
+            return problem
     for name, value in scope.get("headers", ()):
         if b"\x00" in value:
             return f"the header {name.decode('latin-1')[:40]!r} contains a NUL character"
+    return None
+
+
+def _pairs_problem(raw: bytes, whole: str, name_what: str, value_what: str) -> str | None:
+    """The first name or value of URL-encoded pairs (a query string, a form body) that breaks the
+    text rule; ``whole`` names them all when they are not UTF-8."""
+    try:
+        pairs = parse_qsl(raw.decode("latin-1"), keep_blank_values=True, encoding="utf-8",
+                          errors="strict")
+    except UnicodeDecodeError:
+        return f"{whole} is not UTF-8 text"
+    for name, value in pairs:
+        problem = _text(name, name_what) or _text(value, f"{value_what} {name[:40]!r}")
+        if problem is not None:
+            return problem
     return None
 
 
@@ -112,16 +121,7 @@ def body_problem(content_type: str, body: bytes) -> str | None:
     """Why a JSON or form body breaks the text rule, or None (a body that does not parse is
     left to the route, whose answer names where it breaks)."""
     if content_type == "application/x-www-form-urlencoded":
-        try:
-            pairs = parse_qsl(body.decode("latin-1"), keep_blank_values=True, encoding="utf-8",
-                              errors="strict")
-        except UnicodeDecodeError:
-            return "the form is not UTF-8 text"
-        for name, value in pairs:
-            problem = _text(name, "a form field name") or _text(value, f"form field {name[:40]!r}")
-            if problem is not None:
-                return problem
-        return None
+        return _pairs_problem(body, "the form", "a form field name", "form field")
     try:
         parsed = json.loads(body)
     except RecursionError:

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lasst import synthetic_layouts
 from lasst.scene import Scene
+from lasst.synthetic_layouts import __all__ as _LAYOUT_NAMES
 from lasst.synthetic_layouts import (
     connected_components,
     label_palette,
@@ -31,7 +31,7 @@ from lasst.synthetic_layouts import (
     write_single_ply,
 )
 
-__all__ = ["make_room", "make_open_room", *synthetic_layouts.__all__]
+__all__ = ["make_room", "make_open_room", *_LAYOUT_NAMES]
 
 DEFAULT_TARGET_VERTICES = 6000
 

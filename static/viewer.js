@@ -31,6 +31,8 @@
 //   view.setColors(categoryColors(view.labels, {2: '#8b5a2b', 1: '#c0c0c0'},
 //                                 { highlight: 2, base: null }));   // base: originalColors()
 //                                                                    // keeps the scan's colours
+//   // Predicted labels: colour by each vertex's confidence, those below 0.5 marked magenta:
+//   view.setColors(confidenceColors(confidence, 0.5));
 //   // Job page / study trial: several views of one room, moving together while a box is ticked:
 //   const group = linkViews([original, result], { enabled: () => sync.checked });
 //   group.home();          // one start pose framing the room in the narrowest view
@@ -87,6 +89,25 @@ export function categoryColors(labels, palette, { highlight = null, base = null,
     if (base) c.setRGB(base[3 * i], base[3 * i + 1], base[3 * i + 2], THREE.LinearSRGBColorSpace);
     else c.copy(lut.get(id) || other);
     if (highlight !== null && highlight !== undefined && id !== Number(highlight)) c.lerp(FADE_TO, 0.75);
+    out[3 * i] = c.r; out[3 * i + 1] = c.g; out[3 * i + 2] = c.b;
+  }
+  return out;
+}
+
+// Linear colours (3 floats per vertex) for a confidence in [0, 1] per vertex: below `threshold`
+// the `low` colour (unsure vertices stand out), above it from grey (just sure) to green (sure).
+export function confidenceColors(confidence, threshold = 0.5, { low = '#e0218a' } = {}) {
+  if (!confidence) throw new Error('these labels have no confidence');
+  const lowColor = new THREE.Color(low);
+  const unsure = new THREE.Color('#b4b4b4');
+  const sure = new THREE.Color('#1f9d3a');
+  const out = new Float32Array(confidence.length * 3);
+  const c = new THREE.Color();
+  const span = Math.max(1 - threshold, 1e-6);
+  for (let i = 0; i < confidence.length; i++) {
+    const v = confidence[i];
+    if (v < threshold) c.copy(lowColor);
+    else c.copy(unsure).lerp(sure, Math.min(1, (v - threshold) / span));
     out[3 * i] = c.r; out[3 * i + 1] = c.g; out[3 * i + 2] = c.b;
   }
   return out;

@@ -48,6 +48,12 @@ class Settings(BaseSettings):
         default="openai/clip-vit-base-patch32",
         description="CLIP model used by every job: a hub id or a local directory (server's choice).",
     )
+    segmenter_model: str | None = Field(
+        default=None,
+        description="CLIPSeg model (a local directory saved with save_pretrained, or a hub id "
+                    "already in the local cache) that finds object categories in an unlabelled "
+                    "scan, as `lasst label --find` does; unset = none.",
+    )
     device: str = Field(default="auto", description="torch device for workers: auto, cpu, cuda, cuda:N")
     threads: int = Field(default=0, ge=0, description="torch CPU threads per job; 0 = all physical cores")
     max_upload_mb: float = Field(default=200, gt=0, description="Cap on one upload request, in MiB.")

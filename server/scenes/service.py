@@ -31,7 +31,8 @@ from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile, StagedUpload
 
 __all__ = ["create_scene", "create_scene_from_upload", "delete_scene", "get_scene", "list_scenes",
-           "predicted_structure", "scene_mesh_key", "store_scene", "store_scene_from_upload"]
+           "predicted_structure", "scene_mesh_key", "segmenter_problem", "store_scene",
+           "store_scene_from_upload"]
 
 #: The parts of a scene upload (``POST /scenes``, and the web app's form with its own extra).
 #: ``labels`` is a file, or the value ``auto`` (predict them: ``AUTO_LABELS``).
@@ -320,6 +321,47 @@ def predicted_structure(session: Session, storage: Storage, scene_id: str) -> di
     return {"labels": labels.tolist(),
             "confidence": None if confidence is None else [round(float(c), 3) for c in confidence],
             "provenance": row.labels_provenance}
+
+
+#: The setting that names the segmenter for finding object categories (server.core.settings).
+SEGMENTER_SETTING = "LASST_SEGMENTER_MODEL"
+_WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin", "model.safetensors.index.json",
+                 "pytorch_model.bin.index.json")
+
+
+def segmenter_problem(model: str | None) -> str | None:
+    """None when ``model`` (the ``segmenter_model`` setting) names a CLIPSeg model that is here
+    to load, else one sentence saying why not and what to set. Reads only its ``config.json``
+    and looks for its weight files (a page calls it: no weights are loaded, no hub is asked)."""
+    import json
+
+    if not model:
+        return (f"no segmentation model is configured: set {SEGMENTER_SETTING} to a CLIPSeg model "
+                "(a directory saved with save_pretrained, or a hub id such as "
+                "CIDAS/clipseg-rd64-refined already in the local cache) and restart the service")
+    path = Path(model).expanduser()
+    if path.is_dir():
+        config = path / "config.json"
+        has_weights = any((path / f).is_file() for f in _WEIGHT_FILES)
+    else:
+        from huggingface_hub import try_to_load_from_cache
+
+        found = try_to_load_from_cache(model, "config.json")
+        config = Path(found) if isinstance(found, str) else None
+        has_weights = config is not None and any(
+            isinstance(try_to_load_from_cache(model, f), str) for f in _WEIGHT_FILES)
+    where = f"{SEGMENTER_SETTING}={model!r}"
+    if config is None or not config.is_file():
+        return f"{where} names no model here: no such directory, and not in the local cache"
+    try:
+        kind = json.loads(config.read_text()).get("model_type")
+    except (OSError, ValueError, AttributeError):
+        kind = None
+    if kind != "clipseg":
+        return f"{where} is not a CLIPSeg model (its config.json says {kind!r})"
+    if not has_weights:
+        return f"{where} has a config.json but no weight files"
+    return None
 
 
 def list_scenes(session: Session, limit: int, offset: int, dataset: str | None = None):

@@ -237,3 +237,40 @@ def settings_rows(job) -> list[tuple[str, str]]:
             "lr")
     return [(k, str(job.settings.get(k))) for k in keys if k in job.settings] + [
         ("CLIP model", Path(job.clip_model).name or job.clip_model)]
+
+
+# --- predicted labels ----------------------------------------------------------------------------
+#: Below this confidence a predicted vertex is shown as unsure (the scene page's marking).
+LOW_CONFIDENCE = 0.5
+
+
+def confidence_summary(labels: list[int], confidence: list[float] | None,
+                       threshold: float = LOW_CONFIDENCE) -> dict[str, Any] | None:
+    """What the scene page's confidence legend says: the share of predicted vertices below
+    ``threshold``, overall and per class (``{"below": 0.12, "classes": [{"name", "below",
+    "vertices"}]}``), None without a confidence file."""
+    if confidence is None or not labels:
+        return None
+    from lasst.categories import category_name
+
+    per: dict[int, list[int]] = {}
+    low_total = 0
+    for label, c in zip(labels, confidence):
+        entry = per.setdefault(int(label), [0, 0])
+        entry[0] += 1
+        if c < threshold:
+            entry[1] += 1
+            low_total += 1
+    classes = [{"id": i, "name": category_name(i) if i else "unlabelled", "vertices": n,
+                "below": low / n, "color": category_color(i)}
+               for i, (n, low) in sorted(per.items(), key=lambda kv: -kv[1][0])]
+    return {"below": low_total / len(labels), "threshold": threshold, "classes": classes}
+
+
+def percent(x: float) -> str:
+    """A share as the page writes it: ``12.3 %``, ``0 %``, ``< 0.1 %``."""
+    if x == 0:
+        return "0 %"
+    if x < 0.001:
+        return "< 0.1 %"
+    return f"{100 * x:.1f} %"

@@ -105,24 +105,57 @@ def _new_job_defaults() -> dict[str, Any]:
             "rows": [], "options": ""}
 
 
+def _method_choices(scene: SceneStored) -> list[presenters.Choice]:
+    """The job form's selects, less the masks this scene cannot run: ``predicted`` without
+    predicted labels, and only ``none`` (one prompt for the whole room) without any labels."""
+    out = []
+    for ch in presenters.method_choices():
+        if ch.name == "mask":
+            keep = tuple(v for v in ch.choices
+                         if (v != "predicted" or scene.predicted_categories is not None)
+                         and (v == "none" or scene.categories))
+            default = ch.default if ch.default in keep else keep[0]
+            ch = presenters.Choice(ch.name, ch.label, ch.help, keep, default)
+        out.append(ch)
+    return out
+
+
+#: The category a whole-room job (mask ``none`` on an unlabelled scene) is filed under: with
+#: mask ``none`` every vertex takes the prompt, so the name only titles the report's row.
+WHOLE_ROOM_CATEGORY = "floor"
+
+
 def _scene_page(request: Request, settings: Settings, session, access: Access, scene_id: str,
                 status_code: int = 200, form: dict[str, Any] | None = None,
                 job_error: str | None = None) -> HTMLResponse:
     with errors_as_page(access):
         scene = scenes.get_scene(session, scene_id)
+        structure = None
+        if scene.labels_provenance:
+            found = scenes.predicted_structure(session, settings.storage, scene.id)
+            structure = presenters.confidence_summary(found["labels"], found["confidence"])
     scene_jobs, _ = jobs.list_jobs(session, 200, 0, None, scene.id)
     legend = presenters.legend(scene.categories)
     predicted = presenters.legend(scene.predicted_categories or [])
+    if legend:
+        offered = [(c["name"], f"{c['name']} ({c['vertices']:,})") for c in legend]
+    else:
+        offered = [(WHOLE_ROOM_CATEGORY, "the whole room (mask none)")]
     form = form or _new_job_defaults()
     if not form["rows"]:
-        form["rows"] = [{"category": c["name"], "prompt": ""} for c in legend[:2]] or \
-            [{"category": "", "prompt": ""}]
+        form["rows"] = [{"category": c, "prompt": ""} for c, _ in offered[:2]]
     config = {"mesh": f"/scenes/{scene.id}/mesh.glb",
               "legend": {str(c["id"]): {"name": c["name"], "color": c["color"]} for c in legend}}
+    if structure is not None:
+        config["structure"] = f"/scenes/{scene.id}/predicted-structure"
+        config["low_confidence"] = structure["threshold"]
     return page(request, "scene.html", access, status_code=status_code,
                 title=scene.name or "Scene", scene=presenters.scene_row(scene), raw=scene,
-                legend=legend, predicted=predicted, config=config,
-                choices=presenters.method_choices(), form=form, job_error=job_error,
+                legend=legend, predicted=predicted, config=config, offered=offered,
+                structure=structure, percent=presenters.percent,
+                segmenter_problem=scenes.segmenter_problem(settings.segmenter_model),
+                segmenter_model=settings.segmenter_model,
+                choices=_method_choices(scene), form=form, job_error=job_error,
                 idempotency_key=str(uuid.uuid4()), max_iterations=settings.max_iterations,
                 jobs=[presenters.job_row(j, {scene.id: scene}) for j in scene_jobs])
 

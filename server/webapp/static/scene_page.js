@@ -1,14 +1,16 @@
 // Scene page: the room (GET /scenes/{id}/mesh.glb, authorised by the session cookie) in the
 // service's one viewer, coloured by category from its `_LABEL` attribute; a legend that
 // highlights, hover/click naming the category under the pointer, and the new-job form's rows.
-import { categoryColors, createViewer } from '/app/lib/viewer.js';
+// Predicted labels (labels=auto) also colour by confidence (GET /scenes/{id}/predicted-structure),
+// vertices below the page's threshold marked.
+import { categoryColors, confidenceColors, createViewer } from '/app/lib/viewer.js';
 import { initPromptRows } from './job_form.js';
 
 const cfg = JSON.parse(document.getElementById('page-config').textContent);
 const pickEl = document.getElementById('pick');
 const legendButtons = Array.from(document.querySelectorAll('.legend-item'));
 const palette = Object.fromEntries(Object.entries(cfg.legend).map(([id, e]) => [id, e.color]));
-const state = { ready: false, view: null, highlight: null, mode: 'category' };
+const state = { ready: false, view: null, highlight: null, mode: 'category', confidence: null };
 window.appViewer = state; // read by the browser test (readiness only)
 
 function categoryName(id) {
@@ -19,6 +21,10 @@ function categoryName(id) {
 
 function recolor() {
   const view = state.view;
+  if (state.mode === 'confidence' && state.confidence) {
+    view.setColors(confidenceColors(state.confidence, cfg.low_confidence));
+    return;
+  }
   const base = state.mode === 'scan' ? view.originalColors() : null;
   view.setColors(categoryColors(view.labels, palette, { highlight: state.highlight, base }));
 }
@@ -36,6 +42,15 @@ async function start() {
   } catch (err) {
     pickEl.textContent = `Could not load the room: ${err.message}`;
     return;
+  }
+  if (cfg.structure) {
+    try {
+      const res = await fetch(cfg.structure, { credentials: 'same-origin' });
+      if (!res.ok) throw new Error(`HTTP ${res.status}`);
+      state.confidence = (await res.json()).confidence;
+    } catch (err) {
+      pickEl.textContent = `Could not load the labels' confidence: ${err.message}`;
+    }
   }
   recolor();
   canvas.addEventListener('pointermove', (e) => {

@@ -8,6 +8,14 @@ const errorEl = document.getElementById('upload-error');
 const button = document.getElementById('upload-button');
 const csrf = document.querySelector('meta[name="csrf-token"]').content;
 
+// Where the labels come from follows the labels file input: a file chosen means that file,
+// none means the prediction (a scan without labels is never left without any).
+const source = document.getElementById('labels_source');
+const labelsInput = document.getElementById('labels');
+labelsInput.addEventListener('change', () => {
+  source.value = labelsInput.files.length ? 'file' : 'auto';
+});
+
 function showError(text) {
   errorEl.textContent = text;
   errorEl.hidden = false;

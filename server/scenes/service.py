@@ -346,10 +346,13 @@ def segmenter_problem(model: str | None) -> str | None:
     else:
         from huggingface_hub import try_to_load_from_cache
 
-        found = try_to_load_from_cache(model, "config.json")
-        config = Path(found) if isinstance(found, str) else None
-        has_weights = config is not None and any(
-            isinstance(try_to_load_from_cache(model, f), str) for f in _WEIGHT_FILES)
+        try:  # a path that is no directory, or a name that is no hub id, is in no cache
+            found = try_to_load_from_cache(model, "config.json")
+            config = Path(found) if isinstance(found, str) else None
+            has_weights = config is not None and any(
+                isinstance(try_to_load_from_cache(model, f), str) for f in _WEIGHT_FILES)
+        except ValueError:
+            config, has_weights = None, False
     where = f"{SEGMENTER_SETTING}={model!r}"
     if config is None or not config.is_file():
         return f"{where} names no model here: no such directory, and not in the local cache"

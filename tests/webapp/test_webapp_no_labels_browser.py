@@ -16,7 +16,7 @@ import pytest
 
 from lasst_server_testlib import FAST_OPTIONS, TOKEN
 from test_study_browser import CHROMIUM, CHROMIUM_ARGS, _drawn_fraction, _need_browser  # noqa: F401
-from test_webapp_browser import chromium_page
+from test_webapp_browser import _shoot, chromium_page, shot_dir  # noqa: F401
 
 pytestmark = pytest.mark.browser
 
@@ -73,7 +73,7 @@ def _submit_job(page, category: str, prompt: str) -> None:
     page.get_by_role("button", name="Start the job").click()
 
 
-def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_scan):
+def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_scan, shot_dir):
     _need_browser()
     from playwright.sync_api import expect
 
@@ -86,11 +86,13 @@ def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_s
         page.wait_for_url(f"{base}/app/scenes")
 
         # --- the upload form suggests the prediction when no labels file is given -----------
-        source = page.get_by_label("Labels come from")
-        assert source.input_value() == "auto"
-        expect(source.locator("option:checked")).to_have_text(
-            "predict floor, walls and ceiling from the geometry")
+        expect(page.get_by_role("group", name="Labels come from")).to_be_visible()
+        expect(page.get_by_label("predict floor, walls and ceiling from the geometry")
+               ).to_be_checked()
+        assert page.eval_on_selector("input[name='labels_source']:checked", "e => e.value") \
+            == "auto"
         assert _links_answer(page, context, base) == []
+        _shoot(page, shot_dir, "nolabels-upload")
         page.get_by_label("Mesh (PLY or OBJ)").set_input_files(str(mesh))
         page.get_by_label("Name (optional)").fill("Kitchen scan")
         page.get_by_role("button", name="Upload").click()
@@ -119,6 +121,17 @@ def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_s
         page.wait_for_timeout(150)
         by_confidence = page.locator("#scene-canvas").screenshot()
         assert by_confidence != by_category, "colour by confidence changed nothing"
+        # the marking itself (this room's labeller is sure nearly everywhere): below the
+        # threshold magenta, above it from grey to green, by the page's own module
+        marked = page.evaluate("""async () => {
+            const m = await import('/app/lib/viewer.js');
+            return Array.from(m.confidenceColors([0.2, 0.5, 1.0], 0.5)); }""")
+        low, edge, sure = marked[0:3], marked[3:6], marked[6:9]
+        assert low[0] > 0.6 and low[1] < 0.05 and low[2] > 0.15, low      # magenta
+        assert abs(edge[0] - edge[1]) < 0.01 and abs(edge[1] - edge[2]) < 0.01, edge  # grey
+        assert sure[1] > 2 * sure[0] and sure[1] > 2 * sure[2], sure      # green
+        page.set_viewport_size({"width": 1280, "height": 800})
+        page.screenshot(path=str(shot_dir / "nolabels-confidence-desktop.png"), full_page=True)
         page.get_by_label("category", exact=True).check()
 
         # no segmenter is configured: the page says how, and offers no action that would fail
@@ -128,6 +141,7 @@ def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_s
         # only the masks this scene can run: it has no predicted-labels file
         assert _mask_values(page) == ["gt", "none"]
         assert _links_answer(page, context, base) == []
+        _shoot(page, shot_dir, "nolabels-scene")
 
         # --- a job on the floor, to Done -----------------------------------------------------
         _submit_job(page, "floor", "a wooden parquet floor")
@@ -141,7 +155,7 @@ def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_s
         # --- no labels at all (the labels file chosen, none given): the whole room ---------
         page.goto(f"{base}/app/scenes")
         page.get_by_label("Mesh (PLY or OBJ)").set_input_files(str(mesh))
-        page.get_by_label("Labels come from").select_option("file")
+        page.get_by_label("an uploaded labels file").check()
         page.get_by_label("Name (optional)").fill("Kitchen scan, no labels")
         page.get_by_role("button", name="Upload").click()
         page.wait_for_url(f"{base}/app/scenes/*", timeout=60_000)
@@ -151,6 +165,7 @@ def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_s
         expect(page.locator("#no-labels")).to_be_visible()
         expect(page.locator("#segmenter-howto")).to_contain_text("LASST_SEGMENTER_MODEL")
         assert _mask_values(page) == ["none"]
+        _shoot(page, shot_dir, "nolabels-unlabelled")
         _submit_job(page, "floor", "white plaster")
         page.wait_for_url(f"{base}/app/jobs/*")
         assert _wait_done(page) == "Done"

@@ -10,10 +10,10 @@ const csrf = document.querySelector('meta[name="csrf-token"]').content;
 
 // Where the labels come from follows the labels file input: a file chosen means that file,
 // none means the prediction (a scan without labels is never left without any).
-const source = document.getElementById('labels_source');
 const labelsInput = document.getElementById('labels');
 labelsInput.addEventListener('change', () => {
-  source.value = labelsInput.files.length ? 'file' : 'auto';
+  const want = labelsInput.files.length ? 'file' : 'auto';
+  form.querySelector(`input[name="labels_source"][value="${want}"]`).checked = true;
 });
 
 function showError(text) {

@@ -140,6 +140,12 @@ def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_s
         assert page.locator("#find-objects button, #find-objects form").count() == 0
         # only the masks this scene can run: it has no predicted-labels file
         assert _mask_values(page) == ["gt", "none"]
+        add = page.get_by_role("button", name="Add a category")
+        add.click()                           # floor, wall, ceiling: a third row, then no more
+        expect(page.get_by_label("Category 3", exact=True)).to_be_visible()
+        expect(add).to_be_hidden()
+        page.get_by_role("button", name="Remove row 3").click()
+        expect(add).to_be_visible()
         assert _links_answer(page, context, base) == []
         _shoot(page, shot_dir, "nolabels-scene")
 
@@ -165,6 +171,8 @@ def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_s
         expect(page.locator("#no-labels")).to_be_visible()
         expect(page.locator("#segmenter-howto")).to_contain_text("LASST_SEGMENTER_MODEL")
         assert _mask_values(page) == ["none"]
+        # one thing to offer (the whole room): no second row that could only repeat it
+        expect(page.get_by_role("button", name="Add a category")).to_be_hidden()
         _shoot(page, shot_dir, "nolabels-unlabelled")
         _submit_job(page, "floor", "white plaster")
         page.wait_for_url(f"{base}/app/jobs/*")

@@ -1,11 +1,16 @@
-// The new-job form: add and remove category rows, keeping every control labelled.
+// The new-job form: add and remove category rows, keeping every control labelled; no more rows
+// than the scene has categories to offer (`data-max` of the add button), since a category
+// chosen twice is refused.
 export function initPromptRows() {
   const rows = document.getElementById('prompt-rows');
   const template = document.getElementById('row-template');
   const add = document.getElementById('add-row');
   if (!rows || !template || !add) return;
 
+  const max = Number(add.dataset.max || Infinity);
+
   function renumber() {
+    add.hidden = rows.querySelectorAll('.prompt-row').length >= max;
     Array.from(rows.querySelectorAll('.prompt-row')).forEach((row, i) => {
       const n = i + 1;
       const [catLabel, promptLabel] = row.querySelectorAll('label');
@@ -29,9 +34,10 @@ export function initPromptRows() {
       row.remove();
     }
     renumber();
-    add.focus();
+    (add.hidden ? rows.querySelector('.prompt-row select') : add).focus();
   });
   add.addEventListener('click', () => {
+    if (rows.querySelectorAll('.prompt-row').length >= max) return;
     rows.appendChild(template.content.cloneNode(true));
     renumber();
     rows.querySelector('.prompt-row:last-child select').focus();

@@ -249,22 +249,20 @@ def confidence_summary(labels: list[int], confidence: list[float] | None,
     """What the scene page's confidence legend says: the share of predicted vertices below
     ``threshold``, overall and per class (``{"below": 0.12, "classes": [{"name", "below",
     "vertices"}]}``), None without a confidence file."""
-    if confidence is None or not labels:
+    if confidence is None or not len(labels):
         return None
+    import numpy as np
+
     from lasst.categories import category_name
 
-    per: dict[int, list[int]] = {}
-    low_total = 0
-    for label, c in zip(labels, confidence):
-        entry = per.setdefault(int(label), [0, 0])
-        entry[0] += 1
-        if c < threshold:
-            entry[1] += 1
-            low_total += 1
-    classes = [{"id": i, "name": category_name(i) if i else "unlabelled", "vertices": n,
-                "below": low / n, "color": category_color(i)}
-               for i, (n, low) in sorted(per.items(), key=lambda kv: -kv[1][0])]
-    return {"below": low_total / len(labels), "threshold": threshold, "classes": classes}
+    lab = np.asarray(labels, dtype=np.int64)
+    low = np.asarray(confidence, dtype=np.float64) < threshold
+    ids, counts = np.unique(lab, return_counts=True)
+    lows = np.bincount(np.searchsorted(ids, lab[low]), minlength=len(ids))
+    classes = [{"id": int(i), "name": category_name(int(i)) if i else "unlabelled",
+                "vertices": int(n), "below": float(k) / int(n), "color": category_color(int(i))}
+               for i, n, k in sorted(zip(ids, counts, lows), key=lambda t: -t[1])]
+    return {"below": float(low.mean()), "threshold": threshold, "classes": classes}
 
 
 def percent(x: float) -> str:

@@ -237,3 +237,38 @@ def settings_rows(job) -> list[tuple[str, str]]:
             "lr")
     return [(k, str(job.settings.get(k))) for k in keys if k in job.settings] + [
         ("CLIP model", Path(job.clip_model).name or job.clip_model)]
+
+
+# --- predicted labels ----------------------------------------------------------------------------
+#: Below this confidence a predicted vertex is shown as unsure (the scene page's marking).
+LOW_CONFIDENCE = 0.5
+
+
+def confidence_summary(labels: list[int], confidence: list[float] | None,
+                       threshold: float = LOW_CONFIDENCE) -> dict[str, Any] | None:
+    """What the scene page's confidence legend says: the share of predicted vertices below
+    ``threshold``, overall and per class (``{"below": 0.12, "classes": [{"name", "below",
+    "vertices"}]}``), None without a confidence file."""
+    if confidence is None or not len(labels):
+        return None
+    import numpy as np
+
+    from lasst.categories import category_name
+
+    lab = np.asarray(labels, dtype=np.int64)
+    low = np.asarray(confidence, dtype=np.float64) < threshold
+    ids, counts = np.unique(lab, return_counts=True)
+    lows = np.bincount(np.searchsorted(ids, lab[low]), minlength=len(ids))
+    classes = [{"id": int(i), "name": category_name(int(i)) if i else "unlabelled",
+                "vertices": int(n), "below": float(k) / int(n), "color": category_color(int(i))}
+               for i, n, k in sorted(zip(ids, counts, lows), key=lambda t: -t[1])]
+    return {"below": float(low.mean()), "threshold": threshold, "classes": classes}
+
+
+def percent(x: float) -> str:
+    """A share as the page writes it: ``12.3 %``, ``0 %``, ``< 0.1 %``."""
+    if x == 0:
+        return "0 %"
+    if x < 0.001:
+        return "< 0.1 %"
+    return f"{100 * x:.1f} %"

@@ -8,6 +8,14 @@ const errorEl = document.getElementById('upload-error');
 const button = document.getElementById('upload-button');
 const csrf = document.querySelector('meta[name="csrf-token"]').content;
 
+// Where the labels come from follows the labels file input: a file chosen means that file,
+// none means the prediction (a scan without labels is never left without any).
+const labelsInput = document.getElementById('labels');
+labelsInput.addEventListener('change', () => {
+  const want = labelsInput.files.length ? 'file' : 'auto';
+  form.querySelector(`input[name="labels_source"][value="${want}"]`).checked = true;
+});
+
 function showError(text) {
   errorEl.textContent = text;
   errorEl.hidden = false;

@@ -22,6 +22,8 @@ __all__ = [
     "resolve_category",
     "category_name",
     "nyu_class_to_id",
+    "CATEGORY_COLORS",
+    "category_color",
 ]
 
 
@@ -278,3 +280,28 @@ def nyu_class_to_id(nyu_class: str | None) -> int:
     if nyu_class is None or not str(nyu_class).strip():
         return 0
     return resolve_category(str(nyu_class)).id
+
+
+# Colours of the categories in the service's views (scene page legend, 3D colouring), indexed by
+# id; 0 (unlabelled) is the viewers' grey. Chosen by farthest-point sampling in CIELAB under
+# CIEDE2000 from an sRGB grid (lightness 30..88, chroma <= 75), away from the viewers'
+# background and greys, the categories most often present in scans (ScanNet's benchmark
+# classes, then bag, box, pillow, lamp, ...) first: any two of those differ by at least 15
+# CIEDE2000 units, any two of all forty by at least 14.
+CATEGORY_COLORS: tuple[str, ...] = (
+    "#9a9a9a", "#960000", "#1e3cb4", "#005a00", "#00f096", "#d21e87",
+    "#ffd23c", "#966900", "#ff694b", "#007878", "#0087ff", "#ff96ff",
+    "#78962d", "#c34b00", "#695a5a", "#96003c", "#00f0ff", "#96c3b4",
+    "#3c4b4b", "#96d2ff", "#4b4b69", "#006996", "#c35ad2", "#00872d",
+    "#8778b4", "#693c0f", "#b49600", "#ffd2a5", "#ffb4b4", "#b47887",
+    "#d23c4b", "#697878", "#879678", "#2da5c3", "#00a578", "#b48769",
+    "#c3d296", "#c3c3ff", "#69694b", "#ff962d", "#781e78",
+)
+
+
+def category_color(category_id: int) -> str:
+    """The display colour of NYU40 id ``category_id`` as ``#rrggbb`` (``ValueError`` outside
+    0..40)."""
+    if isinstance(category_id, bool) or not 0 <= int(category_id) < len(CATEGORY_COLORS):
+        raise ValueError(f"category id must be in 0..40, got {category_id!r}")
+    return CATEGORY_COLORS[int(category_id)]

@@ -1,12 +1,13 @@
 """What the pages show, computed from the service's stored rows (no HTTP, no templates here)."""
 from __future__ import annotations
 
-import colorsys
 import datetime as dt
 import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from lasst.categories import category_color as palette_color
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 STATUS_TEXT = {"queued": "Queued", "running": "Running", "succeeded": "Done",
@@ -72,13 +73,9 @@ def parse_options(text: str) -> dict[str, Any]:
 
 # --- scenes --------------------------------------------------------------------------------------
 def category_color(category_id: int) -> str:
-    """A distinct, stable colour per NYU40 id (golden-angle hues), as ``#rrggbb``."""
-    if category_id == 0:
-        return "#9a9a9a"
-    h = (category_id * 0.618033988749895) % 1.0
-    light = 0.50 if category_id % 2 else 0.62
-    r, g, b = colorsys.hls_to_rgb(h, light, 0.65)
-    return "#%02x%02x%02x" % (round(r * 255), round(g * 255), round(b * 255))
+    """The category's display colour, ``#rrggbb`` (``lasst.categories.category_color``: no two
+    commonly present categories look alike)."""
+    return palette_color(category_id)
 
 
 def legend(categories) -> list[dict[str, Any]]:

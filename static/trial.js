@@ -1,7 +1,11 @@
 // Trial page of the user study: the original room and the two candidates in three viewports of
 // the shared viewer (viewer.js), cameras optionally moving together, and the two choice buttons.
 // Everything trial-specific comes from the JSON block #trial-config (opaque mesh URLs only).
+// The practice trial of the instructions page (cfg.practice) runs the same page: its answer
+// goes to its own endpoint, which keeps no choice, and the feedback it sends stays on screen
+// with the link that starts the study.
 import * as THREE from 'three';
+import './hints.js';
 import { createViewer, linkViews } from './viewer.js';
 
 const cfg = JSON.parse(document.getElementById('trial-config').textContent);
@@ -57,10 +61,20 @@ async function choose(side) {
       method: 'POST',
       headers: { 'Content-Type': 'application/json' },
       credentials: 'same-origin',
-      body: JSON.stringify({ trial: cfg.trial, side, response_ms: responseMs }),
+      body: JSON.stringify(cfg.practice ? { side }
+        : { trial: cfg.trial, side, response_ms: responseMs }),
     });
     if (!res.ok) throw new Error(`HTTP ${res.status}`);
     const body = await res.json();
+    if (cfg.practice) {
+      statusEl.textContent = body.feedback || '';
+      const startLink = document.getElementById('start-study');
+      startLink.href = body.next || cfg.nextUrl;
+      startLink.className = 'button primary'; // styled only once shown: .button sets display
+      startLink.hidden = false;
+      startLink.focus();
+      return;
+    }
     window.location.assign(body.next || cfg.nextUrl);
   } catch (err) {
     console.error(err);

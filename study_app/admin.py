@@ -11,7 +11,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response
 
 from server.core.deps import SessionDep, SettingsDep, require_access
 from server.core.errors import Invalid
-from study_app.schemas import ExperimentStudyCreate, StudyCreate, StudyStatusUpdate
+from study_app.schemas import ExperimentStudyCreate, StudyCreate, StudyUpdate
 from study_app.services import experiment_study, pairs, results, studies
 
 router = APIRouter(tags=["studies"], dependencies=[Depends(require_access)])
@@ -43,9 +43,19 @@ def create_study(spec: StudyCreate, session: SessionDep, settings: SettingsDep,
     return detail
 
 
-@router.patch("/studies/{study_id}", summary="Open, pause or close a study")
-def update_study(study_id: str, body: StudyStatusUpdate, session: SessionDep) -> dict:
-    study = studies.set_status(session, studies.get_study(session, study_id), body.status)
+@router.patch("/studies/{study_id}",
+              summary="Open, pause or close a study; change its group size, catch trials or "
+                      "completion link until the first participant starts (409 after)")
+def update_study(study_id: str, body: StudyUpdate, session: SessionDep) -> dict:
+    study = studies.get_study(session, study_id)
+    changes = body.design_changes()
+    if not changes and body.status is None:
+        raise Invalid("nothing to change: send status, group_size, catch_trials or "
+                      "completion_url")
+    if changes:
+        studies.update_design(session, study, changes)
+    if body.status is not None:
+        studies.set_status(session, study, body.status)
     return studies.study_summary(study)
 
 

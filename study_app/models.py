@@ -1,7 +1,7 @@
 """Tables of the user-study toolbox, on the service's ``server.core.db.Base``.
 
 Created only by the Alembic revisions ``migrations/versions/0002_study_app.py`` and
-``0004_study_crowd.py``. Participants
+``0004_study_crowd.py`` (and ``0008_participant_practice.py``). Participants
 never see a database id: trials and meshes are addressed by random tokens (``Trial.token``,
 ``Asset.token``), so a URL says nothing about the setting behind it.
 """
@@ -158,6 +158,8 @@ class Participant(Base):
                                              server_default=sa_false())
     # A keyed hash of the client address of the enrolment (rate limit), never the address itself.
     enrol_address: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
+    # When the practice trial of the instructions page was answered (its answer is not kept).
+    practice_done_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
 
 class Group(Base):

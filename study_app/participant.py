@@ -1,4 +1,5 @@
-"""The study's participant pages, ``/study/{study_id}...``: consent, trials, breaks, the end,
+"""The study's participant pages, ``/study/{study_id}...``: consent, the instructions with one
+practice trial, trials, breaks, the end,
 the choice endpoint and the meshes (``study_app.app`` mounts them as the ``/study``
 sub-application).
 
@@ -30,7 +31,7 @@ from server.core.pages import page_templates
 from server.core.threejs import import_map
 from study_app.admin import bool_query
 from study_app.models import Participant, Study
-from study_app.schemas import ChoiceIn
+from study_app.schemas import ChoiceIn, PracticeChoiceIn
 from study_app.services import assets, participation, studies
 
 log = logging.getLogger(__name__)
@@ -129,9 +130,17 @@ def _to_consent(study: Study) -> RedirectResponse:
     return RedirectResponse(f"/study/{study.id}", status_code=status.HTTP_303_SEE_OTHER)
 
 
+def _to_start(study: Study, participant: Participant) -> RedirectResponse:
+    """Where a participant goes on: the instructions and practice trial first, once."""
+    if participant.practice_done_at is None:
+        return RedirectResponse(f"/study/{study.id}/instructions",
+                                status_code=status.HTTP_303_SEE_OTHER)
+    return _to_trial(study)
+
+
 def _enter(request: Request, study: Study, participant: Participant) -> RedirectResponse:
-    """On to the participant's trial, remembering them in the study's cookie."""
-    resp = _to_trial(study)
+    """On to the participant's instructions or trial, remembering them in the study's cookie."""
+    resp = _to_start(study, participant)
     _set_cookie(resp, request, study, participant)
     return resp
 
@@ -172,7 +181,7 @@ def consent_page(study_id: str, request: Request, session: SessionDep, settings:
     known = participation.find_external(session, study, pid) if pid else None
     if known is not None:
         if current is not None and current.id == known.id:
-            return _to_trial(study)
+            return _to_start(study, current)
         # A known participant id alone proves nothing: the code (or the cookie) resumes.
         return _ask_code(request, study, pid)
     if current is None:
@@ -266,18 +275,59 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
     participation.mark_shown(session, st.trial)
     view = participation.trial_view(session, study, st.trial)
     base = f"/study/{study.id}"
-    config = {
-        "trial": st.trial.token,
-        "position": st.position,
-        "count": st.group_trials,
-        "meshes": {k: f"{base}/asset/{view[k]}.glb" for k in ("original", "left", "right")},
-        "shownMs": participation.shown_ms(st.trial),
-        "choiceUrl": f"{base}/choice",
-        "nextUrl": f"{base}/trial",
-    }
+    config = _trial_config(base, view, trial=st.trial.token, position=st.position,
+                           count=st.group_trials, shownMs=participation.shown_ms(st.trial),
+                           choiceUrl=f"{base}/choice")
     return _page(request, "trial.html", study, participant=participant, group=st.group,
                  groups_total=groups_total, position=st.position, count=st.group_trials,
                  prompt=view["prompt"], config=config)
+
+
+def _trial_config(base: str, names: dict[str, str], **extra) -> dict:
+    """What the trial script reads (#trial-config): opaque mesh URLs and where to answer."""
+    return {"meshes": {k: f"{base}/asset/{names[k]}.glb" for k in ("original", "left", "right")},
+            "nextUrl": f"{base}/trial", **extra}
+
+
+@router.get("/{study_id}/instructions", response_class=HTMLResponse,
+            summary="What to judge, and one practice trial (shown once, before the first group)")
+def instructions_page(study_id: str, request: Request, session: SessionDep) -> Response:
+    study, participant = _study_and_participant(request, session, study_id)
+    if participant is None:
+        return _to_consent(study)
+    if not participant.is_preview:
+        participation.check_open(study)
+    practice = participation.practice_for(session, study, participant)
+    if participant.practice_done_at is not None or practice is None:
+        return _to_trial(study)
+    base = f"/study/{study.id}"
+    config = _trial_config(base, practice.names, practice=True, trial="practice", shownMs=0,
+                           choiceUrl=f"{base}/practice/choice")
+    return _page(request, "instructions.html", study, participant=participant, practice=True,
+                 prompt=participation.describe_pair(session, practice.pair), config=config)
+
+
+@router.post("/{study_id}/practice/choice",
+             summary="Answer the practice trial (not recorded as a choice; the study starts)")
+def post_practice(study_id: str, body: PracticeChoiceIn, request: Request,
+                  session: SessionDep) -> JSONResponse:
+    study, participant = _study_and_participant(request, session, study_id)
+    if participant is None:
+        return JSONResponse({"detail": "no participant: open the study link first"},
+                            status_code=status.HTTP_403_FORBIDDEN)
+    edited = participation.finish_practice(session, study, participant, body.side)
+    chosen = "Room A" if body.side == "left" else "Room B"
+    other = "Room B" if body.side == "left" else "Room A"
+    if edited:
+        feedback = (f"{chosen} is the edited room: it follows the description, and the other "
+                    "room is the unchanged original.")
+    else:
+        feedback = (f"{chosen} is the unchanged original; {other} is the edited room that "
+                    "follows the description.")
+    feedback += (" In the study both rooms are edited: look at the parts the description names "
+                 "and choose the room that fits it better. This practice answer is not counted.")
+    return JSONResponse({"recorded": False, "practice": True, "edited_chosen": bool(edited),
+                         "feedback": feedback, "next": f"/study/{study.id}/trial"})
 
 
 @router.post("/{study_id}/next", summary="Start the next group after a break")
@@ -314,7 +364,10 @@ def asset(study_id: str, token: str, request: Request, session: SessionDep,
     how well a condition's colours compress or when its cache file was built."""
     study = studies.get_study(session, study_id)
     participant = _participant(request, session, study)
-    source = participation.trial_asset(session, participant, token) if participant else None
+    source = None
+    if participant is not None:
+        source = (participation.trial_asset(session, participant, token)
+                  or participation.practice_asset(session, study, participant, token))
     if source is None:
         raise NotFound("no such asset")
     storage = settings.storage

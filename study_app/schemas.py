@@ -81,12 +81,45 @@ class StudyCreate(BaseModel):
         return v
 
 
-class StudyStatusUpdate(BaseModel):
+class StudyUpdate(BaseModel):
+    """``PATCH /studies/{id}``: the status, and the design settings that may change until the
+    first participant starts trials (group size, catch trials, the completion link); send only
+    what changes. ``completion_url: null`` removes the link."""
+
     model_config = ConfigDict(extra="forbid")
 
-    status: Literal["open", "paused", "closed"] = Field(
+    status: Literal["open", "paused", "closed"] | None = Field(
+        default=None,
         description="open: running; paused: nothing new is handed out until reopened; "
                     "closed: finished, nothing more is recorded")
+    group_size: int | None = Field(
+        default=None, ge=1, le=500,
+        description="Regular trials per group (only before the first participant starts)")
+    catch_trials: int | None = Field(
+        default=None, ge=0, le=50,
+        description="Catch trials added to each group (only before the first participant "
+                    "starts)")
+    completion_url: str | None = Field(
+        default=None, min_length=1, max_length=2000,
+        description="Where a finished participant is sent; {code} is replaced by the "
+                    "completion code; null removes it (only before the first participant "
+                    "starts)")
+
+    @field_validator("completion_url")
+    @classmethod
+    def _http_url(cls, v: str | None) -> str | None:
+        if v is not None and not v.lower().startswith(("https://", "http://")):
+            raise ValueError(f"must be an http(s) URL, got {v[:40]!r}")
+        return v
+
+    def design_changes(self) -> dict[str, Any]:
+        """The design settings this request sets (``completion_url`` None: remove it)."""
+        return {k: getattr(self, k) for k in DESIGN_FIELDS if k in self.model_fields_set
+                and (getattr(self, k) is not None or k == "completion_url")}
+
+
+#: The settings ``PATCH /studies/{id}`` may change before the first participant starts.
+DESIGN_FIELDS = ("group_size", "catch_trials", "completion_url")
 
 
 class ChoiceIn(BaseModel):
@@ -95,6 +128,14 @@ class ChoiceIn(BaseModel):
     trial: str = Field(min_length=1, max_length=64)
     side: Literal["left", "right"]
     response_ms: int | None = Field(default=None, ge=0, le=7 * 24 * 3600 * 1000)
+
+
+class PracticeChoiceIn(BaseModel):
+    """The practice trial's answer: which side was chosen (nothing else is sent or kept)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    side: Literal["left", "right"]
 
 
 class ExperimentStudyCreate(BaseModel):

@@ -55,8 +55,9 @@ async def login(request: Request, settings: SettingsDep) -> Response:
     if not auth.token_matches(field(form, "token"), token):
         log.info("web app: a sign-in with a wrong token was refused")
         return _login_page(request, settings, next_path, status_code=401,
-                           error="That is not this server's API token. Copy it from the output "
-                                 "of `lasst serve` or from LASST_API_TOKEN.")
+                           error="That is not this server's API token. Copy it from what lasst "
+                                 "serve printed at start, or from the LASST_API_TOKEN "
+                                 "environment variable.")
     _sess, cookie = auth.issue_session(token)
     resp = see_other(next_path)
     resp.set_cookie(auth.SESSION_COOKIE, cookie, max_age=auth.SESSION_MAX_AGE_S,

@@ -23,6 +23,7 @@ from typing import Any
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from lasst.categories import resolve_category
 from server.core.errors import Invalid
 from server.core.job_settings import (SERVER_OWNED_SETTINGS, canonical, comparable_settings,
                                       full_settings)
@@ -62,6 +63,25 @@ def prompt_text(prompts: dict[str, str]) -> str:
     if len(items) == 1:
         return items[0][1]
     return "; ".join(f"{k}: {v}" for k, v in items)
+
+
+def plain_description(prompts: dict[str, str]) -> str:
+    """What a participant reads, as sentences: "Make the floor look like: wooden floor. Make the
+    refrigerator look like: steel refrigerator." (categories in NYU40 names, sorted as in
+    ``prompt_text``; a style image is named as such, never by its path)."""
+    sentences = []
+    for key, value in sorted((str(k), str(v)) for k, v in (prompts or {}).items()):
+        try:
+            name = resolve_category(key).name
+        except ValueError:
+            name = key
+        if value.startswith("image:"):
+            sentences.append(f"Make the {name} look like the style image.")
+        else:
+            text = value.strip()
+            stop = "" if text.endswith((".", "!", "?")) else "."
+            sentences.append(f"Make the {name} look like: {text}{stop}")
+    return " ".join(sentences)
 
 
 @dataclass

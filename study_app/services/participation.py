@@ -14,8 +14,10 @@ from sqlalchemy.orm import Session
 
 from server.core.db import utcnow
 from server.core.errors import Conflict, Gone, Invalid, NotFound, ServiceError, Unavailable
+from server.core.models import Job
 from study_app import assignment
 from study_app.models import Choice, Group, Pair, Participant, Study, Trial, new_token
+from study_app.services.pairs import plain_description
 
 CODE_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"  # no 0/O, 1/I
 
@@ -320,7 +322,15 @@ def trial_view(session: Session, study: Study, trial: Trial) -> dict[str, Any]:
             new_token(), new_token(), new_token())
         session.commit()
     return {"original": trial.token_original, "left": trial.token_left,
-            "right": trial.token_right, "prompt": pair.prompt}
+            "right": trial.token_right, "prompt": describe_pair(session, pair)}
+
+
+def describe_pair(session: Session, pair: Pair) -> str:
+    """The pair's prompts as a participant reads them, in sentences (both jobs of a pair have
+    the same prompts; the stored ``Pair.prompt`` keeps the ``category: prompt`` form for the
+    exports)."""
+    job = session.get(Job, pair.job_a_id)
+    return plain_description(job.prompts) if job is not None and job.prompts else pair.prompt
 
 
 def trial_asset(session: Session, participant: Participant, name: str) -> str | None:
@@ -379,3 +389,57 @@ def record_choice(session: Session, participant: Participant, trial_token: str, 
         if existing is None:  # pragma: no cover - a different integrity problem
             raise
         return existing, False
+
+
+# --- the practice trial ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Practice:
+    """The practice trial of the instructions page: one pair's setting-A result against the
+    unedited room (as a catch trial, so that the answer is plain), never stored as a trial or a
+    choice. Its mesh names and its draw are derived from the participant's random code, so a
+    reload shows the same practice and the names repeat nowhere else."""
+
+    pair: Pair
+    edited_on_left: bool
+    names: dict[str, str]
+
+
+def practice_for(session: Session, study: Study, participant: Participant) -> Practice | None:
+    """The participant's practice trial (None: the study has no pair yet)."""
+    pair_ids = list(session.scalars(select(Pair.id).where(Pair.study_id == study.id)
+                                    .order_by(Pair.id)).all())
+    if not pair_ids:
+        return None
+    seed = hashlib.sha256(f"practice|{participant.id}|{participant.code}".encode()).digest()
+    pair = session.get(Pair, pair_ids[int.from_bytes(seed[:8], "big") % len(pair_ids)])
+    names = {role: hashlib.sha256(seed + role.encode()).hexdigest()[:32]
+             for role in ("original", "left", "right")}
+    return Practice(pair, bool(seed[8] & 1), names)
+
+
+def practice_asset(session: Session, study: Study, participant: Participant,
+                   name: str) -> str | None:
+    """The study asset behind one of the participant's practice mesh names (None: not one)."""
+    practice = practice_for(session, study, participant)
+    if practice is None or name not in practice.names.values():
+        return None
+    pair = practice.pair
+    if name == practice.names["original"]:
+        return pair.asset_original
+    edited_side = "left" if practice.edited_on_left else "right"
+    return pair.asset_a if name == practice.names[edited_side] else pair.asset_original
+
+
+def finish_practice(session: Session, study: Study, participant: Participant,
+                    side: str) -> bool | None:
+    """The practice answered: remembered as done (the answer itself is not kept). Returns
+    whether the edited room was chosen (None: the study has no pair, nothing to practise)."""
+    if side not in ("left", "right"):
+        raise Invalid(f"side must be 'left' or 'right', got {side!r}")
+    practice = practice_for(session, study, participant)
+    if practice is None:
+        return None
+    if participant.practice_done_at is None:
+        participant.practice_done_at = utcnow()
+        session.commit()
+    return (side == "left") == practice.edited_on_left

@@ -18,7 +18,7 @@ from study_app.services.results import participant_quality
 DEFAULT_CONSENT = (
     "You are invited to take part in a study on how people judge colours and materials of 3D "
     "rooms. In each trial you see an original room and two edited versions of it, together with "
-    "a short description. Look at the rooms (drag to orbit, scroll to zoom, right-drag to pan) "
+    "a short description. Look at the rooms (you can turn, zoom and move every view) "
     "and choose the version that fits the description better. There are no right or wrong "
     "answers. We record your choices, how long each one took and an anonymous participant code; "
     "nothing else about you. You may stop at any time; the data collected until then may be "
@@ -93,6 +93,38 @@ def set_status(session: Session, study: Study, status: str) -> Study:
     if study.status == "closed" and status != "closed":
         raise Conflict("a closed study cannot be reopened: create a new one")
     study.status = status
+    session.commit()
+    return study
+
+
+def participants_started(session: Session, study: Study) -> int:
+    """Participants (previews aside) who have been handed trials: from then on the design is
+    fixed, since their groups were drawn under it."""
+    return int(session.scalar(
+        select(func.count(func.distinct(Group.participant_id)))
+        .join(Participant, Group.participant_id == Participant.id)
+        .where(Participant.study_id == study.id, Participant.is_preview.is_(False))) or 0)
+
+
+def update_design(session: Session, study: Study, changes: dict[str, Any]) -> Study:
+    """Change group size, catch trials or the completion link (``changes``, already validated
+    by ``StudyUpdate``) while no participant has started trials; a ``Conflict`` naming how many
+    have, after. A consent alone does not fix the design: the first group is drawn when the
+    practice is done, under the settings of that moment."""
+    unknown = set(changes) - {"group_size", "catch_trials", "completion_url"}
+    if unknown:
+        raise Invalid(f"these settings cannot be changed: {', '.join(sorted(unknown))}")
+    if study.status == "closed":
+        raise Conflict("this study is closed: its settings cannot change any more")
+    started = participants_started(session, study)
+    if started:
+        raise Conflict(
+            "group size, catch trials and the completion link can only change before the "
+            f"first participant starts trials, and {started} participant"
+            f"{' has' if started == 1 else 's have'} started: create a new study to use other "
+            "settings")
+    for key, value in changes.items():
+        setattr(study, key, value)
     session.commit()
     return study
 

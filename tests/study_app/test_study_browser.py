@@ -104,6 +104,15 @@ def _config(page) -> dict:
     return json.loads(page.locator("#trial-config").text_content())
 
 
+def answer_practice(page) -> None:
+    """The instructions page after consent: its practice trial (not counted), then the study."""
+    page.wait_for_selector("body[data-ready='1']", timeout=60_000)
+    assert page.locator("#progress-text").inner_text() == "Practice trial"
+    page.get_by_role("button", name="Room A").click()
+    with page.expect_navigation():
+        page.get_by_role("link", name="Start the study").click()
+
+
 def test_browser_group_of_30(world, server):
     _need_browser()
     from playwright.sync_api import sync_playwright
@@ -136,6 +145,7 @@ def test_browser_group_of_30(world, server):
                     if resp.status >= 400 else None)
             page.goto(f"{server}/study/{sid}?pid=browser-participant-1")
             page.get_by_role("button", name="I agree").click()
+            answer_practice(page)
             for i in range(1, GROUP + 1):
                 page.wait_for_selector("body[data-ready='1']", timeout=60_000)
                 assert page.locator("#progress-text").inner_text().startswith(f"Trial {i} of {GROUP}")
@@ -263,6 +273,7 @@ def test_browser_phone_fits_and_start_view_frames_the_room(world, server):
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto(f"{server}/study/{sid}")
             page.get_by_role("button", name="I agree").click()
+            answer_practice(page)
             page.wait_for_selector("body[data-ready='1']", timeout=60_000)
             assert page.evaluate("window.scrollY") == 0
             for sel in ("#choose-left", "#choose-right", "#view-original canvas",

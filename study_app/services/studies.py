@@ -110,7 +110,7 @@ def update_design(session: Session, study: Study, changes: dict[str, Any]) -> St
     """Change group size, catch trials or the completion link (``changes``, already validated
     by ``StudyUpdate``) while no participant has started trials; a ``Conflict`` naming how many
     have, after. A consent alone does not fix the design: the first group is drawn when the
-    practice is done, under the settings of that moment."""
+    participant opens their first trial, under the settings of that moment."""
     unknown = set(changes) - {"group_size", "catch_trials", "completion_url"}
     if unknown:
         raise Invalid(f"these settings cannot be changed: {', '.join(sorted(unknown))}")

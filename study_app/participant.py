@@ -26,7 +26,7 @@ from starlette.background import BackgroundTask
 
 from server.core import auth
 from server.core.deps import SessionDep, SettingsDep
-from server.core.errors import Gone, NotFound
+from server.core.errors import Conflict, Gone, NotFound
 from server.core.pages import page_templates
 from server.core.threejs import import_map
 from study_app.admin import bool_query
@@ -316,6 +316,8 @@ def post_practice(study_id: str, body: PracticeChoiceIn, request: Request,
         return JSONResponse({"detail": "no participant: open the study link first"},
                             status_code=status.HTTP_403_FORBIDDEN)
     edited = participation.finish_practice(session, study, participant, body.side)
+    if edited is None:
+        raise Conflict("there are no rooms to practise on yet; please come back later")
     chosen = "Room A" if body.side == "left" else "Room B"
     other = "Room B" if body.side == "left" else "Room A"
     if edited:

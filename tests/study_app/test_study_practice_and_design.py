@@ -170,3 +170,17 @@ def test_web_app_design_form(world, app):
     assert admin.get(f"/studies/{sid}", headers=AUTH).json()["group_size"] == 1
     page = web.get(f"/app/studies/{sid}")
     assert 'id="design-locked"' in page.text and 'id="group-size"' not in page.text
+
+
+def test_no_practice_before_there_are_rooms(world, app):
+    admin = TestClient(app)
+    sid = _study(admin, allow_empty=True)["id"]
+    c = TestClient(app)
+    r = c.post(f"/study/{sid}/consent", data={"pid": ""}, follow_redirects=False)
+    assert r.headers["location"] == f"/study/{sid}/instructions"
+    r = c.get(f"/study/{sid}/instructions", follow_redirects=False)
+    assert r.status_code == 303 and r.headers["location"] == f"/study/{sid}/trial"
+    r = c.post(f"/study/{sid}/practice/choice", json={"side": "left"})
+    assert r.status_code == 409 and "no rooms to practise on" in r.json()["detail"]
+    r = c.post(f"/study/{sid}/practice/choice", json={"side": "left", "trial": "x"})
+    assert r.status_code == 422

@@ -204,14 +204,15 @@ def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_cl
         assert bad.status_code == 422 and _objects(client) == stored
         assert _files(server_dir) == []
 
-        # labels=auto: the predicted label file and its sidecar are stored side by side.
+        # labels=auto: the predicted label file, its sidecar and its per-vertex confidence are
+        # stored side by side.
         r = http.post("/scenes", data={"dataset": "other", "labels": "auto"},
                       files={"mesh": (mesh.name, mesh.read_bytes())})
         assert r.status_code == 201, r.text
         auto_scene = r.json()
         auto_files = {k.rsplit("/", 1)[1]
                       for k in _objects(client, f"{PREFIX}/scenes/{auto_scene['id']}/")}
-        assert auto_files == {"mesh.ply", "mesh.txt", "mesh.txt.json"}
+        assert auto_files == {"mesh.ply", "mesh.txt", "mesh.txt.json", "mesh.txt.confidence.txt"}
         assert auto_scene["labels_provenance"]["predicted"] is True
         assert _files(server_dir) == []
 

@@ -23,8 +23,8 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from fastapi.routing import APIRoute
 from starlette.background import BackgroundTask
 
-from server.core import auth
-from server.core.deps import SessionDep, SettingsDep
+from server.core import auth, throttle
+from server.core.deps import SessionDep, SettingsDep, live_session
 from server.core.errors import Gone, NotFound
 from server.core.pages import page_templates
 from server.core.threejs import import_map
@@ -144,7 +144,7 @@ def _is_admin(request: Request, settings, token: str | None) -> bool:
     given = header[7:] if header.lower().startswith("bearer ") else token
     if auth.token_matches(given, expected):
         return True
-    return auth.read_session(request.cookies.get(auth.SESSION_COOKIE), expected) is not None
+    return live_session(request, expected) is not None
 
 
 def _ask_code(request: Request, study: Study, pid: str, status_code: int = 200,
@@ -215,17 +215,30 @@ def decline(study_id: str, request: Request, session: SessionDep) -> Response:
 
 
 @router.post("/{study_id}/resume", summary="Continue with a participant code")
-def resume(study_id: str, request: Request, session: SessionDep,
+def resume(study_id: str, request: Request, session: SessionDep, settings: SettingsDep,
            code: Annotated[str, Form(max_length=64)] = "",
            pid: Annotated[str, Form(max_length=255)] = "") -> Response:
     study = studies.get_study(session, study_id)
+    rule = throttle.Limit(throttle.PARTICIPANT_CODE, settings.code_failures,
+                          settings.throttle_window_s)
+    client = request.client.host if request.client else None
+    wait = throttle.retry_after(session, rule, client)  # before the code: a right one waits too
+    if wait is not None:
+        message = f"Too many unknown participant codes from here; please try again in {wait} seconds."
+        resp = (_ask_code(request, study, pid, status_code=429, error=message) if pid else
+                _page(request, "consent.html", study, status_code=429, pid="", study_ref="",
+                      session_ref="", current=None, error=message, hit_preview=False))
+        resp.headers["Retry-After"] = str(wait)
+        return resp
     participant = participation.find_participant(session, study, code)
     if participant is None or (pid and participant.external_id != pid.strip()):
+        throttle.record_failure(session, rule, client)
         message = "We do not know this participant code. Please check it and try again."
         if pid:
             return _ask_code(request, study, pid, status_code=404, error=message)
         return _page(request, "consent.html", study, status_code=404, pid="", study_ref="",
                      session_ref="", current=None, error=message, hit_preview=False)
+    throttle.record_success(session, rule, client)
     return _enter(request, study, participant)
 
 

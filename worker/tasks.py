@@ -29,7 +29,7 @@ from celery.signals import (after_setup_logger, worker_process_init, worker_proc
 
 from lasst.report import REPORT_FILE, RunReport
 
-from server.core import lifecycle
+from server.core import cascade, lifecycle
 from server.core.db import session_scope
 from server.core.errors import ServiceError
 from server.core.job_settings import check_job_memory
@@ -400,9 +400,12 @@ def _reaper_loop() -> None:
                 with session_scope() as session:
                     expired = lifecycle.delete_expired(session, settings.storage,
                                                        settings.result_ttl_days)
+                with session_scope() as session:
+                    expired += cascade.delete_expired_experiments(session, settings.storage,
+                                                                  settings.result_ttl_days)
                 if expired:
-                    log.info("deleted %d job(s) older than LASST_RESULT_TTL_DAYS=%g",
-                             len(expired), settings.result_ttl_days)
+                    log.info("deleted %d job(s) and experiment(s) older than "
+                             "LASST_RESULT_TTL_DAYS=%g", len(expired), settings.result_ttl_days)
         except Exception as exc:  # noqa: BLE001
             log.warning("reaper: %s", exc)
         if _reaper_stop.wait(settings.reaper_interval_s):

@@ -5,7 +5,8 @@
 ``Authorization: Bearer <token>`` (the API token) or with the web app's session cookie; a
 state-changing request (POST, PATCH, PUT, DELETE) by cookie must also carry the session's CSRF
 token, as the header ``X-CSRF-Token`` or, in a URL-encoded form, the field ``csrf_token``. No
-credentials, or a wrong token, answer 401; a cookie request without its CSRF token 403.
+credentials, or a wrong token, answer 401; a cookie request without its CSRF token 403. A
+cookie whose session was signed out (``server.core.throttle.revoke``) is no credential.
 """
 from __future__ import annotations
 
@@ -13,11 +14,12 @@ from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
+from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
-from server.core import auth
-from server.core.db import get_session
+from server.core import auth, throttle
+from server.core.db import get_session, get_sessionmaker
 from server.core.settings import Settings, get_settings
 
 _bearer = HTTPBearer(auto_error=False, description="the API token printed by `lasst serve`")
@@ -50,6 +52,15 @@ class Access:
             auth.check_csrf(self.csrf, given)
 
 
+def live_session(request: Request, api_token: str) -> auth.AppSession | None:
+    """The web-app session the request's cookie proves and nobody signed out, or None."""
+    sess = auth.read_session(request.cookies.get(auth.SESSION_COOKIE), api_token)
+    if sess is None:
+        return None
+    with get_sessionmaker()() as db:
+        return None if throttle.is_revoked(db, sess.session_id) else sess
+
+
 def _content_type(request: Request) -> str:
     return request.headers.get("content-type", "").split(";")[0].strip().lower()
 
@@ -74,7 +85,8 @@ class RequireAccess:
                     and auth.token_matches(credentials.credentials, expected)):
                 return Access(by="token")
             raise _unauthorised()
-        sess = auth.read_session(request.cookies.get(auth.SESSION_COOKIE), expected)
+        # A database read (sign-outs are recorded there), off the event loop.
+        sess = await run_in_threadpool(live_session, request, expected)
         if sess is None:
             raise _unauthorised()
         access = Access(by="session", session=sess, csrf=auth.csrf_token(expected, sess))

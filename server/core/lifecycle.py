@@ -30,7 +30,7 @@ from lasst.report import RunReport
 from server.core import queue
 from server.core.db import utcnow
 from server.core.errors import Conflict, Unavailable
-from server.core.models import TERMINAL_STATUSES, Job, WorkerProcess, new_id
+from server.core.models import TERMINAL_STATUSES, ExperimentJob, Job, WorkerProcess, new_id
 from server.core.rows import get_job
 from server.core.schemas import JobStored
 from server.core.settings import Settings
@@ -136,9 +136,11 @@ def discard(session: Session, job_ids: list[str]) -> list[str]:
 
 
 def expired_job_ids(session: Session, older_than: dt.datetime, limit: int = 100) -> list[str]:
-    """Finished jobs (succeeded, failed, cancelled) that finished before ``older_than``."""
+    """Finished jobs (succeeded, failed, cancelled) that finished before ``older_than``; a cell
+    of an experiment expires with its experiment (``server.core.cascade``), not on its own."""
     return list(session.scalars(
-        select(Job.id).where(Job.status.in_(TERMINAL_STATUSES), Job.finished_at < older_than)
+        select(Job.id).where(Job.status.in_(TERMINAL_STATUSES), Job.finished_at < older_than,
+                             Job.id.not_in(select(ExperimentJob.job_id)))
         .order_by(Job.finished_at).limit(limit)))
 
 

@@ -194,3 +194,25 @@ class WorkerProcess(Base):
     started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
     heartbeat_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow,
                                                       index=True)
+
+
+class Throttle(Base):
+    """Failed attempts of one kind by one client (``server.core.throttle``): ``key`` is
+    ``<kind>:<client address>``; ``failures`` counts those since ``window_start``. In the
+    database so that every API process of a deployment (and the embedded one) shares it."""
+
+    __tablename__ = "throttles"
+
+    key: Mapped[str] = mapped_column(String(255), primary_key=True)
+    failures: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    window_start: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, index=True)
+
+
+class RevokedSession(Base):
+    """A web-app session signed out: its cookie is refused until it would have expired anyway
+    (``expires_at``), after which the row may go."""
+
+    __tablename__ = "revoked_sessions"
+
+    session_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    expires_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, index=True)

@@ -124,6 +124,16 @@ class Settings(BaseSettings):
     study_enrol_window_s: int = Field(
         default=3600, ge=1, description="The window of the study enrolment limits, in seconds."
     )
+    # Guessing: failed sign-ins and participant codes allowed per client address and window.
+    signin_failures: int = Field(
+        default=10, ge=1, description="Wrong API tokens one client address may type on the "
+        "sign-in form per window; more answer 429 (a right token too) until the window ends.")
+    code_failures: int = Field(
+        default=10, ge=1, description="Unknown participant codes one client address may type "
+        "per window; more answer 429 until the window ends.")
+    throttle_window_s: int = Field(
+        default=60, ge=1, description="The window of the sign-in and participant-code limits, "
+        "in seconds; it starts at a client's first failure.")
     result_ttl_days: float | None = Field(
         default=None, gt=0,
         description="When set, each worker's periodic sweep (every reaper interval) deletes "

@@ -19,7 +19,7 @@ from lasst.experiments import ExperimentSpec, PlannedJob, content_key, plan
 from lasst.report import REPORT_FILE
 from lasst.settings import StylizeSettings
 
-from server.core import lifecycle
+from server.core import cascade, lifecycle
 from server.core.db import utcnow
 from server.core.errors import Conflict, Invalid
 from server.experiments.cells import Cell, cells, get_experiment, scene_refs
@@ -30,8 +30,8 @@ from server.core.settings import Settings
 from server.core.storage import Storage
 from server.experiments.schemas import ExperimentCreate
 
-__all__ = ["cancel_experiment", "create_experiment", "experiment_view", "get_experiment",
-           "list_experiments"]
+__all__ = ["cancel_experiment", "create_experiment", "delete_experiment", "experiment_view",
+           "get_experiment", "list_experiments"]
 
 
 def _request_hash(body: ExperimentCreate) -> str:
@@ -262,3 +262,11 @@ def cancel_experiment(session: Session, experiment: Experiment) -> Experiment:
         except Conflict:
             pass    # it finished meanwhile
     return experiment
+
+
+def delete_experiment(session: Session, storage: Storage, experiment_id: str) -> bool:
+    """Delete an experiment with the jobs it created (``server.core.cascade``'s rule); returns
+    whether it existed. A study that shows one of those jobs refuses it (409, naming it)."""
+    existed = session.get(Experiment, experiment_id) is not None
+    cascade.delete_experiment(session, storage, experiment_id)
+    return existed

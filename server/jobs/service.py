@@ -11,7 +11,7 @@ from typing import Any
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.core import lifecycle
+from server.core import cascade, lifecycle
 from server.core.errors import Conflict, Gone, Invalid, Unavailable, not_found
 from server.core.job_settings import check_job_memory, full_settings
 from server.core.models import Job
@@ -170,6 +170,7 @@ def delete_job(session: Session, storage: Storage, job_id: str) -> bool:
         session.commit()
     except IntegrityError:
         session.rollback()
-        raise Conflict(USED_BY_STUDY.format(what=f"job {job_id!r}", kind="job")) from None
+        raise Conflict(cascade.job_holder_sentence(session, job_id)
+                       or USED_BY_STUDY.format(what=f"job {job_id!r}", kind="job")) from None
     storage.delete_job_files(job_id)
     return existed

@@ -2,13 +2,15 @@
 (``server.core.auth``) that the service's one dependency accepts beside the bearer token."""
 from __future__ import annotations
 
+import datetime as dt
 import logging
 
 from fastapi import APIRouter, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
-from server.core import auth
-from server.core.deps import AccessDep, SettingsDep
+from server.core import auth, throttle
+from server.core.deps import AccessDep, SessionDep, SettingsDep, live_session
 from server.webapp.pages import field, page, see_other
 
 log = logging.getLogger("lasst.webapp")
@@ -39,24 +41,41 @@ def _login_page(request: Request, settings, next_path: str, error: str | None = 
 @router.get("/login", response_class=HTMLResponse)
 def login_form(request: Request, settings: SettingsDep, next: str | None = None) -> Response:
     token = settings.resolve_api_token(create=True)
-    if auth.read_session(request.cookies.get(auth.SESSION_COOKIE), token) is not None:
+    if live_session(request, token) is not None:
         return see_other(auth.safe_next(next))
     return _login_page(request, settings, auth.safe_next(next))
 
 
+def sign_in_limit(settings) -> throttle.Limit:
+    return throttle.Limit(throttle.SIGN_IN, settings.signin_failures, settings.throttle_window_s)
+
+
 @router.post("/login")
-async def login(request: Request, settings: SettingsDep) -> Response:
+async def login(request: Request, settings: SettingsDep, db: SessionDep) -> Response:
     form = await request.form()
     nonce = request.cookies.get(auth.LOGIN_COOKIE) or ""
     token = settings.resolve_api_token(create=True)
     next_path = auth.safe_next(str(form.get("next") or ""))
     auth.check_csrf(auth.login_csrf_token(token, nonce) if nonce else "",
                     field(form, auth.CSRF_FIELD))
+    rule, client = sign_in_limit(settings), request.client.host if request.client else None
+    # Checked before the token: while a client is throttled even the right token is refused,
+    # so guessing learns nothing from the answers.
+    wait = await run_in_threadpool(throttle.retry_after, db, rule, client)
+    if wait is not None:
+        log.warning("web app: sign-in throttled for %s (%d s left)", client, wait)
+        resp = _login_page(request, settings, next_path, status_code=429,
+                           error=f"Too many wrong sign-ins from this address; try again in "
+                                 f"{wait} seconds.")
+        resp.headers["Retry-After"] = str(wait)
+        return resp
     if not auth.token_matches(field(form, "token"), token):
+        await run_in_threadpool(throttle.record_failure, db, rule, client)
         log.info("web app: a sign-in with a wrong token was refused")
         return _login_page(request, settings, next_path, status_code=401,
                            error="That is not this server's API token. Copy it from the output "
                                  "of `lasst serve` or from LASST_API_TOKEN.")
+    await run_in_threadpool(throttle.record_success, db, rule, client)
     _sess, cookie = auth.issue_session(token)
     resp = see_other(next_path)
     resp.set_cookie(auth.SESSION_COOKIE, cookie, max_age=auth.SESSION_MAX_AGE_S,
@@ -66,7 +85,10 @@ async def login(request: Request, settings: SettingsDep) -> Response:
 
 
 @router.post("/logout")
-def logout(access: AccessDep) -> Response:
+def logout(access: AccessDep, db: SessionDep) -> Response:
+    if access.session is not None:  # the cookie is refused from now on, wherever it was copied
+        throttle.revoke(db, access.session.session_id, dt.datetime.fromtimestamp(
+            access.session.issued_at + auth.SESSION_MAX_AGE_S, dt.timezone.utc))
     resp = see_other("/app/login")
     resp.delete_cookie(auth.SESSION_COOKIE, path=auth.COOKIE_PATH, httponly=True,
                        samesite="strict")

@@ -1,5 +1,5 @@
 """The web app's experiment pages: the list, one experiment's matrix, progress and Table 2, its
-buttons (create the study, cancel). They call ``server.experiments.service`` and the study room's
+buttons (create the study, cancel, delete). They call ``server.experiments.service`` and the study room's
 ``study_from_experiment``, as ``/experiments`` does; Table 2's files are the JSON API's."""
 from __future__ import annotations
 
@@ -128,3 +128,11 @@ async def experiment_cancel(experiment_id: str, access: AccessDep,
         experiments.cancel_experiment(session, experiments.get_experiment(session, experiment_id))
 
     return await button(access, lambda _: f"/app/experiments/{experiment_id}", cancel)
+
+
+@router.post("/experiments/{experiment_id}/delete")
+async def experiment_delete(experiment_id: str, access: AccessDep, settings: SettingsDep,
+                            session: SessionDep) -> Response:
+    """The "Delete" button: ``DELETE /experiments/{id}`` (a study showing a job: error page)."""
+    return await button(access, lambda _: "/app/experiments", experiments.delete_experiment,
+                        session, settings.storage, experiment_id)

@@ -17,6 +17,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.core import lifecycle
+from server.core.cascade import job_holder_sentence
 
 from server.core.db import utcnow
 from server.core.errors import Conflict, Gone, Invalid, TooLarge
@@ -344,8 +345,9 @@ def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: boo
         session.commit()
     except IntegrityError:
         session.rollback()
-        raise Conflict(f"scene {scene_id!r} or one of its jobs is used by a study (its pairs "
-                       "show it); delete the study first") from None
+        held = next(filter(None, (job_holder_sentence(session, j) for j in job_ids)), None)
+        raise Conflict(held or f"scene {scene_id!r} or one of its jobs is used by a study (its "
+                       "pairs show it); delete the study first") from None
     for job_id in job_ids:
         storage.delete_job_files(job_id)
     storage.delete(storage.scene_prefix(scene_id))

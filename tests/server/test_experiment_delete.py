@@ -96,6 +96,9 @@ def test_delete_a_queued_experiment_and_who_holds_a_job(any_service, scannet_pai
     detail = r.json()["detail"]
     assert f"experiment '{exp['name']}' ({exp['id']})" in detail and "study" not in detail, detail
 
+    r = s.client.delete(f"/scenes/{scene_id}", params={"cascade": "true"})
+    assert r.status_code == 409 and f"experiment '{exp['name']}'" in r.json()["detail"], r.text
+
     # A study showing one of its jobs refuses the delete, naming the study; nothing changes.
     study_id = _study_shows(s, job_ids[1], "the holding study")
     r = s.client.delete(f"/experiments/{exp['id']}")

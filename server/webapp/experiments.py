@@ -1,27 +1,44 @@
-"""The web app's experiment pages: the list, one experiment's matrix, progress and Table 2, its
-buttons (create the study, cancel). They call ``server.experiments.service`` and the study room's
-``study_from_experiment``, as ``/experiments`` does; Table 2's files are the JSON API's."""
+"""The web app's experiment pages: the list, the new-experiment form with its run-time estimate,
+one experiment's matrix, progress, gallery of variants in 3D and Table 2, its buttons (create the
+study, cancel). They call ``server.experiments.service`` and the study room's
+``study_from_experiment``, as ``/experiments`` does; Table 2's files and the meshes are the JSON
+API's."""
 from __future__ import annotations
 
+import uuid
 from typing import Any
 
 from fastapi import APIRouter, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
-from server.core.deps import AccessDep, SessionDep, SettingsDep
+from server.core.deps import Access, AccessDep, SessionDep, SettingsDep
+from server.core.errors import ServiceError
+from server.core.http import validation_sentence
+from server.core.settings import Settings
 from server.experiments import service as experiments
+from server.experiments.estimate import estimate_experiment
+from server.experiments.schemas import ExperimentCreate
 from server.experiments.tables import tables
-from server.webapp import presenters
-from server.webapp.pages import button, download_redirect, errors_as_page, fmt, page
+from server.scenes import service as scenes
+from server.webapp import experiment_form, presenters
+from server.webapp.pages import (button, download_redirect, errors_as_page, fmt, page,
+                                 see_other)
 from study_app.schemas import ExperimentStudyCreate
 from study_app.services.experiment_study import study_from_experiment
 
 router = APIRouter()
 
-TABLE2_SHOWN = (("variant", "Variant"), ("dataset", "Dataset"), ("n_runs", "Runs"),
-                ("clip_score_eval_mean", "CLIP score (mean)"),
-                ("clip_score_eval_sd", "CLIP score (sd)"),
-                ("optimize_seconds_mean", "Seconds (mean)"))
+# Table 2 as the paper lays it out (regulariser, sampling, score, time), with the mask column
+# and the dataset the CSV adds; rows in the CSV's order (regulariser x sampling, then mask rows).
+TABLE2_SHOWN = (("regularization", "Regularization"), ("sampling", "Sampling"),
+                ("mask", "Mask"), ("dataset", "Dataset"), ("n_runs", "Runs"),
+                ("clip_score_eval_mean", "CLIP score"), ("clip_score_eval_sd", "CLIP score (sd)"),
+                ("optimize_seconds_mean", "Optimization time/s"), ("variant", "Variant"))
+#: How the paper writes the settings' values in Table 2.
+PAPER_WORDS = {"none": "None", "rgb": "RGB", "hsv": "HSV", "lasst": "LASST",
+               "text2mesh": "Text2Mesh", "gt": "GT", "predicted": "Predicted",
+               "scannet": "ScanNet", "scenenn": "SceneNN"}
 #: Table 2's files, served by ``/experiments/{id}/<name>``.
 TABLE_FILES = ("table2.png", "table2.csv", "runs.csv")
 
@@ -70,6 +87,44 @@ def _grid(view: dict[str, Any]) -> dict[str, Any]:
             "rows": [{"run": r, "cells": [table.get((r, v), []) for v in variants]} for r in runs]}
 
 
+def table2_cells(row: dict[str, Any]) -> list[str]:
+    """One Table 2 row as the page shows it: the paper's words for settings, numbers to 4."""
+    out = []
+    for key, _ in TABLE2_SHOWN:
+        v = row.get(key)
+        if key in ("regularization", "sampling", "mask", "dataset"):
+            out.append(PAPER_WORDS.get(str(v), str(v)) if v not in (None, "") else fmt(v))
+        elif key == "optimize_seconds_mean":
+            out.append(fmt(v if v is None else round(float(v), 2), 6))
+        else:
+            out.append(fmt(v))
+    return out
+
+
+def skipped_text(skipped: list[dict[str, Any]]) -> list[str]:
+    """A sentence per skipped variant (nothing when none was): ``mask=predicted skipped: ...``."""
+    return [f"{s.get('variant', 'a variant')} skipped: {s.get('reason', 'not run')}"
+            for s in skipped]
+
+
+def gallery(view: dict[str, Any]) -> dict[str, Any] | None:
+    """The 3D gallery: the original and each variant's result of the first run at its first
+    seed (one room and frame, so the views line up when linked); None before any result."""
+    if not view["cells"]:
+        return None
+    first = view["cells"][0]
+    run, seed = first["run"], first["seed"]
+    tiles = [{"key": "original", "label": "Original", "job": None,
+              "url": f"/scenes/{first['scene_id']}/mesh.glb"}]
+    for c in view["cells"]:
+        if c["run"] == run and c["seed"] == seed and c["status"] == "succeeded":
+            tiles.append({"key": f"v{len(tiles)}", "label": c["variant"], "job": c["job_id"],
+                          "url": f"/jobs/{c['job_id']}/result.glb"})
+    if len(tiles) == 1:
+        return None
+    return {"run": run, "seed": seed, "tiles": tiles}
+
+
 def _view(session, experiment_id: str) -> dict[str, Any]:
     return experiments.experiment_view(session, experiments.get_experiment(session, experiment_id))
 
@@ -82,6 +137,111 @@ def experiments_page(request: Request, access: AccessDep, session: SessionDep) -
                              for e in rows])
 
 
+def _scene_list(session) -> list:
+    rows, _ = scenes.list_scenes(session, 200, 0)
+    return rows
+
+
+def _form_page(request: Request, access: Access, session, settings: Settings,
+               scene_id: str | None, form: dict[str, Any] | None = None,
+               error: str | None = None, status_code: int = 200) -> Response:
+    all_scenes = _scene_list(session)
+    scene = next((s for s in all_scenes if s.id == scene_id), None)
+    if scene is None and all_scenes and not scene_id:
+        scene = all_scenes[0]
+    form = form or experiment_form.blank_form(scene)
+    estimate = None
+    if scene is not None:
+        try:
+            estimate = _estimate_text(estimate_experiment(
+                session, experiment_form.experiment_body(
+                    {**form, "name": form.get("name") or "estimate",
+                     "prompts": form["prompts"] or {c.name: "x" for c in scene.categories[:1]}},
+                    scene), settings.max_experiment_jobs))
+        except (ValueError, ServiceError):
+            estimate = None
+    return page(request, "experiment_new.html", access, status_code=status_code,
+                title="New experiment", scenes=[presenters.scene_row(s) for s in all_scenes],
+                scene=scene, legend=presenters.legend(scene.categories) if scene else [],
+                base=experiment_form.BASE.name,
+                base_text=experiment_form.settings_text(experiment_form.BASE.changes),
+                choices=experiment_form.variant_choices(scene), form=form, error=error,
+                estimate=estimate, idempotency_key=str(uuid.uuid4()),
+                max_iterations=settings.max_iterations,
+                config={"estimate": "/app/experiments/estimate.json"})
+
+
+def _estimate_text(est: dict[str, Any]) -> dict[str, Any]:
+    """The estimate as the form shows it (and its script receives)."""
+    rows = []
+    for v in est["variants"]:
+        rate = v["seconds_per_iteration"]
+        rows.append({"variant": v["variant"], "jobs": v["jobs"], "seconds": v["seconds"],
+                     "source": v["source"],
+                     "text": (f'{v["variant"]}: about {presenters.duration_text(v["seconds"])} '
+                              f'({v["jobs"]} job{"" if v["jobs"] == 1 else "s"}, '
+                              f'{v["iterations"]} iterations at '
+                              f'{rate:.2f} s each, {v["source"]})')})
+    return {"seconds": est["seconds"], "jobs": est["jobs"], "variants": rows,
+            "total_text": (f'About {presenters.duration_text(est["seconds"])} for '
+                           f'{est["jobs"]} job{"" if est["jobs"] == 1 else "s"}, run one after '
+                           f'another'),
+            "measured_jobs": est["measured_jobs"]}
+
+
+@router.get("/experiments/new", response_class=HTMLResponse)
+def new_experiment_page(request: Request, access: AccessDep, settings: SettingsDep,
+                        session: SessionDep, scene: str | None = None) -> Response:
+    return _form_page(request, access, session, settings, scene)
+
+
+@router.get("/experiments/estimate.json")
+def experiment_estimate(request: Request, access: AccessDep, settings: SettingsDep,
+                        session: SessionDep) -> JSONResponse:
+    """The form's run-time estimate for its current values (the form's fields as the query)."""
+    shown = experiment_form.shown_form(request.query_params)
+    try:
+        scene = scenes.get_scene(session, shown["scene_id"])
+        if not any(v.strip() for v in shown["prompts"].values()):
+            shown["prompts"] = {c.name: "x" for c in scene.categories[:1]}
+        body = experiment_form.experiment_body({**shown, "name": shown["name"] or "estimate"},
+                                               scene)
+        est = estimate_experiment(session, body, settings.max_experiment_jobs)
+    except ServiceError as exc:
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code)
+    except ValueError as exc:
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+    return JSONResponse(_estimate_text(est), headers={"Cache-Control": "no-store"})
+
+
+@router.post("/experiments/new")
+async def create_experiment(request: Request, access: AccessDep, settings: SettingsDep,
+                            session: SessionDep) -> Response:
+    """The form, submitted through the same service function as ``POST /experiments``."""
+    form = await request.form()
+    shown = experiment_form.shown_form(form)
+    try:
+        scene = scenes.get_scene(session, shown["scene_id"])
+    except ServiceError as exc:
+        return await run_in_threadpool(_form_page, request, access, session, settings, None,
+                                       None, exc.detail, exc.status_code)
+    try:
+        body = ExperimentCreate(**experiment_form.experiment_body(shown, scene))
+        key = form.get("idempotency_key")
+        key = key.strip() if isinstance(key, str) and key.strip() else None
+        exp, _ = await run_in_threadpool(experiments.create_experiment, session, settings, body,
+                                         key)
+    except ServiceError as exc:
+        return await run_in_threadpool(_form_page, request, access, session, settings, scene.id,
+                                       shown, exc.detail, exc.status_code)
+    except ValueError as exc:  # pydantic's ValidationError included
+        errors = getattr(exc, "errors", None)
+        sentence = validation_sentence(errors()) if callable(errors) else str(exc)
+        return await run_in_threadpool(_form_page, request, access, session, settings, scene.id,
+                                       shown, sentence, 422)
+    return see_other(f"/app/experiments/{exp.id}")
+
+
 @router.get("/experiments/{experiment_id}", response_class=HTMLResponse)
 def experiment_page(experiment_id: str, request: Request, access: AccessDep,
                     settings: SettingsDep, session: SessionDep) -> Response:
@@ -90,12 +250,15 @@ def experiment_page(experiment_id: str, request: Request, access: AccessDep,
         view = experiments.experiment_view(session, exp)
         found = tables(session, settings.storage, exp)
     summary = experiment_summary(view)
+    shown = gallery(view)
     return page(request, "experiment.html", access, title=view["name"], exp=summary,
-                grid=_grid(summary),
-                table2=[[fmt(r.get(k)) for k, _ in TABLE2_SHOWN] for r in found.rows],
+                grid=_grid(summary), gallery=shown,
+                table2=[table2_cells(r) for r in found.rows],
                 table2_head=[label for _, label in TABLE2_SHOWN],
-                table_failures=found.body.get("failures", []), skipped=view["skipped"],
-                config={"status": f"/app/experiments/{view['id']}/status.json"})
+                table_failures=found.body.get("failures", []),
+                skipped=skipped_text(view["skipped"]),
+                config={"status": f"/app/experiments/{view['id']}/status.json",
+                        "gallery": shown["tiles"] if shown else []})
 
 
 @router.get("/experiments/{experiment_id}/status.json")

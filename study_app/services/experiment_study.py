@@ -6,6 +6,9 @@ settings across unrelated jobs.
 An experiment has at most one study: the first call creates it, every later call returns it and
 adds the pairs whose two jobs have succeeded since. A cell is one job, so a (comparison, run,
 seed) is one pair however often the endpoint is called.
+
+Such a study has catch trials unless the request says otherwise (``DEFAULT_CATCH_TRIALS``): a
+study of an experiment is what a paper reports, and its participants are screened by them.
 """
 from __future__ import annotations
 
@@ -22,6 +25,9 @@ from study_app.models import Comparison, Pair, Study
 from study_app.services.assets import asset_token
 from study_app.services.pairs import prompt_text, validate_comparison
 from study_app.services.studies import DEFAULT_CONSENT
+
+#: Catch trials per group of a study made from an experiment when the request names none.
+DEFAULT_CATCH_TRIALS = 2
 
 
 def _ready(pair: CellPair, storage: Storage) -> bool:
@@ -50,10 +56,12 @@ def _new_study(session: Session, experiment: Experiment, pairs: list[CellPair],
     if not comps:
         raise Invalid("the experiment has a single variant: a study needs a variant to compare "
                       "with the base")
+    catch_trials = (body.catch_trials if "catch_trials" in body.model_fields_set
+                    else DEFAULT_CATCH_TRIALS)
     return Study(
         name=body.name or experiment.name, title=body.title,
         consent_text=body.consent_text or DEFAULT_CONSENT, group_size=body.group_size,
-        groups_per_participant=body.groups_per_participant, catch_trials=body.catch_trials,
+        groups_per_participant=body.groups_per_participant, catch_trials=catch_trials,
         exclusion_enabled=body.exclusion.enabled,
         max_catch_failure_rate=body.exclusion.max_catch_failure_rate,
         completion_code=body.completion_code, comparisons=list(comps.values()))

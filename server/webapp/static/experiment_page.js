@@ -1,8 +1,15 @@
 // An experiment's page: polls its status JSON, updates the counts, the bars and every grid cell
-// in place; when the experiment finishes, reloads once so Table 2 and its picture appear.
+// in place; when the experiment finishes, reloads once so Table 2, its picture and the gallery
+// appear. The gallery shows the original (GET /scenes/{id}/mesh.glb) and each variant's result
+// (GET /jobs/{id}/result.glb) in the service's one viewer, all moving together while the box is
+// ticked.
+import { createViewer, linkViews } from '/app/lib/viewer.js';
+
 const POLL_MS = 1000;
 const cfg = JSON.parse(document.getElementById('page-config').textContent);
 const box = document.getElementById('experiment-status');
+const state = { ready: false, views: [], group: null };
+window.appGallery = state; // read by the browser test (readiness only)
 
 function update(s) {
   const status = box.querySelector('[data-role="status"]');
@@ -42,4 +49,25 @@ async function poll() {
   setTimeout(poll, POLL_MS);
 }
 
+async function startGallery() {
+  const tiles = cfg.gallery || [];
+  if (!tiles.length) return;
+  const statusEl = document.getElementById('viewer-status');
+  try {
+    state.views = await Promise.all(tiles.map((t) => createViewer(
+      document.querySelector(`#view-${CSS.escape(t.key)} canvas`), { url: t.url })));
+  } catch (err) {
+    statusEl.textContent = `Could not load the meshes: ${err.message}`;
+    return;
+  }
+  const sync = document.getElementById('sync');
+  state.group = linkViews(state.views, { enabled: () => sync.checked });
+  sync.addEventListener('change', () => { if (sync.checked) state.group.follow(state.views[0]); });
+  document.getElementById('reset-view').addEventListener('click', () => state.group.home());
+  statusEl.textContent = `Drag any view to orbit and scroll to zoom (keyboard: Shift+arrows orbit, arrows pan, + and - zoom); all ${state.views.length} views move together unless you untick the box.`;
+  state.ready = true;
+  document.body.dataset.galleryReady = '1';
+}
+
 if (box.dataset.terminal !== '1') setTimeout(poll, POLL_MS);
+startGallery();

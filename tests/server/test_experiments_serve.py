@@ -202,7 +202,7 @@ def test_study_from_experiment_pairs_once_and_table1(served):
     s, _, exp, _ = served
     c = s.client
     r = c.post(f"/experiments/{exp['id']}/study",
-               json={"group_size": 13, "groups_per_participant": 2})
+               json={"group_size": 13, "groups_per_participant": 2, "catch_trials": 0})
     assert r.status_code == 201, r.text
     study = r.json()
     assert [x["name"] for x in study["comparisons"]] == COMPARISONS

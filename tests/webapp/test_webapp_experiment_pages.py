@@ -92,10 +92,12 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
         # the page reloaded itself once at the end: Table 2 and its picture are there
         table2 = page.locator("#table2 tbody tr")
         expect(table2).to_have_count(4, timeout=30_000)   # each variant: scannet and all
-        shown = {tuple(r.locator("td").all_inner_texts()[:3]) for r in table2.all()}
-        assert shown == {(v, d, "1") for v in ("base", "rgb") for d in ("scannet", "all")}, shown
+        # the paper's layout: regulariser, sampling, mask, dataset, runs, score, sd, time, variant
+        shown = {(t[-1], t[3], t[4]) for t in (r.locator("td").all_inner_texts()
+                                               for r in table2.all())}
+        assert shown == {(v, d, "1") for v in ("base", "rgb") for d in ("ScanNet", "all")}, shown
         for r in table2.all():
-            score = r.locator("td").nth(3).inner_text()
+            score = r.locator("td").nth(5).inner_text()
             assert 0 < float(score) <= 1, score
         expect(page.locator("#variant-progress tr[data-variant='rgb'] [data-role='caption']")
                ).to_have_text("1 of 1 iterations")
@@ -141,16 +143,24 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
 
         # --- participants answer: the page's counts and Table 1 follow, without a reload ---
         page.evaluate("window.__sameDocument = 'yes'")
-        assert _answer(base, sid, "left") == 1
-        assert _answer(base, sid, "left") == 1
+        # the button's study has catch trials: each participant sees the pair and one catch
+        assert api["study_id"] and webapp_service.client.get(
+            f"/studies/{sid}").json()["catch_trials"] >= 1
+        assert _answer(base, sid, "left") == 2
+        assert _answer(base, sid, "left") == 2
         expect(counts.locator("[data-role='started']")).to_have_text("2", timeout=30_000)
         expect(counts.locator("[data-role='finished']")).to_have_text("2")
-        expect(counts.locator("[data-role='choices']")).to_have_text("2")
+        expect(counts.locator("[data-role='choices']")).to_have_text("4")   # catch ones too
         expect(pairs.first.locator("[data-role='judged']")).to_have_text("2")
+        # Table 1 leaves out a participant who failed the catch trial (answering "left" on
+        # every trial fails it when the stylised room is on the right): the API's count
+        res = webapp_service.client.get(f"/studies/{sid}/results").json()
+        n_all = res["table"][0]["cells"]["all"]["n"]
         all_row = page.locator("#table1 tbody tr", has_text="all")
-        expect(all_row.locator("td").nth(2)).to_have_text("2")
+        expect(all_row.locator("td").nth(2)).to_have_text(str(n_all))
         assert page.evaluate("window.__sameDocument") == "yes", "the page was reloaded"
-        expect(page.locator("#table1-picture")).not_to_have_attribute("src", picture_before)
+        if n_all:
+            expect(page.locator("#table1-picture")).not_to_have_attribute("src", picture_before)
         assert _natural_width(page, "#table1-picture") > 0, "Table 1's picture was not drawn"
         for label, name in (("Table 1 (results.csv)", "results.csv"),
                             ("Every choice (choices.csv)", "choices.csv"),
@@ -159,13 +169,13 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
                 page.get_by_role("link", name=label).click()
             assert dl.value.suggested_filename == f"study-{sid}-{name}"
             lines = list(csv.DictReader(io.StringIO(open(dl.value.path()).read())))
-            assert len(lines) == {"results.csv": 1, "choices.csv": 2, "participants.csv": 2}[name]
+            assert len(lines) == {"results.csv": 1, "choices.csv": 4, "participants.csv": 2}[name]
         _shoot(page, shot_dir, "study-answered")
 
         # --- the studies list --------------------------------------------------------------
         page.get_by_role("link", name="Studies", exact=True).click()
         listed = page.locator("#study-list tbody tr", has_text="tiny matrix")
-        expect(listed.locator("td")).to_have_text(["tiny matrix", "open", "1", "2", "2", "2"])
+        expect(listed.locator("td")).to_have_text(["tiny matrix", "open", "1", "2", "2", "4"])
         _shoot(page, shot_dir, "studies")
 
         # --- with the session but without the CSRF token: refused ----------------------------

@@ -194,6 +194,10 @@ class _Progress:
     def __call__(self, ev) -> None:
         if self.quiet:
             return
+        if getattr(ev, "iteration", 1) == 0:  # a phase starts: one line, no bar step
+            if not self.tty or ev.phase in ("exporting", "baking"):
+                log.info("%s%s", ev.phase, f" for {ev.category_name}" if ev.category_name else "")
+            return
         key = (ev.category_index, ev.category_name)
         if self.tty:
             from tqdm import tqdm

@@ -32,21 +32,42 @@ from .session import RunSession, configure_threads, normalize_vertices
 from .settings import StylizeSettings
 
 __all__ = ["stylize", "run_to_directory", "StylizeResult", "CategoryReport", "RunReport",
-           "ProgressEvent", "Cancelled", "PromptSpec", "normalize_vertices"]
+           "ProgressEvent", "PHASES", "Cancelled", "PromptSpec", "normalize_vertices"]
 
 
 class Cancelled(Exception):
     """Raised inside `stylize` when `should_cancel()` returned True."""
 
 
+#: The phases of a run, in order; "searching views" and "optimising" come once per category
+#: ("searching views" only with sampling="lasst"), "baking" only with bake_texture.
+PHASES = ("loading", "searching views", "optimising", "exporting", "baking")
+
+
 @dataclass(frozen=True)
 class ProgressEvent:
+    """One report of a run. An iteration's event has phase "optimising", `iteration` >= 1 and
+    the step's loss terms; the event that starts a phase has `iteration` 0 and `loss` NaN (a
+    caller that counts iterations skips events with `iteration == 0`)."""
+
     category_index: int      # 0-based
     category_count: int
     category_name: str
-    iteration: int           # 1-based, the step just finished
+    iteration: int           # 1-based, the step just finished; 0 when a phase starts
     iterations: int
-    loss: float
+    loss: float              # the total of the terms below
+    phase: str = "optimising"
+    semantic: float | None = None
+    forbidden: float | None = None
+    regularization: float | None = None
+
+    @property
+    def total(self) -> float:
+        return self.loss
+
+    @property
+    def starts_phase(self) -> bool:
+        return self.iteration == 0
 
 
 def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: StylizeSettings,
@@ -66,6 +87,13 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
         prompts, scene.categories(), whole_room=settings.mask == "none")
     configure_threads(settings)
     log = log or (lambda msg: None)
+
+    def phase(name: str, index: int = 0, count: int = 1, category: str = "") -> None:
+        if progress is not None:
+            progress(ProgressEvent(index, count, category, 0, settings.iterations, float("nan"),
+                                   phase=name))
+
+    phase("loading", 0, max(1, len(specs)) if settings.mask != "none" else 1)
     session = RunSession(scene, settings, clip)
     targets = run_targets(session, specs)
     colors = torch.from_numpy(scene.colors.astype(np.float32)).to(session.device)
@@ -75,14 +103,20 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
     for index, target in enumerate(targets):
         # categories run one after the other even when independent: on a CPU torch already
         # uses every core for one (docs/speed.md, "Independent categories")
+        if settings.sampling == "lasst":
+            phase("searching views", index, len(targets), target.name)
         run = CategoryRun(session, colors if in_turn else initial, target, index,
                           len(targets), log)
         try:
+            phase("optimising", index, len(targets), target.name)
             for it in range(settings.iterations):
                 losses = run.iteration(it)
                 if progress is not None:
-                    progress(ProgressEvent(index, len(targets), target.name, it + 1,
-                                           settings.iterations, losses["total"]))
+                    progress(ProgressEvent(
+                        index, len(targets), target.name, it + 1, settings.iterations,
+                        losses["total"], semantic=losses.get("semantic"),
+                        forbidden=losses.get("forbidden"),
+                        regularization=losses.get("regularization")))
                 if should_cancel is not None and should_cancel():
                     raise Cancelled(f"cancelled during '{target.name}' at iteration {it + 1}")
             final, report = run.finish()
@@ -132,13 +166,30 @@ def run_to_directory(scene: Scene, prompts: dict[str, str] | list[PromptSpec],
     specs = prompts if isinstance(prompts, list) else resolve_prompts(
         prompts, scene.categories(), whole_room=settings.mask == "none")
     result = stylize(scene, specs, settings, clip, progress, should_cancel, log)
+    log = log or (lambda msg: None)
+    count = len(result.categories) or 1
+
+    def phase(name: str) -> None:
+        if progress is not None:
+            progress(ProgressEvent(count - 1, count, "", 0, settings.iterations, float("nan"),
+                                   phase=name))
+
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     try:
+        phase("exporting")
         report = write_outputs(result, tmp).to_json()
+        formats_left = [f for f in extra if f != "obj"]
         extra_files = [p.name for p in write_result_files(
-            tmp, result.scene, result.colors, [f for f in extra if f != "obj"],
-            bake_texture=bake_texture)]
+            tmp, result.scene, result.colors, formats_left)]
+        if bake_texture:
+            phase("baking")
+            # the atlas and the bake take minutes on a real scan: say so before they start
+            log(f"baking the colours into a texture ({len(result.scene.faces)} faces"
+                f"{'' if result.scene.texture is not None else ', a new UV atlas first'}); "
+                "this can take a few minutes")
+            extra_files += [p.name for p in write_result_files(
+                tmp, result.scene, result.colors, [], bake_texture=True)]
         _give_default_modes(tmp)
         if not out_dir.exists():
             os.rename(tmp, out_dir)

@@ -39,6 +39,7 @@ from server.core.scene_files import load_scene_for_job
 from server.core.settings import Settings, get_settings
 from server.core.storage import EXPORT_FORMATS, RESULT_FILES, Storage
 from worker.app import celery_app
+from worker.progress import LossHistory, RunClock
 
 log = logging.getLogger("lasst.worker")
 
@@ -171,21 +172,44 @@ class JobMonitor(threading.Thread):
         self._latest: dict[str, Any] | None = None
         self._written: dict[str, Any] | None = None
         self._last_write = 0.0
+        self.losses = LossHistory()
+        self.clock = RunClock()
+        self._losses_written: tuple[int, int] | None = None
         self._halt = threading.Event()
         self.cancel = threading.Event()
         self.lost = False
         self.timed_out = False
 
-    # called by the pipeline every iteration (cheap: no I/O here)
+    # called by the pipeline every iteration and when a phase starts (cheap: no I/O here)
     def on_progress(self, ev) -> None:
-        self._latest = {
-            "category_index": int(ev.category_index) + 1,
-            "category_count": int(ev.category_count),
-            "category_name": str(ev.category_name)[:64],
-            "iteration": int(ev.iteration),
-            "iterations": int(ev.iterations),
-            "loss": float(ev.loss) if ev.loss == ev.loss else None,
-        }
+        phase = getattr(ev, "phase", "optimising")
+        index = int(ev.category_index) + 1
+        latest = dict(self._latest or {})
+        latest.update(category_index=index, category_count=int(ev.category_count),
+                      iterations=int(ev.iterations), phase=phase)
+        if ev.category_name:
+            latest["category_name"] = str(ev.category_name)[:64]
+        if ev.iteration == 0:
+            self.clock.enter(phase, index)
+            if phase in ("searching views", "optimising"):
+                latest.update(iteration=0, loss=None)
+                self.losses.start(index - 1, str(ev.category_name)[:64])
+        else:
+            self.clock.iteration(index)
+            latest.update(iteration=int(ev.iteration),
+                          loss=float(ev.loss) if ev.loss == ev.loss else None)
+            self.losses.add(index - 1, str(ev.category_name)[:64], int(ev.iteration), {
+                "semantic": getattr(ev, "semantic", None),
+                "forbidden": getattr(ev, "forbidden", None),
+                "regularization": getattr(ev, "regularization", None), "total": ev.loss})
+        self._latest = latest
+
+    def _losses_if_changed(self) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        versions = (self.losses.version, self.clock.version)
+        if versions == self._losses_written:
+            return None
+        self._losses_written = versions
+        return self.losses.snapshot(), self.clock.snapshot()
 
     def should_cancel(self) -> bool:
         return self.cancel.is_set()
@@ -205,7 +229,8 @@ class JobMonitor(threading.Thread):
         now = time.monotonic()
         with session_scope() as session:
             if latest != self._written or now - self._last_write >= self.heartbeat_every:
-                owned, cancel = lifecycle.heartbeat(session, self.claim, latest)
+                owned, cancel = lifecycle.heartbeat(session, self.claim, latest,
+                                                    losses=self._losses_if_changed())
                 self._written = latest
                 self._last_write = now
                 if not owned:
@@ -221,6 +246,15 @@ class JobMonitor(threading.Thread):
         self._halt.set()
         if self.is_alive():
             self.join(timeout=10)
+        if self.lost or self._losses_written == (self.losses.version, self.clock.version):
+            return
+        try:  # the curve's last iterations, before the final status is recorded
+            snapshot = self._losses_if_changed()
+            if snapshot is not None:
+                with session_scope() as session:
+                    lifecycle.record_losses(session, self.claim, *snapshot)
+        except Exception as exc:  # noqa: BLE001 - the curve is a view; the result stands
+            log.warning("job %s: loss curve write failed: %s", self.job_id, exc)
 
     @property
     def last_progress(self) -> dict[str, Any] | None:

@@ -271,7 +271,8 @@ def run_experiment(exp: LocalExperiment, out_dir: str | Path, clip, *,
                 try:
                     report = run_to_directory(local.for_mask(job.settings.mask),
                                               dict(job.prompts), job.settings, clip, directory,
-                                              progress=lambda ev: bar.update(1))
+                                              progress=lambda ev: bar.update(
+                                                  0 if ev.starts_phase else 1))
                     write_json(directory / JOB_FILE,
                                dict(job.to_dict(), job_id=jid, model_id=clip.model_id))
                     ran.append(jid)

@@ -30,7 +30,7 @@ from lasst.report import RunReport
 from server.core import queue
 from server.core.db import utcnow
 from server.core.errors import Conflict, Unavailable
-from server.core.models import TERMINAL_STATUSES, Job, WorkerProcess, new_id
+from server.core.models import TERMINAL_STATUSES, Job, JobLosses, WorkerProcess, new_id
 from server.core.rows import get_job
 from server.core.schemas import JobStored
 from server.core.settings import Settings
@@ -270,11 +270,14 @@ def claim(session: Session, settings: Settings, job_id: str, worker: str) -> Cla
         .values(status="running", attempts=Job.attempts + 1, worker=worker,
                 clip_model=settings.clip_model, started_at=now, heartbeat_at=now,
                 finished_at=None, error=None, iteration=None, loss=None, category_index=None,
-                category_name=None)
+                category_name=None, phase="loading")
     )
-    session.commit()
     if res.rowcount != 1:
+        session.commit()
         return None
+    # an earlier attempt's curve is not this one's
+    session.execute(delete(JobLosses).where(JobLosses.job_id == job_id))
+    session.commit()
     job = get_job(session, job_id)
     return Claim(job=job, attempt=job.attempts)
 
@@ -283,17 +286,45 @@ def _owned(claim: Claim):
     return (Job.id == claim.job.id, Job.attempts == claim.attempt, Job.status == "running")
 
 
-def heartbeat(session: Session, claim: Claim, progress: dict[str, Any] | None = None
+def heartbeat(session: Session, claim: Claim, progress: dict[str, Any] | None = None,
+              losses: tuple[dict[str, Any], dict[str, Any]] | None = None
               ) -> tuple[bool, bool]:
-    """Write progress + heartbeat; returns (still_owned, cancel_requested)."""
+    """Write progress + heartbeat (and, given, the loss curve and the estimate's clock, in the
+    same transaction); returns (still_owned, cancel_requested)."""
     values: dict[str, Any] = {"heartbeat_at": utcnow()}
     if progress:
         values.update(progress)
     res = session.execute(update(Job).where(*_owned(claim)).values(**values))
-    session.commit()
     if res.rowcount != 1:
+        session.rollback()
         return False, True
+    if losses is not None:
+        _write_losses(session, claim, *losses)
+    session.commit()
     return True, cancel_requested(session, claim.job.id)
+
+
+def record_losses(session: Session, claim: Claim, history: dict[str, Any],
+                  clock: dict[str, Any]) -> bool:
+    """The owned run's loss curve and clock, written once more before its final status."""
+    owned = session.scalar(select(func.count()).select_from(Job).where(*_owned(claim)))
+    if not owned:
+        return False
+    _write_losses(session, claim, history, clock)
+    session.commit()
+    return True
+
+
+def _write_losses(session: Session, claim: Claim, history: dict[str, Any],
+                  clock: dict[str, Any]) -> None:
+    # one row per job, only ever written by its owning attempt: update, else insert
+    values = {"attempt": claim.attempt, "history": history, "clock": clock,
+              "updated_at": utcnow()}
+    res = session.execute(update(JobLosses).where(JobLosses.job_id == claim.job.id)
+                          .values(**values))
+    if res.rowcount == 0:
+        session.add(JobLosses(job_id=claim.job.id, **values))
+        session.flush()
 
 
 def cancel_requested(session: Session, job_id: str) -> bool:

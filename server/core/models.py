@@ -98,6 +98,8 @@ class Job(Base):
     iteration: Mapped[int | None] = mapped_column(Integer, nullable=True)
     iterations: Mapped[int | None] = mapped_column(Integer, nullable=True)
     loss: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # What the run is doing: one of lasst.pipeline.PHASES (null before the worker starts it).
+    phase: Mapped[str | None] = mapped_column(String(32), nullable=True)
 
     timings: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     clip_score: Mapped[float | None] = mapped_column(Float, nullable=True)
@@ -117,6 +119,26 @@ class Job(Base):
     finished_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
     scene: Mapped[Scene] = relationship(back_populates="jobs")
+
+
+class JobLosses(Base):
+    """A job's loss curve (per category: iterations and each term, thinned to a few hundred
+    points) and the clock its time estimate reads, written by its worker with the progress.
+
+    Its own row, not columns of ``jobs``: lists and polls of jobs never read the curve, and the
+    page that draws it reads one row by key.
+    """
+
+    __tablename__ = "job_losses"
+
+    job_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("jobs.id", ondelete="CASCADE"), primary_key=True)
+    attempt: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    # {"categories": [{"name", "iterations", "semantic", "forbidden", "regularization", "total"}]}
+    history: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
+    # {"phase_started_at": iso, "optimise_s", "iterations_timed", "search_s": [...]}
+    clock: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
+    updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
 
 
 # --- experiments: a matrix of runs x variants x seeds expanded into jobs -----------------------

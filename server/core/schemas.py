@@ -64,6 +64,7 @@ class JobStored(BaseModel):
     iteration: int | None
     iterations: int | None
     loss: float | None
+    phase: str | None = None
     timings: dict[str, Any] | None
     clip_score: float | None
     error: str | None

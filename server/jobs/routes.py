@@ -13,7 +13,7 @@ from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES
 from server.core.text import JobIdPath, SceneIdQuery
 from server.core.viewer_mesh import accepts_gzip, gz_response
 from server.jobs import service
-from server.jobs.schemas import JobCreate, JobList, JobPublic
+from server.jobs.schemas import JobCreate, JobList, JobLosses, JobPublic
 
 router = APIRouter()
 
@@ -46,6 +46,14 @@ def list_jobs(
 @router.get("/jobs/{job_id}", response_model=JobPublic, tags=["jobs"])
 def get_job(job_id: JobIdPath, session: SessionDep):
     return JobPublic.from_stored(service.get_job(session, job_id))
+
+
+@router.get("/jobs/{job_id}/losses", response_model=JobLosses, tags=["jobs"])
+def get_losses(job_id: JobIdPath, session: SessionDep, response: Response):
+    """The loss curve so far: per category, its iterations and the semantic, forbidden,
+    regularisation and total loss at each (thinned to at most 500 points per category)."""
+    response.headers["Cache-Control"] = "no-store"
+    return service.get_losses(session, job_id)
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=JobPublic, tags=["jobs"],

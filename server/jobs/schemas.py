@@ -97,6 +97,9 @@ class JobPublic(BaseModel):
     id: str
     scene_id: str
     status: JobStatus
+    phase: str | None = Field(
+        default=None, description='what the run is doing: "loading", "searching views", '
+        '"optimising", "exporting" or "baking" (null before a worker starts it)')
     prompts: dict[str, str]
     forbidden: list[str]
     settings: dict[str, Any] = Field(description="every StylizeSettings value the job runs with")
@@ -123,6 +126,22 @@ class JobPublic(BaseModel):
             results = {name: f"/jobs/{j.id}/{name}" for name in RESULT_FILES}
         return cls(**shared_fields(j, cls), progress=JobProgress(**shared_fields(j, JobProgress)),
                    results=results)
+
+
+class CategoryLosses(BaseModel):
+    name: str = Field(description="the category (NYU40 name), or room with mask=none")
+    iterations: list[int] = Field(description="1-based iterations the values below belong to")
+    semantic: list[float | None]
+    forbidden: list[float | None]
+    regularization: list[float | None]
+    total: list[float | None]
+
+
+class JobLosses(BaseModel):
+    """A job's loss curve per category, in the order they run; evenly thinned to at most 500
+    points per category (the latest iteration is always the last point)."""
+
+    categories: list[CategoryLosses]
 
 
 class JobList(BaseModel):

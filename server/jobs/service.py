@@ -8,13 +8,14 @@ import hashlib
 import json
 from typing import Any
 
+from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.core import lifecycle
 from server.core.errors import Conflict, Gone, Invalid, Unavailable, not_found
 from server.core.job_settings import check_job_memory, full_settings
-from server.core.models import Job
+from server.core.models import Job, JobLosses
 from server.core.prompt_tokens import check_prompts_fit
 from server.core.rows import by_idempotency_key, commit_or_existing, get_job, get_scene, page
 from server.core.scene_files import PREDICTED_MISSING
@@ -24,7 +25,7 @@ from server.core.storage import RESULT_FILES, Storage
 from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
 from server.jobs.schemas import JobCreate
 
-__all__ = ["delete_job", "get_job", "list_jobs", "result_glb_gz_key", "result_key", "submit_job"]
+__all__ = ["delete_job", "get_job", "get_losses", "get_run_clock", "list_jobs", "result_glb_gz_key", "result_key", "submit_job"]
 
 #: Why a job or scene a study shows cannot be deleted: the study's assets are the job's own
 #: result files (not copies), so deleting them would break the study's pages and its export.
@@ -124,6 +125,18 @@ def submit_job(session: Session, settings: Settings, body: JobCreate,
 def list_jobs(session: Session, limit: int, offset: int, status: str | None = None,
               scene_id: str | None = None):
     return page(session, Job, JobStored, limit, offset, status=status, scene_id=scene_id)
+
+
+def get_losses(session: Session, job_id: str) -> dict[str, Any]:
+    """The job's loss curve (``{"categories": [...]}``; empty before its first iteration)."""
+    get_job(session, job_id)
+    history = session.scalar(select(JobLosses.history).where(JobLosses.job_id == job_id))
+    return history or {"categories": []}
+
+
+def get_run_clock(session: Session, job_id: str) -> dict[str, Any] | None:
+    """Where the running job's time went (``worker.progress.RunClock.snapshot``), or None."""
+    return session.scalar(select(JobLosses.clock).where(JobLosses.job_id == job_id))
 
 
 def result_key(storage: Storage, job: JobStored, name: str) -> str:

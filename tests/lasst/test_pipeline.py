@@ -76,7 +76,15 @@ def test_two_categories_in_sequence(small_room, tiny_clip):
     res = stylize(small_room, {"floor": "wooden floor", "sofa": "leather sofa"},
                   _settings(ratio_min=0.02), tiny_clip, progress=events.append)
     assert [c.name for c in res.categories] == ["floor", "sofa"]
-    assert len(events) == 6 and events[-1].category_index == 1 and events[-1].iteration == 3
+    steps = [e for e in events if not e.starts_phase]
+    assert len(steps) == 6 and steps[-1].category_index == 1 and steps[-1].iteration == 3
+    # a phase event where each phase starts, per category for the search and the optimisation
+    assert [(e.phase, e.category_name) for e in events if e.starts_phase] == [
+        ("loading", ""), ("searching views", "floor"), ("optimising", "floor"),
+        ("searching views", "sofa"), ("optimising", "sofa")]
+    for e in steps:
+        assert e.phase == "optimising" and e.total == e.loss
+        assert abs(e.semantic + e.forbidden + e.regularization - e.loss) < 1e-4
     changed = np.abs(res.colors - small_room.colors).max(axis=1) > 0
     labels = small_room.labels[changed]
     assert set(np.unique(labels)) <= {2, 6} and {2, 6} <= set(np.unique(labels))

@@ -1,0 +1,102 @@
+"""``static/loss_chart.js`` in Chromium: one line per term and category, a legend entry per
+term, axes with labels, a gap where a value is missing, a redraw that replaces the chart, and an
+empty chart (no iteration yet) that still draws its axes."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from lasst_server_testlib import free_port
+from test_study_browser import CHROMIUM, CHROMIUM_ARGS, _need_browser
+
+pytestmark = pytest.mark.browser
+
+STATIC = Path(__file__).resolve().parents[2] / "static"
+
+LOSSES = {"categories": [
+    {"name": "floor", "iterations": [1, 2, 3, 4],
+     "semantic": [-0.5, -0.6, -0.7, -0.75], "forbidden": [0.2, 0.19, 0.18, 0.18],
+     "regularization": [0.0, 0.01, None, 0.02], "total": [-0.3, -0.4, -0.52, -0.55]},
+    {"name": "wall", "iterations": [1, 3, 5],
+     "semantic": [-0.4, -0.55, -0.65], "forbidden": [0.21, 0.2, 0.2],
+     "regularization": [0.0, 0.01, 0.015], "total": [-0.19, -0.34, -0.435]},
+]}
+
+
+@pytest.fixture(scope="module")
+def static_server():
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "http.server", str(port), "--bind", "127.0.0.1",
+                             "--directory", str(STATIC)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                httpx.get(f"{url}/loss_chart.js", timeout=1).raise_for_status()
+                break
+            except httpx.HTTPError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+        yield url
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def test_loss_chart_draws_terms_categories_and_legend(static_server):
+    _need_browser()
+    from playwright.sync_api import sync_playwright
+
+    errors: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(f"{static_server}/shared/")  # any page of the origin
+            out = page.evaluate("""async (losses) => {
+              const { drawLossChart } = await import('/loss_chart.js');
+              document.body.innerHTML = '<div id="c" style="width:600px"></div>';
+              const c = document.getElementById('c');
+              const first = drawLossChart(c, losses);
+              const svg = c.querySelector('svg');
+              const lines = [...svg.querySelectorAll('polyline')].map((l) => [l.dataset.term, l.getAttribute('points').split(' ').length]);
+              const dots = [...svg.querySelectorAll('circle')].map((d) => d.dataset.term);
+              const legend = [...svg.querySelectorAll('.legend text')].map((t) => t.textContent);
+              const text = [...svg.querySelectorAll('.axes text')].map((t) => t.textContent);
+              const width = svg.getBoundingClientRect().width;
+              const again = drawLossChart(c, losses, { terms: ['total'], category: 'wall' });
+              const after = c.querySelectorAll('svg').length;
+              const totalLines = c.querySelectorAll('polyline[data-term="total"]').length;
+              const otherLines = c.querySelectorAll('polyline:not([data-term="total"])').length;
+              const empty = drawLossChart(c, { categories: [] });
+              return { first: first.points, lines, dots, legend, text, width, again: again.points,
+                       after, totalLines, otherLines, empty: empty.points,
+                       emptyLabel: c.querySelector('svg').getAttribute('aria-label'),
+                       role: c.querySelector('svg').getAttribute('role') };
+            }""", LOSSES)
+        finally:
+            browser.close()
+    assert not errors, errors
+    # 7 points per term, less the one missing regularisation value
+    assert out["first"] == {"semantic": 7, "forbidden": 7, "regularization": 6}
+    # floor's regularisation is split by the gap into a 2-point line and a lone point
+    assert sorted(out["lines"]) == sorted([
+        ["semantic", 4], ["semantic", 3], ["forbidden", 4], ["forbidden", 3],
+        ["regularization", 2], ["regularization", 3]])
+    assert out["dots"] == ["regularization"]
+    assert out["legend"] == ["semantic", "forbidden", "regularisation"]
+    assert "floor" in out["text"] and "wall" in out["text"] and "iteration" in out["text"]
+    assert 0 < out["width"] <= 640
+    assert out["again"] == {"total": 3}
+    assert out["after"] == 1 and out["totalLines"] == 1 and out["otherLines"] == 0
+    assert out["empty"] == {"semantic": 0, "forbidden": 0, "regularization": 0}
+    assert "no iteration yet" in out["emptyLabel"] and out["role"] == "img"

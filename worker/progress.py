@@ -1,0 +1,128 @@
+"""What a running job's monitor keeps between its writes: the loss curve, thinned, and the clock
+of the time estimate. Both are fed by the pipeline's progress events (every iteration, so no
+I/O here) and read by the monitor when it writes the job's progress.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import math
+import time
+from typing import Any
+
+#: At most this many points per category are kept: a 700-iteration run keeps every iteration,
+#: a longer one every second, fourth, ... (the page draws a few hundred pixels anyway).
+MAX_POINTS = 500
+TERMS = ("semantic", "forbidden", "regularization", "total")
+
+
+def _finite(x: Any) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return round(x, 6) if math.isfinite(x) else None
+
+
+class LossHistory:
+    """Per category: the iterations kept and each loss term at them.
+
+    Iteration 1 and every ``stride``-th after it are kept; when more than ``max_points`` are
+    kept, every other one is dropped and the stride doubles, so the kept iterations stay evenly
+    spaced. The latest iteration is always shown, kept or not.
+    """
+
+    def __init__(self, max_points: int = MAX_POINTS) -> None:
+        if max_points < 2:
+            raise ValueError(f"max_points must be at least 2, got {max_points}")
+        self.max_points = max_points
+        self.categories: list[dict[str, Any]] = []
+        self.version = 0
+
+    def _category(self, index: int, name: str) -> dict[str, Any]:
+        while len(self.categories) <= index:
+            self.categories.append({"name": "", "stride": 1, "iterations": [],
+                                    **{t: [] for t in TERMS}, "last": None})
+        cat = self.categories[index]
+        if name and not cat["name"]:
+            cat["name"] = name
+        return cat
+
+    def start(self, index: int, name: str) -> None:
+        """A category's phase began (its curve is shown, empty, from now on)."""
+        self._category(index, name)
+        self.version += 1
+
+    def add(self, index: int, name: str, iteration: int, terms: dict[str, Any]) -> None:
+        cat = self._category(index, name)
+        point = (int(iteration), *(_finite(terms.get(t)) for t in TERMS))
+        cat["last"] = point
+        self.version += 1
+        if (point[0] - 1) % cat["stride"]:
+            return
+        cat["iterations"].append(point[0])
+        for t, v in zip(TERMS, point[1:]):
+            cat[t].append(v)
+        if len(cat["iterations"]) > self.max_points:
+            for key in ("iterations", *TERMS):
+                cat[key] = cat[key][::2]
+            cat["stride"] *= 2
+
+    def snapshot(self) -> dict[str, Any]:
+        """``{"categories": [{"name", "iterations", "semantic", ..., "total"}]}`` (JSON-able)."""
+        out = []
+        for cat in self.categories:
+            entry = {"name": cat["name"], "iterations": list(cat["iterations"]),
+                     **{t: list(cat[t]) for t in TERMS}}
+            last = cat["last"]
+            if last is not None and (not entry["iterations"] or entry["iterations"][-1] != last[0]):
+                entry["iterations"].append(last[0])
+                for t, v in zip(TERMS, last[1:]):
+                    entry[t].append(v)
+            out.append(entry)
+        return {"categories": out}
+
+
+class RunClock:
+    """Where the run's time went, for an estimate that a view search cannot raise: seconds spent
+    optimising and the iterations they ran (the rate), each finished view search's seconds, and
+    when the current phase began."""
+
+    def __init__(self) -> None:
+        self.phase: str | None = None
+        self.category_index = 0  # 1-based, as the job row has it
+        self._phase_t = time.monotonic()
+        self._phase_wall = dt.datetime.now(dt.timezone.utc)
+        self.optimise_s = 0.0
+        self.iterations_timed = 0
+        self._optimise_open = 0.0  # this optimising phase's seconds up to its latest iteration
+        self._phase_iterations = 0
+        self.search_s: list[float] = []
+        self.version = 0
+
+    def enter(self, phase: str, category_index: int) -> None:
+        now = time.monotonic()
+        if self.phase == "searching views":
+            self.search_s.append(round(now - self._phase_t, 3))
+        elif self.phase == "optimising":
+            self._close_optimising()
+        self.phase, self.category_index = phase, category_index
+        self._phase_t, self._phase_wall = now, dt.datetime.now(dt.timezone.utc)
+        self.version += 1
+
+    def iteration(self, category_index: int) -> None:
+        if self.phase != "optimising" or category_index != self.category_index:
+            self.enter("optimising", category_index)
+        self._optimise_open = time.monotonic() - self._phase_t
+        self._phase_iterations += 1
+        self.version += 1
+
+    def _close_optimising(self) -> None:
+        self.optimise_s += self._optimise_open
+        self.iterations_timed += self._phase_iterations
+        self._optimise_open, self._phase_iterations = 0.0, 0
+
+    def snapshot(self) -> dict[str, Any]:
+        return {"phase": self.phase, "category_index": self.category_index,
+                "phase_started_at": self._phase_wall.isoformat(),
+                "optimise_s": round(self.optimise_s + self._optimise_open, 4),
+                "iterations_timed": self.iterations_timed + self._phase_iterations,
+                "search_s": list(self.search_s)}

@@ -7,7 +7,7 @@ the new-experiment form, sees a prompt per category of the chosen scene and the 
 follow the form (the whole-room mask=none slower per iteration than the base), is refused a
 125-word prompt with CLIP's token limit named, then starts base + two variants. On the
 experiment's page: the variants in synced 3D (dragging one view moves the others), Table 2 in the
-paper's layout (the CSV's rows, in its order), and the study button, whose study has catch
+paper's layout (the CSV's rows, in its order), each variant's loss curve, and the study button, whose study has catch
 trials. Once jobs have finished, the estimate is from their measured rates. Pages are
 photographed at 1280x800 and 390x844 (no horizontal overflow, no console error).
 """
@@ -126,7 +126,7 @@ def test_experiment_from_the_web_app(webapp_service, shot_dir, tmp_path):  # noq
         for v in ("mask=none", "regularization=rgb"):
             form.get_by_role("checkbox", name=v).check()
         page.get_by_label("Seeds").fill("0")
-        page.get_by_label("Iterations per category").fill("1")
+        page.get_by_label("Iterations per category").fill("3")
         page.get_by_label("Other settings", exact=False).fill(
             "\n".join(f"{k} = {str(v).lower() if isinstance(v, bool) else v}"
                       for k, v in OPTIONS.items()))
@@ -141,7 +141,7 @@ def test_experiment_from_the_web_app(webapp_service, shot_dir, tmp_path):  # noq
                                                     "regularization": "hsv"}
         assert made["spec"]["runs"] == [{"scene_id": plain["id"],
                                          "prompts": {"floor": "wooden floor"}}]
-        assert made["spec"]["iterations"] == 1 and made["spec"]["seeds"] == [0]
+        assert made["spec"]["iterations"] == 3 and made["spec"]["seeds"] == [0]
         assert made["spec"]["options"]["image_size"] == OPTIONS["image_size"]
         assert made["jobs"] == 3
 
@@ -155,13 +155,23 @@ def test_experiment_from_the_web_app(webapp_service, shot_dir, tmp_path):  # noq
         expect(tiles.locator("figcaption")).to_have_text(
             ["Original", "base", "mask=none", "regularization=rgb"])
         expect(page.locator("p.skipped")).to_have_count(0)     # nothing skipped, nothing said
+        # --- each variant's loss curve (drawn before the drag: the page settles first) ------
+        page.wait_for_selector("body[data-losses-ready='1']")
+        for i, variant in enumerate(("base", "mask=none", "regularization=rgb"), 1):
+            chart = tiles.nth(i).locator("svg.loss-chart")
+            expect(chart).to_have_attribute("aria-label", f"Loss per iteration of {variant}")
+            line = chart.locator("polyline[data-term='semantic']")
+            expect(line).to_have_count(1)
+            assert len(line.get_attribute("points").split()) == 3, line.get_attribute("points")
+
         canvases = [tiles.nth(i).locator("canvas") for i in range(4)]
         shots = [c.screenshot() for c in canvases]
         assert len(set(shots)) == 4, "two views drew the same picture"
+        canvases[0].scroll_into_view_if_needed()   # the mouse drags what is on the screen
         _drag(page, "#view-original canvas", 120, 25)
         page.wait_for_timeout(200)
-        for i, (c, before_png) in enumerate(zip(canvases, shots)):
-            assert c.screenshot() != before_png, f"view {i} did not follow the dragged view"
+        moved = [c.screenshot() != before_png for c, before_png in zip(canvases, shots)]
+        assert all(moved), f"views that moved with the drag: {moved}"
         page.get_by_role("button", name="Reset view").click()
 
         head = page.locator("#table2 thead th").all_inner_texts()

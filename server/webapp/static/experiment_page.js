@@ -2,8 +2,9 @@
 // in place; when the experiment finishes, reloads once so Table 2, its picture and the gallery
 // appear. The gallery shows the original (GET /scenes/{id}/mesh.glb) and each variant's result
 // (GET /jobs/{id}/result.glb) in the service's one viewer, all moving together while the box is
-// ticked.
+// ticked; under each result its loss curve (GET /jobs/{id}/losses, drawn by loss_chart.js).
 import { createViewer, linkViews } from '/app/lib/viewer.js';
+import { drawLossChart } from '/app/lib/loss_chart.js';
 
 const POLL_MS = 1000;
 const cfg = JSON.parse(document.getElementById('page-config').textContent);
@@ -69,5 +70,21 @@ async function startGallery() {
   document.body.dataset.galleryReady = '1';
 }
 
+async function drawLosses() {
+  const boxes = [...document.querySelectorAll('#gallery .loss-box[data-job]')];
+  await Promise.all(boxes.map(async (el) => {
+    try {
+      const res = await fetch(`/jobs/${encodeURIComponent(el.dataset.job)}/losses`, { credentials: 'same-origin', cache: 'no-store' });
+      if (!res.ok) throw new Error(`HTTP ${res.status}`);
+      el.replaceChildren();
+      drawLossChart(el, await res.json(), { title: `Loss per iteration of ${el.dataset.label}`, height: 200 });
+    } catch (err) {
+      el.textContent = `No loss curve: ${err.message}`;
+    }
+  }));
+  document.body.dataset.lossesReady = '1';
+}
+
 if (box.dataset.terminal !== '1') setTimeout(poll, POLL_MS);
 startGallery();
+drawLosses();

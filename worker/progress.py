@@ -96,21 +96,27 @@ class RunClock:
         self._optimise_open = 0.0  # this optimising phase's seconds up to its latest iteration
         self._phase_iterations = 0
         self.search_s: list[float] = []
+        # every phase so far: [phase, category index (1-based), category name, seconds or None
+        # for the current one]; the page lists them
+        self.phases: list[list[Any]] = []
         self.version = 0
 
-    def enter(self, phase: str, category_index: int) -> None:
+    def enter(self, phase: str, category_index: int, category_name: str = "") -> None:
         now = time.monotonic()
         if self.phase == "searching views":
             self.search_s.append(round(now - self._phase_t, 3))
         elif self.phase == "optimising":
             self._close_optimising()
+        if self.phases:
+            self.phases[-1][3] = round(now - self._phase_t, 3)
+        self.phases.append([phase, category_index, category_name, None])
         self.phase, self.category_index = phase, category_index
         self._phase_t, self._phase_wall = now, dt.datetime.now(dt.timezone.utc)
         self.version += 1
 
-    def iteration(self, category_index: int) -> None:
+    def iteration(self, category_index: int, category_name: str = "") -> None:
         if self.phase != "optimising" or category_index != self.category_index:
-            self.enter("optimising", category_index)
+            self.enter("optimising", category_index, category_name)
         self._optimise_open = time.monotonic() - self._phase_t
         self._phase_iterations += 1
         self.version += 1
@@ -125,4 +131,5 @@ class RunClock:
                 "phase_started_at": self._phase_wall.isoformat(),
                 "optimise_s": round(self.optimise_s + self._optimise_open, 4),
                 "iterations_timed": self.iterations_timed + self._phase_iterations,
-                "search_s": list(self.search_s)}
+                "search_s": list(self.search_s),
+                "phases": [list(p) for p in self.phases[-64:]]}

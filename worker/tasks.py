@@ -175,6 +175,8 @@ class JobMonitor(threading.Thread):
         self.losses = LossHistory()
         self.clock = RunClock()
         self._losses_written: tuple[int, int] | None = None
+        self._pending_versions: tuple[int, int] | None = None
+        self._lock = threading.Lock()
         self._halt = threading.Event()
         self.cancel = threading.Event()
         self.lost = False
@@ -182,6 +184,11 @@ class JobMonitor(threading.Thread):
 
     # called by the pipeline every iteration and when a phase starts (cheap: no I/O here)
     def on_progress(self, ev) -> None:
+        # under the lock: a write sees the row's progress and the clock of the same moment
+        with self._lock:
+            self._on_progress(ev)
+
+    def _on_progress(self, ev) -> None:
         phase = getattr(ev, "phase", "optimising")
         index = int(ev.category_index) + 1
         latest = dict(self._latest or {})
@@ -190,12 +197,12 @@ class JobMonitor(threading.Thread):
         if ev.category_name:
             latest["category_name"] = str(ev.category_name)[:64]
         if ev.iteration == 0:
-            self.clock.enter(phase, index)
+            self.clock.enter(phase, index, str(ev.category_name)[:64])
             if phase in ("searching views", "optimising"):
                 latest.update(iteration=0, loss=None)
                 self.losses.start(index - 1, str(ev.category_name)[:64])
         else:
-            self.clock.iteration(index)
+            self.clock.iteration(index, str(ev.category_name)[:64])
             latest.update(iteration=int(ev.iteration),
                           loss=float(ev.loss) if ev.loss == ev.loss else None)
             self.losses.add(index - 1, str(ev.category_name)[:64], int(ev.iteration), {
@@ -205,10 +212,12 @@ class JobMonitor(threading.Thread):
         self._latest = latest
 
     def _losses_if_changed(self) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        """The curve and the clock, when they changed since the last write (call under the
+        lock; ``_pending_versions`` become the written ones once the write succeeded)."""
         versions = (self.losses.version, self.clock.version)
         if versions == self._losses_written:
             return None
-        self._losses_written = versions
+        self._pending_versions = versions
         return self.losses.snapshot(), self.clock.snapshot()
 
     def should_cancel(self) -> bool:
@@ -225,12 +234,16 @@ class JobMonitor(threading.Thread):
         if time.monotonic() - self.started > self.settings.soft_time_limit_s:
             self.timed_out = True
             self.cancel.set()
-        latest = self._latest
+        with self._lock:
+            latest = self._latest
+            losses = self._losses_if_changed()
         now = time.monotonic()
         with session_scope() as session:
-            if latest != self._written or now - self._last_write >= self.heartbeat_every:
-                owned, cancel = lifecycle.heartbeat(session, self.claim, latest,
-                                                    losses=self._losses_if_changed())
+            if (latest != self._written or losses is not None
+                    or now - self._last_write >= self.heartbeat_every):
+                owned, cancel = lifecycle.heartbeat(session, self.claim, latest, losses=losses)
+                if losses is not None:
+                    self._losses_written = self._pending_versions
                 self._written = latest
                 self._last_write = now
                 if not owned:
@@ -249,10 +262,12 @@ class JobMonitor(threading.Thread):
         if self.lost or self._losses_written == (self.losses.version, self.clock.version):
             return
         try:  # the curve's last iterations, before the final status is recorded
-            snapshot = self._losses_if_changed()
+            with self._lock:
+                snapshot = self._losses_if_changed()
             if snapshot is not None:
                 with session_scope() as session:
                     lifecycle.record_losses(session, self.claim, *snapshot)
+                self._losses_written = self._pending_versions
         except Exception as exc:  # noqa: BLE001 - the curve is a view; the result stands
             log.warning("job %s: loss curve write failed: %s", self.job_id, exc)
 

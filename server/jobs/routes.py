@@ -96,7 +96,8 @@ def _add_result_route(name: str) -> None:
                  settings: SettingsDep) -> Response:
         job = service.get_job(session, job_id)
         key = service.result_key(settings.storage, job, name)
-        filename = f"{job_id}-{name}" if is_mesh or is_export else None
+        # one pattern for every file a job gives: <job id>-result.obj, <job id>-before.png, ...
+        filename = service.download_name(job_id, name)
         if name == VIEWER_RESULT and accepts_gzip(request.headers.get("accept-encoding", "")):
             # What the 3D viewers fetch: gzip halves it, cached beside the file.
             gz = service.result_glb_gz_key(settings.storage, job)

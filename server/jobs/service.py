@@ -25,7 +25,8 @@ from server.core.storage import RESULT_FILES, Storage
 from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
 from server.jobs.schemas import JobCreate
 
-__all__ = ["delete_job", "get_job", "get_losses", "get_run_clock", "list_jobs", "result_glb_gz_key", "result_key", "submit_job"]
+__all__ = ["delete_job", "download_name", "get_job", "get_losses", "get_run_clock", "list_jobs",
+           "result_glb_gz_key", "result_key", "submit_job"]
 
 #: Why a job or scene a study shows cannot be deleted: the study's assets are the job's own
 #: result files (not copies), so deleting them would break the study's pages and its export.
@@ -125,6 +126,11 @@ def submit_job(session: Session, settings: Settings, body: JobCreate,
 def list_jobs(session: Session, limit: int, offset: int, status: str | None = None,
               scene_id: str | None = None):
     return page(session, Job, JobStored, limit, offset, status=status, scene_id=scene_id)
+
+
+def download_name(job_id: str, name: str) -> str:
+    """The file name a result downloads as: ``<job id>-<name>`` for every file."""
+    return f"{job_id}-{name}"
 
 
 def get_losses(session: Session, job_id: str) -> dict[str, Any]:

@@ -5,6 +5,7 @@ the pages link to and the session cookie authorises."""
 from __future__ import annotations
 
 import json
+import uuid
 from typing import Any
 
 from fastapi import APIRouter, Request
@@ -13,6 +14,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from server.core import auth, lifecycle
 from server.core.deps import AccessDep, SessionDep, SettingsDep
 from server.core.errors import ServiceError
+from server.core.job_settings import DEFAULTS, SERVER_OWNED_SETTINGS
 from server.core.schemas import JobStored
 from server.core.settings import Settings
 from server.core.storage import RESULT_FILES
@@ -53,7 +55,8 @@ def jobs_progress(access: AccessDep, session: SessionDep, ids: str = "") -> JSON
     out = []
     for job_id in [i for i in ids.split(",") if i][:200]:
         try:
-            out.append(presenters.progress(jobs.get_job(session, job_id)))
+            job = jobs.get_job(session, job_id)
+            out.append(presenters.progress(job, clock=jobs.get_run_clock(session, job.id)))
         except ServiceError:
             out.append({"id": job_id, "missing": True})
     return JSONResponse({"jobs": out}, headers={"Cache-Control": "no-store"})
@@ -78,16 +81,65 @@ def job_page(job_id: str, request: Request, access: AccessDep, settings: Setting
     downloads = []
     if job.status == "succeeded":
         report = _report(settings, job)
-        downloads = [{"name": n, "label": label, "url": f"/jobs/{job.id}/{n}"}
+        downloads = [{"name": n, "label": label, "url": f"/jobs/{job.id}/{n}",
+                      "filename": jobs.download_name(job.id, n)}
                      for n, label in DOWNLOADS.items() if n in RESULT_FILES]
     config = {"job": job.id, "mesh": f"/scenes/{scene.id}/mesh.glb",
               "result": f"/jobs/{job.id}/result.glb" if job.status == "succeeded" else None,
-              "progress": f"/app/jobs/progress.json?ids={job.id}"}
-    return page(request, "job.html", access, title=f"Job {job.id[:8]}",
-                job=presenters.job_row(job, {scene.id: scene}), raw=job,
+              "progress": f"/app/jobs/progress.json?ids={job.id}",
+              "losses": f"/jobs/{job.id}/losses", "restyled": restyled_ids(job)}
+    row = presenters.job_row(job, {scene.id: scene})
+    row["progress"] = presenters.progress(job, clock=jobs.get_run_clock(session, job.id))
+    return page(request, "job.html", access, title=f"Job {job.id[:8]}", job=row, raw=job,
                 scene=presenters.scene_row(scene), report=presenters.report_rows(report),
                 settings_rows=presenters.settings_rows(job), downloads=downloads, config=config,
-                clip_score=job.clip_score)
+                clip_score=job.clip_score, again=run_again_form(job),
+                legend=presenters.legend(scene.categories),
+                idempotency_key=str(uuid.uuid4()))
+
+
+def restyled_ids(job: JobStored) -> list[int]:
+    """The NYU40 ids of the categories the job restyles (its prompts' keys)."""
+    from lasst.categories import resolve_category
+
+    out = []
+    for name in job.prompts:
+        try:
+            out.append(resolve_category(name).id)
+        except ValueError:
+            continue
+    return out
+
+
+#: Settings the new-job form has fields for, or that no job sets.
+FORM_FIELDS = frozenset({"sampling", "mask", "regularization", "iterations", "seed", "forbidden",
+                         *SERVER_OWNED_SETTINGS})
+
+
+def run_again_form(job: JobStored) -> dict[str, Any] | None:
+    """The new-job form's values that run a finished or cancelled job again: its prompts, its
+    method, iterations and seed, and every other setting it changed from lasst's defaults."""
+    if job.status not in ("succeeded", "failed", "cancelled"):
+        return None
+    options = []
+    for name, value in sorted(job.settings.items()):
+        if name in FORM_FIELDS or name not in DEFAULTS or _same(value, DEFAULTS[name]):
+            continue
+        options.append(f"{name} = {json.dumps(value)}")
+    form: dict[str, Any] = {
+        "rows": [{"category": c, "prompt": p} for c, p in job.prompts.items()],
+        "iterations": job.settings.get("iterations", ""), "seed": job.settings.get("seed", ""),
+        "options": "\n".join(options)}
+    for ch in presenters.method_choices():
+        form[ch.name] = job.settings.get(ch.name, ch.default)
+    form["choices"] = presenters.method_choices()
+    form["forbidden_changed"] = not _same(job.settings.get("forbidden"), DEFAULTS["forbidden"])
+    return form
+
+
+def _same(a: Any, b: Any) -> bool:
+    norm = (lambda v: list(v) if isinstance(v, (list, tuple)) else v)
+    return norm(a) == norm(b)
 
 
 @router.post("/jobs/{job_id}/cancel")

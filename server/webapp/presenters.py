@@ -136,12 +136,104 @@ def duration_text(seconds: float | None) -> str:
     return f"{s // 3600} h {(s % 3600) // 60:02d} min"
 
 
-def progress(job, now: dt.datetime | None = None) -> dict[str, Any]:
+def _clock_rate(clock: dict[str, Any] | None) -> float | None:
+    """Iterations per second of optimisation alone (view searches and set-up excluded)."""
+    if not clock:
+        return None
+    n, secs = clock.get("iterations_timed") or 0, clock.get("optimise_s") or 0.0
+    return n / secs if n > 0 and secs > 0 else None
+
+
+def time_left(job, clock: dict[str, Any] | None, n: int, remaining: int,
+              now: dt.datetime) -> float | None:
+    """Seconds left of a running job, from where its time went (``clock``, written by its
+    worker): the iterations to go at the measured optimisation rate, plus, for each view search
+    still to come, the mean of the searches done, less what the current search has run.
+
+    A view search cannot raise it: the rate, the iterations to go and the searches done do not
+    change while one runs, and the current search's share only shrinks. None while no rate is
+    measured yet (during the first category's search) and while the results are written.
+    """
+    rate = _clock_rate(clock)
+    phase = getattr(job, "phase", None)
+    if rate is None or phase in ("exporting", "baking"):
+        return None
+    left = remaining / rate
+    if (job.settings or {}).get("sampling", "lasst") == "lasst":
+        done = [float(x) for x in clock.get("search_s") or []]
+        mean = sum(done) / len(done) if done else 0.0
+        k = job.category_index or 1
+        left += mean * max(0, n - k)
+        if phase == "searching views":
+            started = _parse_time(clock.get("phase_started_at"))
+            ran = (now - started).total_seconds() if started else 0.0
+            left += max(0.0, mean - max(0.0, ran))
+    return left
+
+
+def _parse_time(text: Any) -> dt.datetime | None:
+    try:
+        return _aware(dt.datetime.fromisoformat(str(text)))
+    except ValueError:
+        return None
+
+
+PHASE_TEXT = {"loading": "loading the scene and the model", "exporting": "exporting",
+              "baking": "baking the texture"}
+
+
+def _running_caption(job, n: int, per: int, index: int | None, it: int) -> list[str]:
+    phase = getattr(job, "phase", None)
+    name = job.category_name or "the room"
+    if phase == "searching views":
+        return [phase_caption(phase, index, n, name)]
+    if phase == "optimising" and index:
+        parts = [f"{phase_caption(phase, index, n, name)}: iteration {it} of {per}"]
+        if job.loss is not None:
+            parts.append(f"loss {job.loss:.4f}")
+        return parts
+    if phase in PHASE_TEXT:
+        return [PHASE_TEXT[phase]]
+    # a row written by a worker that reports no phase
+    if not index:
+        return ["preparing"]
+    parts = [f"category {index} of {n}" + (f" ({job.category_name})" if job.category_name else ""),
+             f"iteration {it} of {per}"]
+    if job.loss is not None:
+        parts.append(f"loss {job.loss:.4f}")
+    return parts
+
+
+def phase_caption(phase: str, index: int | None, n: int, name: str | None) -> str:
+    """What a phase is called on the page ("searching views for floor (2 of 3)")."""
+    if phase == "searching views":
+        return f"searching views for {name or 'the room'}" + (f" ({index} of {n})" if index else "")
+    if phase == "optimising":
+        return f"optimising {name or 'the room'}" + (f" ({index} of {n})" if index and n > 1 else "")
+    return PHASE_TEXT.get(phase, phase)
+
+
+def timeline(clock: dict[str, Any] | None, n: int) -> list[dict[str, Any]]:
+    """The phases so far, each with its caption and seconds (None for the current one)."""
+    out = []
+    for entry in (clock or {}).get("phases") or []:
+        try:
+            phase, index, name, secs = entry
+        except (TypeError, ValueError):
+            continue
+        out.append({"phase": phase, "caption": phase_caption(str(phase), index, n, name),
+                    "seconds": secs, "duration": duration_text(secs) if secs is not None else ""})
+    return out
+
+
+def progress(job, now: dt.datetime | None = None,
+             clock: dict[str, Any] | None = None) -> dict[str, Any]:
     """A job's progress as the bar and its caption show it.
 
-    The ETA divides the iterations still to run by the rate measured since the job started
-    (iterations done / seconds running); that includes each category's view search, so it errs
-    on the long side while the first category is being prepared.
+    With the worker's clock (``clock``, see ``time_left``) the time left counts optimisation
+    and view searches apart, so that it does not rise during a search. Without one (a row of a
+    worker that keeps none) it divides the iterations still to run by the rate measured since
+    the job started, which errs on the long side while a category is being prepared.
     """
     now = now or dt.datetime.now(dt.timezone.utc)
     n = job.category_count or len(job.prompts) or 1
@@ -154,23 +246,25 @@ def progress(job, now: dt.datetime | None = None) -> dict[str, Any]:
         done = total
     elif index:
         done = min(total, (index - 1) * per + it)
-    started = _aware(job.started_at)
-    elapsed = (now - started).total_seconds() if started and job.status == "running" else None
-    rate = done / elapsed if elapsed and elapsed > 0 and done > 0 else None
-    eta_s = (total - done) / rate if rate and job.status == "running" else None
+    running = job.status == "running"
+    phase = getattr(job, "phase", None)
+    if clock and phase:
+        rate = _clock_rate(clock)
+        eta_s = time_left(job, clock, n, total - done, now) if running else None
+    else:
+        started = _aware(job.started_at)
+        elapsed = (now - started).total_seconds() if started and running else None
+        rate = done / elapsed if elapsed and elapsed > 0 and done > 0 else None
+        eta_s = (total - done) / rate if rate and running else None
     parts: list[str] = []
-    if job.status == "running":
-        if index:
-            parts.append(f"category {index} of {n}" + (f" ({job.category_name})" if job.category_name else ""))
-            parts.append(f"iteration {it} of {per}")
-        else:
-            parts.append("preparing")
-        if job.loss is not None:
-            parts.append(f"loss {job.loss:.4f}")
+    if running:
+        parts.extend(_running_caption(job, n, per, index, it))
         if job.cancel_requested:
             parts.append("cancelling: stops at the next iteration")
         elif eta_s is not None:
             parts.append(f"about {duration_text(eta_s)} left")
+        elif phase in ("loading", "searching views", "optimising"):
+            parts.append("estimating the time left")
     elif job.status == "queued":
         parts.append("waiting for a worker")
     elif job.status == "succeeded":
@@ -183,6 +277,7 @@ def progress(job, now: dt.datetime | None = None) -> dict[str, Any]:
         parts.append("cancelled" + (f" at category {index} of {n}, iteration {it}" if index else ""))
     return {
         "id": job.id, "status": job.status, "status_text": STATUS_TEXT[job.status],
+        "phase": phase if running else None,
         "terminal": job.status in TERMINAL, "done": done, "total": total,
         "percent": round(100.0 * done / total, 1) if total else 0.0,
         "category_index": index, "category_count": n, "category_name": job.category_name,
@@ -192,6 +287,7 @@ def progress(job, now: dt.datetime | None = None) -> dict[str, Any]:
         "caption": " · ".join(parts), "cancel_requested": job.cancel_requested,
         "can_cancel": job.status in ("queued", "running") and not job.cancel_requested,
         "error": job.error,
+        "timeline": timeline(clock, n),
     }
 
 
@@ -211,6 +307,16 @@ def _num(x: Any, digits: int = 4) -> str:
     return str(x)
 
 
+def signed_change(before: Any, after: Any) -> str:
+    """after - before with its sign ("+0.0123"); more digits when four would show 0.0000."""
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in (before, after)):
+        return "–"
+    d = float(after) - float(before)
+    if d != d:
+        return "–"
+    return f"{d:+.4f}" if abs(d) >= 5e-4 or d == 0 else f"{d:+.6f}"
+
+
 def report_rows(report: dict[str, Any] | None) -> list[dict[str, Any]]:
     """Per category of a parsed ``report.json``: vertices, views, losses, CLIP scores
     before/after, seconds."""
@@ -226,6 +332,7 @@ def report_rows(report: dict[str, Any] | None) -> list[dict[str, Any]]:
             "loss": _num(losses.get("total")),
             "losses": ", ".join(f"{k} {_num(v)}" for k, v in losses.items() if k != "total"),
             "clip_before": _num(c.get("clip_score_before")), "clip_after": _num(c.get("clip_score")),
+            "clip_change": signed_change(c.get("clip_score_before"), c.get("clip_score")),
             "preprocess_s": _num(c.get("preprocess_seconds"), 2),
             "optimize_s": _num(c.get("optimize_seconds"), 2),
         })

@@ -16,9 +16,12 @@ function update(el, p) {
   if (open) open.hidden = p.status !== 'succeeded';
   el.dataset.terminal = p.terminal ? '1' : '0';
   el.dataset.status = p.status;
+  el.dataset.phase = p.phase || '';
+  el.dataset.eta = p.eta_s === null || p.eta_s === undefined ? '' : String(p.eta_s);
+  el.dispatchEvent(new CustomEvent('job-progress', { detail: p }));
 }
 
-export function watchJobs(elements) {
+export function watchJobs(elements, { intervalMs = POLL_MS } = {}) {
   const byId = new Map(elements.map((el) => [el.dataset.job, el]));
   async function poll() {
     const ids = [...byId.entries()].filter(([, el]) => el.dataset.terminal !== '1').map(([id]) => id);
@@ -34,7 +37,7 @@ export function watchJobs(elements) {
     } catch (err) {
       console.warn('progress poll failed', err);
     }
-    setTimeout(poll, POLL_MS);
+    setTimeout(poll, intervalMs);
   }
-  setTimeout(poll, POLL_MS);
+  setTimeout(poll, intervalMs);
 }

@@ -70,6 +70,33 @@ def _workers(settings: Settings) -> tuple[HealthCheck, list[WorkerModel]]:
                                                          if w.model_status == "loaded"}))), workers
 
 
+#: The banner's one-line fixes (the web app shows them on every page while they apply).
+START_A_WORKER = ("start one on a machine that reaches this database and broker: lasst worker "
+                  "(lasst serve starts one itself unless given --no-worker)")
+
+
+def worker_banner(settings: Settings) -> dict[str, str] | None:
+    """What the web app's banner says while no job can run: no live worker at all, or every
+    live worker failed to load the CLIP model (``lifecycle.model_unready``'s rule); None while
+    some worker has the model or is loading it, and when the database cannot be read (the page
+    meets that error itself)."""
+    try:
+        with Session(_engine(settings.resolved_database_url)) as session:
+            rows = lifecycle.live_workers(session, settings)
+            unready = lifecycle.model_unready(rows, settings.clip_model)
+            model = rows[0].clip_model if rows else settings.clip_model
+    except Exception:  # noqa: BLE001 - no banner rather than no page
+        return None
+    if not rows:
+        return {"problem": "No worker is running: new jobs wait in the queue and none starts.",
+                "fix": f"To fix: {START_A_WORKER}."}
+    if unready is not None:
+        return {"problem": f"No worker can load the CLIP model '{model}': new jobs are refused.",
+                "fix": f"To fix: {lifecycle.model_help(model or settings.clip_model)}.",
+                "detail": unready}
+    return None
+
+
 def _check(probe: Callable[[], None]) -> HealthCheck:
     try:
         probe()

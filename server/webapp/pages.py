@@ -32,6 +32,12 @@ def page(request: Request, name: str, access: Access | None, status_code: int = 
          **ctx: Any) -> HTMLResponse:
     """The template ``name`` for the caller (its CSRF token in every form), never cached."""
     signed_in = access is not None and access.session is not None
+    if signed_in and "banner" not in ctx:
+        # while no job can run, every signed-in page says so, with the fix
+        from server.core.settings import get_settings
+        from server.health.service import worker_banner
+
+        ctx["banner"] = worker_banner(get_settings())
     resp = TEMPLATES.TemplateResponse(
         request, name, {"csrf": access.csrf if access else "", "signed_in": signed_in,
                         "import_map": IMPORT_MAP, **ctx},

@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session
 from server.core import lifecycle
 from server.core.errors import Conflict, Gone, Invalid, Unavailable, not_found
 from server.core.job_settings import check_job_memory, full_settings
-from server.core.models import Job, JobLosses
+from server.core.models import Experiment, ExperimentJob, Job, JobLosses
 from server.core.prompt_tokens import check_prompts_fit
 from server.core.rows import by_idempotency_key, commit_or_existing, get_job, get_scene, page
 from server.core.scene_files import PREDICTED_MISSING
@@ -25,7 +25,7 @@ from server.core.storage import RESULT_FILES, Storage
 from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
 from server.jobs.schemas import JobCreate
 
-__all__ = ["delete_job", "download_name", "get_job", "get_losses", "get_run_clock", "list_jobs",
+__all__ = ["delete_job", "download_name", "experiment_cells", "get_job", "get_losses", "get_run_clock", "list_jobs",
            "result_glb_gz_key", "result_key", "submit_job"]
 
 #: Why a job or scene a study shows cannot be deleted: the study's assets are the job's own
@@ -126,6 +126,24 @@ def submit_job(session: Session, settings: Settings, body: JobCreate,
 def list_jobs(session: Session, limit: int, offset: int, status: str | None = None,
               scene_id: str | None = None):
     return page(session, Job, JobStored, limit, offset, status=status, scene_id=scene_id)
+
+
+def experiment_cells(session: Session, job_ids: list[str]) -> dict[str, list[dict[str, Any]]]:
+    """For each of the jobs that is a cell of an experiment: the experiments (id, name) and the
+    cell's variant and seed, in the order the experiments were created."""
+    if not job_ids:
+        return {}
+    rows = session.execute(
+        select(ExperimentJob.job_id, Experiment.id, Experiment.name, ExperimentJob.variant,
+               ExperimentJob.seed)
+        .join(Experiment, Experiment.id == ExperimentJob.experiment_id)
+        .where(ExperimentJob.job_id.in_(job_ids))
+        .order_by(Experiment.created_at, ExperimentJob.variant_index, ExperimentJob.seed))
+    out: dict[str, list[dict[str, Any]]] = {}
+    for job_id, exp_id, name, variant, seed in rows:
+        out.setdefault(job_id, []).append({"experiment_id": exp_id, "name": name,
+                                           "variant": variant, "seed": seed})
+    return out
 
 
 def download_name(job_id: str, name: str) -> str:

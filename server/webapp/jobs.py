@@ -45,8 +45,14 @@ def jobs_page(request: Request, access: AccessDep, session: SessionDep) -> Respo
                 known[j.scene_id] = scenes.get_scene(session, j.scene_id)
             except ServiceError:
                 pass
-    return page(request, "jobs.html", access, title="Jobs", total=total,
-                jobs=[presenters.job_row(j, known) for j in rows])
+    cells = jobs.experiment_cells(session, [j.id for j in rows])
+    listed = []
+    for j in rows:
+        row = presenters.job_row(j, known)
+        row["cells"] = cells.get(j.id, [])
+        listed.append(row)
+    return page(request, "jobs.html", access, title="Jobs", total=total, jobs=listed,
+                show_experiments=bool(cells))
 
 
 @router.get("/jobs/progress.json")

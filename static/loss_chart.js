@@ -40,15 +40,17 @@ function niceTicks(lo, hi, count) {
   const raw = (hi - lo) / Math.max(1, count);
   const mag = 10 ** Math.floor(Math.log10(raw));
   const step = [1, 2, 2.5, 5, 10].map((m) => m * mag).find((s) => s >= raw) || raw;
-  const start = Math.floor(lo / step) * step;
+  // integer multiples of the step: no 5.6e-17 where 0 is meant
+  const first = Math.floor(lo / step);
+  const last = Math.ceil(hi / step);
   const ticks = [];
-  for (let v = start; v <= hi + step * 1e-9; v += step) ticks.push(Number(v.toPrecision(12)));
-  if (ticks[ticks.length - 1] < hi) ticks.push(Number((ticks[ticks.length - 1] + step).toPrecision(12)));
+  for (let k = first; k <= last; k++) ticks.push(Number((k * step).toPrecision(12)) + 0);
   return ticks;
 }
 
 function label(v) {
   const a = Math.abs(v);
+  if (a < 1e-12) return '0';
   if (a !== 0 && (a < 1e-3 || a >= 1e5)) return v.toExponential(1);
   return String(Number(v.toPrecision(4)));
 }

@@ -213,6 +213,12 @@ def phase_caption(phase: str, index: int | None, n: int, name: str | None) -> st
     return PHASE_TEXT.get(phase, phase)
 
 
+def _phase_seconds(secs: Any) -> str:
+    if not isinstance(secs, (int, float)):
+        return ""
+    return f"{secs:.1f} s" if secs < 10 else duration_text(secs)
+
+
 def timeline(clock: dict[str, Any] | None, n: int) -> list[dict[str, Any]]:
     """The phases so far, each with its caption and seconds (None for the current one)."""
     out = []
@@ -222,7 +228,7 @@ def timeline(clock: dict[str, Any] | None, n: int) -> list[dict[str, Any]]:
         except (TypeError, ValueError):
             continue
         out.append({"phase": phase, "caption": phase_caption(str(phase), index, n, name),
-                    "seconds": secs, "duration": duration_text(secs) if secs is not None else ""})
+                    "seconds": secs, "duration": _phase_seconds(secs)})
     return out
 
 

@@ -21,8 +21,8 @@ from test_webapp_browser import _shoot, chromium_page, shot_dir  # noqa: F401 - 
 
 pytestmark = pytest.mark.browser
 
-#: The picture's search draws up to 400 candidates per attempt and fails most: seconds of search.
-SEARCHY = dict(FAST_OPTIONS, max_views=12, search_candidates=400)
+#: The picture's search draws up to 600 candidates per attempt and fails most: seconds of search.
+SEARCHY = dict(FAST_OPTIONS, max_views=12, search_candidates=600)
 PROMPTS = {"floor": "a wooden floor", "picture": "a gold framed painting"}
 
 
@@ -103,7 +103,7 @@ def test_job_page_is_a_run_page(webapp_service, scan_like_room, shot_dir):
         assert names == ["loading the scene and the model", "searching views for floor (1 of 2)",
                          "optimising floor (1 of 2)", "searching views for picture (2 of 2)",
                          "optimising picture (2 of 2)", "exporting"], log
-        assert all(re.search(r" · \d+ s$", x) for x in log[:-1]), log
+        assert all(re.search(r" · [\d.]+ s$", x) for x in log[:-1]), log
 
         # the loss curve grew while the job ran and ends with both categories' 20 iterations
         counts = [n for *_, n in samples]
@@ -150,7 +150,7 @@ def test_job_page_is_a_run_page(webapp_service, scan_like_room, shot_dir):
         form = page.locator("#again-form")
         assert form.get_by_label("Prompt 2", exact=True).input_value() == PROMPTS["picture"]
         assert form.get_by_label("Iterations per category").input_value() == "20"
-        assert "search_candidates = 400" in form.get_by_label(re.compile("Other settings")).input_value()
+        assert "search_candidates = 600" in form.get_by_label(re.compile("Other settings")).input_value()
         form.get_by_role("button", name="Run again").click()
         page.wait_for_url(re.compile(r".*/app/jobs/[0-9a-f-]+$"))
         again_id = page.url.rsplit("/", 1)[1]

@@ -71,7 +71,7 @@ def test_timeline_names_and_times_each_phase():
                                          "searching views for floor (1 of 3)",
                                          "optimising floor (1 of 3)",
                                          "searching views for wall (2 of 3)"]
-    assert [x["duration"] for x in t] == ["1 s", "3 s", "1 min 01 s", ""]
+    assert [x["duration"] for x in t] == ["1.2 s", "3.0 s", "1 min 01 s", ""]
 
 
 @pytest.mark.parametrize(("before", "after", "shown"), [

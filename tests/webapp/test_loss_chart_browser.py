@@ -95,6 +95,7 @@ def test_loss_chart_draws_terms_categories_and_legend(static_server):
     assert out["dots"] == ["regularization"]
     assert out["legend"] == ["semantic", "forbidden", "regularisation"]
     assert "floor" in out["text"] and "wall" in out["text"] and "iteration" in out["text"]
+    assert "0" in out["text"] and not any("e-" in t for t in out["text"]), out["text"]
     assert 0 < out["width"] <= 640
     assert out["again"] == {"total": 3}
     assert out["after"] == 1 and out["totalLines"] == 1 and out["otherLines"] == 0

@@ -31,7 +31,7 @@
 //   view.setColors(categoryColors(view.labels, {2: '#8b5a2b', 1: '#c0c0c0'},
 //                                 { highlight: 2, base: null }));   // base: originalColors()
 //                                                                    // keeps the scan's colours
-//   // Predicted labels: colour by each vertex's confidence, those below 0.5 marked magenta:
+//   // Labels from the geometry: colour by each vertex's confidence, those below 0.5 marked magenta:
 //   view.setColors(confidenceColors(confidence, 0.5));
 //   // Job page / study trial: several views of one room, moving together while a box is ticked:
 //   const group = linkViews([original, result], { enabled: () => sync.checked });

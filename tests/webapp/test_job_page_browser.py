@@ -78,10 +78,10 @@ def test_job_page_is_a_run_page(webapp_service, scan_like_room, shot_dir):
         captions = [c for _, c, _, _, _ in samples]
         seen = sorted(set(re.sub(r"iteration \d+.*", "iteration", c) for c in captions))
 
-        # a live caption for each phase of the run (exporting and loading are short: they are
-        # checked in the list of phases below)
-        for expected in ("searching views for floor (1 of 2)",
-                         "optimising floor (1 of 2): iteration",
+        # a live caption for each long phase of the run (loading, exporting and the floor's
+        # search, which on a quiet machine can end between two polls, are checked in the list of
+        # phases below; the picture's search is made long by SEARCHY)
+        for expected in ("optimising floor (1 of 2): iteration",
                          "searching views for picture (2 of 2)",
                          "optimising picture (2 of 2): iteration"):
             assert any(c.startswith(expected) for c in captions), (expected, seen)

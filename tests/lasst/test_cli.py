@@ -43,6 +43,7 @@ def test_help_documents_every_setting():
         assert flag in text
 
 
+@pytest.mark.slow  # 90k vertices through the CLI; the real-scan fidelity tests run in the default suite
 def test_scannet_sized_room_end_to_end(tmp_path, tiny_clip_dir):
     """A ScanNet-sized single-sided room (~90k vertices / ~170k faces, walls facing in), tiny
     model, 20 iterations."""

@@ -113,6 +113,7 @@ def answer_practice(page) -> None:
         page.get_by_role("link", name="Start the study").click()
 
 
+@pytest.mark.slow  # the whole group of 30 in Chromium; one group's pages are in test_study_pages_browser
 def test_browser_group_of_30(world, server):
     _need_browser()
     from playwright.sync_api import sync_playwright

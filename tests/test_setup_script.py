@@ -87,10 +87,11 @@ def test_no_record_runs_the_whole_setup(checkout):
 def test_make_serve_sets_up_only_if_changed():
     if shutil.which("make") is None:
         pytest.skip("make is not installed")
-    out = subprocess.run(["make", "-n", "serve", "PYTHON=python3"], cwd=REPO, capture_output=True,
-                         text=True, timeout=60).stdout.splitlines()
+    # --no-print-directory: under `make test` this make is nested and would name its directory
+    out = subprocess.run(["make", "--no-print-directory", "-n", "serve", "PYTHON=python3"],
+                         cwd=REPO, capture_output=True, text=True, timeout=60).stdout.splitlines()
     assert out[0] == "bash scripts/setup.sh --if-changed", out
     assert out[1].endswith("-m lasst serve --host 127.0.0.1 --port 8000"), out
-    full = subprocess.run(["make", "-n", "setup", "PYTHON=python3"], cwd=REPO,
+    full = subprocess.run(["make", "--no-print-directory", "-n", "setup", "PYTHON=python3"], cwd=REPO,
                           capture_output=True, text=True, timeout=60).stdout.splitlines()
     assert full == ["bash scripts/setup.sh"], full

@@ -147,6 +147,9 @@ def test_result_ttl_sweep_in_the_worker(any_service, any_worker, scannet_pair):
     assert (s.data_dir / "results" / job["id"]).is_dir()
     # A second worker with a TTL of about a second sweeps it (and keeps the study's job).
     any_worker(LASST_RESULT_TTL_DAYS=str(1.0 / 86400))
-    _wait(lambda: _rows(s, "jobs", "id", job["id"]) == 0, 60, "the TTL sweep")
-    assert not (s.data_dir / "results" / job["id"]).exists()
+    # The sweep commits the row's deletion, then removes the files: wait for both.
+    results = s.data_dir / "results" / job["id"]
+    _wait(lambda: _rows(s, "jobs", "id", job["id"]) == 0 and not results.exists(), 60,
+          "the TTL sweep")
+    assert not results.exists()
     assert _rows(s, "jobs", "id", keep["id"]) == 1

@@ -322,3 +322,15 @@ def stop_proc(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 15) -
 
 def u8(colors: np.ndarray) -> np.ndarray:
     return np.round(np.asarray(colors, dtype=np.float64) * 255).astype(np.int64)
+
+
+def wait_health(service, until, timeout: float = 90.0) -> dict:
+    """The ``/healthz`` answer once ``until(answer)`` holds; TimeoutError after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        last = service.client.get("/healthz").json()
+        if until(last):
+            return last
+        time.sleep(0.3)
+    raise TimeoutError(f"/healthz did not reach the expected state; last: {last}")

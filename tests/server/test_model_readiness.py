@@ -3,20 +3,9 @@ CLIP model it loaded or why it could not, ``/healthz`` shows it, ``POST /jobs`` 
 no live worker has the model, and a job's error names ``LASST_CLIP_MODEL``, not a CLI flag."""
 from __future__ import annotations
 
-import time
+from lasst_server_testlib import wait_health
 
 MISSING = "openai/clip-vit-base-patch32"
-
-
-def _health(service, until, timeout: float = 90.0) -> dict:
-    deadline = time.monotonic() + timeout
-    last = None
-    while time.monotonic() < deadline:
-        last = service.client.get("/healthz").json()
-        if until(last):
-            return last
-        time.sleep(0.3)
-    raise TimeoutError(f"/healthz did not reach the expected state; last: {last}")
 
 
 def _scene(service, scannet_pair) -> str:
@@ -42,7 +31,7 @@ def test_a_worker_without_its_model(any_service, any_worker, scannet_pair, tmp_p
     empty_cache.mkdir()
     bad = any_worker(LASST_CLIP_MODEL=MISSING, HF_HOME=str(empty_cache))
 
-    health = _health(s, lambda h: any(w["model_status"] == "failed" for w in h["workers"]))
+    health = wait_health(s, lambda h: any(w["model_status"] == "failed" for w in h["workers"]))
     assert health["status"] == "degraded"
     assert s.client.get("/healthz").status_code == 503
     [worker] = [w for w in health["workers"] if w["model_status"] == "failed"]
@@ -63,7 +52,7 @@ def test_a_worker_without_its_model(any_service, any_worker, scannet_pair, tmp_p
 
     # A worker that stops removes its heartbeat: jobs are accepted (and wait) again.
     bad.stop()
-    _health(s, lambda h: not h["workers"], timeout=30)
+    wait_health(s, lambda h: not h["workers"], timeout=30)
     r = s.post_job(scene_id, {"floor": "wooden floor"})
     assert r.status_code == 202, r.text
     assert s.client.post(f"/jobs/{r.json()['id']}/cancel").json()["status"] == "cancelled"
@@ -72,7 +61,7 @@ def test_a_worker_without_its_model(any_service, any_worker, scannet_pair, tmp_p
 def test_a_worker_with_its_model(any_service, any_worker, scannet_pair, tiny_clip):
     s = any_service
     any_worker()
-    health = _health(s, lambda h: any(w["model_status"] == "loaded" for w in h["workers"]))
+    health = wait_health(s, lambda h: any(w["model_status"] == "loaded" for w in h["workers"]))
     assert health["status"] == "ok" and health["model"]["ok"]
     assert str(tiny_clip) in health["model"]["detail"]
     scene_id = _scene(s, scannet_pair)

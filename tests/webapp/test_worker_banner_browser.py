@@ -4,11 +4,10 @@ model (each with its fix in one line); gone once a worker has loaded its model."
 from __future__ import annotations
 
 import re
-import time
 
 import pytest
 
-from lasst_server_testlib import TOKEN, migrated_api, worker_factory_for
+from lasst_server_testlib import TOKEN, migrated_api, wait_health, worker_factory_for
 from test_study_browser import _need_browser
 from test_webapp_browser import chromium_page
 
@@ -26,17 +25,6 @@ def bare_service(webapp_clip, tmp_path):
     with migrated_api(data, webapp_clip, f"sqlite:///{data / 'lasst.sqlite3'}",
                       f"sqla+sqlite:///{data / 'broker.sqlite3'}", tmp_path) as service:
         yield service
-
-
-def _health(service, until, timeout: float = 90.0) -> dict:
-    deadline = time.monotonic() + timeout
-    last = None
-    while time.monotonic() < deadline:
-        last = service.client.get("/healthz").json()
-        if until(last):
-            return last
-        time.sleep(0.3)
-    raise TimeoutError(f"/healthz did not reach the expected state; last: {last}")
 
 
 def _banner_on_every_page(page, base: str, *words: str) -> None:
@@ -70,17 +58,17 @@ def test_banner_while_no_worker_can_run_jobs(bare_service, tmp_path):
         empty_cache = tmp_path / "hf-home"
         empty_cache.mkdir()
         bad = make_worker(LASST_CLIP_MODEL=MISSING, HF_HOME=str(empty_cache))
-        _health(s, lambda h: any(w["model_status"] == "failed" for w in h["workers"]))
+        wait_health(s, lambda h: any(w["model_status"] == "failed" for w in h["workers"]))
         _banner_on_every_page(page, base, f"No worker can load the CLIP model '{MISSING}'",
                               "LASST_CLIP_MODEL", "restart the workers")
         text = page.get_by_role("alert").inner_text()
         assert "`" not in text, text
         bad.stop()
-        _health(s, lambda h: not h["workers"], timeout=30)
+        wait_health(s, lambda h: not h["workers"], timeout=30)
 
         # a worker with a loadable model: no banner anywhere
         make_worker()
-        _health(s, lambda h: any(w["model_status"] == "loaded" for w in h["workers"]))
+        wait_health(s, lambda h: any(w["model_status"] == "loaded" for w in h["workers"]))
         for path in PAGES:
             page.goto(base + path)
             expect(page.get_by_role("heading", level=1)).to_be_visible()

@@ -6,6 +6,9 @@
 #
 # The viewers' three.js and the API docs' Swagger UI and Redoc come from npm (package-lock.json),
 # never from a CDN; .npmrc says how npm installs them (no peer dependencies, no install scripts).
+# The image installs the wheel built from the repository, as a user installs it: the wheel
+# carries those files, the front-end modules and the migrations (setup.py), so nothing of the
+# checkout is left in the image.
 
 FROM node:20-slim AS web
 WORKDIR /app
@@ -27,7 +30,8 @@ RUN apt-get update -qq \
         $(sed 's/#.*//' /tmp/system-packages.txt) \
  && rm -rf /var/lib/apt/lists/* /tmp/system-packages.txt
 RUN pip install ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} "$TORCH_SPEC"
-COPY pyproject.toml README.md alembic.ini ./
+WORKDIR /src
+COPY pyproject.toml setup.py MANIFEST.in README.md alembic.ini package.json package-lock.json .npmrc ./
 COPY lasst ./lasst
 COPY server ./server
 COPY worker ./worker
@@ -35,7 +39,10 @@ COPY study_app ./study_app
 COPY static ./static
 COPY migrations ./migrations
 COPY --from=web /app/node_modules ./node_modules
-RUN pip install -e ".[server]"
+RUN pip wheel --no-deps -w /tmp/wheels . \
+ && pip install "$(ls /tmp/wheels/lasst-*.whl)[server]" \
+ && cd / && rm -rf /src /tmp/wheels
+WORKDIR /app
 RUN useradd --create-home --uid 1000 lasst && mkdir -p /data && chown lasst /data
 USER lasst
 VOLUME ["/data"]

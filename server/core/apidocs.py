@@ -20,18 +20,14 @@ from fastapi import FastAPI, Request
 from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import FileResponse, JSONResponse, Response
 
+from server.core.assets import DOC_ASSETS
 from server.core.threejs import node_modules_dir
 
 log = logging.getLogger("lasst.server")
 
 ASSETS_PREFIX = "/docs/assets"
 #: URL name under ``ASSETS_PREFIX`` -> (npm package, the file inside it).
-ASSETS: dict[str, tuple[str, str]] = {
-    "swagger-ui-bundle.js": ("swagger-ui-dist", "swagger-ui-bundle.js"),
-    "swagger-ui.css": ("swagger-ui-dist", "swagger-ui.css"),
-    "favicon.png": ("swagger-ui-dist", "favicon-32x32.png"),
-    "redoc.standalone.js": ("redoc", "bundles/redoc.standalone.js"),
-}
+ASSETS = DOC_ASSETS
 MEDIA_TYPES = {".js": "text/javascript", ".css": "text/css", ".png": "image/png"}
 #: Addresses inside an asset the browser would fetch, and what the served copy says instead.
 REWRITES: dict[str, tuple[tuple[bytes, bytes], ...]] = {

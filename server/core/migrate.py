@@ -2,16 +2,15 @@
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+from server.core.assets import REPO_ROOT, alembic_ini, locate
 
 
 def alembic_config(database_url: str | None = None):
     from alembic.config import Config
 
-    ini = REPO_ROOT / "alembic.ini"
-    script_location = REPO_ROOT / "migrations"
+    ini = alembic_ini()
+    script_location = locate("migrations")
     if not script_location.is_dir():
         raise SystemExit(f"lasst: the migrations directory is missing ({script_location})")
     cfg = Config(str(ini)) if ini.is_file() else Config()

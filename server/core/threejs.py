@@ -1,4 +1,4 @@
-"""three.js for the service's pages, from the npm package the repository installs (``npm ci``).
+"""three.js for the service's pages, from the npm package (``npm ci``; a wheel carries a copy).
 
 The study's participant pages and the researchers' web app each import three.js from a prefix of
 their own (``/study/vendor/three``, ``/app/vendor/three``), so that each page's import map and
@@ -8,19 +8,20 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
+from server.core.assets import locate
+
 log = logging.getLogger("lasst.server")
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-#: The repository's ``static/``: the service's one viewer module (``viewer.js`` with ``shared/``),
-#: the study's trial script and styles; served by the study and the web app under their prefixes.
-STATIC_DIR = REPO_ROOT / "static"
+#: The front-end modules (``static/``): the service's one viewer module (``viewer.js`` with
+#: ``shared/``), the study's trial script and styles; served by the study and the web app under
+#: their prefixes.
+STATIC_DIR = locate("static")
 
 
 def import_map(prefix: str) -> str:
@@ -31,8 +32,8 @@ def import_map(prefix: str) -> str:
 
 
 def node_modules_dir() -> Path:
-    """``$LASST_NODE_MODULES``, or the repository's ``node_modules``."""
-    return Path(os.environ.get("LASST_NODE_MODULES", REPO_ROOT / "node_modules"))
+    """The npm packages' directory: the wheel's bundled copy, or the checkout's ``node_modules``."""
+    return locate("node_modules")
 
 
 async def _three_missing(request: Request) -> Response:

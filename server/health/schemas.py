@@ -30,3 +30,6 @@ class Health(BaseModel):
         default=None, description="whether a live worker loaded the CLIP model; not ok (and the "
         "status degraded) when every live worker failed to load it")
     workers: list[WorkerModel] = Field(default_factory=list, description="live workers")
+    assets: HealthCheck | None = Field(
+        default=None, description="whether the web pages' files are installed (three.js, Swagger "
+        "UI, Redoc); not ok, naming the missing files, when the viewers or /docs cannot work")

@@ -18,6 +18,7 @@ from sqlalchemy.orm import Session
 from sqlalchemy.pool import NullPool
 
 from server.core import lifecycle, queue
+from server.core.assets import locate, missing_npm_files
 from server.core.settings import Settings
 from server.health.schemas import Health, HealthCheck, WorkerModel
 
@@ -97,6 +98,14 @@ def worker_banner(settings: Settings) -> dict[str, str] | None:
     return None
 
 
+def _assets() -> HealthCheck:
+    missing = missing_npm_files()
+    if missing:
+        return HealthCheck(ok=False, detail=f"missing under {locate('node_modules')}: "
+                                            f"{', '.join(missing)} (run `npm ci`, or install the wheel)")
+    return HealthCheck(ok=True)
+
+
 def _check(probe: Callable[[], None]) -> HealthCheck:
     try:
         probe()
@@ -126,8 +135,9 @@ async def health(settings: Settings, details: bool) -> Health:
     # Only a model that no live worker can load degrades the service; no worker yet does not.
     model_blocks = model.detail is not None and not model.ok and bool(workers) and all(
         w.model_status == "failed" for w in workers)
-    ok = db.ok and broker.ok and storage.ok and not model_blocks
+    assets = _assets()
+    ok = db.ok and broker.ok and storage.ok and assets.ok and not model_blocks
     if not details:
-        model, workers = HealthCheck(ok=model.ok), []
+        model, workers, assets = HealthCheck(ok=model.ok), [], HealthCheck(ok=assets.ok)
     return Health(status="ok" if ok else "degraded", database=db, broker=broker, storage=storage,
-                  model=model, workers=workers)
+                  model=model, workers=workers, assets=assets)

@@ -60,8 +60,9 @@ def test_unknown_asset_is_404(docs_service):
     assert httpx.get(docs_service + "/docs/assets/package.json", timeout=30).status_code == 404
 
 
-@pytest.mark.browser
-def test_docs_render_offline_in_chromium(docs_service):
+def assert_docs_render_offline(service_url: str) -> None:
+    """``/docs`` and ``/redoc`` of the service at ``service_url`` render in Chromium with every
+    request to another host aborted, and ask for nothing elsewhere."""
     _need_browser()
     from playwright.sync_api import sync_playwright
 
@@ -69,7 +70,7 @@ def test_docs_render_offline_in_chromium(docs_service):
     problems: list[str] = []
 
     def only_the_service(route):
-        if route.request.url.startswith(docs_service + "/"):
+        if route.request.url.startswith(service_url + "/"):
             route.continue_()
         else:
             blocked.append(route.request.url)
@@ -85,7 +86,7 @@ def test_docs_render_offline_in_chromium(docs_service):
             page.on("pageerror", lambda e: problems.append(str(e)))
             page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
 
-            page.goto(docs_service + "/docs")
+            page.goto(service_url + "/docs")
             page.wait_for_selector(".opblock")
             operations = page.locator(".opblock").count()
             summaries = page.locator(".opblock-summary-path").all_inner_texts()
@@ -93,7 +94,7 @@ def test_docs_render_offline_in_chromium(docs_service):
             assert any("/scenes" in s for s in summaries), summaries
             assert page.locator(".info .title").inner_text().startswith("lasst job service")
 
-            page.goto(docs_service + "/redoc")
+            page.goto(service_url + "/redoc")
             # Redoc renders a heading per operation once the document is parsed.
             page.wait_for_selector("h2 >> text=Upload a labelled mesh")
             assert page.locator("h1").first.inner_text().startswith("lasst job service")
@@ -102,3 +103,8 @@ def test_docs_render_offline_in_chromium(docs_service):
             browser.close()
     assert blocked == [], f"the documentation pages asked other hosts for: {blocked}"
     assert problems == [], problems
+
+
+@pytest.mark.browser
+def test_docs_render_offline_in_chromium(docs_service):
+    assert_docs_render_offline(docs_service)

@@ -6,7 +6,7 @@ export PYTHON
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: setup installed serve test test-all check-shared-libs check-deploy bench
+.PHONY: setup installed installed-test serve test test-all check-shared-libs check-deploy bench
 
 # Everything, step by step (each step says what it does).
 setup:
@@ -17,6 +17,10 @@ setup:
 installed:
 	bash scripts/setup.sh --if-changed
 
+# The same with the test tools (pytest, Playwright, moto, ...), which running the service does not need.
+installed-test:
+	LASST_EXTRAS=server,test bash scripts/setup.sh --if-changed
+
 # Install what is needed (no root once the Debian libraries are there), then run the job
 # service with its embedded worker (SQLite + files).
 serve: installed
@@ -24,12 +28,12 @@ serve: installed
 
 # The whole default test suite (slow tests and benchmarks excluded); installs Chromium for
 # the browser tests and starts PostgreSQL/Redis when they are down.
-test: installed
+test: installed-test
 	bash scripts/install-chromium.sh
 	bash scripts/start-services.sh
 	LASST_REQUIRE_BROWSER=1 $(PYTHON) -m pytest -q
 
-test-all: installed
+test-all: installed-test
 	bash scripts/install-chromium.sh
 	bash scripts/start-services.sh
 	LASST_REQUIRE_BROWSER=1 $(PYTHON) -m pytest -q -m ""

@@ -25,7 +25,8 @@ which_python() {
 }
 if [ "${1:-}" = "--which-python" ]; then which_python; exit 0; fi
 PY=$(which_python)
-EXTRAS=${LASST_EXTRAS:-server,test}
+# What running the service needs; `make test` asks for the test tools too (LASST_EXTRAS=server,test).
+EXTRAS=${LASST_EXTRAS:-server}
 STAMP=.lasst-setup.stamp
 
 # What a setup depends on: the interpreter, the extras and the three files that list packages.
@@ -44,8 +45,12 @@ if [ "${1:-}" = "--if-changed" ]; then
     why=""
     if [ ! -f "$STAMP" ]; then why="no complete setup is recorded in $STAMP"
     else
-        changed=$({ diff "$STAMP" <(fingerprint) || true; } | sed -n 's/^> //p' \
-                  | awk '{ print ($1 == "python" || $1 == "extras") ? "the " $1 : $2 }' | paste -sd' ' -)
+        # A setup with more extras than asked for covers this one (`make serve` after `make test`).
+        recorded=$(sed -n 's/^extras //p' "$STAMP" | tr ',' '\n')
+        lacking=$(echo "$EXTRAS" | tr ',' '\n' | grep -vxF -f <(echo "$recorded") || true)
+        changed=$({ diff <(grep -v '^extras ' "$STAMP") <(fingerprint | grep -v '^extras ') || true; } \
+                  | sed -n 's/^> //p' | awk '{ print ($1 == "python") ? "the " $1 : $2 }' | paste -sd' ' -)
+        [ -n "$lacking" ] && changed="${changed:+$changed }the extras ($(echo $lacking | tr ' ' ','))"
         if [ -n "$changed" ]; then why="changed since the last setup: $changed"
         elif [ ! -x "$PY" ]; then why="$PY does not exist"
         elif ! npm_packages_present; then why="node_modules lacks a package of package.json"
@@ -105,6 +110,10 @@ if [ -f package-lock.json ] && [ ! -L node_modules ]; then
     fi
 elif [ -L node_modules ]; then
     echo "setup:       node_modules links to another checkout's: left as it is"
+fi
+# Keep the union of the extras installed so far: the environment still has them all.
+if [ -n "${recorded:-}" ]; then
+    EXTRAS=$(printf '%s\n' $recorded $(echo "$EXTRAS" | tr ',' ' ') | sort -u | paste -sd, -)
 fi
 fingerprint > "$STAMP"
 echo "setup: done ($PY); \`make serve\` starts the service"

@@ -95,3 +95,69 @@ def test_make_serve_sets_up_only_if_changed():
     full = subprocess.run(["make", "--no-print-directory", "-n", "setup", "PYTHON=python3"], cwd=REPO,
                           capture_output=True, text=True, timeout=60).stdout.splitlines()
     assert full == ["bash scripts/setup.sh"], full
+
+
+def _setup_with_extras(checkout: Path, extras: str | None, python: str):
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "LASST_EXTRAS")}
+    env["PYTHON"] = python
+    if extras is not None:
+        env["LASST_EXTRAS"] = extras
+    return subprocess.run(["bash", "scripts/setup.sh", "--if-changed"], cwd=checkout, env=env,
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_a_setup_with_more_extras_covers_fewer(checkout, bare_python):
+    """`make serve` (the server extra) after `make test` (server and test) installs nothing;
+    `make test` after `make serve` names the missing extra and installs."""
+    stamp = checkout / ".lasst-setup.stamp"
+    env = {k: v for k, v in os.environ.items() if k != "VIRTUAL_ENV"}
+    fingerprint = subprocess.run(["bash", "scripts/setup.sh", "--fingerprint"], cwd=checkout,
+                                 env={**env, "PYTHON": bare_python, "LASST_EXTRAS": "server,test"},
+                                 capture_output=True, text=True, check=True).stdout
+    stamp.write_text(fingerprint)
+    served = _setup_with_extras(checkout, None, bare_python)
+    assert served.stdout.startswith("setup: up to date"), served.stdout + served.stderr
+
+    stamp.write_text(fingerprint.replace("extras server,test", "extras server"))
+    tested = _setup_with_extras(checkout, "server,test", bare_python)
+    assert "changed since the last setup: the extras (test)" in tested.stdout, tested.stdout
+    assert tested.returncode != 0  # the bare interpreter has no pip: it tried to install
+
+
+def _closure(requirement: str) -> set[str]:
+    """The names of every distribution ``requirement`` pulls in, from the installed metadata."""
+    from importlib.metadata import PackageNotFoundError, requires
+    from packaging.requirements import Requirement
+
+    seen: set[str] = set()
+    pending = [(Requirement(requirement), ())]
+    while pending:
+        req, parent_extras = pending.pop()
+        name = req.name.lower().replace("_", "-")
+        key = name + "[" + ",".join(sorted(req.extras)) + "]"
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            listed = requires(req.name) or []
+        except PackageNotFoundError:
+            continue
+        for line in listed:
+            dep = Requirement(line)
+            if dep.marker is None or any(dep.marker.evaluate({"extra": e}) for e in req.extras or [""]):
+                if dep.marker is not None and not req.extras and "extra" in str(dep.marker):
+                    continue
+                pending.append((dep, tuple(req.extras)))
+    return {k.split("[")[0] for k in seen}
+
+
+def test_running_the_service_needs_no_test_tools():
+    """What `make setup` installs (lasst with the server extra) pulls in none of the test extra's
+    heavy tools; `make test` (server and test) does."""
+    served = _closure("lasst[server]")
+    assert {"fastapi", "celery", "sqlalchemy", "torch"} <= served, served
+    assert not {"moto", "boto3", "cfn-lint", "docker", "pytest", "playwright"} & served, served
+    assert {"moto", "boto3", "pytest", "playwright"} <= _closure("lasst[server,test]")
+    text = (REPO / "scripts" / "setup.sh").read_text()
+    assert "EXTRAS=${LASST_EXTRAS:-server}" in text
+    assert "LASST_EXTRAS=server,test" in (REPO / "Makefile").read_text()

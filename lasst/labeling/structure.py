@@ -44,6 +44,7 @@ import numpy as np
 from lasst.gravity import AXIS_NAMES, AXIS_VECTORS, UpAxis, detect_up_axis, face_geometry, \
     parse_axis
 from lasst.labeling.surfaces import (face_pairs, ransac_plane, regions_touching, robust_spread,
+                                     weighted_median,
                                      smooth_regions, surface_samples)
 
 WALL, FLOOR, CEILING = 1, 2, 22
@@ -62,6 +63,8 @@ _SEED_TOL = 2         # tolerances: plane inliers that seed the floor or ceiling
 _FLOOR_K = 6          # robust deviations: the floor band, for the warp of a real floor
 _WALL_BAND = 5       # tolerances: the widest band a wall takes about its planes (a bend)
 _SEED_SHARE = 0.2    # a smooth region joins a surface when this share of its area is seed
+_FLOOR_TURN = 0.0    # cos of the sharpest turn a floor region crosses between faces
+_LEVEL_SHARE = 0.5   # a floor / ceiling level apart from the largest piece's holds this share of it
 
 
 @dataclass(frozen=True)
@@ -198,12 +201,40 @@ def _horizontal_surface(m: _Mesh, band_faces: np.ndarray, tol: float, seed: int
     band = float(np.clip(_FLOOR_K * spread, 2 * tol, 8 * tol))
     seeds = band_faces & (np.abs(res) < _SEED_TOL * tol)
     cand = (np.abs(m.up_cos) > _LEANING) & (np.abs(res) < band)
-    region = smooth_regions(m.pairs, cand, m.normals, 0.0)
-    faces = regions_touching(region, seeds, m.areas, _SEED_SHARE)
+    region = smooth_regions(m.pairs, cand, m.normals, _FLOOR_TURN)
+    faces = _main_pieces(region, regions_touching(region, seeds, m.areas, _SEED_SHARE), m.areas,
+                         res, tol)
     lean = np.clip((np.abs(m.up_cos) - _LEANING) / (_HORIZONTAL - _LEANING), 0.0, 1.0)
     off = np.clip((np.abs(res) - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
     conf = 0.5 + 0.5 * lean * (1.0 - off)
     return faces, conf
+
+
+def _main_pieces(region: np.ndarray, faces: np.ndarray, areas: np.ndarray, res: np.ndarray,
+                 tol: float) -> np.ndarray:
+    """The ``faces`` of the largest region, the regions at its level, and the regions at another
+    level holding at least ``_LEVEL_SHARE`` of its area (``res``: heights about the plane).
+
+    A floor broken by fixtures is several pieces at one level; a floor on several levels is
+    pieces each the size of a room's floor; a raised shower tray or a plinth is a small piece
+    at its own height. A piece is at the level when its median height lies within two robust
+    deviations of the largest piece's heights (at least half the tolerance): the median of many
+    faces is far surer than one face.
+    """
+    if not faces.any():
+        return faces
+    idx = np.flatnonzero(faces)
+    ids, inverse = np.unique(region[idx], return_inverse=True)
+    piece = np.bincount(inverse, weights=areas[idx])
+    main = inverse == int(piece.argmax())
+    centre = weighted_median(res[idx][main], areas[idx][main])
+    level = max(2 * robust_spread(res[idx][main], areas[idx][main]), tol / 2)
+    height = np.array([weighted_median(res[idx][inverse == k], areas[idx][inverse == k])
+                       for k in range(len(ids))])
+    good = (np.abs(height - centre) <= level) | (piece >= _LEVEL_SHARE * piece.max())
+    keep = np.zeros(len(faces), dtype=bool)
+    keep[idx] = good[inverse]
+    return keep
 
 
 def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureResult:
@@ -217,8 +248,11 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     Raises:
         ValueError: when no floor plane can be found (the mesh is not a room).
     """
-    v = scene.vertices
-    f = scene.faces
+    # A mesh cut into one piece per annotated object (3RScan's) repeats the vertices along the
+    # cuts; welded, its surfaces join as they do in the room and no cut steers a region.
+    v, weld = np.unique(scene.vertices, axis=0, return_inverse=True)
+    weld = weld.reshape(-1)
+    f = weld[scene.faces]
     normals, areas, centroids = face_geometry(v, f)
     if up is None:
         found: UpAxis = detect_up_axis(v, f)
@@ -273,6 +307,7 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     labels, confidence = _vertex_vote(len(v), f, areas, face_class, face_conf,
                                       (0, WALL, FLOOR, CEILING))
     _floor_by_height(m, labels, confidence, floor, tol)
+    labels, confidence = labels[weld], confidence[weld]
 
     rotation = np.eye(3) if scene.frame is None else scene.frame.rotation
     up_in = rotation @ u
@@ -317,7 +352,9 @@ def _floor_by_height(m: _Mesh, labels: np.ndarray, confidence: np.ndarray, floor
     if len(wall_v):
         to_wall, _ = cKDTree(m.v[wall_v] @ plane).query(m.v[idx] @ plane)
         limit[to_wall < _SEAM * tol] = _SEAM_RISE * tol
-    ok = reach & (off < limit) & (off > -tol)
+    # below the floor lies nothing of the room: what a scan shows there (reflections, holes
+    # closed under it) hangs from the floor's own surface
+    ok = reach & (off < limit)
     take = np.zeros(len(labels), dtype=bool)
     take[idx[ok]] = True
     # only what the floor's own surface reaches: the bottom rim of a box standing on the floor

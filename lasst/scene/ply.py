@@ -11,8 +11,9 @@ from lasst.scene.container import Scene, SceneError, _assemble, _check_label_ran
 from lasst.scene.labelfiles import _read_label_array
 from lasst.scene.scenenn import _scenenn_labels
 
-#: Vertex properties read as semantic labels, in order of preference.
-LABEL_PROPERTIES = ("label", "semantic", "category_id", "objectId", "nyu40", "nyu40class")
+#: Vertex properties read as semantic labels, in order of preference: a file carrying NYU40 ids
+#: beside instance ids (3RScan's ``NYU40`` beside ``objectId``) gives the NYU40 ids.
+LABEL_PROPERTIES = ("label", "semantic", "category_id", "nyu40", "nyu40class", "objectId")
 _COLOUR_PROPERTY_SETS = (
     ("red", "green", "blue"),
     ("r", "g", "b"),

@@ -14,6 +14,9 @@ faces that are not part of the room's six bounding planes (floor, ceiling, walls
 The score of an axis is facing + (0.5 - mean relative height); the axis with the largest
 magnitude wins and its sign says which end is the floor. An empty room has no interior faces:
 then the shortest extent is taken as the vertical (rooms are wider than they are tall), +.
+
+Geometry is the last resort: :func:`convention_up` first reads what the file says of itself
+(its format, the app that wrote it, the dataset layout it belongs to).
 """
 
 from __future__ import annotations
@@ -56,6 +59,56 @@ def parse_axis(text: str) -> str:
     if t not in AXIS_NAMES:
         raise ValueError(f"an up axis must be one of x, y, z, +x, -x, +y, -y, +z, -z, got {text!r}")
     return t
+
+
+#: Phone-scan apps and what marks their exports: ARKit's world frame is y up, and so is every
+#: export of the apps built on it (a marker is matched in the file's first lines, lower case).
+_Y_UP_APPS = (
+    ("3D Scanner App", ("3d scanner app", "3dscannerapp")),
+    ("Polycam", ("polycam",)),
+    ("Scaniverse", ("scaniverse",)),
+    ("ARKit (Model I/O)", ("modeli/o", "model i/o", "arkit")),
+)
+#: File names the apps give their exports.
+_Y_UP_NAMES = {"textured_output.obj": "3D Scanner App"}
+#: Dataset layouts, z up as their releases describe them.
+_Z_UP_LAYOUTS = (("_vh_clean_2.ply", "ScanNet"), ("_vh_clean.ply", "ScanNet"),
+                 ("labels.instances.annotated.v2.ply", "3RScan"),
+                 ("labels.instances.annotated.ply", "3RScan"), ("mesh.refined.v2.obj", "3RScan"),
+                 ("mesh.refined.obj", "3RScan"))
+
+
+def convention_up(path, head: bytes | None = None) -> tuple[str, str] | None:
+    """``(axis, evidence)`` when the file's format, the app that wrote it or its dataset layout
+    fixes its up axis; None when the file says nothing (then geometry decides).
+
+    glTF fixes y up; 3D Scanner App, Polycam, Scaniverse and ARKit exports are y up (ARKit's
+    frame), known by a marker in the file's first 4 KiB (its header comment, a glTF generator,
+    an MTL name) or by the name the app gives its file; ScanNet and 3RScan meshes are z up.
+    """
+    from pathlib import Path
+
+    p = Path(path)
+    name = p.name.lower()
+    if head is None:
+        try:
+            with open(p, "rb") as fh:
+                head = fh.read(4096)
+        except OSError:
+            head = b""
+    text = head[:4096].decode("latin-1").lower()
+    if p.suffix.lower() in (".glb", ".gltf") or head[:4] == b"glTF":
+        return "+y", "glTF convention"
+    for app, markers in _Y_UP_APPS:
+        hit = next((mk for mk in markers if mk in text), None)
+        if hit is not None:
+            return "+y", f"{app} export ('{hit}' in the file's header): y up"
+    if name in _Y_UP_NAMES:
+        return "+y", f"{_Y_UP_NAMES[name]} export (its file name {p.name}): y up"
+    for suffix, dataset in _Z_UP_LAYOUTS:
+        if name.endswith(suffix):
+            return "+z", f"{dataset} layout (*{suffix}): z up"
+    return None
 
 
 def face_geometry(vertices: np.ndarray, faces: np.ndarray

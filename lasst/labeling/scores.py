@@ -1,5 +1,9 @@
 """How predicted structure labels compare with true ones: IoU, precision and recall per class,
-and the true labels of a ScanNet scan (its ``_vh_clean_2.labels.ply``)."""
+and the true labels of a ScanNet scan (its ``_vh_clean_2.labels.ply``) or a 3RScan scan (the
+``NYU40`` property of its ``labels.instances.annotated.v2.ply``).
+
+Both are scored on NYU40 ids alike: floor 2, wall 1, ceiling 22 and nothing else (a shower tray,
+NYU40 38 ``otherstructure``, a curtain 16 and a door 8 are not structure)."""
 
 from __future__ import annotations
 
@@ -50,3 +54,31 @@ def scannet_mesh(folder: str | Path) -> Path:
     if not mesh.is_file():
         raise ValueError(f"{folder} holds no {mesh.name} (a ScanNet scan folder has one)")
     return mesh
+
+
+RSCAN_MESH = "labels.instances.annotated.v2.ply"
+
+
+def labelled_scan(folder: str | Path) -> tuple[Path, np.ndarray]:
+    """``(mesh, true NYU40 labels)`` of a labelled scan folder: ScanNet's
+    ``<scene>_vh_clean_2.ply`` with its ``.labels.ply``, or 3RScan's
+    ``labels.instances.annotated.v2.ply`` (its ``NYU40`` property)."""
+    from plyfile import PlyData
+
+    folder = Path(folder)
+    rscan = folder / RSCAN_MESH
+    if rscan.is_file():
+        vertex = PlyData.read(str(rscan))["vertex"]
+        return rscan, np.asarray(vertex["NYU40"], dtype=np.int64)
+    mesh = scannet_mesh(folder)
+    truth = scannet_truth(mesh)
+    if truth is None:
+        raise ValueError(f"{folder} holds no labels ({mesh.name} has no .labels.ply beside it)")
+    return mesh, truth
+
+
+def is_labelled_scan(folder: str | Path) -> bool:
+    folder = Path(folder)
+    return (folder / RSCAN_MESH).is_file() or (
+        (folder / f"{folder.name}_vh_clean_2.ply").is_file()
+        and (folder / f"{folder.name}_vh_clean_2.labels.ply").is_file())

@@ -41,27 +41,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lasst.gravity import AXIS_NAMES, AXIS_VECTORS, UpAxis, detect_up_axis, face_geometry, \
-    parse_axis
-from lasst.labeling.surfaces import (face_pairs, ransac_plane, regions_touching, robust_spread,
-                                     weighted_median,
-                                     smooth_regions, surface_samples)
+from lasst.gravity import AXIS_NAMES, AXIS_VECTORS, UpAxis, convention_up, detect_up_axis, \
+    face_geometry, parse_axis
+from lasst.labeling.surfaces import (face_pairs, regions_touching, robust_spread, smooth_regions,
+                                     weighted_median)
+from lasst.labeling.walls import WALL, find_walls
 
-WALL, FLOOR, CEILING = 1, 2, 22
+FLOOR, CEILING = 2, 22
 _HORIZONTAL = 0.9    # |cos| between a face normal and up for a floor or ceiling seed face
 _LEANING = 0.5       # |cos| above which a noisy face can still be part of a floor or ceiling
-_VERTICAL = 0.25     # |cos| below which a face is part of a wall candidate
-_STEEP = 0.75        # |cos| below which a noisy face can still be part of a wall
 _BAND = 0.15         # floor / ceiling candidates: lowest / highest fraction of the height
-_FLOOR_BEYOND = 0.15  # a wall has at most this fraction of the floor's area behind it (a doorway)
-_MAX_PLANES = 40
-_SAMPLES = 4000      # area samples each RANSAC fit runs on
 _SEAM = 2            # tolerances: the width of the rounded floor-wall seam
 _SEAM_RISE = 2       # tolerances: how far the seam rises above the floor
 _OPEN_RISE = 1      # tolerances: how far above the local floor height an open floor vertex lies
 _SEED_TOL = 2         # tolerances: plane inliers that seed the floor or ceiling
 _FLOOR_K = 6          # robust deviations: the floor band, for the warp of a real floor
-_WALL_BAND = 5       # tolerances: the widest band a wall takes about its planes (a bend)
 _SEED_SHARE = 0.2    # a smooth region joins a surface when this share of its area is seed
 _FLOOR_TURN = 0.0    # cos of the sharpest turn a floor region crosses between faces
 _LEVEL_SHARE = 0.5   # a floor / ceiling level apart from the largest piece's holds this share of it
@@ -254,13 +248,17 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     weld = weld.reshape(-1)
     f = weld[scene.faces]
     normals, areas, centroids = face_geometry(v, f)
-    if up is None:
-        found: UpAxis = detect_up_axis(v, f)
-        axis, how = found.axis, found.how
-    else:
+    if up is not None:
         axis, how = parse_axis(up), "given"
-    if scene.frame is not None and scene.frame.how == "given" and up is None:
-        axis, how = "+z", "given"
+    elif scene.frame is not None:
+        # the loader turned the scene z up, by what the file said or a given axis
+        axis, how = "+z", scene.frame.how
+    elif (said := convention_up(scene.source)) is not None:
+        axis, how = said
+    else:
+        found: UpAxis = detect_up_axis(v, f)
+        axis = found.axis
+        how = "geometry (scores x %.3f, y %.3f, z %.3f)" % found.scores
     u = np.asarray(AXIS_VECTORS[axis])
     height = v @ u
     h0, h1 = float(height.min()), float(height.max())
@@ -303,7 +301,7 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
                 ceiling_h = float(np.median(m.face_h[ceiling]))
     top = h1 if ceiling_h is None else ceiling_h
 
-    walls = _find_walls(m, face_class, face_conf, floor, floor_h, top, tol, seed)
+    walls = find_walls(m, face_class, face_conf, floor, floor_h, top, tol, seed)
     labels, confidence = _vertex_vote(len(v), f, areas, face_class, face_conf,
                                       (0, WALL, FLOOR, CEILING))
     _floor_by_height(m, labels, confidence, floor, tol)
@@ -387,103 +385,3 @@ def _any_perpendicular(u: np.ndarray) -> np.ndarray:
     other = np.eye(3)[int(np.argmin(np.abs(u)))]
     p = np.cross(u, other)
     return p / np.linalg.norm(p)
-
-
-def _outermost(m: _Mesh, planes: list, rise: float, tol: float, surface: np.ndarray) -> list:
-    """The planes with no other, parallel and overlapping, standing behind them (by more than the
-    tolerance, less than half the floor-to-top height) on a surface of its own: the
-    back of a sofa and the side of a lamp lined up a few centimetres in front of a wall pass
-    every other test of a wall. Planes fitted to one bent wall lie a few centimetres apart
-    too, but on one smooth surface (``surface``: region id per face, -1 outside any)."""
-    keep = []
-    for i, (n, d, inl) in enumerate(planes):
-        along = np.cross(m.u, n)
-        own = m.centroids[inl] @ along
-        lo, hi = float(own.min()), float(own.max())
-        mine = set(np.unique(surface[inl]).tolist()) - {-1}
-        hidden = False
-        for j, (n2, d2, inl2) in enumerate(planes):
-            if i == j or float(n @ n2) < 0.95:
-                continue
-            behind = float(np.median(m.centroids[inl2] @ n + d))
-            if not -0.5 * rise < behind < -tol:
-                continue
-            if mine & set(np.unique(surface[inl2]).tolist()):
-                continue
-            span2 = m.centroids[inl2] @ along
-            overlap = min(hi, float(span2.max())) - max(lo, float(span2.min()))
-            if overlap > 0.5 * (hi - lo):
-                hidden = True
-                break
-        if not hidden:
-            keep.append(planes[i])
-    return keep
-
-
-def _find_walls(m: _Mesh, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarray,
-                floor_h: float, top: float, tol: float, seed: int) -> int:
-    """Label the walls in ``face_class`` (in place); returns how many wall planes were found.
-
-    RANSAC planes are fitted one after another on the near-vertical faces (each fit removes its
-    inliers). A plane is a wall when it is vertical, spans half the floor-to-top height and a
-    quarter of it in width, and bounds the floor: at most 15 % of the floor's area lies beyond
-    it, and the floor comes near it. Geometry scanned through a door or window beyond a wall
-    does not count against it; the front of a wardrobe, with floor on both sides, fails. Each
-    wall then takes the smooth regions of steep faces near its plane that its inliers touch
-    (walls bend slightly and their normals are noisy; a picture hung in front of a wall is its
-    own surface and stays off it).
-    """
-    pool = (np.abs(m.up_cos) < _VERTICAL) & (face_class == 0)
-    vertical_area = float(m.areas[pool].sum())
-    floor_pts = m.centroids[floor]
-    floor_w = m.areas[floor]
-    floor_total = max(float(floor_w.sum()), 1e-30)
-    rise = top - floor_h
-    planes, seeds = [], np.zeros(len(m.f), dtype=bool)
-    for i in range(_MAX_PLANES):
-        # what is left is furniture sides and clutter once most of the vertical area is gone
-        if np.count_nonzero(pool) < 10 or m.areas[pool].sum() <= 0.05 * vertical_area:
-            break
-        wn, wd = ransac_plane(surface_samples(m.v, m.f[pool], m.areas[pool], _SAMPLES,
-                                              seed + 2 + i), tol, seed + 2 + i)
-        dist = m.centroids @ wn + wd
-        near = pool & (np.abs(dist) < tol)
-        corners = np.abs(m.v[m.f[near]] @ wn + wd).max(axis=1) < tol
-        inliers = np.zeros(len(m.f), dtype=bool)
-        inliers[np.flatnonzero(near)[corners]] = True
-        pool &= ~near
-        if not inliers.any() or abs(float(wn @ m.u)) > _VERTICAL:
-            continue
-        corner_h = m.v[m.f[inliers]].reshape(-1, 3) @ m.u
-        if corner_h.max() - corner_h.min() < 0.5 * rise:
-            continue
-        along = np.cross(m.u, wn)
-        width = m.v[m.f[inliers]].reshape(-1, 3) @ along
-        if width.max() - width.min() < 0.25 * rise:
-            continue
-        if len(floor_pts):
-            side = floor_pts @ wn + wd
-            if np.median(side) < 0:
-                wn, wd, side = -wn, -wd, -side
-            beyond = float(floor_w[side < -2 * tol].sum()) / floor_total
-            if beyond > _FLOOR_BEYOND or float(np.abs(side).min()) > 0.25 * rise:
-                continue
-        planes.append((wn, wd, inliers))
-    steep = (np.abs(m.up_cos) < _STEEP) & (face_class == 0)
-    planes = _outermost(m, planes, rise, tol, smooth_regions(m.pairs, steep, m.normals, 0.5))
-    if not planes:
-        return 0
-    for _, _, inliers in planes:
-        seeds |= inliers
-    dist = np.min(np.abs(np.stack([m.centroids @ n + d for n, d, _ in planes])), axis=0)
-    near_seed = seeds
-    spread = robust_spread(dist[near_seed], m.areas[near_seed])
-    band = float(np.clip(4 * spread, 2 * tol, _WALL_BAND * tol))
-    cand = (np.abs(m.up_cos) < _STEEP) & (face_class == 0) & (dist < band)
-    region = smooth_regions(m.pairs, cand, m.normals, 0.0)
-    wall = regions_touching(region, seeds, m.areas, _SEED_SHARE)
-    lean = np.clip((_STEEP - np.abs(m.up_cos)) / (_STEEP - _VERTICAL), 0.0, 1.0)
-    off = np.clip((dist - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
-    face_class[wall] = WALL
-    face_conf[wall] = (0.5 + 0.5 * lean * (1.0 - off))[wall]
-    return len(planes)

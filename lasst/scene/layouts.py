@@ -109,6 +109,10 @@ def _pick_in_directory(d: Path) -> Path:
     scannet = sorted(d.glob("*_vh_clean_2.ply"))
     if len(scannet) == 1:
         return scannet[0]
+    # a 3RScan scan: its labelled mesh (NYU40 per vertex) beside mesh.refined.v2.obj
+    rscan = d / "labels.instances.annotated.v2.ply"
+    if rscan.is_file():
+        return rscan
     meshes = sorted(
         q
         for q in d.iterdir()

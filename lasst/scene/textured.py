@@ -13,8 +13,9 @@ the OBJ it writes holds). glTF ``COLOR_0`` vertex colours are linear by the glTF
 and are encoded to sRGB on reading; PLY/OBJ vertex colours are taken as sRGB. Texel centres sit
 at ``(i + 0.5) / width``; UVs outside [0, 1] wrap (glTF's default REPEAT).
 
-Up axis. lasst works z-up (the view sampling's hemisphere). ``up="auto"`` takes +y for glTF (its
-specification fixes y up) and detects it from geometry for OBJ and PLY
+Up axis. lasst works z-up (the view sampling's hemisphere). ``up="auto"`` takes what the file says
+(:func:`lasst.gravity.convention_up`: glTF and phone-scan exports y up) and detects it from
+geometry for other OBJ and PLY files
 (:func:`lasst.gravity.detect_up_axis`); a given axis overrides both. The scene is turned so its
 up is +z and remembers the turn (``scene.frame``) so results go back in the file's frame.
 
@@ -31,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lasst.gravity import detect_up_axis, parse_axis, rotation_to_z_up
+from lasst.gravity import convention_up, detect_up_axis, parse_axis, rotation_to_z_up
 from lasst.scene.container import InputFrame, Scene, SceneError, SurfaceTexture, _assemble, \
     _check_label_range
 from lasst.scene.budgets import (UNBOUNDED, LoadBudget, beside, check_gltf, check_side_file,
@@ -329,8 +330,9 @@ def load_textured_scene(p: Path, label_path: Path | None, up: str | None = None,
         elif colours is not None:
             colours = np.clip(attrs["colour"], 0, 1).astype(np.float32)
     if up is None or up == "auto":
-        if gltf:
-            axis, how = "+y", "glTF convention"
+        said = convention_up(p, head)
+        if said is not None:
+            axis, how = said
         else:
             axis, how = detect_up_axis(vertices, faces).axis, "geometry"
     else:

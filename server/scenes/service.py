@@ -65,7 +65,16 @@ def _suffix_from_name(filename: str | None, allowed: Iterable[str]) -> str | Non
     return None
 
 
+#: Dataset layouts whose file names fix the up axis (lasst.gravity.convention_up): kept in the
+#: stored name so the stored mesh says what the uploaded one said.
+LAYOUT_SUFFIXES = (".labels.instances.annotated.v2.ply",)
+
+
 def _mesh_suffix(filename: str | None, head: bytes) -> str:
+    name = "." + (filename or "").lower()
+    layout = next((s for s in LAYOUT_SUFFIXES if name.endswith(s)), None)
+    if layout is not None:
+        return layout
     suffix = _suffix_from_name(filename, MESH_SUFFIXES)
     if suffix:
         return suffix

@@ -1,0 +1,146 @@
+"""The structure labeller on every labelled real scan in ../shared/scans (ScanNet scene0470_00,
+three 3RScan bathrooms), labels withheld; 3RScan files read as they are published; the up axis
+of a phone scan and of each file convention.
+
+The figures are a little under what the labeller reaches (benchmarks/results/labels-cpu-epyc.json);
+the wall figures fail when walls are not required to reach the top of what is scanned above and
+behind them (cabinets, doors, shower curtains standing in front of a wall)."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lasst.cli import main
+from lasst.gravity import convention_up
+from lasst.labeling import read_sidecar
+from lasst.labeling.scores import class_scores, labelled_scan
+from lasst.labeling.structure import label_structure
+from lasst.scene import load_scene
+
+SCANS = Path(__file__).resolve().parents[2].parent / "shared" / "scans"
+RSCAN = "labels.instances.annotated.v2.ply"
+PHONE = SCANS / "phonescan_washroom" / "textured_output.obj"
+
+#: scan -> (floor IoU, wall IoU) it must hold.
+HOLDS = {
+    "scene0470_00": (0.90, 0.67),
+    "3rscan_0ad2d3a1": (0.60, 0.41),
+    "3rscan_0ad2d3a3": (0.78, 0.66),
+    "3rscan_0ad2d3a7": (0.74, 0.68),
+}
+
+
+def _needs(path: Path):
+    return pytest.mark.skipif(not path.exists(), reason=f"the real scan {path} is not there "
+                              "(../shared/scans beside the repository)")
+
+
+@pytest.fixture(scope="module")
+def labelled():
+    """Each scan labelled with its labels withheld (every vertex given as 0)."""
+    out = {}
+    for name in HOLDS:
+        if not (SCANS / name).is_dir():
+            continue
+        mesh, truth = labelled_scan(SCANS / name)
+        scene = load_scene(mesh)
+        withheld = dataclasses.replace(scene, labels=np.zeros(scene.n_vertices, np.int64))
+        out[name] = (label_structure(withheld), truth)
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(HOLDS))
+def test_structure_holds_on_real_scans(labelled, name):
+    if name not in labelled:
+        pytest.skip(f"the real scan {SCANS / name} is not there")
+    result, truth = labelled[name]
+    scores = class_scores(result.labels, truth)
+    floor, wall = HOLDS[name]
+    assert scores["floor"]["iou"] >= floor, scores["floor"]
+    assert scores["wall"]["iou"] >= wall, scores["wall"]
+    assert result.up_axis == "+z"
+
+
+@pytest.mark.parametrize("name", ["3rscan_0ad2d3a3", "3rscan_0ad2d3a7"])
+def test_ceiling_found_where_scanned(labelled, name):
+    if name not in labelled:
+        pytest.skip(f"the real scan {SCANS / name} is not there")
+    result, truth = labelled[name]
+    assert class_scores(result.labels, truth)["ceiling"]["iou"] >= 0.78
+
+
+@pytest.mark.parametrize("name", ["3rscan_0ad2d3a3", "3rscan_0ad2d3a7"])
+def test_min_confidence_trades_recall_for_precision(labelled, name):
+    if name not in labelled:
+        pytest.skip(f"the real scan {SCANS / name} is not there")
+    result, truth = labelled[name]
+    for k in (1, 2):
+        mine = result.labels == k
+        sure = mine & (result.confidence >= 0.75)
+        assert (truth[sure] == k).mean() > (truth[mine] == k).mean() + 0.03, k
+        assert (sure & (truth == k)).sum() < (mine & (truth == k)).sum(), k
+
+
+@_needs(SCANS / "3rscan_0ad2d3a1" / RSCAN)
+def test_rscan_file_reads_nyu40_not_instance_ids():
+    from plyfile import PlyData
+
+    path = SCANS / "3rscan_0ad2d3a1" / RSCAN
+    scene = load_scene(path)
+    vertex = PlyData.read(str(path))["vertex"]
+    assert np.array_equal(scene.labels, np.asarray(vertex["NYU40"]))
+    assert int(np.asarray(vertex["objectId"]).max()) > 40      # instance ids: not labels
+    assert int((scene.labels == 1).sum()) == 8346 and int((scene.labels == 2).sum()) == 2901
+    # the folder as published (with its semseg.v2.json) loads too
+    assert load_scene(path.parent).n_vertices == scene.n_vertices
+
+
+@_needs(SCANS / "3rscan_0ad2d3a7" / RSCAN)
+def test_label_command_on_rscan_file(tmp_path):
+    out = tmp_path / "labels.txt"
+    assert main(["label", str(SCANS / "3rscan_0ad2d3a7" / RSCAN), "-o", str(out)]) == 0
+    side = read_sidecar(out)["structure"]
+    assert side["up_axis"] == "+z" and "3RScan" in side["up_how"]
+    assert side["ceiling_height"] is not None
+
+
+@_needs(PHONE)
+def test_phone_scan_is_y_up_with_the_floor_at_the_bottom(tmp_path, caplog):
+    import logging
+
+    out = tmp_path / "labels.txt"
+    with caplog.at_level(logging.INFO, logger="lasst"):
+        assert main(["label", str(PHONE), "-o", str(out)]) == 0
+    assert "up axis +y (3D Scanner App" in caplog.text
+    side = read_sidecar(out)["structure"]
+    assert side["up_axis"] == "+y"
+    labels = np.loadtxt(out, dtype=np.int64)
+    import trimesh
+
+    y = np.asarray(trimesh.load(PHONE, force="mesh", process=False).vertices)[:, 1]
+    height = y.max() - y.min()
+    assert side["floor_height"] < y.min() + 0.1 * height
+    floor_y = y[labels == 2] if len(y) == len(labels) else None
+    if floor_y is not None:
+        assert np.median(floor_y) < y.min() + 0.1 * height
+
+
+@pytest.mark.parametrize("name, head, axis, app", [
+    ("room.glb", b"glTF\x02\x00\x00\x00", "+y", "glTF"),
+    ("scan.obj", b"# Apple ModelI/O OBJ File: scan\nmtllib scan.mtl\n", "+y", "ARKit"),
+    ("export.obj", b"# Created by Polycam\nv 0 0 0\n", "+y", "Polycam"),
+    ("model.gltf", b'{"asset": {"generator": "Scaniverse"}}', "+y", "glTF"),
+    ("mesh.obj", b"# Scaniverse export\nv 0 0 0\n", "+y", "Scaniverse"),
+    ("textured_output.obj", b"mtllib textured_output.mtl\nv 0 0 0\n", "+y", "3D Scanner App"),
+    ("scene0000_00_vh_clean_2.ply", b"ply\n", "+z", "ScanNet"),
+    ("mesh.refined.v2.obj", b"v 0 0 0\n", "+z", "3RScan"),
+])
+def test_up_axis_conventions(tmp_path, name, head, axis, app):
+    said = convention_up(tmp_path / name, head)
+    assert said is not None and said[0] == axis and app in said[1]
+
+
+def test_a_file_that_says_nothing_leaves_it_to_geometry(tmp_path):
+    assert convention_up(tmp_path / "room.obj", b"v 0 0 0\nf 1 2 3\n") is None

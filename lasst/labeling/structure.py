@@ -6,7 +6,10 @@ furniture, and have geometry scanned beyond them; a scan may stop below the ceil
 only seed each surface, which then grows over the smooth connected surface they touch, within
 bands measured on the scan itself.
 
-1. Up: :func:`lasst.gravity.detect_up_axis` (or a given axis). Heights are measured along it.
+1. Up: a given axis, else what the file says (:func:`lasst.gravity.convention_up`: glTF and
+   phone-scan exports y up, ScanNet and 3RScan z up), else
+   :func:`lasst.gravity.detect_up_axis`. Heights are measured along it. A mesh cut into one
+   piece per annotated object (3RScan) is welded first.
    The tolerance ``tol`` is 1 % of the floor-to-top height.
 2. Floor: the plane through the densest level of the near-horizontal faces in the lowest 15 %
    of the height (the height holding the most area, then a trimmed least-squares fit: no random
@@ -14,7 +17,8 @@ bands measured on the scan itself.
    it seed the floor. The floor's band is six robust standard deviations of those faces'
    heights about the plane (between 2 and 8 tol: the warp of a real floor). The floor is every
    smooth connected region of faces leaning less than 60 degrees within that band that the
-   seeds hold a fifth of.
+   seeds hold a fifth of; a region at another level than the largest counts only when it holds
+   half its area (:func:`_main_pieces`).
 3. Ceiling: the same in the highest 15 %, kept only when it covers at least 30 % of the floor's
    area (phone scans often have no ceiling, and a high shelf is not one).
 4. Walls: RANSAC planes fitted one after another on the near-vertical faces (each fit removes
@@ -22,7 +26,10 @@ bands measured on the scan itself.
    a quarter of it in width, bounds the floor's footprint (at most 15 % of the floor's area
    beyond it, the floor coming near it: what is scanned beyond a door or window does not count),
    and has no parallel wall standing just behind it on a surface of its own (furniture lined
-   up in front of a wall). The walls then take the smooth connected regions of faces steeper
+   up in front of a wall); it reaches within a tenth of the floor-to-top height of the top of
+   what is scanned above it and up to 0.3 of that height behind it (a cabinet, a refrigerator
+   or a door standing open stops below the wall behind it): :mod:`lasst.labeling.walls`.
+   The walls then take the smooth connected regions of faces steeper
    than 41 degrees near their planes (within a band measured on their inliers) that their
    inliers touch; a picture hung in front of a wall is its own surface and stays off it.
 5. Per vertex: a vertex takes the class holding most of the area of its faces; then an

@@ -91,7 +91,7 @@ def test_rscan_file_reads_nyu40_not_instance_ids():
     scene = load_scene(path)
     vertex = PlyData.read(str(path))["vertex"]
     assert np.array_equal(scene.labels, np.asarray(vertex["NYU40"]))
-    assert int(np.asarray(vertex["objectId"]).max()) > 40      # instance ids: not labels
+    assert not np.array_equal(scene.labels, np.asarray(vertex["objectId"]))   # instance ids
     assert int((scene.labels == 1).sum()) == 8346 and int((scene.labels == 2).sum()) == 2901
     # the folder as published (with its semseg.v2.json) loads too
     assert load_scene(path.parent).n_vertices == scene.n_vertices

@@ -6,7 +6,10 @@ furniture, and have geometry scanned beyond them; a scan may stop below the ceil
 only seed each surface, which then grows over the smooth connected surface they touch, within
 bands measured on the scan itself.
 
-1. Up: :func:`lasst.gravity.detect_up_axis` (or a given axis). Heights are measured along it.
+1. Up: a given axis, else what the file says (:func:`lasst.gravity.convention_up`: glTF and
+   phone-scan exports y up, ScanNet and 3RScan z up), else
+   :func:`lasst.gravity.detect_up_axis`. Heights are measured along it. A mesh cut into one
+   piece per annotated object (3RScan) is welded first.
    The tolerance ``tol`` is 1 % of the floor-to-top height.
 2. Floor: the plane through the densest level of the near-horizontal faces in the lowest 15 %
    of the height (the height holding the most area, then a trimmed least-squares fit: no random
@@ -14,7 +17,8 @@ bands measured on the scan itself.
    it seed the floor. The floor's band is six robust standard deviations of those faces'
    heights about the plane (between 2 and 8 tol: the warp of a real floor). The floor is every
    smooth connected region of faces leaning less than 60 degrees within that band that the
-   seeds hold a fifth of.
+   seeds hold a fifth of; a region at another level than the largest counts only when it holds
+   half its area (:func:`_main_pieces`).
 3. Ceiling: the same in the highest 15 %, kept only when it covers at least 30 % of the floor's
    area (phone scans often have no ceiling, and a high shelf is not one).
 4. Walls: RANSAC planes fitted one after another on the near-vertical faces (each fit removes
@@ -22,7 +26,10 @@ bands measured on the scan itself.
    a quarter of it in width, bounds the floor's footprint (at most 15 % of the floor's area
    beyond it, the floor coming near it: what is scanned beyond a door or window does not count),
    and has no parallel wall standing just behind it on a surface of its own (furniture lined
-   up in front of a wall). The walls then take the smooth connected regions of faces steeper
+   up in front of a wall); it reaches within a tenth of the floor-to-top height of the top of
+   what is scanned above it and up to 0.3 of that height behind it (a cabinet, a refrigerator
+   or a door standing open stops below the wall behind it): :mod:`lasst.labeling.walls`.
+   The walls then take the smooth connected regions of faces steeper
    than 41 degrees near their planes (within a band measured on their inliers) that their
    inliers touch; a picture hung in front of a wall is its own surface and stays off it.
 5. Per vertex: a vertex takes the class holding most of the area of its faces; then an
@@ -41,27 +48,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lasst.gravity import AXIS_NAMES, AXIS_VECTORS, UpAxis, detect_up_axis, face_geometry, \
-    parse_axis
-from lasst.labeling.surfaces import (face_pairs, ransac_plane, regions_touching, robust_spread,
-                                     smooth_regions, surface_samples)
+from lasst.gravity import AXIS_NAMES, AXIS_VECTORS, UpAxis, convention_up, detect_up_axis, \
+    face_geometry, parse_axis
+from lasst.labeling.surfaces import (face_pairs, regions_touching, robust_spread, smooth_regions,
+                                     weighted_median)
+from lasst.labeling.walls import WALL, find_walls
 
-WALL, FLOOR, CEILING = 1, 2, 22
+FLOOR, CEILING = 2, 22
 _HORIZONTAL = 0.9    # |cos| between a face normal and up for a floor or ceiling seed face
 _LEANING = 0.5       # |cos| above which a noisy face can still be part of a floor or ceiling
-_VERTICAL = 0.25     # |cos| below which a face is part of a wall candidate
-_STEEP = 0.75        # |cos| below which a noisy face can still be part of a wall
 _BAND = 0.15         # floor / ceiling candidates: lowest / highest fraction of the height
-_FLOOR_BEYOND = 0.15  # a wall has at most this fraction of the floor's area behind it (a doorway)
-_MAX_PLANES = 40
-_SAMPLES = 4000      # area samples each RANSAC fit runs on
 _SEAM = 2            # tolerances: the width of the rounded floor-wall seam
 _SEAM_RISE = 2       # tolerances: how far the seam rises above the floor
 _OPEN_RISE = 1      # tolerances: how far above the local floor height an open floor vertex lies
 _SEED_TOL = 2         # tolerances: plane inliers that seed the floor or ceiling
 _FLOOR_K = 6          # robust deviations: the floor band, for the warp of a real floor
-_WALL_BAND = 5       # tolerances: the widest band a wall takes about its planes (a bend)
 _SEED_SHARE = 0.2    # a smooth region joins a surface when this share of its area is seed
+_FLOOR_TURN = 0.0    # cos of the sharpest turn a floor region crosses between faces
+_LEVEL_SHARE = 0.5   # a floor / ceiling level apart from the largest piece's holds this share of it
 
 
 @dataclass(frozen=True)
@@ -198,12 +202,40 @@ def _horizontal_surface(m: _Mesh, band_faces: np.ndarray, tol: float, seed: int
     band = float(np.clip(_FLOOR_K * spread, 2 * tol, 8 * tol))
     seeds = band_faces & (np.abs(res) < _SEED_TOL * tol)
     cand = (np.abs(m.up_cos) > _LEANING) & (np.abs(res) < band)
-    region = smooth_regions(m.pairs, cand, m.normals, 0.0)
-    faces = regions_touching(region, seeds, m.areas, _SEED_SHARE)
+    region = smooth_regions(m.pairs, cand, m.normals, _FLOOR_TURN)
+    faces = _main_pieces(region, regions_touching(region, seeds, m.areas, _SEED_SHARE), m.areas,
+                         res, tol)
     lean = np.clip((np.abs(m.up_cos) - _LEANING) / (_HORIZONTAL - _LEANING), 0.0, 1.0)
     off = np.clip((np.abs(res) - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
     conf = 0.5 + 0.5 * lean * (1.0 - off)
     return faces, conf
+
+
+def _main_pieces(region: np.ndarray, faces: np.ndarray, areas: np.ndarray, res: np.ndarray,
+                 tol: float) -> np.ndarray:
+    """The ``faces`` of the largest region, the regions at its level, and the regions at another
+    level holding at least ``_LEVEL_SHARE`` of its area (``res``: heights about the plane).
+
+    A floor broken by fixtures is several pieces at one level; a floor on several levels is
+    pieces each the size of a room's floor; a raised shower tray or a plinth is a small piece
+    at its own height. A piece is at the level when its median height lies within two robust
+    deviations of the largest piece's heights (at least half the tolerance): the median of many
+    faces is far surer than one face.
+    """
+    if not faces.any():
+        return faces
+    idx = np.flatnonzero(faces)
+    ids, inverse = np.unique(region[idx], return_inverse=True)
+    piece = np.bincount(inverse, weights=areas[idx])
+    main = inverse == int(piece.argmax())
+    centre = weighted_median(res[idx][main], areas[idx][main])
+    level = max(2 * robust_spread(res[idx][main], areas[idx][main]), tol / 2)
+    height = np.array([weighted_median(res[idx][inverse == k], areas[idx][inverse == k])
+                       for k in range(len(ids))])
+    good = (np.abs(height - centre) <= level) | (piece >= _LEVEL_SHARE * piece.max())
+    keep = np.zeros(len(faces), dtype=bool)
+    keep[idx] = good[inverse]
+    return keep
 
 
 def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureResult:
@@ -217,16 +249,23 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     Raises:
         ValueError: when no floor plane can be found (the mesh is not a room).
     """
-    v = scene.vertices
-    f = scene.faces
+    # A mesh cut into one piece per annotated object (3RScan's) repeats the vertices along the
+    # cuts; welded, its surfaces join as they do in the room and no cut steers a region.
+    v, weld = np.unique(scene.vertices, axis=0, return_inverse=True)
+    weld = weld.reshape(-1)
+    f = weld[scene.faces]
     normals, areas, centroids = face_geometry(v, f)
-    if up is None:
-        found: UpAxis = detect_up_axis(v, f)
-        axis, how = found.axis, found.how
-    else:
+    if up is not None:
         axis, how = parse_axis(up), "given"
-    if scene.frame is not None and scene.frame.how == "given" and up is None:
-        axis, how = "+z", "given"
+    elif scene.frame is not None:
+        # the loader turned the scene z up, by what the file said or a given axis
+        axis, how = "+z", scene.frame.how
+    elif (said := convention_up(scene.source)) is not None:
+        axis, how = said
+    else:
+        found: UpAxis = detect_up_axis(v, f)
+        axis = found.axis
+        how = "geometry (scores x %.3f, y %.3f, z %.3f)" % found.scores
     u = np.asarray(AXIS_VECTORS[axis])
     height = v @ u
     h0, h1 = float(height.min()), float(height.max())
@@ -269,10 +308,11 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
                 ceiling_h = float(np.median(m.face_h[ceiling]))
     top = h1 if ceiling_h is None else ceiling_h
 
-    walls = _find_walls(m, face_class, face_conf, floor, floor_h, top, tol, seed)
+    walls = find_walls(m, face_class, face_conf, floor, floor_h, top, tol, seed)
     labels, confidence = _vertex_vote(len(v), f, areas, face_class, face_conf,
                                       (0, WALL, FLOOR, CEILING))
     _floor_by_height(m, labels, confidence, floor, tol)
+    labels, confidence = labels[weld], confidence[weld]
 
     rotation = np.eye(3) if scene.frame is None else scene.frame.rotation
     up_in = rotation @ u
@@ -317,7 +357,9 @@ def _floor_by_height(m: _Mesh, labels: np.ndarray, confidence: np.ndarray, floor
     if len(wall_v):
         to_wall, _ = cKDTree(m.v[wall_v] @ plane).query(m.v[idx] @ plane)
         limit[to_wall < _SEAM * tol] = _SEAM_RISE * tol
-    ok = reach & (off < limit) & (off > -tol)
+    # below the floor lies nothing of the room: what a scan shows there (reflections, holes
+    # closed under it) hangs from the floor's own surface
+    ok = reach & (off < limit)
     take = np.zeros(len(labels), dtype=bool)
     take[idx[ok]] = True
     # only what the floor's own surface reaches: the bottom rim of a box standing on the floor
@@ -350,103 +392,3 @@ def _any_perpendicular(u: np.ndarray) -> np.ndarray:
     other = np.eye(3)[int(np.argmin(np.abs(u)))]
     p = np.cross(u, other)
     return p / np.linalg.norm(p)
-
-
-def _outermost(m: _Mesh, planes: list, rise: float, tol: float, surface: np.ndarray) -> list:
-    """The planes with no other, parallel and overlapping, standing behind them (by more than the
-    tolerance, less than half the floor-to-top height) on a surface of its own: the
-    back of a sofa and the side of a lamp lined up a few centimetres in front of a wall pass
-    every other test of a wall. Planes fitted to one bent wall lie a few centimetres apart
-    too, but on one smooth surface (``surface``: region id per face, -1 outside any)."""
-    keep = []
-    for i, (n, d, inl) in enumerate(planes):
-        along = np.cross(m.u, n)
-        own = m.centroids[inl] @ along
-        lo, hi = float(own.min()), float(own.max())
-        mine = set(np.unique(surface[inl]).tolist()) - {-1}
-        hidden = False
-        for j, (n2, d2, inl2) in enumerate(planes):
-            if i == j or float(n @ n2) < 0.95:
-                continue
-            behind = float(np.median(m.centroids[inl2] @ n + d))
-            if not -0.5 * rise < behind < -tol:
-                continue
-            if mine & set(np.unique(surface[inl2]).tolist()):
-                continue
-            span2 = m.centroids[inl2] @ along
-            overlap = min(hi, float(span2.max())) - max(lo, float(span2.min()))
-            if overlap > 0.5 * (hi - lo):
-                hidden = True
-                break
-        if not hidden:
-            keep.append(planes[i])
-    return keep
-
-
-def _find_walls(m: _Mesh, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarray,
-                floor_h: float, top: float, tol: float, seed: int) -> int:
-    """Label the walls in ``face_class`` (in place); returns how many wall planes were found.
-
-    RANSAC planes are fitted one after another on the near-vertical faces (each fit removes its
-    inliers). A plane is a wall when it is vertical, spans half the floor-to-top height and a
-    quarter of it in width, and bounds the floor: at most 15 % of the floor's area lies beyond
-    it, and the floor comes near it. Geometry scanned through a door or window beyond a wall
-    does not count against it; the front of a wardrobe, with floor on both sides, fails. Each
-    wall then takes the smooth regions of steep faces near its plane that its inliers touch
-    (walls bend slightly and their normals are noisy; a picture hung in front of a wall is its
-    own surface and stays off it).
-    """
-    pool = (np.abs(m.up_cos) < _VERTICAL) & (face_class == 0)
-    vertical_area = float(m.areas[pool].sum())
-    floor_pts = m.centroids[floor]
-    floor_w = m.areas[floor]
-    floor_total = max(float(floor_w.sum()), 1e-30)
-    rise = top - floor_h
-    planes, seeds = [], np.zeros(len(m.f), dtype=bool)
-    for i in range(_MAX_PLANES):
-        # what is left is furniture sides and clutter once most of the vertical area is gone
-        if np.count_nonzero(pool) < 10 or m.areas[pool].sum() <= 0.05 * vertical_area:
-            break
-        wn, wd = ransac_plane(surface_samples(m.v, m.f[pool], m.areas[pool], _SAMPLES,
-                                              seed + 2 + i), tol, seed + 2 + i)
-        dist = m.centroids @ wn + wd
-        near = pool & (np.abs(dist) < tol)
-        corners = np.abs(m.v[m.f[near]] @ wn + wd).max(axis=1) < tol
-        inliers = np.zeros(len(m.f), dtype=bool)
-        inliers[np.flatnonzero(near)[corners]] = True
-        pool &= ~near
-        if not inliers.any() or abs(float(wn @ m.u)) > _VERTICAL:
-            continue
-        corner_h = m.v[m.f[inliers]].reshape(-1, 3) @ m.u
-        if corner_h.max() - corner_h.min() < 0.5 * rise:
-            continue
-        along = np.cross(m.u, wn)
-        width = m.v[m.f[inliers]].reshape(-1, 3) @ along
-        if width.max() - width.min() < 0.25 * rise:
-            continue
-        if len(floor_pts):
-            side = floor_pts @ wn + wd
-            if np.median(side) < 0:
-                wn, wd, side = -wn, -wd, -side
-            beyond = float(floor_w[side < -2 * tol].sum()) / floor_total
-            if beyond > _FLOOR_BEYOND or float(np.abs(side).min()) > 0.25 * rise:
-                continue
-        planes.append((wn, wd, inliers))
-    steep = (np.abs(m.up_cos) < _STEEP) & (face_class == 0)
-    planes = _outermost(m, planes, rise, tol, smooth_regions(m.pairs, steep, m.normals, 0.5))
-    if not planes:
-        return 0
-    for _, _, inliers in planes:
-        seeds |= inliers
-    dist = np.min(np.abs(np.stack([m.centroids @ n + d for n, d, _ in planes])), axis=0)
-    near_seed = seeds
-    spread = robust_spread(dist[near_seed], m.areas[near_seed])
-    band = float(np.clip(4 * spread, 2 * tol, _WALL_BAND * tol))
-    cand = (np.abs(m.up_cos) < _STEEP) & (face_class == 0) & (dist < band)
-    region = smooth_regions(m.pairs, cand, m.normals, 0.0)
-    wall = regions_touching(region, seeds, m.areas, _SEED_SHARE)
-    lean = np.clip((_STEEP - np.abs(m.up_cos)) / (_STEEP - _VERTICAL), 0.0, 1.0)
-    off = np.clip((dist - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
-    face_class[wall] = WALL
-    face_conf[wall] = (0.5 + 0.5 * lean * (1.0 - off))[wall]
-    return len(planes)

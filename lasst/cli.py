@@ -1,4 +1,5 @@
-"""The `lasst` command line: `stylize`, `bench`, `label`, `serve`, `worker`.
+"""The `lasst` command line: `stylize`, `submit`, `bench`, `label`, `experiment`, `serve`,
+`worker`.
 
 Every `StylizeSettings` field is an option of `stylize` (and `bench`), generated from the
 dataclass so `--help` documents all of them; a TOML file (`--config`) can set them too, and
@@ -108,6 +109,23 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated: "
                     "reference, fast, culling (culled against two-sided, interleaved)")
     _add_settings_options(be)
+
+    su = sub.add_parser("submit", help="style a room on a lasst job service",
+                        description="Upload the room to a job service (the same upload again is "
+                                    "the scene stored before), queue one job with these settings, "
+                                    "show its progress and download its outputs (the files "
+                                    "`lasst stylize` writes) into OUT. Ctrl-C cancels the job.")
+    _add_scene_options(su)
+    su.add_argument("-o", "--output", required=True, metavar="OUT", help="output directory")
+    su.add_argument("--server", default=None, metavar="URL",
+                    help="the service's base URL (default: $LASST_SERVER)")
+    su.add_argument("--token", default=None, help="API token (default: $LASST_API_TOKEN)")
+    su.add_argument("--dataset", default="other", help="the scene's dataset, as the service "
+                    "reports results per dataset (scannet, scenenn, other; default: other)")
+    su.add_argument("--name", default=None, help="the scene's name on the service (default: the "
+                                                 "mesh's file name)")
+    su.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_settings_options(su)
 
     from .labeling.command import add_label_parser
     from .experiments.cli import add_experiment_parser
@@ -259,6 +277,60 @@ def cmd_stylize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _changed_settings(settings: StylizeSettings) -> dict[str, Any]:
+    """The settings that differ from the defaults (what a job request must name)."""
+    default = StylizeSettings()
+    return {f.name: getattr(settings, f.name) for f in dataclasses.fields(StylizeSettings)
+            if getattr(settings, f.name) != getattr(default, f.name)}
+
+
+def _labels_to_send(args: argparse.Namespace) -> Path | None:
+    """The label file the service needs beside the mesh: the one given, or the ScanNet-style
+    ``.labels.ply`` that `lasst stylize` finds beside it."""
+    if args.labels:
+        return Path(args.labels)
+    mesh = Path(args.scene)
+    beside = mesh.with_name(mesh.stem + ".labels.ply")
+    return beside if mesh.suffix.lower() == ".ply" and beside.is_file() else None
+
+
+def cmd_submit(args: argparse.Namespace) -> int:
+    from .remote import ServiceClient, SubmitError, submit_job
+
+    url = args.server or os.environ.get("LASST_SERVER")
+    if not url:
+        raise CliError("no server given: pass --server URL or set LASST_SERVER")
+    if Path(args.scene).is_dir():
+        raise CliError(f"{args.scene} is a directory; name the mesh file itself")
+    # The checks `lasst stylize` makes, before anything is sent.
+    _, specs, settings, resolved = _load_inputs(args)
+    from .prompts import check_prompt_tokens, estimated_counter
+
+    check_prompt_tokens(specs, settings, estimated_counter())
+    for line in resolved:
+        log.info("category %s", line)
+    prompts = _parse_pairs(args.prompt, "--prompt")
+    if args.style_image:
+        raise CliError("--style-image needs the image on the server; `lasst submit` sends text "
+                       "prompts only")
+    mesh = Path(args.scene)
+    scene = {"name": args.name or mesh.name, "dataset": args.dataset, "mesh": mesh,
+             "labels": _labels_to_send(args),
+             "predicted": Path(args.predicted_labels) if args.predicted_labels else None}
+    client = ServiceClient(url, args.token or os.environ.get("LASST_API_TOKEN"))
+    try:
+        job = submit_job(client, scene, prompts, _changed_settings(settings), Path(args.output),
+                         quiet=args.quiet, log=log.info)
+    except SubmitError as exc:
+        print(f"lasst: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    log.info("job %s succeeded: CLIP score %s; wrote %s", job["id"], job.get("clip_score"),
+             args.output)
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import run_bench
 
@@ -317,6 +389,8 @@ def main(argv: list[str] | None = None) -> int:
             from .experiments.cli import cmd_experiment
 
             return cmd_experiment(args)
+        if args.command == "submit":
+            return cmd_submit(args)
         return cmd_stylize(args) if args.command == "stylize" else cmd_bench(args)
     except (CliError, ValueError, ModelUnavailableError) as exc:
         print(f"lasst: error: {exc}", file=sys.stderr)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -31,9 +32,14 @@ from test_apidocs import assert_docs_render_offline  # noqa: E402
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                    "--disable-pip-version-check", "-q", "-w", str(out), str(REPO)],
-                   check=True, cwd=out, timeout=300)
+    had_build_dir = (REPO / "build").exists()
+    try:
+        subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                        "--disable-pip-version-check", "-q", "-w", str(out), str(REPO)],
+                       check=True, cwd=out, timeout=300)
+    finally:
+        if not had_build_dir:  # setuptools builds in the tree; leave the checkout as it was
+            shutil.rmtree(REPO / "build", ignore_errors=True)
     (built,) = out.glob("lasst-*.whl")
     return built
 

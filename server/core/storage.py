@@ -42,6 +42,7 @@ import uuid
 from pathlib import Path, PurePosixPath
 from typing import IO, TYPE_CHECKING, BinaryIO, Iterator, Mapping
 
+from lasst.remote import service_name
 from lasst.report import REPORT_FILE
 from lasst.scene.export import RESULT_FORMATS
 
@@ -58,12 +59,8 @@ EXPORT_FORMATS = ("glb", "ply")
 #: which neither the API process nor a prefork worker's parent may do; a test checks that the two
 #: name the same files (``OUTPUT_FILES`` plus the exports).
 RESULT_FILES: dict[str, str] = {
-    "result.obj": RESULT_MESH,
-    **{f"result.{fmt}": RESULT_FORMATS[fmt] for fmt in EXPORT_FORMATS},
-    "before.png": "before.png",
-    "after.png": "after.png",
-    "report.json": REPORT_FILE,
-}
+    service_name(f): f for f in (RESULT_MESH, *(RESULT_FORMATS[fmt] for fmt in EXPORT_FORMATS),
+                                 "before.png", "after.png", REPORT_FILE)}
 #: What each result file is served as.
 RESULT_MEDIA_TYPES = {".obj": "text/plain; charset=utf-8", ".glb": "model/gltf-binary",
                       ".ply": "application/octet-stream", ".png": "image/png",

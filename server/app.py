@@ -1,11 +1,11 @@
 """The composition root: ``server.app:app``, the one place the FastAPI application is built.
 
-It includes each room's JSON router (health, scenes, jobs, experiments, the study room's
-``/studies``), guarded by the service's one dependency (``server.core.deps.require_access``: the
+It includes each domain's JSON router (health, scenes, jobs, experiments, the study's
+``/studies``) and the deletes that cross domains (``server.deletion``), guarded by the service's one dependency (``server.core.deps.require_access``: the
 API token or the web app's session cookie), installs the JSON error handlers
 (``server.core.http``) and mounts two sub-applications with handlers of their own: the
 researchers' web app (``/app``) and the study's participant pages (``/study``, whose routes join
-this app's OpenAPI document). It runs the startup recovery of queued jobs. A new room is one more
+this app's OpenAPI document). It runs the startup recovery of queued jobs. A new domain is one more
 ``include_router`` line here.
 
 Every endpoint needs ``Authorization: Bearer <token>`` (or the web app's session) except
@@ -22,7 +22,6 @@ from typing import Any
 from fastapi import Depends, FastAPI
 from fastapi.openapi.utils import get_openapi
 
-from server.core import lifecycle
 from server.core.apidocs import mount_api_docs
 from server.core.db import session_scope
 from server.core.deps import require_access
@@ -30,8 +29,10 @@ from server.core.http import add_json_handlers
 from server.core.request_guards import install as install_request_guards
 from server.core.schemas import ErrorResponse
 from server.core.settings import get_settings
+from server.deletion.routes import router as deletion_router
 from server.experiments.routes import router as experiments_router
 from server.health.routes import router as health_router
+from server.jobs import lifecycle
 from server.jobs.routes import router as jobs_router
 from server.scenes.routes import router as scenes_router
 from server.webapp.app import mount as mount_webapp
@@ -109,6 +110,7 @@ def create_app() -> FastAPI:
     application.include_router(scenes_router, **guarded)
     application.include_router(jobs_router, **guarded)
     application.include_router(experiments_router, **guarded)
+    application.include_router(deletion_router, **guarded)
     application.include_router(studies_router)
     study = mount_study(application)
     mount_webapp(application)

@@ -22,8 +22,9 @@ import threading
 import time
 from pathlib import Path
 
-from server.core import lifecycle, queue
 from server.core.migrate import REPO_ROOT, upgrade_database
+from server.jobs import lifecycle, queue
+from server.jobs.workers import worker_name
 
 log = logging.getLogger("lasst.serve")
 
@@ -75,7 +76,7 @@ def worker_main(argv: list[str] | None = None) -> int:
     if args.concurrency < 1:
         raise SystemExit("lasst worker: --concurrency must be at least 1")
     _settings("worker", args.data_dir, args.loglevel)
-    from server.core.queue import QUEUE
+    from server.jobs.queue import QUEUE
     from worker.app import celery_app
 
     hostname = args.hostname or f"lasst@{socket.gethostname()}.{os.getpid()}"
@@ -204,7 +205,7 @@ class WorkerSupervisor:
 
         try:
             with session_scope() as session:
-                lifecycle.recover(session, get_settings(), worker=lifecycle.worker_name(pid),
+                lifecycle.recover(session, get_settings(), worker=worker_name(pid),
                                   resend=resend)
         except Exception as exc:  # noqa: BLE001
             print(f"lasst serve: could not requeue the worker's jobs: {exc}", file=sys.stderr)

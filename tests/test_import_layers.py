@@ -3,18 +3,22 @@ back through others.
 
     lasst                      the library: no web, database or queue code
       ^
-    server.core                settings, db, models, storage, errors, auth, the queue's contract,
-      ^                        the job lifecycle: what every room shares
-    rooms                      server.health, server.scenes, server.jobs, server.experiments,
-      ^                        worker, study_app: each imports lasst and server.core, and another
-      |                        room only along a declared edge (ROOM_EDGES)
-    front ends                 server.webapp: pages over several rooms' services (the same
-      ^                        functions their JSON routes call)
+    server.core                infrastructure: settings, db, tables and row views, storage,
+      ^                        errors and their HTTP answers, auth/deps/throttle, headers, text
+    domains                    server.health, server.scenes, server.jobs, server.experiments,
+      ^                        study_app: each imports lasst and server.core, and another
+      |                        domain only along a declared edge (DOMAIN_EDGES)
+    across domains             server.deletion: deletes that cross domains (what holds a job,
+      ^                        the retention sweep); imports the tables it deletes
+    front ends, processes      server.webapp (pages over several domains' services), worker
+      ^                        (the Celery app and its thin task)
     server.app, server.cli     the composition root: builds the app, runs the commands
 
 Checked on the source (every ``import`` statement, inside functions too, relative ones resolved,
 and ``import_module("...")`` with a literal name), so a lazy upward import fails as well; and the
-graph of modules has no cycle (of any length, inside a package too).
+graph of modules has no cycle (of any length, inside a package too). Between the top-level
+packages, ``server`` (whose core the others build on) reaches up into ``study_app`` and
+``worker`` only from the units declared in ``UPWARD_PACKAGE_ARROWS``.
 """
 from __future__ import annotations
 
@@ -29,17 +33,33 @@ PACKAGES = ("lasst", "server", "worker", "study_app")
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("library", ("lasst",)),
     ("server core", ("server.core",)),
-    ("rooms", ("server.health", "server.scenes", "server.jobs", "server.experiments", "worker",
-               "study_app")),
-    ("front ends", ("server.webapp",)),
+    ("domains", ("server.health", "server.scenes", "server.jobs", "server.experiments",
+                 "study_app")),
+    ("across domains", ("server.deletion",)),
+    ("front ends and processes", ("server.webapp", "worker")),
     ("composition root", ("server.app", "server.cli", "server")),
 )
 UNITS = {unit: rank for rank, (_, units) in enumerate(LAYERS) for unit in units}
-#: The room -> room imports that are allowed, each with why; every other import between two
-#: rooms is sideways. The graph of these edges has no cycle (checked below).
-ROOM_EDGES: dict[tuple[str, str], str] = {
+#: The domain -> domain imports that are allowed, each with why; every other import between two
+#: domains is sideways. The graph of these edges has no cycle (checked below).
+DOMAIN_EDGES: dict[tuple[str, str], str] = {
     ("study_app", "server.experiments"): "a study made from an experiment pairs its cells "
                                          "(server.experiments.cells)",
+    ("server.experiments", "server.jobs"): "an experiment's cells are jobs, created and "
+                                           "cancelled through the job lifecycle",
+    ("study_app", "server.jobs"): "a study compares jobs by the settings they ran with "
+                                  "(server.jobs.job_settings)",
+    ("server.health", "server.jobs"): "/healthz shows the workers' rows and the broker",
+}
+#: Top-level packages in the order they build on each other: ``study_app`` and ``worker`` stand
+#: on ``server`` (its core); an import from ``server`` into one of them goes against that order.
+PACKAGE_FLOORS = {"lasst": 0, "server": 1, "study_app": 2, "worker": 2}
+#: The units of ``server`` allowed to import a package above it, each with why.
+UPWARD_PACKAGE_ARROWS: dict[tuple[str, str], str] = {
+    ("server.app", "study_app"): "the app factory includes /studies and mounts /study",
+    ("server.cli", "worker"): "lasst serve starts the embedded worker",
+    ("server.deletion", "study_app"): "a delete must know which study shows a job (its tables)",
+    ("server.webapp", "study_app"): "the web app's study pages call the study's services",
 }
 #: Units that are one module, not a prefix: the bare ``server`` package (its ``__init__``).
 SINGLE_MODULES = {"server"}
@@ -91,7 +111,7 @@ def violations(sources: dict[str, str], packages: frozenset[str] = frozenset()) 
             if target_unit is None:
                 out.append(f"{module}:{line} imports {target}, which belongs to no layer")
             elif (target_unit != unit and UNITS[target_unit] >= UNITS[unit]
-                  and (unit, target_unit) not in ROOM_EDGES):
+                  and (unit, target_unit) not in DOMAIN_EDGES):
                 way = "sideways" if UNITS[target_unit] == UNITS[unit] else "upwards"
                 out.append(f"{module}:{line} imports {target} ({way}: {unit} -> {target_unit})")
     return out
@@ -160,7 +180,7 @@ def repository_sources() -> tuple[dict[str, str], frozenset[str]]:
 
 def test_every_import_goes_downwards():
     sources, packages = repository_sources()
-    assert {"lasst.cli", "server.core.lifecycle", "server.app", "worker.tasks",
+    assert {"lasst.cli", "server.jobs.lifecycle", "server.app", "worker.tasks",
             "study_app.participant"} <= set(sources)
     problems = violations(sources, packages)
     assert not problems, "imports that do not go downwards:\n" + "\n".join(problems)
@@ -175,13 +195,47 @@ def test_no_module_imports_itself_back():
     assert not found, "import cycles:\n" + "\n".join(" <-> ".join(c) for c in found)
 
 
-def test_the_declared_room_edges_point_one_way():
-    rooms = set(dict(LAYERS)["rooms"])
-    assert all(a in rooms and b in rooms for a, b in ROOM_EDGES), ROOM_EDGES
-    graph = {a: set() for pair in ROOM_EDGES for a in pair}
-    for a, b in ROOM_EDGES:
+def test_the_declared_domain_edges_point_one_way():
+    domains = set(dict(LAYERS)["domains"])
+    assert all(a in domains and b in domains for a, b in DOMAIN_EDGES), DOMAIN_EDGES
+    graph = {a: set() for pair in DOMAIN_EDGES for a in pair}
+    for a, b in DOMAIN_EDGES:
         graph[a].add(b)
     assert cycles(graph) == []
+
+
+def upward_package_arrows(sources: dict[str, str], packages: frozenset[str] = frozenset()
+                          ) -> list[str]:
+    """Every import from a top-level package into one above it that is not declared."""
+    out = []
+    for module, source in sorted(sources.items()):
+        top = module.split(".")[0]
+        for line, target in imported_modules(module, source, module in packages):
+            target_top = target.split(".")[0]
+            if (PACKAGE_FLOORS[target_top] > PACKAGE_FLOORS[top]
+                    and (unit_of(module), target_top) not in UPWARD_PACKAGE_ARROWS):
+                out.append(f"{module}:{line} imports {target} ({top} -> {target_top})")
+    return out
+
+
+def test_server_reaches_up_only_along_declared_arrows():
+    sources, packages = repository_sources()
+    problems = upward_package_arrows(sources, packages)
+    assert not problems, "undeclared imports into a package above:\n" + "\n".join(problems)
+    assert upward_package_arrows({"server.jobs.run": "from worker.app import celery_app\n"})
+    assert upward_package_arrows({"server.core.db": "import study_app.models\n"})
+    assert upward_package_arrows({"server.cli": "from study_app import admin\n"})
+    assert upward_package_arrows({"server.cli": "from worker.app import celery_app\n"}) == []
+
+
+def test_server_core_imports_no_domain():
+    sources, packages = repository_sources()
+    above = [u for _, units in LAYERS[2:] for u in units]
+    found = [f"{module} imports {target}" for module, source in sorted(sources.items())
+             if unit_of(module) == "server.core"
+             for _, target in imported_modules(module, source, module in packages)
+             if unit_of(target) in above or target.split(".")[0] in ("study_app", "worker")]
+    assert not found, "\n".join(found)
 
 
 def test_the_cycle_check_sees_a_circle():
@@ -198,10 +252,10 @@ def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
     bad = {
         "lasst.cli": "def serve():\n    from server import cli\n",
         "server.core.db": "from worker.app import celery_app\n",
-        "server.core.queue": "from ..jobs import service\n",
+        "server.core.rows": "from ..jobs import service\n",
         "server.jobs.service": "import study_app.services.pairs\n",
         "study_app.admin": "import importlib\nimportlib.import_module('server.app')\n",
-        "worker.tasks": "from server.scenes.service import create_scene\n",
+        "server.jobs.run": "from worker.app import celery_app\n",
         "server.scenes.service": "from server.webapp import presenters\n",
     }
     found = violations(bad)
@@ -211,8 +265,8 @@ def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
         "server.app": "from server.jobs.routes import router\nfrom study_app import routes\n"
                       "from server.webapp import mount\n",
         "server.jobs.routes": "from server.jobs import service\nfrom server.core import lifecycle\n",
-        "worker.tasks": "from server.core.lifecycle import claim\nfrom lasst.report import RunReport\n",
-        "server.core.lifecycle": "from . import queue\nfrom lasst.report import RunReport\n",
+        "worker.tasks": "from server.jobs.lifecycle import claim\nfrom lasst.report import RunReport\n",
+        "server.jobs.lifecycle": "from . import queue\nfrom lasst.report import RunReport\n",
         "study_app.services.pairs": "from study_app.services.assets import asset_token\n",
         "server.webapp.scenes": "from server.jobs import service\n"
                                           "from server.scenes.uploads import receive_multipart\n",
@@ -220,7 +274,10 @@ def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
     assert violations(good) == []
     assert violations({"server.reports.routes": "x = 1\n"}) == [
         "server.reports.routes: belongs to no layer; add its package to LAYERS"]
-    assert violations({"server.experiments.service": "from server.jobs import service\n"})
+    assert violations({"server.experiments.service": "from server.scenes import service\n"})
+    assert violations({"server.jobs.service": "from server.experiments import cells\n"})
+    assert violations({"server.jobs.service": "from server.deletion import cascade\n"})
+    assert violations({"server.jobs.run": "import worker.tasks\n"})
     # A declared edge is allowed one way only.
     assert violations({"study_app.services.experiment_study":
                        "from server.experiments.cells import cells\n"}) == []

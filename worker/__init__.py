@@ -1,1 +1,2 @@
-"""The worker room: the Celery app (``worker.app``) and the job task (``worker.tasks``)."""
+"""The worker process: the Celery app (``worker.app``) and its task (``worker.tasks``), which
+calls the job's body in ``server.jobs.run``."""

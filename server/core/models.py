@@ -202,7 +202,7 @@ MODEL_STATUSES: tuple[str, ...] = get_args(ModelStatus)
 class WorkerProcess(Base):
     """A worker process that runs jobs, and the CLIP model it loaded (or why it could not).
 
-    Written only by that process (``lifecycle.report_worker``) at start and every few seconds;
+    Written only by that process (``server.jobs.workers.report_worker``) at start and every few seconds;
     a row whose heartbeat is older than ``heartbeat_stale_s`` is a worker that stopped.
     """
 

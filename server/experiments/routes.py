@@ -65,19 +65,6 @@ def cancel_experiment(experiment_id: str, session: SessionDep):
     return _public(session, experiment)
 
 
-@router.delete("/experiments/{experiment_id}", status_code=status.HTTP_204_NO_CONTENT,
-               response_class=Response,
-               summary="Delete an experiment with its jobs and their files",
-               responses={409: {"description": "a study shows one of its jobs"}})
-def delete_experiment(experiment_id: str, session: SessionDep, settings: SettingsDep) -> Response:
-    """Its queued and running jobs are stopped; the jobs it created go with it, rows and files,
-    except one another experiment also holds (that one stays with it) and one it reused (it was
-    there before). A study that shows one of its jobs refuses the delete (409 naming the
-    study) and nothing changes. Deleting one that does not exist is not an error (204)."""
-    service.delete_experiment(session, settings.storage, experiment_id)
-    return Response(status_code=status.HTTP_204_NO_CONTENT)
-
-
 def _tables(session, settings, experiment_id: str):
     """The experiment and its tables (computed once per change of its jobs)."""
     experiment = service.get_experiment(session, experiment_id)

@@ -11,10 +11,10 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
 
-from server.core.job_settings import SERVER_OWNED_SETTINGS, check_setting_types
+from server.core.models import JobStatus
 from server.core.text import (MAX_ID, MAX_NAME, check_prompts, check_strings_in, check_text,
                               preview)
-from server.core.models import JobStatus
+from server.jobs.job_settings import SERVER_OWNED_SETTINGS, check_setting_types
 
 
 def _no_server_settings(where: str, values: dict[str, Any]) -> None:

@@ -3,7 +3,7 @@ tables.
 
 The expansion (runs x variants x seeds, what is skipped, the content key) and the tables are
 ``lasst.experiments``'s, the same functions ``lasst experiment run`` calls. Jobs are created,
-sent and cancelled through ``server.core.lifecycle``.
+sent and cancelled through ``server.jobs.lifecycle``.
 """
 from __future__ import annotations
 
@@ -19,18 +19,18 @@ from lasst.experiments import ExperimentSpec, PlannedJob, content_key, plan
 from lasst.report import REPORT_FILE
 from lasst.settings import StylizeSettings
 
-from server.core import cascade, lifecycle
 from server.core.db import utcnow
 from server.core.errors import Conflict, Invalid
-from server.experiments.cells import Cell, cells, get_experiment, scene_refs
 from server.core.models import JOB_STATUSES, TERMINAL_STATUSES, Experiment, ExperimentJob, Job
 from server.core.prompt_tokens import check_prompts_fit
 from server.core.rows import by_idempotency_key, check_offset, commit_or_existing
 from server.core.settings import Settings
 from server.core.storage import Storage
+from server.experiments.cells import Cell, cells, get_experiment, scene_refs
 from server.experiments.schemas import ExperimentCreate
+from server.jobs import lifecycle
 
-__all__ = ["cancel_experiment", "create_experiment", "delete_experiment", "experiment_view",
+__all__ = ["cancel_experiment", "create_experiment", "experiment_view",
            "get_experiment", "list_experiments"]
 
 
@@ -262,11 +262,3 @@ def cancel_experiment(session: Session, experiment: Experiment) -> Experiment:
         except Conflict:
             pass    # it finished meanwhile
     return experiment
-
-
-def delete_experiment(session: Session, storage: Storage, experiment_id: str) -> bool:
-    """Delete an experiment with the jobs it created (``server.core.cascade``'s rule); returns
-    whether it existed. A study that shows one of those jobs refuses it (409, naming it)."""
-    existed = session.get(Experiment, experiment_id) is not None
-    cascade.delete_experiment(session, storage, experiment_id)
-    return existed

@@ -17,9 +17,10 @@ from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.orm import Session
 from sqlalchemy.pool import NullPool
 
-from server.core import lifecycle, queue
 from server.core.settings import Settings
 from server.health.schemas import Health, HealthCheck, WorkerModel
+from server.jobs import queue
+from server.jobs import workers as worker_registry
 
 #: How long the whole check may take (seconds); each probe gets this much.
 DEADLINE_S = 0.8
@@ -53,12 +54,13 @@ def _storage(settings: Settings) -> None:
 
 
 def _workers(settings: Settings) -> tuple[HealthCheck, list[WorkerModel]]:
-    """The live workers and whether the model is ready (``lifecycle.model_unready``'s rule)."""
+    """The live workers and whether the model is ready (``server.jobs.workers.model_unready``'s
+    rule)."""
     try:
         with Session(_engine(settings.resolved_database_url)) as session:
-            rows = lifecycle.live_workers(session, settings)
+            rows = worker_registry.live_workers(session, settings)
             workers = [WorkerModel.model_validate(w, from_attributes=True) for w in rows]
-            unready = lifecycle.model_unready(rows, settings.clip_model)
+            unready = worker_registry.model_unready(rows, settings.clip_model)
     except Exception as exc:  # noqa: BLE001 - the database check reports the cause
         return HealthCheck(ok=False, detail=type(exc).__name__), []
     if unready is not None:
@@ -77,13 +79,13 @@ START_A_WORKER = ("start one on a machine that reaches this database and broker:
 
 def worker_banner(settings: Settings) -> dict[str, str] | None:
     """What the web app's banner says while no job can run: no live worker at all, or every
-    live worker failed to load the CLIP model (``lifecycle.model_unready``'s rule); None while
-    some worker has the model or is loading it, and when the database cannot be read (the page
-    meets that error itself)."""
+    live worker failed to load the CLIP model (``server.jobs.workers.model_unready``'s rule);
+    None while some worker has the model or is loading it, and when the database cannot be read
+    (the page meets that error itself)."""
     try:
         with Session(_engine(settings.resolved_database_url)) as session:
-            rows = lifecycle.live_workers(session, settings)
-            unready = lifecycle.model_unready(rows, settings.clip_model)
+            rows = worker_registry.live_workers(session, settings)
+            unready = worker_registry.model_unready(rows, settings.clip_model)
             model = rows[0].clip_model if rows else settings.clip_model
     except Exception:  # noqa: BLE001 - no banner rather than no page
         return None
@@ -92,7 +94,7 @@ def worker_banner(settings: Settings) -> dict[str, str] | None:
                 "fix": f"To fix: {START_A_WORKER}."}
     if unready is not None:
         return {"problem": f"No worker can load the CLIP model '{model}': new jobs are refused.",
-                "fix": f"To fix: {lifecycle.model_help(model or settings.clip_model)}.",
+                "fix": f"To fix: {worker_registry.model_help(model or settings.clip_model)}.",
                 "detail": unready}
     return None
 

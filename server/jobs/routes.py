@@ -6,12 +6,12 @@ from typing import Annotated
 from fastapi import APIRouter, Header, Query, Request, status
 from fastapi.responses import FileResponse, Response
 
-from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import JobStatus
 from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES, RESULT_MESH
 from server.core.text import JobIdPath, SceneIdQuery
 from server.core.viewer_mesh import accepts_gzip, gz_response
+from server.jobs import lifecycle
 from server.jobs import service
 from server.jobs.schemas import JobCreate, JobList, JobLosses, JobPublic
 
@@ -61,16 +61,6 @@ def get_losses(job_id: JobIdPath, session: SessionDep, response: Response):
 def cancel_job(job_id: JobIdPath, session: SessionDep):
     """A queued job is cancelled at once; a running one stops at its next iteration."""
     return JobPublic.from_stored(lifecycle.request_cancel(session, job_id))
-
-
-@router.delete("/jobs/{job_id}", status_code=status.HTTP_204_NO_CONTENT, tags=["jobs"],
-               response_class=Response)
-def delete_job(job_id: JobIdPath, session: SessionDep, settings: SettingsDep) -> Response:
-    """Delete a job and its result files; a queued or running job is cancelled first. A job that
-    a study shows is refused (409: delete the study first). Deleting an unknown or already deleted
-    job also answers 204."""
-    service.delete_job(session, settings.storage, job_id)
-    return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 #: The result file the web app's job page shows in 3D (with the scene's ``mesh.glb``).

@@ -6,13 +6,13 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from server.core.job_settings import (DEFAULTS, SERVER_OWNED_SETTINGS, Mask, Regularization,
-                                      Sampling, check_setting_types)
 from server.core.models import JobStatus
 from server.core.schemas import JobStored, shared_fields
 from server.core.storage import RESULT_FILES
 from server.core.text import (MAX_ID, MAX_PROMPT, check_prompts, check_strings_in, check_text,
                               preview)
+from server.jobs.job_settings import (DEFAULTS, SERVER_OWNED_SETTINGS, Mask, Regularization,
+                                      Sampling, check_setting_types)
 
 #: Settings a request gives as top-level fields, not in ``options``.
 TOP_LEVEL_SETTINGS = ("sampling", "mask", "regularization", "iterations", "seed", "forbidden")

@@ -1,6 +1,6 @@
-"""The jobs room's service: turn a request into a queued job, list jobs, find result files.
+"""The jobs domain's service: turn a request into a queued job, list jobs, find result files.
 
-Status changes (cancel, and everything the worker does) belong to ``server.core.lifecycle``.
+Status changes (cancel, and everything the worker does) belong to ``server.jobs.lifecycle``.
 """
 from __future__ import annotations
 
@@ -9,12 +9,9 @@ import json
 from typing import Any
 
 from sqlalchemy import select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.core import cascade, lifecycle
 from server.core.errors import Conflict, Gone, Invalid, Unavailable, not_found
-from server.core.job_settings import check_job_memory, full_settings
 from server.core.models import Experiment, ExperimentJob, Job, JobLosses
 from server.core.prompt_tokens import check_prompts_fit
 from server.core.rows import by_idempotency_key, commit_or_existing, get_job, get_scene, page
@@ -23,16 +20,13 @@ from server.core.schemas import JobStored, SceneStored
 from server.core.settings import Settings
 from server.core.storage import RESULT_FILES, Storage
 from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
+from server.jobs import lifecycle
+from server.jobs.job_settings import check_job_memory, full_settings
 from server.jobs.schemas import JobCreate
+from server.jobs.workers import live_workers, model_unready
 
-__all__ = ["delete_job", "download_name", "experiment_cells", "get_job", "get_losses", "get_run_clock", "list_jobs",
+__all__ = ["download_name", "experiment_cells", "get_job", "get_losses", "get_run_clock", "list_jobs",
            "result_glb_gz_key", "result_key", "submit_job"]
-
-#: Why a job or scene a study shows cannot be deleted: the study's assets are the job's own
-#: result files (not copies), so deleting them would break the study's pages and its export.
-USED_BY_STUDY = ("{what} is used by a study (its pairs show it); delete the study first, "
-                 "or keep the {kind}")
-
 
 def _request_hash(body: JobCreate) -> str:
     payload = json.dumps(body.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
@@ -93,7 +87,7 @@ def create_job(session: Session, settings: Settings, body: JobCreate,
     job_settings = build_job_settings(settings, body)
     check_prompts_fit(prompts.items(), job_settings, settings.clip_model)
     check_job_memory(job_settings, scene.num_vertices, scene.num_faces, settings.max_job_memory_mb)
-    unready = lifecycle.model_unready(lifecycle.live_workers(session, settings), settings.clip_model)
+    unready = model_unready(live_workers(session, settings), settings.clip_model)
     if unready is not None:
         raise Unavailable(f"no worker can run jobs: {unready}")
     row = lifecycle.new_job(
@@ -159,7 +153,7 @@ def get_losses(session: Session, job_id: str) -> dict[str, Any]:
 
 
 def get_run_clock(session: Session, job_id: str) -> dict[str, Any] | None:
-    """Where the running job's time went (``worker.progress.RunClock.snapshot``), or None."""
+    """Where the running job's time went (``server.jobs.progress.RunClock.snapshot``), or None."""
     return session.scalar(select(JobLosses.clock).where(JobLosses.job_id == job_id))
 
 
@@ -194,20 +188,3 @@ def result_glb_gz_key(storage: Storage, job: JobStored) -> str:
 
 def missing_result(job: JobStored, name: str) -> Gone:
     return Gone(f"the result file {name} of job {job.id!r} is missing from storage")
-
-
-def delete_job(session: Session, storage: Storage, job_id: str) -> bool:
-    """Cancel (if queued or running) and delete a job: its row, then its files.
-
-    One transaction: a job a study uses is refused (409) and left as it was. Deleting a job that
-    does not exist is not an error (returns False): a retried DELETE has the same effect.
-    """
-    try:
-        existed = bool(lifecycle.discard(session, [job_id]))
-        session.commit()
-    except IntegrityError:
-        session.rollback()
-        raise Conflict(cascade.job_holder_sentence(session, job_id)
-                       or USED_BY_STUDY.format(what=f"job {job_id!r}", kind="job")) from None
-    storage.delete_job_files(job_id)
-    return existed

@@ -123,13 +123,3 @@ def get_predicted_structure(scene_id: SceneIdPath, session: SessionDep, settings
     return service.predicted_structure(session, settings.storage, scene_id)
 
 
-@router.delete("/scenes/{scene_id}", status_code=status.HTTP_204_NO_CONTENT,
-               response_class=Response)
-def delete_scene(scene_id: SceneIdPath, session: SessionDep, settings: SettingsDep,
-                 cascade: bool = False) -> Response:
-    """Delete a scene and its files. Refused (409) while jobs use it, unless `cascade=true`,
-    which deletes those jobs too (a queued or running one is cancelled first). A scene that a
-    study shows is refused (409: delete the study first). An unknown or already deleted scene
-    also answers 204."""
-    service.delete_scene(session, settings.storage, scene_id, cascade)
-    return Response(status_code=status.HTTP_204_NO_CONTENT)

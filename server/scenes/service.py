@@ -16,8 +16,6 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.core import lifecycle
-from server.core.cascade import job_holder_sentence
 
 from server.core.db import utcnow
 from server.core.errors import Conflict, Gone, Invalid, TooLarge
@@ -31,7 +29,7 @@ from server.scenes.content import content_hash
 from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile, StagedUpload
 
-__all__ = ["create_scene", "create_scene_from_upload", "delete_scene", "get_scene", "list_scenes",
+__all__ = ["create_scene", "create_scene_from_upload", "get_scene", "list_scenes",
            "predicted_structure", "scene_mesh_key", "segmenter_problem", "store_scene",
            "store_scene_from_upload"]
 
@@ -370,30 +368,3 @@ def segmenter_problem(model: str | None) -> str | None:
 
 def list_scenes(session: Session, limit: int, offset: int, dataset: str | None = None):
     return page(session, Scene, SceneStored, limit, offset, dataset=dataset)
-
-
-def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: bool = False) -> bool:
-    """Delete a scene's row and files; with ``cascade`` its jobs too (each cancelled first).
-
-    Without ``cascade`` a scene that jobs use is refused (409). One transaction: when a study
-    uses the scene or one of its jobs, nothing is deleted (409). A scene that does not exist is
-    not an error (returns False), so a retried DELETE has the same effect.
-    """
-    job_ids = list(session.scalars(select(Job.id).where(Job.scene_id == scene_id)))
-    if job_ids and not cascade:
-        raise Conflict(f"scene {scene_id!r} is used by {len(job_ids)} job(s); delete them first "
-                       "or send DELETE /scenes/{id}?cascade=true")
-    try:
-        lifecycle.discard(session, job_ids)
-        existed = session.get(Scene, scene_id) is not None
-        session.query(Scene).filter(Scene.id == scene_id).delete(synchronize_session=False)
-        session.commit()
-    except IntegrityError:
-        session.rollback()
-        held = next(filter(None, (job_holder_sentence(session, j) for j in job_ids)), None)
-        raise Conflict(held or f"scene {scene_id!r} or one of its jobs is used by a study (its "
-                       "pairs show it); delete the study first") from None
-    for job_id in job_ids:
-        storage.delete_job_files(job_id)
-    storage.delete(storage.scene_prefix(scene_id))
-    return existed

@@ -11,14 +11,15 @@ from typing import Any
 from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
-from server.core import auth, lifecycle
+from server.core import auth
 from server.core.deps import AccessDep, SessionDep, SettingsDep
 from server.core.errors import ServiceError
-from server.core.job_settings import DEFAULTS, SERVER_OWNED_SETTINGS
 from server.core.schemas import JobStored
 from server.core.settings import Settings
 from server.core.storage import RESULT_FILES
+from server.jobs import lifecycle
 from server.jobs import service as jobs
+from server.jobs.job_settings import DEFAULTS, SERVER_OWNED_SETTINGS
 from server.scenes import service as scenes
 from server.webapp import presenters
 from server.webapp.pages import button, errors_as_page, field, page

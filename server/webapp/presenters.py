@@ -9,6 +9,8 @@ from typing import Any
 
 from lasst.categories import category_color as palette_color
 
+from server.jobs.progress import run_estimate
+
 TERMINAL = ("succeeded", "failed", "cancelled")
 STATUS_TEXT = {"queued": "Queued", "running": "Running", "succeeded": "Done",
                "failed": "Failed", "cancelled": "Cancelled"}
@@ -116,12 +118,6 @@ def scene_row(scene) -> dict[str, Any]:
 
 
 # --- jobs ----------------------------------------------------------------------------------------
-def _aware(t: dt.datetime | None) -> dt.datetime | None:
-    if t is None:
-        return None
-    return t if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)
-
-
 def duration_text(seconds: float | None) -> str:
     if seconds is None:
         return ""
@@ -131,48 +127,6 @@ def duration_text(seconds: float | None) -> str:
     if s < 3600:
         return f"{s // 60} min {s % 60:02d} s"
     return f"{s // 3600} h {(s % 3600) // 60:02d} min"
-
-
-def _clock_rate(clock: dict[str, Any] | None) -> float | None:
-    """Iterations per second of optimisation alone (view searches and set-up excluded)."""
-    if not clock:
-        return None
-    n, secs = clock.get("iterations_timed") or 0, clock.get("optimise_s") or 0.0
-    return n / secs if n > 0 and secs > 0 else None
-
-
-def time_left(job, clock: dict[str, Any] | None, n: int, remaining: int,
-              now: dt.datetime) -> float | None:
-    """Seconds left of a running job, from where its time went (``clock``, written by its
-    worker): the iterations to go at the measured optimisation rate, plus, for each view search
-    still to come, the mean of the searches done, less what the current search has run.
-
-    A view search cannot raise it: the rate, the iterations to go and the searches done do not
-    change while one runs, and the current search's share only shrinks. None while no rate is
-    measured yet (during the first category's search) and while the results are written.
-    """
-    rate = _clock_rate(clock)
-    phase = getattr(job, "phase", None)
-    if rate is None or phase in ("exporting", "baking"):
-        return None
-    left = remaining / rate
-    if (job.settings or {}).get("sampling", "lasst") == "lasst":
-        done = [float(x) for x in clock.get("search_s") or []]
-        mean = sum(done) / len(done) if done else 0.0
-        k = job.category_index or 1
-        left += mean * max(0, n - k)
-        if phase == "searching views":
-            started = _parse_time(clock.get("phase_started_at"))
-            ran = (now - started).total_seconds() if started else 0.0
-            left += max(0.0, mean - max(0.0, ran))
-    return left
-
-
-def _parse_time(text: Any) -> dt.datetime | None:
-    try:
-        return _aware(dt.datetime.fromisoformat(str(text)))
-    except ValueError:
-        return None
 
 
 PHASE_TEXT = {"loading": "loading the scene and the model", "exporting": "exporting",
@@ -233,10 +187,8 @@ def progress(job, now: dt.datetime | None = None,
              clock: dict[str, Any] | None = None) -> dict[str, Any]:
     """A job's progress as the bar and its caption show it.
 
-    With the worker's clock (``clock``, see ``time_left``) the time left counts optimisation
-    and view searches apart, so that it does not rise during a search. Without one (a row of a
-    worker that keeps none) it divides the iterations still to run by the rate measured since
-    the job started, which errs on the long side while a category is being prepared.
+    The rate and the time left are ``server.jobs.progress.run_estimate``'s, from the worker's
+    clock (``clock``).
     """
     now = now or dt.datetime.now(dt.timezone.utc)
     n = job.category_count or len(job.prompts) or 1
@@ -251,14 +203,7 @@ def progress(job, now: dt.datetime | None = None,
         done = min(total, (index - 1) * per + it)
     running = job.status == "running"
     phase = getattr(job, "phase", None)
-    if clock and phase:
-        rate = _clock_rate(clock)
-        eta_s = time_left(job, clock, n, total - done, now) if running else None
-    else:
-        started = _aware(job.started_at)
-        elapsed = (now - started).total_seconds() if started and running else None
-        rate = done / elapsed if elapsed and elapsed > 0 and done > 0 else None
-        eta_s = (total - done) / rate if rate and running else None
+    rate, eta_s = run_estimate(job, clock, n, total, done, now)
     parts: list[str] = []
     if running:
         parts.extend(_running_caption(job, n, per, index, it))

@@ -25,10 +25,10 @@ from sqlalchemy.orm import Session
 
 from lasst.categories import resolve_category
 from server.core.errors import Invalid
-from server.core.job_settings import (SERVER_OWNED_SETTINGS, canonical, comparable_settings,
-                                      full_settings)
 from server.core.models import Job
 from server.core.storage import Storage
+from server.jobs.job_settings import (SERVER_OWNED_SETTINGS, canonical, comparable_settings,
+                                      full_settings)
 from study_app.models import Pair, Study
 from study_app.services.assets import asset_token
 

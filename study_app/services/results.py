@@ -11,9 +11,9 @@ from sqlalchemy.orm import Session
 
 from lasst.experiments.csvfile import csv_lines
 
-from server.core.job_settings import comparable_settings
 from server.core.memo import ChangeCache
 from server.core.models import DATASETS, Job, Scene
+from server.jobs.job_settings import comparable_settings
 from study_app.models import Choice, Comparison, Group, Pair, Participant, Study, Trial
 from study_app.services.pairs import setting_label
 from study_app.stats import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, bradley_terry_bootstrap,

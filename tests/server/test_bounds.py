@@ -16,7 +16,7 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
 from lasst.settings import StylizeSettings
-from server.core.job_settings import SERVER_OWNED_SETTINGS
+from server.jobs.job_settings import SERVER_OWNED_SETTINGS
 from server.jobs.schemas import TOP_LEVEL_SETTINGS
 
 FIELDS = {f.name: f for f in dataclasses.fields(StylizeSettings)}
@@ -105,7 +105,7 @@ def test_the_api_refuses_a_job_over_the_memory_budget(any_service, scene):
 
 def _insert_and_send(service, scene_id: str, settings: dict) -> str:
     """A job row the API never checked (an older server, a hand-made row), sent to the queue."""
-    from server.core import lifecycle
+    from server.jobs import lifecycle
 
     full = {**StylizeSettings().to_dict(), **settings}
     row = lifecycle.new_job(scene_id=scene_id, prompts={"floor": "wooden floor"},
@@ -119,7 +119,7 @@ def _insert_and_send(service, scene_id: str, settings: dict) -> str:
             job_id = row.id
     finally:
         engine.dispose()
-    subprocess.run([sys.executable, "-c", f"from server.core.queue import send_job; "
+    subprocess.run([sys.executable, "-c", f"from server.jobs.queue import send_job; "
                     f"send_job({job_id!r})"], env=service.env, check=True, timeout=60)
     return job_id
 

@@ -8,7 +8,7 @@ import pytest
 
 from lasst.settings import StylizeSettings
 from server.core.errors import Invalid
-from server.core.job_settings import full_settings
+from server.jobs.job_settings import full_settings
 from server.jobs.schemas import JobCreate
 
 

@@ -1,4 +1,4 @@
-"""The job lifecycle (``server.core.lifecycle``), the one writer of a job's status, on a real
+"""The job lifecycle (``server.jobs.lifecycle``), the one writer of a job's status, on a real
 SQLite database migrated by Alembic and the embedded SQLite broker."""
 from __future__ import annotations
 
@@ -66,7 +66,7 @@ def _stop_heartbeat(session, job_id: str) -> None:
 
 
 def test_claim_is_won_once_and_owns_progress(db):
-    from server.core import lifecycle
+    from server.jobs import lifecycle
 
     session, settings = db
     job_id = _job(session)
@@ -82,7 +82,7 @@ def test_claim_is_won_once_and_owns_progress(db):
 
 
 def test_recover_requeues_a_stale_job_and_the_old_attempt_loses_it(db):
-    from server.core import lifecycle
+    from server.jobs import lifecycle
 
     session, settings = db
     job_id = _job(session)
@@ -98,7 +98,7 @@ def test_recover_requeues_a_stale_job_and_the_old_attempt_loses_it(db):
 
 
 def test_max_attempts_and_cancel_requests_of_orphans(db):
-    from server.core import lifecycle
+    from server.jobs import lifecycle
 
     session, settings = db
     worn = _job(session)
@@ -125,7 +125,7 @@ def test_max_attempts_and_cancel_requests_of_orphans(db):
 
 
 def test_recover_of_a_dead_worker_resends_every_queued_job(db):
-    from server.core import lifecycle
+    from server.jobs import lifecycle
     from server.core.models import Job
 
     session, settings = db
@@ -149,7 +149,7 @@ def _report(scores: list[float]) -> RunReport:
 
 
 def test_succeed_records_scores_and_adopt_reads_a_written_report(db):
-    from server.core import lifecycle
+    from server.jobs import lifecycle
     from server.core.rows import get_job
 
     session, settings = db
@@ -168,7 +168,7 @@ def test_succeed_records_scores_and_adopt_reads_a_written_report(db):
 
 
 def test_enqueue_new_removes_a_job_the_broker_does_not_take(db, monkeypatch):
-    from server.core import lifecycle
+    from server.jobs import lifecycle
     from server.core.errors import Unavailable
     from server.core.models import Job
     from server.core.settings import reset_settings_cache
@@ -186,7 +186,7 @@ def test_enqueue_new_removes_a_job_the_broker_does_not_take(db, monkeypatch):
 
 
 def test_only_the_lifecycle_writes_a_job_status():
-    """No ``Job(status=...)`` or ``.values(status=...)`` outside ``server/core/lifecycle.py``."""
+    """No ``Job(status=...)`` or ``.values(status=...)`` outside ``server/jobs/lifecycle.py``."""
     import ast
     from pathlib import Path
 
@@ -200,4 +200,4 @@ def test_only_the_lifecycle_writes_a_job_status():
                 name = getattr(node.func, "attr", getattr(node.func, "id", ""))
                 if name in ("values", "Job") and any(k.arg == "status" for k in node.keywords):
                     writers.append(f"{path.relative_to(repo)}:{node.lineno}")
-    assert writers and all(w.startswith("server/core/lifecycle.py:") for w in writers), writers
+    assert writers and all(w.startswith("server/jobs/lifecycle.py:") for w in writers), writers

@@ -12,7 +12,7 @@ CLOCK = {"phase": "optimising", "category_index": 1, "optimise_s": 1.0, "iterati
 
 
 def test_losses_are_written_by_the_owner_and_cleared_by_a_new_attempt(db):  # noqa: F811
-    from server.core import lifecycle
+    from server.jobs import lifecycle
     from server.jobs import service
 
     session, settings = db

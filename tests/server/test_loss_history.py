@@ -1,4 +1,4 @@
-"""The curve a worker keeps (``worker.progress.LossHistory``): every iteration up to the limit,
+"""The curve a worker keeps (``server.jobs.progress.LossHistory``): every iteration up to the limit,
 then evenly thinned from iteration 1 with the latest iteration always last; and its clock
 (``RunClock``): optimising seconds and iterations, each view search's seconds."""
 from __future__ import annotations
@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from worker.progress import LossHistory, RunClock
+from server.jobs.progress import LossHistory, RunClock
 
 
 def _terms(i: int) -> dict:

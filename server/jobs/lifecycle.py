@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
-import os
-import socket
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Literal
 
@@ -27,22 +25,16 @@ from sqlalchemy.orm import Session
 
 from lasst.report import RunReport
 
-from server.core import queue
 from server.core.db import utcnow
 from server.core.errors import Conflict, Unavailable
-from server.core.models import (TERMINAL_STATUSES, ExperimentJob, Job, JobLosses, WorkerProcess,
-                                new_id)
+from server.core.models import TERMINAL_STATUSES, Job, JobLosses, new_id
 from server.core.rows import get_job
 from server.core.schemas import JobStored
 from server.core.settings import Settings
 from server.core.storage import Storage
+from server.jobs import queue
 
 log = logging.getLogger("lasst.server")
-
-
-def worker_name(pid: int | None = None) -> str:
-    """How a worker process signs the jobs it owns: ``<host>:<pid>``."""
-    return f"{socket.gethostname()}:{pid if pid is not None else os.getpid()}"
 
 
 def new_job(**fields: Any) -> Job:
@@ -134,91 +126,6 @@ def discard(session: Session, job_ids: list[str]) -> list[str]:
     )
     session.execute(delete(Job).where(Job.id.in_(existing)))
     return existing
-
-
-def expired_job_ids(session: Session, older_than: dt.datetime, limit: int = 100) -> list[str]:
-    """Finished jobs (succeeded, failed, cancelled) that finished before ``older_than``; a cell
-    of an experiment expires with its experiment (``server.core.cascade``), not on its own."""
-    return list(session.scalars(
-        select(Job.id).where(Job.status.in_(TERMINAL_STATUSES), Job.finished_at < older_than,
-                             Job.id.not_in(select(ExperimentJob.job_id)))
-        .order_by(Job.finished_at).limit(limit)))
-
-
-def delete_expired(session: Session, storage: Storage, ttl_days: float) -> list[str]:
-    """Delete finished jobs older than ``ttl_days`` with their files; returns their ids.
-
-    Each job is its own transaction; one a study uses stays (its pairs show its results).
-    """
-    from sqlalchemy.exc import IntegrityError
-
-    cutoff = utcnow() - dt.timedelta(days=ttl_days)
-    deleted: list[str] = []
-    for job_id in expired_job_ids(session, cutoff):
-        try:
-            discard(session, [job_id])
-            session.commit()
-        except IntegrityError:
-            session.rollback()
-            continue
-        storage.delete_job_files(job_id)
-        deleted.append(job_id)
-    return deleted
-
-
-# --- workers and their model ------------------------------------------------------------------
-def model_help(model: str) -> str:
-    """How an operator of the service provides the CLIP model (the service's variables)."""
-    return (f"provide the CLIP model '{model}' to the workers: set LASST_CLIP_MODEL to a local "
-            "directory saved with CLIPModel.save_pretrained (and its tokenizer), or to a hub id "
-            "already in the Hugging Face cache at HF_HOME, then restart the workers")
-
-
-def model_unavailable(model: str, reason: str | None = None) -> str:
-    """The one sentence a job or a client gets when the model cannot be loaded; ``reason`` is
-    the cause in the service's terms (lasst's own message names the CLI's flag)."""
-    why = f" ({reason[:300]})" if reason else ""
-    return f"the CLIP model '{model}' cannot be loaded{why}; {model_help(model)}"
-
-
-#: The cause of a ``lasst.clip.ModelUnavailableError``, without lasst's advice for CLI users.
-MODEL_NOT_FOUND = ("not a local model directory, not in the Hugging Face cache, and the hub is "
-                   "not reachable")
-
-
-def report_worker(session: Session, name: str, clip_model: str, status: str,
-                  error: str | None = None) -> None:
-    """A worker's heartbeat with its model's state (``loading``, ``loaded``, ``failed``)."""
-    now = utcnow()
-    values = {"clip_model": clip_model[:1024], "model_status": status,
-              "model_error": error[:2000] if error else None, "heartbeat_at": now}
-    res = session.execute(update(WorkerProcess).where(WorkerProcess.name == name).values(**values))
-    if res.rowcount == 0:
-        session.add(WorkerProcess(name=name, started_at=now, **values))
-    session.commit()
-
-
-def forget_worker(session: Session, name: str) -> None:
-    """A worker that stops cleanly removes its row."""
-    session.execute(delete(WorkerProcess).where(WorkerProcess.name == name))
-    session.commit()
-
-
-def live_workers(session: Session, settings: Settings) -> list[WorkerProcess]:
-    """Workers whose heartbeat is younger than ``heartbeat_stale_s``."""
-    cutoff = utcnow() - dt.timedelta(seconds=settings.heartbeat_stale_s)
-    return list(session.scalars(select(WorkerProcess).where(WorkerProcess.heartbeat_at >= cutoff)
-                                .order_by(WorkerProcess.name)))
-
-
-def model_unready(workers: list[WorkerProcess], model: str) -> str | None:
-    """Why no job can run now (every live worker failed to load its model), else None.
-
-    No live worker at all is not a refusal: the job waits in the queue for one to start.
-    """
-    if not workers or any(w.model_status != "failed" for w in workers):
-        return None
-    return workers[0].model_error or model_unavailable(workers[0].clip_model or model)
 
 
 # --- the worker side ---------------------------------------------------------------------------

@@ -1,51 +1,37 @@
-"""What holds a job, and deleting an experiment with its jobs (``DELETE /experiments/{id}`` and
-the retention sweep).
+"""What holds a job, and deleting a job, a scene with its jobs, or an experiment with its jobs
+(``DELETE /jobs/{id}``, ``DELETE /scenes/{id}``, ``DELETE /experiments/{id}`` and the retention
+sweep, ``server.deletion.retention``).
 
 A job may be held by experiments (``experiment_jobs``) and by studies (their assets and pairs
-show its result files). The study's tables belong to a room above this layer, so they are found
-through the shared metadata rather than imported: every table with a foreign key to ``jobs.id``
-and a ``study_id`` column (present wherever the study room is installed).
-
-Deleting an experiment deletes the jobs it created that no other experiment holds; a job it
-reused (it was there before) stays, and a job another experiment also holds passes to that
+show its result files, which are not copies: deleting them would break the study's pages and its
+export). Deleting an experiment deletes the jobs it created that no other experiment holds; a job
+it reused (it was there before) stays, and a job another experiment also holds passes to that
 experiment (its cell stops being "reused"), so that whoever is deleted last takes it. A study
 that shows one of those jobs refuses the whole delete (409 naming it); nothing is changed then.
 """
 from __future__ import annotations
 
-import datetime as dt
-
-from sqlalchemy import Table, func, select, update
+from sqlalchemy import func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.core import lifecycle
-from server.core.db import Base, utcnow
 from server.core.errors import Conflict
-from server.core.models import TERMINAL_STATUSES, Experiment, ExperimentJob, Job
+from server.core.models import Experiment, ExperimentJob, Job, Scene
 from server.core.storage import Storage
-
-
-def _study_tables() -> list[Table]:
-    return [t for t in Base.metadata.tables.values()
-            if "study_id" in t.c and any(fk.column.table.name == "jobs" for fk in t.foreign_keys)]
+from server.jobs import lifecycle
+from study_app.models import Asset, Pair, Study
 
 
 def study_holding(session: Session, job_ids: list[str]) -> tuple[str, str] | None:
-    """(id, name) of a study that shows one of the jobs, or None."""
-    studies = Base.metadata.tables.get("studies")
-    if not job_ids or studies is None:
+    """(id, name) of a study that shows one of the jobs (an asset or a pair of it), or None."""
+    if not job_ids:
         return None
-    for table in _study_tables():
-        columns = [fk.parent for fk in table.foreign_keys if fk.column.table.name == "jobs"]
-        for column in columns:
-            row = session.execute(
-                select(studies.c.id, studies.c.name)
-                .join(table, table.c.study_id == studies.c.id)
-                .where(column.in_(job_ids)).order_by(studies.c.id).limit(1)).first()
-            if row is not None:
-                return str(row[0]), str(row[1])
-    return None
+    shown = (select(Asset.study_id).where(Asset.job_id.in_(job_ids))
+             .union(select(Pair.study_id).where(or_(Pair.job_a_id.in_(job_ids),
+                                                    Pair.job_b_id.in_(job_ids)))))
+    row = session.execute(select(Study.id, Study.name).where(Study.id.in_(shown))
+                          .order_by(Study.id).limit(1)).first()
+    return None if row is None else (str(row[0]), str(row[1]))
 
 
 def experiment_holding(session: Session, job_id: str) -> tuple[str, str] | None:
@@ -109,28 +95,47 @@ def delete_experiment(session: Session, storage: Storage, experiment_id: str) ->
     return doomed
 
 
-def expired_experiment_ids(session: Session, older_than: dt.datetime, limit: int = 100) -> list[str]:
-    """Experiments created before ``older_than`` whose every job is finished, the last one
-    before ``older_than`` (the jobs' retention rule, for the experiment as a whole)."""
-    unfinished = (select(ExperimentJob.experiment_id).join(Job)
-                  .where(Job.status.not_in(TERMINAL_STATUSES)))
-    recent = (select(ExperimentJob.experiment_id).join(Job)
-              .where(Job.finished_at >= older_than))
-    return list(session.scalars(
-        select(Experiment.id).where(Experiment.created_at < older_than,
-                                    Experiment.id.not_in(unfinished), Experiment.id.not_in(recent))
-        .order_by(Experiment.created_at).limit(limit)))
+def delete_job(session: Session, storage: Storage, job_id: str) -> bool:
+    """Cancel (if queued or running) and delete a job: its row, then its files.
+
+    One transaction: a job an experiment or a study holds is refused (409) and left as it was.
+    Deleting a job that does not exist is not an error (returns False): a retried DELETE has the
+    same effect.
+    """
+    try:
+        existed = bool(lifecycle.discard(session, [job_id]))
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict(job_holder_sentence(session, job_id)
+                       or f"job {job_id!r} is used by a study (its pairs show it); delete the "
+                          "study first, or keep the job") from None
+    storage.delete_job_files(job_id)
+    return existed
 
 
-def delete_expired_experiments(session: Session, storage: Storage, ttl_days: float) -> list[str]:
-    """The sweep: delete experiments (with their jobs) finished ``ttl_days`` ago; one a study
-    shows stays, as its jobs do. Returns the deleted experiments' ids."""
-    cutoff = utcnow() - dt.timedelta(days=ttl_days)
-    deleted = []
-    for experiment_id in expired_experiment_ids(session, cutoff):
-        try:
-            delete_experiment(session, storage, experiment_id)
-        except Conflict:
-            continue
-        deleted.append(experiment_id)
-    return deleted
+def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: bool = False) -> bool:
+    """Delete a scene's row and files; with ``cascade`` its jobs too (each cancelled first).
+
+    Without ``cascade`` a scene that jobs use is refused (409). One transaction: when a study
+    uses the scene or one of its jobs, nothing is deleted (409). A scene that does not exist is
+    not an error (returns False), so a retried DELETE has the same effect.
+    """
+    job_ids = list(session.scalars(select(Job.id).where(Job.scene_id == scene_id)))
+    if job_ids and not cascade:
+        raise Conflict(f"scene {scene_id!r} is used by {len(job_ids)} job(s); delete them first "
+                       "or send DELETE /scenes/{id}?cascade=true")
+    try:
+        lifecycle.discard(session, job_ids)
+        existed = session.get(Scene, scene_id) is not None
+        session.query(Scene).filter(Scene.id == scene_id).delete(synchronize_session=False)
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        held = next(filter(None, (job_holder_sentence(session, j) for j in job_ids)), None)
+        raise Conflict(held or f"scene {scene_id!r} or one of its jobs is used by a study (its "
+                       "pairs show it); delete the study first") from None
+    for job_id in job_ids:
+        storage.delete_job_files(job_id)
+    storage.delete(storage.scene_prefix(scene_id))
+    return existed

@@ -1,6 +1,7 @@
 """What a running job's monitor keeps between its writes: the loss curve, thinned, and the clock
 of the time estimate. Both are fed by the pipeline's progress events (every iteration, so no
-I/O here) and read by the monitor when it writes the job's progress.
+I/O here) and read by the monitor when it writes the job's progress. The clock's one reading,
+the time left, is here too (``run_estimate``): the job page shows it.
 """
 from __future__ import annotations
 
@@ -133,3 +134,70 @@ class RunClock:
                 "iterations_timed": self.iterations_timed + self._phase_iterations,
                 "search_s": list(self.search_s),
                 "phases": [list(p) for p in self.phases[-64:]]}
+
+
+def _aware(t: dt.datetime | None) -> dt.datetime | None:
+    if t is None:
+        return None
+    return t if t.tzinfo else t.replace(tzinfo=dt.timezone.utc)
+
+
+def clock_rate(clock: dict[str, Any] | None) -> float | None:
+    """Iterations per second of optimisation alone (view searches and set-up excluded)."""
+    if not clock:
+        return None
+    n, secs = clock.get("iterations_timed") or 0, clock.get("optimise_s") or 0.0
+    return n / secs if n > 0 and secs > 0 else None
+
+
+def time_left(job, clock: dict[str, Any] | None, n: int, remaining: int,
+              now: dt.datetime) -> float | None:
+    """Seconds left of a running job, from where its time went (``clock``, written by its
+    worker): the iterations to go at the measured optimisation rate, plus, for each view search
+    still to come, the mean of the searches done, less what the current search has run.
+
+    A view search cannot raise it: the rate, the iterations to go and the searches done do not
+    change while one runs, and the current search's share only shrinks. None while no rate is
+    measured yet (during the first category's search) and while the results are written.
+    """
+    rate = clock_rate(clock)
+    phase = getattr(job, "phase", None)
+    if rate is None or phase in ("exporting", "baking"):
+        return None
+    left = remaining / rate
+    if (job.settings or {}).get("sampling", "lasst") == "lasst":
+        done = [float(x) for x in clock.get("search_s") or []]
+        mean = sum(done) / len(done) if done else 0.0
+        k = job.category_index or 1
+        left += mean * max(0, n - k)
+        if phase == "searching views":
+            started = _parse_time(clock.get("phase_started_at"))
+            ran = (now - started).total_seconds() if started else 0.0
+            left += max(0.0, mean - max(0.0, ran))
+    return left
+
+
+def _parse_time(text: Any) -> dt.datetime | None:
+    try:
+        return _aware(dt.datetime.fromisoformat(str(text)))
+    except ValueError:
+        return None
+
+def run_estimate(job, clock: dict[str, Any] | None, n: int, total: int, done: int,
+                 now: dt.datetime) -> tuple[float | None, float | None]:
+    """(iterations per second, seconds left) of a job with ``done`` of its ``total`` iterations
+    run; the time left only while it runs.
+
+    With the worker's clock the time left counts optimisation and view searches apart
+    (``time_left``). Without one (before the worker wrote its first clock) it divides the
+    iterations still to run by the rate measured since the job started, which errs on the long
+    side while a category is being prepared.
+    """
+    running = job.status == "running"
+    if clock and getattr(job, "phase", None):
+        return clock_rate(clock), (time_left(job, clock, n, total - done, now) if running
+                                   else None)
+    started = _aware(job.started_at)
+    elapsed = (now - started).total_seconds() if started and running else None
+    rate = done / elapsed if elapsed and elapsed > 0 and done > 0 else None
+    return rate, ((total - done) / rate if rate and running else None)

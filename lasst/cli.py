@@ -10,12 +10,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Any, get_type_hints
 
+from .env import DEFAULT_CLIP_MODEL, read_env
 from .settings import StylizeSettings, coerce_setting
 
 log = logging.getLogger("lasst")
@@ -71,7 +71,7 @@ def _add_scene_options(parser: argparse.ArgumentParser) -> None:
                         help="restyle CATEGORY towards the CLIP embedding of an image")
     parser.add_argument("--clip", default=None, metavar="MODEL",
                         help="CLIP model: Hugging Face hub id or local directory (default: "
-                             "openai/clip-vit-base-patch32, or $LASST_CLIP_MODEL)")
+                             f"$LASST_CLIP_MODEL, or {DEFAULT_CLIP_MODEL})")
     parser.add_argument("--config", metavar="TOML", help="read settings from a TOML file")
     from .labeling.command import add_scan_options
 
@@ -177,9 +177,7 @@ def _load_inputs(args: argparse.Namespace):
 
 
 def _model_id(args: argparse.Namespace) -> str:
-    from .clip import DEFAULT_CLIP_MODEL
-
-    return args.clip or os.environ.get("LASST_CLIP_MODEL") or DEFAULT_CLIP_MODEL
+    return args.clip or read_env().clip_model or DEFAULT_CLIP_MODEL
 
 
 class _Progress:

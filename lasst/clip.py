@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-DEFAULT_CLIP_MODEL = "openai/clip-vit-base-patch32"
+from .env import DEFAULT_CLIP_MODEL  # noqa: F401  (the one default; re-exported)
 # OpenAI CLIP's preprocessing statistics; a saved preprocessor_config.json overrides them.
 OPENAI_CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 OPENAI_CLIP_STD = (0.26862954, 0.26130258, 0.27577711)

@@ -10,14 +10,12 @@ import numpy as np
 import torch
 
 from .render import RenderContext, grid_image, interpolate, rasterize_hits
+from .output_files import AFTER_IMAGE, BEFORE_IMAGE, MESH_FILE, OUTPUT_FILES
 from .report import REPORT_FILE, RunReport
 from .result import StylizeResult
 from .scene import Scene, write_obj
 from .session import normalize_vertices
 from .views import overview_cameras
-
-OUTPUT_FILES = ("scene.obj", "before.png", "after.png", REPORT_FILE)
-
 
 def package_versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
@@ -58,8 +56,8 @@ def write_outputs(result: StylizeResult, directory: Path) -> RunReport:
 
     scene, cull, rule = result.scene, result.settings.cull_back_faces, result.settings.cull_rule
     # in the input file's own frame (a y-up scan was turned to z-up only for the run)
-    write_obj(directory / "scene.obj", scene.input_vertices(), scene.faces, result.colors)
-    for name, colors in (("before.png", scene.colors), ("after.png", result.colors)):
+    write_obj(directory / MESH_FILE, scene.input_vertices(), scene.faces, result.colors)
+    for name, colors in ((BEFORE_IMAGE, scene.colors), (AFTER_IMAGE, result.colors)):
         Image.fromarray(render_overview(scene, colors, cull_back_faces=cull,
                                         cull_rule=rule)).save(directory / name)
     report = build_report(result)

@@ -475,16 +475,6 @@ def category_faces(faces: np.ndarray, labels: np.ndarray, category_id: int,
     raise ValueError(f"category face rule must be all or majority; got {rule!r}")
 
 
-def category_fraction(fragments: Fragments, face_is_target: torch.Tensor) -> torch.Tensor:
-    """Fraction of each view's pixels showing target faces: (B,) float32.
-
-    face_is_target: (m,) bool tensor.
-    """
-    fid = fragments.face_ids
-    target = fragments.hit & face_is_target[fid.clamp(min=0)]
-    return target.flatten(1).float().mean(dim=1)
-
-
 def grid_image(images: torch.Tensor, columns: int) -> np.ndarray:
     """Tile (B, H, W, 3) images in [0, 1] into one (rows*H, columns*W, 3) uint8 array."""
     b, h, w, _ = images.shape

@@ -4,24 +4,19 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import sys
 import time
 from pathlib import Path
 
+from ..env import DEFAULT_CLIP_MODEL, read_env
 from .spec import DEFAULT_MAX_JOBS
 
 log = logging.getLogger("lasst")
 
 
 def _default_max_jobs() -> int:
-    raw = os.environ.get("LASST_MAX_EXPERIMENT_JOBS")
-    if raw is None:
-        return DEFAULT_MAX_JOBS
-    try:
-        return int(raw)
-    except ValueError:
-        raise ValueError(f"LASST_MAX_EXPERIMENT_JOBS must be an integer; got {raw!r}") from None
+    value = read_env().max_experiment_jobs
+    return DEFAULT_MAX_JOBS if value is None else value
 
 
 def add_experiment_parser(sub) -> None:
@@ -40,7 +35,7 @@ def add_experiment_parser(sub) -> None:
     run.add_argument("--out", required=True, metavar="DIR", help="output directory")
     run.add_argument("--clip", default=None, metavar="MODEL",
                      help="CLIP model: hub id or local directory (default: the file's 'clip', "
-                          "$LASST_CLIP_MODEL, or openai/clip-vit-base-patch32)")
+                          f"$LASST_CLIP_MODEL, or {DEFAULT_CLIP_MODEL})")
     run.add_argument("--max-jobs", type=int, default=None, metavar="N",
                      help=f"refuse an experiment of more jobs (default: "
                           f"$LASST_MAX_EXPERIMENT_JOBS or {DEFAULT_MAX_JOBS})")
@@ -74,7 +69,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, max_jobs: int) -> int:
-    from ..clip import DEFAULT_CLIP_MODEL, load_clip
+    from ..clip import load_clip
     from ..prompts import check_prompt_tokens, guide_counter
     from .local import load_experiment, run_experiment
     from .spec import plan
@@ -87,7 +82,7 @@ def _run(args: argparse.Namespace, max_jobs: int) -> int:
     log.info("experiment '%s': %d jobs (%d runs x %d variants x %d seeds, %d run x variant "
              "skipped)", exp.spec.name, len(the_plan.jobs), len(exp.spec.runs),
              len(exp.spec.variants), len(exp.spec.seeds), len(the_plan.skipped))
-    model = (args.clip or exp.clip or os.environ.get("LASST_CLIP_MODEL") or DEFAULT_CLIP_MODEL)
+    model = args.clip or exp.clip or read_env().clip_model or DEFAULT_CLIP_MODEL
     first = the_plan.jobs[0].settings
     start = time.perf_counter()
     clip = load_clip(model, first.device, first.precision)
@@ -114,7 +109,7 @@ def _submit(args: argparse.Namespace, max_jobs: int) -> int:
 
     from .client import SubmitError, submit_experiment, summary
 
-    token = args.token or os.environ.get("LASST_API_TOKEN")
+    token = args.token or read_env().api_token
     try:
         sub = submit_experiment(args.experiment, args.url, token, max_jobs, log=log.info)
     except SubmitError as exc:

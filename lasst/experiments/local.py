@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from ..atomic import write_json
+from ..report import REPORT_FILE
 from ..settings import read_toml
 from .spec import (DEFAULT_MAX_JOBS, ExperimentPlan, ExperimentSpec, PlannedJob, SceneRef, plan)
 from .tables import JobRecord, job_record, read_report_scores, write_tables
@@ -205,7 +206,7 @@ def finished_report(directory: Path, job: PlannedJob, model_id: str) -> dict | N
     """The report of `job` if `directory` holds its finished result (same scene files, prompts,
     settings and model), else None."""
     try:
-        report = json.loads((directory / "report.json").read_text(encoding="utf-8"))
+        report = json.loads((directory / REPORT_FILE).read_text(encoding="utf-8"))
         meta = json.loads((directory / JOB_FILE).read_text(encoding="utf-8"))
         read_report_scores(report)
     except (OSError, ValueError):

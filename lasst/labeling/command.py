@@ -20,7 +20,7 @@ def add_scan_options(parser: argparse.ArgumentParser) -> None:
 
 def add_label_parser(sub) -> argparse.ArgumentParser:
     """The `label` sub-command's parser (added to `lasst`'s sub-parsers)."""
-    from lasst.labeling.segmenter import DEFAULT_SEGMENTER_MODEL
+    from lasst.env import DEFAULT_SEGMENTER_MODEL
 
     la = sub.add_parser(
         "label", help="predict labels for an unlabelled room",
@@ -51,7 +51,8 @@ def cmd_label(args: argparse.Namespace) -> int:
 
     from lasst.labeling import confidence_path, label_scene, write_label_file
     from lasst.labeling.objects import resolve_find_terms
-    from lasst.labeling.segmenter import DEFAULT_SEGMENTER_MODEL, load_segmenter
+    from lasst.env import DEFAULT_SEGMENTER_MODEL, read_env
+    from lasst.labeling.segmenter import load_segmenter
     from lasst.scene import load_scene
 
     if args.min_confidence is not None and not 0.0 <= args.min_confidence <= 1.0:
@@ -62,7 +63,7 @@ def cmd_label(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene, up=args.up, densify=args.densify)
     segmenter = None
     if targets:
-        model = args.segmenter or os.environ.get("LASST_SEGMENTER_MODEL") or DEFAULT_SEGMENTER_MODEL
+        model = args.segmenter or read_env().segmenter_model or DEFAULT_SEGMENTER_MODEL
         segmenter = load_segmenter(model, args.device)
     for t in targets:
         log.info("find '%s' -> %s (%d)", t.text, t.category.name, t.category.id)

@@ -12,7 +12,7 @@ import torch.nn.functional as F
 
 from lasst.clip import ModelUnavailableError, choose_device, resolve_model_source
 
-DEFAULT_SEGMENTER_MODEL = "CIDAS/clipseg-rd64-refined"
+from lasst.env import DEFAULT_SEGMENTER_MODEL  # noqa: F401  (the one default; re-exported)
 
 
 class TextSegmenter:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -181,20 +180,9 @@ class Scene:
         ids, counts = np.unique(self.labels, return_counts=True)
         return {int(i): int(c) for i, c in zip(ids, counts) if i != 0}
 
-    def describe_categories(self) -> str:
-        """One line such as ``"wall (1): 1200 vertices, floor (2): 800 vertices"``."""
-        cats = self.categories()
-        if not cats:
-            return "no labelled vertices (every label is 0)"
-        return ", ".join(f"{NYU40[i].name} ({i}): {n} vertices" for i, n in cats.items())
-
     def input_vertices(self) -> np.ndarray:
         """``(n, 3)`` vertices in the file's own frame (where results are written back)."""
         return self.vertices if self.frame is None else self.frame.to_input(self.vertices)
-
-    def with_colors(self, colors: np.ndarray) -> "Scene":
-        """A copy with ``colors`` ``(n, 3)`` in [0, 1] (``has_colors`` becomes True)."""
-        return dataclasses.replace(self, colors=colors, has_colors=True)
 
 
 def _check_label_range(labels: np.ndarray, source: str = "") -> None:

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from lasst.atomic import atomic_open
+from lasst.output_files import MESH_FORMATS
 
 
 def _float_format(values: np.ndarray) -> str:
@@ -71,7 +72,6 @@ def write_obj(
 # --------------------------------------------------------------------------------------------
 # engine-ready formats
 
-RESULT_FORMATS = {"obj": "scene.obj", "glb": "scene.glb", "ply": "scene.ply"}
 BAKED_FILE = "scene_textured.glb"
 
 
@@ -82,9 +82,9 @@ def check_formats(formats: str | list[str] | tuple[str, ...]) -> list[str]:
     for item in (str(i).strip().lower().lstrip(".") for i in items):
         if not item:
             continue
-        if item not in RESULT_FORMATS:
+        if item not in MESH_FORMATS:
             raise ValueError(f"unknown output format {item!r}; choose from "
-                             f"{', '.join(RESULT_FORMATS)}")
+                             f"{', '.join(MESH_FORMATS)}")
         if item not in out:
             out.append(item)
     return out
@@ -414,7 +414,7 @@ def write_result_files(directory: str | os.PathLike, scene, colors: np.ndarray,
                        bake_texture: bool = False) -> list[Path]:
     """Write a stylised result's extra files into ``directory``; returns their paths.
 
-    ``formats`` picks among :data:`RESULT_FORMATS` (``scene.obj``, ``scene.glb``,
+    ``formats`` picks among :data:`MESH_FORMATS` (``scene.obj``, ``scene.glb``,
     ``scene.ply``); ``bake_texture`` adds :data:`BAKED_FILE`. Every file is written to a
     temporary name and renamed, so none is ever half-written.
     """
@@ -423,7 +423,7 @@ def write_result_files(directory: str | os.PathLike, scene, colors: np.ndarray,
     directory = Path(directory)
     written = []
     for name in names:
-        dest = directory / RESULT_FORMATS[name]
+        dest = directory / MESH_FORMATS[name]
         if name == "obj":
             written.append(write_obj(dest, scene.input_vertices(), scene.faces, c))
         elif name == "glb":

@@ -15,6 +15,8 @@ from pathlib import Path
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from lasst.env import DEFAULT_CLIP_MODEL
+
 from server.core.storage import Storage
 from server.core.storage_open import check_storage_url, open_storage
 
@@ -22,6 +24,11 @@ from server.core.storage_open import check_storage_url, open_storage
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="LASST_", extra="ignore")
 
+    node_modules: Path | None = Field(
+        default=None,
+        description="Where three.js and the API docs' scripts are installed (npm ci). Default: "
+                    "the repository's node_modules.",
+    )
     data_dir: Path = Field(
         default=Path(".lasst-data"),
         description="Scenes, results and (embedded mode) the SQLite files live here.",
@@ -45,7 +52,7 @@ class Settings(BaseSettings):
         description="Bearer token. Default: read from <data_dir>/api_token, generated on first use.",
     )
     clip_model: str = Field(
-        default="openai/clip-vit-base-patch32",
+        default=DEFAULT_CLIP_MODEL,
         description="CLIP model used by every job: a hub id or a local directory (server's choice).",
     )
     segmenter_model: str | None = Field(

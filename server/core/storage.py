@@ -43,26 +43,22 @@ from pathlib import Path, PurePosixPath
 from typing import IO, TYPE_CHECKING, BinaryIO, Iterator, Mapping
 
 from lasst.report import REPORT_FILE
-from lasst.scene.export import RESULT_FORMATS
+from lasst.output_files import MESH_FILE, MESH_FORMATS, OUTPUT_FILES
 
 if TYPE_CHECKING:  # pragma: no cover
     from starlette.responses import Response
 
 #: The stylised mesh a run writes.
-RESULT_MESH = "scene.obj"
+RESULT_MESH = MESH_FILE
 #: The stylised mesh's engine-ready copies, which the worker asks ``run_to_directory`` for
 #: (``formats=``; written by ``lasst.scene.export.write_result_files``).
 EXPORT_FORMATS = ("glb", "ply")
-#: The service's one list of result files: the API's name -> the file a run writes.
-#: It is not read from ``lasst.pipeline.OUTPUT_FILES`` because importing the pipeline loads torch,
-#: which neither the API process nor a prefork worker's parent may do; a test checks that the two
-#: name the same files (``OUTPUT_FILES`` plus the exports).
+#: The API's name of each result file -> the file a run writes (``lasst.output_files``): the
+#: mesh is ``result.<format>``, every other file keeps its name.
 RESULT_FILES: dict[str, str] = {
-    "result.obj": RESULT_MESH,
-    **{f"result.{fmt}": RESULT_FORMATS[fmt] for fmt in EXPORT_FORMATS},
-    "before.png": "before.png",
-    "after.png": "after.png",
-    "report.json": REPORT_FILE,
+    "result.obj": MESH_FILE,
+    **{f"result.{fmt}": MESH_FORMATS[fmt] for fmt in EXPORT_FORMATS},
+    **{name: name for name in OUTPUT_FILES if name != MESH_FILE},
 }
 #: What each result file is served as.
 RESULT_MEDIA_TYPES = {".obj": "text/plain; charset=utf-8", ".glb": "model/gltf-binary",
@@ -254,7 +250,6 @@ class LocalStorage(Storage):
         super().__init__(data_dir)
         self.scenes_dir = self.data_dir / "scenes"
         self.results_dir = self.data_dir / "results"
-        self.study_cache_dir = self.data_dir / "study_cache"
 
     def ensure_dirs(self) -> None:
         super().ensure_dirs()

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 
 from fastapi import FastAPI, Request
@@ -31,8 +30,10 @@ def import_map(prefix: str) -> str:
 
 
 def node_modules_dir() -> Path:
-    """``$LASST_NODE_MODULES``, or the repository's ``node_modules``."""
-    return Path(os.environ.get("LASST_NODE_MODULES", REPO_ROOT / "node_modules"))
+    """``$LASST_NODE_MODULES`` (the settings' ``node_modules``), or the repository's."""
+    from server.core.settings import get_settings
+
+    return get_settings().node_modules or REPO_ROOT / "node_modules"
 
 
 async def _three_missing(request: Request) -> Response:

@@ -171,11 +171,6 @@ def _outcome(job_id: str, attempt: int, ok: bool, status: str, detail: str = "",
     return status
 
 
-def _complete(storage: Storage, result_ref: str) -> bool:
-    """Whether the result under ``result_ref`` holds every file the API serves."""
-    return all(storage.exists(storage.result_key(result_ref, name)) for name in RESULT_FILES.values())
-
-
 def execute_job(job_id: str, worker: str | None = None) -> str:
     """Run one job to a final status; returns that status, or ``skipped``."""
     outcome = _execute_job(job_id, worker)
@@ -221,10 +216,6 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
 
     storage.remove_partial_results(job.id)
     result_ref = storage.result_ref(job.id)
-    if storage.exists(storage.report_key(job.id)) and not _complete(storage, result_ref):
-        # A result without every file the API serves (written by an older version): run again
-        # rather than adopt it.
-        storage.delete(result_ref)
     with session_scope() as session:
         adopted = lifecycle.adopt(session, storage, claim)
     if adopted is not None:
@@ -243,8 +234,8 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
         from lasst.settings import StylizeSettings
 
         try:
-            # Checked again here, before anything is allocated: a row may hold settings no API
-            # of this version would accept (an older server, a hand-made row).
+            # Checked again here, before anything is allocated: a row may hold settings the API
+            # never checked (one written by hand).
             st = StylizeSettings.from_dict(job.settings).replace(
                 device=settings.device, threads=settings.threads
             )

@@ -15,6 +15,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from server.core.deps import Access, AccessDep, SessionDep, SettingsDep
 from server.core.errors import ServiceError
 from server.core.http import validation_sentence
+from server.core.models import TERMINAL_STATUSES
 from server.core.settings import Settings
 from server.experiments import service as experiments
 from server.experiments.estimate import estimate_experiment
@@ -22,7 +23,7 @@ from server.experiments.schemas import ExperimentCreate
 from server.experiments.tables import tables
 from server.scenes import service as scenes
 from server.webapp import experiment_form, presenters
-from server.webapp.pages import (button, download_redirect, errors_as_page, fmt, page,
+from server.webapp.pages import (button, errors_as_page, fmt, page,
                                  see_other)
 from study_app.schemas import ExperimentStudyCreate
 from study_app.services.experiment_study import study_from_experiment
@@ -40,7 +41,6 @@ PAPER_WORDS = {"none": "None", "rgb": "RGB", "hsv": "HSV", "lasst": "LASST",
                "text2mesh": "Text2Mesh", "gt": "GT", "predicted": "Predicted",
                "scannet": "ScanNet", "scenenn": "SceneNN"}
 #: Table 2's files, served by ``/experiments/{id}/<name>``.
-TABLE_FILES = ("table2.png", "table2.csv", "runs.csv")
 
 
 def experiment_summary(view: dict[str, Any]) -> dict[str, Any]:
@@ -59,7 +59,7 @@ def experiment_summary(view: dict[str, Any]) -> dict[str, Any]:
                                  for s, c in counts.items()) or "no jobs",
         "percent": round(100 * done / total) if total else (100 if view["jobs"] else 0),
         "finished_share": sum(c for s, c in view["counts"].items()
-                              if s in ("succeeded", "failed", "cancelled")) / n,
+                              if s in TERMINAL_STATUSES) / n,
         "eta_text": ("about " + presenters.duration_text(view["eta_seconds"])
                      if view["eta_seconds"] is not None and running
                      else ("measured once a job has run" if running else "finished")),
@@ -266,14 +266,6 @@ def experiment_status(experiment_id: str, access: AccessDep, session: SessionDep
     """The experiment's counts, progress and cells, polled by its page."""
     return JSONResponse(experiment_summary(_view(session, experiment_id)),
                         headers={"Cache-Control": "no-store"})
-
-
-@router.get("/experiments/{experiment_id}/{name}")
-def experiment_file(experiment_id: str, name: str, access: AccessDep) -> Response:
-    """Table 2's picture and CSVs at the page's own addresses: the JSON API's routes answer."""
-    if name not in TABLE_FILES:
-        return JSONResponse({"detail": f"no experiment file called {name!r}"}, status_code=404)
-    return download_redirect(f"/experiments/{experiment_id}/{name}")
 
 
 @router.post("/experiments/{experiment_id}/study")

@@ -11,9 +11,13 @@ from typing import Any
 from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
+from lasst.output_files import AFTER_IMAGE, BEFORE_IMAGE
+from lasst.report import REPORT_FILE
+
 from server.core import auth
 from server.core.deps import AccessDep, SessionDep, SettingsDep
 from server.core.errors import ServiceError
+from server.core.models import TERMINAL_STATUSES
 from server.core.schemas import JobStored
 from server.core.settings import Settings
 from server.core.storage import RESULT_FILES
@@ -26,13 +30,13 @@ from server.webapp.pages import button, errors_as_page, field, page
 
 router = APIRouter()
 
-DOWNLOADS = {  # file name (one of RESULT_FILES) -> what the job page calls it
+DOWNLOADS = {  # the API's name of a result file (a key of RESULT_FILES) -> the job page's words
     "result.obj": "Restyled mesh (OBJ, vertex colours)",
     "result.glb": "Restyled mesh (GLB, for Blender, Unity or a web viewer)",
     "result.ply": "Restyled mesh (PLY, vertex colours)",
-    "before.png": "Before (PNG)",
-    "after.png": "After (PNG)",
-    "report.json": "Run report (JSON)",
+    BEFORE_IMAGE: "Before (PNG)",
+    AFTER_IMAGE: "After (PNG)",
+    REPORT_FILE: "Run report (JSON)",
 }
 
 
@@ -72,7 +76,7 @@ def jobs_progress(access: AccessDep, session: SessionDep, ids: str = "") -> JSON
 def _report(settings: Settings, job: JobStored) -> dict[str, Any] | None:
     """A succeeded job's ``report.json``, parsed (None when it cannot be read)."""
     try:
-        with settings.storage.open(jobs.result_key(settings.storage, job, "report.json")) as fh:
+        with settings.storage.open(jobs.result_key(settings.storage, job, REPORT_FILE)) as fh:
             return json.load(fh)
     except (ServiceError, FileNotFoundError, ValueError):
         return None
@@ -126,7 +130,7 @@ FORM_FIELDS = frozenset({"sampling", "mask", "regularization", "iterations", "se
 def run_again_form(job: JobStored) -> dict[str, Any] | None:
     """The new-job form's values that run a finished or cancelled job again: its prompts, its
     method, iterations and seed, and every other setting it changed from lasst's defaults."""
-    if job.status not in ("succeeded", "failed", "cancelled"):
+    if job.status not in TERMINAL_STATUSES:
         return None
     options = []
     for name, value in sorted(job.settings.items()):

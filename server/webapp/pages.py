@@ -93,9 +93,3 @@ def fmt(x: Any, digits: int = 4) -> str:
     if isinstance(x, float):
         return f"{x:.{digits}g}"
     return str(x)
-
-
-def download_redirect(url: str) -> RedirectResponse:
-    """An old download address of the web app, answered by the JSON API's route (the session
-    cookie authorises it there); the web app itself serves no file the API serves."""
-    return RedirectResponse(url, status_code=status.HTTP_307_TEMPORARY_REDIRECT)

@@ -9,9 +9,9 @@ from typing import Any
 
 from lasst.categories import category_color as palette_color
 
+from server.core.models import TERMINAL_STATUSES
 from server.jobs.progress import run_estimate
 
-TERMINAL = ("succeeded", "failed", "cancelled")
 STATUS_TEXT = {"queued": "Queued", "running": "Running", "succeeded": "Done",
                "failed": "Failed", "cancelled": "Cancelled"}
 
@@ -226,7 +226,7 @@ def progress(job, now: dt.datetime | None = None,
     return {
         "id": job.id, "status": job.status, "status_text": STATUS_TEXT[job.status],
         "phase": phase if running else None,
-        "terminal": job.status in TERMINAL, "done": done, "total": total,
+        "terminal": job.status in TERMINAL_STATUSES, "done": done, "total": total,
         "percent": round(100.0 * done / total, 1) if total else 0.0,
         "category_index": index, "category_count": n, "category_name": job.category_name,
         "iteration": job.iteration, "iterations": per, "loss": job.loss,

@@ -13,14 +13,13 @@ from pydantic import ValidationError
 from server.core.deps import AccessDep, SessionDep
 from server.core.errors import ServiceError
 from server.core.http import validation_sentence
-from server.webapp.pages import download_redirect, errors_as_page, field, fmt, page, see_other
+from server.webapp.pages import errors_as_page, field, fmt, page, see_other
 from study_app.schemas import StudyUpdate
 from study_app.services import results, studies
 
 router = APIRouter()
 
 #: The study's files, served by ``/studies/{id}/<name>``.
-STUDY_FILES = ("results.png", "results.csv", "choices.csv", "participants.csv")
 
 
 def _pct(x: Any) -> str:
@@ -135,11 +134,3 @@ def study_status(study_id: str, access: AccessDep, session: SessionDep) -> JSONR
     """Participants, choices per pair and Table 1, polled by the study page."""
     study = studies.get_study(session, study_id)
     return JSONResponse(study_summary(session, study), headers={"Cache-Control": "no-store"})
-
-
-@router.get("/studies/{study_id}/{name}")
-def study_file(study_id: str, name: str, access: AccessDep) -> Response:
-    """The study's CSVs and picture at the web app's old addresses: the JSON API's routes."""
-    if name not in STUDY_FILES:
-        return JSONResponse({"detail": f"no study file called {name!r}"}, status_code=404)
-    return download_redirect(f"/studies/{study_id}/{name}")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from lasst.render import (Cameras, RenderContext, category_fraction, face_labels,
+from lasst.render import (Cameras, RenderContext, face_labels,
                           interpolate, look_at_rays, rasterize)
 
 
@@ -136,15 +136,11 @@ def test_occlusion_nearest_surface_wins():
     assert centre in (2, 3)
 
 
-def test_category_fraction_and_face_labels():
+def test_face_labels():
     v, f = _quad()
     labels = np.array([2, 2, 2, 5])
     fl = face_labels(f, labels)
     assert fl.tolist() == [2, 2]
-    frags = rasterize(RenderContext(v, f), _top_camera(size=16))
-    frac = category_fraction(frags, torch.tensor([True, False]))
-    expected = (frags.face_ids == 0).float().mean()
-    assert frac.shape == (1,) and abs(frac.item() - expected.item()) < 1e-6
 
 
 def test_bad_input_messages():

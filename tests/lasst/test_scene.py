@@ -188,7 +188,6 @@ def test_obj_face_syntax_polygons_and_relative_indices(tmp_path):
     assert scene.faces.tolist() == [[0, 1, 2], [0, 2, 3], [0, 1, 4], [0, 1, 2]]
     assert scene.colors[1].tolist() == [0.0, 1.0, 0.0]
     assert scene.categories() == {1: 1, 2: 3}
-    assert scene.describe_categories() == "wall (1): 1 vertices, floor (2): 3 vertices"
 
 
 @pytest.mark.parametrize("match_by", ["id", "colour"])
@@ -246,11 +245,9 @@ def test_labels_ply_as_scene_warns(room, scannet):
     assert any("palette" in w for w in scene.warnings)
 
 
-def test_scene_categories_and_description(room):
+def test_scene_categories_and_repr(room):
     cats = room.categories()
     assert sum(cats.values()) == int((room.labels != 0).sum())
-    text = room.describe_categories()
-    assert f"refrigerator (24): {cats[24]} vertices" in text and "floor (2)" in text
     assert "Scene(n_vertices=" in repr(room)
 
 
@@ -440,12 +437,9 @@ def test_scene_constructor_validates(room):
         s.colors = None  # frozen
 
 
-def test_with_colors_and_replace_revalidate(room):
+def test_replace_revalidates(room):
     import dataclasses
 
-    grey = room.with_colors(np.full((room.n_vertices, 3), 0.25))
-    assert grey.colors.dtype == np.float32 and np.all(grey.colors == 0.25)
-    assert np.array_equal(room.colors, make_room(seed=5).colors)  # original untouched
     with pytest.raises(SceneError, match="labels"):
         dataclasses.replace(room, labels=room.labels[:10])
 

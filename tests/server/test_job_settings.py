@@ -37,11 +37,11 @@ def test_bad_settings_are_invalid_with_lasst_message():
 
 
 def test_the_api_serves_every_file_a_run_writes():
+    from lasst.output_files import MESH_FORMATS
     from lasst.pipeline import OUTPUT_FILES
-    from lasst.scene.export import RESULT_FORMATS
     from server.core.storage import EXPORT_FORMATS, RESULT_FILES
 
-    exports = [RESULT_FORMATS[f] for f in EXPORT_FORMATS]
+    exports = [MESH_FORMATS[f] for f in EXPORT_FORMATS]
     assert sorted(RESULT_FILES.values()) == sorted(set(OUTPUT_FILES) | set(exports))
     assert {"scene.glb", "scene.ply"} <= set(RESULT_FILES.values())
 

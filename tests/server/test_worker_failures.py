@@ -70,13 +70,11 @@ def test_cancel_running_and_queued(pg_service, worker_factory, scene_id):
     assert q["status"] == "cancelled" and q["attempts"] == 0
 
 
-@pytest.mark.parametrize("exports_written", [True, False])
 def test_rerun_adopts_a_result_written_before_the_crash(pg_service, worker_factory, scene_id,
-                                                        room, tiny_clip, exports_written):
+                                                        room, tiny_clip):
     """A worker killed after writing its result (the run's directory renamed into place, the
     GLB and PLY in it), before recording it: the next attempt finds the complete result and
-    records it instead of computing another. A result without the exports (as an older version
-    wrote them) is incomplete and the job runs again."""
+    records it instead of computing another."""
     import sqlalchemy as sa
 
     from server.core.storage import EXPORT_FORMATS
@@ -100,14 +98,13 @@ def test_rerun_adopts_a_result_written_before_the_crash(pg_service, worker_facto
     (results / f".{job['id']}.tmp-crashed").mkdir(parents=True)
     settings = StylizeSettings.from_dict(job["settings"]).replace(device="cpu", threads=1)
     run_to_directory(room, job["prompts"], settings, load_clip(str(tiny_clip), "cpu"), out,
-                     formats=EXPORT_FORMATS if exports_written else ())
+                     formats=EXPORT_FORMATS)
     stamp = (out / "report.json").stat().st_mtime_ns
 
     worker_factory()
     done = pg_service.wait_status(job["id"], ("succeeded",), timeout=60)
     assert done["attempts"] == 2
     assert done["progress"]["iteration"] == 3
-    adopted = (out / "report.json").stat().st_mtime_ns == stamp
-    assert adopted is exports_written  # adopted, not recomputed, only when complete
+    assert (out / "report.json").stat().st_mtime_ns == stamp  # adopted, not recomputed
     assert pg_service.client.get(f"/jobs/{job['id']}/result.glb").content[:4] == b"glTF"
     assert sorted(p.name for p in results.iterdir() if job["id"] in p.name) == [job["id"]]

@@ -297,7 +297,7 @@ def test_missing_things_show_the_error_page_and_data_answers_json(webapp_service
 
 def test_the_web_app_serves_no_file_the_api_serves(webapp_service, ids):
     """The pages link to the API's files; the web app's own routes are pages, buttons and the
-    JSON its scripts poll, and its old download addresses only redirect to the API's routes."""
+    JSON its scripts poll."""
     from fastapi.routing import APIRoute
 
     from server.webapp.app import create_app
@@ -308,13 +308,8 @@ def test_the_web_app_serves_no_file_the_api_serves(webapp_service, ids):
     c = sign_in(webapp_service.base_url)
     nobody = "00000000-0000-0000-0000-000000000000"
     try:
-        for old, api in ((f"/app/experiments/{nobody}/table2.csv", f"/experiments/{nobody}/table2.csv"),
-                         (f"/app/experiments/{nobody}/runs.csv", f"/experiments/{nobody}/runs.csv"),
-                         (f"/app/studies/{nobody}/results.csv", f"/studies/{nobody}/results.csv"),
-                         (f"/app/studies/{nobody}/results.png", f"/studies/{nobody}/results.png")):
-            r = c.get(old, follow_redirects=False)
-            assert r.status_code == 307 and r.headers["location"] == api, old
-        assert c.get(f"/app/experiments/{nobody}/secrets.txt").status_code == 404
+        for name in ("table2.csv", "runs.csv", "secrets.txt"):
+            assert c.get(f"/app/experiments/{nobody}/{name}").status_code == 404, name
         job_page = c.get(f"/app/jobs/{ids['job']}").text
         assert "/app/jobs/" + ids["job"] + "/files/" not in job_page
     finally:

@@ -104,7 +104,7 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
         expect(page.locator("#failures")).to_have_text("No job has failed.")
         img = page.get_by_alt_text("Table 2: CLIP score per variant and dataset")
         expect(img).to_be_visible()
-        assert img.get_attribute("src") == f"/app/experiments/{eid}/table2.png"
+        assert img.get_attribute("src") == f"/experiments/{eid}/table2.png"
         assert _natural_width(page, "img.figure") > 0, "Table 2's picture was not drawn"
         with page.expect_download() as dl:
             page.get_by_role("link", name="Table 2 (CSV)").click()
@@ -194,9 +194,8 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
                      f"/app/studies/{sid}"):
             r = anon.get(path)
             assert r.status_code == 303 and r.headers["location"].startswith("/app/login?next="), path
-        for path in (f"/app/experiments/{eid}/status.json", f"/app/experiments/{eid}/table2.png",
-                     f"/app/experiments/{eid}/table2.csv", f"/app/studies/{sid}/status.json",
-                     f"/app/studies/{sid}/results.png", f"/app/studies/{sid}/choices.csv"):
+        for path in (f"/app/experiments/{eid}/status.json", f"/app/studies/{sid}/status.json",
+                     f"/experiments/{eid}/table2.png", f"/studies/{sid}/results.png"):
             assert anon.get(path).status_code == 401, path
         for path in (f"/app/experiments/{eid}/study", f"/app/experiments/{eid}/cancel"):
             assert anon.post(path, data={}).status_code == 403, path

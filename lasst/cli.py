@@ -29,12 +29,14 @@ class CliError(Exception):
 
 
 def _add_settings_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group(
-        "settings (defaults are the released script's; see docs/method.md)")
+    method = parser.add_argument_group(
+        "the method's settings (defaults are the released script's; see docs/method.md)")
+    run = parser.add_argument_group("run settings (how this machine executes the run)")
     hints = get_type_hints(StylizeSettings)
     for f in dataclasses.fields(StylizeSettings):
         if f.name in _DEDICATED:
             continue
+        group = run if f.metadata.get("run") else method
         flag = "--" + f.name.replace("_", "-")
         default = f.default
         shown = ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in default) \
@@ -51,7 +53,7 @@ def _add_settings_options(parser: argparse.ArgumentParser) -> None:
         else:
             kwargs["metavar"] = type(default).__name__.upper()
         group.add_argument(flag, **kwargs)
-    group.add_argument("--forbidden", dest="set_forbidden", default=None, metavar="TEXT,...",
+    method.add_argument("--forbidden", dest="set_forbidden", default=None, metavar="TEXT,...",
                        help="negative prompts, comma separated; '' for none (default: human face,"
                             " English alphabet, lighting, human)")
 

@@ -1,8 +1,16 @@
 """Settings of one stylisation run.
 
-`StylizeSettings` is the single typed record of every knob of the method; its defaults are the
+`StylizeSettings` is the single typed record of every knob of a run; its defaults are the
 numbers of the authors' released run script (see docs/method.md). It is saved with every result
-(`report.json`), so a run can be replayed from it.
+(`report.json`), so a run can be replayed from it. Its fields are of two kinds:
+
+* the method's settings (`MethodSettings`, `settings.method`): what a row of the paper's tables
+  varies; they decide what a run computes;
+* the run settings (`RunSettings`, `settings.run`, fields marked ``run=True``): how this machine
+  executes it (device, threads, precision, render-ahead, batching), chosen per machine.
+
+Both are views of the one flat record: `StylizeSettings(iterations=..., device=...)`, flat
+attributes, TOML files and command-line flags stay flat.
 """
 
 from __future__ import annotations
@@ -39,12 +47,13 @@ DEFAULT_FORBIDDEN = ("human face", "English alphabet", "lighting", "human")
 
 def _opt(default: Any, help: str, choices: tuple[str, ...] | None = None, *,
          min: float | None = None, max: float | None = None, max_length: int | None = None,
-         max_items: int | None = None, **kw: Any) -> Any:
+         max_items: int | None = None, run: bool = False, **kw: Any) -> Any:
     """A field with its help, its choices and its bounds (``min``/``max`` for a number or each
     item of a tuple, ``max_length`` of a string or of each string item, ``max_items`` of a
     tuple). The bounds keep a run inside a worker's memory and time: the job service refuses a
-    job outside them and checks them again before it runs (``__post_init__``)."""
-    meta: dict[str, Any] = {"help": help}
+    job outside them and checks them again before it runs (``__post_init__``). ``run``: a run
+    setting (how a machine executes the run), not one of the method's."""
+    meta: dict[str, Any] = {"help": help, "run": run}
     if choices is not None:
         meta["choices"] = choices
     for key, bound in (("min", min), ("max", max), ("max_length", max_length),
@@ -208,7 +217,7 @@ class StylizeSettings:
                                   "whose candidates all fail widens the bounds (0.01 per side)",
         min=1, max=100000)
     search_batch: int = _opt(64, "candidates ray-cast together (speed only: the outcome is that "
-                             "of drawing them one by one)", min=1, max=1024)
+                             "of drawing them one by one)", min=1, max=1024, run=True)
     search_fov: str = _opt("released", "field of view of candidate views: released = "
                            "pi/2 (1 - |N(0, pi/6)|) clamped to [0, pi] per candidate (a draw "
                            "past one unit gives 0, a view never kept); folded = the same "
@@ -243,19 +252,21 @@ class StylizeSettings:
                              "upright)",
                              TEXT2MESH_UP_CHOICES)
     # --- execution ---------------------------------------------------------------------------------
-    device: str = _opt("auto", "torch device: auto, cpu, cuda, cuda:1, ...", max_length=64)
+    device: str = _opt("auto", "torch device: auto, cpu, cuda, cuda:1, ...", max_length=64,
+                       run=True)
     precision: str = _opt("auto", "CLIP precision: auto (float16 on CUDA, as OpenAI's loader "
                           "keeps CLIP there; bfloat16 on CPUs with fast bf16; float32 "
-                          "elsewhere), float32, bfloat16, float16", PRECISION_CHOICES)
-    threads: int = _opt(0, "CPU threads for torch; 0 = all physical cores", min=0, max=1024)
+                          "elsewhere), float32, bfloat16, float16", PRECISION_CHOICES, run=True)
+    threads: int = _opt(0, "CPU threads for torch; 0 = all physical cores", min=0, max=1024,
+                        run=True)
     mlp_precision: str = _opt(
         "auto", "VCDN precision: auto (bfloat16 autocast where bf16 matrix products are fast: "
         "AMX or AVX512-BF16 CPUs, CUDA; float32 elsewhere), float32, bfloat16. Not exact but "
         "measured harmless: weight gradients agree with float32 to cosine >= 0.99, and whole runs "
         "differ from float32 no more than float32 does under another thread count "
-        "(benchmarks/results/mlp-precision-agreement.json)", MLP_PRECISION_CHOICES)
+        "(benchmarks/results/mlp-precision-agreement.json)", MLP_PRECISION_CHOICES, run=True)
     render_ahead: bool = _opt(True, "ray-cast the next iteration's views in a background thread "
-                              "while this one runs (exact: same views, same order)")
+                              "while this one runs (exact: same views, same order)", run=True)
     view_pool: int = _opt(0, "approximation, off (0) by default: ray-cast this many jittered "
                           "views once per category and draw each iteration's views from them "
                           "instead of jittering afresh (a finite sample of the same distribution; "
@@ -337,6 +348,54 @@ class StylizeSettings:
 
     def replace(self, **changes: Any) -> "StylizeSettings":
         return dataclasses.replace(self, **changes)
+
+    # -- the two kinds ----------------------------------------------------------------------------
+    @property
+    def method(self) -> "MethodSettings":
+        """The method's settings of this run (what a row of the paper's tables varies)."""
+        return MethodSettings(**{n: getattr(self, n) for n in METHOD_SETTINGS})
+
+    @property
+    def run(self) -> "RunSettings":
+        """This run's run settings (how the machine executes it)."""
+        return RunSettings(**{n: getattr(self, n) for n in RUN_SETTINGS})
+
+    @classmethod
+    def compose(cls, method: "MethodSettings", run: "RunSettings | None" = None
+                ) -> "StylizeSettings":
+        """The flat settings of ``method`` run with ``run`` (default: every run default)."""
+        values = dataclasses.asdict(method)
+        if run is not None:
+            values.update(dataclasses.asdict(run))
+        return cls(**values)
+
+
+def _kind(name: str, run: bool, doc: str) -> type:
+    """A frozen dataclass of the fields of ``StylizeSettings`` of one kind: the same names,
+    types, defaults, help and bounds (each field is declared once, above); it validates as the
+    flat record does."""
+    hints = get_type_hints(StylizeSettings)
+    own = [(f.name, hints[f.name], field(default=f.default, metadata=f.metadata))
+           for f in fields(StylizeSettings) if f.metadata.get("run", False) is run]
+
+    def __post_init__(self) -> None:
+        StylizeSettings(**dataclasses.asdict(self))
+
+    cls = dataclasses.make_dataclass(name, own, frozen=True, namespace={
+        "__post_init__": __post_init__, "__doc__": doc,
+        "to_dict": lambda self: {k: list(v) if isinstance(v, tuple) else v
+                                 for k, v in dataclasses.asdict(self).items()}})
+    cls.__module__ = __name__
+    return cls
+
+
+#: The names of the run settings, and of the method's settings (in field order).
+RUN_SETTINGS = tuple(f.name for f in fields(StylizeSettings) if f.metadata.get("run"))
+METHOD_SETTINGS = tuple(f.name for f in fields(StylizeSettings) if not f.metadata.get("run"))
+MethodSettings = _kind("MethodSettings", False, "The method's settings: what a row of the "
+                       "paper's tables varies; they decide what a run computes.")
+RunSettings = _kind("RunSettings", True, "The run settings: how a machine executes a run "
+                    "(device, threads, precision, render-ahead, batching).")
 
 
 def coerce_setting(name: str, hint: Any, value: Any) -> Any:

@@ -10,14 +10,16 @@ import json
 import typing
 from typing import Any, Literal
 
-from lasst.settings import (MASK_CHOICES, REGULARIZATION_CHOICES, SAMPLING_CHOICES,
-                            StylizeSettings)
+from lasst.settings import (MASK_CHOICES, REGULARIZATION_CHOICES, RUN_SETTINGS,
+                            SAMPLING_CHOICES, StylizeSettings)
 
 from server.core.errors import Invalid
 
-#: Execution knobs the server picks per machine: a job may not set them, and they never make
-#: two jobs differ.
-SERVER_OWNED_SETTINGS = frozenset({"device", "threads", "precision", "mlp_precision"})
+#: The run settings a job may choose: exact either way, they change only how fast it runs.
+JOB_RUN_SETTINGS = frozenset({"render_ahead", "search_batch"})
+#: The other run settings (device, threads, precision, ...) are the server's, per machine: a job
+#: may not set them, and they never make two jobs differ.
+SERVER_OWNED_SETTINGS = frozenset(RUN_SETTINGS) - JOB_RUN_SETTINGS
 
 _HINTS = typing.get_type_hints(StylizeSettings)
 _TYPE_WORDS = {"bool": "boolean (true or false)", "int": "number", "float": "number",

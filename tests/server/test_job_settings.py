@@ -55,3 +55,11 @@ def test_the_api_and_the_worker_parent_do_not_load_torch():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "False"
+
+
+def test_the_server_owns_the_run_settings_a_job_may_not_choose():
+    from lasst.settings import RUN_SETTINGS
+    from server.jobs.job_settings import JOB_RUN_SETTINGS, SERVER_OWNED_SETTINGS
+
+    assert SERVER_OWNED_SETTINGS == set(RUN_SETTINGS) - JOB_RUN_SETTINGS
+    assert SERVER_OWNED_SETTINGS == {"device", "threads", "precision", "mlp_precision"}

@@ -11,12 +11,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Any, get_type_hints
 
+from .env import DEFAULT_CLIP_MODEL, read_env
 from .settings import StylizeSettings, coerce_setting
 
 log = logging.getLogger("lasst")
@@ -30,12 +30,14 @@ class CliError(Exception):
 
 
 def _add_settings_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group(
-        "settings (defaults are the released script's; see docs/method.md)")
+    method = parser.add_argument_group(
+        "the method's settings (defaults are the released script's; see docs/method.md)")
+    run = parser.add_argument_group("run settings (how this machine executes the run)")
     hints = get_type_hints(StylizeSettings)
     for f in dataclasses.fields(StylizeSettings):
         if f.name in _DEDICATED:
             continue
+        group = run if f.metadata.get("run") else method
         flag = "--" + f.name.replace("_", "-")
         default = f.default
         shown = ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in default) \
@@ -52,7 +54,7 @@ def _add_settings_options(parser: argparse.ArgumentParser) -> None:
         else:
             kwargs["metavar"] = type(default).__name__.upper()
         group.add_argument(flag, **kwargs)
-    group.add_argument("--forbidden", dest="set_forbidden", default=None, metavar="TEXT,...",
+    method.add_argument("--forbidden", dest="set_forbidden", default=None, metavar="TEXT,...",
                        help="negative prompts, comma separated; '' for none (default: human face,"
                             " English alphabet, lighting, human)")
 
@@ -72,7 +74,7 @@ def _add_scene_options(parser: argparse.ArgumentParser) -> None:
                         help="restyle CATEGORY towards the CLIP embedding of an image")
     parser.add_argument("--clip", default=None, metavar="MODEL",
                         help="CLIP model: Hugging Face hub id or local directory (default: "
-                             "openai/clip-vit-base-patch32, or $LASST_CLIP_MODEL)")
+                             f"$LASST_CLIP_MODEL, or {DEFAULT_CLIP_MODEL})")
     parser.add_argument("--config", metavar="TOML", help="read settings from a TOML file")
     from .labeling.command import add_scan_options
 
@@ -195,9 +197,7 @@ def _load_inputs(args: argparse.Namespace):
 
 
 def _model_id(args: argparse.Namespace) -> str:
-    from .clip import DEFAULT_CLIP_MODEL
-
-    return args.clip or os.environ.get("LASST_CLIP_MODEL") or DEFAULT_CLIP_MODEL
+    return args.clip or read_env().clip_model or DEFAULT_CLIP_MODEL
 
 
 class _Progress:
@@ -297,7 +297,10 @@ def _labels_to_send(args: argparse.Namespace) -> Path | None:
 def cmd_submit(args: argparse.Namespace) -> int:
     from .remote import ServiceClient, SubmitError, submit_job
 
-    url = args.server or os.environ.get("LASST_SERVER")
+    from .env import read_env
+
+    env = read_env()
+    url = args.server or env.server
     if not url:
         raise CliError("no server given: pass --server URL or set LASST_SERVER")
     if Path(args.scene).is_dir():
@@ -317,7 +320,7 @@ def cmd_submit(args: argparse.Namespace) -> int:
     scene = {"name": args.name or mesh.name, "dataset": args.dataset, "mesh": mesh,
              "labels": _labels_to_send(args),
              "predicted": Path(args.predicted_labels) if args.predicted_labels else None}
-    client = ServiceClient(url, args.token or os.environ.get("LASST_API_TOKEN"))
+    client = ServiceClient(url, args.token or env.api_token)
     try:
         job = submit_job(client, scene, prompts, _changed_settings(settings), Path(args.output),
                          quiet=args.quiet, log=log.info)

@@ -26,23 +26,12 @@ import uuid
 from pathlib import Path
 from typing import Any, BinaryIO, Callable
 
+from .output_files import run_file_name
+
 #: Statuses after which a job changes no more.
 FINISHED = ("succeeded", "failed", "cancelled")
 #: Settings a job request names as top-level fields; every other one goes in ``options``.
 TOP_LEVEL_SETTINGS = ("sampling", "mask", "regularization", "iterations", "seed", "forbidden")
-
-
-def service_name(run_file: str) -> str:
-    """The name the job service serves a run's file under: the mesh and its exports as
-    ``result.<ext>`` (``scene.<ext>`` in a run's directory), every other file as it is."""
-    stem, _, ext = run_file.partition(".")
-    return f"result.{ext}" if stem == "scene" else run_file
-
-
-def run_file_name(served: str) -> str:
-    """The inverse of :func:`service_name`: the file a run writes for a served name."""
-    stem, _, ext = served.partition(".")
-    return f"scene.{ext}" if stem == "result" else served
 
 
 class SubmitError(Exception):

@@ -116,10 +116,9 @@ def bundle(dest: Path, repo: Path = REPO_ROOT) -> Path:
     return out
 
 
-def missing_npm_files() -> list[str]:
-    """The npm files the service serves that are absent where :func:`locate` looks (empty when
-    all are there)."""
-    node_modules = locate("node_modules")
+def missing_npm_files(node_modules: Path) -> list[str]:
+    """The npm files the service serves that are absent under ``node_modules`` (empty when all
+    are there)."""
     wanted = [Path("three/build") / f for f in THREE_BUILD_FILES]
     wanted += [Path(package) / inside for package, inside in DOC_ASSETS.values()]
     return [str(f) for f in wanted if not (node_modules / f).is_file()]

@@ -32,8 +32,11 @@ def import_map(prefix: str) -> str:
 
 
 def node_modules_dir() -> Path:
-    """The npm packages' directory: the wheel's bundled copy, or the checkout's ``node_modules``."""
-    return locate("node_modules")
+    """The npm packages' directory: ``$LASST_NODE_MODULES`` (the settings' ``node_modules``),
+    else the wheel's bundled copy or the checkout's ``node_modules`` (``server.core.assets``)."""
+    from server.core.settings import get_settings
+
+    return get_settings().node_modules or locate("node_modules")
 
 
 async def _three_missing(request: Request) -> Response:

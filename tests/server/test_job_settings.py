@@ -8,7 +8,7 @@ import pytest
 
 from lasst.settings import StylizeSettings
 from server.core.errors import Invalid
-from server.core.job_settings import full_settings
+from server.jobs.job_settings import full_settings
 from server.jobs.schemas import JobCreate
 
 
@@ -37,11 +37,11 @@ def test_bad_settings_are_invalid_with_lasst_message():
 
 
 def test_the_api_serves_every_file_a_run_writes():
+    from lasst.output_files import MESH_FORMATS
     from lasst.pipeline import OUTPUT_FILES
-    from lasst.scene.export import RESULT_FORMATS
     from server.core.storage import EXPORT_FORMATS, RESULT_FILES
 
-    exports = [RESULT_FORMATS[f] for f in EXPORT_FORMATS]
+    exports = [MESH_FORMATS[f] for f in EXPORT_FORMATS]
     assert sorted(RESULT_FILES.values()) == sorted(set(OUTPUT_FILES) | set(exports))
     assert {"scene.glb", "scene.ply"} <= set(RESULT_FILES.values())
 
@@ -55,3 +55,11 @@ def test_the_api_and_the_worker_parent_do_not_load_torch():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "False"
+
+
+def test_the_server_owns_the_run_settings_a_job_may_not_choose():
+    from lasst.settings import RUN_SETTINGS
+    from server.jobs.job_settings import JOB_RUN_SETTINGS, SERVER_OWNED_SETTINGS
+
+    assert SERVER_OWNED_SETTINGS == set(RUN_SETTINGS) - JOB_RUN_SETTINGS
+    assert SERVER_OWNED_SETTINGS == {"device", "threads", "precision", "mlp_precision"}

@@ -28,8 +28,6 @@ from typing import Any, BinaryIO, Callable
 
 from .output_files import run_file_name
 
-#: Statuses after which a job changes no more.
-FINISHED = ("succeeded", "failed", "cancelled")
 #: Settings a job request names as top-level fields; every other one goes in ``options``.
 TOP_LEVEL_SETTINGS = ("sampling", "mask", "regularization", "iterations", "seed", "forbidden")
 
@@ -192,11 +190,12 @@ class JobProgressBar:
 
 def follow_job(client: ServiceClient, job_id: str, on_update: Callable[[dict], None],
                poll_s: float = 0.5) -> dict[str, Any]:
-    """Poll ``GET /jobs/{id}`` until the job is finished; every answer goes to ``on_update``."""
+    """Poll ``GET /jobs/{id}`` until the job is finished (its ``finished_at`` is set, whatever
+    the outcome); every answer goes to ``on_update``."""
     while True:
         _, job = client.request("GET", f"/jobs/{job_id}")
         on_update(job)
-        if job["status"] in FINISHED:
+        if job.get("finished_at"):
             return job
         time.sleep(poll_s)
 

@@ -241,6 +241,10 @@ def cancel_requested(session: Session, job_id: str) -> bool:
     return bool(session.scalar(select(Job.cancel_requested).where(Job.id == job_id)))
 
 
+#: The phase of a job that succeeded.
+DONE_PHASE = "done"
+
+
 def _finish(session: Session, claim: Claim, status: str, **values: Any) -> bool:
     values = {k: v for k, v in values.items() if v is not None}
     values.update(status=status, finished_at=utcnow(), error=values.get("error"))
@@ -271,8 +275,9 @@ def succeed(session: Session, claim: Claim, report: RunReport, *, result_dir: st
                         "optimize_s": c.optimize_seconds, "clip_score": c.clip_score}
                        for c in report.categories],
     }
+    # The run's last phase ends with it: a finished job is "done", whatever it reported last.
     return _finish(session, claim, "succeeded", clip_score=report.clip_score, timings=timings,
-                   result_dir=result_dir, progress=progress)
+                   result_dir=result_dir, progress={**(progress or {}), "phase": DONE_PHASE})
 
 
 def adopt(session: Session, storage: Storage, claim: Claim) -> bool | None:

@@ -99,7 +99,8 @@ class JobPublic(BaseModel):
     status: JobStatus
     phase: str | None = Field(
         default=None, description='what the run is doing: "loading", "searching views", '
-        '"optimising", "exporting" or "baking" (null before a worker starts it)')
+        '"optimising", "exporting" or "baking"; "done" once it succeeded (null before a worker '
+        'starts it; a failed or cancelled job keeps the phase it stopped in)')
     prompts: dict[str, str]
     forbidden: list[str]
     settings: dict[str, Any] = Field(description="every StylizeSettings value the job runs with")

@@ -35,7 +35,7 @@ def test_the_readme_curl_lines_run_as_written(tiny_clip, service_metadata, tmp_p
                               timeout=600)
         assert proc.returncode == 0, (proc.stdout, proc.stderr, "".join(serve.output[-30:]))
         jobs = serve.client.get("/jobs").json()["items"]
-        assert [j["status"] for j in jobs] == ["succeeded"], jobs
+        assert [(j["status"], j["phase"]) for j in jobs] == [("succeeded", "done")], jobs
         served = serve.client.get(f"/jobs/{jobs[0]['id']}/result.obj").content
         assert (tmp_path / "result.obj").read_bytes() == served
         assert served.count(b"\nv ") > 100

@@ -2,6 +2,7 @@
 reports, the CSV/JSON files and the pictures."""
 
 import csv
+import io
 import json
 import math
 import statistics
@@ -422,3 +423,16 @@ def test_hostile_prompts_and_names_are_neutralised_in_runs_and_table2(tmp_path):
     assert all(not v.startswith(("=", "+", "@", "\t", "\r")) for r in runs + t2 for v in r.values())
     assert [csv_cell(h) for h in HOSTILE] == ["'" + h for h in HOSTILE]
     assert (csv_cell(-0.5), csv_cell(-3), csv_cell("-3"), csv_cell(None)) == ("-0.5", "-3", "'-3", "")
+
+
+def test_cells_split_on_semicolons_are_guarded_too():
+    """A spreadsheet whose list separator is ';' splits a line there: every piece of a text cell
+    that starts like a formula is guarded, and a cell holding ';' is quoted as one cell."""
+    from lasst.experiments import csv_lines
+
+    text = csv_lines(["pid", "n"], [["p1;=1+2*3", 3], ["a; @cmd;ok", -2], ["x,=y", 1]])
+    rows = list(csv.reader(io.StringIO(text)))
+    assert rows[1:] == [["p1;'=1+2*3", "3"], ["a; '@cmd;ok", "-2"], ["x,=y", "1"]]
+    assert '"p1;\'=1+2*3"' in text
+    pieces = [cell for row in csv.reader(io.StringIO(text), delimiter=";") for cell in row]
+    assert not [p for p in pieces if p.lstrip(" ")[:1] in ("=", "+", "-", "@", "\t", "\r")]

@@ -345,6 +345,10 @@ def test_exports_neutralise_formulas(world, app):
     for _ in range(2):
         _, cfg = trial_config(c, sid)
         assert choose(c, sid, cfg).status_code == 201
+    semicolon = TestClient(app)  # a spreadsheet whose list separator is ';' splits there
+    enrol(semicolon, sid, "?pid=" + "p1%3B%3D1%2B2*3")
+    _, cfg = trial_config(semicolon, sid)
+    assert choose(semicolon, sid, cfg).status_code == 201
     with admin_client(app) as a:
         files = [a.get(f"/studies/{sid}/{name}", headers=AUTH).text
                  for name in ("choices.csv", "results.csv", "participants.csv")]
@@ -353,6 +357,10 @@ def test_exports_neutralise_formulas(world, app):
     assert "'=HYPERLINK(\"http://x.test\")" in cells
     assert {"'=1+1", "'@SUM(A1)"} <= set(cells)
     assert "'-cmd|' /C calc'!A0" in cells
+    assert "p1;'=1+2*3" in cells
+    for f in files:
+        pieces = [cell for row in csv.reader(io.StringIO(f), delimiter=";") for cell in row]
+        assert not [x for x in pieces if x.lstrip(" ")[:1] in ("=", "+", "-", "@", "\t", "\r")]
 
 
 def test_participant_bodies_are_capped_at_64_kb(world, app):

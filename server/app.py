@@ -33,6 +33,7 @@ from server.core.settings import get_settings
 from server.experiments.routes import router as experiments_router
 from server.health.routes import router as health_router
 from server.jobs.routes import router as jobs_router
+from server.scenes.reading import warm_in_background as warm_upload_reader
 from server.scenes.routes import router as scenes_router
 from server.webapp.app import mount as mount_webapp
 from study_app.admin import router as studies_router
@@ -66,6 +67,7 @@ async def lifespan(app: FastAPI):
     settings.resolve_api_token(create=True)
     if settings.recover_on_startup:
         _recover_in_background()
+    warm_upload_reader()
     yield
 
 

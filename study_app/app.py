@@ -10,6 +10,7 @@ from __future__ import annotations
 from fastapi import FastAPI, Request
 from fastapi.responses import HTMLResponse, Response
 from fastapi.staticfiles import StaticFiles
+from starlette.routing import Route
 
 from server.core.errors import ServiceError
 from server.core.headers import SecurityHeaders, page_csp
@@ -33,13 +34,20 @@ async def _service_error(request: Request, exc: ServiceError) -> Response:
         headers={"Cache-Control": "no-store"})
 
 
+def _secured(app):
+    """``app`` answering with the headers of the study's pages (on every answer)."""
+    return SecurityHeaders(app, csp=page_csp([IMPORT_MAP]), referrer="no-referrer",
+                           every_answer=True)
+
+
 def create_app() -> FastAPI:
     """The ``/study`` sub-application; its routes join the service's OpenAPI document through
     ``server.app``."""
     app = FastAPI(title="lasst study participants", docs_url=None, redoc_url=None)
     add_json_handlers(app)
     app.add_exception_handler(ServiceError, _service_error)
-    app.add_middleware(SecurityHeaders, csp=page_csp([IMPORT_MAP]), referrer="no-referrer")
+    app.add_middleware(SecurityHeaders, csp=page_csp([IMPORT_MAP]), referrer="no-referrer",
+                       every_answer=True)
     app.mount("/static", StaticFiles(directory=str(STATIC_DIR)), name="study-static")
     mount_three(app, "/vendor/three", "three", "the study viewer")
     app.include_router(participant.router)
@@ -47,7 +55,10 @@ def create_app() -> FastAPI:
 
 
 def mount(parent: FastAPI) -> FastAPI:
-    """Mount the participants' sub-application at ``/study``; returns it (for its OpenAPI)."""
+    """Mount the participants' sub-application at ``/study``; returns it (for its OpenAPI).
+    ``/study`` itself, which a mount does not match, answers 404 with the study's headers."""
     sub = create_app()
+    parent.router.routes.append(Route(PREFIX, _secured(error_json(
+        404, "no study here: open the link your study gave you")), include_in_schema=False))
     parent.mount(PREFIX, sub, name="study")
     return sub

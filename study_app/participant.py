@@ -28,6 +28,7 @@ from server.core import auth, throttle
 from server.core.deps import SessionDep, SettingsDep, live_session
 from server.core.errors import Conflict, Gone, NotFound
 from server.core.pages import page_templates
+from server.core.request_guards import cap_router_bodies
 from server.core.threejs import import_map
 from study_app.admin import bool_query
 from study_app.models import Participant, Study
@@ -50,38 +51,13 @@ def unique_id(route: APIRoute) -> str:
         f"_{sorted(route.methods)[0].lower()}"
 
 
-PARTICIPANT_BODY_LIMIT = 64 * 1024  # bytes; a choice or a consent form is a few hundred
+#: The body cap of every participant endpoint (a choice or a consent form is a few hundred
+#: bytes), applied by the one request guard (``server.core.request_guards``) before a byte is
+#: read, as every other body's.
+PARTICIPANT_BODY_LIMIT = 64 * 1024
 
 
-class CappedBodyRoute(APIRoute):
-    """Participant endpoints read at most ``PARTICIPANT_BODY_LIMIT`` bytes of a body: a larger
-    one is a 413 before anything parses it (the declared length is checked first, then the
-    stream as it arrives)."""
-
-    def get_route_handler(self):
-        handler = super().get_route_handler()
-
-        async def capped(request: Request) -> Response:
-            if request.method in ("POST", "PUT", "PATCH"):
-                too_big = JSONResponse(
-                    {"detail": f"the request body is larger than {PARTICIPANT_BODY_LIMIT // 1024} KB"},
-                    status_code=413)
-                declared = request.headers.get("content-length", "")
-                if declared.isdigit() and int(declared) > PARTICIPANT_BODY_LIMIT:
-                    return too_big
-                body = bytearray()
-                async for chunk in request.stream():
-                    body += chunk
-                    if len(body) > PARTICIPANT_BODY_LIMIT:
-                        return too_big
-                request._body = bytes(body)  # what Starlette's body(), json() and form() read
-            return await handler(request)
-
-        return capped
-
-
-router = APIRouter(tags=["study participants"], route_class=CappedBodyRoute,
-                   generate_unique_id_function=unique_id)
+router = APIRouter(tags=["study participants"], generate_unique_id_function=unique_id)
 
 # URL parameters of each crowd platform: (participant id, platform's study id, session id).
 PLATFORM_PARAMS = {
@@ -408,3 +384,6 @@ def asset(study_id: str, token: str, request: Request, session: SessionDep,
                              headers={"Cache-Control": "private, max-age=86400",
                                       "Content-Length": str(size)},
                              background=BackgroundTask(glb.close))
+
+
+cap_router_bodies(router.routes, PARTICIPANT_BODY_LIMIT)

@@ -8,7 +8,17 @@ sizes, and the checks here read only headers (an image's size, a glTF's JSON) to
 * ``max_texels``: the texels of every texture the file names, summed;
 * ``max_vertices``: the vertices once every mesh instance is placed (a glTF's node graph);
 * ``max_side_file_bytes``: each file that the mesh names (an OBJ's ``mtllib`` and its
-  ``map_Kd``, a PLY's ``TextureFile``, a glTF's buffers and images).
+  ``map_Kd``, a PLY's ``TextureFile``, a glTF's buffers and images);
+* ``max_faces``: the faces once every mesh instance is placed (a glTF's index counts / 3,
+  counted also for an accessor without a ``bufferView``, which decoders fill with zeros);
+* ``max_decoded_bytes``: what the arrays decode to, counted before decoding: 8 bytes (the
+  float64 or int64 the loader makes of it) per number of every glTF accessor (count x
+  components) and of an OBJ's ``v`` and ``f`` lines, plus ``PLACED_ELEMENT_BYTES`` for each
+  vertex and face of every placed glTF mesh instance (its own copy, with normals).
+
+A glTF that requires an extension lasst cannot decode (``KHR_draco_mesh_compression`` without a
+Draco decoder, ``KHR_mesh_quantization``, ...) is refused, naming it: read without it, its
+accessors would be zeros or misread.
 
 Whatever the budget, a named file is read only when it sits beside the mesh (in its directory or
 below): an absolute path, a ``..`` part or a link that leads elsewhere is refused with the same
@@ -36,13 +46,18 @@ class LoadBudget:
     max_texels: int | None = 8_000_000
     max_vertices: int | None = 4_000_000
     max_side_file_bytes: int | None = 64 * 2**20
+    max_faces: int | None = 8_000_000
+    max_decoded_bytes: int | None = 1536 * 2**20
     texels_setting: str | None = None
     vertices_setting: str | None = None
     side_file_setting: str | None = None
+    faces_setting: str | None = None
+    decoded_setting: str | None = None
 
 
 #: No bound on sizes (the command line's default); named files must still sit beside the mesh.
-UNBOUNDED = LoadBudget(max_texels=None, max_vertices=None, max_side_file_bytes=None)
+UNBOUNDED = LoadBudget(max_texels=None, max_vertices=None, max_side_file_bytes=None,
+                       max_faces=None, max_decoded_bytes=None)
 
 
 def _how_to_raise(setting: str | None) -> str:
@@ -99,6 +114,61 @@ def check_texels(sizes: list[tuple[int, int]], budget: LoadBudget, owner: str) -
         shown = ", ".join(f"{w}x{h}" for w, h in sorted(sizes, key=lambda s: -s[0] * s[1])[:3])
         raise SceneError(f"{owner} has textures of {total:,} texels ({shown}), more than the "
                          f"budget of {cap:,} texels{_how_to_raise(budget.texels_setting)}")
+
+
+def check_faces(n: int, budget: LoadBudget, owner: str, how: str = "") -> None:
+    cap = budget.max_faces
+    if cap is not None and n > cap:
+        raise SceneError(f"{owner} has {n:,} faces{how}, more than the budget of {cap:,} "
+                         f"faces{_how_to_raise(budget.faces_setting)}")
+
+
+def check_decoded(n_bytes: int, budget: LoadBudget, owner: str, how: str = "") -> None:
+    cap = budget.max_decoded_bytes
+    if cap is not None and n_bytes > cap:
+        raise SceneError(f"{owner} decodes to {n_bytes / 2**20:,.0f} MiB of arrays{how}, more "
+                         f"than the budget of {cap / 2**20:,.0f} MiB"
+                         f"{_how_to_raise(budget.decoded_setting)}")
+
+
+#: Bytes the loader holds per number it decodes (float64 coordinates, int64 indices).
+DECODED_NUMBER_BYTES = 8
+#: Bytes each vertex and each face of a placed glTF mesh instance costs: its float64 position
+#: and normal, its int64 indices and float64 normal (trimesh places a copy of each instance).
+PLACED_ELEMENT_BYTES = 48
+#: Numbers per element of a glTF accessor type.
+GLTF_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9,
+                   "MAT4": 16}
+
+
+def gltf_decodable_extensions() -> frozenset[str]:
+    """The glTF extensions lasst's loader (trimesh) decodes, given what is installed."""
+    names = {"KHR_materials_pbrSpecularGlossiness", "KHR_materials_emissive_strength",
+             "KHR_materials_unlit", "EXT_texture_webp"}
+    try:
+        import DracoPy  # noqa: F401 - trimesh decodes Draco with it
+        names.add("KHR_draco_mesh_compression")
+    except ImportError:
+        pass
+    return frozenset(names)
+
+
+def check_gltf_extensions(doc: dict, owner: str) -> None:
+    """SceneError naming the first extension the file requires (or a primitive compresses its
+    geometry with) that lasst cannot decode."""
+    decodable = gltf_decodable_extensions()
+    required = doc.get("extensionsRequired")
+    names = [x for x in required if isinstance(x, str)] if isinstance(required, list) else []
+    for mesh in _as_list(doc, "meshes"):
+        prims = mesh.get("primitives") if isinstance(mesh.get("primitives"), list) else []
+        for prim in prims:
+            ext = prim.get("extensions") if isinstance(prim, dict) else None
+            if isinstance(ext, dict) and "KHR_draco_mesh_compression" in ext:
+                names.append("KHR_draco_mesh_compression")
+    for name in names:
+        if name not in decodable:
+            raise SceneError(f"{owner} requires the glTF extension {name[:80]!r}, which lasst "
+                             "cannot decode; export the scene without it")
 
 
 def check_vertices(n: int, budget: LoadBudget, owner: str, how: str = "") -> None:
@@ -162,6 +232,7 @@ def check_gltf(p: Path, head: bytes, budget: LoadBudget) -> None:
     if parsed is None:
         return
     doc, binary = parsed
+    check_gltf_extensions(doc, p.name)
     buffers = _as_list(doc, "buffers")
     buffer_files: dict[int, Path] = {}
     for i, buf in enumerate(buffers):
@@ -205,23 +276,43 @@ def check_gltf(p: Path, head: bytes, budget: LoadBudget) -> None:
     _check_gltf_instances(p, doc, budget)
 
 
+def _accessor_numbers(accessors: list, index) -> int:
+    """The numbers accessor ``index`` decodes to (count x components), 0 for no accessor."""
+    if not (isinstance(index, int) and 0 <= index < len(accessors)):
+        return 0
+    acc = accessors[index]
+    kind = acc.get("type")
+    return _int(acc.get("count")) * GLTF_COMPONENTS.get(kind if isinstance(kind, str) else "", 1)
+
+
+def _mesh_costs(mesh: dict, accessors: list) -> tuple[int, int]:
+    """(vertices, faces) of one instance of a glTF mesh (faces: its index counts / 3, or its
+    vertices / 3 without indices)."""
+    vertices = faces = 0
+    for prim in mesh.get("primitives", []) if isinstance(mesh.get("primitives"), list) else []:
+        if not isinstance(prim, dict):
+            continue
+        attrs = prim.get("attributes") if isinstance(prim.get("attributes"), dict) else {}
+        pos = attrs.get("POSITION", -1)
+        count = _int(accessors[pos].get("count")) if (
+            isinstance(pos, int) and 0 <= pos < len(accessors)) else 0
+        vertices += count
+        index = prim.get("indices")
+        has_index = isinstance(index, int) and 0 <= index < len(accessors)
+        faces += (_int(accessors[index].get("count")) if has_index else count) // 3
+    return vertices, faces
+
+
 def _check_gltf_instances(p: Path, doc: dict, budget: LoadBudget) -> None:
     accessors = _as_list(doc, "accessors")
-    mesh_vertices = []
-    for mesh in _as_list(doc, "meshes"):
-        n = 0
-        for prim in mesh.get("primitives", []) if isinstance(mesh.get("primitives"), list) else []:
-            attrs = prim.get("attributes") if isinstance(prim, dict) else None
-            pos = _int(attrs.get("POSITION"), -1) if isinstance(attrs, dict) else -1
-            if 0 <= pos < len(accessors):
-                n += _int(accessors[pos].get("count"))
-        mesh_vertices.append(n)
+    mesh_costs = [_mesh_costs(mesh, accessors) for mesh in _as_list(doc, "meshes")]
     nodes = _as_list(doc, "nodes")
-    done: dict[int, tuple[int, int]] = {}
+    done: dict[int, tuple[int, int, int]] = {}
     active: set[int] = set()
 
-    def subtree(i: int) -> tuple[int, int]:
-        """(vertices, mesh instances) one placement of node ``i`` brings, children included."""
+    def subtree(i: int) -> tuple[int, int, int]:
+        """(vertices, faces, mesh instances) one placement of node ``i`` brings, children
+        included."""
         if i in done:
             return done[i]
         if i in active:
@@ -236,16 +327,16 @@ def _check_gltf_instances(p: Path, doc: dict, budget: LoadBudget) -> None:
                       if isinstance(a, int) and 0 <= a < len(accessors)]
             copies = max(counts, default=1)
         mesh = _int(node.get("mesh"), -1)
-        vertices, instances = 0, 0
-        if 0 <= mesh < len(mesh_vertices):
-            vertices, instances = mesh_vertices[mesh] * copies, copies
+        total = [0, 0, 0]
+        if 0 <= mesh < len(mesh_costs):
+            v, f = mesh_costs[mesh]
+            total = [v * copies, f * copies, copies]
         children = node.get("children") if isinstance(node.get("children"), list) else []
         for child in children:
             if isinstance(child, int) and 0 <= child < len(nodes):
-                cv, ci = subtree(child)
-                vertices, instances = vertices + cv, instances + ci
+                total = [a + b for a, b in zip(total, subtree(child))]
         active.discard(i)
-        done[i] = (vertices, instances)
+        done[i] = tuple(total)
         return done[i]
 
     scenes = _as_list(doc, "scenes")
@@ -255,11 +346,17 @@ def _check_gltf_instances(p: Path, doc: dict, budget: LoadBudget) -> None:
     else:
         children = {c for n in nodes for c in (n.get("children") or []) if isinstance(c, int)}
         roots = [i for i in range(len(nodes)) if i not in children]
-    total = instances = 0
+    total = [0, 0, 0]
     try:
         for root in roots:
-            v, k = subtree(root)
-            total, instances = total + v, instances + k
+            total = [a + b for a, b in zip(total, subtree(root))]
     except RecursionError:
         raise SceneError(f"{p.name}: its node graph is nested too deeply") from None
-    check_vertices(total, budget, p.name, f" once its {instances:,} mesh instances are placed")
+    vertices, faces, instances = total
+    # Every accessor is decoded once, placed or not; each placed instance is a copy of its own.
+    read = sum(_accessor_numbers(accessors, i) for i in range(len(accessors)))
+    placed = f" once its {instances:,} mesh instances are placed"
+    check_vertices(vertices, budget, p.name, placed)
+    check_faces(faces, budget, p.name, placed)
+    check_decoded(read * DECODED_NUMBER_BYTES + (vertices + faces) * PLACED_ELEMENT_BYTES,
+                  budget, p.name, placed)

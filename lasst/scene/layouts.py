@@ -75,7 +75,8 @@ def _load_mesh(p: Path, label_path: Path | None, up: str | None,
         return load_textured_scene(p, label_path, up=up, densify=densify, budget=budget)
     if densify is not None:
         raise SceneError(f"--densify samples a texture, but {p.name} has none (vertex colours)")
-    scene = _load_ply_scene(p, label_path) if kind == "ply" else _load_obj_scene(p, label_path)
+    scene = (_load_ply_scene(p, label_path) if kind == "ply"
+             else _load_obj_scene(p, label_path, budget))
     if up is None:
         return scene
     axis = detect_up_axis(scene.vertices, scene.faces).axis if up == "auto" else parse_axis(up)

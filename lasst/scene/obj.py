@@ -9,19 +9,28 @@ from pathlib import Path
 import numpy as np
 
 from lasst.scene.arrays import _colour_array, _triangulate
+from lasst.scene.budgets import (DECODED_NUMBER_BYTES, UNBOUNDED, LoadBudget, check_decoded,
+                                 check_faces, check_vertices)
 from lasst.scene.container import Scene, SceneError, _assemble, _check_label_range
 from lasst.scene.labelfiles import _read_label_array
 from lasst.scene.ply import _read_label_ply
 
 
+#: The most numbers a ``v`` line has: ``x y z r g b a`` (``x y z w`` and ``x y z r g b`` fewer).
+MAX_VERTEX_NUMBERS = 7
+
+
 def _parse_obj(
-    p: Path, warnings: list[str] | None = None
+    p: Path, warnings: list[str] | None = None, budget: LoadBudget | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """``(vertices (n,3) float64, faces (m,3) int64 0-based, colors (n,3) float32 or None)``.
 
     Vertex lines may be ``v x y z``, ``v x y z w`` or ``v x y z r g b``; faces may use
-    ``a/b/c`` syntax, negative (relative) indices and polygons (fan-triangulated).
+    ``a/b/c`` syntax, negative (relative) indices and polygons (fan-triangulated). ``budget``
+    bounds the vertices, the faces and the numbers (x 8 bytes) read, counted before any array
+    is made.
     """
+    budget = budget or UNBOUNDED
     try:
         raw = p.read_bytes()
     except OSError as e:
@@ -44,6 +53,12 @@ def _parse_obj(
     if not vlines:
         raise SceneError(f"{p} is not a mesh: it contains no vertex ('v x y z') lines")
     vcount = np.fromiter((len(s.split()) for s in vlines), dtype=np.int64, count=len(vlines))
+    if vcount.max() > MAX_VERTEX_NUMBERS:
+        bad = int(np.argmax(vcount))
+        raise SceneError(f"{p}: vertex {bad + 1} has {int(vcount[bad]):,} numbers; a 'v' line "
+                         f"has 3 to {MAX_VERTEX_NUMBERS} (x y z, then w or r g b)")
+    check_vertices(len(vlines), budget, p.name)
+    check_decoded(int(vcount.sum()) * DECODED_NUMBER_BYTES, budget, p.name, " (its vertices)")
     try:
         vals = np.array(" ".join(vlines).split(), dtype=np.float64)
     except ValueError:
@@ -78,6 +93,9 @@ def _parse_obj(
     joined = re.sub(r"/\S*", "", "\n".join(flines))
     frows = joined.split("\n")
     fcount = np.fromiter((len(s.split()) for s in frows), dtype=np.int64, count=len(frows))
+    check_faces(int(np.maximum(fcount - 2, 1).sum()), budget, p.name)
+    check_decoded(int(vcount.sum() + fcount.sum()) * DECODED_NUMBER_BYTES, budget, p.name,
+                  " (its vertices and faces)")
     try:
         flat = np.array(joined.split(), dtype=np.int64)
     except ValueError:
@@ -124,9 +142,9 @@ def _parses_as(s: str, kind: type) -> bool:
 _OBJ_LABEL_SUFFIXES = (".labels.txt", ".labels.npy", "_labels.txt", "_labels.npy", ".txt", ".npy")
 
 
-def _load_obj_scene(p: Path, label_path: Path | None) -> Scene:
+def _load_obj_scene(p: Path, label_path: Path | None, budget: LoadBudget | None = None) -> Scene:
     warnings: list[str] = []
-    vertices, faces, colours = _parse_obj(p, warnings)
+    vertices, faces, colours = _parse_obj(p, warnings, budget)
     n = vertices.shape[0]
     if label_path is None:
         for suf in _OBJ_LABEL_SUFFIXES:

@@ -20,6 +20,7 @@ from sqlalchemy.orm import Session
 
 from server.core import auth, throttle
 from server.core.db import get_session, get_sessionmaker
+from server.core.request_guards import BEFORE_BODY
 from server.core.settings import Settings, get_settings
 
 _bearer = HTTPBearer(auto_error=False, description="the API token printed by `lasst serve`")
@@ -70,6 +71,9 @@ class RequireAccess:
     every router uses. ``RequireAccess(csrf_in_multipart=True)`` is for a route that streams a
     multipart body itself and checks its ``csrf_token`` field (``Access.check_csrf``)."""
 
+    #: The request guard runs it before any byte of the body is read (a 401 reads none).
+    runs_before_body = True
+
     def __init__(self, csrf_in_multipart: bool = False) -> None:
         self.csrf_in_multipart = csrf_in_multipart
 
@@ -95,6 +99,9 @@ class RequireAccess:
         given = request.headers.get(auth.CSRF_HEADER)
         if given is None:
             kind = _content_type(request)
+            if request.scope.get(BEFORE_BODY) and kind == "application/x-www-form-urlencoded":
+                # The guard's run, before the body: the route's run checks the form's field.
+                return access
             if kind == "application/x-www-form-urlencoded":
                 value = (await request.form()).get(auth.CSRF_FIELD)
                 given = value if isinstance(value, str) else None

@@ -4,7 +4,8 @@ study's sub-applications each add it with their own policy).
 A ``text/html`` answer gets a Content-Security-Policy (scripts only from this server plus the
 page's inline import map, allowed by its hash; ``frame-ancestors 'none'``), ``X-Frame-Options:
 DENY``, ``X-Content-Type-Options: nosniff`` and a Referrer-Policy; every other answer of the
-sub-application gets ``nosniff``. Headers a route set itself are kept.
+sub-application gets ``nosniff``, or all of them with ``every_answer=True`` (the study's: its
+errors, JSON or not, carry what its pages carry). Headers a route set itself are kept.
 """
 from __future__ import annotations
 
@@ -39,8 +40,10 @@ def page_csp(inline_scripts: Iterable[str] = ()) -> str:
 class SecurityHeaders:
     """ASGI middleware: ``app.add_middleware(SecurityHeaders, csp=..., referrer=...)``."""
 
-    def __init__(self, app: ASGIApp, csp: str, referrer: str = "same-origin") -> None:
+    def __init__(self, app: ASGIApp, csp: str, referrer: str = "same-origin",
+                 every_answer: bool = False) -> None:
         self.app, self.csp, self.referrer = app, csp, referrer
+        self.every_answer = every_answer
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -51,7 +54,7 @@ class SecurityHeaders:
             if message["type"] == "http.response.start":
                 headers = MutableHeaders(scope=message)
                 headers.setdefault("X-Content-Type-Options", "nosniff")
-                if headers.get("content-type", "").startswith("text/html"):
+                if self.every_answer or headers.get("content-type", "").startswith("text/html"):
                     headers.setdefault("Content-Security-Policy", self.csp)
                     headers.setdefault("X-Frame-Options", "DENY")
                     headers.setdefault("Referrer-Policy", self.referrer)

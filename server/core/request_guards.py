@@ -11,11 +11,17 @@ exhausted database pool. For each HTTP request, in this order:
    (``dependencies=[...]``: the bearer token) need nothing from the body, has them run first;
    a refusal (401) is answered without reading a byte of the body, so an unauthenticated
    client cannot make the server buffer or parse anything.
-3. **The body, counted while read.** A JSON or form body is read under ``LASST_MAX_BODY_MB``
-   (``Content-Length`` first, then chunk by chunk), so no more than the cap is ever held; then
-   every string in it (keys and values of JSON, names and values of a form) goes through the
-   same text rule as the URL. A multipart upload is left to its route, which streams it to disk
-   under its own cap (``LASST_MAX_UPLOAD_MB``) and applies the rule to its fields.
+   The auth dependency a route takes as a parameter (``server.core.deps.RequireAccess``,
+   marked ``runs_before_body``) is run so too; a CSRF token carried in a form is checked by the
+   route's own run of it, once the body was read under the cap.
+3. **The body, counted while read.** Every body, whatever its type (JSON, a form, multipart), is
+   read under its route's cap (``Content-Length`` first, then chunk by chunk), so no more than
+   the cap is ever held: ``LASST_MAX_BODY_MB``, or the route's own :class:`BodyRule`
+   (:func:`body_rule`: a smaller cap, the only content types it takes). Then every string of a
+   JSON or URL-encoded body (keys and values of JSON, names and values of a form) goes through
+   the same text rule as the URL. Only a route marked :func:`streams_body` (a scene upload)
+   reads its body itself: it streams it to disk under its own cap (``LASST_MAX_UPLOAD_MB``) and
+   applies the rule to its fields.
 
 Length caps stay with each field (``server.core.text``); this rule is about what may be stored
 at all.
@@ -25,7 +31,8 @@ from __future__ import annotations
 import json
 import sys
 from contextlib import AsyncExitStack
-from typing import Any, Awaitable, Callable
+from dataclasses import dataclass
+from typing import Any, Awaitable, Callable, TypeVar
 from urllib.parse import parse_qsl, unquote_to_bytes
 
 from fastapi import FastAPI, HTTPException
@@ -46,6 +53,55 @@ MAX_JSON_DEPTH = 64
 POOL_RETRY_AFTER_S = 2
 _NO_CAP = sys.maxsize
 _BODY_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+#: Set in the scope of the request the guard's own run of a dependency sees: the body is not
+#: readable yet (``RequireAccess`` leaves a form's CSRF field to the route's run).
+BEFORE_BODY = "lasst.before_body"
+#: The digits Python reads in one integer (``sys.get_int_max_str_digits``'s default).
+MAX_INT_DIGITS = 4300
+#: The attribute :func:`body_rule` and :func:`streams_body` set on an endpoint.
+_RULE_ATTRIBUTE = "__lasst_body_rule__"
+
+Endpoint = TypeVar("Endpoint", bound=Callable[..., Any])
+
+
+@dataclass(frozen=True)
+class BodyRule:
+    """What a route's body may be: at most ``cap`` bytes (None: ``LASST_MAX_BODY_MB``), of one
+    of ``content_types`` (None: any), or ``streamed`` by the route itself under its own cap."""
+
+    cap: int | None = None
+    content_types: frozenset[str] | None = None
+    streamed: bool = False
+
+
+def body_rule(cap: int | None = None, content_types: tuple[str, ...] | None = None
+              ) -> Callable[[Endpoint], Endpoint]:
+    """Decorator of an endpoint whose body has a smaller cap or only some content types."""
+    rule = BodyRule(cap, frozenset(content_types) if content_types else None)
+
+    def mark(endpoint: Endpoint) -> Endpoint:
+        setattr(endpoint, _RULE_ATTRIBUTE, rule)
+        return endpoint
+
+    return mark
+
+
+def streams_body(endpoint: Endpoint) -> Endpoint:
+    """Decorator of an endpoint that streams its (multipart) body to disk under its own cap."""
+    setattr(endpoint, _RULE_ATTRIBUTE, BodyRule(streamed=True))
+    return endpoint
+
+
+def cap_router_bodies(routes, cap: int) -> None:
+    """Give every endpoint of ``routes`` without a rule of its own the body cap ``cap``."""
+    for route in routes:
+        endpoint = getattr(route, "endpoint", None)
+        if endpoint is not None and not hasattr(endpoint, _RULE_ATTRIBUTE):
+            setattr(endpoint, _RULE_ATTRIBUTE, BodyRule(cap))
+
+
+def _size(n: int) -> str:
+    return f"{n / 2**20:g} MB" if n >= 2**20 else f"{n / 1024:g} KB"
 
 
 def _header(scope: Scope, name: bytes) -> bytes | None:
@@ -126,8 +182,11 @@ def body_problem(content_type: str, body: bytes) -> str | None:
         parsed = json.loads(body)
     except RecursionError:
         return f"the request body is nested more than {MAX_JSON_DEPTH} levels deep"
-    except ValueError:
+    except json.JSONDecodeError:
         return None
+    except ValueError:  # valid JSON that Python will not read: an integer too long
+        return (f"the request body holds an integer of more than {MAX_INT_DIGITS} digits, "
+                "longer than any value takes")
     return json_problem(parsed)
 
 
@@ -181,13 +240,24 @@ class RequestGuard:
                 return await receive()
             state["first"] = False
             await self._run_dependencies(scope)
+            rule = getattr(scope.get("endpoint"), _RULE_ATTRIBUTE, None) or BodyRule()
+            if rule.streamed:
+                return await receive()
             content_type = (_header(scope, b"content-type") or b"").decode("latin-1")
             content_type = content_type.split(";", 1)[0].strip().lower()
-            if not _is_checked_body(content_type):
-                return await receive()
-            body = await _read_capped(receive, declared, get_settings().max_body_bytes)
+            if rule.content_types is not None and content_type not in rule.content_types:
+                raise HTTPException(415, f"this route takes a body of type "
+                                         f"{' or '.join(sorted(rule.content_types))} only",
+                                    headers={"Connection": "close"})
+            if rule.cap is None:
+                cap, setting = get_settings().max_body_bytes, " (LASST_MAX_BODY_MB)"
+            else:
+                cap, setting = rule.cap, " of this route"
+            body = await _read_capped(receive, declared, cap, setting)
             if body is None:
                 return {"type": "http.disconnect"}
+            if not _is_checked_body(content_type):
+                return {"type": "http.request", "body": body, "more_body": False}
             problem = body_problem(content_type, body)
             if problem is not None:
                 raise HTTPException(status_code=422, detail=problem)
@@ -213,7 +283,7 @@ class RequestGuard:
         from fastapi.dependencies.models import Dependant
         from fastapi.dependencies.utils import get_dependant, solve_dependencies
 
-        request = Request(scope)
+        request = Request({**scope, BEFORE_BODY: True})
         async with AsyncExitStack() as stack:
             for i, dep in enumerate(dependencies):
                 key = (id(scope.get("endpoint")), i)
@@ -221,8 +291,9 @@ class RequestGuard:
                 if dependant is None:
                     # solve_dependencies calls what a dependant depends on, not the dependant
                     # itself: the dependency goes under an empty parent.
-                    dependant = self._dependants[key] = Dependant(
-                        path=path, dependencies=[get_dependant(path=path, call=dep.dependency)])
+                    inner = dep if isinstance(dep, Dependant) else get_dependant(
+                        path=path, call=dep.dependency)
+                    dependant = self._dependants[key] = Dependant(path=path, dependencies=[inner])
                 if dependant.body_params:
                     continue
                 try:
@@ -249,17 +320,20 @@ def _collect(routes, inherited: list, out: dict) -> None:
             continue
         endpoint = getattr(route, "endpoint", None)
         if endpoint is not None and hasattr(route, "dependencies"):
+            # The parameters' dependencies that need only the headers (the auth dependency).
+            params = [d for d in getattr(getattr(route, "dependant", None), "dependencies", ())
+                      if getattr(d.call, "runs_before_body", False)]
             out[endpoint] = (getattr(route, "path_format", "") or "",
-                             inherited + list(route.dependencies or ()))
+                             inherited + list(route.dependencies or ()) + params)
         elif getattr(route, "routes", None):
             _collect(route.routes, inherited, out)
 
 
-async def _read_capped(receive: Receive, declared: int | None, cap: int) -> bytes | None:
+async def _read_capped(receive: Receive, declared: int | None, cap: int,
+                      setting: str = " (LASST_MAX_BODY_MB)") -> bytes | None:
     """The whole body, refused (413) as soon as it is declared or counted beyond ``cap``; None
     when the client went away."""
-    too_large = (f"the request body is larger than the limit of {cap / 2**20:g} MB "
-                 "(LASST_MAX_BODY_MB)")
+    too_large = f"the request body is larger than the limit of {_size(cap)}{setting}"
     if declared is not None and declared > cap:
         raise HTTPException(413, too_large, headers={"Connection": "close"})
     body = bytearray()

@@ -74,6 +74,23 @@ class Settings(BaseSettings):
         default=64, gt=0, description="Cap on each file an uploaded mesh names (an OBJ's "
         "material library and textures), in MiB."
     )
+    max_scene_faces: int = Field(
+        default=8_000_000, ge=1, description="Most faces an uploaded scene may have once every "
+        "mesh instance of a glTF is placed (an index accessor's count / 3, counted from headers)."
+    )
+    max_decoded_mb: float = Field(
+        default=1024, gt=0, description="Most MiB the arrays of an uploaded scene may decode to, "
+        "counted before decoding: every glTF accessor's count x components x 8 bytes for each "
+        "placed instance, an OBJ's numbers x 8 bytes."
+    )
+    upload_memory_mb: float = Field(
+        default=4096, gt=0, description="Address space of the child process that reads an "
+        "uploaded scene (RLIMIT_AS), in MiB: the API itself never decodes an upload."
+    )
+    upload_read_s: float = Field(
+        default=300, gt=0, description="Seconds the child process that reads an uploaded scene "
+        "(and predicts its labels for labels=auto) may take before it is stopped."
+    )
     db_pool_size: int = Field(default=5, ge=1, description="Database connections kept open "
                               "per API or worker process (PostgreSQL).")
     db_max_overflow: int = Field(default=5, ge=0, description="Connections opened beyond the "
@@ -215,9 +232,13 @@ class Settings(BaseSettings):
         return LoadBudget(max_texels=int(self.max_texture_mpx * 1_000_000),
                           max_vertices=self.max_scene_vertices,
                           max_side_file_bytes=int(self.max_side_file_mb * 2**20),
+                          max_faces=self.max_scene_faces,
+                          max_decoded_bytes=int(self.max_decoded_mb * 2**20),
                           texels_setting="LASST_MAX_TEXTURE_MPX",
                           vertices_setting="LASST_MAX_SCENE_VERTICES",
-                          side_file_setting="LASST_MAX_SIDE_FILE_MB")
+                          side_file_setting="LASST_MAX_SIDE_FILE_MB",
+                          faces_setting="LASST_MAX_SCENE_FACES",
+                          decoded_setting="LASST_MAX_DECODED_MB")
 
     @property
     def storage(self) -> Storage:

@@ -9,6 +9,7 @@ from fastapi.responses import Response
 
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import DATASETS, Dataset
+from server.core.request_guards import streams_body
 from server.core.text import SceneIdPath
 from server.core.viewer_mesh import GLB_MEDIA_TYPE, gz_response
 from server.scenes import service
@@ -62,6 +63,7 @@ SCENE_UPLOAD_SCHEMA = {
         "labels or labels=auto, predicted labels, dataset and name), and this is that scene; "
         "nothing new is stored, and experiments on it reuse its finished jobs")}},
 )
+@streams_body
 async def create_scene(request: Request, response: Response, settings: SettingsDep,
                        session: SessionDep):
     """Multipart upload, streamed to disk under `LASST_MAX_UPLOAD_MB`; validated like the CLI."""

@@ -6,7 +6,6 @@ row, or leaves nothing behind.
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 import uuid
 from pathlib import Path
@@ -20,14 +19,16 @@ from server.core import lifecycle
 from server.core.cascade import job_holder_sentence
 
 from server.core.db import utcnow
-from server.core.errors import Conflict, Gone, Invalid, TooLarge
+from server.core.errors import Conflict, Gone, Invalid
 from server.core.models import DATASETS, Job, Scene
 from server.core.rows import get_scene, page
-from server.core.scene_files import category_counts, load_scene_files
+from server.core.scene_files import category_counts
+from server.core.settings import get_settings
 from server.core.schemas import SceneStored
 from server.core.storage import Storage
 from server.core.text import MAX_NAME, preview, text_problem
 from server.scenes.content import content_hash
+from server.scenes.reading import UploadFiles, read_upload
 from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile, StagedUpload
 
@@ -131,14 +132,15 @@ def store_scene(
     Content-addressed (``server.scenes.content``): when the same upload was stored before, that
     scene is returned (created False) and nothing new is stored.
 
-    ``auto_labels``: the scene's labels are predicted (``predict_labels``) and written in
+    The files are read in a child process (``server.scenes.reading``), never in this one.
+
+    ``auto_labels``: the scene's labels are predicted (``reading.predict_labels``) and written in
     ``lasst label``'s format, the label file and its sidecar, and the sidecar's record is kept on
     the row (``labels_provenance``). On any error nothing is left behind: no row, no file (the
     caller removes ``staging_dir``).
     """
     if auto_labels and labels is not None:
         raise Invalid("send either a labels file or labels=auto, not both")
-    from lasst.scene import SceneError
 
     scene_id = str(uuid.uuid4())
     replacements: dict[str, str] = {str(staging_dir) + os.sep: "", str(staging_dir): ""}
@@ -166,37 +168,23 @@ def store_scene(
     if stored_before is not None:
         return stored_before, False
 
-    try:
-        scene, predicted_labels = load_scene_files(mesh_path, labels_path, predicted_path)
-    except (SceneError, ValueError) as exc:
-        raise Invalid(_client_message(str(exc), replacements)) from None
-    except MemoryError:
-        raise TooLarge("the scene is too large to load") from None
-
-    provenance = sidecar = confidence = None
+    settings = get_settings()
+    auto_file = staging_dir / AUTO_LABELS_FILE if auto_labels else None
+    summary = read_upload(
+        UploadFiles(mesh_path, labels_path, predicted_path, auto_labels,
+                    mesh.filename or "the mesh", auto_file),
+        settings.upload_memory_mb, settings.upload_read_s,
+        lambda message: _client_message(message, replacements))
+    sidecar = confidence = None
     if auto_labels:
-        from lasst.labeling import confidence_path, read_sidecar, sidecar_path, write_label_file
+        from lasst.labeling import confidence_path, sidecar_path
 
-        try:
-            predicted_result = predict_labels(scene, mesh.filename or "the mesh")
-        except ValueError as exc:
-            raise Invalid("labels=auto could not label the room: "
-                          + _client_message(str(exc), replacements)) from None
-        labels_path = staging_dir / AUTO_LABELS_FILE
-        write_label_file(labels_path, predicted_result)
-        sidecar = sidecar_path(labels_path)
-        confidence = confidence_path(labels_path)
-        provenance = read_sidecar(labels_path)
-        scene = dataclasses.replace(scene, labels=predicted_result.labels)
-
-    counts = scene.categories()
-    predicted_counts = None
-    if predicted_labels is not None:
-        import numpy as np
-
-        ids, n = np.unique(predicted_labels, return_counts=True)
-        predicted_counts = category_counts({int(i): int(c) for i, c in zip(ids, n)})
-    warnings = [_client_message(w, replacements) for w in scene.warnings
+        labels_path, sidecar, confidence = auto_file, sidecar_path(auto_file), confidence_path(
+            auto_file)
+    counts = summary.counts
+    predicted_counts = (None if summary.predicted_counts is None
+                        else category_counts(summary.predicted_counts))
+    warnings = [_client_message(w, replacements) for w in summary.warnings
                 if not (auto_labels and w.startswith(NO_LABELS_WARNING))]
     if labels is None and not auto_labels and not counts:
         warnings.append(UNLABELLED_HINT)
@@ -209,13 +197,13 @@ def store_scene(
         mesh_path=rel(mesh_path),
         labels_path=rel(labels_path),
         predicted_labels_path=rel(predicted_path),
-        num_vertices=int(scene.n_vertices),
-        num_faces=int(scene.n_faces),
-        has_colors=bool(scene.has_colors),
+        num_vertices=summary.n_vertices,
+        num_faces=summary.n_faces,
+        has_colors=summary.has_colors,
         categories=category_counts(counts),
         predicted_categories=predicted_counts,
         warnings=warnings,
-        labels_provenance=provenance,
+        labels_provenance=summary.provenance,
         content_hash=digest,
         created_at=utcnow(),
     )
@@ -271,20 +259,6 @@ def store_scene_from_upload(session: Session, storage: Storage,
     return store_scene(session, storage, meta, staged.dir, staged.uploaded("mesh"),
                        staged.uploaded("labels"), staged.uploaded("predicted_labels"),
                        auto_labels=labels_value is not None)
-
-
-def predict_labels(scene, mesh_name: str):
-    """Floor, walls and ceiling of an unlabelled room, by ``lasst.labeling`` (geometry only).
-
-    Returns the ``LabelResult``; its provenance names the uploaded file, not the staging path.
-    Runs during the upload: about 0.4 CPU seconds for a 6k-vertex room, 1.3 for the 67k-vertex
-    ScanNet scan and 2.3 for 250k vertices.
-    """
-    from lasst.labeling import label_scene
-
-    result = label_scene(scene)
-    result.provenance["scene"]["source"] = mesh_name
-    return result
 
 
 def scene_mesh_key(session: Session, storage: Storage, scene_id: str) -> str:

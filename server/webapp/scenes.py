@@ -13,6 +13,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from server.core.deps import Access, AccessDep, RequireAccess, SessionDep, SettingsDep
 from server.core.errors import Invalid, ServiceError
 from server.core.http import validation_sentence
+from server.core.request_guards import streams_body
 from server.core.settings import Settings
 from server.core.schemas import SceneStored
 from server.core import auth
@@ -83,6 +84,7 @@ async def _receive_upload(request: Request, access: Access, session, settings: S
 
 
 @router.post("/scenes")
+@streams_body
 async def upload_scene(request: Request, settings: SettingsDep, session: SessionDep,
                        access: Access = Depends(upload_access)) -> Response:
     """The upload form (multipart, streamed): JSON for the page's script, a redirect otherwise."""

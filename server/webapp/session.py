@@ -5,12 +5,13 @@ from __future__ import annotations
 import datetime as dt
 import logging
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
 from server.core import auth, throttle
 from server.core.deps import AccessDep, SessionDep, SettingsDep, live_session
+from server.core.request_guards import body_rule
 from server.webapp.pages import field, page, see_other
 
 log = logging.getLogger("lasst.webapp")
@@ -50,7 +51,20 @@ def sign_in_limit(settings) -> throttle.Limit:
     return throttle.Limit(throttle.SIGN_IN, settings.signin_failures, settings.throttle_window_s)
 
 
-@router.post("/login")
+#: A sign-in form is the token, its CSRF field and where to go next: a few hundred bytes.
+SIGN_IN_BODY_LIMIT = 8 * 1024
+
+
+def login_form_cookie(request: Request) -> None:
+    """A sign-in comes from the sign-in page, which set its CSRF cookie: without it the form is
+    refused (403) before a byte of it is read."""
+    if not request.cookies.get(auth.LOGIN_COOKIE):
+        raise auth.CsrfError("the sign-in form's security token is missing or out of date; "
+                             "reload the sign-in page and try again")
+
+
+@router.post("/login", dependencies=[Depends(login_form_cookie)])
+@body_rule(cap=SIGN_IN_BODY_LIMIT, content_types=("application/x-www-form-urlencoded",))
 async def login(request: Request, settings: SettingsDep, db: SessionDep) -> Response:
     form = await request.form()
     nonce = request.cookies.get(auth.LOGIN_COOKIE) or ""

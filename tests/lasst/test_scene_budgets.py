@@ -219,3 +219,92 @@ def test_a_glb_naming_a_file_elsewhere_is_refused(tmp_path):
     path.write_bytes(_glb(doc, binary))
     with pytest.raises(SceneError, match="beside"):
         load_scene(path)
+
+
+# --- bombs whose header or lines decode to far more than the file weighs ------------------------
+def index_bomb_glb(path: Path, indices: int = 30_000_000) -> Path:
+    """A GLB of about 1.5 KB whose index accessor has no bufferView (a decoder fills it with
+    zeros) but claims ``indices`` indices: 10 M degenerate faces from nothing."""
+    v, f = _grid(4)
+    doc, binary = _mesh_document(v, f)
+    doc["accessors"][1] = {"componentType": 5125, "count": indices, "type": "SCALAR"}
+    doc["nodes"] = [{"mesh": 0}]
+    doc["scenes"] = [{"nodes": [0]}]
+    path.write_bytes(_glb(doc, binary))
+    return path
+
+
+def wide_line_obj(path: Path, lines: int = 20_000, width: int = 2_500) -> Path:
+    """``lines`` lines ``v 0 0 0``, one ``v`` line of ``width`` numbers and one face (161 KB):
+    a reader padding every line to the longest asks for lines x width x 8 bytes."""
+    body = "v 0 0 0\n" * lines + "v " + " ".join(["0"] * width) + "\nf 1 2 3\n"
+    path.write_text(body)
+    return path
+
+
+def draco_glb(path: Path) -> Path:
+    """A GLB whose one primitive is Draco-compressed (its accessors have no bufferView)."""
+    v, f = _grid(6)
+    doc, binary = _mesh_document(v, f)
+    doc["accessors"] = [{"componentType": 5126, "count": len(v), "type": "VEC3",
+                         "min": [0, 0, 0], "max": [1, 1, 1]},
+                        {"componentType": 5125, "count": f.size, "type": "SCALAR"}]
+    doc["meshes"][0]["primitives"][0]["extensions"] = {"KHR_draco_mesh_compression": {
+        "bufferView": 0, "attributes": {"POSITION": 0}}}
+    doc["extensionsUsed"] = ["KHR_draco_mesh_compression"]
+    doc["extensionsRequired"] = ["KHR_draco_mesh_compression"]
+    doc["nodes"] = [{"mesh": 0}]
+    doc["scenes"] = [{"nodes": [0]}]
+    path.write_bytes(_glb(doc, binary))
+    return path
+
+
+def test_an_index_accessor_without_a_buffer_view_is_counted(tmp_path):
+    path = index_bomb_glb(tmp_path / "indices.glb")
+    assert path.stat().st_size < 2000
+    growth, error = _peak_growth_mb(path, "LoadBudget()")
+    print(f"30 M indices in {path.stat().st_size} bytes: refused, growth {growth:.1f} MB")
+    assert "10,000,000 faces" in error and "budget of 8,000,000 faces" in error, error
+    assert growth < 100, f"the refusal cost {growth:.0f} MB"
+
+
+def test_decoded_bytes_of_every_placed_accessor_are_counted(tmp_path):
+    """5,000 instances of a 24x24 grid stay under the vertex budget (2.9 M) but decode to more
+    arrays than the budget allows."""
+    path = instanced_glb(tmp_path / "instances.glb", 5000, grid=24)
+    with pytest.raises(SceneError, match=r"decodes to [\d,]+ MiB of arrays once its 5,000 mesh "
+                                         r"instances are placed, more than the budget of 128 MiB"):
+        load_scene(path, budget=LoadBudget(max_decoded_bytes=128 * 2**20))
+
+
+def test_an_obj_line_of_2500_numbers_is_refused_before_any_array(tmp_path):
+    path = wide_line_obj(tmp_path / "wide.obj")
+    growth, error = _peak_growth_mb(path, "LoadBudget()")
+    print(f"an OBJ of {path.stat().st_size} bytes with one line of 2,500 numbers: refused, "
+          f"growth {growth:.1f} MB")
+    assert "vertex 20,001 has 2,500 numbers" in error.replace("20001", "20,001"), error
+    assert growth < 60, f"the refusal cost {growth:.0f} MB"
+
+
+def test_an_obj_over_the_decoded_budget_names_it(tmp_path):
+    path = tmp_path / "big.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n" * 2000 + "f 1 2 3\n" * 2000)
+    with pytest.raises(SceneError, match=r"more than the budget of 0 MiB \(raise X to allow"):
+        load_scene(path, budget=LoadBudget(max_decoded_bytes=100_000, decoded_setting="X"))
+    assert load_scene(path, budget=LoadBudget()).n_vertices == 6000
+
+
+def test_a_glb_requiring_an_extension_lasst_cannot_decode_is_refused(tmp_path):
+    with pytest.raises(SceneError, match="requires the glTF extension "
+                                         "'KHR_draco_mesh_compression', which lasst cannot decode"):
+        load_scene(draco_glb(tmp_path / "draco.glb"))
+    v, f = _grid(4)
+    doc, binary = _mesh_document(v, f)
+    doc["nodes"], doc["scenes"] = [{"mesh": 0}], [{"nodes": [0]}]
+    doc["extensionsRequired"] = ["KHR_mesh_quantization"]
+    (tmp_path / "quantized.glb").write_bytes(_glb(doc, binary))
+    with pytest.raises(SceneError, match="KHR_mesh_quantization"):
+        load_scene(tmp_path / "quantized.glb")
+    doc["extensionsRequired"] = ["KHR_materials_pbrSpecularGlossiness"]
+    (tmp_path / "gloss.glb").write_bytes(_glb(doc, binary))
+    assert load_scene(tmp_path / "gloss.glb").n_vertices == 16

@@ -95,7 +95,9 @@ def test_experiment_prompts_have_the_jobs_length_and_style_rules(any_service, sc
     ("GET", "/app/jobs/a%00b", {}),
     ("GET", "/app/scenes/a%00b", {}),
     ("GET", "/app/studies/a%00b", {}),
-    ("POST", "/app/login", {"data": {"token": "t\x00", "next": "/app"}}),
+    # with the sign-in page's cookie (without it the form is refused unread, 403)
+    ("POST", "/app/login", {"data": {"token": "t\x00", "next": "/app"},
+                            "headers": {"Cookie": "lasst_app_login=nonce"}}),
     ("GET", "/experiments/a%00b", {}),
     ("GET", "/jobs?status=%00", {}),
     ("GET", "/jobs?x%00=1", {}),
@@ -396,4 +398,15 @@ def test_uploads_over_the_decoded_budgets(any_service, tmp_path):
         assert "beside" in _one_sentence(r, 422)
     assert _rows(any_service) == before
     assert set(any_service.stored_files()) == files
+    _still_answers(any_service)
+
+
+# --- an integer longer than Python reads --------------------------------------------------------
+@pytest.mark.parametrize("path", ["/jobs", "/experiments", "/studies"])
+def test_an_integer_of_5000_digits_is_the_documented_422(any_service, path):
+    before = _rows(any_service)
+    body = '{"scene_id": "x", "iterations": ' + "9" * 5000 + ', "prompts": {"floor": "wood"}}'
+    r = any_service.client.post(path, content=body, headers={"Content-Type": "application/json"})
+    assert "4300 digits" in _one_sentence(r, 422)
+    assert _rows(any_service) == before
     _still_answers(any_service)

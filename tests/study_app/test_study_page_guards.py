@@ -119,3 +119,37 @@ def _minutes_ago(n: int):
     import datetime as dt
 
     return dt.datetime.now(dt.timezone.utc) - dt.timedelta(minutes=n)
+
+
+def _secured_headers(r, what: str) -> None:
+    csp = r.headers.get("content-security-policy", "")
+    assert "frame-ancestors 'none'" in csp and "default-src 'self'" in csp, (what, r.headers)
+    assert r.headers.get("x-frame-options") == "DENY", what
+    assert r.headers.get("x-content-type-options") == "nosniff", what
+    assert r.headers.get("referrer-policy") == "no-referrer", what
+
+
+def test_every_study_answer_has_the_security_headers_errors_included(world, app):
+    """404s of unknown addresses, a 405, a 413, a 422 and the JSON errors of the choice
+    endpoint and the meshes carry the same headers as the pages."""
+    build_two_comparison_world(world, n_scenes=1, prompt_sets=1)
+    with TestClient(app) as admin:
+        sid = make_study(admin, group_size=2)["id"]
+    c = TestClient(app)
+    answers = {
+        "unknown address": c.get(f"/study/{sid}/no-such-page", headers={"Accept": "text/html"}),
+        "unknown deep address": c.get("/study/x/y/z/w"),
+        "the bare prefix": c.get("/study", follow_redirects=False),
+        "unknown study": c.get("/study/00000000-0000-0000-0000-000000000000"),
+        "unknown mesh": c.get(f"/study/{sid}/asset/nope.glb"),
+        "wrong method": c.put(f"/study/{sid}/choice"),
+        "too large": c.post(f"/study/{sid}/consent", data={"pid": "p" * (70 * 1024)}),
+        "choice without a participant": c.post(f"/study/{sid}/choice", json={"trial": "x",
+                                                                             "side": "left"}),
+        "bad choice": c.post(f"/study/{sid}/choice", json={"side": 3}),
+        "static file": c.get("/study/static/viewer.js"),
+    }
+    for what, r in answers.items():
+        assert r.status_code < 500, (what, r.status_code)
+        _secured_headers(r, what)
+    assert answers["unknown address"].status_code == 404

@@ -1,0 +1,108 @@
+"""Uploads that decode to far more than they weigh are read in a child process, never in the
+API's heap: each bomb of the hostile corpus is uploaded while the API's memory is sampled, and
+the API grows by less than ``API_GROWTH_BOUND_MB`` whatever the file decodes to (a refusal names
+the budget or the limit and its figure; nothing is left behind)."""
+from __future__ import annotations
+
+import importlib.util
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from lasst_server_testlib import TOKEN, start_api, stop_proc
+
+#: What one upload may grow the API's resident memory by (streaming, hashing, the row).
+API_GROWTH_BOUND_MB = 64
+
+
+def _budget_files():
+    path = Path(__file__).resolve().parents[1] / "lasst" / "test_scene_budgets.py"
+    spec = importlib.util.spec_from_file_location("scene_budget_files", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _rss_kb(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    raise RuntimeError(f"no VmRSS for process {pid}")
+
+
+@pytest.fixture()
+def roomy_api(pg_service, tmp_path):
+    """A second API on the same database whose uploads may be 64 MB, with a child read limit
+    of 700 MiB (the default is 4096): the test reads its memory."""
+    env = dict(pg_service.env, LASST_MAX_UPLOAD_MB="64", LASST_UPLOAD_MEMORY_MB="700")
+    proc, url = start_api(env, tmp_path / "api.log")
+    try:
+        yield proc, url, pg_service
+    finally:
+        stop_proc(proc)
+
+
+def _bombs(tmp_path: Path) -> list[tuple[Path, int, list[str]]]:
+    """(file, expected status, words of the answer) of every bomb of the corpus."""
+    from lasst.scene import write_obj
+    from lasst.synthetic import make_room
+
+    files = _budget_files()
+    room = make_room(seed=4, target_vertices=130_000)
+    big_obj = tmp_path / "big-room.obj"
+    write_obj(big_obj, room.vertices, room.faces, room.colors)
+    return [
+        (files.index_bomb_glb(tmp_path / "indices.glb"), 422,
+         ["10,000,000 faces", "LASST_MAX_SCENE_FACES"]),
+        (files.wide_line_obj(tmp_path / "wide.obj"), 422, ["2,500 numbers"]),
+        # 3.9 M vertices: under every budget, but more than the child may hold
+        (files.instanced_glb(tmp_path / "instances.glb", 5000, grid=28), 413,
+         ["700 MiB", "LASST_UPLOAD_MEMORY_MB"]),
+        (files.draco_glb(tmp_path / "draco.glb"), 422, ["KHR_draco_mesh_compression"]),
+        (big_obj, 201, []),  # 14 MB: stored, read in the child
+    ]
+
+
+def test_each_bomb_leaves_the_api_memory_flat(roomy_api, tmp_path):
+    proc, url, service = roomy_api
+    bombs = _bombs(tmp_path)
+    client = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {TOKEN}"},
+                          timeout=300)
+    client.get("/scenes")
+    # warm: one small upload so the fork server and the routes are up before the baseline
+    small = _budget_files().instanced_glb(tmp_path / "one.glb", 1, grid=4)
+    assert client.post("/scenes", files={"mesh": ("one.glb", small.read_bytes())}
+                       ).status_code in (200, 201)
+    report = []
+    try:
+        for path, status, words in bombs:
+            before = _rss_kb(proc.pid)
+            peak, stop = [before], threading.Event()
+
+            def sample():
+                while not stop.is_set():
+                    peak[0] = max(peak[0], _rss_kb(proc.pid))
+                    time.sleep(0.005)
+
+            sampler = threading.Thread(target=sample, daemon=True)
+            sampler.start()
+            try:
+                r = client.post("/scenes", files={"mesh": (path.name, path.read_bytes())})
+            finally:
+                stop.set()
+                sampler.join()
+            growth = (peak[0] - before) / 1024
+            report.append(f"{path.name} ({path.stat().st_size:,} bytes): {r.status_code}, "
+                          f"API growth {growth:.1f} MB")
+            assert r.status_code == status, (path.name, r.status_code, r.text[:300])
+            for w in words:
+                assert w in r.json()["detail"], (path.name, r.json()["detail"])
+            assert growth < API_GROWTH_BOUND_MB, report[-1]
+    finally:
+        client.close()
+        print("\n".join(report))
+    assert not list((service.data_dir / "uploads").glob("staging-*/*"))

@@ -30,6 +30,7 @@ from server.core.errors import Conflict, Gone, NotFound
 from server.core.pages import page_templates
 from server.core.request_guards import cap_router_bodies
 from server.core.threejs import import_map
+from server.core.viewer_mesh import open_gz
 from study_app.admin import bool_query
 from study_app.models import Participant, Study
 from study_app.schemas import ChoiceIn, PracticeChoiceIn
@@ -368,7 +369,7 @@ def asset(study_id: str, token: str, request: Request, session: SessionDep,
     # its Content-Length without the mesh ever being held whole in memory.
     glb = tempfile.SpooledTemporaryFile(max_size=16 * 1024 * 1024)
     try:
-        with storage.open(key) as raw, gzip.GzipFile(fileobj=raw, mode="rb") as gz:
+        with open_gz(storage, key) as raw, gzip.GzipFile(fileobj=raw, mode="rb") as gz:
             shutil.copyfileobj(gz, glb, 1024 * 1024)
         size = glb.tell()
         glb.seek(0)

@@ -3,9 +3,13 @@ errors become (:func:`validation_sentence`) and the JSON handlers (:func:`add_js
 the API and each mounted sub-application install (a sub-application then overrides those whose
 answer is a page).
 
-Every error answer of the JSON API is ``{"detail": "<one sentence>"}``.
+Every error answer of the JSON API is ``{"detail": "<one sentence>"}``, an unexpected exception's
+too (:func:`unexpected`: an outage is a 503 with ``Retry-After`` or a 507, anything else a 500;
+never a text page or a dropped connection).
 """
 from __future__ import annotations
+
+import logging
 
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -16,7 +20,9 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.core.auth import CsrfError
-from server.core.errors import ServiceError
+from server.core.errors import ServiceError, outage, outage_types
+
+log = logging.getLogger("lasst.server")
 
 
 def validation_sentence(errors: Iterable[Mapping[str, Any]]) -> str:
@@ -42,7 +48,19 @@ def error_json(status_code: int, detail: str, headers: Mapping[str, str] | None 
 
 
 async def service_error(request: Request, exc: ServiceError) -> Response:
-    return error_json(exc.status_code, exc.detail)
+    return error_json(exc.status_code, exc.detail, exc.headers)
+
+
+async def unexpected(request: Request, exc: Exception) -> Response:
+    """What no other handler answers: an outage's 503/507 (``errors.outage``), else a 500."""
+    known = outage(exc)
+    if known is not None:
+        log.warning("%s %s: %s (%s: %s)", request.method, request.url.path, known.detail,
+                    type(exc).__name__, str(exc)[:300])
+        return error_json(known.status_code, known.detail, known.headers)
+    log.error("%s %s failed", request.method, request.url.path, exc_info=exc)
+    return error_json(500, "the server failed to answer this request (an internal error, "
+                           "logged); retry, or report it if it persists")
 
 
 async def invalid_request(request: Request, exc: RequestValidationError) -> Response:
@@ -59,8 +77,14 @@ async def csrf_refused(request: Request, exc: CsrfError) -> Response:
 
 
 def add_json_handlers(app: FastAPI) -> None:
-    """The JSON answers of the service's errors, validation errors, HTTP errors and CSRF refusals."""
+    """The JSON answers of the service's errors, validation errors, HTTP errors, CSRF refusals
+    and every unexpected exception."""
     app.add_exception_handler(ServiceError, service_error)
     app.add_exception_handler(RequestValidationError, invalid_request)
     app.add_exception_handler(StarletteHTTPException, http_error)
     app.add_exception_handler(CsrfError, csrf_refused)
+    # The classes of outages by name (answered where raised), and the rest: Starlette answers
+    # an ``Exception`` handler's response, then closes the connection.
+    for kind in outage_types():
+        app.add_exception_handler(kind, unexpected)
+    app.add_exception_handler(Exception, unexpected)

@@ -1,7 +1,7 @@
 """What every request passes before any route sees it: one text rule, the token, a body cap.
 
-``install(app)`` adds :class:`RequestGuard`, a plain ASGI middleware, and the 503 answer of an
-exhausted database pool. For each HTTP request, in this order:
+``install(app)`` adds :class:`RequestGuard`, a plain ASGI middleware (an exhausted database
+pool's 503 is ``server.core.errors.outage``'s). For each HTTP request, in this order:
 
 1. **Text.** The path, every query name and value, and every header value must be text without
    NUL (and the path and query UTF-8), or the answer is a 422 with one sentence. Python holds a
@@ -37,9 +37,9 @@ from urllib.parse import parse_qsl, unquote_to_bytes
 
 from fastapi import FastAPI, HTTPException
 from starlette.requests import Request
-from starlette.responses import JSONResponse, Response
 
 from server.core.auth import CsrfError
+from server.core.http import error_json
 from server.core.settings import get_settings
 from server.core.text import text_problem
 
@@ -49,8 +49,6 @@ Send = Callable[[dict[str, Any]], Awaitable[None]]
 
 #: The JSON nesting a request may have.
 MAX_JSON_DEPTH = 64
-#: How long a client should wait after a 503 of an exhausted pool (seconds).
-POOL_RETRY_AFTER_S = 2
 _NO_CAP = sys.maxsize
 _BODY_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 #: Set in the scope of the request the guard's own run of a dependency sees: the body is not
@@ -351,19 +349,10 @@ async def _read_capped(receive: Receive, declared: int | None, cap: int,
 async def _refuse(scope: Scope, receive: Receive, send: Send, status: int, detail: str) -> None:
     # The connection is closed after a refusal with an unread body: the rest is never read.
     headers = {"Connection": "close"} if status in (400, 413) else None
-    response = JSONResponse({"detail": detail}, status_code=status, headers=headers)
+    response = error_json(status, detail, headers)
     await response(scope, receive, send)
 
 
-async def _pool_exhausted(request: Request, exc: Exception) -> Response:
-    return JSONResponse(
-        {"detail": "the server is busy: every database connection is in use; retry in a moment"},
-        status_code=503, headers={"Retry-After": str(POOL_RETRY_AFTER_S)})
-
-
 def install(app: FastAPI) -> None:
-    """Add the guard and the 503 answer of an exhausted database pool to ``app``."""
-    from sqlalchemy.exc import TimeoutError as PoolTimeout
-
+    """Add the guard to ``app``."""
     app.add_middleware(RequestGuard, application=app)
-    app.add_exception_handler(PoolTimeout, _pool_exhausted)

@@ -8,8 +8,10 @@ Every mesh of one room then has the same geometry, bounds and length, whatever i
 from __future__ import annotations
 
 import gzip
+import io
+import logging
 import tempfile
-from typing import Callable
+from typing import BinaryIO, Callable
 
 import numpy as np
 
@@ -17,6 +19,8 @@ from server.core.errors import Gone, Invalid
 from server.core.scene_files import load_scene_for_job
 from server.core.schemas import SceneStored
 from server.core.storage import Storage
+
+log = logging.getLogger("lasst.server")
 
 GLB_MEDIA_TYPE = "model/gltf-binary"
 
@@ -55,18 +59,28 @@ def result_colors(storage: Storage, obj_key: str) -> np.ndarray:
         raise Invalid(f"the result mesh cannot be read: {exc}") from None
 
 
-def cached_gz(storage: Storage, key: str, build: Callable[[], bytes]) -> str:
+def cached_gz(storage: Storage, key: str, build: Callable[[], bytes]) -> str | bytes:
     """``key``, holding gzip(``build()``), written on first use (in one storage write, so a
-    concurrent reader sees no file or the whole one) and reused afterwards."""
+    concurrent reader sees no file or the whole one) and reused afterwards; or, when storage
+    cannot keep it (a full or failing disk), the gzipped bytes themselves: the answer is still
+    sent, and built again next time."""
     if storage.exists(key):
         return key
-    payload = build()
-    with tempfile.TemporaryFile() as fh:
-        with gzip.GzipFile(fileobj=fh, mode="wb", compresslevel=6, mtime=0) as gz:
-            gz.write(payload)
-        fh.seek(0)
-        storage.write(key, fh)
+    payload = gzip.compress(build(), compresslevel=6, mtime=0)
+    try:
+        with tempfile.TemporaryFile() as fh:
+            fh.write(payload)
+            fh.seek(0)
+            storage.write(key, fh)
+    except OSError as exc:
+        log.warning("could not keep %s (%s); answered without caching it", key, exc)
+        return payload
     return key
+
+
+def open_gz(storage: Storage, gz: str | bytes) -> BinaryIO:
+    """What ``cached_gz`` returned, opened for reading (the stored file, or the bytes)."""
+    return io.BytesIO(gz) if isinstance(gz, bytes) else storage.open(gz)
 
 
 def accepts_gzip(accept_encoding: str) -> bool:
@@ -84,17 +98,21 @@ def accepts_gzip(accept_encoding: str) -> bool:
     return False
 
 
-def gz_response(storage: Storage, key: str, accept_encoding: str, media_type: str,
+def gz_response(storage: Storage, key: str | bytes, accept_encoding: str, media_type: str,
                 filename: str | None = None):
-    """The gzipped file ``key`` as an HTTP response: sent as it is with ``Content-Encoding:
-    gzip`` to a client that accepts it, inflated otherwise."""
+    """The gzipped file ``key`` (or ``cached_gz``'s bytes) as an HTTP response: sent as it is
+    with ``Content-Encoding: gzip`` to a client that accepts it, inflated otherwise."""
     from starlette.responses import Response
 
     headers = {"Cache-Control": "private, max-age=3600", "Vary": "Accept-Encoding"}
     if accepts_gzip(accept_encoding):
-        return storage.response(key, media_type, filename=filename,
-                                headers={**headers, "Content-Encoding": "gzip"})
+        gz_headers = {**headers, "Content-Encoding": "gzip"}
+        if isinstance(key, bytes):
+            if filename:
+                gz_headers["Content-Disposition"] = f'attachment; filename="{filename}"'
+            return Response(key, media_type=media_type, headers=gz_headers)
+        return storage.response(key, media_type, filename=filename, headers=gz_headers)
     if filename:
         headers["Content-Disposition"] = f'attachment; filename="{filename}"'
-    with storage.open(key) as raw, gzip.GzipFile(fileobj=raw, mode="rb") as gz:
+    with open_gz(storage, key) as raw, gzip.GzipFile(fileobj=raw, mode="rb") as gz:
         return Response(gz.read(), media_type=media_type, headers=headers)

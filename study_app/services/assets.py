@@ -25,7 +25,7 @@ def asset_token(session: Session, study: Study, *, job_id: str | None = None,
     return a.token
 
 
-def asset_file(session: Session, study: Study, token: str, storage: Storage) -> str:
+def asset_file(session: Session, study: Study, token: str, storage: Storage) -> str | bytes:
     """The storage key of the gzip-compressed GLB of one asset token, built on first use and
     cached in the storage (``study_cache/``), so every server sees the same cache.
 

@@ -11,7 +11,7 @@ import uuid
 from pathlib import Path
 from typing import Iterable
 
-from sqlalchemy import select
+from sqlalchemy import select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -112,8 +112,17 @@ def create_scene(session: Session, storage: Storage, meta: SceneCreate, staging_
 
 
 def _by_content(session: Session, digest: str) -> SceneStored | None:
-    row = session.scalar(select(Scene).where(Scene.content_hash == digest))
-    return None if row is None else SceneStored.model_validate(row)
+    """The scene stored before from the same upload, still there once a delete of it in flight
+    has committed: its row is written first (an update to itself, which waits for a concurrent
+    delete's transaction: a row lock on PostgreSQL, the write lock on SQLite), then read in the
+    same transaction. A delete that starts later sees this upload's answer as before it."""
+    touched = session.execute(update(Scene).where(Scene.content_hash == digest)
+                              .values(content_hash=digest))
+    row = session.scalar(select(Scene).where(Scene.content_hash == digest)) \
+        if touched.rowcount else None
+    found = None if row is None else SceneStored.model_validate(row)
+    session.commit()
+    return found
 
 
 def store_scene(
@@ -353,8 +362,13 @@ def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: boo
     uses the scene or one of its jobs, nothing is deleted (409). A scene that does not exist is
     not an error (returns False), so a retried DELETE has the same effect.
     """
+    # The row is locked first, so an upload of the same file waits for this delete to commit
+    # (``_by_content``) and then stores the scene anew rather than answering this one.
+    session.execute(update(Scene).where(Scene.id == scene_id)
+                    .values(content_hash=Scene.content_hash))
     job_ids = list(session.scalars(select(Job.id).where(Job.scene_id == scene_id)))
     if job_ids and not cascade:
+        session.rollback()
         raise Conflict(f"scene {scene_id!r} is used by {len(job_ids)} job(s); delete them first "
                        "or send DELETE /scenes/{id}?cascade=true")
     try:

@@ -13,6 +13,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from .cancel import checkpoint
 from .clip import bf16_is_fast
 from .losses import forbidden_loss, hsv_loss, rgb_loss, semantic_loss
 from .prompts import PromptError, PromptSpec
@@ -108,6 +109,7 @@ class CategoryRun:
         else:
             log(f"{target.name}: {len(self.free)} vertices, Text2Mesh views")
 
+        checkpoint("the view search")
         self.embedding = session.target_embedding(self.spec)
         self.free_t = torch.from_numpy(self.free).to(device)
         self.initial = colors[self.free_t].clone()
@@ -118,9 +120,14 @@ class CategoryRun:
         self.optimizer = torch.optim.Adam(params, lr=settings.lr)
         self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, settings.lr_step,
                                                          settings.lr_gamma)
-        self.scored = [(s, session.target_embedding(s), session.evaluation_fragments(s.category.id))
-                       for s in target.scored]
+        self.scored = []
+        for s in target.scored:
+            checkpoint("the evaluation views")
+            self.scored.append((s, session.target_embedding(s),
+                                session.evaluation_fragments(s.category.id)))
+        checkpoint("the evaluation views")
         self.score_before = self.evaluation_score(colors)
+        checkpoint("the evaluation views")
         self.train_scores: collections.deque[float] = collections.deque(
             maxlen=TRAIN_SCORE_ITERATIONS)
 
@@ -163,6 +170,7 @@ class CategoryRun:
     def _build_pool(self, size: int) -> HitFragments:
         chunks, drawn = [], 0
         while drawn < size:
+            checkpoint("the view pool")
             cams = self.draw_cameras()
             cams = cams[: size - drawn]
             chunks.append(rasterize_hits(self.session.ctx, cams))
@@ -279,6 +287,7 @@ class CategoryRun:
 
     def finish(self) -> tuple[torch.Tensor, CategoryReport]:
         """The target's final colours (n, 3) and its report."""
+        checkpoint("the evaluation views")
         t = time.perf_counter()
         final = self.final_colors()
         self.optimize_seconds += time.perf_counter() - t

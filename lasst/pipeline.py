@@ -28,15 +28,12 @@ from .report import CategoryReport, RunReport
 from .result import StylizeResult
 from .scene import Scene
 from .scene.export import check_formats, write_result_files
+from .cancel import Cancelled, cancel_checks, checkpoint
 from .session import RunSession, configure_threads, normalize_vertices
 from .settings import StylizeSettings
 
 __all__ = ["stylize", "run_to_directory", "StylizeResult", "CategoryReport", "RunReport",
            "ProgressEvent", "PHASES", "Cancelled", "PromptSpec", "normalize_vertices"]
-
-
-class Cancelled(Exception):
-    """Raised inside `stylize` when `should_cancel()` returned True."""
 
 
 #: The phases of a run, in order; "searching views" and "optimising" come once per category
@@ -82,7 +79,17 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
 
     Only the categories' vertices change; every other vertex keeps its colour exactly. With
     mask="none", one run with the prompts joined frees every vertex.
+
+    `should_cancel` is checked in every phase (`lasst.cancel`: the view search's batches, each
+    iteration, the evaluation views), several times a second; when True, `Cancelled` is raised.
     """
+    with cancel_checks(should_cancel):
+        return _stylize(scene, prompts, settings, clip, progress, log)
+
+
+def _stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: StylizeSettings,
+             clip: ClipGuide, progress: Callable[[ProgressEvent], None] | None,
+             log: Callable[[str], None] | None) -> StylizeResult:
     specs = prompts if isinstance(prompts, list) else resolve_prompts(
         prompts, scene.categories(), whole_room=settings.mask == "none")
     configure_threads(settings)
@@ -94,6 +101,7 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
                                    phase=name))
 
     phase("loading", 0, max(1, len(specs)) if settings.mask != "none" else 1)
+    checkpoint("loading")
     session = RunSession(scene, settings, clip)
     targets = run_targets(session, specs)
     colors = torch.from_numpy(scene.colors.astype(np.float32)).to(session.device)
@@ -117,8 +125,7 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
                         losses["total"], semantic=losses.get("semantic"),
                         forbidden=losses.get("forbidden"),
                         regularization=losses.get("regularization")))
-                if should_cancel is not None and should_cancel():
-                    raise Cancelled(f"cancelled during '{target.name}' at iteration {it + 1}")
+                checkpoint(f"'{target.name}' at iteration {it + 1}")
             final, report = run.finish()
             if in_turn:
                 colors = final
@@ -165,7 +172,16 @@ def run_to_directory(scene: Scene, prompts: dict[str, str] | list[PromptSpec],
     extra = check_formats(formats)  # refuse a bad format before the run, not after it
     specs = prompts if isinstance(prompts, list) else resolve_prompts(
         prompts, scene.categories(), whole_room=settings.mask == "none")
-    result = stylize(scene, specs, settings, clip, progress, should_cancel, log)
+    with cancel_checks(should_cancel):
+        return _run_to_directory(scene, specs, settings, clip, out_dir, extra, progress, log,
+                                 bake_texture)
+
+
+def _run_to_directory(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings,
+                      clip: ClipGuide, out_dir: Path, extra: list[str],
+                      progress: Callable[[ProgressEvent], None] | None,
+                      log: Callable[[str], None] | None, bake_texture: bool) -> dict:
+    result = _stylize(scene, specs, settings, clip, progress, log)
     log = log or (lambda msg: None)
     count = len(result.categories) or 1
 
@@ -178,11 +194,14 @@ def run_to_directory(scene: Scene, prompts: dict[str, str] | list[PromptSpec],
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     try:
         phase("exporting")
+        checkpoint("exporting")
         report = write_outputs(result, tmp).to_json()
+        checkpoint("exporting")
         formats_left = [f for f in extra if f != "obj"]
         extra_files = [p.name for p in write_result_files(
             tmp, result.scene, result.colors, formats_left)]
         if bake_texture:
+            checkpoint("baking")
             phase("baking")
             # the atlas and the bake take minutes on a real scan: say so before they start
             log(f"baking the colours into a texture ({len(result.scene.faces)} faces"
@@ -190,6 +209,7 @@ def run_to_directory(scene: Scene, prompts: dict[str, str] | list[PromptSpec],
                 "this can take a few minutes")
             extra_files += [p.name for p in write_result_files(
                 tmp, result.scene, result.colors, [], bake_texture=True)]
+        checkpoint("exporting")
         _give_default_modes(tmp)
         if not out_dir.exists():
             os.rename(tmp, out_dir)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .cancel import checkpoint
 from .clip import ClipAugment, ClipGuide
 from .prompts import PromptSpec
 from .render import (Fragments, HitFragments, RenderContext, category_faces, interpolate,
@@ -86,6 +87,7 @@ class RunSession:
         self.unit, self.centre, self.scale = normalize_vertices(scene.vertices)
         self.ctx = RenderContext(self.unit, scene.faces, settings.cull_back_faces,
                                  settings.cull_rule)
+        checkpoint("loading")
         self.forbidden = (clip.encode_text(list(settings.forbidden)) if settings.forbidden
                           else None)
         self.augments = self.build_augments(fused=True)

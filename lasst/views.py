@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .cancel import checkpoint
 from .render import INVALID_ID, Cameras, RenderContext
 from .settings import StylizeSettings
 
@@ -141,6 +142,7 @@ def released_search(fraction: FractionOf, settings: StylizeSettings, rng: np.ran
     pos = 0
     while attempts < settings.max_views and len(kept) < limit:
         if not batch or pos == len(batch[0]):
+            checkpoint("the view search")
             n = settings.search_batch
             elev = rng.uniform(0.0, math.pi / 2, n)
             azim = rng.uniform(0.0, 2 * math.pi, n)

@@ -189,3 +189,28 @@ def test_normalize_vertices_unit_ball(small_room):
     np.testing.assert_allclose(unit * scale + centre, small_room.vertices)
     with pytest.raises(ValueError, match="degenerate"):
         normalize_vertices(np.ones((4, 3)))
+
+
+@pytest.mark.parametrize("phase, where", [("loading", "loading"),
+                                          ("searching views", "the view search"),
+                                          ("optimising", "at iteration 1"),
+                                          ("exporting", "exporting")])
+def test_cancel_acts_inside_every_phase(small_room, tiny_clip, tmp_path, phase, where):
+    """A cancel asked for when a phase starts ends the run inside that phase: no later phase
+    starts and nothing is written."""
+    seen, asked = [], []
+
+    def progress(ev: ProgressEvent) -> None:
+        if ev.starts_phase:
+            seen.append(ev.phase)
+
+    def should_cancel() -> bool:
+        asked.append(seen[-1] if seen else None)
+        return phase in seen
+
+    out = tmp_path / "out"
+    with pytest.raises(Cancelled, match=where):
+        run_to_directory(small_room, {"floor": "wooden floor"}, _settings(iterations=5),
+                         tiny_clip, out, progress=progress, should_cancel=should_cancel)
+    assert seen[-1] == phase, seen
+    assert not out.exists() and list(tmp_path.iterdir()) == []

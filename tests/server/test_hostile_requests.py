@@ -386,8 +386,14 @@ def test_uploads_over_the_decoded_budgets(any_service, tmp_path):
     files = set(any_service.stored_files())
     texture = files_module.textured_glb(tmp_path / "texture.glb", 4000)
     instances = files_module.instanced_glb(tmp_path / "instances.glb", 5000)
+    indices = files_module.index_bomb_glb(tmp_path / "indices.glb")
+    wide = files_module.wide_line_obj(tmp_path / "wide.obj")
+    draco = files_module.draco_glb(tmp_path / "draco.glb")
     for path, words in ((texture, ["texels", "LASST_MAX_TEXTURE_MPX"]),
-                        (instances, ["vertices", "LASST_MAX_SCENE_VERTICES"])):
+                        (instances, ["vertices", "LASST_MAX_SCENE_VERTICES"]),
+                        (indices, ["10,000,000 faces", "LASST_MAX_SCENE_FACES"]),
+                        (wide, ["2,500 numbers"]),
+                        (draco, ["KHR_draco_mesh_compression", "cannot decode"])):
         r = any_service.client.post("/scenes", files={"mesh": (path.name, path.read_bytes())})
         detail = _one_sentence(r, 413, 422)
         for w in words:

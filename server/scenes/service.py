@@ -15,12 +15,10 @@ from sqlalchemy import select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.core import lifecycle
-from server.core.cascade import job_holder_sentence
 
 from server.core.db import utcnow
 from server.core.errors import Conflict, Gone, Invalid
-from server.core.models import DATASETS, Job, Scene
+from server.core.models import DATASETS, Scene
 from server.core.rows import get_scene, page
 from server.core.scene_files import category_counts
 from server.core.settings import get_settings
@@ -32,7 +30,7 @@ from server.scenes.reading import UploadFiles, read_upload
 from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile, StagedUpload
 
-__all__ = ["create_scene", "create_scene_from_upload", "delete_scene", "get_scene", "list_scenes",
+__all__ = ["create_scene", "create_scene_from_upload", "get_scene", "list_scenes",
            "predicted_structure", "scene_mesh_key", "segmenter_problem", "store_scene",
            "store_scene_from_upload"]
 
@@ -66,7 +64,16 @@ def _suffix_from_name(filename: str | None, allowed: Iterable[str]) -> str | Non
     return None
 
 
+#: Dataset layouts whose file names fix the up axis (lasst.gravity.convention_up): kept in the
+#: stored name so the stored mesh says what the uploaded one said.
+LAYOUT_SUFFIXES = (".labels.instances.annotated.v2.ply",)
+
+
 def _mesh_suffix(filename: str | None, head: bytes) -> str:
+    name = "." + (filename or "").lower()
+    layout = next((s for s in LAYOUT_SUFFIXES if name.endswith(s)), None)
+    if layout is not None:
+        return layout
     suffix = _suffix_from_name(filename, MESH_SUFFIXES)
     if suffix:
         return suffix
@@ -353,35 +360,3 @@ def segmenter_problem(model: str | None) -> str | None:
 
 def list_scenes(session: Session, limit: int, offset: int, dataset: str | None = None):
     return page(session, Scene, SceneStored, limit, offset, dataset=dataset)
-
-
-def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: bool = False) -> bool:
-    """Delete a scene's row and files; with ``cascade`` its jobs too (each cancelled first).
-
-    Without ``cascade`` a scene that jobs use is refused (409). One transaction: when a study
-    uses the scene or one of its jobs, nothing is deleted (409). A scene that does not exist is
-    not an error (returns False), so a retried DELETE has the same effect.
-    """
-    # The row is locked first, so an upload of the same file waits for this delete to commit
-    # (``_by_content``) and then stores the scene anew rather than answering this one.
-    session.execute(update(Scene).where(Scene.id == scene_id)
-                    .values(content_hash=Scene.content_hash))
-    job_ids = list(session.scalars(select(Job.id).where(Job.scene_id == scene_id)))
-    if job_ids and not cascade:
-        session.rollback()
-        raise Conflict(f"scene {scene_id!r} is used by {len(job_ids)} job(s); delete them first "
-                       "or send DELETE /scenes/{id}?cascade=true")
-    try:
-        lifecycle.discard(session, job_ids)
-        existed = session.get(Scene, scene_id) is not None
-        session.query(Scene).filter(Scene.id == scene_id).delete(synchronize_session=False)
-        session.commit()
-    except IntegrityError:
-        session.rollback()
-        held = next(filter(None, (job_holder_sentence(session, j) for j in job_ids)), None)
-        raise Conflict(held or f"scene {scene_id!r} or one of its jobs is used by a study (its "
-                       "pairs show it); delete the study first") from None
-    for job_id in job_ids:
-        storage.delete_job_files(job_id)
-    storage.delete(storage.scene_prefix(scene_id))
-    return existed

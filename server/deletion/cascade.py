@@ -121,8 +121,13 @@ def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: boo
     uses the scene or one of its jobs, nothing is deleted (409). A scene that does not exist is
     not an error (returns False), so a retried DELETE has the same effect.
     """
+    # The row is locked first, so an upload of the same file waits for this delete to commit
+    # (``server.scenes.service._by_content``) and then stores the scene anew.
+    session.execute(update(Scene).where(Scene.id == scene_id)
+                    .values(content_hash=Scene.content_hash))
     job_ids = list(session.scalars(select(Job.id).where(Job.scene_id == scene_id)))
     if job_ids and not cascade:
+        session.rollback()
         raise Conflict(f"scene {scene_id!r} is used by {len(job_ids)} job(s); delete them first "
                        "or send DELETE /scenes/{id}?cascade=true")
     try:

@@ -65,3 +65,27 @@ def write_outputs(result: StylizeResult, directory: Path) -> RunReport:
     report = build_report(result)
     (directory / REPORT_FILE).write_text(json.dumps(report.to_json(), indent=2))
     return report
+
+
+def styled_texture(result: StylizeResult) -> np.ndarray | None:
+    """The styled texture of a run on a textured scan (uint8, the input texture's size), None
+    for a scan without UVs: the texture styled in texel space (``color_space="texture"``), or
+    else the input texture plus the vertices' colour change (``lasst.scene.texel``)."""
+    from .scene.texel import residual_texture
+
+    scene = result.scene
+    if scene.texture is None:
+        return None
+    if result.texture is not None:
+        return result.texture
+    return residual_texture(scene.texture.uv, scene.faces, scene.texture.image, scene.colors,
+                            result.colors)
+
+
+def write_textured_outputs(result: StylizeResult, directory: Path) -> list[Path]:
+    """``styled_texture.glb`` and ``styled_texture.obj`` (+ ``.mtl``, ``.png``) for a textured
+    scan, on its own UVs at its texture's resolution; nothing for a scan without UVs."""
+    from .scene.texel import write_textured_outputs as write
+
+    image = styled_texture(result)
+    return [] if image is None else write(directory, result.scene, image)

@@ -22,7 +22,7 @@ import torch
 
 from .clip import ClipGuide
 from .optimize import CategoryRun, mlp_uses_bf16, run_targets
-from .outputs import OUTPUT_FILES, write_outputs
+from .outputs import OUTPUT_FILES, write_outputs, write_textured_outputs
 from .prompts import PromptSpec, resolve_prompts
 from .report import CategoryReport, RunReport
 from .result import StylizeResult
@@ -182,6 +182,8 @@ def run_to_directory(scene: Scene, prompts: dict[str, str] | list[PromptSpec],
         formats_left = [f for f in extra if f != "obj"]
         extra_files = [p.name for p in write_result_files(
             tmp, result.scene, result.colors, formats_left)]
+        # a textured scan also gets its styled texture, with the input texture's detail
+        extra_files += [p.name for p in write_textured_outputs(result, tmp)]
         if bake_texture:
             phase("baking")
             # the atlas and the bake take minutes on a real scan: say so before they start

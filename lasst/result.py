@@ -27,3 +27,5 @@ class StylizeResult:
     device: str
     warnings: list[str] = field(default_factory=list)
     mlp_precision: str = "float32"   # what the VCDN ran in (settings.mlp_precision may say auto)
+    #: (H, W, 3) uint8: the styled texture of a run with color_space="texture"; None otherwise
+    texture: np.ndarray | None = None

@@ -194,6 +194,10 @@ class CategoryRun:
         return self.colors.index_put((self.free_t,), stylized_colors(self.initial,
                                                                     residual.float()))
 
+    def render(self, styled: torch.Tensor, frags: HitFragments) -> torch.Tensor:
+        """(B, 3, H, W) renders of what `mlp` returned (here per-vertex colours)."""
+        return self.session.render(styled, frags)
+
     def _mlp_precision(self):
         return (torch.autocast(self.device.type, dtype=torch.bfloat16) if self.mlp_bf16
                 else contextlib.nullcontext())
@@ -233,7 +237,7 @@ class CategoryRun:
             full = self.mlp()
         full_in = _leaf(full)
         with timer("render"):
-            images = self.session.render(full_in, frags)
+            images = self.render(full_in, frags)
         images_in = _leaf(images)
         with timer("augment"):
             batches = self.augment(images_in)

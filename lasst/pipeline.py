@@ -100,13 +100,19 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
     initial = colors
     in_turn = settings.category_mode == "in_turn"
     reports = []
+    texture, run_class = None, CategoryRun
+    if settings.color_space == "texture":
+        from .texel_style import TexelCategoryRun, check_textured
+
+        check_textured(scene)
+        texture, run_class = scene.texture.image, TexelCategoryRun
     for index, target in enumerate(targets):
         # categories run one after the other even when independent: on a CPU torch already
         # uses every core for one (docs/speed.md, "Independent categories")
         if settings.sampling == "lasst":
             phase("searching views", index, len(targets), target.name)
-        run = CategoryRun(session, colors if in_turn else initial, target, index,
-                          len(targets), log)
+        run = run_class(session, colors if in_turn else initial, target, index,
+                        len(targets), log)
         try:
             phase("optimising", index, len(targets), target.name)
             for it in range(settings.iterations):
@@ -120,6 +126,8 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
                 if should_cancel is not None and should_cancel():
                     raise Cancelled(f"cancelled during '{target.name}' at iteration {it + 1}")
             final, report = run.finish()
+            if texture is not None:
+                texture = run.apply_to(texture)
             if in_turn:
                 colors = final
             else:
@@ -132,7 +140,8 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
     return StylizeResult(scene, colors.cpu().numpy().astype(np.float32), reports, settings,
                          clip.model_id, clip.precision, str(session.device),
                          list(scene.warnings),
-                         "bfloat16" if mlp_uses_bf16(settings, session.device) else "float32")
+                         "bfloat16" if mlp_uses_bf16(settings, session.device) else "float32",
+                         texture)
 
 
 def _give_default_modes(directory: Path) -> None:

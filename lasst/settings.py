@@ -33,6 +33,7 @@ BAND_ORDER_CHOICES = ("random", "frequency")
 HSV_INPUT_CHOICES = ("shifted", "plain")
 TEXT2MESH_FRONT_CHOICES = ("x", "z")
 LOOK_AT_CHOICES = ("scene", "category")
+COLOR_SPACE_CHOICES = ("vertex", "texture")
 
 DEFAULT_FORBIDDEN = ("human face", "English alphabet", "lighting", "human")
 
@@ -189,6 +190,14 @@ class StylizeSettings:
                           "sign of the face normal's z in camera coordinates (the released "
                           "renderer, Kaolin DIB-R); ray = per pixel, normal . ray >= 0",
                           CULL_RULE_CHOICES)
+    color_space: str = _opt("vertex", "what the colour network styles: vertex = the mesh's "
+                            "vertices (the paper); texture = the texels of a textured scan's "
+                            "atlas, rendered through its UVs (beyond the paper; docs/method.md)",
+                            COLOR_SPACE_CHOICES)
+    texel_budget: int = _opt(65536, "color_space=texture: most texels of one category the network "
+                             "styles; the category's charts are sampled at the atlas density "
+                             "that fits, and the change is upsampled to the atlas",
+                             min=256, max=4_000_000)
     # --- view sampling ----------------------------------------------------------------------------
     ratio_min: float = _opt(0.25, "lower bound of the category's pixel fraction for a kept view",
         min=0.0, max=1.0)

@@ -153,6 +153,47 @@ def add_change(image: np.ndarray, hits: TexelHits, change: np.ndarray,
     return out
 
 
+def texel_uv(rows: np.ndarray, cols: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(k, 2) UVs of texel centres (origin at the bottom-left)."""
+    h, w = size
+    return np.stack([(cols + 0.5) / w, 1.0 - (rows + 0.5) / h], axis=1)
+
+
+def bilinear(values: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """``values`` (h, w, C) float, bilinearly at each UV (texel centres at ``(i + 0.5) / w``,
+    clamped at the border)."""
+    h, w = values.shape[:2]
+    x = np.clip(np.mod(uv[:, 0], 1.0) * w - 0.5, 0, w - 1)
+    y = np.clip((1.0 - np.mod(uv[:, 1], 1.0)) * h - 0.5, 0, h - 1)
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    return ((1 - fx) * (1 - fy) * values[y0, x0] + fx * (1 - fy) * values[y0, x1]
+            + (1 - fx) * fy * values[y1, x0] + fx * fy * values[y1, x1])
+
+
+def fill_rings(values: np.ndarray, known: np.ndarray, rings: int) -> np.ndarray:
+    """``values`` (h, w, C) with texels outside ``known`` taking a known neighbour's value,
+    ``rings`` deep (so a bilinear read at a chart's edge sees the chart's values)."""
+    out, got = values.copy(), known.copy()
+    h, w = known.shape
+    for _ in range(rings):
+        grown, now = out.copy(), got.copy()
+        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            src = np.zeros_like(got)
+            moved = np.zeros_like(out)
+            ys = slice(max(dy, 0), h + min(dy, 0))
+            yd = slice(max(-dy, 0), h + min(-dy, 0))
+            xs = slice(max(dx, 0), w + min(dx, 0))
+            xd = slice(max(-dx, 0), w + min(-dx, 0))
+            src[yd, xd], moved[yd, xd] = got[ys, xs], out[ys, xs]
+            take = ~now & src
+            grown[take] = moved[take]
+            now |= take
+        out, got = grown, now
+    return out
+
+
 def changed_faces(faces: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
     """(m,) bool: faces with a vertex whose colour differs between ``before`` and ``after``."""
     moved = np.any(np.asarray(before) != np.asarray(after), axis=1)

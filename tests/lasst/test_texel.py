@@ -190,3 +190,44 @@ def test_resample_gives_one_texture_size(scene, tmp_path):
     assert validate(tmp_path / "small.glb")["errors"] == 0
     with pytest.raises(ValueError, match="size must be a whole number"):
         resample_textured_glb(data, 0)
+
+
+def test_color_space_texture_runs_end_to_end(room, tmp_path, tiny_clip_dir):
+    """color_space=texture styles the floor's texels through its UVs: the styled texture keeps
+    the atlas's detail, the other texels keep their bytes, the GLB is valid."""
+    glb = write_scan_glb(room, tmp_path / "room.glb")
+    labels = tmp_path / "labels.txt"
+    np.savetxt(labels, room.labels, fmt="%d")
+    out = tmp_path / "out"
+    assert main(["stylize", str(glb), "--labels", str(labels), "--prompt",
+                 "floor=a bright orange floor", "--clip", str(tiny_clip_dir), "--iterations",
+                 "4", "--image-size", "64", "--device", "cpu", "--lr", "0.003",
+                 "--color-space", "texture", "--texel-budget", "4096", "--quiet",
+                 "-o", str(out)]) == 0
+    from PIL import Image
+
+    got = np.asarray(Image.open(out / TEXTURED_FILES["png"]).convert("RGB"))
+    assert got.shape == room.image.shape
+    outside = ~floor_tile_mask(got.shape)
+    assert np.array_equal(got[outside], room.image[outside])
+    inner = floor_interior(got.shape)
+    assert (got[inner] != room.image[inner]).any(axis=1).mean() > 0.5
+    assert high_frequency_energy(got, inner) >= 0.9 * high_frequency_energy(room.image, inner)
+    assert validate(out / TEXTURED_FILES["glb"])["errors"] == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["settings"]["color_space"] == "texture"
+
+
+def test_color_space_texture_refuses_a_scan_without_uvs(tmp_path, tiny_clip_dir):
+    from lasst.synthetic_scans import write_scan_ply
+
+    room = make_scan_room(seed=1, step=1.0)
+    ply = write_scan_ply(room, tmp_path / "room.ply", textured=False)
+    labels = tmp_path / "labels.txt"
+    np.savetxt(labels, room.labels, fmt="%d")
+    rc = main(["stylize", str(ply), "--labels", str(labels), "--prompt", "floor=wood",
+               "--clip", str(tiny_clip_dir), "--iterations", "1", "--image-size", "32",
+               "--device", "cpu", "--color-space", "texture", "--quiet",
+               "-o", str(tmp_path / "out")])
+    assert rc != 0
+    assert not (tmp_path / "out").exists()

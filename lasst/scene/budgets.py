@@ -1,7 +1,7 @@
 """What a scene file may make the reader allocate, checked before anything is decoded.
 
-A file's size says little about what it decodes to: a 74 KB GLB can hold a 4000x4000 texture
-(16 million texels, about 100 bytes each while sampled) and a 300 KB one can place one mesh
+A file's size says little about what it decodes to: a 100 KB GLB can hold a 6000x6000 texture
+(36 million texels, 3 bytes each once decoded and more while the image library decodes it) and a 300 KB one can place one mesh
 5,000 times (every instance is a copy once loaded). A :class:`LoadBudget` bounds the decoded
 sizes, and the checks here read only headers (an image's size, a glTF's JSON) to compare them:
 
@@ -33,7 +33,8 @@ class LoadBudget:
     """Upper bounds of a load (None: unbounded). ``*_setting`` name where the caller sets each
     bound (e.g. an environment variable), for the refusal's sentence."""
 
-    max_texels: int | None = 8_000_000
+    #: admits one 4096² atlas (16.8 million texels, a phone scan's usual texture)
+    max_texels: int | None = 17_000_000
     max_vertices: int | None = 4_000_000
     max_side_file_bytes: int | None = 64 * 2**20
     texels_setting: str | None = None

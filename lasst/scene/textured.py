@@ -167,7 +167,8 @@ def _load_trimesh_scene(p: Path):
         raise SceneError(f"{p} is not a readable mesh ({reason[:160]})") from None
 
 
-def _material_image_and_factor(material) -> tuple[np.ndarray | None, np.ndarray]:
+def _material_image_and_factor(material, decoded: dict | None = None
+                               ) -> tuple[np.ndarray | None, np.ndarray]:
     """``(uint8 image or None, linear RGB factor)`` of a trimesh material.
 
     glTF's ``baseColorFactor`` multiplies its texture; an OBJ/PLY material's ``Kd`` does not
@@ -186,18 +187,29 @@ def _material_image_and_factor(material) -> tuple[np.ndarray | None, np.ndarray]
         f = raw.astype(np.float64)[:3]
         if raw.dtype.kind in "iu" or f.max() > 1.0:  # trimesh stores colours as uint8
             f = f / 255.0
-    img = None if image is None else np.asarray(image.convert("RGB"))
-    return img, f
+    return (None if image is None else _decoded(image, decoded)), f
 
 
-def _mesh_colours(mesh, gltf: bool) -> tuple[np.ndarray | None, np.ndarray | None,
+def _decoded(image, decoded: dict | None) -> np.ndarray:
+    """The image as (H, W, 3) uint8, once per image object in ``decoded`` (the meshes of one
+    file share their material's image: a scan exports one mesh per part, and a 4096² atlas
+    is 50 MB a copy)."""
+    if decoded is not None and id(image) in decoded and decoded[id(image)][0] is image:
+        return decoded[id(image)][1]
+    rgb = np.asarray(image if image.mode == "RGB" else image.convert("RGB"))
+    if decoded is not None:
+        decoded[id(image)] = (image, rgb)
+    return rgb
+
+
+def _mesh_colours(mesh, gltf: bool, decoded: dict | None = None) -> tuple[np.ndarray | None, np.ndarray | None,
                                               np.ndarray | None, np.ndarray]:
     """``(colours sRGB or None, uv or None, image or None, factor)`` of one trimesh mesh."""
     visual = mesh.visual
     kind = getattr(visual, "kind", None)
     if kind == "texture":
         uv = getattr(visual, "uv", None)
-        image, factor = _material_image_and_factor(visual.material)
+        image, factor = _material_image_and_factor(visual.material, decoded)
         if uv is not None and len(uv) == len(mesh.vertices) and image is not None:
             uv = np.asarray(uv, dtype=np.float64)
             return sample_texture(image, uv, factor), uv, image, factor
@@ -228,11 +240,24 @@ def _meshes_in_file_order(loaded) -> list:
             continue
         for node in sorted(loaded.graph.geometry_nodes.get(name, [])):
             transform, _ = loaded.graph[node]
-            mesh = geometry.copy()
+            vertices = np.asarray(geometry.vertices, dtype=np.float64)
+            faces = np.asarray(geometry.faces)
             if not np.allclose(transform, np.eye(4)):
-                mesh.apply_transform(transform)
-            out.append(mesh)
+                vertices = vertices @ transform[:3, :3].T + transform[:3, 3]
+                if np.linalg.det(transform[:3, :3]) < 0:
+                    faces = faces[:, ::-1]   # a mirroring node keeps the faces' outside out
+            # the geometry's visual is shared, not copied (a copy duplicates its texture)
+            out.append(_PlacedMesh(vertices, faces, geometry.visual))
     return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _PlacedMesh:
+    """One instance of a file's mesh: its vertices placed by the node, its faces and visual."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    visual: object
 
 
 def densify_faces(vertices: np.ndarray, faces: np.ndarray, max_edge: float,
@@ -292,8 +317,9 @@ def load_textured_scene(p: Path, label_path: Path | None, up: str | None = None,
     images: list[np.ndarray] = []
     offset = 0
     all_coloured = True
+    decoded: dict = {}
     for m in meshes:
-        colours, uv, image, _ = _mesh_colours(m, gltf)
+        colours, uv, image, _ = _mesh_colours(m, gltf, decoded)
         parts_v.append(np.asarray(m.vertices, dtype=np.float64))
         parts_f.append(np.asarray(m.faces, dtype=np.int64) + offset)
         all_coloured &= colours is not None
@@ -308,7 +334,8 @@ def load_textured_scene(p: Path, label_path: Path | None, up: str | None = None,
     colours = np.concatenate(parts_c) if all_coloured else None
     texture = None
     one_image = (len(images) == len(meshes) and all(uv is not None for uv in parts_uv)
-                 and all(im.shape == images[0].shape and np.array_equal(im, images[0])
+                 and all(im is images[0] or im.shape == images[0].shape
+                         and np.array_equal(im, images[0])
                          for im in images[1:]))
     if one_image:
         texture = SurfaceTexture(uv=np.concatenate(parts_uv), image=images[0])

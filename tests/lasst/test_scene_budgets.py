@@ -126,15 +126,15 @@ def _peak_growth_mb(path: Path, budget: str) -> tuple[float, str]:
 
 
 def test_a_huge_texture_in_a_small_glb_is_refused_before_decoding(tmp_path):
-    path = textured_glb(tmp_path / "big-texture.glb", 4000)
-    assert path.stat().st_size < 200_000
+    path = textured_glb(tmp_path / "big-texture.glb", 6000)
+    assert path.stat().st_size < 400_000
     growth, error = _peak_growth_mb(path, "LoadBudget()")
-    print(f"4000x4000 texture in {path.stat().st_size} bytes: refused, growth {growth:.1f} MB")
-    assert "4000x4000" in error and "texels" in error and "budget" in error, error
+    print(f"6000x6000 texture in {path.stat().st_size} bytes: refused, growth {growth:.1f} MB")
+    assert "6000x6000" in error and "texels" in error and "budget" in error, error
     assert growth < 200, f"the refusal cost {growth:.0f} MB"
     # The budget is the caller's: a larger one loads the same file.
-    scene = load_scene(path, budget=LoadBudget(max_texels=20_000_000))
-    assert scene.texture is not None and scene.texture.image.shape[:2] == (4000, 4000)
+    scene = load_scene(path, budget=LoadBudget(max_texels=40_000_000))
+    assert scene.texture is not None and scene.texture.image.shape[:2] == (6000, 6000)
 
 
 def test_a_glb_instancing_one_mesh_5000_times_is_refused(tmp_path):

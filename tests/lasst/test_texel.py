@@ -17,6 +17,7 @@ from lasst.scene.texel import (TEXTURED_FILES, high_frequency_energy, residual_t
                                resample_textured_glb, textured_glb_bytes, uv_texel_hits)
 from lasst.scene.textured import sample_texture
 from lasst.synthetic_scans import make_scan_room, write_scan_glb
+from lasst.synthetic_textures import detailed_scan_room
 
 ROOT = Path(__file__).resolve().parents[2]
 VALIDATOR = ROOT / "scripts" / "validate-gltf.cjs"
@@ -28,13 +29,7 @@ def detailed_room(seed: int = 5):
     """A scan-like room (single-sided walls, one chart a surface, seams between them) over
     coarse 1 m faces, its texture a 2048² atlas whose every chart holds a one-texel pattern:
     detail the 5 x 4 floor quads' vertices cannot carry."""
-    room = make_scan_room(seed=seed, step=1.0)
-    rng = np.random.default_rng(seed)
-    big = np.repeat(np.repeat(room.image.astype(np.float64), SCALE, 0), SCALE, 1)
-    yy, xx = np.mgrid[0:big.shape[0], 0:big.shape[1]]
-    pattern = ((xx + yy) % 2 * 2 - 1)[:, :, None] * 18 + rng.normal(0, 10, big.shape)
-    image = np.clip(big + pattern, 0, 255).round().astype(np.uint8)
-    return dataclasses.replace(room, image=image, colors=sample_texture(image, room.uv))
+    return detailed_scan_room(seed=seed, scale=SCALE)
 
 
 def floor_tile_mask(shape) -> np.ndarray:
@@ -231,3 +226,43 @@ def test_color_space_texture_refuses_a_scan_without_uvs(tmp_path, tiny_clip_dir)
                "-o", str(tmp_path / "out")])
     assert rc != 0
     assert not (tmp_path / "out").exists()
+
+
+def test_a_4096_atlas_loads_under_the_default_budget(tmp_path):
+    """An ordinary phone-scan atlas (4096², noise: it does not compress) loads with the default
+    budget; the load's peak memory growth in a fresh process stays within 400 MiB."""
+    import subprocess
+    import sys
+    import textwrap
+
+    from lasst.scene.budgets import LoadBudget
+
+    assert LoadBudget().max_texels >= 4096 * 4096
+    room = make_scan_room(seed=2, step=1.0)
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (4096, 4096, 3), dtype=np.uint8)
+    path = write_scan_glb(dataclasses.replace(room, image=image), tmp_path / "atlas.glb")
+    code = textwrap.dedent("""
+        import json, sys
+        from lasst.scene import load_scene
+        from lasst.scene.budgets import LoadBudget
+        import trimesh, PIL.Image, numpy
+
+        def field(name):
+            for line in open("/proc/self/status"):
+                if line.startswith(name + ":"):
+                    return int(line.split()[1])
+        base = field("VmRSS")
+        open("/proc/self/clear_refs", "w").write("5")
+        scene = load_scene(sys.argv[1], budget=LoadBudget())
+        print(json.dumps({"growth_kb": field("VmHWM") - base,
+                          "shape": list(scene.texture.image.shape)}))
+    """)
+    done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
+                          text=True, cwd=ROOT, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    growth = result["growth_kb"] / 1024
+    print(f"4096² atlas GLB of {path.stat().st_size / 2**20:.1f} MiB: peak growth {growth:.0f} MiB")
+    assert result["shape"] == [4096, 4096, 3]
+    assert growth < 400, growth

@@ -382,7 +382,7 @@ def test_uploads_over_the_decoded_budgets(any_service, tmp_path):
     files_module = _budget_files()
     before = _rows(any_service)
     files = set(any_service.stored_files())
-    texture = files_module.textured_glb(tmp_path / "texture.glb", 4000)
+    texture = files_module.textured_glb(tmp_path / "texture.glb", 6000)
     instances = files_module.instanced_glb(tmp_path / "instances.glb", 5000)
     for path, words in ((texture, ["texels", "LASST_MAX_TEXTURE_MPX"]),
                         (instances, ["vertices", "LASST_MAX_SCENE_VERTICES"])):

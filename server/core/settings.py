@@ -63,8 +63,9 @@ class Settings(BaseSettings):
         "it is read; uploads have LASST_MAX_UPLOAD_MB)."
     )
     max_texture_mpx: float = Field(
-        default=8, gt=0, description="Most texels (millions) the textures of one uploaded scene "
-        "may hold, read from their headers before anything is decoded."
+        default=17, gt=0, description="Most texels (millions) the textures of one uploaded scene "
+        "may hold, read from their headers before anything is decoded (17 admits a 4096² "
+        "phone-scan atlas)."
     )
     max_scene_vertices: int = Field(
         default=4_000_000, ge=1, description="Most vertices an uploaded scene may have once "

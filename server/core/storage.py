@@ -64,10 +64,15 @@ RESULT_FILES: dict[str, str] = {
     "after.png": "after.png",
     "report.json": REPORT_FILE,
 }
+#: Result files only a textured scan's run writes (``lasst.scene.texel.TEXTURED_FILES``): the
+#: styled texture on the scan's own UVs, as GLB and as OBJ + MTL + PNG (whose files name each
+#: other, so they download under the names they were written with).
+TEXTURED_RESULT_FILES: dict[str, str] = {f"texture.{kind}": f"styled_texture.{kind}"
+                                         for kind in ("glb", "obj", "mtl", "png")}
 #: What each result file is served as.
 RESULT_MEDIA_TYPES = {".obj": "text/plain; charset=utf-8", ".glb": "model/gltf-binary",
                       ".ply": "application/octet-stream", ".png": "image/png",
-                      ".json": "application/json"}
+                      ".json": "application/json", ".mtl": "text/plain; charset=utf-8"}
 
 CHUNK = 1024 * 1024
 

@@ -9,7 +9,8 @@ from fastapi.responses import FileResponse, Response
 from server.core import lifecycle
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import JobStatus
-from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES, RESULT_MESH
+from server.core.storage import (EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES, RESULT_MESH,
+                                 TEXTURED_RESULT_FILES)
 from server.core.text import JobIdPath, SceneIdQuery
 from server.core.viewer_mesh import accepts_gzip, gz_response
 from server.jobs import service
@@ -76,6 +77,10 @@ def delete_job(job_id: JobIdPath, session: SessionDep, settings: SettingsDep) ->
 #: The result file the web app's job page shows in 3D (with the scene's ``mesh.glb``).
 VIEWER_RESULT = "result.glb"
 MESH_DESCRIPTION = "The restyled mesh: `v x y z r g b` lines, the input's vertex order and faces."
+TEXTURED_DESCRIPTION = ("A textured scan's result on its own UVs at its texture's resolution: the "
+                        "input texture with the styled categories' colour change, every other "
+                        "texel as it was (GLB; or OBJ + MTL + PNG, which name each other). 404 "
+                        "for a scene without a texture on UVs.")
 EXPORT_DESCRIPTION = ("The restyled mesh as {fmt}: vertex colours, the input's vertices (order, "
                       "frame and units) and faces.")
 
@@ -84,12 +89,14 @@ def _add_result_route(name: str) -> None:
     """``GET /jobs/{id}/<name>`` for one of the result files (``RESULT_FILES``)."""
     stem, _, suffix = name.partition(".")
     media_type = RESULT_MEDIA_TYPES["." + suffix]
-    is_mesh = RESULT_FILES[name] == RESULT_MESH
-    is_export = suffix in EXPORT_FORMATS
+    textured = name in TEXTURED_RESULT_FILES
+    is_mesh = not textured and RESULT_FILES[name] == RESULT_MESH
+    is_export = not textured and suffix in EXPORT_FORMATS
     # The routes' names (and so their OpenAPI operation ids) are result_obj, result_glb,
-    # result_before, ...
-    route_name = f"result_{suffix}" if is_mesh or is_export else f"result_{stem}"
-    description = (MESH_DESCRIPTION if is_mesh else
+    # result_before, ..., result_texture_glb, ...
+    route_name = (f"result_texture_{suffix}" if textured else f"result_{suffix}"
+                  if is_mesh or is_export else f"result_{stem}")
+    description = (TEXTURED_DESCRIPTION if textured else MESH_DESCRIPTION if is_mesh else
                    EXPORT_DESCRIPTION.format(fmt=suffix.upper()) if is_export else "")
 
     def download(job_id: JobIdPath, request: Request, session: SessionDep,
@@ -114,5 +121,5 @@ def _add_result_route(name: str) -> None:
                          response_class=FileResponse)
 
 
-for _name in RESULT_FILES:
+for _name in [*RESULT_FILES, *TEXTURED_RESULT_FILES]:
     _add_result_route(_name)

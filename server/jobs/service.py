@@ -13,7 +13,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.core import cascade, lifecycle
-from server.core.errors import Conflict, Gone, Invalid, Unavailable, not_found
+from server.core.errors import Conflict, Gone, Invalid, NotFound, Unavailable, not_found
 from server.core.job_settings import check_job_memory, full_settings
 from server.core.models import Experiment, ExperimentJob, Job, JobLosses
 from server.core.prompt_tokens import check_prompts_fit
@@ -21,7 +21,7 @@ from server.core.rows import by_idempotency_key, commit_or_existing, get_job, ge
 from server.core.scene_files import PREDICTED_MISSING
 from server.core.schemas import JobStored, SceneStored
 from server.core.settings import Settings
-from server.core.storage import RESULT_FILES, Storage
+from server.core.storage import RESULT_FILES, TEXTURED_RESULT_FILES, Storage
 from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
 from server.jobs.schemas import JobCreate
 
@@ -147,7 +147,10 @@ def experiment_cells(session: Session, job_ids: list[str]) -> dict[str, list[dic
 
 
 def download_name(job_id: str, name: str) -> str:
-    """The file name a result downloads as: ``<job id>-<name>`` for every file."""
+    """The file name a result downloads as: ``<job id>-<name>``; the textured OBJ's files
+    (OBJ, MTL, PNG: each names the next) keep the names they were written with."""
+    if name in TEXTURED_RESULT_FILES and not name.endswith(".glb"):
+        return TEXTURED_RESULT_FILES[name]
     return f"{job_id}-{name}"
 
 
@@ -165,12 +168,15 @@ def get_run_clock(session: Session, job_id: str) -> dict[str, Any] | None:
 
 def result_key(storage: Storage, job: JobStored, name: str) -> str:
     """The storage key of one result file (``name`` as the API calls it) of a succeeded job."""
-    if name not in RESULT_FILES:
+    files = {**RESULT_FILES, **TEXTURED_RESULT_FILES}
+    if name not in files:
         raise not_found("result file", name)
     if job.status != "succeeded" or not job.result_dir:
         raise Conflict(f"job {job.id!r} is {job.status}; results exist once it succeeded")
-    key = storage.result_key(job.result_dir, RESULT_FILES[name])
+    key = storage.result_key(job.result_dir, files[name])
     if not storage.exists(key):
+        if name in TEXTURED_RESULT_FILES:
+            raise NotFound(f"job {job.id!r} has no {name}: its scene has no texture on UVs")
         raise missing_result(job, name)
     return key
 

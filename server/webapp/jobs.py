@@ -17,7 +17,7 @@ from server.core.errors import ServiceError
 from server.core.job_settings import DEFAULTS, SERVER_OWNED_SETTINGS
 from server.core.schemas import JobStored
 from server.core.settings import Settings
-from server.core.storage import RESULT_FILES
+from server.core.storage import RESULT_FILES, TEXTURED_RESULT_FILES
 from server.jobs import service as jobs
 from server.scenes import service as scenes
 from server.webapp import presenters
@@ -32,6 +32,12 @@ DOWNLOADS = {  # file name (one of RESULT_FILES) -> what the job page calls it
     "before.png": "Before (PNG)",
     "after.png": "After (PNG)",
     "report.json": "Run report (JSON)",
+}
+TEXTURED_DOWNLOADS = {  # offered when the job's scene has a texture on UVs
+    "texture.glb": "Styled texture on the scan's UVs (GLB, full texture detail)",
+    "texture.obj": "Styled texture (OBJ, with the MTL and PNG below)",
+    "texture.mtl": "Styled texture's material (MTL)",
+    "texture.png": "Styled texture (PNG, the input texture's size)",
 }
 
 
@@ -77,6 +83,11 @@ def _report(settings: Settings, job: JobStored) -> dict[str, Any] | None:
         return None
 
 
+def _stored(settings: Settings, job: JobStored, name: str) -> bool:
+    """Whether the succeeded job's result holds the file ``name`` (as the run wrote it)."""
+    return settings.storage.exists(settings.storage.result_key(job.result_dir, name))
+
+
 @router.get("/jobs/{job_id}", response_class=HTMLResponse)
 def job_page(job_id: str, request: Request, access: AccessDep, settings: SettingsDep,
              session: SessionDep) -> Response:
@@ -90,6 +101,10 @@ def job_page(job_id: str, request: Request, access: AccessDep, settings: Setting
         downloads = [{"name": n, "label": label, "url": f"/jobs/{job.id}/{n}",
                       "filename": jobs.download_name(job.id, n)}
                      for n, label in DOWNLOADS.items() if n in RESULT_FILES]
+        downloads += [{"name": n, "label": label, "url": f"/jobs/{job.id}/{n}",
+                       "filename": jobs.download_name(job.id, n)}
+                      for n, label in TEXTURED_DOWNLOADS.items()
+                      if _stored(settings, job, TEXTURED_RESULT_FILES[n])]
     config = {"job": job.id, "mesh": f"/scenes/{scene.id}/mesh.glb",
               "result": f"/jobs/{job.id}/result.glb" if job.status == "succeeded" else None,
               "progress": f"/app/jobs/progress.json?ids={job.id}",

@@ -245,6 +245,7 @@ def migrated_api(data_dir: Path, clip_dir: Path, db_url: str, broker_url: str, l
     proc, url = start_api(env, logs / "api.log", log_level)
     service = Service(url, TOKEN, data_dir, env, db_url)
     service.logs = logs
+    service.pid = proc.pid
     try:
         yield service
     finally:

@@ -96,8 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--formats", default="", metavar="glb,ply",
                     help="also write scene.glb / scene.ply (vertex colours, the input's frame)")
     st.add_argument("--bake-texture", action="store_true",
-                    help="also write scene_textured.glb: the colours baked into a texture on the "
-                         "input's UVs (or a new atlas)")
+                    help="also write scene_textured.glb: the vertex colours baked into a texture "
+                         "(on a new atlas for a scan without UVs; a textured scan's input UVs, "
+                         "blurred to its vertex spacing). A textured scan always gets "
+                         "styled_texture.glb/.obj, which keep its texture's detail")
     _add_settings_options(st)
 
     be = sub.add_parser("bench", help="time the reference and fast compute patterns",

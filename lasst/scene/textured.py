@@ -154,12 +154,26 @@ def _ply_referenced_files(p: Path, head: bytes, budget: LoadBudget) -> None:
     check_texels(sizes, budget, p.name)
 
 
-def _load_trimesh_scene(p: Path):
+def _lost_uvs(loaded) -> bool:
+    """Whether a mesh has a texture but no UVs (trimesh keeping an OBJ's vertex order drops
+    them when some vertex is on no face)."""
+    return any(getattr(g.visual, "kind", None) == "texture" and g.visual.uv is None
+               for g in loaded.geometry.values() if hasattr(g, "visual"))
+
+
+def _load_trimesh_scene(p: Path, warnings: list[str] | None = None):
     import trimesh
 
     try:
-        extra = {"maintain_order": True} if p.suffix.lower() == ".obj" else {}
-        return trimesh.load(str(p), force="scene", process=False, **extra)
+        if p.suffix.lower() == ".obj":
+            loaded = trimesh.load(str(p), force="scene", process=False, maintain_order=True)
+            if not _lost_uvs(loaded):
+                return loaded
+            if warnings is not None:
+                warnings.append(f"{p.name} has vertices on no face; its vertices are in the "
+                                "order trimesh merges them (a label file must come from "
+                                "lasst label on this file)")
+        return trimesh.load(str(p), force="scene", process=False)
     except SceneError:
         raise
     except Exception as e:  # noqa: BLE001 - trimesh raises many exception types
@@ -304,7 +318,8 @@ def load_textured_scene(p: Path, label_path: Path | None, up: str | None = None,
         _ply_referenced_files(p, head, budget)
     elif gltf:
         check_gltf(p, head, budget)
-    loaded = _load_trimesh_scene(p)
+    warnings: list[str] = []
+    loaded = _load_trimesh_scene(p, warnings)
     meshes = _meshes_in_file_order(loaded)
     if sum(len(m.faces) for m in meshes) == 0:
         n = sum(len(getattr(g, "vertices", ())) for g in loaded.geometry.values())
@@ -312,7 +327,6 @@ def load_textured_scene(p: Path, label_path: Path | None, up: str | None = None,
             raise SceneError(f"{p} has {n} vertices but no faces (a point cloud, not a mesh)")
         raise SceneError(f"{p} holds no triangle mesh (no geometry to style)")
     meshes = [m for m in meshes if len(m.faces)]
-    warnings: list[str] = []
     parts_v, parts_f, parts_c, parts_uv = [], [], [], []
     images: list[np.ndarray] = []
     offset = 0

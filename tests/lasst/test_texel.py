@@ -266,3 +266,20 @@ def test_a_4096_atlas_loads_under_the_default_budget(tmp_path):
     print(f"4096² atlas GLB of {path.stat().st_size / 2**20:.1f} MiB: peak growth {growth:.0f} MiB")
     assert result["shape"] == [4096, 4096, 3]
     assert growth < 400, growth
+
+
+def test_an_obj_with_a_vertex_on_no_face_keeps_its_uvs(tmp_path):
+    """A scanner's OBJ (the phone scan's export does this) lists a vertex no face uses: the
+    texture and its UVs still come through, with a warning about the vertex order."""
+    from PIL import Image
+
+    Image.fromarray(np.random.default_rng(0).integers(0, 256, (16, 16, 3), dtype=np.uint8)
+                    ).save(tmp_path / "t.png")
+    (tmp_path / "m.mtl").write_text("newmtl a\nKd 1 1 1\nmap_Kd t.png\n")
+    (tmp_path / "s.obj").write_text(
+        "mtllib m.mtl\nusemtl a\nv 0 0 0\nv 5 5 5\nv 1 0 0\nv 0 1 0\nv 1 1 0\n"
+        "vt 0 0\nvt 0.5 0.5\nvt 1 0\nvt 0 1\nvt 1 1\nf 1/1 3/3 4/4\nf 3/3 5/5 4/4\n")
+    scene = load_scene(tmp_path / "s.obj")
+    assert scene.texture is not None and scene.texture.image.shape == (16, 16, 3)
+    assert len(scene.texture.uv) == scene.n_vertices
+    assert any("vertices on no face" in w for w in scene.warnings)

@@ -73,7 +73,7 @@ def uv_texel_hits(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int],
                   which: np.ndarray | None = None) -> TexelHits:
     """The texels of an ``size = (H, W)`` image whose centres lie in the UV triangles of
     ``faces[which]`` (all faces when None). A face whose UVs leave [0, 1] is moved by whole
-    tiles to the tile of its first corner (glTF's REPEAT wrap); a texel on two faces appears
+    tiles to the tile of its centroid (glTF's REPEAT wrap); a texel on two faces appears
     twice (overlapping charts, shared edges)."""
     h, w = int(size[0]), int(size[1])
     if h < 1 or w < 1:
@@ -81,7 +81,7 @@ def uv_texel_hits(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int],
     idx = np.arange(len(faces)) if which is None else np.flatnonzero(which) \
         if np.asarray(which).dtype == bool else np.asarray(which, dtype=np.int64)
     tri = np.asarray(uv, dtype=np.float64)[np.asarray(faces)[idx]]          # (F, 3, 2)
-    tri = tri - np.floor(tri[:, :1, :])
+    tri = tri - np.floor(tri.mean(axis=1, keepdims=True))
     px = tri[..., 0] * w - 0.5
     py = (1.0 - tri[..., 1]) * h - 0.5
     c0 = np.clip(np.ceil(px.min(axis=1) - _INSIDE_EPS), 0, w).astype(np.int64)
@@ -234,7 +234,7 @@ def _faces_near(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int], which:
     table = grid.cumsum(0).cumsum(1)
     others = np.flatnonzero(~which)
     tri = np.asarray(uv, np.float64)[faces[others]]
-    tri = tri - np.floor(tri[:, :1, :])
+    tri = tri - np.floor(tri.mean(axis=1, keepdims=True))
     px, py = tri[..., 0] * w - 0.5, (1.0 - tri[..., 1]) * h - 0.5
     c0 = np.clip((px.min(1) - reach) // cell + 1, 0, gw + 1).astype(np.int64)
     c1 = np.clip((px.max(1) + reach) // cell + 1, 0, gw + 1).astype(np.int64)

@@ -283,3 +283,14 @@ def test_an_obj_with_a_vertex_on_no_face_keeps_its_uvs(tmp_path):
     assert scene.texture is not None and scene.texture.image.shape == (16, 16, 3)
     assert len(scene.texture.uv) == scene.n_vertices
     assert any("vertices on no face" in w for w in scene.warnings)
+
+
+def test_a_face_on_the_atlas_edge_keeps_its_texels():
+    """UVs of exactly 1.0 (a chart on the atlas's right or top edge) stay in this tile; UVs a
+    whole tile away (REPEAT) land on the same texels."""
+    faces = np.array([[0, 1, 2]])
+    uv = np.array([[1.0, 1.0], [0.5, 0.5], [1.0, 0.5]])
+    hits = uv_texel_hits(uv, faces, (8, 8))
+    assert len(hits) == 10
+    moved = uv_texel_hits(uv + [2.0, -1.0], faces, (8, 8))
+    assert sorted(zip(moved.rows, moved.cols)) == sorted(zip(hits.rows, hits.cols))

@@ -36,7 +36,8 @@ fingerprint() {
 }
 npm_packages_present() {
     "$PY" -c 'import json, os, sys
-deps = json.load(open("package.json")).get("dependencies", {})
+pkg = json.load(open("package.json"))
+deps = {**pkg.get("dependencies", {}), **pkg.get("devDependencies", {})}
 sys.exit(0 if all(os.path.isfile(os.path.join("node_modules", n, "package.json")) for n in deps) else 1)' 2>/dev/null
 }
 if [ "${1:-}" = "--fingerprint" ]; then fingerprint; exit 0; fi
@@ -96,7 +97,7 @@ fi
 "$PY" -m pip install --disable-pip-version-check -e ".[$EXTRAS]"
 
 # A node_modules that is a symlink is another checkout's: npm ci would empty it, so leave it.
-echo "setup: [4/4] npm packages of package-lock.json (three, swagger-ui-dist, redoc)"
+echo "setup: [4/4] npm packages of package-lock.json (three, swagger-ui-dist, redoc; gltf-validator for the tests)"
 if [ -f package-lock.json ] && [ ! -L node_modules ]; then
     if ! npm_packages_present || [ package-lock.json -nt node_modules/.package-lock.json ]; then
         npm ci --no-audit --no-fund

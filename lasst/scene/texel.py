@@ -34,10 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from lasst.atomic import atomic_open
+from lasst.output_files import TEXTURED_FILES
 
-#: The textured outputs of a run on a textured scan (the GLB, and the OBJ with its MTL and PNG).
-TEXTURED_FILES = {"glb": "styled_texture.glb", "obj": "styled_texture.obj",
-                  "mtl": "styled_texture.mtl", "png": "styled_texture.png"}
 #: Texel candidates tested per band (about 100 bytes each while tested).
 _BAND_TEXELS = 1 << 21
 _INSIDE_EPS = 1e-9

@@ -9,6 +9,10 @@ BEFORE_IMAGE = "before.png"
 AFTER_IMAGE = "after.png"
 #: Every run writes these.
 OUTPUT_FILES = (MESH_FILE, BEFORE_IMAGE, AFTER_IMAGE, REPORT_FILE)
+#: A textured scan's run also writes its styled texture on its UVs (``lasst.scene.texel``): as
+#: GLB, and as OBJ + MTL + PNG, which name each other by these names.
+TEXTURED_FILES = {"glb": "styled_texture.glb", "obj": "styled_texture.obj",
+                  "mtl": "styled_texture.mtl", "png": "styled_texture.png"}
 #: The stylised mesh in each format ``lasst.scene.export.write_result_files`` writes.
 MESH_FORMATS = {"obj": MESH_FILE, "glb": "scene.glb", "ply": "scene.ply"}
 

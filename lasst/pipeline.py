@@ -22,7 +22,7 @@ import torch
 
 from .clip import ClipGuide
 from .optimize import CategoryRun, mlp_uses_bf16, run_targets
-from .outputs import OUTPUT_FILES, write_outputs
+from .outputs import OUTPUT_FILES, write_outputs, write_textured_outputs
 from .prompts import PromptSpec, resolve_prompts
 from .report import CategoryReport, RunReport
 from .result import StylizeResult
@@ -108,13 +108,19 @@ def _stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings:
     initial = colors
     in_turn = settings.category_mode == "in_turn"
     reports = []
+    texture, run_class = None, CategoryRun
+    if settings.color_space == "texture":
+        from .texel_style import TexelCategoryRun, check_textured
+
+        check_textured(scene)
+        texture, run_class = scene.texture.image, TexelCategoryRun
     for index, target in enumerate(targets):
         # categories run one after the other even when independent: on a CPU torch already
         # uses every core for one (docs/speed.md, "Independent categories")
         if settings.sampling == "lasst":
             phase("searching views", index, len(targets), target.name)
-        run = CategoryRun(session, colors if in_turn else initial, target, index,
-                          len(targets), log)
+        run = run_class(session, colors if in_turn else initial, target, index,
+                        len(targets), log)
         try:
             phase("optimising", index, len(targets), target.name)
             for it in range(settings.iterations):
@@ -127,6 +133,8 @@ def _stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings:
                         regularization=losses.get("regularization")))
                 checkpoint(f"'{target.name}' at iteration {it + 1}")
             final, report = run.finish()
+            if texture is not None:
+                texture = run.apply_to(texture)
             if in_turn:
                 colors = final
             else:
@@ -139,7 +147,8 @@ def _stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings:
     return StylizeResult(scene, colors.cpu().numpy().astype(np.float32), reports, settings,
                          clip.model_id, clip.precision, str(session.device),
                          list(scene.warnings),
-                         "bfloat16" if mlp_uses_bf16(settings, session.device) else "float32")
+                         "bfloat16" if mlp_uses_bf16(settings, session.device) else "float32",
+                         texture)
 
 
 def _give_default_modes(directory: Path) -> None:
@@ -200,6 +209,8 @@ def _run_to_directory(scene: Scene, specs: list[PromptSpec], settings: StylizeSe
         formats_left = [f for f in extra if f != "obj"]
         extra_files = [p.name for p in write_result_files(
             tmp, result.scene, result.colors, formats_left)]
+        # a textured scan also gets its styled texture, with the input texture's detail
+        extra_files += [p.name for p in write_textured_outputs(result, tmp)]
         if bake_texture:
             checkpoint("baking")
             phase("baking")

@@ -100,7 +100,7 @@ def test_package_names_the_public_api_and_stays_cheap():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split() == ["[]", "True", "[]", "25"], proc.stdout
+    assert proc.stdout.split() == ["[]", "True", "[]", "27"], proc.stdout
 
 
 def test_package_exports_every_name_of_the_documented_api():

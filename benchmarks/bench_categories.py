@@ -28,7 +28,7 @@ def _one(clip_dir: str, categories: list[str], iterations: int, threads: int) ->
     from lasst.clip import load_clip
     from lasst.pipeline import stylize
     from lasst.settings import StylizeSettings
-    from lasst.synthetic import make_room
+    from lasst.testing.synthetic import make_room
 
     settings = StylizeSettings(iterations=iterations, threads=threads, score_views=2,
                                ratio_min=0.02)

@@ -21,7 +21,7 @@ from pathlib import Path
 from lasst.bench import run_bench
 from lasst.prompts import resolve_prompts
 from lasst.settings import StylizeSettings
-from lasst.synthetic import make_open_room, make_room
+from lasst.testing.synthetic import make_open_room, make_room
 from lasst.testing import save_tiny_clip, save_vit_b32_sized_clip
 
 CACHE = Path.home() / ".cache" / "lasst" / "bench"

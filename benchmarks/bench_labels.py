@@ -3,7 +3,7 @@
 Scores `lasst label`'s geometry step (`lasst.labeling.label_scene`, labels withheld) on every
 labelled scan it is given, ScanNet folders holding `<scene>_vh_clean_2.ply` and its
 `.labels.ply` (default: `../shared/scans/scene0470_00` beside the repository), and on the
-synthetic scan variants (`lasst.synthetic_scans`, the hard cases of real scans as options), and
+synthetic scan variants (`lasst.testing.synthetic_scans`, the hard cases of real scans as options), and
 prints a table; `--json` writes the figures too.
 
     python benchmarks/bench_labels.py --json benchmarks/results/labels.json
@@ -27,7 +27,7 @@ from lasst.bench import cpu_name
 from lasst.labeling import label_scene
 from lasst.labeling.scores import STRUCTURE_CLASSES, class_scores, scannet_mesh, scannet_truth
 from lasst.scene import Scene, load_scene
-from lasst.synthetic_scans import make_scan_room
+from lasst.testing.synthetic_scans import make_scan_room
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_SCANS = (REPO.parent / "shared" / "scans" / "scene0470_00",)

@@ -11,7 +11,7 @@ size and the system libraries it loads; the casts run in that environment on the
 - embreex (trimesh's Embree binding), recast as above;
 - warp-lang, one kernel per ray that loops `mesh_query_ray` past back faces (CPU device here).
 
-Scene: `lasst.synthetic.make_room(target_vertices=90000)` with walls and floor made single-sided
+Scene: `lasst.testing.synthetic.make_room(target_vertices=90000)` with walls and floor made single-sided
 (only the faces looking into the room kept), as real scans are, normalised into the unit ball;
 cameras as LASST's: upper hemisphere at distance 1 (often outside the walls), looking at the centre.
 Loads: 5 jittered views at 224x224 (one iteration), and the view search's rounds of 100
@@ -221,7 +221,7 @@ def worker(data_path: Path, strategies: list[str], out_path: Path) -> None:
 def single_sided_room(target_vertices: int, seed: int):
     """make_room with walls and floor reduced to the faces that look into the room, about
     `target_vertices` vertices after the cut."""
-    from lasst.synthetic import make_room
+    from lasst.testing.synthetic import make_room
     scene = make_room(seed=seed, target_vertices=target_vertices)
     kept = len(_cut(scene)[0])
     scene = make_room(seed=seed, target_vertices=int(target_vertices * target_vertices / kept))

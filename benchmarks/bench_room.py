@@ -24,7 +24,7 @@ from lasst.bench import cpu_name
 from lasst.clip import load_clip
 from lasst.pipeline import stylize
 from lasst.prompts import resolve_prompts
-from lasst.synthetic import make_room
+from lasst.testing.synthetic import make_room
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_iteration import (_model, add_run_options,  # noqa: E402  (shared with that benchmark)

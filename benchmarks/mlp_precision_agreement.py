@@ -26,7 +26,7 @@ from lasst.clip import load_clip
 from lasst.pipeline import stylize
 from lasst.prompts import resolve_prompts
 from lasst.settings import StylizeSettings
-from lasst.synthetic import make_room
+from lasst.testing.synthetic import make_room
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_iteration import _model  # noqa: E402  (the same cached models as the benchmark)

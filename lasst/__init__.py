@@ -26,7 +26,7 @@ _PUBLIC = {
     "stylize": "lasst.pipeline", "StylizeResult": "lasst.pipeline",
     "ProgressEvent": "lasst.pipeline", "Cancelled": "lasst.pipeline",
     "run_to_directory": "lasst.pipeline", "OUTPUT_FILES": "lasst.pipeline",
-    "make_room": "lasst.synthetic", "write_scannet_pair": "lasst.synthetic",
+    "make_room": "lasst.testing.synthetic", "write_scannet_pair": "lasst.testing.synthetic",
     "save_tiny_clip": "lasst.testing",
 }
 

@@ -1,6 +1,6 @@
 import pytest
 
-from lasst.synthetic import make_room
+from lasst.testing.synthetic import make_room
 from lasst.testing import save_tiny_clip
 
 

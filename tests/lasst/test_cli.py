@@ -11,7 +11,7 @@ import pytest
 
 from lasst.cli import build_parser
 from lasst.scene import load_scene, read_obj
-from lasst.synthetic import (make_open_room, make_room, write_obj_with_labels,
+from lasst.testing.synthetic import (make_open_room, make_room, write_obj_with_labels,
                              write_scannet_pair, write_single_ply)
 
 QUICK = ["--iterations", "2", "--image-size", "64", "--max-views", "8", "--search-candidates",

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lasst.synthetic import make_room, write_scannet_pair, write_scenenn
+from lasst.testing.synthetic import make_room, write_scannet_pair, write_scenenn
 
 # tiny and fast: the point is the bookkeeping, not the styling. ratio_max: with mask=none the
 # whole room is the target, and in these small rooms it fills most of every candidate view

@@ -11,7 +11,7 @@ from lasst.scene import load_scene
 from lasst.scene.export import (BAKED_FILE, bake_colors, check_formats, write_baked_glb,
                                 write_result_files)
 from lasst.scene.textured import sample_texture
-from lasst.synthetic_scans import make_scan_room, write_scan_glb, write_scan_ply
+from lasst.testing.synthetic_scans import make_scan_room, write_scan_glb, write_scan_ply
 from lasst.testing import save_tiny_clipseg
 
 

@@ -15,7 +15,7 @@ from lasst.prompts import resolve_prompts
 from lasst.render import RenderContext, look_at_rays
 from lasst.session import RunSession
 from lasst.settings import StylizeSettings
-from lasst.synthetic import make_open_room
+from lasst.testing.synthetic import make_open_room
 from lasst.vcdn import VCDN, progressive_band_weights
 from lasst.views import released_search
 

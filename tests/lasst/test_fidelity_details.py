@@ -15,7 +15,7 @@ from lasst.prompts import resolve_prompts
 from lasst.render import RenderContext, camera_rotations, rasterize
 from lasst.session import RunSession, normalize_vertices
 from lasst.settings import StylizeSettings
-from lasst.synthetic import make_open_room
+from lasst.testing.synthetic import make_open_room
 from lasst.vcdn import progressive_band_weights
 from lasst.views import (ViewSet, candidate_fov, jittered_lasst_cameras, released_search,
                          text2mesh_cameras)

@@ -15,7 +15,7 @@ from lasst.labeling.objects import (decide_labels, fuse_view_scores, labelling_c
 from lasst.labeling.segmenter import load_segmenter
 from lasst.labeling.structure import label_structure
 from lasst.scene import load_scene
-from lasst.synthetic_scans import make_scan_room, write_scan_glb, write_scan_obj, write_scan_ply
+from lasst.testing.synthetic_scans import make_scan_room, write_scan_glb, write_scan_obj, write_scan_ply
 from lasst.testing import save_tiny_clipseg
 
 

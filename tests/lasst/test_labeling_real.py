@@ -13,7 +13,7 @@ from lasst.labeling import confidence_path, label_scene, read_confidence, read_s
 from lasst.labeling.scores import class_scores, scannet_truth
 from lasst.labeling.structure import label_structure
 from lasst.scene import Scene, load_scene
-from lasst.synthetic_scans import make_scan_room, write_scan_ply
+from lasst.testing.synthetic_scans import make_scan_room, write_scan_ply
 
 SCANS = Path(__file__).resolve().parents[2].parent / "shared" / "scans"
 SCENE0470 = SCANS / "scene0470_00" / "scene0470_00_vh_clean_2.ply"

@@ -10,7 +10,7 @@ import pytest
 from lasst.cli import main
 from lasst.prompts import PromptError, resolve_prompts
 from lasst.scene import load_scene
-from lasst.synthetic_scans import make_scan_room, write_scan_ply
+from lasst.testing.synthetic_scans import make_scan_room, write_scan_ply
 
 
 def test_whole_room_prompts_need_no_categories():

@@ -11,9 +11,9 @@ def test_library_imports_no_service_package():
     code = (
         "import sys\n"
         "import lasst, lasst.scene, lasst.categories, lasst.settings, lasst.render, lasst.views,"
-        " lasst.vcdn, lasst.losses, lasst.clip, lasst.pipeline, lasst.synthetic, lasst.testing,"
+        " lasst.vcdn, lasst.losses, lasst.clip, lasst.pipeline, lasst.testing.synthetic, lasst.testing,"
         " lasst.cli, lasst.bench, lasst.prompts, lasst.report, lasst.gravity,"
-        " lasst.synthetic_scans, lasst.synthetic_layouts, lasst.scene.textured, lasst.scene.export,"
+        " lasst.testing.synthetic_scans, lasst.testing.synthetic_layouts, lasst.scene.textured, lasst.scene.export,"
         " lasst.labeling, lasst.labeling.command, lasst.labeling.objects,"
         " lasst.labeling.segmenter, lasst.labeling.structure,"
         " lasst.experiments, lasst.experiments.cli, lasst.experiments.local,"

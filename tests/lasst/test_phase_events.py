@@ -19,7 +19,7 @@ def test_bake_texture_says_so_before_it_starts(tiny_clip, tmp_path):
     from lasst.pipeline import run_to_directory
     from lasst.scene.export import BAKED_FILE
     from lasst.settings import StylizeSettings
-    from lasst.synthetic import make_room
+    from lasst.testing.synthetic import make_room
 
     room = make_room(seed=2, target_vertices=1500)
     events: list[tuple[str, str]] = []

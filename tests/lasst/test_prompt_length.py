@@ -19,7 +19,7 @@ from lasst.prompts import (CLIP_CONTEXT_TOKENS, PromptTooLongError, check_prompt
                            clip_texts, estimated_counter, guide_counter,
                            load_token_counter, min_clip_tokens)
 from lasst.settings import StylizeSettings
-from lasst.synthetic import make_room, write_scannet_pair
+from lasst.testing.synthetic import make_room, write_scannet_pair
 from lasst.testing import _CORPUS, LONG_PROMPT
 
 TEMPLATE = "a room with {}"

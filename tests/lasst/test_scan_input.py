@@ -8,7 +8,7 @@ import pytest
 from lasst.gravity import detect_up_axis, rotation_to_z_up
 from lasst.scene import SceneError, load_scene
 from lasst.scene.textured import linear_to_srgb, sample_texture, srgb_to_linear
-from lasst.synthetic_scans import make_scan_room, write_scan_glb, write_scan_obj, write_scan_ply
+from lasst.testing.synthetic_scans import make_scan_room, write_scan_glb, write_scan_obj, write_scan_ply
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from lasst.scene import (
     read_obj_colors,
     write_obj,
 )
-from lasst.synthetic import (
+from lasst.testing.synthetic import (
     make_room,
     write_authors_layout,
     write_obj_with_labels,

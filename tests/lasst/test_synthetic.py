@@ -3,7 +3,7 @@ import pytest
 from plyfile import PlyData
 
 from lasst.scene import Scene, load_scene
-from lasst.synthetic import (
+from lasst.testing.synthetic import (
     connected_components,
     label_palette,
     make_room,
@@ -167,10 +167,10 @@ def test_label_palette():
 
 
 def test_every_name_lasst_synthetic_exported_before_the_split_is_still_there():
-    """The layout writers moved to lasst.synthetic_layouts; lasst.synthetic re-exports them, so
-    ``from lasst.synthetic import make_room, write_scannet_pair`` and the rest keep working."""
-    import lasst.synthetic as synthetic
-    import lasst.synthetic_layouts as layouts
+    """The layout writers moved to lasst.testing.synthetic_layouts; lasst.testing.synthetic re-exports them, so
+    ``from lasst.testing.synthetic import make_room, write_scannet_pair`` and the rest keep working."""
+    import lasst.testing.synthetic as synthetic
+    import lasst.testing.synthetic_layouts as layouts
 
     before = {"make_room", "make_open_room", "label_palette", "write_scannet_pair",
               "write_authors_layout", "write_single_ply", "write_obj_with_labels",

@@ -73,14 +73,14 @@ def worker_factory(pg_service, tmp_path):
 
 @pytest.fixture(scope="session")
 def room():
-    from lasst.synthetic import make_room
+    from lasst.testing.synthetic import make_room
 
     return make_room(seed=3, target_vertices=1500)
 
 
 @pytest.fixture(scope="session")
 def scannet_pair(room, tmp_path_factory):
-    from lasst.synthetic import write_scannet_pair
+    from lasst.testing.synthetic import write_scannet_pair
 
     return write_scannet_pair(room, tmp_path_factory.mktemp("scannet"), "scene0001_00")
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lasst.synthetic import make_room, write_scannet_pair, write_scenenn
+from lasst.testing.synthetic import make_room, write_scannet_pair, write_scenenn
 
 # ratio_max: with mask=none the whole room is the target, and in these small rooms it fills most
 # of every candidate view

@@ -19,7 +19,7 @@ SCENE0470 = SCANS / "scene0470_00" / "scene0470_00_vh_clean_2.ply"
 @pytest.fixture(scope="module")
 def unlabelled_scan(tmp_path_factory):
     """A scan-like room with the hard cases of real scans, as a user names their file."""
-    from lasst.synthetic_scans import make_scan_room, write_scan_ply
+    from lasst.testing.synthetic_scans import make_scan_room, write_scan_ply
 
     room = make_scan_room(seed=3, noise=0.008, warp=0.08, doorway=True, wardrobe=True)
     path = write_scan_ply(room, tmp_path_factory.mktemp("scan") / "Living Room 2.ply",

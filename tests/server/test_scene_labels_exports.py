@@ -1,7 +1,7 @@
 """``labels=auto`` on ``POST /scenes`` and the result mesh in every format, on the real service
 (uvicorn on PostgreSQL + Redis, a Celery worker process).
 
-The rooms are phone-scan-like (:mod:`lasst.synthetic_scans`): single-sided walls, floor and
+The rooms are phone-scan-like (:mod:`lasst.testing.synthetic_scans`): single-sided walls, floor and
 ceiling, furniture open at the bottom, a picture a few centimetres in front of a wall, no labels
 in the file; one is stored z-up, one y-up.
 """
@@ -24,14 +24,14 @@ def _iou(pred: np.ndarray, gt: np.ndarray, label: int) -> float:
 
 @pytest.fixture(scope="module")
 def scan_room():
-    from lasst.synthetic_scans import make_scan_room
+    from lasst.testing.synthetic_scans import make_scan_room
 
     return make_scan_room(seed=2, step=0.25)
 
 
 @pytest.fixture(scope="module")
 def scan_files(scan_room, tmp_path_factory):
-    from lasst.synthetic_scans import write_scan_ply
+    from lasst.testing.synthetic_scans import write_scan_ply
 
     d = tmp_path_factory.mktemp("scans")
     return {up: write_scan_ply(scan_room, d / f"phone_scan_{up[-1]}up.ply", up=up, textured=False)
@@ -77,7 +77,7 @@ def test_labels_auto_predicts_structure_and_records_how(pg_service, scan_room, s
 def test_labels_auto_on_a_textured_yup_glb(pg_service, scan_room, tmp_path):
     """A phone scan as scanner apps export it: GLB, y-up, textured, several meshes under node
     transforms, no labels."""
-    from lasst.synthetic_scans import write_scan_glb
+    from lasst.testing.synthetic_scans import write_scan_glb
 
     glb = write_scan_glb(scan_room, tmp_path / "scan.glb", up="+y")
     files = {"mesh": ("scan", glb.read_bytes(), "model/gltf-binary")}  # no suffix: by content
@@ -114,7 +114,7 @@ def test_structure_labelling_does_not_load_torch():
     """The API process labels during the upload, and must not load torch."""
     code = ("import sys\n"
             "from lasst.labeling import label_scene\n"
-            "from lasst.synthetic import make_room\n"
+            "from lasst.testing.synthetic import make_room\n"
             "label_scene(make_room(seed=1))\n"
             "print('torch' in sys.modules)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

@@ -40,7 +40,7 @@ def _world_vertices(data: bytes) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def phone_scan(tmp_path_factory):
-    from lasst.synthetic_scans import make_scan_room, write_scan_glb
+    from lasst.testing.synthetic_scans import make_scan_room, write_scan_glb
 
     room = make_scan_room(seed=6, step=0.25, noise=0.004)
     return room, write_scan_glb(room, tmp_path_factory.mktemp("scan") / "scan.glb", up="+y")

@@ -30,7 +30,7 @@ class World:
 
     def scene(self, dataset: str = "scannet", seed: int = 0):
         from lasst.scene import write_obj
-        from lasst.synthetic import make_room
+        from lasst.testing.synthetic import make_room
         from server.core.models import Scene
 
         room = self.rooms.get(seed)

@@ -167,7 +167,7 @@ def test_study_pages_at_both_sizes(world, server, tmp_path, device):  # noqa: F8
 def _many_category_room(tmp_path: Path) -> tuple[Path, Path, int]:
     """A synthetic ScanNet-layout room whose walls and floor are cut into more categories: 15
     in all, bag among them with a few dozen vertices."""
-    from lasst.synthetic import make_room, write_scannet_pair
+    from lasst.testing.synthetic import make_room, write_scannet_pair
 
     room = make_room(seed=3, target_vertices=3000)
     labels = room.labels.copy()

@@ -58,7 +58,7 @@ def webapp_service(webapp_pg_schema, webapp_redis, webapp_clip, tmp_path_factory
 @pytest.fixture(scope="session")
 def small_room(tmp_path_factory):
     """A small synthetic ScanNet-layout room (mesh + labels PLY)."""
-    from lasst.synthetic import make_room, write_scannet_pair
+    from lasst.testing.synthetic import make_room, write_scannet_pair
 
     room = make_room(seed=5, target_vertices=1500)
     mesh, labels = write_scannet_pair(room, tmp_path_factory.mktemp("room"), "scene0101_00")

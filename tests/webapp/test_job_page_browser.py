@@ -28,7 +28,7 @@ PROMPTS = {"floor": "a wooden floor", "picture": "a gold framed painting"}
 
 @pytest.fixture(scope="module")
 def scan_like_room(tmp_path_factory):
-    from lasst.synthetic import make_room, write_scannet_pair
+    from lasst.testing.synthetic import make_room, write_scannet_pair
 
     room = make_room(seed=7, target_vertices=12000)
     mesh, labels = write_scannet_pair(room, tmp_path_factory.mktemp("room"), "scene0102_00")

@@ -236,7 +236,7 @@ def test_forms_work_without_javascript(webapp_service, small_room):
 def test_plain_form_upload_predicts_labels(webapp_service, tmp_path):
     """An unlabelled scan with "Labels come from: a prediction"; the empty file input a plain
     form sends is ignored, and the scene page says how the labels were made."""
-    from lasst.synthetic_scans import make_scan_room, write_scan_ply
+    from lasst.testing.synthetic_scans import make_scan_room, write_scan_ply
 
     mesh = write_scan_ply(make_scan_room(seed=4), tmp_path / "my_scan.ply", textured=False)
     c = sign_in(webapp_service.base_url)

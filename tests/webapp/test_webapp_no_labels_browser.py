@@ -1,6 +1,6 @@
 """A scan without labels, through the web app alone, in headless Chromium on the real service.
 
-The scan (``lasst.synthetic_scans``, vertex colours) carries real scans' hard cases: a floor
+The scan (``lasst.testing.synthetic_scans``, vertex colours) carries real scans' hard cases: a floor
 warped by 7 cm, scanner noise, a doorway onto a corridor scanned beyond it and a wardrobe flush
 against a wall. It is uploaded with no labels file: the form suggests predicting floor, walls and
 ceiling, the scene page shows the predicted classes and their confidence in 3D and says how they
@@ -23,7 +23,7 @@ pytestmark = pytest.mark.browser
 
 @pytest.fixture(scope="module")
 def unlabelled_scan(tmp_path_factory):
-    from lasst.synthetic_scans import make_scan_room, write_scan_ply
+    from lasst.testing.synthetic_scans import make_scan_room, write_scan_ply
 
     room = make_scan_room(seed=3, step=0.25, noise=0.01, warp=0.07, doorway=True,
                           wardrobe=True)

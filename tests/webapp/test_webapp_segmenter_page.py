@@ -24,7 +24,7 @@ def segmenter_service(webapp_redis, webapp_clip, tmp_path_factory):
 
 
 def test_a_configured_segmenter_is_named_with_its_command(segmenter_service, tmp_path):
-    from lasst.synthetic_scans import make_scan_room, write_scan_ply
+    from lasst.testing.synthetic_scans import make_scan_room, write_scan_ply
 
     mesh = write_scan_ply(make_scan_room(seed=4, step=0.3, doorway=True), tmp_path / "flat.ply",
                           textured=False)

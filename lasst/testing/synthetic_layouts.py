@@ -1,6 +1,6 @@
 """Writers of every scene layout :func:`lasst.scene.load_scene` reads, for round-trip tests.
 
-Each one writes a :class:`~lasst.scene.Scene` (for instance a room of :mod:`lasst.synthetic`) in
+Each one writes a :class:`~lasst.scene.Scene` (for instance a room of :mod:`lasst.testing.synthetic`) in
 a layout of docs/method.md "File layouts", so every loader path can be tested:
 
 - :func:`write_scannet_pair`: ScanNet v2 ``_vh_clean_2.ply`` + ``_vh_clean_2.labels.ply``;

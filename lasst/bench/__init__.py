@@ -34,15 +34,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from .atomic import write_json
-from .clip import ClipGuide, load_clip
-from .optimize import CategoryRun, run_targets
-from .prompts import PromptSpec
-from .render import rasterize_hits
-from .scene import Scene
-from .session import RunSession, configure_threads
-from .settings import StylizeSettings
-from .vcdn import VCDN, stylized_colors
+from ..atomic import write_json
+from ..clip import ClipGuide, load_clip
+from ..optimize import CategoryRun, run_targets
+from ..prompts import PromptSpec
+from ..render import rasterize_hits
+from ..scene import Scene
+from ..session import RunSession, configure_threads
+from ..settings import StylizeSettings
+from ..vcdn import VCDN, stylized_colors
 
 MODES = ("reference", "fast", "culling")
 

@@ -7,8 +7,8 @@ vertex. Every box has its own vertices, so each vertex's label is unambiguous.
 sheets of triangles facing into the room (no thickness, no outside), open at the top.
 
 The writers of every layout (:func:`write_scannet_pair`, :func:`write_scenenn`, ...) live in
-:mod:`lasst.synthetic_layouts` and are importable from here too, so a test writes
-``from lasst.synthetic import make_room, write_scannet_pair``.
+:mod:`lasst.testing.synthetic_layouts` and are importable from here too, so a test writes
+``from lasst.testing.synthetic import make_room, write_scannet_pair``.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lasst.scene import Scene
-from lasst.synthetic_layouts import __all__ as _LAYOUT_NAMES
-from lasst.synthetic_layouts import (
+from lasst.testing.synthetic_layouts import __all__ as _LAYOUT_NAMES
+from lasst.testing.synthetic_layouts import (
     connected_components,
     label_palette,
     write_authors_layout,

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .output_files import AFTER_IMAGE, BEFORE_IMAGE, MESH_FILE
+from .output_files import OUTPUT_FILES  # noqa: F401  (lasst.pipeline re-exports it)
 from .render import RenderContext, grid_image, interpolate, rasterize_hits
-from .output_files import AFTER_IMAGE, BEFORE_IMAGE, MESH_FILE, OUTPUT_FILES
 from .report import REPORT_FILE, RunReport
 from .result import StylizeResult
 from .scene import Scene, write_obj

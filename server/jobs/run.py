@@ -32,7 +32,7 @@ from server.core.errors import ServiceError
 from server.core.rows import get_scene
 from server.core.scene_files import load_scene_for_job
 from server.core.settings import Settings, get_settings
-from server.core.storage import EXPORT_FORMATS, RESULT_FILES, Storage
+from server.core.storage import EXPORT_FORMATS
 from server.jobs import lifecycle
 from server.jobs.job_settings import check_job_memory
 from server.jobs.progress import LossHistory, RunClock

@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 
 from server.core.db import utcnow
 from server.core.errors import Conflict, Gone, Invalid, TooLarge
-from server.core.models import DATASETS, Job, Scene
+from server.core.models import DATASETS, Scene
 from server.core.rows import get_scene, page
 from server.core.scene_files import category_counts, load_scene_files
 from server.core.schemas import SceneStored

@@ -17,6 +17,7 @@ from server.core.errors import ServiceError
 from server.core.http import validation_sentence
 from server.core.models import TERMINAL_STATUSES
 from server.core.settings import Settings
+from server.deletion import cascade as deletes
 from server.experiments import service as experiments
 from server.experiments.estimate import estimate_experiment
 from server.experiments.schemas import ExperimentCreate
@@ -289,5 +290,5 @@ async def experiment_cancel(experiment_id: str, access: AccessDep,
 async def experiment_delete(experiment_id: str, access: AccessDep, settings: SettingsDep,
                             session: SessionDep) -> Response:
     """The "Delete" button: ``DELETE /experiments/{id}`` (a study showing a job: error page)."""
-    return await button(access, lambda _: "/app/experiments", experiments.delete_experiment,
+    return await button(access, lambda _: "/app/experiments", deletes.delete_experiment,
                         session, settings.storage, experiment_id)

@@ -17,7 +17,8 @@ _PUBLIC = {
     "NYU40": "lasst.categories", "resolve_category": "lasst.categories",
     "Scene": "lasst.scene", "SceneError": "lasst.scene", "load_scene": "lasst.scene",
     "load_labels": "lasst.scene", "read_obj": "lasst.scene", "write_obj": "lasst.scene",
-    "StylizeSettings": "lasst.settings",
+    "StylizeSettings": "lasst.settings", "MethodSettings": "lasst.settings",
+    "RunSettings": "lasst.settings",
     "load_clip": "lasst.clip", "ModelUnavailableError": "lasst.clip",
     "resolve_prompts": "lasst.prompts", "PromptError": "lasst.prompts",
     "PromptSpec": "lasst.prompts",
@@ -25,7 +26,7 @@ _PUBLIC = {
     "stylize": "lasst.pipeline", "StylizeResult": "lasst.pipeline",
     "ProgressEvent": "lasst.pipeline", "Cancelled": "lasst.pipeline",
     "run_to_directory": "lasst.pipeline", "OUTPUT_FILES": "lasst.pipeline",
-    "make_room": "lasst.synthetic", "write_scannet_pair": "lasst.synthetic",
+    "make_room": "lasst.testing.synthetic", "write_scannet_pair": "lasst.testing.synthetic",
     "save_tiny_clip": "lasst.testing",
 }
 

@@ -16,8 +16,8 @@ from lasst.scene.export import bake_colors, parse_glb
 from lasst.scene.texel import (TEXTURED_FILES, high_frequency_energy, residual_texture,
                                resample_textured_glb, textured_glb_bytes, uv_texel_hits)
 from lasst.scene.textured import sample_texture
-from lasst.synthetic_scans import make_scan_room, write_scan_glb
-from lasst.synthetic_textures import detailed_scan_room
+from lasst.testing.synthetic_scans import make_scan_room, write_scan_glb
+from lasst.testing.synthetic_textures import detailed_scan_room
 
 ROOT = Path(__file__).resolve().parents[2]
 VALIDATOR = ROOT / "scripts" / "validate-gltf.cjs"
@@ -214,7 +214,7 @@ def test_color_space_texture_runs_end_to_end(room, tmp_path, tiny_clip_dir):
 
 
 def test_color_space_texture_refuses_a_scan_without_uvs(tmp_path, tiny_clip_dir):
-    from lasst.synthetic_scans import write_scan_ply
+    from lasst.testing.synthetic_scans import write_scan_ply
 
     room = make_scan_room(seed=1, step=1.0)
     ply = write_scan_ply(room, tmp_path / "room.ply", textured=False)

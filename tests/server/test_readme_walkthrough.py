@@ -23,7 +23,7 @@ def walkthrough_block() -> str:
 
 
 def test_the_readme_curl_lines_run_as_written(tiny_clip, service_metadata, tmp_path, room):
-    from lasst.synthetic import write_scannet_pair
+    from lasst.testing.synthetic import write_scannet_pair
 
     write_scannet_pair(room, tmp_path, "scene0000_00")
     serve = Serve(tmp_path / ".lasst-data", cli_env(tiny_clip, service_metadata))

@@ -49,7 +49,7 @@ def roomy_api(pg_service, tmp_path):
 def _bombs(tmp_path: Path) -> list[tuple[Path, int, list[str]]]:
     """(file, expected status, words of the answer) of every bomb of the corpus."""
     from lasst.scene import write_obj
-    from lasst.synthetic import make_room
+    from lasst.testing.synthetic import make_room
 
     files = _budget_files()
     room = make_room(seed=4, target_vertices=130_000)

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 
 from lasst.scene.textured import sample_texture
-from lasst.synthetic_scans import ScanRoom, make_scan_room
+from lasst.testing.synthetic_scans import ScanRoom, make_scan_room
 
 
 def detailed_scan_room(seed: int = 5, scale: int = 4, step: float = 1.0) -> ScanRoom:

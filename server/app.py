@@ -22,12 +22,12 @@ from typing import Any
 from fastapi import Depends, FastAPI
 from fastapi.openapi.utils import get_openapi
 
-from server.core.apidocs import mount_api_docs
+from server.core.apidocs import finish_document, mount_api_docs
 from server.core.db import session_scope
 from server.core.deps import require_access
 from server.core.http import add_json_handlers
 from server.core.request_guards import install as install_request_guards
-from server.core.schemas import ErrorResponse
+from server.core.schemas import API_ERRORS, error_responses
 from server.core.settings import get_settings
 from server.deletion.routes import router as deletion_router
 from server.experiments.routes import router as experiments_router
@@ -42,8 +42,6 @@ from study_app.app import mount as mount_study
 
 log = logging.getLogger("lasst.server")
 
-#: The error answers a token-guarded endpoint may give, for the OpenAPI document.
-ERRORS = {code: {"model": ErrorResponse} for code in (400, 401, 404, 409, 413, 422, 503)}
 
 
 def _recover_in_background() -> None:
@@ -84,7 +82,7 @@ def _with_mounted_docs(application: FastAPI, mounted: dict[str, FastAPI]):
                 doc["paths"].update({prefix + path: item for path, item in part["paths"].items()})
                 schemas = doc.setdefault("components", {}).setdefault("schemas", {})
                 schemas.update(part.get("components", {}).get("schemas", {}))
-            application.openapi_schema = doc
+            application.openapi_schema = finish_document(doc)
         return application.openapi_schema
 
     return openapi
@@ -107,13 +105,13 @@ def create_app() -> FastAPI:
     add_json_handlers(application)
     install_request_guards(application)
 
-    guarded = {"dependencies": [Depends(require_access)], "responses": ERRORS}
-    application.include_router(health_router)
+    guarded = {"dependencies": [Depends(require_access)], "responses": API_ERRORS}
+    application.include_router(health_router, responses=error_responses(503))
     application.include_router(scenes_router, **guarded)
     application.include_router(jobs_router, **guarded)
     application.include_router(experiments_router, **guarded)
     application.include_router(deletion_router, **guarded)
-    application.include_router(studies_router)
+    application.include_router(studies_router, responses=API_ERRORS)
     study = mount_study(application)
     mount_webapp(application)
     application.openapi = _with_mounted_docs(application, {"/study": study})

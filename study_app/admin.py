@@ -11,6 +11,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response
 
 from server.core.deps import SessionDep, SettingsDep, require_access
 from server.core.errors import Invalid
+from server.core.text import ExperimentIdPath, StudyIdPath
 from study_app.schemas import ExperimentStudyCreate, StudyCreate, StudyUpdate
 from study_app.services import experiment_study, pairs, results, studies
 
@@ -46,7 +47,7 @@ def create_study(spec: StudyCreate, session: SessionDep, settings: SettingsDep,
 @router.patch("/studies/{study_id}",
               summary="Open, pause or close a study; change its group size, catch trials or "
                       "completion link until the first participant starts (409 after)")
-def update_study(study_id: str, body: StudyUpdate, session: SessionDep) -> dict:
+def update_study(study_id: StudyIdPath, body: StudyUpdate, session: SessionDep) -> dict:
     study = studies.get_study(session, study_id)
     changes = body.design_changes()
     if not changes and body.status is None:
@@ -62,14 +63,14 @@ def update_study(study_id: str, body: StudyUpdate, session: SessionDep) -> dict:
 @router.delete("/studies/{study_id}", status_code=status.HTTP_204_NO_CONTENT,
                      response_class=Response,
                      summary="Delete a study that has no choices yet (409 otherwise)")
-def delete_study(study_id: str, session: SessionDep, settings: SettingsDep) -> Response:
+def delete_study(study_id: StudyIdPath, session: SessionDep, settings: SettingsDep) -> Response:
     studies.delete_study(session, studies.get_study(session, study_id), settings.storage)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 @router.get("/studies/{study_id}/participants.csv", response_class=PlainTextResponse,
                   summary="Every participant: ids, start, finish, duration, answers, exclusion")
-def get_participants_csv(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
+def get_participants_csv(study_id: StudyIdPath, session: SessionDep, exclude: str | None = None) -> Response:
     return _study_csv(session, study_id, exclude, "participants", results.participants_csv)
 
 
@@ -79,13 +80,13 @@ def list_studies(session: SessionDep) -> list[dict]:
 
 
 @router.get("/studies/{study_id}", summary="A study: pairs, participants, choices so far")
-def get_study(study_id: str, session: SessionDep) -> dict:
+def get_study(study_id: StudyIdPath, session: SessionDep) -> dict:
     return studies.study_detail(session, studies.get_study(session, study_id))
 
 
 @router.post("/studies/{study_id}/pairs/refresh",
                    summary="Add the pairs of jobs that succeeded since the study was created")
-def refresh_pairs(study_id: str, session: SessionDep, settings: SettingsDep) -> dict:
+def refresh_pairs(study_id: StudyIdPath, session: SessionDep, settings: SettingsDep) -> dict:
     study = studies.get_study(session, study_id)
     added = pairs.add_pairs(session, study, settings.storage)
     session.commit()
@@ -96,7 +97,7 @@ def refresh_pairs(study_id: str, session: SessionDep, settings: SettingsDep) -> 
 @router.post("/experiments/{experiment_id}/study", tags=["experiments"],
                    summary="The experiment's study: its variants against its base, paired by run "
                            "and seed (created once; later calls add newly finished pairs)")
-def study_from_experiment(experiment_id: str, session: SessionDep, settings: SettingsDep,
+def study_from_experiment(experiment_id: ExperimentIdPath, session: SessionDep, settings: SettingsDep,
                           response: Response,
                           body: ExperimentStudyCreate | None = None) -> dict:
     study, added, created = experiment_study.study_from_experiment(
@@ -107,7 +108,7 @@ def study_from_experiment(experiment_id: str, session: SessionDep, settings: Set
 
 @router.get("/studies/{study_id}/results",
                   summary="Preference table (Table 1): rate of A, n, Wilson 95% CI, binomial p")
-def get_results(study_id: str, session: SessionDep,
+def get_results(study_id: StudyIdPath, session: SessionDep,
                 exclude: Annotated[str | None, Query(description="apply the exclusion rule "
                                                      "(default: the study's setting)")] = None) -> dict:
     return _study_results(session, study_id, exclude)[1]
@@ -115,7 +116,7 @@ def get_results(study_id: str, session: SessionDep,
 
 @router.get("/studies/{study_id}/results.csv", response_class=PlainTextResponse,
                   summary="The preference table as CSV: one row per comparison")
-def get_results_csv(study_id: str, session: SessionDep,
+def get_results_csv(study_id: StudyIdPath, session: SessionDep,
                     exclude: str | None = None) -> Response:
     study = studies.get_study(session, study_id)
     res = results.table1(session, study, bool_query(exclude, "exclude"))
@@ -126,7 +127,7 @@ def get_results_csv(study_id: str, session: SessionDep,
                   responses={200: {"content": {"image/png": {}}}},
                   summary="Table 1's picture: preference rate of A per comparison and dataset, "
                           "95% interval, the 50% line")
-def get_results_png(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
+def get_results_png(study_id: StudyIdPath, session: SessionDep, exclude: str | None = None) -> Response:
     study = studies.get_study(session, study_id)
     res = results.table1(session, study, bool_query(exclude, "exclude"))
     return Response(results.results_png(res), media_type="image/png")
@@ -134,7 +135,7 @@ def get_results_png(study_id: str, session: SessionDep, exclude: str | None = No
 
 @router.get("/studies/{study_id}/choices.csv", response_class=PlainTextResponse,
                   summary="Every choice, one row each")
-def get_choices_csv(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
+def get_choices_csv(study_id: StudyIdPath, session: SessionDep, exclude: str | None = None) -> Response:
     return _study_csv(session, study_id, exclude, "choices", results.choices_csv)
 
 

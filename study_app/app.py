@@ -14,6 +14,7 @@ from starlette.routing import Route
 
 from server.core.errors import ServiceError
 from server.core.headers import SecurityHeaders, page_csp
+from server.core.schemas import error_responses
 from server.core.http import add_json_handlers, error_json
 from server.core.threejs import STATIC_DIR, mount_three
 from study_app import participant
@@ -43,7 +44,8 @@ def _secured(app):
 def create_app() -> FastAPI:
     """The ``/study`` sub-application; its routes join the service's OpenAPI document through
     ``server.app``."""
-    app = FastAPI(title="lasst study participants", docs_url=None, redoc_url=None)
+    app = FastAPI(title="lasst study participants", docs_url=None, redoc_url=None,
+                  responses=error_responses(400, 403, 404, 409, 410, 413, 415, 422, 429, 503, 507))
     add_json_handlers(app)
     app.add_exception_handler(ServiceError, _service_error)
     app.add_middleware(SecurityHeaders, csp=page_csp([IMPORT_MAP]), referrer="no-referrer",

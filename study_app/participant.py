@@ -31,6 +31,7 @@ from server.core.pages import page_templates
 from server.core.request_guards import cap_router_bodies
 from server.core.threejs import import_map
 from server.core.viewer_mesh import open_gz
+from server.core.text import StudyIdPath
 from study_app.admin import bool_query
 from study_app.models import Participant, Study
 from study_app.schemas import ChoiceIn, PracticeChoiceIn
@@ -139,7 +140,7 @@ def _ask_code(request: Request, study: Study, pid: str, status_code: int = 200,
 
 
 @router.get("/{study_id}", response_class=HTMLResponse, summary="Consent page")
-def consent_page(study_id: str, request: Request, session: SessionDep, settings: SettingsDep,
+def consent_page(study_id: StudyIdPath, request: Request, session: SessionDep, settings: SettingsDep,
                  pid: Annotated[str | None, Query(max_length=255)] = None) -> Response:
     """Also ``?preview=1`` with the admin token (``Authorization: Bearer`` or ``&token=``): a
     preview run of the real pages that records nothing into the results; and the crowd
@@ -171,7 +172,7 @@ def consent_page(study_id: str, request: Request, session: SessionDep, settings:
 
 
 @router.post("/{study_id}/consent", summary="I agree: enrol and start")
-def consent(study_id: str, request: Request, session: SessionDep, settings: SettingsDep,
+def consent(study_id: StudyIdPath, request: Request, session: SessionDep, settings: SettingsDep,
             pid: Annotated[str, Form(max_length=255)] = "",
             study_ref: Annotated[str, Form(max_length=255)] = "",
             session_ref: Annotated[str, Form(max_length=255)] = "") -> Response:
@@ -193,7 +194,7 @@ def consent(study_id: str, request: Request, session: SessionDep, settings: Sett
 
 
 @router.post("/{study_id}/decline", summary="I do not agree: leave the study")
-def decline(study_id: str, request: Request, session: SessionDep) -> Response:
+def decline(study_id: StudyIdPath, request: Request, session: SessionDep) -> Response:
     study = studies.get_study(session, study_id)
     if study.return_url:
         return RedirectResponse(study.return_url, status_code=status.HTTP_303_SEE_OTHER)
@@ -201,7 +202,7 @@ def decline(study_id: str, request: Request, session: SessionDep) -> Response:
 
 
 @router.post("/{study_id}/resume", summary="Continue with a participant code")
-def resume(study_id: str, request: Request, session: SessionDep, settings: SettingsDep,
+def resume(study_id: StudyIdPath, request: Request, session: SessionDep, settings: SettingsDep,
            code: Annotated[str, Form(max_length=64)] = "",
            pid: Annotated[str, Form(max_length=255)] = "") -> Response:
     study = studies.get_study(session, study_id)
@@ -245,7 +246,7 @@ def _participant_state(request: Request, session, study_id: str):
 
 @router.get("/{study_id}/trial", response_class=HTMLResponse,
                         summary="The participant's current trial (or a break, or the end)")
-def trial_page(study_id: str, request: Request, session: SessionDep) -> Response:
+def trial_page(study_id: StudyIdPath, request: Request, session: SessionDep) -> Response:
     study, participant, st = _participant_state(request, session, study_id)
     if participant is None:
         return _to_consent(study)
@@ -281,7 +282,7 @@ def _trial_config(base: str, names: dict[str, str], **extra) -> dict:
 
 @router.get("/{study_id}/instructions", response_class=HTMLResponse,
             summary="What to judge, and one practice trial (shown once, before the first group)")
-def instructions_page(study_id: str, request: Request, session: SessionDep) -> Response:
+def instructions_page(study_id: StudyIdPath, request: Request, session: SessionDep) -> Response:
     study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
         return _to_consent(study)
@@ -299,7 +300,7 @@ def instructions_page(study_id: str, request: Request, session: SessionDep) -> R
 
 @router.post("/{study_id}/practice/choice",
              summary="Answer the practice trial (not recorded as a choice; the study starts)")
-def post_practice(study_id: str, body: PracticeChoiceIn, request: Request,
+def post_practice(study_id: StudyIdPath, body: PracticeChoiceIn, request: Request,
                   session: SessionDep) -> JSONResponse:
     study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
@@ -323,7 +324,7 @@ def post_practice(study_id: str, body: PracticeChoiceIn, request: Request,
 
 
 @router.post("/{study_id}/next", summary="Start the next group after a break")
-def next_group(study_id: str, request: Request, session: SessionDep) -> Response:
+def next_group(study_id: StudyIdPath, request: Request, session: SessionDep) -> Response:
     study, participant, st = _participant_state(request, session, study_id)
     if participant is None:
         return _to_consent(study)
@@ -333,7 +334,7 @@ def next_group(study_id: str, request: Request, session: SessionDep) -> Response
 
 
 @router.post("/{study_id}/choice", summary="Record the choice of one trial (idempotent)")
-def post_choice(study_id: str, body: ChoiceIn, request: Request, session: SessionDep) -> JSONResponse:
+def post_choice(study_id: StudyIdPath, body: ChoiceIn, request: Request, session: SessionDep) -> JSONResponse:
     study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
         return JSONResponse({"detail": "no participant: open the study link first"},
@@ -349,7 +350,7 @@ def post_choice(study_id: str, body: ChoiceIn, request: Request, session: Sessio
 
 @router.get("/{study_id}/asset/{token}.glb", summary="A mesh for the viewer (GLB)",
                         response_class=Response)
-def asset(study_id: str, token: str, request: Request, session: SessionDep,
+def asset(study_id: StudyIdPath, token: str, request: Request, session: SessionDep,
           settings: SettingsDep) -> Response:
     """One of the participant's per-trial mesh names. Sent uncompressed and with no validator
     (ETag, Last-Modified): the size on the wire then follows from the geometry alone, never from

@@ -63,10 +63,10 @@ class StudyCreate(BaseModel):
                     "session: prolific (PROLIFIC_PID, STUDY_ID, SESSION_ID), mturk (workerId, "
                     "hitId, assignmentId), none (pid)")
     completion_url: str | None = Field(
-        default=None, min_length=1, max_length=2000,
+        default=None, min_length=1, max_length=2000, pattern=r"^[hH][tT][tT][pP][sS]?://",
         description="Where a finished participant is sent; {code} is replaced by the completion code")
     return_url: str | None = Field(
-        default=None, min_length=1, max_length=2000,
+        default=None, min_length=1, max_length=2000, pattern=r"^[hH][tT][tT][pP][sS]?://",
         description="Where a participant who does not consent is sent (the platform's return URL)")
     allow_empty: bool = Field(default=False,
                               description="Create the study even if no pair is found yet")
@@ -100,7 +100,7 @@ class StudyUpdate(BaseModel):
         description="Catch trials added to each group (only before the first participant "
                     "starts)")
     completion_url: str | None = Field(
-        default=None, min_length=1, max_length=2000,
+        default=None, min_length=1, max_length=2000, pattern=r"^[hH][tT][tT][pP][sS]?://",
         description="Where a finished participant is sent; {code} is replaced by the "
                     "completion code; null removes it (only before the first participant "
                     "starts)")

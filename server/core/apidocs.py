@@ -122,3 +122,49 @@ def mount_api_docs(app: FastAPI) -> None:
     app.add_api_route("/docs", swagger_ui, methods=["GET"], include_in_schema=False)
     app.add_api_route("/redoc", redoc, methods=["GET"], include_in_schema=False)
     app.add_api_route(ASSETS_PREFIX + "/{name}", asset, methods=["GET"], include_in_schema=False)
+
+
+def finish_document(doc: dict) -> dict:
+    """The assembled OpenAPI document with the error body every route declares and the links."""
+    from server.core.schemas import ErrorResponse
+
+    schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+    schemas.setdefault("ErrorResponse", ErrorResponse.model_json_schema())
+    return add_links(doc)
+
+
+#: Collections whose items are also reached under another prefix: a study's participant pages.
+ALSO_UNDER = {"/studies": ("/study",)}
+
+
+def add_links(doc: dict) -> dict:
+    """OpenAPI links from each create to what reads, downloads or deletes what it made: a
+    ``POST <collection>`` whose answer has an ``id`` links to every operation under
+    ``<collection>/{<param>}``, with ``<param>`` taken from the answer's ``id`` (so a client, or
+    Schemathesis's stateful phase, can follow ``POST /scenes`` to ``GET /scenes/{scene_id}``)."""
+    paths = doc.get("paths", {})
+    for path, item in paths.items():
+        create = item.get("post")
+        if create is None:
+            continue
+        targets = []
+        for other, other_item in paths.items():
+            prefix = next((p for p in (path, *ALSO_UNDER.get(path, ())) if other.startswith(p + "/{")),
+                          None)
+            if prefix is None:
+                continue
+            rest = other[len(prefix):]
+            param = rest[2:rest.index("}")]
+            for method, op in other_item.items():
+                if isinstance(op, dict) and op.get("operationId"):
+                    targets.append((op["operationId"], param))
+        if not targets:
+            continue
+        for status, response in create.get("responses", {}).items():
+            if not status.startswith("2"):
+                continue
+            links = response.setdefault("links", {})
+            for operation_id, param in targets:
+                links[operation_id] = {"operationId": operation_id,
+                                       "parameters": {param: "$response.body#/id"}}
+    return doc

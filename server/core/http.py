@@ -67,9 +67,26 @@ async def invalid_request(request: Request, exc: RequestValidationError) -> Resp
     return error_json(422, validation_sentence(exc.errors()))
 
 
+#: The methods a 405's ``Allow`` may name (HEAD goes with GET without being declared).
+_METHODS = ("GET", "POST", "PUT", "PATCH", "DELETE")
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """Every method some route of the answering application takes at this path (Starlette's
+    own 405 names only the first matching route's)."""
+    from starlette.routing import Match, Mount
+
+    routes = [r for r in request.app.routes if not isinstance(r, Mount)]
+    return [m for m in _METHODS
+            if any(r.matches({**request.scope, "method": m})[0] == Match.FULL for r in routes)]
+
+
 async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
     detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
-    return error_json(exc.status_code, detail, getattr(exc, "headers", None))
+    headers = dict(getattr(exc, "headers", None) or {})
+    if exc.status_code == 405:
+        headers["Allow"] = ", ".join(allowed_methods(request))
+    return error_json(exc.status_code, detail, headers)
 
 
 async def csrf_refused(request: Request, exc: CsrfError) -> Response:

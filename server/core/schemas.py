@@ -20,7 +20,44 @@ def shared_fields(source: BaseModel, target: type[BaseModel]) -> dict[str, Any]:
 
 
 class ErrorResponse(BaseModel):
+    """Every error the service answers, whatever raised it (a route, a request guard, the
+    validation of a request, an outage)."""
+
     detail: str = Field(description="One human-readable sentence saying what is wrong.")
+
+
+#: What each error status of the service means, for the OpenAPI document.
+ERROR_MEANINGS = {
+    400: "the request is malformed",
+    401: "no bearer token, or a wrong one",
+    403: "a session without its CSRF value, or a page that refuses this caller",
+    404: "no such resource",
+    405: "the path exists, but not for this method (the Allow header lists its methods)",
+    409: "the resource's state forbids it (e.g. a job held by an experiment, a study underway)",
+    410: "the resource is gone (e.g. a closed study)",
+    413: "the body is over the server's limit",
+    415: "the body's media type is not one this route reads",
+    422: "the request is well-formed but invalid: the sentence says which field and why",
+    429: "too many failed attempts from this client: retry after the Retry-After seconds",
+    503: "the database, the broker or the storage is unavailable: retry after Retry-After",
+    507: "the server's disk is full: nothing was stored",
+}
+
+
+#: Where the OpenAPI document keeps the error body (``server.core.apidocs.finish_document``
+#: puts it there): errors are JSON even where the route itself answers CSV, PNG or a page.
+ERROR_SCHEMA_REF = "#/components/schemas/ErrorResponse"
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """``responses=`` of a route or router: each status with the one error body."""
+    return {code: {"description": ERROR_MEANINGS[code],
+                   "content": {"application/json": {"schema": {"$ref": ERROR_SCHEMA_REF}}}}
+            for code in codes}
+
+
+#: The errors any route of the JSON API may answer.
+API_ERRORS = error_responses(400, 401, 403, 404, 409, 413, 415, 422, 429, 503, 507)
 
 
 class CategoryCount(BaseModel):

@@ -108,9 +108,21 @@ def _id_checker(what: str):
     return check
 
 
+#: ``_ID`` as the OpenAPI document declares it, so that a client knows an id's shape.
+ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]*$"
+
+
+def _id_path(what: str):
+    return Annotated[str, Path(pattern=ID_PATTERN, max_length=MAX_ID,
+                               description=f"{what}: letters, digits, '-' and '_'"),
+                     AfterValidator(_id_checker(what))]
+
+
 #: A path id (``/jobs/{job_id}``): checked text of at most ``MAX_ID`` characters, else 422.
-JobIdPath = Annotated[str, Path(), AfterValidator(_id_checker("the job id"))]
-SceneIdPath = Annotated[str, Path(), AfterValidator(_id_checker("the scene id"))]
+JobIdPath = _id_path("the job id")
+SceneIdPath = _id_path("the scene id")
+ExperimentIdPath = _id_path("the experiment id")
+StudyIdPath = _id_path("the study id")
 #: An id given as a query filter.
-SceneIdQuery = Annotated[str | None, Query(),
+SceneIdQuery = Annotated[str | None, Query(pattern=ID_PATTERN, max_length=MAX_ID),
                          AfterValidator(lambda v: v if v is None else _id_checker("scene_id")(v))]

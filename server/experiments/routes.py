@@ -12,6 +12,8 @@ from fastapi import APIRouter, Header, Query, status
 from fastapi.responses import JSONResponse, Response
 
 from server.core.deps import SessionDep, SettingsDep
+from server.core.text import ExperimentIdPath
+from server.core.rows import MAX_OFFSET
 from server.experiments import service, tables
 from server.experiments.schemas import ExperimentCreate, ExperimentList, ExperimentPublic
 
@@ -29,7 +31,8 @@ def create_experiment(
     body: ExperimentCreate,
     settings: SettingsDep,
     session: SessionDep,
-    idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None,
+    idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key", min_length=1,
+                                                  max_length=255)] = None,
 ):
     """Every job is recorded with its run, variant and seed; a job whose scene, prompts, full
     settings and CLIP model equal an existing succeeded job's is that job (reused). A retry
@@ -43,7 +46,7 @@ def create_experiment(
 def list_experiments(
     session: SessionDep,
     limit: Annotated[int, Query(ge=1, le=100)] = 20,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ):
     items, total = service.list_experiments(session, limit, offset)
     return ExperimentList(items=[_public(session, e) for e in items], total=total, limit=limit,
@@ -52,13 +55,13 @@ def list_experiments(
 
 @router.get("/experiments/{experiment_id}", response_model=ExperimentPublic,
             summary="An experiment: jobs per status, per-variant progress, ETA, failures")
-def get_experiment(experiment_id: str, session: SessionDep):
+def get_experiment(experiment_id: ExperimentIdPath, session: SessionDep):
     return _public(session, service.get_experiment(session, experiment_id))
 
 
 @router.post("/experiments/{experiment_id}/cancel", response_model=ExperimentPublic,
              status_code=status.HTTP_202_ACCEPTED, summary="Cancel an experiment's jobs")
-def cancel_experiment(experiment_id: str, session: SessionDep):
+def cancel_experiment(experiment_id: ExperimentIdPath, session: SessionDep):
     """Queued jobs are cancelled at once, running ones stop at their next iteration; finished
     jobs (reused ones too) stay."""
     experiment = service.cancel_experiment(session, service.get_experiment(session, experiment_id))
@@ -78,27 +81,27 @@ def _csv(text: str, filename: str) -> Response:
 
 @router.get("/experiments/{experiment_id}/table2.csv", response_class=Response,
             summary="Table 2: one row per variant and dataset, from the jobs' reports")
-def table2_csv(experiment_id: str, session: SessionDep, settings: SettingsDep) -> Response:
+def table2_csv(experiment_id: ExperimentIdPath, session: SessionDep, settings: SettingsDep) -> Response:
     experiment, found = _tables(session, settings, experiment_id)
     return _csv(tables.table2_csv(found.rows), f"experiment-{experiment.id}-table2.csv")
 
 
 @router.get("/experiments/{experiment_id}/table2.json",
             summary="Table 2 as JSON, with the skipped cells and the failed jobs")
-def table2_json(experiment_id: str, session: SessionDep, settings: SettingsDep) -> JSONResponse:
+def table2_json(experiment_id: ExperimentIdPath, session: SessionDep, settings: SettingsDep) -> JSONResponse:
     return JSONResponse(_tables(session, settings, experiment_id)[1].body)
 
 
 @router.get("/experiments/{experiment_id}/table2.png", response_class=Response,
             responses={200: {"content": {"image/png": {}}}},
             summary="Table 2's picture: CLIP score per variant and dataset with its spread")
-def table2_png(experiment_id: str, session: SessionDep, settings: SettingsDep) -> Response:
+def table2_png(experiment_id: ExperimentIdPath, session: SessionDep, settings: SettingsDep) -> Response:
     experiment, found = _tables(session, settings, experiment_id)
     return Response(tables.table2_png(found.rows, experiment.name), media_type="image/png")
 
 
 @router.get("/experiments/{experiment_id}/runs.csv", response_class=Response,
             summary="One row per succeeded job and category: scores and seconds")
-def runs_csv(experiment_id: str, session: SessionDep, settings: SettingsDep) -> Response:
+def runs_csv(experiment_id: ExperimentIdPath, session: SessionDep, settings: SettingsDep) -> Response:
     experiment, found = _tables(session, settings, experiment_id)
     return _csv(tables.runs_csv(found.records), f"experiment-{experiment.id}-runs.csv")

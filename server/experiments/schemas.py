@@ -50,7 +50,8 @@ class ExperimentCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     name: str = Field(min_length=1, max_length=MAX_NAME)
-    runs: list[RunCreate] = Field(max_length=1000, description="one scene with one prompt set each")
+    runs: list[RunCreate] = Field(min_length=1, max_length=1000,
+                                  description="one scene with one prompt set each")
     variants: dict[str, dict[str, Any]] | None = Field(
         default=None, max_length=50,
         description="{name: {setting: value}}, the first being the base; each variant names only "

@@ -10,6 +10,7 @@ from server.core.deps import SessionDep, SettingsDep
 from server.core.models import JobStatus
 from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES, RESULT_MESH
 from server.core.text import JobIdPath, SceneIdQuery
+from server.core.rows import MAX_OFFSET
 from server.core.viewer_mesh import accepts_gzip, gz_response
 from server.jobs import lifecycle
 from server.jobs import service
@@ -23,7 +24,8 @@ def create_job(
     body: JobCreate,
     settings: SettingsDep,
     session: SessionDep,
-    idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None,
+    idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key", min_length=1,
+                                                  max_length=255)] = None,
 ):
     """Queue a stylisation. A retry with the same `Idempotency-Key` returns the same job."""
     job, _ = service.submit_job(session, settings, body, idempotency_key)
@@ -36,7 +38,7 @@ def list_jobs(
     status_: Annotated[JobStatus | None, Query(alias="status")] = None,
     scene_id: SceneIdQuery = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ):
     items, total = service.list_jobs(session, limit, offset, status_, scene_id)
     return JobList(items=[JobPublic.from_stored(j) for j in items], total=total, limit=limit,

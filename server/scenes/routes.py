@@ -11,6 +11,7 @@ from server.core.deps import SessionDep, SettingsDep
 from server.core.models import DATASETS, Dataset
 from server.core.request_guards import streams_body
 from server.core.text import SceneIdPath
+from server.core.rows import MAX_OFFSET
 from server.core.viewer_mesh import GLB_MEDIA_TYPE, gz_response
 from server.scenes import service
 from server.scenes.schemas import PredictedStructure, SceneList, ScenePublic
@@ -93,7 +94,7 @@ def list_scenes(
     session: SessionDep,
     dataset: Dataset | None = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ):
     items, total = service.list_scenes(session, limit, offset, dataset)
     return SceneList(items=[ScenePublic.from_stored(s) for s in items], total=total, limit=limit,

@@ -43,7 +43,7 @@ from pathlib import Path, PurePosixPath
 from typing import IO, TYPE_CHECKING, BinaryIO, Iterator, Mapping
 
 from lasst.report import REPORT_FILE
-from lasst.output_files import MESH_FILE, MESH_FORMATS, OUTPUT_FILES, service_name
+from lasst.output_files import MESH_FILE, MESH_FORMATS, OUTPUT_FILES, TEXTURED_FILES, service_name
 
 if TYPE_CHECKING:  # pragma: no cover
     from starlette.responses import Response
@@ -58,10 +58,15 @@ EXPORT_FORMATS = ("glb", "ply")
 RESULT_FILES: dict[str, str] = {
     service_name(f): f for f in (MESH_FILE, *(MESH_FORMATS[fmt] for fmt in EXPORT_FORMATS),
                                  *(name for name in OUTPUT_FILES if name != MESH_FILE))}
+#: Result files only a textured scan's run writes (``lasst.output_files.TEXTURED_FILES``): the
+#: styled texture on the scan's own UVs, as GLB and as OBJ + MTL + PNG (whose files name each
+#: other, so they download under the names they were written with).
+TEXTURED_RESULT_FILES: dict[str, str] = {f"texture.{kind}": name
+                                         for kind, name in TEXTURED_FILES.items()}
 #: What each result file is served as.
 RESULT_MEDIA_TYPES = {".obj": "text/plain; charset=utf-8", ".glb": "model/gltf-binary",
                       ".ply": "application/octet-stream", ".png": "image/png",
-                      ".json": "application/json"}
+                      ".json": "application/json", ".mtl": "text/plain; charset=utf-8"}
 
 CHUNK = 1024 * 1024
 

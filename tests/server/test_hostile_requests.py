@@ -384,7 +384,7 @@ def test_uploads_over_the_decoded_budgets(any_service, tmp_path):
     files_module = _budget_files()
     before = _rows(any_service)
     files = set(any_service.stored_files())
-    texture = files_module.textured_glb(tmp_path / "texture.glb", 4000)
+    texture = files_module.textured_glb(tmp_path / "texture.glb", 6000)
     instances = files_module.instanced_glb(tmp_path / "instances.glb", 5000)
     indices = files_module.index_bomb_glb(tmp_path / "indices.glb")
     wide = files_module.wide_line_obj(tmp_path / "wide.obj")

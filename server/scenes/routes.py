@@ -32,11 +32,11 @@ SCENE_UPLOAD_SCHEMA = {
                                  "description": "PLY or OBJ mesh (ScanNet: the _vh_clean_2.ply)",
                                  "examples": ["a PLY, OBJ (vertex colours) or GLB (a phone scan: "
                                               "textured, y-up) file"]},
-                        "labels": {"type": "string", "format": "binary",
-                                   "description": "optional: .labels.ply, .txt (one int per line), .npy or SceneNN .xml",
+                        "labels": {"description": "optional: .labels.ply, .txt (one int per line), .npy or SceneNN .xml",
                                    "anyOf": [
-                                       {"format": "binary", "description": "a label file"},
-                                       {"enum": ["auto"], "description": (
+                                       {"type": "string", "format": "binary",
+                                        "description": "a label file"},
+                                       {"type": "string", "enum": ["auto"], "description": (
                                            "predict floor, walls and ceiling from the geometry "
                                            "during the upload (as `lasst label` does); the "
                                            "scene's labels_provenance says how")},

@@ -1,6 +1,6 @@
 """The service's OpenAPI document keeps every path, parameter, schema and description it had
-(``openapi_before.json``, generated from the app before the service was reorganised); it may
-only grow."""
+(``openapi_before.json``, generated from the app once its error contract was declared: every
+route's statuses with the one error body, the ids' pattern, the links); it may only grow."""
 from __future__ import annotations
 
 import json

@@ -1,17 +1,21 @@
 // Trial page of the user study: the original room and the two candidates in three viewports of
 // the shared viewer (viewer.js), cameras optionally moving together, and the two choice buttons.
-// Everything trial-specific comes from the JSON block #trial-config (opaque mesh URLs only).
-// The practice trial of the instructions page (cfg.practice) runs the same page: its answer
-// goes to its own endpoint, which keeps no choice, and the feedback it sends stays on screen
-// with the link that starts the study.
+// Everything trial-specific comes from the JSON block #trial-config, whose fields are declared
+// in static/shared/trial_config.json (opaque URLs only). A light trial fetches the room once
+// (`room`, the same URL for every trial of the scene, so the browser's cache serves it again)
+// and, per trial, Room A's and Room B's colours (`colors`); `meshes` gives three whole GLBs
+// instead. The practice trial of the instructions page (cfg.practice) runs the same page: its
+// answer goes to its own endpoint, which keeps no choice, and the feedback it sends stays on
+// screen with the link that starts the study.
 import * as THREE from 'three';
 import './hints.js';
-import { createViewer, linkViews } from './viewer.js';
+import { createViewer, fetchGlb, linkViews } from './viewer.js';
 
 const cfg = JSON.parse(document.getElementById('trial-config').textContent);
 const statusEl = document.getElementById('status');
 const buttons = Array.from(document.querySelectorAll('button.choice'));
 const syncBox = document.getElementById('sync');
+const KEYS = ['original', 'left', 'right'];
 
 const state = { ready: false, drawn: {}, views: [], group: null, sent: false, pageStart: performance.now() };
 window.studyViewer = state; // read by the browser test (readiness and framing only)
@@ -28,18 +32,59 @@ state.framing = () => state.views.map((v) => {
   return worst;
 });
 
-async function start() {
-  const keys = ['original', 'left', 'right'];
+function webglAvailable() {
   try {
-    state.views = await Promise.all(keys.map((key) => createViewer(
+    const canvas = document.createElement('canvas');
+    return Boolean(canvas.getContext('webgl2') || canvas.getContext('webgl'));
+  } catch (_) {
+    return false;
+  }
+}
+
+// This browser cannot draw 3D: say so and what helps, and tell the server (it counts them).
+function noWebgl() {
+  statusEl.textContent = 'This browser cannot show 3D rooms (WebGL is off or not supported). '
+    + 'Please open this page in another browser (a recent Chrome, Firefox, Edge or Safari), or '
+    + 'turn on hardware acceleration in your browser\u2019s settings, then open the link again.';
+  document.body.dataset.noWebgl = '1';
+  fetch(cfg.noWebglUrl, { method: 'POST', credentials: 'same-origin' }).catch(() => {});
+}
+
+async function fetchBytes(url) {
+  const res = await fetch(url, { credentials: 'same-origin' });
+  if (!res.ok) throw new Error(`HTTP ${res.status}`);
+  return new Uint8Array(await res.arrayBuffer());
+}
+
+async function loadViews() {
+  if (cfg.meshes) {
+    return Promise.all(KEYS.map((key) => createViewer(
       document.getElementById(`view-${key}`), { url: cfg.meshes[key] })));
+  }
+  const [room, left, right] = await Promise.all([
+    fetchGlb(cfg.room), fetchBytes(cfg.colors.left), fetchBytes(cfg.colors.right)]);
+  const views = [];
+  for (const key of KEYS) {
+    // Each view parses its own copy: three.js's loader may keep views of the buffer.
+    views.push(await createViewer(document.getElementById(`view-${key}`), { data: room.slice(0) }));
+  }
+  views[1].setSrgbBytes(left);
+  views[2].setSrgbBytes(right);
+  return views;
+}
+
+async function start() {
+  if (!webglAvailable()) { noWebgl(); return; }
+  try {
+    state.views = await loadViews();
   } catch (err) {
-    statusEl.textContent = 'Could not load the rooms. Please reload the page.';
     console.error(err);
+    if (/WebGL/i.test(String(err && err.message))) { noWebgl(); return; }
+    statusEl.textContent = 'Could not load the rooms. Please check your connection and reload the page.';
     return;
   }
   state.group = linkViews(state.views, { enabled: () => syncBox.checked });
-  keys.forEach((key) => { state.drawn[key] = true; });
+  KEYS.forEach((key) => { state.drawn[key] = true; });
   document.getElementById('reset').addEventListener('click', () => state.group.home());
   syncBox.addEventListener('change', () => { if (syncBox.checked) state.group.follow(state.views[0]); });
   for (const b of buttons) b.disabled = false;

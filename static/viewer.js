@@ -7,7 +7,7 @@
 // examples/jsm directories, as the pages serve them).
 //
 //   const view = await createViewer(canvasOrElement, {
-//     url,                 // the GLB (required)
+//     url,                 // the GLB (or data: its bytes, an ArrayBuffer, fetched once)
 //     fetchOptions,        // given to fetch(): {credentials: 'same-origin'}, {headers: {...}}
 //     background,          // clear colour (default BACKGROUND)
 //     keyboard,            // default true: arrows pan, Shift+arrows orbit, + and - zoom,
@@ -18,6 +18,7 @@
 //   view.labels            // Float32Array of the `_LABEL` attribute, or null
 //   view.originalColors()  // linear colours, 3 floats per vertex, as loaded
 //   view.setColors(colours) // linear, 3 floats per vertex; null restores the loaded ones
+//   view.setSrgbBytes(bytes) // 8-bit sRGB, 3 bytes per vertex (the study's colour payloads)
 //   view.pick(x, y)        // vertex index nearest the surface under client point (x, y), or null
 //   view.labelAt(x, y)     // that vertex's label (0: unlabelled), or null
 //   view.onChange(fn)      // fn(view) after each camera move
@@ -51,8 +52,10 @@ const FOV = 50;
 // Looking down into the open-top room from a corner, above the walls (y is up).
 const HOME_DIRECTION = new THREE.Vector3(-0.55, 1.05, 0.85).normalize();
 const FADE_TO = new THREE.Color(0xbebebe);
+const SRGB_TO_LINEAR = Float32Array.from({ length: 256 },
+  (_, i) => new THREE.Color().setRGB(i / 255, 0, 0, THREE.SRGBColorSpace).r);
 
-async function fetchGlb(url, fetchOptions) {
+export async function fetchGlb(url, fetchOptions) {
   const res = await fetch(url, { credentials: 'same-origin', ...(fetchOptions || {}) });
   if (!res.ok) {
     let detail = `HTTP ${res.status}`;
@@ -240,6 +243,12 @@ class Viewer {
     this.render();
   }
 
+  setSrgbBytes(bytes) {
+    const linear = new Float32Array(bytes.length);
+    for (let i = 0; i < bytes.length; i++) linear[i] = SRGB_TO_LINEAR[bytes[i]];
+    this.setColors(linear);
+  }
+
   pick(clientX, clientY) {
     const r = this.canvas.getBoundingClientRect();
     const ndc = new THREE.Vector2(((clientX - r.left) / r.width) * 2 - 1, -((clientY - r.top) / r.height) * 2 + 1);
@@ -274,16 +283,17 @@ class Viewer {
 }
 
 // A viewer in `container` (a canvas, or an element whose first canvas is used; one is added if
-// it holds no canvas) showing the GLB at `options.url`. Rejects with the server's sentence when the
+// it holds no canvas) showing the GLB at `options.url` (or the GLB bytes `options.data`, an
+// ArrayBuffer: several views of one fetched room). Rejects with the server's sentence when the
 // fetch fails.
 export async function createViewer(container, options = {}) {
-  if (!options.url) throw new Error('createViewer needs options.url');
+  if (!options.url && !options.data) throw new Error('createViewer needs options.url or options.data');
   let canvas = container instanceof HTMLCanvasElement ? container : container.querySelector('canvas');
   if (!canvas) {
     canvas = document.createElement('canvas');
     container.appendChild(canvas);
   }
-  const data = await fetchGlb(options.url, options.fetchOptions);
+  const data = options.data || await fetchGlb(options.url, options.fetchOptions);
   const gltf = await new GLTFLoader().parseAsync(data, '');
   return new Viewer(canvas, gltf, options);
 }

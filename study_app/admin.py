@@ -11,7 +11,8 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response
 
 from server.core.deps import SessionDep, SettingsDep, require_access
 from server.core.errors import Invalid
-from study_app.schemas import ExperimentStudyCreate, StudyCreate, StudyUpdate
+from study_app.schemas import (ExperimentStudyCreate, ParticipantExclusion, StudyCreate,
+                               StudyUpdate)
 from study_app.services import experiment_study, pairs, results, studies
 
 router = APIRouter(tags=["studies"], dependencies=[Depends(require_access)])
@@ -44,16 +45,15 @@ def create_study(spec: StudyCreate, session: SessionDep, settings: SettingsDep,
 
 
 @router.patch("/studies/{study_id}",
-              summary="Open, pause or close a study; change its group size, catch trials or "
-                      "completion link until the first participant starts (409 after)")
+              summary="Open, pause or close a study; change its name and exclusion rule, and "
+                      "its design settings until the first participant starts (409 after)")
 def update_study(study_id: str, body: StudyUpdate, session: SessionDep) -> dict:
     study = studies.get_study(session, study_id)
-    changes = body.design_changes()
-    if not changes and body.status is None:
-        raise Invalid("nothing to change: send status, group_size, catch_trials or "
-                      "completion_url")
-    if changes:
-        studies.update_design(session, study, changes)
+    changes, anytime = body.design_changes(), body.anytime_changes()
+    if not changes and not anytime and body.status is None:
+        raise Invalid("nothing to change: send status or a setting to change")
+    if changes or anytime:
+        studies.update_design(session, study, changes, anytime)
     if body.status is not None:
         studies.set_status(session, study, body.status)
     return studies.study_summary(study)
@@ -71,6 +71,16 @@ def delete_study(study_id: str, session: SessionDep, settings: SettingsDep) -> R
                   summary="Every participant: ids, start, finish, duration, answers, exclusion")
 def get_participants_csv(study_id: str, session: SessionDep, exclude: str | None = None) -> Response:
     return _study_csv(session, study_id, exclude, "participants", results.participants_csv)
+
+
+@router.put("/studies/{study_id}/participants/{code}/exclusion",
+            summary="Exclude or include one participant (recorded, reversible; every table "
+                    "and export follows)")
+def set_exclusion(study_id: str, code: str, body: ParticipantExclusion,
+                  session: SessionDep) -> dict:
+    study = studies.get_study(session, study_id)
+    participant = studies.set_exclusion(session, study, code, body.excluded)
+    return {"participant": participant.code, "excluded_by_admin": participant.excluded_by_admin}
 
 
 @router.get("/studies", summary="List studies")

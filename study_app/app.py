@@ -10,6 +10,7 @@ from __future__ import annotations
 from fastapi import FastAPI, Request
 from fastapi.responses import HTMLResponse, Response
 from fastapi.staticfiles import StaticFiles
+from starlette.middleware.gzip import GZipMiddleware
 
 from server.core.errors import ServiceError
 from server.core.headers import SecurityHeaders, page_csp
@@ -21,7 +22,8 @@ from study_app.participant import IMPORT_MAP, PREFIX, TEMPLATES
 
 def _wants_html(request: Request) -> bool:
     path = request.url.path
-    return (not path.endswith("/choice") and "/asset/" not in path
+    return (not path.endswith(("/choice", "/no-webgl"))
+            and not any(k in path for k in ("/asset/", "/room/", "/colors/"))
             and "text/html" in request.headers.get("accept", ""))
 
 
@@ -40,6 +42,9 @@ def create_app() -> FastAPI:
     add_json_handlers(app)
     app.add_exception_handler(ServiceError, _service_error)
     app.add_middleware(SecurityHeaders, csp=page_csp([IMPORT_MAP]), referrer="no-referrer")
+    # Pages, scripts and three.js compressed; a room and its colour payloads set their own
+    # Content-Encoding, which this leaves alone.
+    app.add_middleware(GZipMiddleware, minimum_size=500)
     app.mount("/static", StaticFiles(directory=str(STATIC_DIR)), name="study-static")
     mount_three(app, "/vendor/three", "three", "the study viewer")
     app.include_router(participant.router)

@@ -1,12 +1,15 @@
 """Balanced drawing of trial groups.
 
-A participant's next group takes the pairs that have been *assigned* least often so far among
-those the participant has never been assigned, ties broken at random, then shuffles them and
-balances the left/right position of setting A inside the group (half of the trials show A on the
-left, the odd one out decided by a coin). Counting assignments rather than answers keeps
-concurrent participants from all drawing the same under-judged pairs; the service runs this
-inside a transaction that holds a lock on the study row, so two participants never draw from
-the same stale counts (see ``services.participation.draw_next_group``).
+A participant's next group takes, among the pairs the participant has never been assigned, the
+least-assigned (balance over participants), among equals those whose results they have seen
+least in earlier groups, ties at random; a pair joins the group only if neither of its results is in the
+group already, so no result (a job's room) is shown twice in one group and, as far as the pool
+allows, not twice to one participant. Inside the group, each comparison's A is on the left in
+half of its trials (the odd one by a coin), the pairs shown with A on the left more often so far
+(over all participants) getting A on the right. Catch trials show a result the group has not
+shown. Counting assignments rather than answers keeps concurrent participants from all drawing
+the same under-judged pairs; the service runs this inside a transaction that holds a lock on the
+study row (see ``services.participation.draw_next_group``).
 
 Everything here is pure (no database) so it can be tested over many simulated participants.
 """
@@ -14,7 +17,7 @@ Everything here is pure (no database) so it can be tested over many simulated pa
 from __future__ import annotations
 
 import random
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Hashable, Iterable, Mapping, Sequence
 
 
@@ -23,18 +26,50 @@ class DrawnTrial:
     pair: Hashable
     a_on_left: bool
     is_catch: bool = False
+    # A catch trial shows the pair's B result (False: its A result) against the original.
+    catch_shows_b: bool = False
+
+
+@dataclass(frozen=True)
+class Pool:
+    """What the repeat and side rules need to know of the study's pairs.
+
+    ``results``: pair -> (A's result, B's result), any hashable naming the room shown;
+    ``comparison``: pair -> its comparison; ``left_excess``: pair -> trials so far (all
+    participants) with A on the left minus those with A on the right.
+    """
+
+    results: Mapping[Hashable, tuple[Hashable, Hashable]]
+    comparison: Mapping[Hashable, Hashable] = field(default_factory=dict)
+    left_excess: Mapping[Hashable, int] = field(default_factory=dict)
 
 
 def draw_pairs(counts: Mapping[Hashable, int], seen: Iterable[Hashable], size: int,
-               rng: random.Random) -> list[Hashable]:
-    """The ``size`` least-assigned pairs not in ``seen`` (fewer if not enough are left)."""
+               rng: random.Random, pool: Pool | None = None,
+               seen_results: Mapping[Hashable, int] | None = None) -> list[Hashable]:
+    """Up to ``size`` pairs not in ``seen``, the least-assigned first; with ``pool``, no two
+    sharing a result and, among equally assigned ones, those whose results the participant saw
+    least (``seen_results``: result -> times shown before) first."""
     if size < 0:
         raise ValueError("size must be >= 0")
     seen = set(seen)
+    seen_results = seen_results or {}
     candidates = [p for p in counts if p not in seen]
-    keyed = [(counts[p], rng.random(), i) for i, p in enumerate(candidates)]
-    keyed.sort()
-    return [candidates[i] for _, _, i in keyed[:size]]
+
+    def repeats(p) -> int:
+        return sum(seen_results.get(r, 0) for r in pool.results[p]) if pool else 0
+    keyed = sorted((counts[p], repeats(p), rng.random(), i) for i, p in enumerate(candidates))
+    chosen, used = [], set()
+    for *_, i in keyed:
+        if len(chosen) == size:
+            break
+        p = candidates[i]
+        shown = set(pool.results[p]) if pool else set()
+        if shown & used:
+            continue
+        chosen.append(p)
+        used |= shown
+    return chosen
 
 
 def balanced_sides(n: int, rng: random.Random) -> list[bool]:
@@ -47,21 +82,55 @@ def balanced_sides(n: int, rng: random.Random) -> list[bool]:
     return sides
 
 
+def comparison_sides(pairs: Sequence[Hashable], rng: random.Random,
+                     pool: Pool | None = None) -> dict[Hashable, bool]:
+    """"A is on the left" per pair: within each comparison floor(n/2) or ceil(n/2) of its pairs,
+    those shown with A on the left least so far getting it."""
+    if pool is None:
+        return dict(zip(pairs, balanced_sides(len(pairs), rng)))
+    by_comparison: dict[Hashable, list[Hashable]] = {}
+    for p in pairs:
+        by_comparison.setdefault(pool.comparison.get(p), []).append(p)
+    out = {}
+    for members in by_comparison.values():
+        n_left = len(members) // 2 + (len(members) % 2 and rng.random() < 0.5)
+        order = sorted(members, key=lambda p: (pool.left_excess.get(p, 0), rng.random()))
+        out.update({p: k < n_left for k, p in enumerate(order)})
+    return out
+
+
 def draw_group(counts: Mapping[Hashable, int], seen: Iterable[Hashable], size: int,
                rng: random.Random, catch_pool: Sequence[Hashable] = (),
-               catch_trials: int = 0) -> list[DrawnTrial]:
+               catch_trials: int = 0, pool: Pool | None = None,
+               seen_results: Mapping[Hashable, int] | None = None) -> list[DrawnTrial]:
     """A shuffled group: up to ``size`` regular trials plus ``catch_trials`` catch trials.
 
-    Catch trials are drawn (without repetition inside the group) from ``catch_pool`` and placed
-    at random positions; their sides are balanced separately. Returns ``[]`` when the
-    participant has been assigned every pair already.
+    Catch trials are drawn from ``catch_pool`` (pairs; with ``pool``, either result of a pair
+    whose result is not in the group yet, each result once) and placed at random positions;
+    their sides are balanced separately. Returns ``[]`` when the participant has been assigned
+    every pair already.
     """
-    pairs = draw_pairs(counts, seen, size, rng)
+    pairs = draw_pairs(counts, seen, size, rng, pool, seen_results)
     if not pairs:
         return []
-    trials = [DrawnTrial(p, s) for p, s in zip(pairs, balanced_sides(len(pairs), rng))]
+    sides = comparison_sides(pairs, rng, pool)
+    trials = [DrawnTrial(p, sides[p]) for p in pairs]
     if catch_trials and catch_pool:
-        chosen = rng.sample(list(catch_pool), min(catch_trials, len(catch_pool)))
-        trials += [DrawnTrial(p, s, True) for p, s in zip(chosen, balanced_sides(len(chosen), rng))]
+        trials += _catch_trials(pairs, catch_pool, catch_trials, rng, pool, seen_results or {})
     rng.shuffle(trials)
     return trials
+
+
+def _catch_trials(pairs, catch_pool, n, rng, pool, seen_results) -> list[DrawnTrial]:
+    if pool is None:
+        chosen = [(p, False) for p in rng.sample(list(catch_pool), min(n, len(catch_pool)))]
+    else:
+        used = {r for p in pairs for r in pool.results[p]}
+        options: dict[Hashable, tuple[Hashable, bool]] = {}
+        for p in catch_pool:
+            for shows_b, r in enumerate(pool.results[p]):
+                if r not in used:
+                    options.setdefault(r, (p, bool(shows_b)))
+        keyed = sorted((seen_results.get(r, 0), rng.random(), r) for r in options)
+        chosen = [options[r] for *_, r in keyed[:n]]
+    return [DrawnTrial(p, s, True, b) for (p, b), s in zip(chosen, balanced_sides(len(chosen), rng))]

@@ -1,7 +1,7 @@
 """Tables of the user-study toolbox, on the service's ``server.core.db.Base``.
 
 Created only by the Alembic revisions ``migrations/versions/0002_study_app.py`` and
-``0004_study_crowd.py`` (and ``0008_participant_practice.py``). Participants
+``0004_study_crowd.py`` (and ``0008_participant_practice.py``, ``0011_study_validity.py``). Participants
 never see a database id: trials and meshes are addressed by random tokens (``Trial.token``,
 ``Asset.token``), so a URL says nothing about the setting behind it.
 """
@@ -63,6 +63,8 @@ class Study(Base):
                                           server_default="none")
     completion_url: Mapped[str | None] = mapped_column(Text, nullable=True)
     return_url: Mapped[str | None] = mapped_column(Text, nullable=True)
+    # Who participants can write to (shown on the consent page).
+    researcher_contact: Mapped[str | None] = mapped_column(Text, nullable=True)
 
     comparisons: Mapped[list["Comparison"]] = relationship(
         back_populates="study", order_by="Comparison.position", cascade="all, delete-orphan")
@@ -160,6 +162,10 @@ class Participant(Base):
     enrol_address: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
     # When the practice trial of the instructions page was answered (its answer is not kept).
     practice_done_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    # The admin's decision, which overrides the catch-trial rule (None: the rule decides).
+    excluded_by_admin: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
+    # When their browser reported that it cannot show 3D (WebGL unavailable).
+    no_webgl_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
 
 class Group(Base):
@@ -203,6 +209,12 @@ class Trial(Base):
     token_original: Mapped[str | None] = mapped_column(String(32), nullable=True)
     token_left: Mapped[str | None] = mapped_column(String(32), nullable=True)
     token_right: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    # A catch trial shows the pair's B result (not its A) against the original.
+    catch_shows_b: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False,
+                                                server_default=sa_false())
+    # The trial page was served again (a reload or a return): its response time spans that.
+    shown_again: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False,
+                                              server_default=sa_false())
 
 
 class Choice(Base):

@@ -5,8 +5,9 @@ sub-application).
 
 A participant is identified by a cookie holding their participant code (scoped to the study's
 path); they can also type the code, or arrive with ``?pid=<external id>``. Nothing a participant
-receives names a setting: pages carry the prompt and opaque hex tokens, meshes are fetched as
-``/study/{id}/asset/<name>.glb`` under names fresh for every trial.
+receives names a setting: pages carry the prompt and opaque hex tokens; a trial fetches the
+room's geometry once per scene (``/study/{id}/room/<name>.glb``) and per trial two colour
+payloads (``/study/{id}/colors/<name>.bin``) under names fresh for every trial.
 """
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ from server.core.threejs import import_map
 from study_app.admin import bool_query
 from study_app.models import Participant, Study
 from study_app.schemas import ChoiceIn, PracticeChoiceIn
-from study_app.services import assets, participation, studies
+from study_app.services import assets, participation, studies, trial_assets
+from study_app.trial_config import trial_config
 
 log = logging.getLogger(__name__)
 
@@ -190,7 +192,7 @@ def consent_page(study_id: str, request: Request, session: SessionDep, settings:
     hit_preview = study.platform == "mturk" and session_ref == "ASSIGNMENT_ID_NOT_AVAILABLE"
     return _page(request, "consent.html", study, pid=pid or "", study_ref=study_ref or "",
                  session_ref=session_ref or "", current=current, error=None,
-                 hit_preview=hit_preview)
+                 hit_preview=hit_preview, minutes=studies.expected_minutes(session, study))
 
 
 @router.post("/{study_id}/consent", summary="I agree: enrol and start")
@@ -236,7 +238,8 @@ def resume(study_id: str, request: Request, session: SessionDep, settings: Setti
         message = f"Too many unknown participant codes from here; please try again in {wait} seconds."
         resp = (_ask_code(request, study, pid, status_code=429, error=message) if pid else
                 _page(request, "consent.html", study, status_code=429, pid="", study_ref="",
-                      session_ref="", current=None, error=message, hit_preview=False))
+                      session_ref="", current=None, error=message, hit_preview=False,
+                      minutes=studies.expected_minutes(session, study)))
         resp.headers["Retry-After"] = str(wait)
         return resp
     participant = participation.find_participant(session, study, code)
@@ -246,7 +249,8 @@ def resume(study_id: str, request: Request, session: SessionDep, settings: Setti
         if pid:
             return _ask_code(request, study, pid, status_code=404, error=message)
         return _page(request, "consent.html", study, status_code=404, pid="", study_ref="",
-                     session_ref="", current=None, error=message, hit_preview=False)
+                     session_ref="", current=None, error=message, hit_preview=False,
+                     minutes=studies.expected_minutes(session, study))
     throttle.record_success(session, rule, client)
     return _enter(request, study, participant)
 
@@ -287,35 +291,37 @@ def trial_page(study_id: str, request: Request, session: SessionDep) -> Response
                      groups_total=groups_total)
     participation.mark_shown(session, st.trial)
     view = participation.trial_view(session, study, st.trial)
+    pair = participation.trial_pair(session, st.trial)
     base = f"/study/{study.id}"
-    config = _trial_config(base, view, trial=st.trial.token, position=st.position,
-                           count=st.group_trials, shownMs=participation.shown_ms(st.trial),
-                           choiceUrl=f"{base}/choice")
+    config = trial_config(
+        room=f"{base}/room/{trial_assets.room_name(participant, pair.asset_original)}.glb",
+        colors={k: f"{base}/colors/{view[k]}.bin" for k in ("left", "right")},
+        trial=st.trial.token, position=st.position, count=st.group_trials,
+        shownMs=participation.shown_ms(st.trial), choiceUrl=f"{base}/choice",
+        nextUrl=f"{base}/trial", noWebglUrl=f"{base}/no-webgl")
     return _page(request, "trial.html", study, participant=participant, group=st.group,
                  groups_total=groups_total, position=st.position, count=st.group_trials,
                  prompt=view["prompt"], config=config)
 
 
-def _trial_config(base: str, names: dict[str, str], **extra) -> dict:
-    """What the trial script reads (#trial-config): opaque mesh URLs and where to answer."""
-    return {"meshes": {k: f"{base}/asset/{names[k]}.glb" for k in ("original", "left", "right")},
-            "nextUrl": f"{base}/trial", **extra}
-
-
 @router.get("/{study_id}/instructions", response_class=HTMLResponse,
             summary="What to judge, and one practice trial (shown once, before the first group)")
-def instructions_page(study_id: str, request: Request, session: SessionDep) -> Response:
+def instructions_page(study_id: str, request: Request, session: SessionDep,
+                      settings: SettingsDep) -> Response:
     study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
         return _to_consent(study)
     if not participant.is_preview:
         participation.check_open(study)
-    practice = participation.practice_for(session, study, participant)
+    practice = trial_assets.practice_for(session, study, participant, settings.storage)
     if participant.practice_done_at is not None or practice is None:
         return _to_trial(study)
     base = f"/study/{study.id}"
-    config = _trial_config(base, practice.names, practice=True, trial="practice", shownMs=0,
-                           choiceUrl=f"{base}/practice/choice")
+    config = trial_config(
+        room=f"{base}/room/{trial_assets.room_name(participant, practice.pair.asset_original)}.glb",
+        colors={k: f"{base}/colors/{practice.names[k]}.bin" for k in ("left", "right")},
+        practice=True, trial="practice", shownMs=0, choiceUrl=f"{base}/practice/choice",
+        nextUrl=f"{base}/trial", noWebglUrl=f"{base}/no-webgl")
     return _page(request, "instructions.html", study, participant=participant, practice=True,
                  prompt=participation.describe_pair(session, practice.pair), config=config)
 
@@ -323,17 +329,21 @@ def instructions_page(study_id: str, request: Request, session: SessionDep) -> R
 @router.post("/{study_id}/practice/choice",
              summary="Answer the practice trial (not recorded as a choice; the study starts)")
 def post_practice(study_id: str, body: PracticeChoiceIn, request: Request,
-                  session: SessionDep) -> JSONResponse:
+                  session: SessionDep, settings: SettingsDep) -> JSONResponse:
     study, participant = _study_and_participant(request, session, study_id)
     if participant is None:
         return JSONResponse({"detail": "no participant: open the study link first"},
                             status_code=status.HTTP_403_FORBIDDEN)
-    edited = participation.finish_practice(session, study, participant, body.side)
-    if edited is None:
+    practice = trial_assets.finish_practice(session, study, participant, body.side,
+                                            settings.storage)
+    if practice is None:
         raise Conflict("there are no rooms to practise on yet; please come back later")
+    edited = (body.side == "left") == practice.edited_on_left
     chosen = "Room A" if body.side == "left" else "Room B"
     other = "Room B" if body.side == "left" else "Room A"
-    if edited:
+    if not practice.visible:  # never assert a difference that may not be visible
+        feedback = "Thank you: you have seen how a trial works."
+    elif edited:
         feedback = (f"{chosen} is the edited room: it follows the description, and the other "
                     "room is the unchanged original.")
     else:
@@ -341,8 +351,19 @@ def post_practice(study_id: str, body: PracticeChoiceIn, request: Request,
                     "follows the description.")
     feedback += (" In the study both rooms are edited: look at the parts the description names "
                  "and choose the room that fits it better. This practice answer is not counted.")
-    return JSONResponse({"recorded": False, "practice": True, "edited_chosen": bool(edited),
+    return JSONResponse({"recorded": False, "practice": True,
+                         "edited_chosen": bool(edited) if practice.visible else None,
                          "feedback": feedback, "next": f"/study/{study.id}/trial"})
+
+
+@router.post("/{study_id}/no-webgl", summary="This browser cannot show 3D (recorded, counted)")
+def no_webgl(study_id: str, request: Request, session: SessionDep) -> JSONResponse:
+    study, participant = _study_and_participant(request, session, study_id)
+    if participant is None:
+        return JSONResponse({"detail": "no participant: open the study link first"},
+                            status_code=status.HTTP_403_FORBIDDEN)
+    participation.record_no_webgl(session, participant)
+    return JSONResponse({"recorded": True})
 
 
 @router.post("/{study_id}/next", summary="Start the next group after a break")
@@ -381,8 +402,7 @@ def asset(study_id: str, token: str, request: Request, session: SessionDep,
     participant = _participant(request, session, study)
     source = None
     if participant is not None:
-        source = (participation.trial_asset(session, participant, token)
-                  or participation.practice_asset(session, study, participant, token))
+        source = participation.trial_asset(session, participant, token)
     if source is None:
         raise NotFound("no such asset")
     storage = settings.storage
@@ -408,3 +428,58 @@ def asset(study_id: str, token: str, request: Request, session: SessionDep,
                              headers={"Cache-Control": "private, max-age=86400",
                                       "Content-Length": str(size)},
                              background=BackgroundTask(glb.close))
+
+
+# Light trials: identical headers for every payload of one kind, no validator (ETag,
+# Last-Modified) that would tell when a cache file was built, cacheable by the browser.
+_PAYLOAD_HEADERS = {"Cache-Control": "private, max-age=86400, immutable"}
+
+
+@router.get("/{study_id}/room/{name}.glb", summary="A room's geometry for the viewer (GLB)",
+            response_class=Response)
+def room(study_id: str, name: str, request: Request, session: SessionDep,
+         settings: SettingsDep) -> Response:
+    """The room of one of the participant's scenes, with the original's colours: the same file
+    for every condition of that scene, sent gzip-compressed to a browser that takes it."""
+    from server.core.viewer_mesh import accepts_gzip
+
+    study = studies.get_study(session, study_id)
+    participant = _participant(request, session, study)
+    source = None
+    if participant is not None:
+        practice = trial_assets.practice_for(session, study, participant, settings.storage)
+        source = trial_assets.room_asset(session, participant, name,
+                                         practice.pair if practice else None)
+    if source is None:
+        raise NotFound("no such room")
+    key = assets.asset_file(session, study, source, settings.storage)
+    with settings.storage.open(key) as raw:
+        body = raw.read()
+    headers = {**_PAYLOAD_HEADERS, "Vary": "Accept-Encoding"}
+    if accepts_gzip(request.headers.get("accept-encoding", "")):
+        headers["Content-Encoding"] = "gzip"
+    else:
+        body = gzip.decompress(body)
+    return Response(body, media_type="model/gltf-binary", headers=headers)
+
+
+@router.get("/{study_id}/colors/{name}.bin", summary="A room's colours for one trial side",
+            response_class=Response)
+def colors(study_id: str, name: str, request: Request, session: SessionDep,
+           settings: SettingsDep) -> Response:
+    """3 bytes per vertex of the room (8-bit sRGB): one length per scene whatever the condition,
+    sent as it is (a compressed length would depend on the colours)."""
+    study = studies.get_study(session, study_id)
+    participant = _participant(request, session, study)
+    body = None
+    if participant is not None:
+        source = participation.trial_asset(session, participant, name)
+        if source is not None:
+            body = trial_assets.colors_bytes(session, study, source, settings.storage)
+        else:
+            body = trial_assets.practice_colors(session, study, participant, name,
+                                                settings.storage)
+    if body is None:
+        raise NotFound("no such asset")
+    return Response(body, media_type="application/octet-stream",
+                    headers={**_PAYLOAD_HEADERS, "Content-Encoding": "identity"})

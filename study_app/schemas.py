@@ -68,6 +68,10 @@ class StudyCreate(BaseModel):
     return_url: str | None = Field(
         default=None, min_length=1, max_length=2000,
         description="Where a participant who does not consent is sent (the platform's return URL)")
+    researcher_contact: str | None = Field(
+        default=None, min_length=1, max_length=500,
+        description="Who participants can write to (an e-mail address, a name and address); "
+                    "shown on the consent page")
     allow_empty: bool = Field(default=False,
                               description="Create the study even if no pair is found yet")
     comparisons: list[ComparisonCreate] = Field(min_length=1, max_length=50)
@@ -82,9 +86,10 @@ class StudyCreate(BaseModel):
 
 
 class StudyUpdate(BaseModel):
-    """``PATCH /studies/{id}``: the status, and the design settings that may change until the
-    first participant starts trials (group size, catch trials, the completion link); send only
-    what changes. ``completion_url: null`` removes the link."""
+    """``PATCH /studies/{id}``: the status; the name and the exclusion rule at any time; and the
+    design settings (everything participants meet) until the first participant starts trials.
+    Send only what changes; ``null`` removes an optional link, code or contact (and restores
+    the default consent text)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -92,20 +97,33 @@ class StudyUpdate(BaseModel):
         default=None,
         description="open: running; paused: nothing new is handed out until reopened; "
                     "closed: finished, nothing more is recorded")
+    name: str | None = Field(default=None, min_length=1, max_length=255,
+                             description="Admin-facing name (at any time)")
+    exclusion: ExclusionRule | None = Field(
+        default=None, description="The catch-trial exclusion rule (at any time: it decides "
+                                  "what the tables count, not what participants see)")
     group_size: int | None = Field(
         default=None, ge=1, le=500,
         description="Regular trials per group (only before the first participant starts)")
+    groups_per_participant: int | None = Field(default=None, ge=1, le=100)
     catch_trials: int | None = Field(
         default=None, ge=0, le=50,
         description="Catch trials added to each group (only before the first participant "
                     "starts)")
+    title: str | None = Field(default=None, min_length=1, max_length=255)
+    consent_text: str | None = Field(default=None, max_length=20000)
+    researcher_contact: str | None = Field(default=None, min_length=1, max_length=500)
+    lease_minutes: int | None = Field(default=None, ge=1, le=7 * 24 * 60)
+    platform: Literal["none", "prolific", "mturk"] | None = None
+    completion_code: str | None = Field(default=None, min_length=1, max_length=64)
     completion_url: str | None = Field(
         default=None, min_length=1, max_length=2000,
         description="Where a finished participant is sent; {code} is replaced by the "
                     "completion code; null removes it (only before the first participant "
                     "starts)")
+    return_url: str | None = Field(default=None, min_length=1, max_length=2000)
 
-    @field_validator("completion_url")
+    @field_validator("completion_url", "return_url")
     @classmethod
     def _http_url(cls, v: str | None) -> str | None:
         if v is not None and not v.lower().startswith(("https://", "http://")):
@@ -113,13 +131,37 @@ class StudyUpdate(BaseModel):
         return v
 
     def design_changes(self) -> dict[str, Any]:
-        """The design settings this request sets (``completion_url`` None: remove it)."""
+        """The design settings this request sets (an optional one None: remove it)."""
         return {k: getattr(self, k) for k in DESIGN_FIELDS if k in self.model_fields_set
-                and (getattr(self, k) is not None or k == "completion_url")}
+                and (getattr(self, k) is not None or k in NULLABLE_FIELDS)}
+
+    def anytime_changes(self) -> dict[str, Any]:
+        """The settings that may change at any time (name, exclusion rule)."""
+        out: dict[str, Any] = {}
+        if self.name is not None:
+            out["name"] = self.name
+        if self.exclusion is not None:
+            out["exclusion_enabled"] = self.exclusion.enabled
+            out["max_catch_failure_rate"] = self.exclusion.max_catch_failure_rate
+        return out
 
 
 #: The settings ``PATCH /studies/{id}`` may change before the first participant starts.
-DESIGN_FIELDS = ("group_size", "catch_trials", "completion_url")
+DESIGN_FIELDS = ("group_size", "groups_per_participant", "catch_trials", "title",
+                 "consent_text", "researcher_contact", "lease_minutes", "platform",
+                 "completion_code", "completion_url", "return_url")
+NULLABLE_FIELDS = ("consent_text", "researcher_contact", "completion_code", "completion_url",
+                   "return_url")
+
+
+class ParticipantExclusion(BaseModel):
+    """``PUT /studies/{id}/participants/{code}/exclusion``: the admin's decision."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    excluded: bool | None = Field(
+        description="true: left out of every table and export; false: kept whatever the "
+                    "catch-trial rule says; null: the rule decides again")
 
 
 class ChoiceIn(BaseModel):

@@ -287,7 +287,10 @@ def design_report(session: Session, study: Study, storage: Storage) -> dict[str,
         if c["identical_meshes"]:
             warnings.append(f"comparison {c['name']!r}: {len(c['identical_meshes'])} pair(s) left "
                             "out because both meshes are identical")
-    return {"comparisons": comps, "warnings": warnings}
+    from study_app.services.design import repeat_report
+
+    repeats, repeat_warnings = repeat_report(session, study)
+    return {"comparisons": comps, "warnings": warnings + repeat_warnings, "repeats": repeats}
 
 
 def setting_label(setting: dict[str, Any]) -> str:

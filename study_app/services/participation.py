@@ -8,7 +8,7 @@ import secrets
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import func, or_, select, update
+from sqlalchemy import case, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -213,6 +213,34 @@ def balance_counts(session: Session, study: Study, now: dt.datetime | None = Non
     return counts
 
 
+def draw_pool(session: Session, study: Study) -> assignment.Pool:
+    """The study's pairs for the draw: each pair's two results (their asset tokens), its
+    comparison, and how often its A has been on the left rather than the right so far."""
+    rows = session.execute(select(Pair.id, Pair.asset_a, Pair.asset_b, Pair.comparison_id)
+                           .where(Pair.study_id == study.id)).all()
+    excess = dict(session.execute(
+        select(Trial.pair_id, func.sum(case((Trial.a_on_left.is_(True), 1), else_=-1)))
+        .join(Participant, Trial.participant_id == Participant.id)
+        .where(Participant.study_id == study.id, Participant.is_preview.is_(False),
+               Trial.is_catch.is_(False))
+        .group_by(Trial.pair_id)).all())
+    return assignment.Pool(results={r.id: (r.asset_a, r.asset_b) for r in rows},
+                           comparison={r.id: r.comparison_id for r in rows},
+                           left_excess={k: int(v) for k, v in excess.items()})
+
+
+def seen_results(session: Session, participant: Participant) -> dict[str, int]:
+    """Result -> how many of the participant's trials so far showed it."""
+    out: dict[str, int] = {}
+    rows = session.execute(select(Trial.is_catch, Trial.catch_shows_b, Pair.asset_a, Pair.asset_b)
+                           .join(Pair, Trial.pair_id == Pair.id)
+                           .where(Trial.participant_id == participant.id)).all()
+    for is_catch, shows_b, a, b in rows:
+        for r in ((b if shows_b else a),) if is_catch else (a, b):
+            out[r] = out.get(r, 0) + 1
+    return out
+
+
 def _seen_pairs(session: Session, participant: Participant) -> set[int]:
     return set(session.scalars(select(Trial.pair_id).where(
         Trial.participant_id == participant.id, Trial.is_catch.is_(False))).all())
@@ -256,9 +284,11 @@ def draw_next_group(session: Session, study: Study, participant: Participant,
             session.commit()
             return None
         counts = balance_counts(session, study)
+        pool = draw_pool(session, study)
         drawn = assignment.draw_group(counts, _seen_pairs(session, participant),
                                       study.group_size, rng, catch_pool=sorted(counts),
-                                      catch_trials=study.catch_trials)
+                                      catch_trials=study.catch_trials, pool=pool,
+                                      seen_results=seen_results(session, participant))
         if not drawn:
             session.commit()
             return None
@@ -269,7 +299,8 @@ def draw_next_group(session: Session, study: Study, participant: Participant,
         for pos, t in enumerate(drawn, 1):
             session.add(Trial(token=new_token(), group_id=group.id, participant_id=participant.id,
                               position=pos, pair_id=t.pair, is_catch=t.is_catch,
-                              a_on_left=t.a_on_left, token_original=new_token(),
+                              a_on_left=t.a_on_left, catch_shows_b=t.catch_shows_b,
+                              token_original=new_token(),
                               token_left=new_token(), token_right=new_token()))
         regular = [t.pair for t in drawn if not t.is_catch]
         if regular and not participant.is_preview:
@@ -309,8 +340,13 @@ def _finish(session: Session, participant: Participant, group: Group | None = No
 
 
 def mark_shown(session: Session, trial: Trial) -> None:
+    """The trial page is being served: its first showing, or again (a reload or a return, so
+    the response time will span it)."""
     if trial.first_shown_at is None:
         trial.first_shown_at = utcnow()
+        session.commit()
+    elif not trial.shown_again:
+        trial.shown_again = True
         session.commit()
 
 
@@ -343,7 +379,10 @@ def trial_asset(session: Session, participant: Participant, name: str) -> str | 
     pair = session.get(Pair, trial.pair_id)
     if name == trial.token_original:
         return pair.asset_original
-    a, b = (pair.asset_a, pair.asset_original) if trial.is_catch else (pair.asset_a, pair.asset_b)
+    if trial.is_catch:
+        a, b = (pair.asset_b if trial.catch_shows_b else pair.asset_a), pair.asset_original
+    else:
+        a, b = pair.asset_a, pair.asset_b
     left, right = (a, b) if trial.a_on_left else (b, a)
     return left if name == trial.token_left else right
 
@@ -391,55 +430,13 @@ def record_choice(session: Session, participant: Participant, trial_token: str, 
         return existing, False
 
 
-# --- the practice trial ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Practice:
-    """The practice trial of the instructions page: one pair's setting-A result against the
-    unedited room (as a catch trial, so that the answer is plain), never stored as a trial or a
-    choice. Its mesh names and its draw are derived from the participant's random code, so a
-    reload shows the same practice and the names repeat nowhere else."""
-
-    pair: Pair
-    edited_on_left: bool
-    names: dict[str, str]
+def trial_pair(session: Session, trial: Trial) -> Pair:
+    return session.get(Pair, trial.pair_id)
 
 
-def practice_for(session: Session, study: Study, participant: Participant) -> Practice | None:
-    """The participant's practice trial (None: the study has no pair yet)."""
-    pair_ids = list(session.scalars(select(Pair.id).where(Pair.study_id == study.id)
-                                    .order_by(Pair.id)).all())
-    if not pair_ids:
-        return None
-    seed = hashlib.sha256(f"practice|{participant.id}|{participant.code}".encode()).digest()
-    pair = session.get(Pair, pair_ids[int.from_bytes(seed[:8], "big") % len(pair_ids)])
-    names = {role: hashlib.sha256(seed + role.encode()).hexdigest()[:32]
-             for role in ("original", "left", "right")}
-    return Practice(pair, bool(seed[8] & 1), names)
-
-
-def practice_asset(session: Session, study: Study, participant: Participant,
-                   name: str) -> str | None:
-    """The study asset behind one of the participant's practice mesh names (None: not one)."""
-    practice = practice_for(session, study, participant)
-    if practice is None or name not in practice.names.values():
-        return None
-    pair = practice.pair
-    if name == practice.names["original"]:
-        return pair.asset_original
-    edited_side = "left" if practice.edited_on_left else "right"
-    return pair.asset_a if name == practice.names[edited_side] else pair.asset_original
-
-
-def finish_practice(session: Session, study: Study, participant: Participant,
-                    side: str) -> bool | None:
-    """The practice answered: remembered as done (the answer itself is not kept). Returns
-    whether the edited room was chosen (None: the study has no pair, nothing to practise)."""
-    if side not in ("left", "right"):
-        raise Invalid(f"side must be 'left' or 'right', got {side!r}")
-    practice = practice_for(session, study, participant)
-    if practice is None:
-        return None
-    if participant.practice_done_at is None:
-        participant.practice_done_at = utcnow()
+def record_no_webgl(session: Session, participant: Participant) -> None:
+    """The participant's browser cannot show 3D: remembered (the first time), counted by the
+    admin page."""
+    if participant.no_webgl_at is None:
+        participant.no_webgl_at = utcnow()
         session.commit()
-    return (side == "left") == practice.edited_on_left

@@ -3,6 +3,7 @@ Table 1 and the CSV exports."""
 from __future__ import annotations
 
 import math
+import statistics
 from collections import defaultdict
 from typing import Any, Sequence
 
@@ -27,12 +28,15 @@ CHOICES_COLUMNS = [
     "external_id", "is_catch", "chosen_side", "excluded", "pair", "left_job", "right_job",
     # ... and, added later (appended so that older readers keep their columns):
     "first_shown_at", "platform_study_id", "platform_session_id",
+    # 1: the trial page was served again (reload, return) so the response time spans that.
+    "response_spans_resume",
 ]
 
 PARTICIPANTS_COLUMNS = [
     "participant", "external_id", "platform_study_id", "platform_session_id", "started_at",
     "finished_at", "duration_s", "answered", "catch_trials", "catch_failed", "catch_failure_rate",
     "excluded", "finished",
+    "practice_done", "median_response_ms", "left_choice_rate", "excluded_by", "no_webgl",
 ]
 
 def _choice_records(session: Session, study: Study) -> list[dict[str, Any]]:
@@ -49,7 +53,7 @@ def _choice_records(session: Session, study: Study) -> list[dict[str, Any]]:
     for ch, tr, gr, pa, pr, co, sc in session.execute(q).all():
         if tr.is_catch:
             a_label, b_label, comp = "stylised", "original", "catch trial"
-            a_job, b_job = pr.job_a_id, ""
+            a_job, b_job = (pr.job_b_id if tr.catch_shows_b else pr.job_a_id), ""
         else:
             a_label, b_label, comp = setting_label(co.setting_a), setting_label(co.setting_b), co.name
             a_job, b_job = pr.job_a_id, pr.job_b_id
@@ -67,6 +71,7 @@ def _choice_records(session: Session, study: Study) -> list[dict[str, Any]]:
             "left_job": left_job, "right_job": right_job, "first_shown_at": tr.first_shown_at,
             "platform_study_id": pa.platform_study_id or "",
             "platform_session_id": pa.platform_session_id or "",
+            "response_spans_resume": bool(tr.shown_again),
             "a_label": a_label, "b_label": b_label, "job_a": pr.job_a_id, "job_b": pr.job_b_id,
         })
     return out
@@ -74,40 +79,70 @@ def _choice_records(session: Session, study: Study) -> list[dict[str, Any]]:
 
 def participant_quality(session: Session, study: Study, records: Sequence[dict] | None = None,
                         apply_exclusion: bool | None = None) -> list[dict[str, Any]]:
-    """Catch-trial failure rate of every participant and whether the exclusion rule drops them.
+    """Every participant's quality and whether they are left out of the results.
 
     Rule: a participant is excluded when exclusion is on, they answered at least one catch
     trial, and the share of catch trials they failed (picked the unedited room) is above the
-    study's ``max_catch_failure_rate``.
+    study's ``max_catch_failure_rate``. With exclusion applied, an admin's decision
+    (``excluded_by_admin``) overrides the rule either way; without, nobody is left out.
+    ``excluded_by`` says what left a participant out ("admin", "catch trials").
+    Also: the share of regular choices on the left, the median response time, the practice.
     """
     apply_exclusion = study.exclusion_enabled if apply_exclusion is None else apply_exclusion
     records = _choice_records(session, study) if records is None else records
     people = session.scalars(select(Participant).where(Participant.study_id == study.id,
                                                        Participant.is_preview.is_(False))
                              .order_by(Participant.id)).all()
-    stats = {p.id: {"answered": 0, "catch": 0, "failed": 0} for p in people}
+    stats = {p.id: {"answered": 0, "catch": 0, "failed": 0, "regular": 0, "left": 0, "ms": []}
+             for p in people}
+    groups = dict(session.execute(
+        select(Group.participant_id, func.count(Group.id))
+        .join(Participant, Group.participant_id == Participant.id)
+        .where(Participant.study_id == study.id).group_by(Group.participant_id)).all())
     for r in records:
         s = stats[r["participant_id"]]
         s["answered"] += 1
+        if r["response_ms"] is not None:
+            s["ms"].append(r["response_ms"])
         if r["is_catch"]:
             s["catch"] += 1
             s["failed"] += 0 if r["chose_a"] else 1
+        else:
+            s["regular"] += 1
+            s["left"] += r["chosen_side"] == "left"
     out = []
     for p in people:
         s = stats[p.id]
         rate = s["failed"] / s["catch"] if s["catch"] else None
-        excluded = bool(apply_exclusion and rate is not None and rate > study.max_catch_failure_rate)
+        by_rule = bool(apply_exclusion and rate is not None and rate > study.max_catch_failure_rate)
+        admin = p.excluded_by_admin if apply_exclusion else None
+        excluded = by_rule if admin is None else bool(admin)
+        excluded_by = ("admin" if admin else "catch trials" if excluded else "")
         duration = ((p.finished_at - p.consented_at).total_seconds()
                     if p.finished_at is not None else None)
         out.append({"participant": p.code, "external_id": p.external_id, "answered": s["answered"],
+                    "groups": int(groups.get(p.id, 0)),
                     "catch_trials": s["catch"], "catch_failed": s["failed"],
-                    "catch_failure_rate": rate, "excluded": excluded,
+                    "catch_failure_rate": rate, "excluded": excluded, "excluded_by": excluded_by,
+                    "excluded_by_admin": p.excluded_by_admin,
                     "finished": p.finished_at is not None,
                     "consented_at": p.consented_at.isoformat(),
                     "finished_at": p.finished_at.isoformat() if p.finished_at else None,
                     "duration_s": duration, "platform_study_id": p.platform_study_id,
-                    "platform_session_id": p.platform_session_id})
+                    "platform_session_id": p.platform_session_id,
+                    "practice_done": p.practice_done_at is not None,
+                    "median_response_ms": statistics.median(s["ms"]) if s["ms"] else None,
+                    "left_choice_rate": s["left"] / s["regular"] if s["regular"] else None,
+                    "no_webgl": p.no_webgl_at is not None})
     return out
+
+
+def position_bias(records: Sequence[dict], excluded: set[str]) -> dict[str, Any]:
+    """The share of regular choices (after exclusion) on the left, against 50%."""
+    kept = [r for r in records if not r["is_catch"] and r["participant"] not in excluded]
+    cell = preference(sum(r["chosen_side"] == "left" for r in kept), len(kept)).to_dict()
+    return {"left_choices": cell["k"], "n": cell["n"], "left_rate": cell["rate_a"],
+            "ci_low": cell["ci_low"], "ci_high": cell["ci_high"], "p_value": cell["p_value"]}
 
 
 def choices_csv(session: Session, study: Study, apply_exclusion: bool | None = None) -> str:
@@ -123,6 +158,7 @@ def choices_csv(session: Session, study: Study, apply_exclusion: bool | None = N
         row["created_at"] = r["created_at"].isoformat()
         row["response_ms"] = "" if r["response_ms"] is None else r["response_ms"]
         row["first_shown_at"] = r["first_shown_at"].isoformat() if r["first_shown_at"] else ""
+        row["response_spans_resume"] = int(r["response_spans_resume"])
         lines.append([row[c] for c in CHOICES_COLUMNS])
     return csv_lines(CHOICES_COLUMNS, lines)
 
@@ -137,7 +173,11 @@ def participants_csv(session: Session, study: Study, apply_exclusion: bool | Non
                "finished_at": q["finished_at"] or "",
                "duration_s": "" if q["duration_s"] is None else round(q["duration_s"], 3),
                "catch_failure_rate": "" if q["catch_failure_rate"] is None else q["catch_failure_rate"],
-               "excluded": int(q["excluded"]), "finished": int(q["finished"])}
+               "excluded": int(q["excluded"]), "finished": int(q["finished"]),
+               "practice_done": int(q["practice_done"]), "no_webgl": int(q["no_webgl"]),
+               "median_response_ms": "" if q["median_response_ms"] is None
+               else q["median_response_ms"],
+               "left_choice_rate": "" if q["left_choice_rate"] is None else q["left_choice_rate"]}
         lines.append([row[c] for c in PARTICIPANTS_COLUMNS])
     return csv_lines(PARTICIPANTS_COLUMNS, lines)
 
@@ -165,7 +205,11 @@ def fingerprint(session: Session, study: Study, apply_exclusion: bool) -> tuple:
         .where(Participant.study_id == study.id)).one()
     pairs = session.execute(select(func.count(Pair.id), func.max(Pair.id))
                             .where(Pair.study_id == study.id)).one()
-    return (tuple(choices), tuple(map(str, people)), tuple(pairs), bool(apply_exclusion),
+    decided = tuple(session.execute(
+        select(Participant.id, Participant.excluded_by_admin)
+        .where(Participant.study_id == study.id, Participant.excluded_by_admin.is_not(None))
+        .order_by(Participant.id)).all())
+    return (tuple(choices), tuple(map(str, people)), tuple(pairs), decided, bool(apply_exclusion),
             study.exclusion_enabled, study.max_catch_failure_rate, study.name)
 
 
@@ -230,6 +274,7 @@ def _table(session: Session, study: Study, apply_exclusion: bool, full: bool) ->
             "excluded_participants": sorted(excluded),
         },
         "table": table, "participants": quality,
+        "position_bias": position_bias(records, excluded),
     }
     if full:
         out["bootstrap"] = {"resamples": BOOTSTRAP_RESAMPLES, "seed": BOOTSTRAP_SEED,

@@ -52,6 +52,7 @@ def create_study(session: Session, spec: Any, storage: Storage,
         completion_code=spec.completion_code, comparisons=comps,
         lease_minutes=spec.lease_minutes, platform=spec.platform,
         completion_url=spec.completion_url, return_url=spec.return_url, status="open",
+        researcher_contact=spec.researcher_contact,
     )
     session.add(study)
     session.flush()
@@ -106,24 +107,31 @@ def participants_started(session: Session, study: Study) -> int:
         .where(Participant.study_id == study.id, Participant.is_preview.is_(False))) or 0)
 
 
-def update_design(session: Session, study: Study, changes: dict[str, Any]) -> Study:
-    """Change group size, catch trials or the completion link (``changes``, already validated
-    by ``StudyUpdate``) while no participant has started trials; a ``Conflict`` naming how many
-    have, after. A consent alone does not fix the design: the first group is drawn when the
-    participant opens their first trial, under the settings of that moment."""
-    unknown = set(changes) - {"group_size", "catch_trials", "completion_url"}
+def update_design(session: Session, study: Study, changes: dict[str, Any],
+                  anytime: dict[str, Any] | None = None) -> Study:
+    """Change the design settings (``changes``, validated by ``StudyUpdate``: what participants
+    meet) while no participant has started trials, a ``Conflict`` naming how many have, after;
+    ``anytime`` (the name, the exclusion rule) changes whenever the study is not closed. A
+    consent alone does not fix the design: the first group is drawn when the participant
+    opens their first trial, under the settings of that moment."""
+    from study_app.schemas import DESIGN_FIELDS
+
+    unknown = set(changes) - set(DESIGN_FIELDS)
     if unknown:
         raise Invalid(f"these settings cannot be changed: {', '.join(sorted(unknown))}")
     if study.status == "closed":
         raise Conflict("this study is closed: its settings cannot change any more")
-    started = participants_started(session, study)
-    if started:
-        raise Conflict(
-            "group size, catch trials and the completion link can only change before the "
-            f"first participant starts trials, and {started} participant"
-            f"{' has' if started == 1 else 's have'} started: create a new study to use other "
-            "settings")
-    for key, value in changes.items():
+    if changes:
+        started = participants_started(session, study)
+        if started:
+            raise Conflict(
+                f"{', '.join(sorted(changes))} can only change before the first participant "
+                f"starts trials, and {started} participant"
+                f"{' has' if started == 1 else 's have'} started: create a new study to use "
+                "other settings")
+    for key, value in {**changes, **(anytime or {})}.items():
+        if key == "consent_text" and value is None:
+            value = DEFAULT_CONSENT
         setattr(study, key, value)
     session.commit()
     return study
@@ -175,6 +183,7 @@ def study_detail(session: Session, study: Study) -> dict[str, Any]:
     per_comp: dict[str, int] = defaultdict(int)
     for p, _ in pairs:
         per_comp[comp_names[p.comparison_id]] += 1
+    quality = participant_quality(session, study)
     total_choices = session.scalar(
         select(func.count(Choice.id)).join(Participant, Choice.participant_id == Participant.id)
         .where(Participant.study_id == study.id, Participant.is_preview.is_(False))) or 0
@@ -186,7 +195,8 @@ def study_detail(session: Session, study: Study) -> dict[str, Any]:
                    "dataset": ds, "prompt": p.prompt, "job_a": p.job_a_id, "job_b": p.job_b_id,
                    "assigned": p.assigned_count, "judged": int(judged.get(p.id, 0))}
                   for p, ds in pairs],
-        "participants": participant_quality(session, study),
+        "participants": quality,
+        "counts": counts(session, study, quality),
         "choices": int(total_choices),
         "choices_by_comparison": {c.name: sum(int(judged.get(p.id, 0)) for p, _ in pairs
                                               if p.comparison_id == c.id)
@@ -205,6 +215,8 @@ def study_summary(study: Study) -> dict[str, Any]:
         "status": study.status, "lease_minutes": study.lease_minutes,
         "platform": study.platform, "completion_url": study.completion_url,
         "return_url": study.return_url,
+        "researcher_contact": study.researcher_contact,
+        "consent_text": study.consent_text,
         "preview_url": f"/study/{study.id}?preview=1",
         "participant_url": f"/study/{study.id}",
         "created_at": study.created_at.isoformat() if study.created_at else None,
@@ -214,3 +226,67 @@ def study_summary(study: Study) -> dict[str, Any]:
 def all_studies(session: Session) -> list[Study]:
     """Every study, oldest first."""
     return list(session.scalars(select(Study).order_by(Study.created_at)).all())
+
+
+def counts(session: Session, study: Study, quality: list[dict[str, Any]]) -> dict[str, Any]:
+    """Participants and choices counted and left out, and why (the study's exclusion applied)."""
+    previews = session.execute(
+        select(func.count(func.distinct(Participant.id)), func.count(Choice.id))
+        .outerjoin(Choice, Choice.participant_id == Participant.id)
+        .where(Participant.study_id == study.id, Participant.is_preview.is_(True))).one()
+    excluded = [q for q in quality if q["excluded"]]
+    answered = sum(q["answered"] for q in quality)
+    catch = sum(q["catch_trials"] for q in quality)
+    left_out = sum(q["answered"] - q["catch_trials"] for q in excluded)
+    return {
+        "participants": {
+            "total": len(quality), "counted": len(quality) - len(excluded),
+            "excluded": len(excluded),
+            "excluded_catch_trials": sum(q["excluded_by"] == "catch trials" for q in excluded),
+            "excluded_by_admin": sum(q["excluded_by"] == "admin" for q in excluded),
+            "incomplete": sum(not q["finished"] for q in quality),
+            "practice_done": sum(q["practice_done"] for q in quality),
+            "no_webgl": sum(q["no_webgl"] for q in quality),
+            "previews": int(previews[0]),
+        },
+        "choices": {
+            "total": answered, "catch": catch, "excluded": left_out,
+            "counted": answered - catch - left_out, "previews": int(previews[1]),
+        },
+    }
+
+
+def expected_minutes(session: Session, study: Study) -> int:
+    """How long taking part takes: the participant's trials times the median time per trial so
+    far (``DEFAULT_TRIAL_SECONDS`` until ``MIN_TIMED_CHOICES`` choices were timed), plus the
+    instructions and the practice."""
+    from study_app.services.participation import groups_for
+
+    times = sorted(session.scalars(
+        select(Choice.response_ms).join(Participant, Choice.participant_id == Participant.id)
+        .where(Participant.study_id == study.id, Participant.is_preview.is_(False),
+               Choice.response_ms.is_not(None))).all())
+    seconds = (times[len(times) // 2] / 1000 if len(times) >= MIN_TIMED_CHOICES
+               else DEFAULT_TRIAL_SECONDS)
+    pairs = int(session.scalar(select(func.count(Pair.id)).where(Pair.study_id == study.id)) or 0)
+    groups = groups_for(session, study)
+    trials = min(pairs, groups * study.group_size) + groups * study.catch_trials
+    return max(1, round((trials * seconds + INTRO_SECONDS) / 60))
+
+
+DEFAULT_TRIAL_SECONDS = 20.0
+MIN_TIMED_CHOICES = 20
+INTRO_SECONDS = 120.0
+
+
+def set_exclusion(session: Session, study: Study, code: str, excluded: bool | None) -> Participant:
+    """The admin's decision on one participant: excluded (True), included (False), or back to
+    the catch-trial rule (None). Recorded on the participant; every table and export follows."""
+    from study_app.services.participation import find_participant
+
+    participant = find_participant(session, study, code)
+    if participant is None or participant.is_preview:
+        raise NotFound(f"no participant {code!r} in this study")
+    participant.excluded_by_admin = excluded
+    session.commit()
+    return participant

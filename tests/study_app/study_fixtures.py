@@ -147,3 +147,8 @@ def flood_consents(app, study_id: str) -> dict[tuple[str, int], int]:
     for t in threads:
         t.join()
     return codes
+
+
+def payload_urls(cfg: dict) -> list[str]:
+    """What a light trial page fetches: the room's geometry, then Room A's and Room B's colours."""
+    return [cfg["room"], cfg["colors"]["left"], cfg["colors"]["right"]]

@@ -11,6 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
+from study_fixtures import payload_urls
 from study_fixtures import (BLIND_WORDS, COMPARISONS, TOKEN, build_two_comparison_world,
                             make_study)
 
@@ -234,10 +235,12 @@ def test_choice_idempotent_and_private(world, app, session):
     session.expire_all()
     assert session.scalar(select(func.count()).select_from(Choice)) == 2
     # Assets need the participant's cookie.
-    url = cfg_b["meshes"]["left"]
+    url = cfg_b["colors"]["left"]
     assert new_client(app).get(url).status_code == 404
     r = b.get(url, headers={"Accept-Encoding": "gzip"})
-    assert r.status_code == 200 and r.content[:4] == b"glTF"
+    assert r.status_code == 200 and len(r.content) > 0 and len(r.content) % 3 == 0
+    assert new_client(app).get(cfg_b["room"]).status_code == 404
+    assert b.get(cfg_b["room"]).content[:4] == b"glTF"
 
 
 def test_concurrent_participants_get_own_balanced_trials(world, app, session):
@@ -290,8 +293,8 @@ def test_trial_page_is_blind(world, app):
     for _ in range(4):
         r, cfg = trial_config(c, sid)
         pages.append(r.text)
-        pages.append(" ".join(cfg["meshes"].values()))
-        for url in cfg["meshes"].values():
+        pages.append(" ".join(payload_urls(cfg)))
+        for url in payload_urls(cfg):
             asset = c.get(url)
             assert asset.status_code == 200
             assert "content-disposition" not in asset.headers
@@ -373,10 +376,10 @@ def test_a_mesh_that_cannot_be_converted_is_a_clear_4xx(world, app, study_env):
     c = new_client(app)
     enrol(c, st["id"])
     _, cfg = trial_config(c, st["id"])
-    original = c.get(cfg["meshes"]["original"])
+    original = c.get(cfg["room"])
     assert original.status_code == 200
     for side in ("left", "right"):
-        r = c.get(cfg["meshes"][side])
+        r = c.get(cfg["colors"][side])
         assert r.status_code == 422, (r.status_code, r.text)
         assert r.headers["content-type"].startswith("application/json")
         assert "cannot be shown in the viewer" in r.json()["detail"]

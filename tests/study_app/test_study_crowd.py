@@ -76,42 +76,43 @@ def test_blindness_audit_of_a_whole_group(world, app, session):
     sid = st["id"]
     c = TestClient(app)
     enrol(c, sid)
-    html, urls, sizes, headers, chunks = [], [], [], [], []
-    for _ in range(10):
+    html, urls, sizes, headers, rooms = [], [], [], [], set()
+    while True:
         r, cfg = trial_config(c, sid)
+        if "completion code" in r.text:
+            break
         html.append(r.text)
-        trial_urls = [cfg["meshes"][k] for k in ("original", "left", "right")]
+        rooms.add(cfg["room"])
+        trial_urls = [cfg["colors"][k] for k in ("left", "right")]
         urls += trial_urls
-        trial_sizes, trial_chunks = [], []
         for url in trial_urls:
             a = c.get(url, headers={"Accept-Encoding": "gzip, deflate, br"})
             assert a.status_code == 200
             # Sent as is: no compression whose ratio follows the colours, no validators.
-            assert "content-encoding" not in a.headers
+            assert a.headers.get("content-encoding", "identity") == "identity"
             assert not {"etag", "last-modified"} & set(a.headers)
             headers.append(tuple(sorted((k, v) for k, v in a.headers.items()
-                                        if k not in ("content-length", "date"))))
-            trial_sizes.append(int(a.headers["content-length"]))
-            trial_chunks.append(glb_json_chunk(a.content))
-        # The three meshes of one room: the same size and the same JSON, whatever the condition.
-        assert len(set(trial_sizes)) == 1, trial_sizes
-        assert len(set(trial_chunks)) == 1
-        sizes += trial_sizes
-        chunks += trial_chunks
+                                        if k not in ("date",))))
+            sizes.append(len(a.content))
         assert choose(c, sid, cfg).status_code == 201
-    assert "completion code" in trial_config(c, sid)[0].text
-    # Every name is unique to this participant and trial, catch trials and originals included.
-    assert len(urls) == len(set(urls)) == 30
+    # 4 contexts of one room: 4 regular trials (no result twice) and 2 catch trials.
+    assert len(html) == 6
+    # One room, fetched under one name for all of its trials; one JSON chunk.
+    assert len(rooms) == 1
+    room = c.get(next(iter(rooms)))
+    chunks = [glb_json_chunk(room.content)]
+    # Every colour name is unique to this participant and trial, catch trials included.
+    assert len(urls) == len(set(urls)) == 12
     page_text = "\n".join(html)
     for url in urls:
-        assert page_text.count(url.rsplit("/", 1)[1].removesuffix(".glb")) == 1, url
+        assert page_text.count(url.rsplit("/", 1)[1].removesuffix(".bin")) == 1, url
     # The names behind the scenes (per job and per scene) never reach the participant, nor ids.
     internal = set(session.scalars(select(Asset.token).where(Asset.study_id == sid)).all())
     pair_rows = session.scalars(select(Pair).where(Pair.study_id == sid)).all()
     job_ids = {p.job_a_id for p in pair_rows} | {p.job_b_id for p in pair_rows}
     for secret in internal | job_ids:
         assert secret not in page_text and all(secret not in u for u in urls)
-    assert len(set(sizes)) == 1 and len(set(headers)) == 1 and len(set(chunks)) == 1
+    assert len(set(sizes)) == 1 and len(set(headers)) == 1
     for chunk in chunks:
         doc = json.loads(chunk)
         assert set(doc) == {"asset", "scene", "scenes", "nodes", "meshes", "buffers",
@@ -285,7 +286,7 @@ def test_status_pause_close_and_delete(world, app, session):
     v = TestClient(app)
     enrol(v, sid2)
     _, cfg = trial_config(v, sid2)
-    assert v.get(cfg["meshes"]["left"]).status_code == 200
+    assert v.get(cfg["room"]).status_code == 200
     cache = list((world.data_dir / "study_cache").glob("*.glb.gz"))
     tokens = set(session.scalars(select(Asset.token).where(Asset.study_id == sid2)).all())
     assert any(p.name.split(".")[0] in tokens for p in cache)
@@ -313,7 +314,7 @@ def test_preview_walks_the_pages_and_records_nothing(world, app, session):
     for _ in range(2):
         r, cfg = trial_config(p, sid)
         assert "Preview" in r.text
-        assert p.get(cfg["meshes"]["original"]).status_code == 200
+        assert p.get(cfg["room"]).status_code == 200
         assert choose(p, sid, cfg).status_code == 201
     r = p.get(f"/study/{sid}/trial", follow_redirects=False)
     assert r.status_code == 200 and "completion code" in r.text   # no redirect to the platform

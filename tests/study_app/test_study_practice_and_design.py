@@ -62,13 +62,14 @@ def test_description_in_plain_words_and_one_uncounted_practice(world, app):
     assert cfg["practice"] is True and cfg["choiceUrl"] == f"/study/{sid}/practice/choice"
     assert _prompt(page.text) == PLAIN
     # The practice's meshes answer to this participant only, under names of their own.
-    names = [u.rsplit("/", 1)[1] for u in cfg["meshes"].values()]
+    urls = [cfg["room"], cfg["colors"]["left"], cfg["colors"]["right"]]
+    names = [u.rsplit("/", 1)[1] for u in urls]
     assert len(set(names)) == 3
-    for url in cfg["meshes"].values():
+    for url in urls:
         assert c.get(url).status_code == 200
         assert TestClient(app).get(url).status_code == 404
     # A reload shows the same practice.
-    assert _config(c.get(f"/study/{sid}/instructions").text)["meshes"] == cfg["meshes"]
+    assert _config(c.get(f"/study/{sid}/instructions").text)["colors"] == cfg["colors"]
     # Its answer comes back with feedback and is stored as no choice.
     r = c.post(cfg["choiceUrl"], json={"side": "left"})
     assert r.status_code == 200, r.text
@@ -83,7 +84,7 @@ def test_description_in_plain_words_and_one_uncounted_practice(world, app):
     trial = c.get(f"/study/{sid}/trial")
     tcfg = _config(trial.text)
     assert "practice" not in tcfg and _prompt(trial.text) == PLAIN
-    assert not set(u.rsplit("/", 1)[1] for u in tcfg["meshes"].values()) & set(names)
+    assert not set(u.rsplit("/", 1)[1] for u in tcfg["colors"].values()) & set(names[1:])
     assert c.post(f"/study/{sid}/choice", json={"trial": tcfg["trial"], "side": "right",
                                                  "response_ms": 900}).status_code == 201
     rows = list(csv.DictReader(io.StringIO(
@@ -110,7 +111,7 @@ def test_admin_changes_the_design_until_the_first_participant_starts(world, app)
     url = f"/studies/{sid}"
     for body, says in [({}, "nothing to change"), ({"group_size": 0}, "group_size"),
                        ({"completion_url": "javascript:alert(1)"}, "http(s) URL"),
-                       ({"groups_per_participant": 3}, "groups_per_participant")]:
+                       ({"comparisons": []}, "comparisons")]:
         r = admin.patch(url, headers=AUTH, json=body)
         assert r.status_code == 422 and says in r.json()["detail"], (body, r.text)
     # A preview and a consent alone do not fix the design.
@@ -169,7 +170,8 @@ def test_web_app_design_form(world, app):
     assert r.status_code == 409 and "1 participant has started" in r.text
     assert admin.get(f"/studies/{sid}", headers=AUTH).json()["group_size"] == 1
     page = web.get(f"/app/studies/{sid}")
-    assert 'id="design-locked"' in page.text and 'id="group-size"' not in page.text
+    assert 'id="design-locked"' in page.text
+    assert re.search(r'id="group-size"[^>]*readonly', page.text)
 
 
 def test_no_practice_before_there_are_rooms(world, app):

@@ -59,8 +59,10 @@ def test_sqlite_group_and_downgrade(sqlite_env):
                 for _ in range(6):
                     page = c.get(f"/study/{sid}/trial").text
                     cfg_ = json.loads(re.search(r'id="trial-config">(.*?)</script>', page).group(1))
-                    glb = c.get(cfg_["meshes"]["right"])
+                    glb = c.get(cfg_["room"])
                     assert glb.status_code == 200 and glb.content[:4] == b"glTF"
+                    colours = c.get(cfg_["colors"]["right"])
+                    assert colours.status_code == 200 and len(colours.content) % 3 == 0
                     r = c.post(f"/study/{sid}/choice", json={"trial": cfg_["trial"], "side": "left"})
                     assert r.status_code == 201, r.text
                 assert "completion code" in c.get(f"/study/{sid}/trial").text

@@ -125,12 +125,15 @@ def _catch_trials(pairs, catch_pool, n, rng, pool, seen_results) -> list[DrawnTr
     if pool is None:
         chosen = [(p, False) for p in rng.sample(list(catch_pool), min(n, len(catch_pool)))]
     else:
+        # Results the group does not show first (then those the participant saw least); a
+        # pool too small for that repeats one rather than dropping the catch trial.
         used = {r for p in pairs for r in pool.results[p]}
         options: dict[Hashable, tuple[Hashable, bool]] = {}
         for p in catch_pool:
             for shows_b, r in enumerate(pool.results[p]):
-                if r not in used:
-                    options.setdefault(r, (p, bool(shows_b)))
-        keyed = sorted((seen_results.get(r, 0), rng.random(), r) for r in options)
-        chosen = [options[r] for *_, r in keyed[:n]]
+                options.setdefault(r, (p, bool(shows_b)))
+        keyed = sorted(((r in used), seen_results.get(r, 0), rng.random(), i)
+                       for i, r in enumerate(options))
+        names = list(options)
+        chosen = [options[names[i]] for *_, i in keyed[:n]]
     return [DrawnTrial(p, s, True, b) for (p, b), s in zip(chosen, balanced_sides(len(chosen), rng))]

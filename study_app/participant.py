@@ -447,9 +447,11 @@ def room(study_id: str, name: str, request: Request, session: SessionDep,
     participant = _participant(request, session, study)
     source = None
     if participant is not None:
-        practice = trial_assets.practice_for(session, study, participant, settings.storage)
-        source = trial_assets.room_asset(session, participant, name,
-                                         practice.pair if practice else None)
+        source = trial_assets.room_asset(session, participant, name, None)
+        if source is None:
+            practice = trial_assets.practice_for(session, study, participant, settings.storage)
+            source = trial_assets.room_asset(session, participant, name,
+                                             practice.pair if practice else None)
     if source is None:
         raise NotFound("no such room")
     key = assets.asset_file(session, study, source, settings.storage)

@@ -74,6 +74,9 @@ class StudyCreate(BaseModel):
                     "shown on the consent page")
     allow_empty: bool = Field(default=False,
                               description="Create the study even if no pair is found yet")
+    status: Literal["open", "paused"] = Field(
+        default="open", description="paused: created closed to participants, to check its "
+                                    "design warnings and preview it before opening it")
     comparisons: list[ComparisonCreate] = Field(min_length=1, max_length=50)
 
 

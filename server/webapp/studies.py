@@ -12,11 +12,12 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import ValidationError
 
 from server.core.deps import AccessDep, SessionDep
+from server.core.settings import get_settings
 from server.core.errors import Invalid, ServiceError
 from server.core.http import validation_sentence
 from server.webapp.pages import download_redirect, errors_as_page, field, fmt, page, see_other
 from study_app.schemas import StudyUpdate
-from study_app.services import results, studies
+from study_app.services import pairs, results, studies
 
 router = APIRouter()
 
@@ -97,12 +98,14 @@ def _study_page(request: Request, access, session, study, status_code: int = 200
                 saved: bool = False) -> Response:
     summary = study_summary(session, study)
     started = studies.participants_started(session, study)
+    design = pairs.design_report(session, study, get_settings().storage)
     return page(request, "study.html", access, status_code=status_code, title=summary["name"],
                 study=summary, design=form or _current(study), design_error=design_error,
                 saved=saved, design_locked=started > 0 or study.status == "closed",
                 closed=study.status == "closed", started_trials=started,
                 participant_link=str(request.base_url).rstrip("/") + summary["participant_url"],
-                preview_url=f"/study/{study.id}?preview=1",
+                preview_url=f"/study/{study.id}?preview=1", warnings=design["warnings"],
+                repeats=design["repeats"],
                 config={"status": f"/app/studies/{study.id}/status.json",
                         "picture": f"/studies/{study.id}/results.png"})
 

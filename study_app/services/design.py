@@ -21,21 +21,24 @@ def simulate_participant(pool: assignment.Pool, group_size: int, groups: int,
     counts = {p: 0 for p in pool.results}
     seen: set = set()
     shown: dict = {}
-    sizes = []
+    sizes, in_group = [], 0
     for _ in range(groups):
         drawn = assignment.draw_group(counts, seen, group_size, rng, catch_pool=sorted(counts),
                                       catch_trials=catch_trials, pool=pool, seen_results=shown)
         if not drawn:
             break
         sizes.append(sum(not t.is_catch for t in drawn))
+        group_rooms: list = []
         for t in drawn:
             a, b = pool.results[t.pair]
             rooms = ((b if t.catch_shows_b else a),) if t.is_catch else (a, b)
+            group_rooms += rooms
             for r in rooms:
                 shown[r] = shown.get(r, 0) + 1
             if not t.is_catch:
                 seen.add(t.pair)
-    return {"group_trials": sizes, "trials": sum(sizes),
+        in_group += len(group_rooms) - len(set(group_rooms))
+    return {"group_trials": sizes, "trials": sum(sizes), "repeats_in_group": in_group,
             "shows": sum(shown.values()), "repeats": sum(n - 1 for n in shown.values())}
 
 
@@ -53,7 +56,8 @@ def repeat_report(session: Session, study: Study) -> tuple[dict[str, Any], list[
                "trials_per_participant": sim["trials"],
                "group_trials": sim["group_trials"],
                "results_shown_per_participant": sim["shows"],
-               "repeats_per_participant": sim["repeats"]}
+               "repeats_per_participant": sim["repeats"],
+               "catch_repeats_in_group": sim["repeats_in_group"]}
     warnings = []
     short = [n for n in sim["group_trials"] if n < study.group_size]
     if pool.results and short:
@@ -61,6 +65,11 @@ def repeat_report(session: Session, study: Study) -> tuple[dict[str, Any], list[
             f"no result may appear twice in a group, and the {len(results)} distinct results of "
             f"{len(pool.results)} pairs fill groups of only {min(short)} regular trials instead "
             f"of {study.group_size}: add seeds, scenes or prompts, or make the groups smaller")
+    if sim["repeats_in_group"]:
+        warnings.append(
+            f"catch trials: the groups show all {len(results)} distinct results already, so "
+            f"{sim['repeats_in_group']} catch trial(s) per participant show a result their "
+            "group also shows: add seeds, scenes or prompts, or use fewer catch trials")
     if sim["repeats"]:
         warnings.append(
             f"a participant sees {sim['shows']} results over {len(sim['group_trials'])} "

@@ -51,7 +51,7 @@ def create_study(session: Session, spec: Any, storage: Storage,
         max_catch_failure_rate=spec.exclusion.max_catch_failure_rate,
         completion_code=spec.completion_code, comparisons=comps,
         lease_minutes=spec.lease_minutes, platform=spec.platform,
-        completion_url=spec.completion_url, return_url=spec.return_url, status="open",
+        completion_url=spec.completion_url, return_url=spec.return_url, status=spec.status,
         researcher_contact=spec.researcher_contact,
     )
     session.add(study)

@@ -28,7 +28,7 @@ from study_app.models import Asset, Pair, Participant, Study, Trial
 # Mean absolute colour change (8-bit sRGB, over vertices and channels) from which an edited room
 # is plainly different from its original; a practice result below it is strengthened to it.
 VISIBLE_CHANGE = 24.0
-PRACTICE_CANDIDATES = 8
+PRACTICE_CANDIDATES = 3  # pairs looked at (their colours are cached for the trials)
 
 
 def room_name(participant: Participant, original_asset: str) -> str:
@@ -128,11 +128,17 @@ def _practice_choice(session: Session, study: Study, storage: Storage) -> tuple[
                                  .order_by(Pair.id)).all())
     if not pairs:
         return None
+    from lasst.scene.color_payload import read_color_payload
+
+    def colours(token: str) -> np.ndarray:  # through the trials' cache, which this fills
+        data = colors_bytes(session, study, token, storage)
+        return read_color_payload(data, len(data) // 3)
+
     best = None
     for pair in pairs[:PRACTICE_CANDIDATES]:
-        original = asset_colors(session, study, pair.asset_original, storage)
+        original = colours(pair.asset_original)
         for token in (pair.asset_a, pair.asset_b):
-            edited = asset_colors(session, study, token, storage)
+            edited = colours(token)
             change = float(np.abs(edited - original).mean() * 255.0)
             if best is None or change > best[0]:
                 best = (change, pair, original, edited)

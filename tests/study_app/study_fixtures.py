@@ -28,14 +28,15 @@ class World:
         self.data_dir = Path(data_dir)
         self.rooms = room_cache
 
-    def scene(self, dataset: str = "scannet", seed: int = 0):
+    def scene(self, dataset: str = "scannet", seed: int = 0, target_vertices: int = 2500):
         from lasst.scene import write_obj
         from lasst.synthetic import make_room
         from server.core.models import Scene
 
-        room = self.rooms.get(seed)
+        key = seed if target_vertices == 2500 else (seed, target_vertices)
+        room = self.rooms.get(key)
         if room is None:
-            room = self.rooms[seed] = make_room(seed=seed, target_vertices=2500)
+            room = self.rooms[key] = make_room(seed=seed, target_vertices=target_vertices)
         sid = str(uuid.uuid4())
         rel = Path("scenes") / sid / "mesh.obj"
         write_obj(self.data_dir / rel, room.vertices, room.faces, room.colors)
@@ -59,7 +60,7 @@ class World:
         settings = StylizeSettings.from_dict({"iterations": 50, **overrides}).to_dict()
         jid = str(uuid.uuid4())
         rel = Path("results") / jid
-        room = self.rooms[int(scene.name.removeprefix("room"))]
+        room = getattr(scene, "_room", None) or self.rooms[int(scene.name.removeprefix("room"))]
         if write:
             shift = (abs(hash((jid,))) % 1000) / 1000.0
             write_obj(self.data_dir / rel / "scene.obj", room.vertices, room.faces,

@@ -143,9 +143,10 @@ def test_admin_needs_token(world, client):
 
 # --- participants ---------------------------------------------------------------------------------
 def test_participant_flow_resume_and_end(world, app):
-    build_two_comparison_world(world, n_scenes=1, prompt_sets=3)   # 6 pairs
+    build_two_comparison_world(world, n_scenes=2, prompt_sets=3)   # 6 pairs of the first
     with TestClient(app) as admin:
-        st = make_study(admin, group_size=4, groups_per_participant=2)
+        st = make_study(admin, group_size=4, groups_per_participant=2,
+                        comparisons=[COMPARISONS[0]])
     sid = st["id"]
     c = new_client(app)
     r = c.get(f"/study/{sid}/trial", follow_redirects=False)
@@ -204,9 +205,9 @@ def test_participant_flow_resume_and_end(world, app):
 def test_choice_idempotent_and_private(world, app, session):
     from study_app.models import Choice
 
-    build_two_comparison_world(world, n_scenes=1, prompt_sets=2)
+    build_two_comparison_world(world, n_scenes=2, prompt_sets=2)
     with TestClient(app) as admin:
-        st = make_study(admin, group_size=4)
+        st = make_study(admin, group_size=4, comparisons=[COMPARISONS[0]])
     sid = st["id"]
     a, b = new_client(app), new_client(app)
     enrol(a, sid)
@@ -246,9 +247,10 @@ def test_choice_idempotent_and_private(world, app, session):
 def test_concurrent_participants_get_own_balanced_trials(world, app, session):
     from study_app.models import Group, Pair, Trial
 
-    build_two_comparison_world(world, n_scenes=2, prompt_sets=3)  # 12 pairs
+    build_two_comparison_world(world, n_scenes=4, prompt_sets=3)  # 12 pairs of the first
     with TestClient(app) as admin:
-        st = make_study(admin, group_size=5, groups_per_participant=1)
+        st = make_study(admin, group_size=5, groups_per_participant=1,
+                        comparisons=[COMPARISONS[0]])
     sid = st["id"]
     results = {}
     errors = []
@@ -283,9 +285,10 @@ def test_concurrent_participants_get_own_balanced_trials(world, app, session):
 
 
 def test_trial_page_is_blind(world, app):
-    build_two_comparison_world(world, n_scenes=1, prompt_sets=2)
+    build_two_comparison_world(world, n_scenes=2, prompt_sets=2)
     with TestClient(app) as admin:
-        st = make_study(admin, group_size=4, title="Room style study")
+        st = make_study(admin, group_size=4, title="Room style study",
+                        comparisons=[COMPARISONS[0]])
     sid = st["id"]
     c = new_client(app)
     enrol(c, sid)
@@ -310,7 +313,7 @@ def test_trial_page_is_blind(world, app):
 
 
 def test_csv_columns_and_results_match_choices(world, app):
-    build_two_comparison_world(world, n_scenes=2, prompt_sets=2)  # 8 pairs
+    build_two_comparison_world(world, n_scenes=4, prompt_sets=2)  # 16 pairs, 8 contexts
     with TestClient(app) as admin:
         st = make_study(admin, group_size=8, groups_per_participant=1, catch_trials=2,
                         exclusion={"enabled": True, "max_catch_failure_rate": 0.4})

@@ -130,8 +130,8 @@ def test_blindness_audit_of_a_whole_group(world, app, session):
 def test_leases_keep_judged_counts_balanced_when_half_drop_out(world, app, session):
     from study_app.models import Group, Participant, Pair
 
-    build_two_comparison_world(world, n_scenes=2, prompt_sets=4)   # 16 pairs
-    st = make_study(app, group_size=8, groups_per_participant=1)
+    build_two_comparison_world(world, n_scenes=4, prompt_sets=4)   # 16 pairs of the first
+    st = make_study(app, group_size=8, groups_per_participant=1, comparisons=[COMPARISONS[0]])
     sid = st["id"]
     assert st["lease_minutes"] == 60
 
@@ -406,8 +406,9 @@ def test_enrolment_flood_creates_at_most_the_limit(world, app, session, monkeypa
 def test_prolific_ids_completion_and_durations(world, app, session):
     from study_app.models import Participant, Trial
 
-    build_two_comparison_world(world, n_scenes=1, prompt_sets=1)   # 2 pairs
+    build_two_comparison_world(world, n_scenes=2, prompt_sets=1)   # 2 pairs of the first
     sid = make_study(app, group_size=2, groups_per_participant=1, platform="prolific",
+                     comparisons=[COMPARISONS[0]],
                      completion_url="https://x.test/submissions/complete?cc={code}",
                      return_url="https://x.test/return")["id"]
     c = TestClient(app)
@@ -471,13 +472,17 @@ def test_mturk_parameters_and_bad_urls(world, app, session):
 # --- 6. analysis --------------------------------------------------------------------------------
 def test_results_gain_bootstrap_bradley_terry_and_agreement(world, app):
     build_two_comparison_world(world, n_scenes=2, prompt_sets=2)   # 4 + 4 pairs
-    sid = make_study(app, group_size=8, groups_per_participant=1)["id"]
+    # A group shows each base once: the 8 pairs take two groups of 4.
+    sid = make_study(app, group_size=4, groups_per_participant=2)["id"]
     for i in range(6):
         c = TestClient(app)
         enrol(c, sid)
-        for _ in range(8):
-            r, cfg = trial_config(c, sid)
-            assert choose(c, sid, cfg, side="left" if i % 3 else "right").status_code == 201
+        for group in range(2):
+            for _ in range(4):
+                r, cfg = trial_config(c, sid)
+                assert choose(c, sid, cfg, side="left" if i % 3 else "right").status_code == 201
+            if group == 0:
+                c.post(f"/study/{sid}/next")
     with admin_client(app) as a:
         res = a.get(f"/studies/{sid}/results", headers=AUTH).json()
         header = a.get(f"/studies/{sid}/results.csv", headers=AUTH).text.splitlines()[0]

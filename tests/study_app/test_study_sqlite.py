@@ -45,7 +45,7 @@ def test_sqlite_group_and_downgrade(sqlite_env):
     from server.app import app
 
     world, cfg = sqlite_env
-    build_two_comparison_world(world, n_scenes=2, prompt_sets=2)   # 8 pairs
+    build_two_comparison_world(world, n_scenes=4, prompt_sets=2)   # 16 pairs, 8 contexts
     auth = {"Authorization": f"Bearer {TOKEN}"}
     with TestClient(app) as admin:
         sid = make_study(admin, name="s", group_size=6, groups_per_participant=1)["id"]

@@ -7,5 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ "${LASST_SKIP_OTHER_BROWSERS:-0}" = "1" ]; then exit 0; fi
-if command -v WebKitWebDriver >/dev/null 2>&1 && command -v firefox-esr >/dev/null 2>&1; then exit 0; fi
-bash scripts/apt-install.sh webkit2gtk-driver firefox-esr
+if command -v WebKitWebDriver >/dev/null 2>&1 && command -v firefox-esr >/dev/null 2>&1 \
+    && command -v xvfb-run >/dev/null 2>&1; then exit 0; fi
+# WebKitGTK draws into a display even when driven: Xvfb gives it one (xvfb-run).
+bash scripts/apt-install.sh webkit2gtk-driver firefox-esr xvfb

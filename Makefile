@@ -34,6 +34,12 @@ test-all: installed
 	bash scripts/start-services.sh
 	LASST_REQUIRE_BROWSER=1 $(PYTHON) -m pytest -q -m ""
 
+# The study's smoke tests in WebKitGTK and Firefox ESR (installs them, and Xvfb, from Debian).
+test-engines: installed
+	bash scripts/install-other-browsers.sh
+	bash scripts/start-services.sh
+	LASST_REQUIRE_BROWSER=1 $(PYTHON) -m pytest -q -m engines tests/study_app/test_study_engines.py
+
 # Every compiled extension finds its libraries; the Dockerfile installs their Debian packages.
 check-shared-libs: installed
 	$(PYTHON) scripts/check-shared-libs

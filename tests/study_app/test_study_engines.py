@@ -7,6 +7,7 @@ them with -m engines where its budget allows, about a minute each on 2 cores).
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import socket
@@ -21,6 +22,8 @@ from test_study_browser import server  # noqa: F401  (uvicorn on the test databa
 
 pytestmark = [pytest.mark.engines, pytest.mark.slow, pytest.mark.timeout(900)]
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
+TRIAL_JS = ("const c = document.getElementById('trial-config');"
+            "return c && document.body.dataset.ready === '1' ? JSON.parse(c.textContent).trial : null")
 MINIBROWSER = "/usr/lib/x86_64-linux-gnu/webkit2gtk-4.1/MiniBrowser"
 
 
@@ -59,10 +62,14 @@ def _walk(driver, base: str, sid: str) -> None:
     driver.click("#choose-left")
     driver.wait_for("#start-study:not([hidden])")
     driver.click("#start-study")
-    for i in range(2):
-        driver.wait_ready(f"trial {i + 1}")
-        driver.click("#choose-right" if i else "#choose-left")
-    driver.wait_ready("trial 3")
+    token = None
+    for i in range(3):
+        # The next trial's page: a new token (the old page keeps data-ready until it goes).
+        driver.wait_for(f"body[data-ready='1'] #progress-text")
+        _wait(lambda: driver.trial() not in (None, token), f"trial {i + 1}", 120, lambda: token)
+        token = driver.trial()
+        if i < 2:
+            driver.click("#choose-right" if i else "#choose-left")
     choices = httpx.get(f"{base}/studies/{sid}", headers=AUTH).json()["choices"]
     assert choices == 2
 
@@ -95,10 +102,14 @@ class W3C:
 
     def wait_for(self, css: str, timeout: float = 120) -> None:
         _wait(lambda: self.script(f"return !!document.querySelector({css!r})"), css, timeout,
-              lambda: self.script("return document.body.innerText.slice(0, 500)"))
+              lambda: self.script("const s = document.getElementById('status');"
+                                  "return (s ? s.textContent : document.body.innerText.slice(0, 300))"))
 
     def wait_ready(self, what: str) -> None:
         self.wait_for("body[data-ready='1']")
+
+    def trial(self):
+        return self.script(TRIAL_JS)
 
     def close(self) -> None:
         httpx.delete(self.session, timeout=30)
@@ -115,26 +126,22 @@ def _wait(test, what: str, timeout: float, explain) -> None:
 def test_webkitgtk_walks_consent_practice_and_two_trials(world, server):  # noqa: F811
     _need("WebKitWebDriver", "Xvfb", MINIBROWSER)
     sid = _study(world, server)
-    display = f":{_free_port() % 1000 + 100}"
-    xvfb = subprocess.Popen(["Xvfb", display, "-screen", "0", "1280x900x24", "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     port = _free_port()
-    driver_proc = subprocess.Popen(["WebKitWebDriver", f"--port={port}"],
-                                   env={**os.environ, "DISPLAY": display},
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    driver = None
-    try:
-        _wait(lambda: _port_open(port), "WebKitWebDriver", 30, lambda: "")
-        driver = W3C(f"http://127.0.0.1:{port}", {"webkitgtk:browserOptions": {
-            "binary": MINIBROWSER, "args": ["--automation"]}})
-        _walk(driver, server, sid)
-    finally:
-        if driver is not None:
-            driver.close()
-        driver_proc.terminate()
-        driver_proc.wait(10)
-        xvfb.terminate()
-        xvfb.wait(10)
+    with _xvfb() as display:
+        driver_proc = subprocess.Popen(["WebKitWebDriver", f"--port={port}"],
+                                       env={**os.environ, "DISPLAY": display},
+                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        driver = None
+        try:
+            _wait(lambda: _port_open(port), "WebKitWebDriver", 30, lambda: "")
+            driver = W3C(f"http://127.0.0.1:{port}", {"webkitgtk:browserOptions": {
+                "binary": MINIBROWSER, "args": ["--automation"]}})
+            _walk(driver, server, sid)
+        finally:
+            if driver is not None:
+                driver.close()
+            driver_proc.terminate()
+            driver_proc.wait(10)
 
 
 def _port_open(port: int) -> bool:
@@ -152,7 +159,9 @@ class FirefoxDriver:
     def wait_for(self, css: str, timeout: float = 180) -> None:
         _wait(lambda: self.client.execute_script(
             f"return !!document.querySelector({css!r})"), css, timeout,
-            lambda: self.client.execute_script("return document.body.innerText.slice(0, 500)"))
+            lambda: self.client.execute_script(
+                "const s = document.getElementById('status');"
+                "return (s ? s.textContent : document.body.innerText.slice(0, 300))"))
 
     def click(self, css: str) -> None:
         self.wait_for(css)
@@ -161,19 +170,39 @@ class FirefoxDriver:
     def wait_ready(self, what: str) -> None:
         self.wait_for("body[data-ready='1']")
 
+    def trial(self):
+        return self.client.execute_script(TRIAL_JS)
 
-def test_firefox_esr_walks_consent_practice_and_two_trials(world, server, tmp_path):  # noqa: F811
-    _need("firefox-esr")
+
+def test_firefox_esr_walks_consent_practice_and_two_trials(world, server, tmp_path,  # noqa: F811
+                                                          monkeypatch):
+    _need("firefox-esr", "Xvfb")
     pytest.importorskip("marionette_driver", reason="pip install marionette-driver")
     from marionette_driver.marionette import Marionette
 
     sid = _study(world, server)
-    client = Marionette(host="127.0.0.1", port=_free_port(), bin=shutil.which("firefox-esr"),
-                        headless=True, gecko_log=str(tmp_path / "gecko.log"),
-                        prefs={"webgl.force-enabled": True,
-                               "webgl.disable-fail-if-major-performance-caveat": True})
+    # Headless Firefox has no GL context without a display: Xvfb gives it one (Mesa's llvmpipe).
+    with _xvfb() as display:
+        monkeypatch.setenv("DISPLAY", display)
+        client = Marionette(host="127.0.0.1", port=_free_port(), bin=shutil.which("firefox-esr"),
+                            gecko_log=str(tmp_path / "gecko.log"),
+                            prefs={"webgl.force-enabled": True,
+                                   "webgl.disable-fail-if-major-performance-caveat": True})
+        try:
+            client.start_session()
+            _walk(FirefoxDriver(client), server, sid)
+        finally:
+            client.cleanup()
+
+
+@contextlib.contextmanager
+def _xvfb():
+    display = f":{_free_port() % 1000 + 100}"
+    proc = subprocess.Popen(["Xvfb", display, "-screen", "0", "1280x900x24", "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        client.start_session()
-        _walk(FirefoxDriver(client), server, sid)
+        time.sleep(1)
+        yield display
     finally:
-        client.cleanup()
+        proc.terminate()
+        proc.wait(10)

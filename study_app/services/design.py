@@ -6,12 +6,29 @@ from __future__ import annotations
 import random
 from typing import Any
 
+from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session
 
 from study_app import assignment
-from study_app.models import Study
+from study_app.models import Pair, Participant, Study, Trial
 
 SIMULATION_SEED = 20251224
+
+
+def draw_pool(session: Session, study: Study) -> assignment.Pool:
+    """The study's pairs for the draw: each pair's two results (their asset tokens), its
+    comparison, and how often its A has been on the left rather than the right so far."""
+    rows = session.execute(select(Pair.id, Pair.asset_a, Pair.asset_b, Pair.comparison_id)
+                           .where(Pair.study_id == study.id)).all()
+    excess = dict(session.execute(
+        select(Trial.pair_id, func.sum(case((Trial.a_on_left.is_(True), 1), else_=-1)))
+        .join(Participant, Trial.participant_id == Participant.id)
+        .where(Participant.study_id == study.id, Participant.is_preview.is_(False),
+               Trial.is_catch.is_(False))
+        .group_by(Trial.pair_id)).all())
+    return assignment.Pool(results={r.id: (r.asset_a, r.asset_b) for r in rows},
+                           comparison={r.id: r.comparison_id for r in rows},
+                           left_excess={k: int(v) for k, v in excess.items()})
 
 
 def simulate_participant(pool: assignment.Pool, group_size: int, groups: int,
@@ -45,8 +62,6 @@ def simulate_participant(pool: assignment.Pool, group_size: int, groups: int,
 def repeat_report(session: Session, study: Study) -> tuple[dict[str, Any], list[str]]:
     """The numbers and, where the pool is too small for the design, a warning that says what
     would fix it."""
-    from study_app.services.participation import draw_pool
-
     pool = draw_pool(session, study)
     results = {r for pair in pool.results.values() for r in pair}
     sim = simulate_participant(pool, study.group_size, study.groups_per_participant,

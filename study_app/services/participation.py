@@ -8,7 +8,7 @@ import secrets
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import case, func, or_, select, update
+from sqlalchemy import func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -16,6 +16,7 @@ from server.core.db import utcnow
 from server.core.errors import Conflict, Gone, Invalid, NotFound, ServiceError, Unavailable
 from server.core.models import Job
 from study_app import assignment
+from study_app.services import design
 from study_app.models import Choice, Group, Pair, Participant, Study, Trial, new_token
 from study_app.services.pairs import plain_description
 
@@ -213,22 +214,6 @@ def balance_counts(session: Session, study: Study, now: dt.datetime | None = Non
     return counts
 
 
-def draw_pool(session: Session, study: Study) -> assignment.Pool:
-    """The study's pairs for the draw: each pair's two results (their asset tokens), its
-    comparison, and how often its A has been on the left rather than the right so far."""
-    rows = session.execute(select(Pair.id, Pair.asset_a, Pair.asset_b, Pair.comparison_id)
-                           .where(Pair.study_id == study.id)).all()
-    excess = dict(session.execute(
-        select(Trial.pair_id, func.sum(case((Trial.a_on_left.is_(True), 1), else_=-1)))
-        .join(Participant, Trial.participant_id == Participant.id)
-        .where(Participant.study_id == study.id, Participant.is_preview.is_(False),
-               Trial.is_catch.is_(False))
-        .group_by(Trial.pair_id)).all())
-    return assignment.Pool(results={r.id: (r.asset_a, r.asset_b) for r in rows},
-                           comparison={r.id: r.comparison_id for r in rows},
-                           left_excess={k: int(v) for k, v in excess.items()})
-
-
 def seen_results(session: Session, participant: Participant) -> dict[str, int]:
     """Result -> how many of the participant's trials so far showed it."""
     out: dict[str, int] = {}
@@ -284,7 +269,7 @@ def draw_next_group(session: Session, study: Study, participant: Participant,
             session.commit()
             return None
         counts = balance_counts(session, study)
-        pool = draw_pool(session, study)
+        pool = design.draw_pool(session, study)
         drawn = assignment.draw_group(counts, _seen_pairs(session, participant),
                                       study.group_size, rng, catch_pool=sorted(counts),
                                       catch_trials=study.catch_trials, pool=pool,

@@ -298,19 +298,20 @@ def test_two_hosts_share_only_the_store(s3_server, pg_schema, redis_url, tiny_cl
         page = participant.get(f"/study/{sid}/trial")
         assert page.status_code == 200, page.text
         cfg = json.loads(re.search(r'id="trial-config">(.*?)</script>', page.text, re.S).group(1))
-        meshes = list(cfg["meshes"].values())
-        assert len(meshes) == 3
-        for mesh_url in meshes:
-            raw = participant.get(mesh_url, headers={"Accept-Encoding": "identity"})
-            assert raw.status_code == 200, raw.text
-            doc, _ = parse_glb(raw.content)
-            assert doc["accessors"][0]["count"] == len(room.vertices)
-            zipped = participant.get(mesh_url, headers={"Accept-Encoding": "gzip"})
-            assert zipped.status_code == 200 and zipped.content == raw.content
+        raw = participant.get(cfg["room"], headers={"Accept-Encoding": "identity"})
+        assert raw.status_code == 200, raw.text
+        doc, _ = parse_glb(raw.content)
+        assert doc["accessors"][0]["count"] == len(room.vertices)
+        zipped = participant.get(cfg["room"], headers={"Accept-Encoding": "gzip"})
+        assert zipped.status_code == 200 and zipped.content == raw.content
+        for side in ("left", "right"):
+            colours = participant.get(cfg["colors"][side])
+            assert colours.status_code == 200 and len(colours.content) == 3 * len(room.vertices)
+        # The room (a gzipped GLB) and the two sides' colours (and, for the practice, none yet).
         cached = [k for k in _objects(client) if "/study_cache/" in k]
         assert len(cached) == 3
-        blob = client.get_object(Bucket=BUCKET, Key=cached[0])["Body"].read()
-        parse_glb(gzip.decompress(blob))
+        glb = next(k for k in cached if k.endswith(".glb.gz"))
+        parse_glb(gzip.decompress(client.get_object(Bucket=BUCKET, Key=glb)["Body"].read()))
 
         # Neither host kept a scene, a result or a cache file of its own.
         assert _files(server_dir) == []

@@ -66,11 +66,11 @@ class NetworkLog:
         return [(self.urls.get(r, "?"), n) for r, n in self.done[mark:] if r not in self.cached]
 
 
-def test_small_pool_design_no_repeats_balanced_sides_and_light_trials(world, server):
+def test_small_pool_design_no_repeats_balanced_sides_and_light_trials(world, server):  # noqa: F811
     _need_browser()
     from playwright.sync_api import sync_playwright
 
-    scene = _pool(world)
+    _pool(world)
     spec = {"name": "Small pool", "group_size": 4, "groups_per_participant": 2,
             "catch_trials": 1, "comparisons": COMPARISONS}
     # Before anything opens: the dry run names the pool and the repeats to expect.

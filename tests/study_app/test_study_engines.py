@@ -65,7 +65,7 @@ def _walk(driver, base: str, sid: str) -> None:
     token = None
     for i in range(3):
         # The next trial's page: a new token (the old page keeps data-ready until it goes).
-        driver.wait_for(f"body[data-ready='1'] #progress-text")
+        driver.wait_for("body[data-ready='1'] #progress-text")
         _wait(lambda: driver.trial() not in (None, token), f"trial {i + 1}", 120, lambda: token)
         token = driver.trial()
         if i < 2:

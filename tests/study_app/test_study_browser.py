@@ -118,7 +118,8 @@ def test_browser_group_of_30(world, server):
     _need_browser()
     from playwright.sync_api import sync_playwright
 
-    build_two_comparison_world(world, n_scenes=4, prompt_sets=4)   # 2 x 16 pairs
+    # 32 (scene, prompt set) contexts: a group of 30 takes one pair of each, no result twice.
+    build_two_comparison_world(world, n_scenes=8, prompt_sets=4)   # 2 x 32 pairs
     comparisons = [
         {"name": "Sampling (LASST vs Text2Mesh)", "setting_a": {"sampling": "lasst"},
          "setting_b": {"sampling": "text2mesh"}},
@@ -130,7 +131,7 @@ def test_browser_group_of_30(world, server):
         "comparisons": comparisons})
     assert r.status_code == 201, r.text
     sid = r.json()["id"]
-    assert len(r.json()["pairs"]) == 32
+    assert len(r.json()["pairs"]) == 64
 
     rng = random.Random(30)
     clicked: dict[int, str] = {}

@@ -35,7 +35,7 @@ import torch
 from torch import nn
 
 from .atomic import write_json
-from .clip import ClipGuide, load_clip
+from .clip import ClipGuide, clip_image_flops, load_clip
 from .optimize import CategoryRun, run_targets
 from .prompts import PromptSpec
 from .render import rasterize_hits
@@ -123,19 +123,6 @@ def peak_rss_mb() -> float:
     """Peak resident memory of this process so far, in MiB (Linux reports KiB)."""
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / 1024.0 if sys.platform != "darwin" else peak / (1024.0 * 1024.0)
-
-
-def clip_image_flops(guide: ClipGuide, images: int) -> float:
-    """FLOPs of the image tower for `images` images, forward plus backward to the input (no
-    weight gradients: about twice the forward)."""
-    cfg = guide.model.config.vision_config
-    d, inter, layers = cfg.hidden_size, cfg.intermediate_size, cfg.num_hidden_layers
-    patches = (cfg.image_size // cfg.patch_size) ** 2
-    seq = patches + 1
-    patch = 2 * patches * 3 * cfg.patch_size ** 2 * d
-    per_layer = 2 * seq * d * d * 4 + 2 * seq * d * inter * 2 + 2 * seq * seq * d * 2
-    proj = 2 * d * guide.model.config.projection_dim
-    return 2.0 * images * (patch + layers * per_layer + proj)
 
 
 def vcdn_flops(settings: StylizeSettings, vertices: int) -> float:

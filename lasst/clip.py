@@ -169,6 +169,64 @@ def _class_token_of_layer(layer, hidden: torch.Tensor) -> torch.Tensor:
     return cls + layer.mlp(layer.layer_norm2(cls))
 
 
+def vision_pooled(vm, x: torch.Tensor, cls_only_last_layer: bool = True) -> torch.Tensor:
+    """The pooled output of the image tower `vm` (a CLIPVisionTransformer), with the patch
+    embedding (a convolution whose stride is its kernel) computed as one matrix product over
+    the flattened patches: the same function, and its backward to the input is a matrix
+    product too instead of a slow convolution backward."""
+    emb = getattr(vm, "embeddings", None)
+    conv = getattr(emb, "patch_embedding", None)
+    needed = ("pre_layrnorm", "encoder", "post_layernorm")
+    if (not isinstance(conv, torch.nn.Conv2d) or conv.stride != conv.kernel_size
+            or conv.padding != (0, 0) or not all(hasattr(vm, n) for n in needed)
+            or x.shape[-1] % conv.kernel_size[0] or x.shape[-2] % conv.kernel_size[1]):
+        return vm(pixel_values=x).pooler_output
+    b, c, h, w = x.shape
+    ph, pw = conv.kernel_size
+    patches = (x.reshape(b, c, h // ph, ph, w // pw, pw).permute(0, 2, 4, 1, 3, 5)
+               .reshape(b, (h // ph) * (w // pw), c * ph * pw))
+    weight = conv.weight.reshape(conv.out_channels, -1)
+    if not torch.is_autocast_enabled(x.device.type):
+        patches = patches.to(weight.dtype)
+    tokens = F.linear(patches, weight, conv.bias)
+    hidden = torch.cat([emb.class_embedding.expand(b, 1, -1), tokens], dim=1)
+    hidden = hidden + emb.position_embedding.weight
+    hidden = vm.pre_layrnorm(hidden)
+    layers = getattr(vm.encoder, "layers", None)
+    if not cls_only_last_layer or layers is None or not _is_plain_layer(layers[-1]):
+        last = vm.encoder(inputs_embeds=hidden).last_hidden_state
+        return vm.post_layernorm(last[:, 0, :])
+    for layer in layers[:-1]:
+        out = layer(hidden, None)
+        hidden = out[0] if isinstance(out, tuple) else out
+    return vm.post_layernorm(_class_token_of_layer(layers[-1], hidden))
+
+
+def projected_images(model, x: torch.Tensor, cls_only_last_layer: bool,
+                     half: torch.dtype | None) -> torch.Tensor:
+    """CLIP image embeddings (B, D) in float32 of normalised images x, under `half` autocast
+    when given: the function `lasst.compiling` compiles (the model is an argument, so one
+    compiled graph serves every copy of a model of this shape)."""
+    autocast = (torch.autocast(x.device.type, dtype=half) if half is not None
+                else contextlib.nullcontext())
+    with autocast:
+        emb = model.visual_projection(vision_pooled(model.vision_model, x, cls_only_last_layer))
+    return emb.float()
+
+
+def clip_image_flops(guide: ClipGuide, images: int) -> float:
+    """FLOPs of the image tower for `images` images, forward plus backward to the input (no
+    weight gradients: about twice the forward)."""
+    cfg = guide.model.config.vision_config
+    d, inter, layers = cfg.hidden_size, cfg.intermediate_size, cfg.num_hidden_layers
+    patches = (cfg.image_size // cfg.patch_size) ** 2
+    seq = patches + 1
+    patch = 2 * patches * 3 * cfg.patch_size ** 2 * d
+    per_layer = 2 * seq * d * d * 4 + 2 * seq * d * inter * 2 + 2 * seq * seq * d * 2
+    proj = 2 * d * guide.model.config.projection_dim
+    return 2.0 * images * (patch + layers * per_layer + proj)
+
+
 class ClipGuide:
     """A frozen CLIP model with its tokenizer and image statistics.
 
@@ -197,39 +255,8 @@ class ClipGuide:
         self.std = torch.tensor(std, device=device).view(1, 3, 1, 1)
         if precision in _HALF_TYPES:
             _store_image_tower_in(self.model, _HALF_TYPES[precision])
-
-    def _vision_pooled(self, x: torch.Tensor) -> torch.Tensor:
-        """The image tower's pooled output, with the patch embedding (a convolution whose stride
-        is its kernel) computed as one matrix product over the flattened patches: the same
-        function, and its backward to the input is a matrix product too instead of a slow
-        convolution backward."""
-        vm = self.model.vision_model
-        emb = getattr(vm, "embeddings", None)
-        conv = getattr(emb, "patch_embedding", None)
-        needed = ("pre_layrnorm", "encoder", "post_layernorm")
-        if (not isinstance(conv, torch.nn.Conv2d) or conv.stride != conv.kernel_size
-                or conv.padding != (0, 0) or not all(hasattr(vm, n) for n in needed)
-                or x.shape[-1] % conv.kernel_size[0] or x.shape[-2] % conv.kernel_size[1]):
-            return vm(pixel_values=x).pooler_output
-        b, c, h, w = x.shape
-        ph, pw = conv.kernel_size
-        patches = (x.reshape(b, c, h // ph, ph, w // pw, pw).permute(0, 2, 4, 1, 3, 5)
-                   .reshape(b, (h // ph) * (w // pw), c * ph * pw))
-        weight = conv.weight.reshape(conv.out_channels, -1)
-        if not torch.is_autocast_enabled(x.device.type):
-            patches = patches.to(weight.dtype)
-        tokens = F.linear(patches, weight, conv.bias)
-        hidden = torch.cat([emb.class_embedding.expand(b, 1, -1), tokens], dim=1)
-        hidden = hidden + emb.position_embedding.weight
-        hidden = vm.pre_layrnorm(hidden)
-        layers = getattr(vm.encoder, "layers", None)
-        if not self.cls_only_last_layer or layers is None or not _is_plain_layer(layers[-1]):
-            last = vm.encoder(inputs_embeds=hidden).last_hidden_state
-            return vm.post_layernorm(last[:, 0, :])
-        for layer in layers[:-1]:
-            out = layer(hidden, None)
-            hidden = out[0] if isinstance(out, tuple) else out
-        return vm.post_layernorm(_class_token_of_layer(layers[-1], hidden))
+        # set by lasst.compiling.prepare_kernels: the compiled tower for one input shape
+        self.compiled_tower = None
 
     def autocast(self):
         if self.precision in _HALF_TYPES:
@@ -261,9 +288,11 @@ class ClipGuide:
             images = F.interpolate(images, size=(self.image_size, self.image_size),
                                    mode="bilinear", align_corners=False)
         x = images if normalized else self.normalize(images)
-        with self.autocast():
-            emb = self.model.visual_projection(self._vision_pooled(x))
-        return emb.float()
+        half = _HALF_TYPES.get(self.precision)
+        tower = self.compiled_tower
+        if tower is not None and torch.is_grad_enabled() and tuple(x.shape) == tower.shape:
+            return tower(self.model, x, self.cls_only_last_layer, half)
+        return projected_images(self.model, x, self.cls_only_last_layer, half)
 
     @torch.no_grad()
     def encode_style_image(self, path: str | Path) -> torch.Tensor:

@@ -13,14 +13,13 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .clip import bf16_is_fast
 from .losses import forbidden_loss, hsv_loss, rgb_loss, semantic_loss
 from .prompts import PromptError, PromptSpec
 from .render import Cameras, HitFragments, rasterize_hits
 from .report import CategoryReport, KeptView
 from .session import RunSession, seeded
 from .settings import StylizeSettings
-from .vcdn import VCDN, stylized_colors
+from .vcdn import VCDN, mlp_uses_bf16, stylized_colors
 from .views import (CategoryNotVisibleError, ViewSearch, jittered_lasst_cameras,
                     search_lasst_views, text2mesh_cameras)
 
@@ -190,7 +189,7 @@ class CategoryRun:
     def mlp(self) -> torch.Tensor:
         """All vertex colours (n, 3) with the target's stylised by the network."""
         with self._mlp_precision():
-            residual = self.net.forward_encoded(self.encoded)
+            residual = self.session.kernels.vcdn(self.net, self.encoded)
         return self.colors.index_put((self.free_t,), stylized_colors(self.initial,
                                                                     residual.float()))
 
@@ -310,12 +309,6 @@ class CategoryRun:
             self._executor.shutdown(wait=True)
             self._executor = None
             self._pending = None
-
-
-def mlp_uses_bf16(settings: StylizeSettings, device: torch.device) -> bool:
-    if settings.mlp_precision == "float32":
-        return False
-    return settings.mlp_precision == "bfloat16" or bf16_is_fast(device)
 
 
 def regularizer(settings: StylizeSettings, styled: torch.Tensor, initial: torch.Tensor,

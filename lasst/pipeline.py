@@ -21,7 +21,8 @@ import numpy as np
 import torch
 
 from .clip import ClipGuide
-from .optimize import CategoryRun, mlp_uses_bf16, run_targets
+from .compiling import pending as compile_pending
+from .optimize import CategoryRun, run_targets
 from .outputs import OUTPUT_FILES, write_outputs
 from .prompts import PromptSpec, resolve_prompts
 from .report import CategoryReport, RunReport
@@ -30,6 +31,7 @@ from .scene import Scene
 from .scene.export import check_formats, write_result_files
 from .session import RunSession, configure_threads, normalize_vertices
 from .settings import StylizeSettings
+from .vcdn import mlp_uses_bf16
 
 __all__ = ["stylize", "run_to_directory", "StylizeResult", "CategoryReport", "RunReport",
            "ProgressEvent", "PHASES", "Cancelled", "PromptSpec", "normalize_vertices"]
@@ -40,8 +42,9 @@ class Cancelled(Exception):
 
 
 #: The phases of a run, in order; "searching views" and "optimising" come once per category
-#: ("searching views" only with sampling="lasst"), "baking" only with bake_texture.
-PHASES = ("loading", "searching views", "optimising", "exporting", "baking")
+#: ("searching views" only with sampling="lasst"), "compiling" only when the process has not
+#: compiled this run's kernels yet, "baking" only with bake_texture.
+PHASES = ("loading", "compiling", "searching views", "optimising", "exporting", "baking")
 
 
 @dataclass(frozen=True)
@@ -94,7 +97,9 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
                                    phase=name))
 
     phase("loading", 0, max(1, len(specs)) if settings.mask != "none" else 1)
-    session = RunSession(scene, settings, clip)
+    if compile_pending(clip, settings, mlp_uses_bf16(settings, clip.device)):
+        phase("compiling", 0, max(1, len(specs)))
+    session = RunSession(scene, settings, clip, log)
     targets = run_targets(session, specs)
     colors = torch.from_numpy(scene.colors.astype(np.float32)).to(session.device)
     initial = colors

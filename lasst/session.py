@@ -7,16 +7,19 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
 
 from .clip import ClipAugment, ClipGuide
+from .compiling import prepare_kernels
 from .prompts import PromptSpec
 from .render import (Fragments, HitFragments, RenderContext, category_faces, interpolate,
                      rasterize_hits)
 from .scene import Scene
 from .settings import StylizeSettings
+from .vcdn import mlp_uses_bf16
 from .views import evaluation_cameras
 
 
@@ -78,11 +81,14 @@ def configure_threads(settings: StylizeSettings) -> int:
 class RunSession:
     """State shared by every category of one run."""
 
-    def __init__(self, scene: Scene, settings: StylizeSettings, clip: ClipGuide) -> None:
+    def __init__(self, scene: Scene, settings: StylizeSettings, clip: ClipGuide,
+                 log: Callable[[str], None] | None = None) -> None:
         self.scene = scene
         self.settings = settings
         self.clip = clip
         self.device = clip.device
+        # compiled CLIP tower and VCDN (or eager ones), compiled at most once per process
+        self.kernels = prepare_kernels(clip, settings, mlp_uses_bf16(settings, clip.device), log)
         self.unit, self.centre, self.scale = normalize_vertices(scene.vertices)
         self.ctx = RenderContext(self.unit, scene.faces, settings.cull_back_faces,
                                  settings.cull_rule)

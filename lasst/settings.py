@@ -20,6 +20,7 @@ MASK_CHOICES = ("gt", "predicted", "none")
 REGULARIZATION_CHOICES = ("hsv", "rgb", "none")
 PRECISION_CHOICES = ("auto", "float32", "bfloat16", "float16")
 MLP_PRECISION_CHOICES = ("auto", "float32", "bfloat16")
+COMPILE_CHOICES = ("auto", "on", "off")
 RATIO_MODE_CHOICES = ("alone", "visible")
 SEARCH_FOV_CHOICES = ("released", "folded", "training")
 SECOND_CROP_SCHEDULE_CHOICES = ("anneal", "fixed", "range")
@@ -254,6 +255,12 @@ class StylizeSettings:
         "measured harmless: weight gradients agree with float32 to cosine >= 0.99, and whole runs "
         "differ from float32 no more than float32 does under another thread count "
         "(benchmarks/results/mlp-precision-agreement.json)", MLP_PRECISION_CHOICES)
+    compile: str = _opt(
+        "auto", "compiled kernels for CLIP's image tower and the VCDN (torch.compile; needs a C++ "
+        "compiler on CPU, Triton on CUDA; compiled once per machine, cached on disk, kept "
+        "across jobs in a process): auto (on for real-sized CLIP models), on, off (eager). "
+        "Without a compiler, or if compiling fails, the run goes on eager and says so",
+        COMPILE_CHOICES)
     render_ahead: bool = _opt(True, "ray-cast the next iteration's views in a background thread "
                               "while this one runs (exact: same views, same order)")
     view_pool: int = _opt(0, "approximation, off (0) by default: ray-cast this many jittered "

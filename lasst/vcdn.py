@@ -7,6 +7,8 @@ import math
 import torch
 from torch import nn
 
+from .clip import bf16_is_fast
+
 
 def fourier_features(points: torch.Tensor, B: torch.Tensor, band_weights: torch.Tensor | None = None
                      ) -> torch.Tensor:
@@ -134,3 +136,11 @@ class VCDN(nn.Module):
 def stylized_colors(initial: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
     """clamp(C_ini + residual, 0, 1)."""
     return (initial + residual).clamp(0.0, 1.0)
+
+
+def mlp_uses_bf16(settings, device: torch.device) -> bool:
+    """Whether the VCDN runs under bf16 autocast (`settings.mlp_precision`, a StylizeSettings
+    field; "auto" where bf16 matrix products are fast)."""
+    if settings.mlp_precision == "float32":
+        return False
+    return settings.mlp_precision == "bfloat16" or bf16_is_fast(device)

@@ -7,14 +7,19 @@ stage methods as `stylize` (`lasst.optimize.CategoryRun`):
   default attention kernel, the MLP with its displacement head on every vertex and masked
   afterwards, views ray-cast in the loop, kornia's augmentation modules, the two augmentation
   batches in two CLIP calls, categories one after another;
-- `fast`: the project's default path for the given settings;
+- `fast`: the project's default path for the given settings (compiled kernels where
+  `compile` allows; the compile, once per process, is timed apart, before the iterations);
+- `eager`: the fast path with `compile=off`, the same run's before/after of the compiled
+  kernels;
 - `culling`: the fast path with back faces culled against the same path drawing both sides,
   the two runs alive at once and their iterations interleaved (A, B, A, B, ...), so that load
   from other processes falls on both alike.
 
-Medians leave out each mode's first iteration (kernel warm-up). `fast` runs first, so its peak resident memory is measured before the reference model exists.
-The CLIP floor is the image tower's FLOPs for forward plus backward-to-input of one
-iteration's batch over a matrix-product rate measured in the same run, in the fast mode's
+Medians leave out each mode's first iteration (kernel warm-up). `fast` runs first, so its peak
+resident memory is measured before the reference model exists.
+Each heavy stage has its own floor: CLIP's is the image tower's FLOPs for forward plus
+backward-to-input of one iteration's batch, the VCDN's its forward plus backward on the
+largest category, each over a matrix-product rate measured in the same run in the stage's
 precision.
 """
 
@@ -42,9 +47,9 @@ from .render import rasterize_hits
 from .scene import Scene
 from .session import RunSession, configure_threads
 from .settings import StylizeSettings
-from .vcdn import VCDN, stylized_colors
+from .vcdn import VCDN, mlp_uses_bf16, stylized_colors
 
-MODES = ("reference", "fast", "culling")
+MODES = ("reference", "fast", "eager", "culling")
 
 
 class StageTimer:
@@ -75,7 +80,7 @@ class ReferenceSession(RunSession):
     """The released pattern's session: kornia's augmentation modules themselves."""
 
     def __init__(self, scene: Scene, settings: StylizeSettings, clip: ClipGuide) -> None:
-        super().__init__(scene, settings, clip)
+        super().__init__(scene, settings.replace(compile="off"), clip)
         self.augments = self.build_augments(fused=False)
 
 
@@ -164,7 +169,10 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
               guide: ClipGuide, log: Callable[[str], None]) -> dict:
     """Run `settings.iterations` iterations per category in `mode`; per-iteration medians."""
     reference = mode == "reference"
-    session = (ReferenceSession if reference else RunSession)(scene, settings, guide)
+    if mode == "eager":
+        settings = settings.replace(compile="off")
+    session = (ReferenceSession(scene, settings, guide) if reference
+               else RunSession(scene, settings, guide, log))
     run_class = ReferenceCategoryRun if reference else CategoryRun
     timer = StageTimer(session.device)
     colors = torch.from_numpy(scene.colors).to(session.device)
@@ -199,6 +207,8 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
     breakdown["outside_clip"] = _median([t - c for t, c in zip(totals, stages["clip"])])
     return {"iteration_s": _median(totals), "breakdown": breakdown,
             "iterations_timed": len(totals), "setup_s": round(setup, 3),
+            "kernels": session.kernels.mode, "kernels_reason": session.kernels.reason,
+            "compile_s": round(session.kernels.compile_seconds, 2),
             "clip_precision": guide.precision, "attention": guide.attention,
             "first_iteration_loss": first_losses, "peak_rss_mb": round(peak_rss_mb(), 1)}
 
@@ -263,36 +273,53 @@ def cpu_name() -> str:
 
 
 def format_table(result: dict) -> str:
-    modes = [m for m in ("reference", "fast") if m in result]
+    modes = [m for m in ("reference", "eager", "fast") if m in result]
     if not modes:
         return format_culling(result)
-    rows = [("stage", *modes, "ratio" if len(modes) == 2 else "")]
+    ratio = len(modes) >= 2 and "reference" in modes
+    rows = [("stage", *modes, "reference/fast" if ratio and "fast" in modes else "")]
     keys = ["iteration_s", *StageTimer.STAGES, "outside_clip"]
     for key in keys:
         vals = [result[m]["iteration_s"] if key == "iteration_s" else result[m]["breakdown"][key]
                 for m in modes]
-        ratio = f"{vals[0] / vals[1]:.1f}x" if len(vals) == 2 and vals[1] > 0 else ""
+        r = (f"{vals[0] / vals[-1]:.1f}x" if ratio and "fast" in modes and vals[-1] > 0
+             else "")
         rows.append(("iteration" if key == "iteration_s" else key,
-                     *(f"{v:.3f} s" for v in vals), ratio))
+                     *(f"{v:.3f} s" for v in vals), r))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "-" * len(lines[0]))
     for m in modes:
+        kernels = result[m].get("kernels", "eager")
         lines.append(f"{m}: peak RSS {result[m]['peak_rss_mb']:.0f} MiB, CLIP "
-                     f"{result[m]['clip_precision']}, attention {result[m]['attention']}")
+                     f"{result[m]['clip_precision']}, attention {result[m]['attention']}, "
+                     f"kernels {kernels}" + (f" ({result[m]['kernels_reason']})"
+                                             if kernels == "eager" and m != "reference"
+                                             and result[m].get("kernels_reason") else ""))
     if "fast" in result:
         f = result["fast"]
         share = f["breakdown"]["outside_clip"] / f["iteration_s"] if f["iteration_s"] else 0
         lines.append(f"fast: outside CLIP {100 * share:.0f}% of the iteration")
+        if f.get("kernels") == "compiled":
+            lines.append(f"compile (once per process, cached on disk; not in the iterations): "
+                         f"{f['compile_s']:.1f} s")
     lines.append(f"CLIP floor {result['clip_floor_s']:.3f} s/iteration "
                  f"({result['clip_gflop_per_iteration']:.0f} GFLOP at "
                  f"{result['matmul_gflops'][result['floor_precision']]:.0f} GFLOP/s "
                  f"{result['floor_precision']}; float32 "
                  f"{result['matmul_gflops']['float32']:.0f} GFLOP/s)")
-    if "vcdn_gflop_per_iteration" in result:
-        lines.append(f"VCDN forward+backward {result['vcdn_gflop_per_iteration']:.0f} GFLOP per "
-                     f"iteration on the largest category (CLIP "
-                     f"{result['clip_gflop_per_iteration']:.0f})")
+    if "vcdn_floor_s" in result:
+        lines.append(f"VCDN floor {result['vcdn_floor_s']:.3f} s/iteration "
+                     f"({result['vcdn_gflop_per_iteration']:.0f} GFLOP on the largest category "
+                     f"at the {result['vcdn_floor_precision']} rate)")
+    for m in ("eager", "fast"):
+        if m in result:
+            b, floor = result[m]["breakdown"], result["clip_floor_s"]
+            lines.append(f"{m} against the floors: iteration "
+                         f"{result[m]['iteration_s'] / floor:.2f}x the CLIP floor; CLIP stage "
+                         f"{b['clip'] / floor:.2f}x its floor"
+                         + (f", VCDN stage {b['mlp'] / result['vcdn_floor_s']:.2f}x its floor"
+                            if "vcdn_floor_s" in result else ""))
     if result.get("speedup"):
         lines.append(f"speedup reference/fast: {result['speedup']:.1f}x")
     lines.append(f"device {result['device']}, {result['threads']} threads")
@@ -318,9 +345,13 @@ def format_culling(result: dict) -> str:
 def _floor(guide: ClipGuide, settings: StylizeSettings) -> dict:
     images = settings.n_views * settings.n_augs
     flops = clip_image_flops(guide, images)
-    rates = {"float32": matmul_gflops(guide.device, torch.float32)}
+    # the best of several short windows: the floor is what the hardware can do, and load from
+    # other processes only ever slows a window down
+    rates = {"float32": max(matmul_gflops(guide.device, torch.float32, seconds=0.2)
+                            for _ in range(5))}
     if guide.precision == "bfloat16":
-        rates["bfloat16"] = matmul_gflops(guide.device, torch.bfloat16)
+        rates["bfloat16"] = max(matmul_gflops(guide.device, torch.bfloat16, seconds=0.2)
+                                for _ in range(5))
     return {"clip_gflop_per_iteration": flops / 1e9, "matmul_gflops": rates,
             "floor_precision": guide.precision,
             "clip_floor_s": flops / (rates[guide.precision] * 1e9)}
@@ -348,7 +379,7 @@ def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, 
             del guide
             gc.collect()
             continue
-        if mode == "fast":
+        if mode in ("fast", "eager"):
             guide = load_clip(model_id, settings.device, settings.precision)
         else:
             guide = load_clip(model_id, settings.device, "float32", attention="default")
@@ -363,7 +394,17 @@ def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, 
         gc.collect()
     free = max(result["categories"].values())
     if "clip_floor_s" in result:
-        result["vcdn_gflop_per_iteration"] = vcdn_flops(settings, free) / 1e9
+        vcdn = vcdn_flops(settings, free)
+        precision = ("bfloat16" if mlp_uses_bf16(settings, torch.device(result["device"]))
+                     else "float32")
+        rate = result["matmul_gflops"].get(precision) or max(
+            matmul_gflops(torch.device(result["device"]), torch.bfloat16, seconds=0.2)
+            for _ in range(5))
+        result["matmul_gflops"].setdefault(precision, rate)
+        result.update(vcdn_gflop_per_iteration=vcdn / 1e9, vcdn_floor_precision=precision,
+                      vcdn_floor_s=vcdn / (rate * 1e9))
+    if "fast" in result and "clip_floor_s" in result:
+        result["fast_over_clip_floor"] = result["fast"]["iteration_s"] / result["clip_floor_s"]
     result["speedup"] = (result["reference"]["iteration_s"] / result["fast"]["iteration_s"]
                          if "reference" in result and "fast" in result else None)
     result["settings"] = settings.to_dict()

@@ -106,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scene_options(be)
     be.add_argument("--json", metavar="OUT.json", help="write the measurements as JSON")
     be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated: "
-                    "reference, fast, culling (culled against two-sided, interleaved)")
+                    "reference, fast, eager (the fast path uncompiled), culling (culled against "
+                    "two-sided, interleaved)")
     _add_settings_options(be)
 
     from .labeling.command import add_label_parser

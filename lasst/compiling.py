@@ -41,14 +41,21 @@ _FUNCTIONS: dict[tuple, Callable] = {}
 
 
 def cache_directory() -> Path:
-    """Where inductor keeps its compiled kernels and graphs for this machine."""
+    """Where inductor keeps its compiled kernels and graphs for this machine: the directory
+    TORCHINDUCTOR_CACHE_DIR names, else `~/.cache/lasst/inductor` (inductor's own default is
+    a temporary directory, emptied on reboot)."""
+    from torch._inductor.runtime.cache_dir_utils import default_cache_dir
+
     named = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
-    return Path(named) if named else Path.home() / ".cache" / "lasst" / "inductor"
+    # inductor writes its default into the variable once it has looked it up
+    if named and os.path.abspath(named) != os.path.abspath(default_cache_dir()):
+        return Path(named)
+    return Path.home() / ".cache" / "lasst" / "inductor"
 
 
 def _configure_cache() -> None:
     # read by inductor whenever it looks up or stores a graph, so setting it here suffices
-    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(cache_directory()))
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(cache_directory())
     import torch._inductor.config as inductor_config
 
     inductor_config.fx_graph_cache = True
@@ -96,6 +103,12 @@ def _compiled(name: str, fn: Callable, device: torch.device, fixed_shape: bool) 
 
 def _vcdn_residual(net: VCDN, encoded: torch.Tensor) -> torch.Tensor:
     return net.forward_encoded(encoded)
+
+
+def compiled_vcdn(device: torch.device) -> Callable[[VCDN, torch.Tensor], torch.Tensor]:
+    """The compiled `net.forward_encoded(encoded)` (compiled on its first call; the vertex
+    count is symbolic, the network an argument: one graph for every category)."""
+    return _compiled("vcdn", _vcdn_residual, device, fixed_shape=False)
 
 
 class CompiledTower:
@@ -205,7 +218,7 @@ def prepare_kernels(clip: ClipGuide, settings: StylizeSettings, mlp_bf16: bool,
     tower_key, vcdn_key = _keys(clip, settings, mlp_bf16)
     shape = tower_key[4]
     tower_fn = _compiled("clip", projected_images, clip.device, fixed_shape=True)
-    vcdn_fn = _compiled("vcdn", _vcdn_residual, clip.device, fixed_shape=False)
+    vcdn_fn = compiled_vcdn(clip.device)
     with _LOCK:
         todo = [k for k in (tower_key, vcdn_key) if k not in _READY]
         if not todo:

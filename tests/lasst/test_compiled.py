@@ -50,7 +50,7 @@ def _image_gradient_and_loss(guide, images, target):
     emb = guide.encode_images(x, normalized=True).view(2, 5, -1)
     loss = semantic_loss(emb[0], target) + semantic_loss(emb[1], target)
     loss.backward()
-    return x.grad.flatten(), float(loss)
+    return x.grad.flatten(), float(loss.detach())
 
 
 def _vcdn_outputs(kernels, net, encoded, upstream, bf16):
@@ -62,7 +62,36 @@ def _vcdn_outputs(kernels, net, encoded, upstream, bf16):
                                        for n, p in net.named_parameters()}
 
 
-def test_compiled_kernels_agree_with_eager(one_layer_clip_dir, fresh_process_state):
+def test_compiled_vcdn_agrees_with_eager(fresh_process_state):
+    gen = torch.Generator().manual_seed(5)
+    vcdn = compiling.compiled_vcdn(torch.device("cpu"))
+    compiled = compiling.Kernels("compiled", vcdn=vcdn)
+    for bf16 in (True, False):
+        graphs = None
+        for vertices in (3001, 2000):       # two categories: new weights, another vertex count
+            net = VCDN(16, 5.0, 32, 1, True, generator=gen)
+            with torch.no_grad():
+                net.color_head[-1].weight.normal_(0, 0.02, generator=gen)
+            net.set_step(150, 700)
+            encoded = net.encode(torch.rand(vertices, 3, generator=gen) * 2 - 1)
+            encoded = encoded.bfloat16() if bf16 else encoded
+            if graphs is None:
+                torch._dynamo.mark_dynamic(encoded, 0)
+            upstream = torch.randn(vertices, 3, generator=gen)
+            out_c, grads_c = _vcdn_outputs(compiled, net, encoded, upstream, bf16)
+            out_e, grads_e = _vcdn_outputs(compiling.EAGER, net, encoded, upstream, bf16)
+            if graphs is None:
+                graphs = torch_dynamo_graphs()
+            assert torch_dynamo_graphs() == graphs, "a new VCDN or vertex count recompiled"
+            # colours within the precision tests' tolerance, gradients pointing the same way
+            assert (out_c - out_e).abs().max() < 0.5 / 255
+            for name, g in grads_e.items():
+                cos = float(F.cosine_similarity(g, grads_c[name], dim=0))
+                assert cos >= 0.995, (name, bf16, cos)
+
+
+@pytest.mark.slow
+def test_compiled_clip_tower_agrees_with_eager(one_layer_clip_dir, fresh_process_state):
     guide = load_clip(str(one_layer_clip_dir), "cpu", "auto")
     settings = StylizeSettings(**SMALL)
     bf16 = guide.precision == "bfloat16"
@@ -71,6 +100,7 @@ def test_compiled_kernels_agree_with_eager(one_layer_clip_dir, fresh_process_sta
     assert kernels.mode == "compiled", kernels.reason
     assert kernels.compile_seconds > 0
     assert any(line.startswith("compiling CLIP for this CPU, once: ") for line in logs), logs
+    assert compiling.prepare_kernels(guide, settings, bf16, logs.append).mode == "cached"
 
     gen = torch.Generator().manual_seed(0)
     low = torch.rand(10, 3, 8, 8, generator=gen)
@@ -85,27 +115,12 @@ def test_compiled_kernels_agree_with_eager(one_layer_clip_dir, fresh_process_sta
     assert cos >= 0.99, f"compiled image-gradient cosine {cos:.4f} < 0.99"
     assert abs(compiled_loss - eager_loss) < 2e-3, (compiled_loss, eager_loss)
 
-    # the VCDN: another category's network (new weights, another vertex count), no recompile
-    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
-    net = VCDN(16, 5.0, 32, 1, True, generator=torch.Generator().manual_seed(5))
-    with torch.no_grad():
-        net.color_head[-1].weight.normal_(0, 0.02, generator=gen)
-    net.set_step(150, 700)
-    encoded = net.encode(torch.rand(3001, 3, generator=gen) * 2 - 1)
-    encoded = encoded.bfloat16() if bf16 else encoded
-    upstream = torch.randn(3001, 3, generator=gen)
-    out_c, grads_c = _vcdn_outputs(kernels, net, encoded, upstream, bf16)
-    out_e, grads_e = _vcdn_outputs(compiling.EAGER, net, encoded, upstream, bf16)
-    assert torch_dynamo_graphs() == graphs, "a new VCDN or vertex count recompiled"
-    assert (out_c - out_e).abs().max() < 0.5 / 255
-    for name, g in grads_e.items():
-        assert float(F.cosine_similarity(g, grads_c[name], dim=0)) >= 0.995, name
-
 
 def torch_dynamo_graphs() -> int:
     return torch._dynamo.utils.counters["stats"]["unique_graphs"]
 
 
+@pytest.mark.slow
 def test_second_job_in_the_process_does_not_compile(one_layer_clip_dir, small_room, tmp_path):
     from lasst.pipeline import run_to_directory
 

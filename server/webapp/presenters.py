@@ -175,7 +175,8 @@ def _parse_time(text: Any) -> dt.datetime | None:
         return None
 
 
-PHASE_TEXT = {"loading": "loading the scene and the model", "exporting": "exporting",
+PHASE_TEXT = {"loading": "loading the scene and the model",
+              "compiling": "compiling CLIP for this machine (once)", "exporting": "exporting",
               "baking": "baking the texture"}
 
 

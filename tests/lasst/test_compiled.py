@@ -198,3 +198,17 @@ def test_cuda_runs_the_fixed_shape_tower_as_a_cuda_graph():
         assert compiling.compiler_problem(cuda) is None
     except ImportError:
         assert "Triton" in compiling.compiler_problem(cuda)
+
+
+def test_the_disk_cache_outlives_a_reboot(monkeypatch, tmp_path):
+    from torch._inductor.runtime.cache_dir_utils import default_cache_dir
+
+    home = tmp_path / "home"
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    assert compiling.cache_directory() == home / ".cache" / "lasst" / "inductor"
+    # inductor's temporary default, written into the variable once looked up, is not kept
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", default_cache_dir())
+    assert compiling.cache_directory() == home / ".cache" / "lasst" / "inductor"
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "chosen"))
+    assert compiling.cache_directory() == tmp_path / "chosen"

@@ -18,9 +18,11 @@ ARG TORCH_INDEX_URL=""
 ENV PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     LASST_DATA_DIR=/data \
-    HF_HOME=/data/hf-cache
+    HF_HOME=/data/hf-cache \
+    TORCHINDUCTOR_CACHE_DIR=/data/compile-cache
 WORKDIR /app
-# The Debian packages whose libraries the wheels load (scripts/check-shared-libs checks this).
+# The Debian packages whose libraries the wheels load (scripts/check-shared-libs checks this)
+# and g++, which builds the compiled CLIP and VCDN kernels (kept in /data/compile-cache).
 COPY scripts/system-packages.txt /tmp/system-packages.txt
 RUN apt-get update -qq \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \

@@ -106,9 +106,16 @@ def _vcdn_residual(net: VCDN, encoded: torch.Tensor) -> torch.Tensor:
 
 
 def compiled_vcdn(device: torch.device) -> Callable[[VCDN, torch.Tensor], torch.Tensor]:
-    """The compiled `net.forward_encoded(encoded)` (compiled on its first call; the vertex
-    count is symbolic, the network an argument: one graph for every category)."""
-    return _compiled("vcdn", _vcdn_residual, device, fixed_shape=False)
+    """`net.forward_encoded(encoded)`, compiled (on its first call) for the optimisation's
+    calls, with gradients; the vertex count is symbolic and the network an argument, so one
+    graph serves every category. Calls without gradients (the final colours) run eager
+    rather than compile a second graph for one call per category."""
+    fn = _compiled("vcdn", _vcdn_residual, device, fixed_shape=False)
+
+    def residual(net: VCDN, encoded: torch.Tensor) -> torch.Tensor:
+        return (fn if torch.is_grad_enabled() else _vcdn_residual)(net, encoded)
+
+    return residual
 
 
 class CompiledTower:

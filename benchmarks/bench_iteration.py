@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="boxes: closed thick boxes (make_room); open: single-sided sheets "
                              "facing in, like a real scan (make_open_room)")
     parser.add_argument("--modes", default="reference,fast",
-                        help="comma separated: reference, fast, culling")
+                        help="comma separated: reference, fast, eager (fast uncompiled), culling")
     add_run_options(parser, "floor=wooden floor")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)

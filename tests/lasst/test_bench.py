@@ -133,3 +133,18 @@ def test_bench_culling_mode_times_both_variants_interleaved(tmp_path, small_room
         assert c[variant]["raycast"] > 0
     assert c["slowdown"] == c["culled"]["iteration"] / c["two_sided"]["iteration"] - 1
     assert "culling:" in capsys.readouterr().out
+
+
+def test_bench_eager_mode_and_the_floors_of_each_stage(tmp_path, small_room, tiny_clip_dir,
+                                                       capsys):
+    data = _run_bench(tmp_path, small_room, tiny_clip_dir, "--iterations", "2",
+                      "--search-candidates", "40", "--modes", "fast,eager")
+    assert set(data) >= {"fast", "eager"} and "reference" not in data
+    assert data["eager"]["kernels"] == "eager" and data["eager"]["kernels_reason"] == "compile=off"
+    # compile=auto leaves the tiny test CLIP eager, and says why
+    assert data["fast"]["kernels"] == "eager" and "small" in data["fast"]["kernels_reason"]
+    assert data["vcdn_floor_s"] > 0 and data["vcdn_gflop_per_iteration"] > 0
+    assert data["fast_over_clip_floor"] == data["fast"]["iteration_s"] / data["clip_floor_s"]
+    printed = capsys.readouterr().out
+    assert "VCDN floor" in printed and "fast against the floors" in printed
+    assert "eager against the floors" in printed

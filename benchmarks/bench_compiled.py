@@ -22,13 +22,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from lasst import compiling  # noqa: E402
-from lasst.atomic import write_json  # noqa: E402
-from lasst.bench import cpu_name, matmul_gflops, vcdn_flops  # noqa: E402
-from lasst.clip import clip_image_flops, load_clip  # noqa: E402
-from lasst.settings import StylizeSettings  # noqa: E402
-from lasst.testing import save_vit_b32_sized_clip  # noqa: E402
-from lasst.vcdn import VCDN, mlp_uses_bf16  # noqa: E402
+from lasst import compiling
+from lasst.atomic import write_json
+from lasst.bench import cpu_name, matmul_gflops, vcdn_flops
+from lasst.clip import clip_image_flops, load_clip
+from lasst.settings import StylizeSettings
+from lasst.testing import save_vit_b32_sized_clip
+from lasst.vcdn import VCDN, mlp_uses_bf16
 
 
 def _clip_step(guide, x):

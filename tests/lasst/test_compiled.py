@@ -135,7 +135,8 @@ def test_second_job_in_the_process_does_not_compile(one_layer_clip_dir, small_ro
         graphs = torch_dynamo_graphs()
         run_to_directory(small_room, {"floor": "wooden floor"}, settings, guide,
                          tmp_path / f"job{job}", log=logs.append,
-                         progress=lambda ev: phases.append(ev.phase) if ev.starts_phase else None)
+                         progress=lambda ev, seen=phases: seen.append(ev.phase)
+                         if ev.starts_phase else None)
         runs.append((phases, logs, torch_dynamo_graphs() - graphs, guide))
     (_, _, _, first_guide), (phases, logs, new_graphs, guide) = runs
     assert first_guide.compiled_tower is not None

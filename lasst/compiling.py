@@ -37,6 +37,8 @@ _LOCK = threading.Lock()
 #: (stage, model id, dtype, shape, device) of every compiled shape in this process.
 _READY: dict[tuple, float] = {}
 _ANNOUNCED: set[str] = set()
+#: Why compiling failed in this process, by shape: later jobs go eager without retrying.
+_FAILED: dict[tuple, str] = {}
 _FUNCTIONS: dict[tuple, Callable] = {}
 
 
@@ -175,7 +177,8 @@ def pending(clip: ClipGuide, settings: StylizeSettings, mlp_bf16: bool) -> bool:
     """True when `prepare_kernels` would compile (a run announces a "compiling" phase)."""
     if not wanted(clip, settings)[0] or compiler_problem(clip.device) is not None:
         return False
-    return any(k not in _READY for k in _keys(clip, settings, mlp_bf16))
+    keys = _keys(clip, settings, mlp_bf16)
+    return not any(k in _FAILED for k in keys) and any(k not in _READY for k in keys)
 
 
 def _announce_once(message: str, log: Callable[[str], None]) -> None:
@@ -227,6 +230,10 @@ def prepare_kernels(clip: ClipGuide, settings: StylizeSettings, mlp_bf16: bool,
     tower_fn = _compiled("clip", projected_images, clip.device, fixed_shape=True)
     vcdn_fn = compiled_vcdn(clip.device)
     with _LOCK:
+        failed = _FAILED.get(tower_key) or _FAILED.get(vcdn_key)
+        if failed:
+            clip.compiled_tower = None
+            return Kernels("eager", reason=failed)
         todo = [k for k in (tower_key, vcdn_key) if k not in _READY]
         if not todo:
             clip.compiled_tower = CompiledTower(tower_fn, shape)
@@ -245,6 +252,7 @@ def prepare_kernels(clip: ClipGuide, settings: StylizeSettings, mlp_bf16: bool,
         except Exception as exc:  # inductor raises many kinds; any of them means "run eager"
             first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
             reason = f"compiling failed ({type(exc).__name__}: {first})"
+            _FAILED.update({k: reason for k in todo})
             _announce_once(f"running CLIP and the VCDN uncompiled (eager): {reason}", log)
             clip.compiled_tower = None
             return Kernels("eager", reason=reason)
@@ -259,5 +267,6 @@ def forget_compiled() -> None:
     with _LOCK:
         _READY.clear()
         _ANNOUNCED.clear()
+        _FAILED.clear()
         _FUNCTIONS.clear()
     torch._dynamo.reset()

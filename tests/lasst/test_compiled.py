@@ -178,6 +178,11 @@ def test_a_failing_compiler_falls_back_to_eager(one_layer_clip_dir, tmp_path, mo
     assert kernels.mode == "eager" and kernels.reason.startswith("compiling failed"), kernels
     assert guide.compiled_tower is None
     assert [line for line in logs if "uncompiled (eager)" in line], logs
+    # a later job neither tries again nor says it again
+    assert compiling.prepare_kernels(guide, StylizeSettings(**SMALL), False,
+                                     logs.append).reason == kernels.reason
+    assert not compiling.pending(guide, StylizeSettings(**SMALL), False)
+    assert len([line for line in logs if "uncompiled (eager)" in line]) == 1, logs
     x = torch.rand(10, 3, 64, 64, requires_grad=True)
     guide.encode_images(x).sum().backward()      # the eager tower still runs
     assert x.grad is not None

@@ -13,7 +13,11 @@ compiler (or Triton on CUDA), or where compiling fails, runs the eager path and 
 
 from __future__ import annotations
 
+import getpass
 import os
+import re
+import subprocess
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -42,15 +46,23 @@ _FAILED: dict[tuple, str] = {}
 _FUNCTIONS: dict[tuple, Callable] = {}
 
 
+def _inductor_default_cache() -> str:
+    # inductor's own default (its runtime module spells the same rule)
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = f"uid_{os.getuid()}"
+    return os.path.join(tempfile.gettempdir(), "torchinductor_" + re.sub(r'[\\/:*?"<>|]', "_",
+                                                                         user))
+
+
 def cache_directory() -> Path:
     """Where inductor keeps its compiled kernels and graphs for this machine: the directory
     TORCHINDUCTOR_CACHE_DIR names, else `~/.cache/lasst/inductor` (inductor's own default is
     a temporary directory, emptied on reboot)."""
-    from torch._inductor.runtime.cache_dir_utils import default_cache_dir
-
     named = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
     # inductor writes its default into the variable once it has looked it up
-    if named and os.path.abspath(named) != os.path.abspath(default_cache_dir()):
+    if named and os.path.abspath(named) != os.path.abspath(_inductor_default_cache()):
         return Path(named)
     return Path.home() / ".cache" / "lasst" / "inductor"
 
@@ -58,11 +70,10 @@ def cache_directory() -> Path:
 def _configure_cache() -> None:
     # read by inductor whenever it looks up or stores a graph, so setting it here suffices
     os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(cache_directory())
-    import torch._inductor.config as inductor_config
 
-    inductor_config.fx_graph_cache = True
-    # a CXX set after torch was imported still decides which compiler inductor runs
-    inductor_config.cpp.cxx = (None, os.environ.get("CXX", "g++"))
+
+def _cxx() -> str:
+    return os.environ.get("CXX", "g++")
 
 
 def compiler_problem(device: torch.device) -> str | None:
@@ -76,14 +87,12 @@ def compiler_problem(device: torch.device) -> str | None:
     if device.type != "cpu":
         return f"no compiled kernels for device {device.type}"
     _configure_cache()
-    from torch._inductor import exc as inductor_exc
-    from torch._inductor.cpp_builder import get_cpp_compiler
-
+    cxx = _cxx()
     try:
-        get_cpp_compiler()
-    except inductor_exc.InvalidCxxCompiler:
-        return (f"no working C++ compiler ({os.environ.get('CXX', 'g++')!r} does not run; "
-                f"install g++ or set CXX)")
+        # what inductor itself checks before it builds anything
+        subprocess.run([cxx, "--version"], check=True, capture_output=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return f"no working C++ compiler ({cxx!r} does not run; install g++ or set CXX)"
     return None
 
 
@@ -93,11 +102,14 @@ def compile_options(device: torch.device, fixed_shape: bool) -> dict:
     options: dict = {"dynamic": not fixed_shape, "fullgraph": False}
     if device.type == "cuda" and fixed_shape:
         options["mode"] = "reduce-overhead"
+    else:
+        # inductor's settings for this compile: the compiler CXX names now, the disk cache
+        options["options"] = {"cpp.cxx": (None, _cxx()), "fx_graph_cache": True}
     return options
 
 
 def _compiled(name: str, fn: Callable, device: torch.device, fixed_shape: bool) -> Callable:
-    key = (name, device.type, fixed_shape)
+    key = (name, device.type, fixed_shape, _cxx())
     if key not in _FUNCTIONS:
         _FUNCTIONS[key] = torch.compile(fn, **compile_options(device, fixed_shape))
     return _FUNCTIONS[key]
@@ -202,7 +214,6 @@ def _warm_vcdn(fn: Callable, settings: StylizeSettings, device: torch.device,
     encoded = net.encode(points)
     if mlp_bf16:
         encoded = encoded.to(torch.bfloat16)
-    torch._dynamo.mark_dynamic(encoded, 0)
     autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=mlp_bf16)
     with autocast:
         residual = fn(net, encoded)
@@ -269,4 +280,4 @@ def forget_compiled() -> None:
         _ANNOUNCED.clear()
         _FAILED.clear()
         _FUNCTIONS.clear()
-    torch._dynamo.reset()
+    torch.compiler.reset()

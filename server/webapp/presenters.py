@@ -129,7 +129,8 @@ def duration_text(seconds: float | None) -> str:
     return f"{s // 3600} h {(s % 3600) // 60:02d} min"
 
 
-PHASE_TEXT = {"loading": "loading the scene and the model", "exporting": "exporting",
+PHASE_TEXT = {"loading": "loading the scene and the model",
+              "compiling": "compiling CLIP for this machine (once)", "exporting": "exporting",
               "baking": "baking the texture"}
 
 

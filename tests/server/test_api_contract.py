@@ -94,12 +94,23 @@ def run_schemathesis(schema) -> tuple[list[str], dict[str, int]]:
                     if node.status == Status.FAILURE and node.failure_info is not None:
                         failure = node.failure_info.failure
                         failures.append(f"{event.recorder.label}: {node.name}: "
-                                        f"{getattr(failure, 'title', failure)}")
+                                        f"{getattr(failure, 'title', failure)}: "
+                                        f"{str(getattr(failure, 'message', ''))[:300]} "
+                                        f"{_answer(event.recorder, case_id)}")
         elif isinstance(event, (events.NonFatalError, events.FatalError)):
             failures.append(f"error: {getattr(event, 'label', '')}: {event.info.message}")
         elif isinstance(event, events.EngineFinished):
             failures += [f"after the run: {f.title}" for f in event.failures]
     return sorted(set(failures)), scenarios
+
+
+def _answer(recorder, case_id: str) -> str:
+    """The status and the start of the body the failing case was answered with."""
+    interaction = getattr(recorder, "interactions", {}).get(case_id)
+    response = getattr(interaction, "response", None)
+    if response is None:
+        return ""
+    return f"[{response.status_code}] {response.content[:200]!r}"
 
 
 def _config() -> SchemathesisConfig:

@@ -25,8 +25,14 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests" / "server"))
+sys.path.insert(0, str(REPO / "tests" / "study_app"))
 from lasst_server_testlib import free_port, stop_proc, wait_http  # noqa: E402
+from study_fixtures import World  # noqa: E402
 from test_apidocs import assert_docs_render_offline  # noqa: E402
+from test_study_browser import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
+from test_study_pages_browser import _views_drawn  # noqa: E402
+
+TOKEN = "wheel-token-0123456789"
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +68,7 @@ def installed(wheel, tmp_path_factory) -> Path:
 def _outside_env(data: Path) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items()
            if not k.startswith("LASST_") and k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    env.update(LASST_DATA_DIR=str(data), LASST_API_TOKEN="wheel-token-0123456789",
+    env.update(LASST_DATA_DIR=str(data), LASST_API_TOKEN=TOKEN,
                LASST_CLIP_MODEL=str(data / "no-model"), HF_HUB_OFFLINE="1")
     return env
 
@@ -104,7 +110,7 @@ def test_lasst_serve_from_the_wheel_serves_every_page(installed, tmp_path):
     try:
         wait_http(url + "/healthz", proc=proc, timeout=120)
         health = httpx.get(url + "/healthz", timeout=10,
-                           headers={"Authorization": "Bearer wheel-token-0123456789"}).json()
+                           headers={"Authorization": f"Bearer {TOKEN}"}).json()
         assert health["assets"] == {"ok": True, "detail": None}, health
         for path in ("/study/vendor/three/build/three.module.js",
                      "/study/vendor/three/build/three.core.js",
@@ -119,9 +125,58 @@ def test_lasst_serve_from_the_wheel_serves_every_page(installed, tmp_path):
             got = httpx.get(url + path, timeout=30)
             assert got.status_code == 200, (path, got.status_code, got.text[:200])
         assert_docs_render_offline(url)
+        _a_trial_draws_both_rooms(url, data)
     finally:
         stop_proc(proc)
         log.close()
     text = (tmp_path / "serve.log").read_text(errors="replace")
     assert "not found" not in text and "missing" not in text, text
     assert json.loads(json.dumps(health))["status"] in ("ok", "degraded")
+
+
+def _a_trial_draws_both_rooms(url: str, data: Path) -> None:
+    """A study over two results of one room, stored beside the installed service's own data
+    (its SQLite file and data directory), walked in Chromium with every other host blocked to
+    its practice trial, whose three views draw the room."""
+    from playwright.sync_api import sync_playwright
+    from sqlalchemy import create_engine
+    from sqlalchemy.orm import Session
+
+    engine = create_engine(f"sqlite:///{data / 'lasst.sqlite3'}")
+    with Session(engine) as session:
+        world = World(session, data, {})
+        scene = world.scene("scannet", seed=0)
+        for prompts in ({"floor": "wooden floor"}, {"wall": "red brick wall"}):
+            world.job(scene, prompts, sampling="lasst")
+            world.job(scene, prompts, sampling="text2mesh")
+    engine.dispose()
+    made = httpx.post(f"{url}/studies", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=60,
+                      json={"name": "From the wheel", "group_size": 2, "groups_per_participant": 1,
+                            "comparisons": [{"name": "Sampling", "setting_a": {"sampling": "lasst"},
+                                             "setting_b": {"sampling": "text2mesh"}}]})
+    assert made.status_code == 201, made.text
+    sid = made.json()["id"]
+    blocked: list[str] = []
+
+    def only_the_service(route):
+        if route.request.url.startswith(url + "/"):
+            route.continue_()
+        else:
+            blocked.append(route.request.url)
+            route.abort("internetdisconnected")
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            context = browser.new_context(viewport={"width": 1280, "height": 800})
+            context.route("**/*", only_the_service)
+            page = context.new_page()
+            page.set_default_timeout(120_000)
+            page.goto(f"{url}/study/{sid}")
+            page.get_by_role("button", name="I agree").click()
+            page.wait_for_url(f"{url}/study/{sid}/instructions")
+            page.wait_for_selector("body[data-ready='1']")
+            _views_drawn(page, "the practice trial served by the wheel")
+        finally:
+            browser.close()
+    assert blocked == [], blocked

@@ -255,6 +255,10 @@ def cmd_stylize(args: argparse.Namespace) -> int:
         log.info("%s: CLIP score %.4f (before %.4f), %d views, %.1f s + %.1f s", cat["name"],
                  cat["clip_score"], cat["clip_score_before"], cat["views_found"],
                  cat["preprocess_seconds"], cat["optimize_seconds"])
+    for cat in report.get("skipped", []):
+        log.warning("warning: %s not styled (%d views found, bounds %s): %s", cat["name"],
+                    cat["views_found"], "-".join(f"{b:.2f}" for b in cat["ratio_bounds"]),
+                    cat["reason"])
     log.info("wrote %s", out)
     return 0
 

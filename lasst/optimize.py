@@ -80,7 +80,10 @@ class CategoryRun:
     """
 
     def __init__(self, session: RunSession, colors: torch.Tensor, target: RunTarget, index: int,
-                 count: int, log: Callable[[str], None] | None = None) -> None:
+                 count: int, log: Callable[[str], None] | None = None,
+                 start_bounds: tuple[float, float] | None = None) -> None:
+        """`start_bounds`: where the view search's bounds start under
+        search_bounds="carry_over" (the previous category's end bounds)."""
         log = log or (lambda msg: None)
         settings, device = session.settings, session.device
         self.session, self.settings, self.device = session, settings, device
@@ -99,9 +102,10 @@ class CategoryRun:
                      if settings.ratio_mode == "alone" else None)
             try:
                 self.search = search_lasst_views(session.ctx, torch.from_numpy(
-                    target.face_is_target), settings, self.rng, look, alone)
+                    target.face_is_target), settings, self.rng, look, alone, start_bounds)
             except CategoryNotVisibleError as exc:
-                raise CategoryNotVisibleError(f"category '{target.name}': {exc}") from None
+                raise CategoryNotVisibleError(f"category '{target.name}': {exc}",
+                                              exc.search) from None
             log(f"{target.name}: {len(self.free)} vertices, {len(self.search.views)} views kept "
                 f"of {self.search.candidates} candidates in {self.search.attempts} attempts, "
                 f"bounds {self.search.bounds[0]:.2f}-{self.search.bounds[1]:.2f}")
@@ -131,6 +135,7 @@ class CategoryRun:
         self.preprocess_seconds = time.perf_counter() - t0
         self.optimize_seconds = 0.0
         self.losses: dict[str, float] = {}
+        self.forward_colors: torch.Tensor | None = None
 
     # -- set-up a benchmark may replace -------------------------------------------------------
     def build_network(self, generator: torch.Generator) -> VCDN:
@@ -232,6 +237,9 @@ class CategoryRun:
         with timer("mlp"):
             full = self.mlp()
         full_in = _leaf(full)
+        # the colours of this forward pass, before its step: what the released code exports
+        # after the last iteration
+        self.forward_colors = full_in.detach()
         with timer("render"):
             images = self.session.render(full_in, frags)
         images_in = _leaf(images)
@@ -265,8 +273,12 @@ class CategoryRun:
         return self.losses
 
     def final_colors(self) -> torch.Tensor:
-        """The colours after the last optimiser step, with the progressive encoding one step
-        on (its counter at `iterations`), as the released code exports them."""
+        """final_colors="last_forward" (the released export): the colours of the last
+        iteration's forward pass, computed before its optimiser step (T-1 steps taken, the
+        progressive encoding's counter at T-1). "after_last_step": one more forward pass
+        after the loop, the network after its last step, its encoding counter at T."""
+        if self.settings.final_colors == "last_forward" and self.forward_colors is not None:
+            return self.forward_colors
         self.net.set_step(self.settings.iterations, self.settings.iterations)
         with torch.no_grad():
             return self.mlp().detach()

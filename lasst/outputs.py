@@ -39,7 +39,8 @@ def build_report(result: StylizeResult) -> RunReport:
         mlp_precision=result.mlp_precision, device=result.device,
         vertices=int(len(result.scene.vertices)), faces=int(len(result.scene.faces)),
         source=result.scene.source, warnings=tuple(result.warnings),
-        versions=package_versions(), labels_predicted=result.scene.label_provenance)
+        versions=package_versions(), labels_predicted=result.scene.label_provenance,
+        skipped=tuple(result.skipped))
 
 
 def render_overview(scene: Scene, colors: np.ndarray, size: int = 256,

@@ -21,17 +21,19 @@ import numpy as np
 import torch
 
 from .clip import ClipGuide
-from .optimize import CategoryRun, mlp_uses_bf16, run_targets
+from .optimize import CategoryRun, RunTarget, mlp_uses_bf16, run_targets
 from .outputs import OUTPUT_FILES, write_outputs
 from .prompts import PromptSpec, resolve_prompts
-from .report import CategoryReport, RunReport
+from .report import CategoryReport, RunReport, SkippedCategory
 from .result import StylizeResult
 from .scene import Scene
 from .scene.export import check_formats, write_result_files
 from .session import RunSession, configure_threads, normalize_vertices
 from .settings import StylizeSettings
+from .views import CategoryNotVisibleError
 
 __all__ = ["stylize", "run_to_directory", "StylizeResult", "CategoryReport", "RunReport",
+           "SkippedCategory", "CategoryNotVisibleError",
            "ProgressEvent", "PHASES", "Cancelled", "PromptSpec", "normalize_vertices"]
 
 
@@ -82,6 +84,11 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
 
     Only the categories' vertices change; every other vertex keeps its colour exactly. With
     mask="none", one run with the prompts joined frees every vertex.
+
+    A category with fewer than `min_views` views is left unstyled and listed in
+    `StylizeResult.skipped` (too_few_views="skip", the released code); the run fails with
+    CategoryNotVisibleError only when every category is skipped, or at the first one under
+    too_few_views="fail".
     """
     specs = prompts if isinstance(prompts, list) else resolve_prompts(
         prompts, scene.categories(), whole_room=settings.mask == "none")
@@ -99,14 +106,28 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
     colors = torch.from_numpy(scene.colors.astype(np.float32)).to(session.device)
     initial = colors
     in_turn = settings.category_mode == "in_turn"
-    reports = []
+    reports: list[CategoryReport] = []
+    skipped: list[SkippedCategory] = []
+    # search_bounds="carry_over": each category's search starts where the previous one's ended
+    bounds = (settings.ratio_min, settings.ratio_max)
     for index, target in enumerate(targets):
         # categories run one after the other even when independent: on a CPU torch already
         # uses every core for one (docs/speed.md, "Independent categories")
         if settings.sampling == "lasst":
             phase("searching views", index, len(targets), target.name)
-        run = CategoryRun(session, colors if in_turn else initial, target, index,
-                          len(targets), log)
+        try:
+            run = CategoryRun(session, colors if in_turn else initial, target, index,
+                              len(targets), log, start_bounds=bounds)
+        except CategoryNotVisibleError as exc:
+            if exc.search is not None:
+                bounds = exc.search.end_bounds
+            if settings.too_few_views == "fail" or exc.search is None:
+                raise
+            skipped.append(_skipped(target, exc, settings))
+            log(f"{target.name}: skipped, left unstyled: {exc}")
+            continue
+        if run.search is not None:
+            bounds = run.search.end_bounds
         try:
             phase("optimising", index, len(targets), target.name)
             for it in range(settings.iterations):
@@ -129,10 +150,24 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
         finally:
             run.close()
         reports.append(report)
+    if skipped and not reports:
+        raise CategoryNotVisibleError("no category can be styled: " + "; ".join(
+            s.reason for s in skipped))
     return StylizeResult(scene, colors.cpu().numpy().astype(np.float32), reports, settings,
                          clip.model_id, clip.precision, str(session.device),
                          list(scene.warnings),
-                         "bfloat16" if mlp_uses_bf16(settings, session.device) else "float32")
+                         "bfloat16" if mlp_uses_bf16(settings, session.device) else "float32",
+                         skipped)
+
+
+def _skipped(target: RunTarget, exc: CategoryNotVisibleError,
+             settings: StylizeSettings) -> SkippedCategory:
+    search = exc.search
+    return SkippedCategory(
+        name=target.name, id=target.id, prompt=target.spec.label, vertices=int(len(target.free)),
+        views_found=len(search.views), min_views=settings.min_views,
+        view_candidates=search.candidates, search_attempts=search.attempts,
+        ratio_bounds=tuple(round(b, 4) for b in search.bounds), reason=str(exc))
 
 
 def _give_default_modes(directory: Path) -> None:

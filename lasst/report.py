@@ -147,9 +147,31 @@ class CategoryReport:
 
 
 @dataclass(frozen=True)
+class SkippedCategory:
+    """A category left unstyled (too_few_views="skip"): its view search kept `views_found`
+    views, fewer than `min_views`, of `view_candidates` candidates in `search_attempts`
+    attempts, with `ratio_bounds` the bounds in force at the end; `reason` says it in a
+    sentence. Its vertices keep their input colours."""
+
+    name: str
+    id: int
+    prompt: str
+    vertices: int
+    views_found: int
+    min_views: int
+    view_candidates: int
+    search_attempts: int
+    ratio_bounds: tuple[float, ...]
+    reason: str
+
+    def to_json(self) -> dict[str, Any]:
+        return _to_jsonable(self)
+
+
+@dataclass(frozen=True)
 class RunReport:
-    """One run: its categories in the order they were styled, the settings used, the model
-    and where it ran, the scene's size and where it came from, warnings and package versions."""
+    """One run: its categories in the order they were styled (and those it skipped), the
+    settings used, the model and where it ran, the scene's size and where it came from, warnings and package versions."""
 
     categories: tuple[CategoryReport, ...]
     settings: StylizeSettings
@@ -166,6 +188,8 @@ class RunReport:
     # How the labels were made when `lasst label` predicted them (its sidecar); None for a
     # scan's own labels.
     labels_predicted: dict[str, Any] | None = None
+    # categories the run left unstyled, in the order they came (too_few_views="skip")
+    skipped: tuple[SkippedCategory, ...] = ()
 
     @property
     def clip_score(self) -> float | None:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .report import CategoryReport
+from .report import CategoryReport, SkippedCategory
 from .scene import Scene
 from .settings import StylizeSettings
 
@@ -27,3 +27,4 @@ class StylizeResult:
     device: str
     warnings: list[str] = field(default_factory=list)
     mlp_precision: str = "float32"   # what the VCDN ran in (settings.mlp_precision may say auto)
+    skipped: list[SkippedCategory] = field(default_factory=list)   # left unstyled, with why

@@ -33,6 +33,9 @@ BAND_ORDER_CHOICES = ("random", "frequency")
 HSV_INPUT_CHOICES = ("shifted", "plain")
 TEXT2MESH_FRONT_CHOICES = ("x", "z")
 LOOK_AT_CHOICES = ("scene", "category")
+SEARCH_BOUNDS_CHOICES = ("independent", "carry_over")
+TOO_FEW_VIEWS_CHOICES = ("skip", "fail")
+FINAL_COLORS_CHOICES = ("last_forward", "after_last_step")
 
 DEFAULT_FORBIDDEN = ("human face", "English alphabet", "lighting", "human")
 
@@ -177,6 +180,10 @@ class StylizeSettings:
                            BAND_ORDER_CHOICES)
     mlp_width: int = _opt(256, "MLP width", min=1, max=4096)
     mlp_depth: int = _opt(4, "hidden ReLU layers of the MLP trunk", min=1, max=32)
+    final_colors: str = _opt(
+        "last_forward", "the colours a category ends with: last_forward = those of the last "
+        "iteration's forward pass, before its optimiser step (the released export); "
+        "after_last_step = one more forward pass after the loop", FINAL_COLORS_CHOICES)
     # --- rendering --------------------------------------------------------------------------------
     image_size: int = _opt(224, "render resolution (square)", min=1, max=1024)
     fov: float = _opt(math.pi / 3, "vertical field of view in radians", min=0.01, max=3.13)
@@ -207,6 +214,16 @@ class StylizeSettings:
     search_candidates: int = _opt(1000, "candidates one attempt draws at most; only an attempt "
                                   "whose candidates all fail widens the bounds (0.01 per side)",
         min=1, max=100000)
+    search_bounds: str = _opt(
+        "independent", "pixel-fraction bounds across categories: independent = every category "
+        "starts from ratio_min, ratio_max and a widened lower bound stops at 0 (the paper's "
+        "description); carry_over = a category starts from the bounds the previous one widened "
+        "to, neither bound held (the released code's in-place widening: past 0 views showing "
+        "nothing of the category are kept)", SEARCH_BOUNDS_CHOICES)
+    too_few_views: str = _opt(
+        "skip", "a category with fewer than min_views views: skip = leave it unstyled, style "
+        "the others and name it in the report (the released code), failing only when every "
+        "category is skipped; fail = the whole run fails", TOO_FEW_VIEWS_CHOICES)
     search_batch: int = _opt(64, "candidates ray-cast together (speed only: the outcome is that "
                              "of drawing them one by one)", min=1, max=1024)
     search_fov: str = _opt("released", "field of view of candidate views: released = "

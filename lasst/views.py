@@ -78,10 +78,17 @@ class ViewSearch:
     candidates: int
     attempts: int
     bounds: tuple[float, float]
+    # the bounds as computed, unrounded: where search_bounds="carry_over" starts the next category
+    end_bounds: tuple[float, float] = (0.0, 1.0)
 
 
 class CategoryNotVisibleError(ValueError):
-    """Too few views show the category within the pixel-fraction bounds."""
+    """Too few views show the category within the pixel-fraction bounds; `search` is the
+    search that found them (None where no search ran)."""
+
+    def __init__(self, message: str, search: "ViewSearch | None" = None) -> None:
+        super().__init__(message)
+        self.search = search
 
 
 # With search_fov="folded" a field of view can come out (numerically) zero; the image of a
@@ -125,14 +132,17 @@ def fraction_measure(ctx: RenderContext, face_is_target: torch.Tensor,
 
 
 def released_search(fraction: FractionOf, settings: StylizeSettings, rng: np.random.Generator,
-                    target: np.ndarray, keep: int | None = None) -> ViewSearch:
+                    target: np.ndarray, keep: int | None = None,
+                    start: tuple[float, float] | None = None, held: bool = True) -> ViewSearch:
     """The released view search: `max_views` attempts; an attempt draws candidates (upper
     hemisphere, random field of view) until the first whose fraction lies strictly inside
     the bounds, which it keeps; an attempt whose `search_candidates` all fail keeps nothing
     and widens the bounds by 0.01 per side. Candidates are cast `search_batch` at a time and
     examined in the order drawn, so the outcome is that of drawing them one by one.
-    `keep` stops early once that many views are kept."""
-    lo, hi = settings.ratio_min, settings.ratio_max
+    `keep` stops early once that many views are kept. The bounds start at `start` (default
+    ratio_min, ratio_max); `held` keeps them inside [0, 1] as they widen (the released code
+    does not: its lower bound goes negative)."""
+    lo, hi = start if start is not None else (settings.ratio_min, settings.ratio_max)
     d_lo, d_hi = settings.camera_distance
     limit = settings.max_views if keep is None else min(keep, settings.max_views)
     kept: list[tuple[float, float, float, float, float]] = []
@@ -171,26 +181,32 @@ def released_search(fraction: FractionOf, settings: StylizeSettings, rng: np.ran
         if in_attempt == settings.search_candidates:
             attempts += 1
             in_attempt = 0
-            lo, hi = max(0.0, lo - 0.01), min(1.0, hi + 0.01)
+            lo, hi = lo - 0.01, hi + 0.01
+            if held:
+                lo, hi = max(0.0, lo), min(1.0, hi)
     cols = np.array(kept, dtype=np.float64).reshape(-1, 5)
     views = ViewSet(cols[:, 0], cols[:, 1], cols[:, 2], cols[:, 3],
                     np.asarray(target, dtype=np.float64), cols[:, 4])
-    return ViewSearch(views, drawn, attempts, (round(lo, 10), round(hi, 10)))
+    return ViewSearch(views, drawn, attempts, (round(lo, 10), round(hi, 10)), (lo, hi))
 
 
 def search_lasst_views(ctx: RenderContext, face_is_target: torch.Tensor,
                        settings: StylizeSettings, rng: np.random.Generator,
-                       target: np.ndarray, alone_ctx: RenderContext | None = None) -> ViewSearch:
-    """`released_search` with the run's measure; raises CategoryNotVisibleError when fewer
-    than `min_views` views are kept."""
+                       target: np.ndarray, alone_ctx: RenderContext | None = None,
+                       start: tuple[float, float] | None = None) -> ViewSearch:
+    """`released_search` with the run's measure, from `start` (the previous category's end
+    bounds under search_bounds="carry_over"); raises CategoryNotVisibleError, carrying the
+    search, when fewer than `min_views` views are kept."""
     fraction = fraction_measure(ctx, face_is_target, alone_ctx, settings.ratio_mode)
-    out = released_search(fraction, settings, rng, target)
+    held = settings.search_bounds == "independent"
+    out = released_search(fraction, settings, rng, target, start=None if held else start,
+                          held=held)
     if len(out.views) < settings.min_views:
         lo, hi = out.bounds
         raise CategoryNotVisibleError(
             f"only {len(out.views)} of {out.candidates} candidate views show the category in "
             f"{lo:.2f} < R < {hi:.2f} of the image (need {settings.min_views}); it is too small "
-            f"or too hidden to be styled from this mesh")
+            f"or too hidden to be styled from this mesh", out)
     return out
 
 

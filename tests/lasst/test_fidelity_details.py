@@ -1,6 +1,6 @@
 """Smaller pieces of the released behaviour, each checked against numbers worked out by hand
 or drawn independently: the HSV input wiring, the view jitter, the text template, the
-candidates' field of view, the training score, the step the final colours come from and the
+candidates' field of view, the training score, the pass the final colours come from and the
 Text2Mesh sampler's orientation."""
 
 import math
@@ -157,18 +157,52 @@ def test_training_score_is_batch_one_over_the_last_ten_iterations(open_room, tin
     assert report.clip_score_train == pytest.approx(-sem[2:].mean(), abs=1e-6)
 
 
-def test_final_colours_come_after_the_last_step(open_room, tiny_clip, monkeypatch):
-    """As the released export: the network after its last optimiser step, its encoding's
-    counter at `iterations` (a step further than the last iteration's forward pass)."""
-    _, run, final, _ = _run(open_room, tiny_clip, monkeypatch, 3)
+def _last_forward_and_final(room, clip, **kw):
+    """Run 3 iterations; return the colours the network gives before the last iteration
+    (weights after 2 steps, encoding counter at 2), the run and its final colours."""
+    settings = StylizeSettings(**{**SMALL, "iterations": 3, "mlp_precision": "float32", **kw})
+    session = RunSession(room, settings, clip)
+    target = run_targets(session, resolve_prompts({"floor": "x"}, room.categories()))[0]
+    run = CategoryRun(session, torch.from_numpy(room.colors), target, 0, 1)
+    points = torch.from_numpy(session.unit[run.free].astype(np.float32))
+    initial = torch.from_numpy(room.colors[run.free])
+    try:
+        for it in range(2):
+            run.iteration(it)
+        run.net.set_step(2, 3)
+        with torch.no_grad():
+            before_last = (initial + run.net(points).float()).clamp(0, 1)
+        run.iteration(2)
+        final, _ = run.finish()
+    finally:
+        run.close()
+    return before_last, run, final[torch.from_numpy(run.free)], points, initial
+
+
+def test_final_colours_are_the_last_forward_pass(open_room, tiny_clip):
+    """As the released export: the colours of the last iteration's forward pass, before its
+    optimiser step (2 steps taken of 3, the encoding's counter at 2)."""
+    before_last, run, final, points, initial = _last_forward_and_final(open_room, tiny_clip)
+    torch.testing.assert_close(final, before_last, atol=1e-6, rtol=0)
+    # the test can fail: the last step moved the network, and one more pass would differ
+    run.net.set_step(3, 3)
+    with torch.no_grad():
+        after = (initial + run.net(points).float()).clamp(0, 1)
+    assert (after - before_last).abs().max() > 1e-5
+
+
+def test_final_colours_after_last_step_run_one_more_pass(open_room, tiny_clip):
+    """final_colors="after_last_step": the network after its last step, its encoding's
+    counter at `iterations`."""
+    before_last, run, final, points, initial = _last_forward_and_final(
+        open_room, tiny_clip, final_colors="after_last_step")
     bands = progressive_band_weights(32, 3, 3)
     assert not torch.equal(bands, progressive_band_weights(32, 2, 3))
     torch.testing.assert_close(run.net.band_weights, bands)
     with torch.no_grad():
-        residual = run.net(torch.from_numpy(run.session.unit[run.free].astype(np.float32)))
-    initial = torch.from_numpy(open_room.colors[run.free])
-    torch.testing.assert_close(final[torch.from_numpy(run.free)],
-                               (initial + residual.float()).clamp(0, 1), atol=2e-2, rtol=0)
+        after = (initial + run.net(points).float()).clamp(0, 1)
+    torch.testing.assert_close(final, after, atol=1e-6, rtol=0)
+    assert (final - before_last).abs().max() > 1e-5
 
 
 def _coverage_and_image_up(room, settings):

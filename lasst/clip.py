@@ -84,9 +84,11 @@ def choose_device(name: str) -> torch.device:
 
 
 def bf16_is_fast(device: torch.device) -> bool:
-    """True where bfloat16 matrix products beat float32 (CUDA with bf16, CPUs with AMX/AVX512-BF16)."""
+    """True where bfloat16 matrix products beat float32: CUDA GPUs of compute capability 8.0
+    or later (Ampere on; `torch.cuda.is_bf16_supported()` is also true where bf16 is only
+    emulated, e.g. a V100), CPUs with AMX/AVX512-BF16."""
     if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
+        return torch.cuda.get_device_capability(device) >= (8, 0)
     if device.type == "cpu":
         return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
     return False
@@ -246,9 +248,14 @@ class ClipGuide:
         # refuse such prompts before a run; this is the last guard.
         check_token_limit([(f"the text {t[:60]!r}", t) for t in texts], guide_counter(self))
         tok = self.tokenizer(texts, padding=True, return_tensors="pt").to(self.device)
-        out = self.model.text_model(input_ids=tok["input_ids"],
-                                    attention_mask=tok.get("attention_mask"))
-        return self.model.text_projection(out.pooler_output).float()
+        # precision="float16" runs the text tower in float16 too, as OpenAI's loader keeps the
+        # whole model on CUDA; bfloat16 (no released counterpart) keeps it float32
+        half = (torch.autocast(self.device.type, dtype=torch.float16)
+                if self.precision == "float16" else contextlib.nullcontext())
+        with half:
+            out = self.model.text_model(input_ids=tok["input_ids"],
+                                        attention_mask=tok.get("attention_mask"))
+            return self.model.text_projection(out.pooler_output).float()
 
     def normalize(self, images: torch.Tensor) -> torch.Tensor:
         return (images - self.mean) / self.std

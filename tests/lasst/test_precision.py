@@ -188,3 +188,60 @@ def test_auto_precision_is_float16_on_cuda_as_openais_loader():
     assert StylizeSettings(precision="float16").precision == "float16"
     with pytest.raises(ValueError, match="mlp_precision"):
         StylizeSettings(mlp_precision="float16")
+
+
+def test_text_tower_runs_in_float16_under_precision_float16(tiny_clip_dir):
+    """As OpenAI's loader keeps the whole model in float16 on CUDA: the text embedding is the
+    text tower's under float16 autocast, not its float32 one."""
+    half = load_clip(str(tiny_clip_dir), device="cpu", precision="float16")
+    full = load_clip(str(tiny_clip_dir), device="cpu", precision="float32")
+    texts = ["a room with wooden floor", "human face"]
+    tok = full.tokenizer(texts, padding=True, return_tensors="pt")
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.float16):
+        out = full.model.text_model(input_ids=tok["input_ids"],
+                                    attention_mask=tok["attention_mask"])
+        expected = full.model.text_projection(out.pooler_output).float()
+    got = half.encode_text(texts)
+    assert torch.equal(got, expected)
+    assert not torch.equal(got, full.encode_text(texts))     # float16 rounding is visible
+    # bfloat16 has no released counterpart: its text tower stays float32
+    bf16 = load_clip(str(tiny_clip_dir), device="cpu", precision="bfloat16")
+    assert torch.equal(bf16.encode_text(texts), full.encode_text(texts))
+
+
+@pytest.mark.parametrize("capability,fast", [((7, 0), False), ((7, 5), False), ((8, 0), True),
+                                             ((9, 0), True)])
+def test_bf16_is_fast_on_cuda_from_compute_capability_8(monkeypatch, capability, fast):
+    """A V100 (7.0) reports bf16 as supported (emulated, slow); only 8.0 on has it in tensor
+    cores. No GPU here: torch's two CUDA queries answer as such a GPU would."""
+    from lasst.clip import bf16_is_fast
+
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: True)
+    monkeypatch.setattr(torch.cuda, "get_device_capability", lambda *a, **k: capability)
+    assert bf16_is_fast(torch.device("cuda")) is fast
+
+
+def test_pipeline_runs_every_dtype_boundary_of_the_cuda_path(small_room, tiny_clip_dir):
+    """The CUDA default, on CPU: CLIP in float16 (image tower stored in float16, text tower
+    under float16), the VCDN under bfloat16 autocast; a few iterations through every stage."""
+    from lasst.pipeline import stylize
+
+    settings = StylizeSettings(iterations=3, image_size=64, search_image_size=32, score_views=2,
+                               fourier_features=32, mlp_width=64, max_views=8,
+                               search_candidates=40, mlp_precision="bfloat16", lr=0.01)
+    prompts = {"floor": "wooden floor", "bed": "red bed"}
+    half = stylize(small_room, prompts, settings, load_clip(str(tiny_clip_dir), device="cpu",
+                                                           precision="float16"))
+    full = stylize(small_room, prompts, settings.replace(mlp_precision="float32"),
+                   load_clip(str(tiny_clip_dir), device="cpu", precision="float32"))
+    assert (half.precision, half.mlp_precision) == ("float16", "bfloat16")
+    styled = np.isin(small_room.labels, [c.id for c in half.categories])
+    assert np.isfinite(half.colors).all() and half.colors.min() >= 0 and half.colors.max() <= 1
+    assert np.abs(half.colors[styled] - small_room.colors[styled]).max() > 1e-3
+    assert np.array_equal(half.colors[~styled], small_room.colors[~styled])
+    for c in half.categories:
+        assert all(np.isfinite(v) for v in c.final_losses.values())
+        assert np.isfinite(c.clip_score) and np.isfinite(c.clip_score_train)
+    # the same views, and colours close to float32's: rounding, not a different run
+    assert [c.views for c in half.categories] == [c.views for c in full.categories]
+    assert np.abs(half.colors - full.colors).max() < 0.05

@@ -62,8 +62,9 @@ def estimate_peak_memory(n_vertices: int, n_faces: int, settings: Any) -> Memory
     n_views, n_augs = g("n_views", 1), g("n_augs", 1)
     image_px = g("image_size", 224) ** 2
     search_px = g("search_image_size", 64) ** 2
-    # Views ray-cast and held at once: the pool, or this iteration's plus the next one's.
-    held_views = max(g("view_pool"), n_views * (2 if _get(settings, "render_ahead", True) else 1))
+    # Views ray-cast and held at once: the pool, or this iteration's plus those cast ahead.
+    ahead = g("render_threads", 1) if _get(settings, "render_ahead", True) else 0
+    held_views = max(g("view_pool"), n_views * (1 + ahead))
     search_batch = g("search_batch") or g("search_candidates", 1)
     images = n_views * n_augs
     width, depth, features = g("mlp_width", 256), g("mlp_depth", 4), g("fourier_features", 256)

@@ -130,7 +130,8 @@ class CategoryRun:
 
         self.pool: HitFragments | None = None
         self._executor: ThreadPoolExecutor | None = None
-        self._pending: Future | None = None
+        self._pending: collections.deque[Future] = collections.deque()
+        self._cast_iterations = 0       # iterations whose views were drawn and sent to a cast
         self.start_rendering()
         self.preprocess_seconds = time.perf_counter() - t0
         self.optimize_seconds = 0.0
@@ -156,7 +157,8 @@ class CategoryRun:
         if self.settings.view_pool:
             self.pool = self._build_pool(self.settings.view_pool)
         elif self.settings.render_ahead:
-            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lasst-raycast")
+            self._executor = ThreadPoolExecutor(max_workers=self.settings.render_threads,
+                                                thread_name_prefix="lasst-raycast")
 
     # -- stages --------------------------------------------------------------------------------
     def draw_cameras(self) -> Cameras:
@@ -175,22 +177,25 @@ class CategoryRun:
         return HitFragments.concat(chunks)
 
     def fragments(self, it: int) -> HitFragments:
-        """Fragments of iteration `it`'s views: from the pool, from the ray cast started during
-        the previous iteration, or cast now."""
+        """Fragments of iteration `it`'s views: from the pool, from a ray cast started during
+        an earlier iteration (up to `render_threads` iterations ahead, views drawn in iteration
+        order), or cast now."""
         if self.pool is not None:
             pick = self.rng.choice(len(self.pool), size=self.settings.n_views, replace=False)
             return self.pool.select(pick).to(self.device, non_blocking=True)
         if self._executor is None:
             return rasterize_hits(self.session.ctx, self.draw_cameras()).to(self.device)
-        if self._pending is None:
-            self._pending = self._executor.submit(rasterize_hits, self.session.ctx,
-                                                  self.draw_cameras())
-        frags = self._pending.result()
-        self._pending = None
-        if it + 1 < self.settings.iterations:
-            self._pending = self._executor.submit(rasterize_hits, self.session.ctx,
-                                                  self.draw_cameras())
+        self._cast_ahead(1)
+        frags = self._pending.popleft().result()
+        self._cast_ahead(self.settings.render_threads)
         return frags.to(self.device)
+
+    def _cast_ahead(self, depth: int) -> None:
+        """Send casts until `depth` are in flight or every iteration's views are drawn."""
+        while len(self._pending) < depth and self._cast_iterations < self.settings.iterations:
+            self._pending.append(self._executor.submit(rasterize_hits, self.session.ctx,
+                                                       self.draw_cameras()))
+            self._cast_iterations += 1
 
     def mlp(self) -> torch.Tensor:
         """All vertex colours (n, 3) with the target's stylised by the network."""
@@ -317,11 +322,11 @@ class CategoryRun:
     def close(self) -> None:
         """Stop the background ray cast (if any)."""
         if self._executor is not None:
-            if self._pending is not None:
-                self._pending.cancel()
+            for pending in self._pending:
+                pending.cancel()
             self._executor.shutdown(wait=True)
             self._executor = None
-            self._pending = None
+            self._pending.clear()
 
 
 def mlp_uses_bf16(settings: StylizeSettings, device: torch.device) -> bool:

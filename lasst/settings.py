@@ -273,6 +273,11 @@ class StylizeSettings:
         "(benchmarks/results/mlp-precision-agreement.json)", MLP_PRECISION_CHOICES)
     render_ahead: bool = _opt(True, "ray-cast the next iteration's views in a background thread "
                               "while this one runs (exact: same views, same order)")
+    render_threads: int = _opt(
+        1, "with render_ahead: how many iterations ahead views are ray-cast, each cast in a "
+        "thread of its own (exact: the views are drawn in iteration order). 1 suits a CPU run; "
+        "beside a GPU, whose iteration is shorter than one 5-view cast, more threads keep the "
+        "casts off the critical path (docs/speed.md)", min=1, max=64)
     view_pool: int = _opt(0, "approximation, off (0) by default: ray-cast this many jittered "
                           "views once per category and draw each iteration's views from them "
                           "instead of jittering afresh (a finite sample of the same distribution; "

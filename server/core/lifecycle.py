@@ -363,6 +363,10 @@ def succeed(session: Session, claim: Claim, report: RunReport, *, result_dir: st
         "categories": [{"name": c.name, "preprocess_s": c.preprocess_seconds,
                         "optimize_s": c.optimize_seconds, "clip_score": c.clip_score}
                        for c in report.categories],
+        # categories left unstyled (too few views), with why: the job's API and page show them
+        "skipped": [{"name": c.name, "views_found": c.views_found, "min_views": c.min_views,
+                     "ratio_bounds": list(c.ratio_bounds), "reason": c.reason}
+                    for c in report.skipped],
     }
     return _finish(session, claim, "succeeded", clip_score=report.clip_score, timings=timings,
                    result_dir=result_dir, progress=progress)

@@ -145,8 +145,12 @@ def test_render_ahead_is_exact_and_view_pool_runs(small_room, tiny_clip):
     small = dict(iterations=3, image_size=64, max_views=10, search_candidates=40,
                  search_image_size=32, score_views=3, fourier_features=32, mlp_width=64)
     runs = [stylize(small_room, {"floor": "wooden floor"}, StylizeSettings(**small, **kw),
-                    tiny_clip) for kw in ({}, {"render_ahead": False}, {"view_pool": 12})]
+                    tiny_clip) for kw in ({}, {"render_ahead": False}, {"view_pool": 12},
+                                          {"render_threads": 3})]
     np.testing.assert_allclose(runs[0].colors, runs[1].colors, atol=1e-5)
+    # three casts in flight: the same views in the same order
+    np.testing.assert_allclose(runs[3].colors, runs[1].colors, atol=1e-5)
+    assert [c.views for c in runs[3].categories] == [c.views for c in runs[1].categories]
     floor = small_room.labels == 2
     assert np.array_equal(runs[2].colors[~floor], small_room.colors[~floor])
     assert np.abs(runs[2].colors[floor] - small_room.colors[floor]).max() > 1e-4

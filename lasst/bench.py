@@ -332,8 +332,8 @@ def _floor(guide: ClipGuide, settings: StylizeSettings) -> dict:
     images = settings.n_views * settings.n_augs
     flops = clip_image_flops(guide, images)
     rates = {"float32": matmul_gflops(guide.device, torch.float32)}
-    if guide.precision == "bfloat16":
-        rates["bfloat16"] = matmul_gflops(guide.device, torch.bfloat16)
+    if guide.precision in ("bfloat16", "float16"):   # float16: CUDA's default precision
+        rates[guide.precision] = matmul_gflops(guide.device, getattr(torch, guide.precision))
     return {"clip_gflop_per_iteration": flops / 1e9, "matmul_gflops": rates,
             "floor_precision": guide.precision,
             "clip_floor_s": flops / (rates[guide.precision] * 1e9)}

@@ -125,10 +125,8 @@ def step_bench(args, scene, out: Path, work: Path) -> dict:
     iterations = 2 if args.quick else 20
     specs = resolve_prompts({"floor": PROMPTS["floor"]}, scene.categories())
     found = {}
-    # on a CPU the quick check takes CUDA's default CLIP precision, float16, so its code runs
-    half = {"precision": "float16"} if args.quick and args.device == "cpu" else {}
-    for name, modes, kw in (("default", ["reference", "fast"], half),
-                            ("render_threads_4", ["fast"], {**half, "render_threads": 4})):
+    for name, modes, kw in (("default", ["reference", "fast"], {}),
+                            ("render_threads_4", ["fast"], {"render_threads": 4})):
         path = work / f"bench_{name}.json"
         reset_peak(torch.device(args.device))
         run_bench(scene, specs, base_settings(args, iterations, **kw), args.clip, str(path),

@@ -36,9 +36,9 @@ def test_gpu_check_quick_on_cpu(tiny_clip_dir, tmp_path):
         assert all(c["iteration_s"] > 0 for c in run["categories"])
     for name in ("before.png", "after_auto.png", "after_float16.png"):
         assert (out / name).stat().st_size > 1000
-    # fast against reference, the CLIP floor and the stage breakdown, in CUDA's precision
+    # fast against reference, the CLIP floor and the stage breakdown
     bench = steps["bench"]["default"]
-    assert bench["fast"]["clip_precision"] == "float16"
+    assert bench["fast"]["clip_precision"] in ("float32", "bfloat16")
     assert bench["speedup"] > 0 and bench["clip_floor_s"] > 0
     assert {"render", "clip", "mlp"} <= set(bench["fast"]["breakdown"])
     assert 0 < steps["bench"]["render_threads_4"]["render_share"] < 1

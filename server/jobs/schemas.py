@@ -106,9 +106,7 @@ class JobPublic(BaseModel):
     clip_model: str
     progress: JobProgress
     timings: dict[str, Any] | None = Field(
-        default=None, description="seconds: queued, total, and per category preprocessing/optimisation; "
-        "skipped: the categories left unstyled for too few views (name, views_found, min_views, "
-        "ratio_bounds, reason)"
+        default=None, description="seconds: queued, total, and per category preprocessing/optimisation"
     )
     clip_score: float | None = Field(default=None, description="mean CLIP score over the categories")
     error: str | None

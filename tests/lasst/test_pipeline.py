@@ -105,11 +105,16 @@ def default_run(small_room, tiny_clip):
 def test_each_setting_changes_the_result(small_room, tiny_clip, default_run, kw):
     """Every ablation and fidelity setting takes effect: the same seed with the setting changed
     gives other colours (an ignored setting would give the default run's exactly)."""
-    res = stylize(small_room, {"floor": "wooden floor"}, _settings(**kw), tiny_clip)
+    # the azimuth clamp acts only on a jittered azimuth past 0 or 2pi, here late in the run:
+    # one more iteration lets that step show in the final colours (the last forward pass)
+    base = {"iterations": 4} if "azim_clamp" in kw else {}
+    default = (stylize(small_room, {"floor": "wooden floor"}, _settings(**base), tiny_clip)
+               if base else default_run)
+    res = stylize(small_room, {"floor": "wooden floor"}, _settings(**base, **kw), tiny_clip)
     floor = small_room.labels == 2
     assert np.array_equal(res.colors[~floor], small_room.colors[~floor])
     assert np.isfinite(res.categories[0].clip_score)
-    assert np.abs(res.colors - default_run.colors).max() > 1e-6
+    assert np.abs(res.colors - default.colors).max() > 1e-6
     for name, value in kw.items():
         assert getattr(res.settings, name) == (tuple(value) if isinstance(value, tuple) else value)
 

@@ -48,9 +48,10 @@ def test_door_colours_do_not_depend_on_the_floor_being_styled(scan, tiny_clip, f
     door, floor = scan.labels == DOOR, scan.labels == FLOOR
     assert np.array_equal(together.colors[door], alone.colors[door])
     assert together.categories[1].views == alone.categories[0].views
-    # the test can fail: both categories were styled, nothing else changed
-    assert np.abs(together.colors[door] - scan.colors[door]).max() > 1e-3
-    assert np.abs(together.colors[floor] - scan.colors[floor]).max() > 1e-3
+    # the test can fail: both categories were styled (one Adam step: the last forward pass
+    # of two iterations), nothing else changed
+    assert np.abs(together.colors[door] - scan.colors[door]).max() > 1e-4
+    assert np.abs(together.colors[floor] - scan.colors[floor]).max() > 1e-4
     untouched = ~(door | floor)
     assert np.array_equal(together.colors[untouched], scan.colors[untouched])
 

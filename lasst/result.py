@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .report import CategoryReport
+from .report import CategoryReport, SkippedCategory
 from .scene import Scene
 from .settings import StylizeSettings
 
@@ -27,5 +27,6 @@ class StylizeResult:
     device: str
     warnings: list[str] = field(default_factory=list)
     mlp_precision: str = "float32"   # what the VCDN ran in (settings.mlp_precision may say auto)
+    skipped: list[SkippedCategory] = field(default_factory=list)   # left unstyled, with why
     #: (H, W, 3) uint8: the styled texture of a run with color_space="texture"; None otherwise
     texture: np.ndarray | None = None

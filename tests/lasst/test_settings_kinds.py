@@ -15,8 +15,8 @@ def test_every_field_is_of_one_kind():
     names = [f.name for f in dataclasses.fields(StylizeSettings)]
     assert sorted(METHOD_SETTINGS + RUN_SETTINGS) == sorted(names)
     assert not set(METHOD_SETTINGS) & set(RUN_SETTINGS)
-    assert {"device", "threads", "precision", "mlp_precision", "render_ahead",
-            "search_batch"} == set(RUN_SETTINGS)
+    assert {"device", "threads", "precision", "mlp_precision", "compile", "render_ahead",
+            "render_threads", "search_batch"} == set(RUN_SETTINGS)
     assert {"iterations", "seed", "sampling", "mask", "regularization", "forbidden",
             "view_pool"} <= set(METHOD_SETTINGS)
 

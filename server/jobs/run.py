@@ -13,12 +13,23 @@ A run, step by step:
    (the data directory itself, or a local directory sent to the object store afterwards with
    ``report.json`` last; the run writes the mesh and its exports into a temporary directory and
    renames it), while a monitor thread writes progress and a heartbeat at most every
-   ``progress_interval_s`` and watches the cancel flag and the soft limit;
+   ``progress_interval_s`` and watches the cancel flag and the time limits;
 4. record the final status only if this attempt still owns the job.
+
+One mechanism stops a run, whoever asks (a cancel, a DELETE, the soft or the hard time limit,
+the job lost to another attempt): the monitor sets its flag, which the run reads in every
+phase (``lasst.cancel.checkpoint``: loading, the view search's batches, each iteration, the
+exports), so it ends within about a second, in any pool (``lasst serve``'s worker is solo, where
+Celery enforces no time limit). Should the run not end within ``CANCEL_GRACE_S`` (stuck in code
+without a checkpoint), ``Cancelled`` is raised in its thread; should that not end it either
+within another ``CANCEL_GRACE_S``, the monitor records the outcome and ends the worker process
+(its supervisor starts a new one; the message, acked late, finds the job finished).
 """
 from __future__ import annotations
 
+import ctypes
 import logging
+import os
 import threading
 import time
 from typing import Any, Callable
@@ -40,12 +51,23 @@ from server.jobs.workers import get_clip, model_error, worker_name
 
 log = logging.getLogger("lasst.worker")
 
+#: Seconds a run may go on after its stop was asked before the next, harder step.
+CANCEL_GRACE_S = 10.0
+#: The worker's exit status when a run that would not stop ended the process.
+STUCK_EXIT_CODE = 70
+
 
 class JobMonitor(threading.Thread):
     """Writes progress + heartbeat, reads the cancel flag, enforces the soft time limit."""
 
-    def __init__(self, settings: Settings, claim: lifecycle.Claim) -> None:
+    def __init__(self, settings: Settings, claim: lifecycle.Claim,
+                 grace_s: float = CANCEL_GRACE_S) -> None:
         super().__init__(name=f"monitor-{claim.job.id[:8]}", daemon=True)
+        self.grace_s = grace_s
+        self.run_thread = threading.current_thread()
+        self.stop_asked_at: float | None = None
+        self.interrupted = False
+        self.done = threading.Event()
         self.settings = settings
         self.claim = claim
         self.job_id = claim.job.id
@@ -112,6 +134,49 @@ class JobMonitor(threading.Thread):
                 self.tick()
             except Exception as exc:  # noqa: BLE001 - a DB hiccup must not kill the job
                 log.warning("job %s: progress write failed: %s", self.job_id, exc)
+            self.enforce_stop()
+
+    def enforce_stop(self) -> None:
+        """The harder steps of a stop the run has not obeyed (see the module docstring)."""
+        if not self.cancel.is_set() or self.done.is_set():
+            return
+        now = time.monotonic()
+        if self.stop_asked_at is None:
+            self.stop_asked_at = now
+            return
+        waited = now - self.stop_asked_at
+        if waited >= self.grace_s and not self.interrupted:
+            self.interrupted = True
+            log.warning("job %s: the run did not stop within %.0f s; interrupting it",
+                        self.job_id, self.grace_s)
+            from lasst.pipeline import Cancelled
+
+            ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(self.run_thread.ident),
+                                                       ctypes.py_object(Cancelled))
+        elif waited >= 2 * self.grace_s:
+            self.end_process()
+
+    def end_process(self) -> None:
+        """Record the outcome of a run that will not stop, then end this worker process."""
+        log.error("job %s: the run did not stop within %.0f s of being interrupted; ending the "
+                  "worker process (pid %d)", self.job_id, self.grace_s, os.getpid())
+        try:
+            with session_scope() as session:
+                if self.lost:
+                    pass
+                elif self.timed_out:
+                    lifecycle.fail(session, self.claim, self.time_limit_sentence(),
+                                   self.last_progress)
+                else:
+                    lifecycle.cancelled(session, self.claim, self.last_progress)
+        finally:
+            os._exit(STUCK_EXIT_CODE)
+
+    def time_limit_sentence(self) -> str:
+        elapsed = time.monotonic() - self.started
+        limit = (self.settings.job_time_limit_s if elapsed >= self.settings.job_time_limit_s
+                 else self.settings.soft_time_limit_s)
+        return f"time limit of {limit} s exceeded"
 
     def tick(self) -> None:
         if time.monotonic() - self.started > self.settings.soft_time_limit_s:
@@ -139,6 +204,7 @@ class JobMonitor(threading.Thread):
             self.cancel.set()
 
     def stop(self) -> None:
+        self.done.set()
         self._halt.set()
         if self.is_alive():
             self.join(timeout=10)
@@ -225,8 +291,8 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
 
     monitor = JobMonitor(settings, claim)
     monitor.start()
-    time_limit = f"time limit of {settings.soft_time_limit_s} s exceeded"
     try:
+        from lasst.cancel import cancel_checks, checkpoint
         from lasst.clip import ModelUnavailableError
         from lasst.pipeline import Cancelled, run_to_directory
         from lasst.prompts import check_prompt_tokens, guide_counter
@@ -234,36 +300,39 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
         from lasst.settings import StylizeSettings
 
         try:
-            # Checked again here, before anything is allocated: a row may hold settings the API
-            # never checked (one written by hand).
-            st = StylizeSettings.from_dict(job.settings).replace(
-                device=settings.device, threads=settings.threads
-            )
-            with session_scope() as session:
-                scene_row = get_scene(session, job.scene_id)
-            check_job_memory(job.settings, scene_row.num_vertices, scene_row.num_faces,
-                             settings.max_job_memory_mb)
-            scene = load_scene_for_job(storage, scene_row, job.settings.get("mask", "gt"))
-            clip = get_clip(settings.clip_model, settings.device, st.precision)
-            # The API may have had only a lower bound of the prompts' length (no tokenizer at
-            # hand): the model's own tokenizer has the final word, before anything runs.
-            check_prompt_tokens(list(job.prompts.items()), st, guide_counter(clip))
-            with storage.output_dir(result_ref, last=REPORT_FILE) as out_dir:
-                report = RunReport.from_json(run_to_directory(
-                    scene, dict(job.prompts), st, clip, out_dir,
-                    progress=monitor.on_progress, should_cancel=monitor.should_cancel,
-                    log=lambda msg: log.info("job %s: %s", job_id, msg),
-                    formats=EXPORT_FORMATS,
-                ))
+            with cancel_checks(monitor.should_cancel):
+                # Checked again here, before anything is allocated: a row may hold settings the
+                # API never checked (one written by hand).
+                st = StylizeSettings.from_dict(job.settings).replace(
+                    device=settings.device, threads=settings.threads
+                )
+                with session_scope() as session:
+                    scene_row = get_scene(session, job.scene_id)
+                check_job_memory(job.settings, scene_row.num_vertices, scene_row.num_faces,
+                                 settings.max_job_memory_mb)
+                scene = load_scene_for_job(storage, scene_row, job.settings.get("mask", "gt"))
+                checkpoint("loading")
+                clip = get_clip(settings.clip_model, settings.device, st.precision)
+                checkpoint("loading")
+                # The API may have had only a lower bound of the prompts' length (no tokenizer
+                # at hand): the model's own tokenizer has the final word, before anything runs.
+                check_prompt_tokens(list(job.prompts.items()), st, guide_counter(clip))
+                with storage.output_dir(result_ref, last=REPORT_FILE) as out_dir:
+                    report = RunReport.from_json(run_to_directory(
+                        scene, dict(job.prompts), st, clip, out_dir,
+                        progress=monitor.on_progress, should_cancel=monitor.should_cancel,
+                        log=lambda msg: log.info("job %s: %s", job_id, msg),
+                        formats=EXPORT_FORMATS,
+                    ))
         except Cancelled:
             monitor.stop()
             if monitor.lost:
                 return "skipped"
             if monitor.timed_out:
-                return fail(time_limit, monitor.last_progress)
+                return fail(monitor.time_limit_sentence(), monitor.last_progress)
             return record("cancelled", lambda s: lifecycle.cancelled(s, claim, monitor.last_progress))
         except SoftTimeLimitExceeded:
-            return fail(time_limit, monitor.last_progress)
+            return fail(monitor.time_limit_sentence(), monitor.last_progress)
         except ServiceError as exc:
             return fail(exc.detail)
         except ModelUnavailableError as exc:

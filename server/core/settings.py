@@ -86,9 +86,9 @@ class Settings(BaseSettings):
         "mesh instance of a glTF is placed (an index accessor's count / 3, counted from headers)."
     )
     max_decoded_mb: float = Field(
-        default=1024, gt=0, description="Most MiB the arrays of an uploaded scene may decode to, "
-        "counted before decoding: every glTF accessor's count x components x 8 bytes for each "
-        "placed instance, an OBJ's numbers x 8 bytes."
+        default=1536, gt=0, description="Most MiB the arrays of an uploaded scene may decode to, "
+        "counted before decoding (lasst.scene.budgets): 8 bytes per number of every glTF "
+        "accessor and of an OBJ's lines, 48 bytes per vertex and face of each placed instance."
     )
     upload_memory_mb: float = Field(
         default=4096, gt=0, description="Address space of the child process that reads an "

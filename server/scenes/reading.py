@@ -185,6 +185,9 @@ def read_upload(files: UploadFiles, memory_mb: float, seconds: float,
         raise Invalid(shown(value))
     if kind == "labelling":
         raise Invalid("labels=auto could not label the room: " + shown(value))
+    if kind == "died" and (child.exitcode or 0) > 0:
+        raise RuntimeError(f"the process reading an uploaded scene exited with code "
+                           f"{child.exitcode}")
     if kind in ("memory", "died"):
         raise TooLarge(f"reading the scene needed more than {memory_mb:g} MiB of memory "
                        "(LASST_UPLOAD_MEMORY_MB); nothing was stored")

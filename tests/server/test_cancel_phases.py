@@ -90,6 +90,7 @@ def test_a_cancel_during_the_view_search_of_a_real_scan_ends_it_within_10_s(scan
     assert took < BOUND_S, f"the run went on for {took:.1f} s after the cancel"
 
 
+@pytest.mark.slow  # the cancel above covers the mechanism in the default suite
 def test_a_job_deleted_during_its_view_search_frees_the_worker_within_10_s(scan_service):
     client, worker_log = scan_service
     scene = _scan_scene(client)

@@ -62,4 +62,5 @@ def test_the_server_owns_the_run_settings_a_job_may_not_choose():
     from server.jobs.job_settings import JOB_RUN_SETTINGS, SERVER_OWNED_SETTINGS
 
     assert SERVER_OWNED_SETTINGS == set(RUN_SETTINGS) - JOB_RUN_SETTINGS
-    assert SERVER_OWNED_SETTINGS == {"device", "threads", "precision", "mlp_precision"}
+    assert SERVER_OWNED_SETTINGS == {"device", "threads", "precision", "mlp_precision", "compile",
+                                     "render_threads"}

@@ -312,7 +312,8 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     labels, confidence = _vertex_vote(len(v), f, areas, face_class, face_conf,
                                       (0, WALL, FLOOR, CEILING))
     _floor_by_height(m, labels, confidence, floor, tol)
-    labels, confidence = labels[weld], confidence[weld]
+    labels, confidence = _copies_by_own_faces(scene.faces, weld, areas, face_class, face_conf,
+                                              labels, confidence)
 
     rotation = np.eye(3) if scene.frame is None else scene.frame.rotation
     up_in = rotation @ u
@@ -324,6 +325,28 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     return StructureResult(labels=labels, confidence=confidence, up=u, up_axis=input_axis,
                            up_how=how, floor_height=floor_in, ceiling_height=ceiling_in,
                            walls=walls)
+
+
+def _copies_by_own_faces(faces: np.ndarray, weld: np.ndarray, areas: np.ndarray,
+                         face_class: np.ndarray, face_conf: np.ndarray, labels: np.ndarray,
+                         confidence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per vertex of the mesh as given: the welded vertex's label, except where the mesh is cut
+    (one position, several vertices): each copy takes the vote of its own faces, so the floor's
+    side of a cut between the floor and a toilet is floor and the toilet's side is not. A face
+    all of whose welded vertices are floor counts as floor there (the floor by height)."""
+    count = np.bincount(weld, minlength=len(labels))
+    out, conf = labels[weld], confidence[weld]
+    cut = count[weld] > 1
+    if not cut.any():
+        return out, conf
+    welded = weld[faces]
+    by_height = (face_class == 0) & (labels[welded] == FLOOR).all(axis=1)
+    own_class = np.where(by_height, FLOOR, face_class)
+    own_conf = np.where(by_height, confidence[welded].min(axis=1), face_conf)
+    own, own_sure = _vertex_vote(len(weld), faces, areas, own_class, own_conf,
+                                 (0, WALL, FLOOR, CEILING))
+    out[cut], conf[cut] = own[cut], own_sure[cut]
+    return out, conf
 
 
 def _floor_by_height(m: _Mesh, labels: np.ndarray, confidence: np.ndarray, floor: np.ndarray,

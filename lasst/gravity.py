@@ -2,18 +2,20 @@
 
 Scanner apps write rooms gravity-aligned along one coordinate axis, but not always the same one
 (glTF and most phone exports are y-up, ScanNet and SceneNN z-up). The six signed axes are the
-candidates; each is scored by two effects of gravity on what stands inside a room, measured on the
-faces that are not part of the room's six bounding planes (floor, ceiling, walls):
+candidates; each is scored by two effects of gravity on what stands inside a room, measured on
+the faces that are not part of the room's large planes (floor, ceiling, walls):
 
-- *facing*: furniture shows its tops and hides its undersides (a scan never sees them; an
-  open-bottom box stands on the floor), so more interior area faces up than down; along a
-  horizontal axis the two sides of a piece of furniture cancel;
-- *lowness*: furniture stands on the floor, so interior area sits in the lower part of the
-  floor-to-ceiling span.
+- *support*: what stands in a room rests on its floor. The interior faces fall into connected
+  pieces (a toilet, a cabinet, a chair); the share of their area in pieces that reach down to
+  the lowest large plane facing up along an axis is high for the floor, lower for a wall (only
+  what stands against that wall touches it, and a hanging sink touches no floor);
+- *facing*: furniture shows its tops and hides its undersides (a scan never sees them), so more
+  interior area faces up than down; along a horizontal axis the two sides cancel.
 
-The score of an axis is facing + (0.5 - mean relative height); the axis with the largest
-magnitude wins and its sign says which end is the floor. An empty room has no interior faces:
-then the shortest extent is taken as the vertical (rooms are wider than they are tall), +.
+The score of a signed axis is support + facing; the largest wins. A large plane is a level, one
+hundredth of the largest extent thick, holding at least :data:`_PLANE_SHARE` of the area of the
+largest such level on any axis: measured on the scan, not a size. An empty room has no interior
+faces: then the shortest extent is taken as the vertical (rooms are wider than they are tall), +.
 
 Geometry is the last resort: :func:`convention_up` first reads what the file says of itself
 (its format, the app that wrote it, the dataset layout it belongs to).
@@ -33,8 +35,10 @@ AXIS_VECTORS = {
 }
 # A face counts as facing along an axis above this |cosine| (about 25 degrees).
 _ALIGNED = 0.9
-# Faces this close to an end of the bounding box (fraction of its extent) are bounding planes.
-_END_BAND = 0.03
+# A level holding this share of the largest level's area is one of the room's large planes.
+_PLANE_SHARE = 0.2
+# An interior piece holding this share of the mesh's area is an object (not a crumb of noise).
+_PIECE_SHARE = 0.002
 
 
 @dataclass(frozen=True)
@@ -121,29 +125,84 @@ def face_geometry(vertices: np.ndarray, faces: np.ndarray
     return normals, norm / 2.0, tri.mean(axis=1)
 
 
-def detect_up_axis(vertices: np.ndarray, faces: np.ndarray) -> UpAxis:
-    """The signed coordinate axis that points up in this room mesh (see the module docstring)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    normals, areas, centroids = face_geometry(v, np.asarray(faces))
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    extent = np.maximum(hi - lo, 1e-12)
-    rel = (centroids - lo) / extent
-    bounding = np.zeros(len(areas), dtype=bool)
+def _large_planes(normals: np.ndarray, areas: np.ndarray, centroids: np.ndarray,
+                  lo: np.ndarray, extent: np.ndarray, step: float):
+    """Per face whether it lies in a large axis-aligned plane, and per signed end the position of
+    the outermost large plane facing inwards there (None where there is none)."""
+    levels = []
     for k in range(3):
         aligned = np.abs(normals[:, k]) > _ALIGNED
-        bounding |= aligned & ((rel[:, k] < _END_BAND) | (rel[:, k] > 1 - _END_BAND))
-    interior = ~bounding & (areas > 0)
-    a = areas[interior]
-    total = float(a.sum())
+        count = int(extent[k] / step) + 1
+        index = np.clip(np.floor((centroids[:, k] - lo[k]) / step).astype(np.int64), 0, count - 1)
+        per_sign = []
+        for sign in (1, -1):
+            mine = aligned & (np.sign(normals[:, k]) == sign)
+            hist = np.bincount(index[mine], weights=areas[mine], minlength=count)
+            per_sign.append((mine, np.convolve(hist, np.ones(3), mode="same")))
+        levels.append((index, per_sign))
+    largest = max(float(h.max()) for _, per_sign in levels for _, h in per_sign)
+    planar = np.zeros(len(areas), dtype=bool)
+    ends = {}
+    for k, (index, per_sign) in enumerate(levels):
+        for (mine, hist), sign, end in zip(per_sign, (1, -1), ("low", "high")):
+            big = hist >= _PLANE_SHARE * largest
+            planar |= mine & big[index]
+            where = np.flatnonzero(big)
+            # the floor faces up at the low end; a plane at the high end facing down is a ceiling
+            ends[(k, end)] = None if not len(where) else \
+                lo[k] + (where[0] if sign > 0 else where[-1]) * step + 0.5 * step
+    return planar, ends
+
+
+def detect_up_axis(vertices: np.ndarray, faces: np.ndarray) -> UpAxis:
+    """The signed coordinate axis that points up in this room mesh (see the module docstring)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from lasst.labeling.surfaces import face_pairs
+
+    v, weld = np.unique(np.asarray(vertices, dtype=np.float64), axis=0, return_inverse=True)
+    f = weld.reshape(-1)[np.asarray(faces)]
+    normals, areas, centroids = face_geometry(v, f)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    extent = np.maximum(hi - lo, 1e-12)
+    step = 0.01 * float(extent.max())
+    planar, ends = _large_planes(normals, areas, centroids, lo, extent, step)
+    interior = ~planar & (areas > 0)
+    total = float(areas[interior].sum())
     if total <= 1e-9 * float(areas.sum()):
         k = int(np.argmin(extent))
         return UpAxis(AXIS_NAMES[2 * k], (0.0, 0.0, 0.0), "shortest extent (no furniture)")
+    inner = f[interior]
+    # pieces join across shared edges: a vertex shared by two objects does not join them
+    pairs = face_pairs(inner)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(inner),) * 2)
+    _, piece = connected_components(graph, directed=False)
+    ids, which = np.unique(piece, return_inverse=True)
+    area = np.bincount(which, weights=areas[interior])
+    # pieces holding a little of the interior are objects; crumbs of noise are not
+    objects = area >= _PIECE_SHARE * float(areas.sum())
+    if not objects.any():
+        objects[:] = True
+    corners = v[inner]
     scores = []
     for k in range(3):
         n = normals[interior, k]
-        facing = float((a * np.sign(n) * (np.abs(n) > _ALIGNED)).sum()) / total
-        lowness = 0.5 - float((a * rel[interior, k]).sum()) / total
-        scores.append(facing + lowness)
+        facing = float((areas[interior] * np.sign(n) * (np.abs(n) > _ALIGNED)).sum()) / total
+        low = np.full(len(ids), np.inf)
+        high = np.full(len(ids), -np.inf)
+        np.minimum.at(low, which, corners[:, :, k].min(axis=1))
+        np.maximum.at(high, which, corners[:, :, k].max(axis=1))
+        pair = []
+        for end, sign in (("low", 1.0), ("high", -1.0)):
+            at = ends[(k, end)]
+            if at is None:
+                support = 0.0
+            else:
+                reach = low <= at + 2 * step if end == "low" else high >= at - 2 * step
+                support = float(area[objects & reach].sum() / area[objects].sum())
+            pair.append(support + sign * facing)
+        scores.append(pair[0] if pair[0] >= pair[1] else -pair[1])
     k = int(np.argmax(np.abs(scores)))
     name = AXIS_NAMES[2 * k + (0 if scores[k] >= 0 else 1)]
     return UpAxis(name, tuple(float(s) for s in scores), "geometry")

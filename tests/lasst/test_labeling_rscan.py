@@ -144,3 +144,28 @@ def test_up_axis_conventions(tmp_path, name, head, axis, app):
 
 def test_a_file_that_says_nothing_leaves_it_to_geometry(tmp_path):
     assert convention_up(tmp_path / "room.obj", b"v 0 0 0\nf 1 2 3\n") is None
+
+
+@_needs(SCANS / "3rscan_0ad2d3a3" / RSCAN)
+def test_stylize_takes_a_rscan_scan_as_published(tmp_path, tiny_clip_dir):
+    """`lasst stylize` on a 3RScan folder as released (its labels.instances.annotated.v2.ply
+    beside semseg.v2.json): the floor, NYU40 2 in the `NYU40` property, is styled, and nothing
+    else changes colour."""
+    from lasst.scene import read_obj
+
+    folder = SCANS / "3rscan_0ad2d3a3"
+    out = tmp_path / "out"
+    assert main(["stylize", str(folder), "--prompt", "floor=wooden floor", "--clip",
+                 str(tiny_clip_dir), "--iterations", "2", "--image-size", "64", "--max-views", "8",
+                 "--search-candidates", "40", "--search-image-size", "32", "--fourier-features",
+                 "16", "--mlp-width", "32", "-o", str(out)]) == 0
+    scene = load_scene(folder / RSCAN)
+    _, _, colours = read_obj(out / "scene.obj")
+    assert len(colours) == scene.n_vertices
+    floor = scene.labels == 2
+    assert floor.sum() == 1920
+    before = scene.colors
+    # two iterations of a tiny model move the floor's colour a little, and nothing else at all
+    moved = np.abs(colours - before).max(axis=1)
+    assert moved[floor].min() > 1e-4, moved[floor].min()
+    assert moved[~floor].max() < 1e-5, moved[~floor].max()

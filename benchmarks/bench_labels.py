@@ -5,7 +5,9 @@ is given with every label 0) on every labelled scan it is given: ScanNet folders
 `<scene>_vh_clean_2.ply` and its `.labels.ply`, 3RScan folders holding
 `labels.instances.annotated.v2.ply` (truth: its `NYU40` property). Default: every labelled scan
 in `../shared/scans` beside the repository. Floor, wall and ceiling IoU, precision and recall
-(NYU40 2, 1, 22), CPU seconds, one row each and the mean of the real scans; then the same
+(NYU40 2, 1, 22), CPU seconds, one row each and the mean of the real scans (each vertex
+counting once, the headline; and each weighted by a third of its faces' area, so a finely
+tessellated object counts by its surface, not its vertex count); then the same
 figures keeping only vertices of confidence 0.5 and above and 0.75 and above (`--min-confidence`
 trading recall for precision), and the synthetic scan variants (`lasst.synthetic_scans`).
 
@@ -30,7 +32,7 @@ from lasst.atomic import write_json
 from lasst.bench import cpu_name
 from lasst.labeling import label_scene
 from lasst.labeling.scores import STRUCTURE_CLASSES, class_scores, is_labelled_scan, labelled_scan, \
-    scannet_mesh
+    scannet_mesh, vertex_areas
 from lasst.scene import Scene, load_scene
 from lasst.synthetic_scans import make_scan_room
 
@@ -65,6 +67,8 @@ def _row(name: str, scene, truth: np.ndarray | None, min_confidence: float | Non
                          for c, k in STRUCTURE_CLASSES.items()}}
     if truth is not None:
         row["scores"] = class_scores(result.labels, truth)
+        row["area_scores"] = class_scores(result.labels, truth,
+                                          vertex_areas(scene.vertices, scene.faces))
     return row
 
 
@@ -74,13 +78,14 @@ def _mean_row(rows: list[dict], min_confidence: float | None) -> dict:
     mean = {"scan": f"mean of {len(scored)} real scans", "vertices": 0,
             "seconds": round(sum(r["seconds"] for r in scored), 2),
             "cpu_seconds": round(sum(r["cpu_seconds"] for r in scored), 2),
-            "min_confidence": min_confidence, "scores": {}}
-    for c in STRUCTURE_CLASSES:
-        mean["scores"][c] = {}
-        for k in ("iou", "precision", "recall"):
-            vals = [r["scores"][c][k] for r in scored if r["scores"][c]["true"] > 0
-                    and r["scores"][c][k] is not None]
-            mean["scores"][c][k] = float(np.mean(vals)) if vals else None
+            "min_confidence": min_confidence, "scores": {}, "area_scores": {}}
+    for key in ("scores", "area_scores"):
+        for c in STRUCTURE_CLASSES:
+            mean[key][c] = {}
+            for k in ("iou", "precision", "recall"):
+                vals = [r[key][c][k] for r in scored if r[key][c]["true"] > 0
+                        and r[key][c][k] is not None]
+                mean[key][c][k] = float(np.mean(vals)) if vals else None
     return mean
 
 
@@ -134,6 +139,15 @@ def main(argv=None) -> int:
                 line += f" | {'frac ' + format(r['fractions'][c], '.3f'):>11} {'':5} {'':5}"
             else:
                 line += f" | {_fmt(s['iou']):>11} {_fmt(s['precision'])} {_fmt(s['recall'])}"
+        print(line)
+    print("\nthe same, each vertex weighted by its share of the surface (a third of its faces' area)")
+    for r in rows:
+        if "area_scores" not in r or r.get("min_confidence") is not None:
+            continue
+        line = f"{r['scan']:32}"
+        for c in STRUCTURE_CLASSES:
+            s = r["area_scores"][c]
+            line += f" | {_fmt(s['iou']):>11} {_fmt(s['precision'])} {_fmt(s['recall'])}"
         print(line)
     cpu = cpu_name()
     load = os.getloadavg()[0]

@@ -15,21 +15,39 @@ import numpy as np
 STRUCTURE_CLASSES = {"floor": 2, "wall": 1, "ceiling": 22}
 
 
-def class_scores(pred: np.ndarray, truth: np.ndarray) -> dict[str, dict]:
+def class_scores(pred: np.ndarray, truth: np.ndarray,
+                 weights: np.ndarray | None = None) -> dict[str, dict]:
     """Per structure class ``{iou, precision, recall, predicted, true}``; a score whose
-    denominator is empty (no such vertex predicted, or none true) is None."""
+    denominator is empty (no such vertex predicted, or none true) is None.
+
+    Each vertex counts once, or by its ``weights`` (:func:`vertex_areas`: a finely tessellated
+    patch then counts no more than a coarse one of the same area); ``predicted`` and ``true``
+    are vertex counts either way."""
     pred, truth = np.asarray(pred), np.asarray(truth)
     if pred.shape != truth.shape:
         raise ValueError(f"predicted and true labels differ in length: {pred.shape} vs "
                          f"{truth.shape}")
+    w = np.ones(len(pred)) if weights is None else np.asarray(weights, dtype=np.float64)
+    if w.shape != pred.shape:
+        raise ValueError(f"{len(w)} weights for {len(pred)} vertices")
     out = {}
     for name, k in STRUCTURE_CLASSES.items():
         p, t = pred == k, truth == k
-        both, either = int((p & t).sum()), int((p | t).sum())
+        both, either = float(w[p & t].sum()), float(w[p | t].sum())
         out[name] = {"iou": both / either if either else None,
-                     "precision": both / int(p.sum()) if p.any() else None,
-                     "recall": both / int(t.sum()) if t.any() else None,
+                     "precision": both / float(w[p].sum()) if p.any() else None,
+                     "recall": both / float(w[t].sum()) if t.any() else None,
                      "predicted": int(p.sum()), "true": int(t.sum())}
+    return out
+
+
+def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Per vertex a third of the area of its faces: the surface each vertex stands for."""
+    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    out = np.zeros(len(vertices))
+    for j in range(3):
+        np.add.at(out, np.asarray(faces)[:, j], area / 3.0)
     return out
 
 

@@ -22,6 +22,7 @@ _VERTICAL = 0.25     # |cos| below which a face is part of a wall candidate
 _STEEP = 0.75        # |cos| below which a noisy face can still be part of a wall
 _FLOOR_BEYOND = 0.15  # a wall has at most this fraction of the floor's area behind it (a doorway)
 _MAX_PLANES = 40
+_CRUMPLED = 2.25   # a wall's normals stray at most this many times as far as the floor's
 _BEHIND = 0.3       # of the floor-to-top height: how deep behind a plane a wall above it may stand
 _TOP_GAP = 0.1      # of the floor-to-top height: how far below the local top a wall may stop
 _SAMPLES = 4000      # area samples each RANSAC fit runs on
@@ -78,6 +79,9 @@ def find_walls(m, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarr
     floor_w = m.areas[floor]
     floor_total = max(float(floor_w.sum()), 1e-30)
     rise = top - floor_h
+    # how far a flat surface's normals stray in this scan: measured on its floor
+    floor_misalignment = float(np.arccos(np.clip(np.abs(m.up_cos[floor]), 0, 1)) @ floor_w) \
+        / floor_total if len(floor_pts) else np.pi / 2
     planes, seeds = [], np.zeros(len(m.f), dtype=bool)
     for i in range(_MAX_PLANES):
         # what is left is furniture sides and clutter once most of the vertical area is gone
@@ -109,6 +113,8 @@ def find_walls(m, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarr
                 continue
         if not _reaches_top(m, wn, wd, corner_h, width, rise, tol):
             continue
+        if _misalignment(m, wn, wd, inliers, tol) > _CRUMPLED * floor_misalignment:
+            continue
         planes.append((wn, wd, inliers))
     steep = (np.abs(m.up_cos) < _STEEP) & (face_class == 0)
     planes = _outermost(m, planes, rise, tol, smooth_regions(m.pairs, steep, m.normals, 0.5))
@@ -128,6 +134,21 @@ def find_walls(m, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarr
     face_class[wall] = WALL
     face_conf[wall] = (0.5 + 0.5 * lean * (1.0 - off))[wall]
     return len(planes)
+
+
+def _misalignment(m, n: np.ndarray, d: float, inliers: np.ndarray, tol: float) -> float:
+    """One minus the area-weighted mean ``|cos|`` between ``n`` and the normals of the steep
+    faces within ``_WALL_BAND`` tolerances of the plane, over its width: near the floor's for a
+    wall; several times it for a curtain, whose folds turn its faces one way and another."""
+    along = np.cross(m.u, n)
+    pos = m.centroids @ along
+    width = m.v[m.f[inliers]].reshape(-1, 3) @ along
+    zone = (np.abs(m.centroids @ n + d) < tol) & (np.abs(m.up_cos) < _STEEP)
+    zone &= (pos > float(width.min())) & (pos < float(width.max()))
+    w = m.areas[zone]
+    if w.sum() <= 0:
+        return 1.0
+    return float(np.arccos(np.clip(np.abs(m.normals[zone] @ n), 0, 1)) @ w) / float(w.sum())
 
 
 def _reaches_top(m, n: np.ndarray, d: float, corner_h: np.ndarray, width: np.ndarray,

@@ -22,7 +22,9 @@ _VERTICAL = 0.25     # |cos| below which a face is part of a wall candidate
 _STEEP = 0.75        # |cos| below which a noisy face can still be part of a wall
 _FLOOR_BEYOND = 0.15  # a wall has at most this fraction of the floor's area behind it (a doorway)
 _MAX_PLANES = 40
-_CRUMPLED = 2.25   # a wall's normals stray at most this many times as far as the floor's
+_CRUMPLED = 2.25    # a wall plane's normals stray at most this many times as far as the floor's
+_PATCH = 24         # faces around a wall face over which its surface's folds are measured
+_FOLDED = 5.0       # ... and there at most this many times as far as the floor's
 _BEHIND = 0.3       # of the floor-to-top height: how deep behind a plane a wall above it may stand
 _TOP_GAP = 0.1      # of the floor-to-top height: how far below the local top a wall may stop
 _SAMPLES = 4000      # area samples each RANSAC fit runs on
@@ -122,18 +124,45 @@ def find_walls(m, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarr
         return 0
     for _, _, inliers in planes:
         seeds |= inliers
-    dist = np.min(np.abs(np.stack([m.centroids @ n + d for n, d, _ in planes])), axis=0)
+    all_dist = np.abs(np.stack([m.centroids @ n + d for n, d, _ in planes]))
+    nearest = np.argmin(all_dist, axis=0)
+    dist = all_dist[nearest, np.arange(len(m.f))]
     near_seed = seeds
     spread = robust_spread(dist[near_seed], m.areas[near_seed])
     band = float(np.clip(4 * spread, 2 * tol, _WALL_BAND * tol))
     cand = (np.abs(m.up_cos) < _STEEP) & (face_class == 0) & (dist < band)
     region = smooth_regions(m.pairs, cand, m.normals, 0.0)
     wall = regions_touching(region, seeds, m.areas, _SEED_SHARE)
+    folds = _folds(m, wall, np.stack([n for n, _, _ in planes])[nearest])
+    fold_limit = _FOLDED * floor_misalignment
+    wall &= folds <= fold_limit
     lean = np.clip((_STEEP - np.abs(m.up_cos)) / (_STEEP - _VERTICAL), 0.0, 1.0)
     off = np.clip((dist - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
     face_class[wall] = WALL
-    face_conf[wall] = (0.5 + 0.5 * lean * (1.0 - off))[wall]
+    flat = 1.0 - np.clip(folds / max(fold_limit, 1e-12), 0.0, 1.0)
+    face_conf[wall] = (0.5 + 0.5 * lean * (1.0 - off) * flat)[wall]
     return len(planes)
+
+
+def _folds(m, faces: np.ndarray, plane_normals: np.ndarray) -> np.ndarray:
+    """Per face of ``faces`` (0 elsewhere) the mean angle, in radians, by which the normals of
+    its neighbourhood (the ``_PATCH`` nearest of ``faces``) turn from their wall's plane: near
+    the floor's noise on a wall, several times it on the folds of a curtain hanging in front
+    of one."""
+    from scipy.spatial import cKDTree
+
+    idx = np.flatnonzero(faces)
+    out = np.zeros(len(faces))
+    if len(idx) < 2:
+        return out
+    angle = np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", m.normals[idx],
+                                                 plane_normals[idx])), 0.0, 1.0))
+    k = min(_PATCH, len(idx))
+    _, near = cKDTree(m.centroids[idx]).query(m.centroids[idx], k=k)
+    w = m.areas[idx][near]
+    local = (angle[near] * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-30)
+    out[idx] = local
+    return out
 
 
 def _misalignment(m, n: np.ndarray, d: float, inliers: np.ndarray, tol: float) -> float:

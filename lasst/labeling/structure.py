@@ -19,8 +19,10 @@ bands measured on the scan itself.
    smooth connected region of faces leaning less than 60 degrees within that band that the
    seeds hold a fifth of; a region at another level than the largest counts only when it holds
    half its area (:func:`_main_pieces`).
-3. Ceiling: the same in the highest 15 %, kept only when it covers at least 30 % of the floor's
-   area (phone scans often have no ceiling, and a high shelf is not one).
+3. Ceiling: the same on the faces looking down in the top third of the floor-to-top height (a
+   ceiling lowered in part, under a slanted or raised part, is no longer at the scan's top),
+   kept only when it covers at least a tenth of the floor's area (phone scans often have no
+   ceiling; undersides above head height are seen only when the ceiling is scanned).
 4. Walls: RANSAC planes fitted one after another on the near-vertical faces (each fit removes
    its inliers); a plane is a wall when it is vertical, spans half the floor-to-top height and
    a quarter of it in width, bounds the floor's footprint (at most 15 % of the floor's area
@@ -28,14 +30,24 @@ bands measured on the scan itself.
    and has no parallel wall standing just behind it on a surface of its own (furniture lined
    up in front of a wall); it reaches within a tenth of the floor-to-top height of the top of
    what is scanned above it and up to 0.3 of that height behind it (a cabinet, a refrigerator
-   or a door standing open stops below the wall behind it): :mod:`lasst.labeling.walls`.
-   The walls then take the smooth connected regions of faces steeper
+   or a door standing open stops below the wall behind it), and is flat: the normals of its
+   faces turn from it by at most 2.25 times the mean angle by which the floor's turn from up
+   (this scan's noise on a flat surface; a curtain's folds turn them several times further):
+   :mod:`lasst.labeling.walls`. The walls then take the smooth connected regions of faces steeper
    than 41 degrees near their planes (within a band measured on their inliers) that their
-   inliers touch; a picture hung in front of a wall is its own surface and stays off it.
+   inliers touch; a picture hung in front of a wall is its own surface and stays off it, and so
+   is a face whose neighbourhood folds more than 5 times the floor's noise (a curtain).
 5. Per vertex: a vertex takes the class holding most of the area of its faces; then an
    unlabelled vertex at the floor's local height (the median of the nearest floor faces),
    reached from the floor through such vertices, is floor (noisy triangles, the rounded seam
-   between floor and wall). Everything else stays unlabelled (0).
+   between floor and wall). Everything else stays unlabelled (0). Where the mesh is cut into
+   pieces (3RScan repeats the vertices along each object's outline), each copy of a vertex
+   takes the vote of its own faces.
+
+How the multipliers were set: each is a ratio to something measured on the scan itself (its
+height, its floor's noise, its floor's area); the ratios were chosen over the labelled scans
+in ../shared/scans between the values that real walls and floors show and those of curtains,
+doors, trays and shelves, with room either side (benchmarks/bench_labels.py shows the figures).
 
 Each vertex also gets a confidence in [0, 1] (:func:`_vertex_vote`): how much of its faces'
 area carries its label, weighted by how well each face fits (normal and distance to the band's
@@ -65,6 +77,9 @@ _SEED_TOL = 2         # tolerances: plane inliers that seed the floor or ceiling
 _FLOOR_K = 6          # robust deviations: the floor band, for the warp of a real floor
 _SEED_SHARE = 0.2    # a smooth region joins a surface when this share of its area is seed
 _FLOOR_TURN = 0.0    # cos of the sharpest turn a floor region crosses between faces
+_CEILING_FROM = 2 / 3  # of the floor-to-top height: where a ceiling may begin
+_CEILING_SHARE = 0.1   # of the floor's area: the least a ceiling covers (undersides above head
+#                        height are seen only when the ceiling is scanned)
 _LEVEL_SHARE = 0.5   # a floor / ceiling level apart from the largest piece's holds this share of it
 
 
@@ -296,17 +311,22 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     floor_area = float(areas[floor].sum())
 
     ceiling_h = None
-    high = horizontal & (m.face_h > h1 - _BAND * span) & ~floor
-    if np.count_nonzero(high) >= 3 and areas[high].sum() >= 0.3 * floor_area:
+    # what faces down in the top third of the room: a ceiling, stepped or lowered in parts, the
+    # highest of them no longer the scan's top (a skylight, a slanted part)
+    high = horizontal & (m.up_cos < 0) & (m.face_h > floor_h + _CEILING_FROM * (h1 - floor_h))
+    high &= ~floor
+    if np.count_nonzero(high) >= 3 and areas[high].sum() >= _CEILING_SHARE * floor_area:
         found_ceiling = _horizontal_surface(m, high, tol, seed + 1)
         if found_ceiling is not None:
             ceiling, cconf = found_ceiling
             ceiling &= face_class == 0
-            if areas[ceiling].sum() >= 0.3 * floor_area:
+            if areas[ceiling].sum() >= _CEILING_SHARE * floor_area:
                 face_class[ceiling] = CEILING
                 face_conf[ceiling] = cconf[ceiling]
                 ceiling_h = float(np.median(m.face_h[ceiling]))
-    top = h1 if ceiling_h is None else ceiling_h
+    # walls reach towards the top of what is scanned: a ceiling lowered in part (a bulkhead, a
+    # slanted part) is below the walls' tops
+    top = h1
 
     walls = find_walls(m, face_class, face_conf, floor, floor_h, top, tol, seed)
     labels, confidence = _vertex_vote(len(v), f, areas, face_class, face_conf,

@@ -5,8 +5,10 @@ standing open and the backs of furniture are vertical and planar too; what tells
 measured on the scan: a wall spans most of the floor-to-top height, has at most a little of the
 floor beyond it, reaches the top of what is scanned above and behind it (furniture stands in
 front of a wall that goes on above it), and has no parallel plane standing behind it on a
-surface of its own. Every distance is in the scan's tolerance (1 % of its floor-to-top height)
-or a share of that height.
+surface of its own; it is flat, where a curtain hanging in front of a wall folds (its normals
+turn from the plane several times as far as the floor's turn from up, this scan's noise on a
+flat surface). Every distance is in the scan's tolerance (1 % of its floor-to-top height) or a
+share of that height; every angle a multiple of the floor's.
 """
 
 from __future__ import annotations
@@ -139,7 +141,9 @@ def find_walls(m, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarr
     lean = np.clip((_STEEP - np.abs(m.up_cos)) / (_STEEP - _VERTICAL), 0.0, 1.0)
     off = np.clip((dist - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
     face_class[wall] = WALL
-    flat = 1.0 - np.clip(folds / max(fold_limit, 1e-12), 0.0, 1.0)
+    # sure up to the folds a wall plane may have, unsure towards those of a curtain
+    plain = _CRUMPLED * floor_misalignment
+    flat = 1.0 - np.clip((folds - plain) / max(fold_limit - plain, 1e-12), 0.0, 1.0)
     face_conf[wall] = (0.5 + 0.5 * lean * (1.0 - off) * flat)[wall]
     return len(planes)
 

@@ -4,7 +4,8 @@ of a phone scan and of each file convention.
 
 The figures are a little under what the labeller reaches (benchmarks/results/labels-cpu-epyc.json);
 the wall figures fail when walls are not required to reach the top of what is scanned above and
-behind them (cabinets, doors, shower curtains standing in front of a wall)."""
+behind them (cabinets, doors, shower curtains standing in front of a wall), or to be as flat
+as the floor is level (curtains)."""
 
 import dataclasses
 from pathlib import Path
@@ -25,11 +26,14 @@ PHONE = SCANS / "phonescan_washroom" / "textured_output.obj"
 
 #: scan -> (floor IoU, wall IoU) it must hold.
 HOLDS = {
-    "scene0470_00": (0.90, 0.67),
-    "3rscan_0ad2d3a1": (0.60, 0.41),
-    "3rscan_0ad2d3a3": (0.78, 0.66),
-    "3rscan_0ad2d3a7": (0.74, 0.68),
+    "scene0470_00": (0.90, 0.68),
+    "3rscan_0ad2d3a1": (0.62, 0.60),
+    "3rscan_0ad2d3a3": (0.81, 0.67),
+    "3rscan_0ad2d3a7": (0.77, 0.70),
 }
+#: scan -> ceiling IoU it must hold (3rscan_0ad2d3a1's is lowered over most of the room, slanted
+#: above the rest; scene0470_00 stops below its ceiling).
+CEILINGS = {"3rscan_0ad2d3a1": 0.45, "3rscan_0ad2d3a3": 0.84, "3rscan_0ad2d3a7": 0.85}
 
 
 def _needs(path: Path):
@@ -63,12 +67,30 @@ def test_structure_holds_on_real_scans(labelled, name):
     assert result.up_axis == "+z"
 
 
-@pytest.mark.parametrize("name", ["3rscan_0ad2d3a3", "3rscan_0ad2d3a7"])
+@pytest.mark.parametrize("name", sorted(CEILINGS))
 def test_ceiling_found_where_scanned(labelled, name):
     if name not in labelled:
         pytest.skip(f"the real scan {SCANS / name} is not there")
     result, truth = labelled[name]
-    assert class_scores(result.labels, truth)["ceiling"]["iou"] >= 0.78
+    assert class_scores(result.labels, truth)["ceiling"]["iou"] >= CEILINGS[name]
+
+
+@_needs(SCANS / "3rscan_0ad2d3a1" / RSCAN)
+def test_curtains_stay_off_the_walls_only_by_the_flatness_rule(monkeypatch):
+    """Bathroom A's curtains hang along its walls from the floor to near the top: without the
+    rule that a wall is as flat as the scan's floor is level, they are walls and its figure
+    fails."""
+    from lasst.labeling import walls
+
+    mesh, truth = labelled_scan(SCANS / "3rscan_0ad2d3a1")
+    scene = load_scene(mesh)
+    withheld = dataclasses.replace(scene, labels=np.zeros(scene.n_vertices, np.int64))
+    monkeypatch.setattr(walls, "_CRUMPLED", np.inf)
+    monkeypatch.setattr(walls, "_FOLDED", np.inf)
+    labels = label_structure(withheld).labels
+    scores = class_scores(labels, truth)
+    assert scores["wall"]["iou"] < HOLDS["3rscan_0ad2d3a1"][1], scores["wall"]
+    assert (labels[np.isin(truth, (16, 28))] == 1).mean() > 0.3   # curtain, shower curtain
 
 
 @pytest.mark.parametrize("name", ["3rscan_0ad2d3a3", "3rscan_0ad2d3a7"])

@@ -24,6 +24,7 @@ _VERTICAL = 0.25     # |cos| below which a face is part of a wall candidate
 _STEEP = 0.75        # |cos| below which a noisy face can still be part of a wall
 _FLOOR_BEYOND = 0.15  # a wall has at most this fraction of the floor's area behind it (a doorway)
 _MAX_PLANES = 40
+_LEAST_NOISE = np.radians(1.0)  # the least noise a scan's floor is taken to have
 _CRUMPLED = 2.25    # a wall plane's normals stray at most this many times as far as the floor's
 _PATCH = 24         # faces around a wall face over which its surface's folds are measured
 _FOLDED = 5.0       # ... and there at most this many times as far as the floor's
@@ -86,6 +87,8 @@ def find_walls(m, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarr
     # how far a flat surface's normals stray in this scan: measured on its floor
     floor_misalignment = float(np.arccos(np.clip(np.abs(m.up_cos[floor]), 0, 1)) @ floor_w) \
         / floor_total if len(floor_pts) else np.pi / 2
+    # a mesh without noise (a model, not a scan) still has its corners and its rounding
+    floor_misalignment = max(floor_misalignment, _LEAST_NOISE)
     planes, seeds = [], np.zeros(len(m.f), dtype=bool)
     for i in range(_MAX_PLANES):
         # what is left is furniture sides and clutter once most of the vertical area is gone

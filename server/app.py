@@ -33,6 +33,7 @@ from server.core.settings import get_settings
 from server.experiments.routes import router as experiments_router
 from server.health.routes import router as health_router
 from server.jobs.routes import router as jobs_router
+from server.results.routes import router as results_router
 from server.scenes.routes import router as scenes_router
 from server.webapp.app import mount as mount_webapp
 from study_app.admin import router as studies_router
@@ -109,6 +110,7 @@ def create_app() -> FastAPI:
     application.include_router(scenes_router, **guarded)
     application.include_router(jobs_router, **guarded)
     application.include_router(experiments_router, **guarded)
+    application.include_router(results_router, **guarded)
     application.include_router(studies_router)
     study = mount_study(application)
     mount_webapp(application)

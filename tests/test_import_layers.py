@@ -29,8 +29,8 @@ PACKAGES = ("lasst", "server", "worker", "study_app")
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("library", ("lasst",)),
     ("server core", ("server.core",)),
-    ("rooms", ("server.health", "server.scenes", "server.jobs", "server.experiments", "worker",
-               "study_app")),
+    ("rooms", ("server.health", "server.scenes", "server.jobs", "server.experiments",
+               "server.results", "worker", "study_app")),
     ("front ends", ("server.webapp",)),
     ("composition root", ("server.app", "server.cli", "server")),
 )
@@ -40,6 +40,8 @@ UNITS = {unit: rank for rank, (_, units) in enumerate(LAYERS) for unit in units}
 ROOM_EDGES: dict[tuple[str, str], str] = {
     ("study_app", "server.experiments"): "a study made from an experiment pairs its cells "
                                          "(server.experiments.cells)",
+    ("server.results", "server.scenes"): "an uploaded result arrives as a scene's upload does "
+                                         "(server.scenes.uploads)",
 }
 #: Units that are one module, not a prefix: the bare ``server`` package (its ``__init__``).
 SINGLE_MODULES = {"server"}

@@ -26,18 +26,20 @@ from server.core.models import TERMINAL_STATUSES, Experiment, ExperimentJob, Job
 from server.core.storage import Storage
 
 
-def _study_tables() -> list[Table]:
+def _study_tables(target: str) -> list[Table]:
     return [t for t in Base.metadata.tables.values()
-            if "study_id" in t.c and any(fk.column.table.name == "jobs" for fk in t.foreign_keys)]
+            if "study_id" in t.c and any(fk.column.table.name == target for fk in t.foreign_keys)]
 
 
-def study_holding(session: Session, job_ids: list[str]) -> tuple[str, str] | None:
-    """(id, name) of a study that shows one of the jobs, or None."""
+def study_holding(session: Session, job_ids: list[str], target: str = "jobs"
+                  ) -> tuple[str, str] | None:
+    """(id, name) of a study that shows one of the jobs (or of the rows of ``target``, such as
+    ``method_results``), or None."""
     studies = Base.metadata.tables.get("studies")
     if not job_ids or studies is None:
         return None
-    for table in _study_tables():
-        columns = [fk.parent for fk in table.foreign_keys if fk.column.table.name == "jobs"]
+    for table in _study_tables(target):
+        columns = [fk.parent for fk in table.foreign_keys if fk.column.table.name == target]
         for column in columns:
             row = session.execute(
                 select(studies.c.id, studies.c.name)
@@ -69,6 +71,12 @@ def job_holder_sentence(session: Session, job_id: str) -> str | None:
                 f"delete the experiment, which deletes its jobs")
     study = study_holding(session, [job_id])
     return None if study is None else study_sentence(f"job {job_id!r}", study, "job")
+
+
+def result_holder_sentence(session: Session, result_id: str) -> str | None:
+    """Why a result made by other code cannot be deleted: the study showing it (None: none)."""
+    study = study_holding(session, [result_id], target="method_results")
+    return None if study is None else study_sentence(f"result {result_id!r}", study, "result")
 
 
 def delete_experiment(session: Session, storage: Storage, experiment_id: str) -> list[str]:

@@ -238,3 +238,38 @@ class RevokedSession(Base):
 
     session_id: Mapped[str] = mapped_column(String(64), primary_key=True)
     expires_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, index=True)
+
+
+class MethodResult(Base):
+    """A result of a scene made by other code (a method other than lasst, run elsewhere): its
+    uploaded files under ``method_results/<id>/`` and, beside them, the mesh as the study shows
+    it (``canonical``: vertices in the scene's frame, faces, colours or UVs and one texture).
+
+    ``prompts`` is ``{NYU40 name: text}`` like a job's, so that a result and a job of one scene
+    and prompts are one context. ``content_hash`` (the files, the scene, the method and the
+    prompts) makes an upload sent twice the one row. ``distance`` is the measured 95th
+    percentile surface distance to the scene and ``tolerance`` the bound it passed
+    (``lasst.scene.sameroom``), in scene units."""
+
+    __tablename__ = "method_results"
+    __table_args__ = (Index("ix_method_results_scene_method", "scene_id", "method"),)
+
+    id: Mapped[str] = mapped_column(String(36), primary_key=True, default=new_id)
+    scene_id: Mapped[str] = mapped_column(
+        String(36), ForeignKey("scenes.id", ondelete="RESTRICT"), nullable=False, index=True)
+    method: Mapped[str] = mapped_column(String(64), nullable=False, index=True)
+    prompts: Mapped[dict[str, str]] = mapped_column(JSON, nullable=False)
+    notes: Mapped[str] = mapped_column(Text, nullable=False, default="")
+    # The uploaded mesh's storage key and the names of the files stored beside it.
+    mesh_path: Mapped[str] = mapped_column(String(1024), nullable=False)
+    files: Mapped[list[str]] = mapped_column(JSON, nullable=False, default=list)
+    canonical_path: Mapped[str] = mapped_column(String(1024), nullable=False)
+    # "vertex" (vertex colours) or "texture" (a base-colour texture over UVs).
+    colour_kind: Mapped[str] = mapped_column(String(16), nullable=False)
+    num_vertices: Mapped[int] = mapped_column(Integer, nullable=False)
+    num_faces: Mapped[int] = mapped_column(Integer, nullable=False)
+    distance: Mapped[float] = mapped_column(Float, nullable=False)
+    tolerance: Mapped[float] = mapped_column(Float, nullable=False)
+    warnings: Mapped[list[str]] = mapped_column(JSON, nullable=False, default=list)
+    content_hash: Mapped[str] = mapped_column(String(64), nullable=False, unique=True)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)

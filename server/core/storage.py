@@ -162,6 +162,11 @@ class Storage:
             return None
         return f"{result_dir.rstrip('/')}/{name}"
 
+    @staticmethod
+    def method_result_prefix(result_id: str) -> str:
+        """Where a result made by other code keeps its files (``method_results`` rows)."""
+        return f"method_results/{check_id(result_id, 'a result id')}"
+
     def report_key(self, job_id: str) -> str:
         return f"{self.result_ref(job_id)}/{REPORT_FILE}"
 

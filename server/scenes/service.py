@@ -17,11 +17,11 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.core import lifecycle
-from server.core.cascade import job_holder_sentence
+from server.core.cascade import job_holder_sentence, result_holder_sentence
 
 from server.core.db import utcnow
 from server.core.errors import Conflict, Gone, Invalid, TooLarge
-from server.core.models import DATASETS, Job, Scene
+from server.core.models import DATASETS, Job, MethodResult, Scene
 from server.core.rows import get_scene, page
 from server.core.scene_files import category_counts, load_scene_files
 from server.core.schemas import SceneStored
@@ -373,27 +373,42 @@ def list_scenes(session: Session, limit: int, offset: int, dataset: str | None =
 
 
 def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: bool = False) -> bool:
-    """Delete a scene's row and files; with ``cascade`` its jobs too (each cancelled first).
+    """Delete a scene's row and files; with ``cascade`` its jobs (each cancelled first) and its
+    uploaded results too.
 
-    Without ``cascade`` a scene that jobs use is refused (409). One transaction: when a study
+    Without ``cascade`` a scene that jobs or results use is refused (409). One transaction: when a study
     uses the scene or one of its jobs, nothing is deleted (409). A scene that does not exist is
     not an error (returns False), so a retried DELETE has the same effect.
     """
     job_ids = list(session.scalars(select(Job.id).where(Job.scene_id == scene_id)))
-    if job_ids and not cascade:
-        raise Conflict(f"scene {scene_id!r} is used by {len(job_ids)} job(s); delete them first "
+    result_ids = list(session.scalars(select(MethodResult.id)
+                                      .where(MethodResult.scene_id == scene_id)))
+    if (job_ids or result_ids) and not cascade:
+        used = " and ".join(part for part in (
+            f"{len(job_ids)} job(s)" if job_ids else "",
+            f"{len(result_ids)} uploaded result(s)" if result_ids else "") if part)
+        raise Conflict(f"scene {scene_id!r} is used by {used}; delete them first "
                        "or send DELETE /scenes/{id}?cascade=true")
+    held = next(filter(None, (result_holder_sentence(session, r) for r in result_ids)), None)
+    if held is not None:
+        raise Conflict(held)
     try:
+        session.query(MethodResult).filter(MethodResult.id.in_(result_ids)).delete(
+            synchronize_session=False)
         lifecycle.discard(session, job_ids)
         existed = session.get(Scene, scene_id) is not None
         session.query(Scene).filter(Scene.id == scene_id).delete(synchronize_session=False)
         session.commit()
     except IntegrityError:
         session.rollback()
-        held = next(filter(None, (job_holder_sentence(session, j) for j in job_ids)), None)
+        held = next(filter(None, [*(job_holder_sentence(session, j) for j in job_ids),
+                                  *(result_holder_sentence(session, r) for r in result_ids)]),
+                    None)
         raise Conflict(held or f"scene {scene_id!r} or one of its jobs is used by a study (its "
                        "pairs show it); delete the study first") from None
     for job_id in job_ids:
         storage.delete_job_files(job_id)
+    for result_id in result_ids:
+        storage.delete(storage.method_result_prefix(result_id))
     storage.delete(storage.scene_prefix(scene_id))
     return existed

@@ -1,0 +1,1 @@
+"""``/scenes/{id}/results`` and ``/results``: results of a scene made by other code."""

@@ -1,0 +1,104 @@
+"""``/scenes/{scene_id}/results`` and ``/results/{id}``: results of a scene made by other code."""
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Query, Request, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import Response
+from pydantic import AfterValidator
+
+from server.core.deps import SessionDep, SettingsDep
+from server.core.text import SceneIdPath, check_id
+from server.results import service
+from server.results.schemas import ResultList, ResultPublic
+from server.scenes.uploads import receive_multipart
+
+router = APIRouter(tags=["results"])
+
+ResultIdPath = Annotated[str, Path(), AfterValidator(lambda v: check_id(v, "the result id"))]
+
+_FILE = {"type": "string", "format": "binary"}
+RESULT_UPLOAD_SCHEMA = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["mesh", "method", "prompts"],
+                    "properties": {
+                        "mesh": {**_FILE, "description": (
+                            "the result: OBJ (vertex colours, or with its MTL and image), PLY "
+                            "(vertex colours) or GLB/glTF (vertex colours or a base-colour "
+                            "texture); any topology, the scene's room")},
+                        **{f: {**_FILE, "description": "a file the mesh names (an MTL, a "
+                               "texture image, a glTF buffer), under the name it names"}
+                           for f in service.SIDE_FIELDS},
+                        "method": {"type": "string", "maxLength": 64,
+                                   "description": "the method that made it (not 'lasst')"},
+                        "prompts": {"type": "string", "description": (
+                            "JSON object of category -> prompt, such as "
+                            '{"floor": "wooden floor"}')},
+                        "notes": {"type": "string", "maxLength": service.MAX_NOTES},
+                    },
+                }
+            }
+        },
+    }
+}
+
+
+@router.post(
+    "/scenes/{scene_id}/results", response_model=ResultPublic,
+    status_code=status.HTTP_201_CREATED, openapi_extra=RESULT_UPLOAD_SCHEMA,
+    summary="Upload a result of the scene made by another method",
+    responses={200: {"model": ResultPublic, "description": (
+        "the same files, method and prompts were stored for this scene before, and this is "
+        "that result; nothing new is stored")}})
+async def create_result(scene_id: SceneIdPath, request: Request, response: Response,
+                        settings: SettingsDep, session: SessionDep):
+    """Multipart upload, streamed to disk under `LASST_MAX_UPLOAD_MB`, read by the scene
+    upload's readers and budgets. Refused (422, nothing stored) when the result is not the
+    scene's room: the answer names the measured distance, the tolerance and the likely cause."""
+    storage = settings.storage
+    staged = await receive_multipart(request, storage.new_staging_dir, settings.max_upload_bytes,
+                                     file_fields=set(service.UPLOAD_FILES),
+                                     text_fields=set(service.UPLOAD_FIELDS),
+                                     max_text=service.MAX_NOTES + 96)
+    try:
+        stored, created = await run_in_threadpool(service.store_result, session, storage,
+                                                  scene_id, staged)
+    finally:
+        staged.cleanup()
+    if not created:
+        response.status_code = status.HTTP_200_OK
+    return ResultPublic.from_stored(stored)
+
+
+@router.get("/scenes/{scene_id}/results", response_model=ResultList)
+def list_scene_results(scene_id: SceneIdPath, session: SessionDep, method: str | None = None,
+                       limit: Annotated[int, Query(ge=1, le=500)] = 100,
+                       offset: Annotated[int, Query(ge=0)] = 0):
+    """The scene's uploaded results in upload order (404 for an unknown scene)."""
+    from server.core.rows import get_scene
+
+    get_scene(session, scene_id)
+    items, total = service.list_results(session, limit, offset, scene_id, method)
+    return ResultList(items=[ResultPublic.from_stored(r) for r in items], total=total,
+                      limit=limit, offset=offset)
+
+
+@router.get("/results/{result_id}", response_model=ResultPublic)
+def get_result(result_id: ResultIdPath, session: SessionDep):
+    return ResultPublic.from_stored(service.get_result(session, result_id))
+
+
+@router.delete("/results/{result_id}", status_code=status.HTTP_204_NO_CONTENT,
+               response_class=Response)
+def delete_result(result_id: ResultIdPath, session: SessionDep,
+                  settings: SettingsDep) -> Response:
+    """Delete a result and its files. Refused (409) while a study shows it (delete the study
+    first). An unknown or already deleted result also answers 204."""
+    service.delete_result(session, settings.storage, result_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -1,0 +1,276 @@
+"""The results room's service: store a result of a scene made by other code, after checking that
+it is that scene's room; list, read and delete results.
+
+An upload (``receive_multipart`` with ``UPLOAD_FILES``/``UPLOAD_FIELDS``) carries the mesh and
+the files it names (an OBJ's MTL and images, a glTF's buffers and images) under their own names,
+a ``method`` name, ``prompts`` as a JSON object and optional ``notes``. The mesh is read by
+lasst's loaders under the scene uploads' budget (``Settings.scene_budget``), exactly as a scene
+is, and lies in the scene's frame after the same normalisation (an up axis turned to +z). It
+must be the scene's room (``lasst.scene.sameroom``): refused otherwise, with the distance
+measured, the tolerance and the likely cause, and nothing stored.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import uuid
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from server.core.cascade import result_holder_sentence
+from server.core.db import utcnow
+from server.core.errors import Conflict, Invalid, TooLarge, not_found
+from server.core.models import MethodResult
+from server.core.rows import check_offset, get_scene
+from server.core.scene_files import load_scene_for_job
+from server.core.schemas import SceneStored
+from server.core.settings import get_settings
+from server.core.storage import Storage
+from server.core.text import check_prompts, preview, text_problem
+from server.results.schemas import ResultStored
+from server.scenes.uploads import StagedFile, StagedUpload
+
+#: The files of an upload: the mesh, and up to eight files it names, each under its own name.
+SIDE_FIELDS = tuple(f"file{i}" for i in range(1, 9))
+UPLOAD_FILES = frozenset({"mesh", *SIDE_FIELDS})
+UPLOAD_FIELDS = frozenset({"method", "prompts", "notes"})
+MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf")
+#: The method lasst's own jobs are results of: no upload may take the name.
+LASST_METHOD = "lasst"
+METHOD_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")
+_FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._ -]{0,127}")
+#: Where the mesh a study shows is kept, beside the uploaded files.
+CANONICAL_FILE = "participant.npz"
+MAX_NOTES = 4000
+
+
+def check_method(value: str) -> str:
+    """A method's name: letters, digits, ``.``, ``_``, ``+``, ``-``; not lasst's own."""
+    name = (value or "").strip()
+    if not METHOD_PATTERN.fullmatch(name):
+        raise Invalid("the method must be a name of 1 to 64 letters, digits, '.', '_', '+' or "
+                      f"'-' (such as 'text2mesh'), got {preview(value)}")
+    if name.lower() == LASST_METHOD:
+        raise Invalid(f"method '{LASST_METHOD}' is lasst's own: its results are the service's "
+                      "jobs, not uploads; name the method that made this result")
+    return name
+
+
+def resolve_result_prompts(raw: str | None) -> dict[str, str]:
+    """``{NYU40 name: text}`` from the ``prompts`` field (a JSON object of category -> text)."""
+    from lasst.prompts import PromptError, resolve_prompts
+
+    if raw is None or not raw.strip():
+        raise Invalid('the upload has no prompts: send prompts as a JSON object such as '
+                      '{"floor": "wooden floor"}')
+    try:
+        value = json.loads(raw)
+    except ValueError:
+        raise Invalid(f"prompts is not JSON: {preview(raw)}") from None
+    if not isinstance(value, dict) or not value or not all(
+            isinstance(v, str) for v in value.values()):
+        raise Invalid('prompts must be a JSON object of category -> text, such as '
+                      '{"floor": "wooden floor"}')
+    try:
+        specs = resolve_prompts(check_prompts(value), {}, whole_room=True)
+    except (PromptError, ValueError) as exc:
+        raise Invalid(str(exc)) from None
+    return {spec.category.name: spec.label for spec in specs}
+
+
+def _stored_name(staged: StagedFile, field: str) -> str:
+    if field == "mesh":
+        name = (staged.filename or "").lower()
+        suffix = next((s for s in MESH_SUFFIXES if name.endswith(s)), None)
+        if suffix is None:
+            head = staged.head
+            suffix = (".glb" if head.startswith(b"glTF") else ".ply" if head.startswith(b"ply")
+                      else ".obj")
+        return "mesh" + suffix
+    name = os.path.basename((staged.filename or "").replace("\\", "/"))
+    if not _FILE_NAME.fullmatch(name) or name.lower().startswith("mesh."):
+        raise Invalid(f"field {field!r} must be a file named as the mesh names it (letters, "
+                      f"digits, '.', '_', '-', ' '), got {preview(staged.filename)}")
+    return name
+
+
+def _content_hash(scene_id: str, method: str, prompts: dict[str, str],
+                  files: dict[str, Path]) -> str:
+    h = hashlib.sha256(json.dumps({"scene": scene_id, "method": method, "prompts": prompts},
+                                  sort_keys=True).encode())
+    for name in sorted(files):
+        digest = hashlib.sha256()
+        with open(files[name], "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(chunk)
+        h.update(f"\n{name}\n{digest.hexdigest()}".encode())
+    return h.hexdigest()
+
+
+def _by_content(session: Session, digest: str) -> ResultStored | None:
+    row = session.scalar(select(MethodResult).where(MethodResult.content_hash == digest))
+    return None if row is None else ResultStored.model_validate(row)
+
+
+def result_frames(scene, result) -> list[np.ndarray]:
+    """The result's vertices in the scene's frame, each way its file may be meant: after its
+    own format's normalisation (a glTF's y-up, a detected up axis), and, where that differs, in
+    the scene file's own coordinates (an exporter that kept them as the scene had them)."""
+    own = np.asarray(result.vertices, dtype=np.float64)
+    raw = result.input_vertices()
+    as_scene_file = raw @ np.asarray(scene.frame.rotation) if scene.frame is not None else raw
+    same = as_scene_file.shape == own.shape and np.allclose(as_scene_file, own)
+    return [own] if same else [own, as_scene_file]
+
+
+def participant_mesh(result, vertices: np.ndarray):
+    """The mesh a study shows of a loaded result (its texture resampled to the one size)."""
+    from lasst.scene.blind import ParticipantMesh, resample_texture
+
+    if result.texture is not None:
+        return ParticipantMesh(vertices=vertices, faces=result.faces, uv=result.texture.uv,
+                               texture=resample_texture(result.texture.image))
+    return ParticipantMesh(vertices=vertices, faces=result.faces, colors=result.colors)
+
+
+def check_same_room(scene, result):
+    """(vertices in the scene's frame, the match) of a result that is the scene's room;
+    ``Invalid`` naming the distance, the tolerance and the likely cause otherwise."""
+    from lasst.scene.sameroom import Surface, match_room
+
+    surface = Surface(scene.vertices, scene.faces)
+    first = None
+    for vertices in result_frames(scene, result):
+        match = match_room(scene.vertices, scene.faces, vertices, result.faces, scene=surface)
+        if match.passed:
+            return vertices, match
+        first = first or match
+    raise Invalid(first.sentence())
+
+
+def store_result(session: Session, storage: Storage, scene_id: str,
+                 staged: StagedUpload) -> tuple[ResultStored, bool]:
+    """Validate and store an uploaded result of ``scene_id``; returns (result, created).
+
+    The same files, method and prompts for the same scene again are the result stored the
+    first time (created False; nothing new is stored). On any error nothing is stored (the
+    caller removes ``staged``)."""
+    from lasst.scene import SceneError, load_scene
+
+    scene_row = get_scene(session, scene_id)
+    if "mesh" not in staged.files:
+        raise Invalid("the upload has no 'mesh' file")
+    method = check_method(staged.fields.get("method", ""))
+    prompts = resolve_result_prompts(staged.fields.get("prompts"))
+    notes = staged.fields.get("notes", "").strip()
+    problem = text_problem(notes, "the notes", MAX_NOTES)
+    if problem is not None:
+        raise Invalid(problem)
+    files: dict[str, Path] = {}
+    shown: dict[str, str] = {}
+    for field in ("mesh", *SIDE_FIELDS):
+        part = staged.uploaded(field)
+        if part is None:
+            continue
+        name = _stored_name(part, field)
+        if name in files:
+            raise Invalid(f"two files of the upload are named {preview(name)}")
+        files[name] = staged.dir / name
+        os.replace(part.path, files[name])
+        shown[name] = part.filename or name
+    mesh_name = next(n for n in files if n.startswith("mesh."))
+    digest = _content_hash(scene_id, method, prompts, files)
+    stored_before = _by_content(session, digest)
+    if stored_before is not None:
+        return stored_before, False
+
+    def client(message: str) -> str:
+        message = message.replace(str(staged.dir) + os.sep, "").replace(str(staged.dir), "")
+        return message.replace(mesh_name, shown[mesh_name])
+
+    try:
+        result = load_scene(files[mesh_name], budget=get_settings().scene_budget)
+    except (SceneError, ValueError) as exc:
+        raise Invalid(client(str(exc))) from None
+    except MemoryError:
+        raise TooLarge("the result is too large to load") from None
+    if not result.has_colors:
+        raise Invalid(f"{shown[mesh_name]} carries no colour (neither vertex colours nor a "
+                      "base-colour texture): there is nothing to compare")
+    try:
+        scene = load_scene_for_job(storage, SceneStored.model_validate(scene_row), "gt")
+    except (SceneError, ValueError) as exc:
+        raise Invalid(f"the mesh of scene {scene_id!r} cannot be read: {exc}") from None
+    vertices, match = check_same_room(scene, result)
+    mesh = participant_mesh(result, vertices)
+    mesh.save(staged.dir / CANONICAL_FILE)
+    warnings = [client(w) for w in result.warnings if "label" not in w]
+    result_id = str(uuid.uuid4())
+    prefix = Storage.method_result_prefix(result_id)
+    row = MethodResult(
+        id=result_id, scene_id=scene_id, method=method, prompts=prompts, notes=notes,
+        mesh_path=f"{prefix}/{mesh_name}",
+        files=[mesh_name, *sorted(n for n in files if n != mesh_name)],
+        canonical_path=f"{prefix}/{CANONICAL_FILE}", colour_kind=mesh.kind,
+        num_vertices=int(result.n_vertices), num_faces=int(result.n_faces),
+        distance=float(match.distance), tolerance=float(match.tolerance), warnings=warnings,
+        content_hash=digest, created_at=utcnow())
+    try:
+        storage.put_dir(prefix, staged.dir, last=CANONICAL_FILE)
+        session.add(row)
+        session.commit()
+    except BaseException as exc:
+        session.rollback()
+        storage.delete(prefix)
+        stored_before = _by_content(session, digest) if isinstance(exc, IntegrityError) else None
+        if stored_before is not None:
+            return stored_before, False
+        raise
+    return ResultStored.model_validate(row), True
+
+
+def get_result(session: Session, result_id: str) -> ResultStored:
+    row = session.get(MethodResult, result_id)
+    if row is None:
+        raise not_found("result", result_id)
+    return ResultStored.model_validate(row)
+
+
+def list_results(session: Session, limit: int, offset: int, scene_id: str | None = None,
+                 method: str | None = None) -> tuple[list[ResultStored], int]:
+    """Results, oldest first (a scene's list reads in upload order), filtered when given."""
+    check_offset(offset)
+    where = [c for c in (MethodResult.scene_id == scene_id if scene_id else None,
+                         MethodResult.method == method if method else None) if c is not None]
+    total = session.scalar(select(func.count()).select_from(MethodResult).where(*where)) or 0
+    rows = session.scalars(select(MethodResult).where(*where)
+                           .order_by(MethodResult.created_at, MethodResult.id)
+                           .limit(limit).offset(offset))
+    return [ResultStored.model_validate(r) for r in rows], total
+
+
+def delete_result(session: Session, storage: Storage, result_id: str) -> bool:
+    """Delete a result's row and files; 409 naming the study that shows it. A result that does
+    not exist is not an error (returns False), so a retried DELETE has the same effect."""
+    if session.get(MethodResult, result_id) is None:
+        return False
+    held = result_holder_sentence(session, result_id)
+    if held is not None:
+        raise Conflict(held)
+    try:
+        session.query(MethodResult).filter(MethodResult.id == result_id).delete(
+            synchronize_session=False)
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict(result_holder_sentence(session, result_id)
+                       or f"result {result_id!r} is used by a study; delete the study first"
+                       ) from None
+    storage.delete(Storage.method_result_prefix(result_id))
+    return True

@@ -83,7 +83,7 @@ def test_another_room_a_mirror_and_a_unit_scale_are_refused(client, scene_id, wr
         assert r.status_code == 422, (kind, r.text)
         detail = r.json()["detail"]
         assert "not this scene's room" in detail and "tolerance of" in detail, detail
-        assert re.search(r"within (more than )?\d[\d.]* \(\d+(\.\d)? % of its diagonal\)",
+        assert re.search(r"within \d[\d.]* \(\d+(\.\d)? % of the scene.s diagonal\)",
                          detail), detail
         assert cause in detail, (kind, detail)
     assert _count(results_env, "method_results") == before_rows

@@ -111,9 +111,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .labeling.command import add_label_parser
     from .experiments.cli import add_experiment_parser
+    from .experiments.results_import import add_study_parser
 
     add_label_parser(sub)
     add_experiment_parser(sub)
+    add_study_parser(sub)
 
     # Listed for --help; dispatched before parsing (they have their own options and --help).
     sub.add_parser("serve", help="run the job service with an embedded worker "
@@ -317,6 +319,10 @@ def main(argv: list[str] | None = None) -> int:
             from .experiments.cli import cmd_experiment
 
             return cmd_experiment(args)
+        if args.command == "study":
+            from .experiments.results_import import cmd_study
+
+            return cmd_study(args)
         return cmd_stylize(args) if args.command == "stylize" else cmd_bench(args)
     except (CliError, ValueError, ModelUnavailableError) as exc:
         print(f"lasst: error: {exc}", file=sys.stderr)

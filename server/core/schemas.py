@@ -45,6 +45,7 @@ class SceneStored(BaseModel):
     predicted_categories: list[CategoryCount] | None
     warnings: list[str]
     labels_provenance: dict[str, Any] | None = None
+    content_hash: str | None = None
     created_at: dt.datetime
 
 

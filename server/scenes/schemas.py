@@ -42,6 +42,10 @@ class ScenePublic(BaseModel):
                     "sidecar of `lasst label` records it (format `lasst-predicted-labels/1`: the "
                     "structure method, up axis, floor and ceiling heights, walls found, vertices "
                     "per label); null for uploaded labels")
+    content_hash: str | None = Field(
+        default=None, description="sha256 of the upload (its files and what they mean): the "
+                                  "same upload again is this scene; `lasst study import` "
+                                  "matches a results folder's scene names by it too")
     created_at: dt.datetime
 
     @classmethod

@@ -173,8 +173,9 @@ def match_room(scene_vertices: np.ndarray, scene_faces: np.ndarray,
     cause = None
     if not distance <= accepted:
         for what, moved in _candidates(surface, rv):
+            # Both ways: a copy shrunk to a blob lies near some wall, yet covers no room.
             if (surface.p95(moved, 2 * accepted, at_most=FAR_POINTS) <= accepted
-                    and surface.p95(moved, 2 * accepted) <= accepted):
+                    and _distance(surface, moved, result_faces, accepted) <= accepted):
                 cause = what
                 break
     return RoomMatch(distance=distance, tolerance=accepted, diagonal=surface.diagonal,

@@ -10,8 +10,9 @@ from pydantic import AfterValidator
 
 from server.core.deps import SessionDep, SettingsDep
 from server.core.text import SceneIdPath, check_id
+from server.core.viewer_mesh import GLB_MEDIA_TYPE, gz_response
 from server.results import service
-from server.results.schemas import ResultList, ResultPublic
+from server.results.schemas import ResultList, ResultPublic, SceneMethods
 from server.scenes.uploads import receive_multipart
 
 router = APIRouter(tags=["results"])
@@ -92,6 +93,33 @@ def list_scene_results(scene_id: SceneIdPath, session: SessionDep, method: str |
 @router.get("/results/{result_id}", response_model=ResultPublic)
 def get_result(result_id: ResultIdPath, session: SessionDep):
     return ResultPublic.from_stored(service.get_result(session, result_id))
+
+
+@router.get("/results/{result_id}/mesh.glb", response_class=Response,
+            summary="The result as GLB for a 3D viewer",
+            responses={200: {"content": {GLB_MEDIA_TYPE: {}},
+                             "description": "binary glTF, gzip-encoded when accepted"}})
+def result_mesh(result_id: ResultIdPath, request: Request, session: SessionDep,
+                settings: SettingsDep) -> Response:
+    """The result as a study shows it: in its scene's frame stood upright, with `COLOR_0`,
+    `TEXCOORD_0` and one base-colour texture of a fixed size (white where the result has vertex
+    colours), whatever the file uploaded."""
+    storage = settings.storage
+    key = service.result_mesh_key(session, storage, result_id)
+    return gz_response(storage, key, request.headers.get("accept-encoding", ""), GLB_MEDIA_TYPE)
+
+
+@router.get("/scenes/{scene_id}/methods", response_model=SceneMethods)
+def scene_methods(scene_id: SceneIdPath, session: SessionDep):
+    """The methods with results of the scene, per context (the prompts): lasst's succeeded jobs
+    (method `lasst`, or the name of the experiment variant that made them) and the uploaded
+    results by method; what a study over methods can pair."""
+    from server.core.rows import get_scene
+    from server.results.methods import scene_methods as methods_of
+
+    get_scene(session, scene_id)
+    return SceneMethods(scene_id=scene_id,
+                        methods=[m.to_dict() for m in methods_of(session, scene_id)])
 
 
 @router.delete("/results/{result_id}", status_code=status.HTTP_204_NO_CONTENT,

@@ -59,3 +59,21 @@ class ResultList(BaseModel):
     total: int
     limit: int
     offset: int
+
+
+class MethodContext(BaseModel):
+    prompts: dict[str, str]
+    results: int
+    ids: list[str] = Field(description="the results' ids (uploaded) or the jobs' ids (lasst)")
+
+
+class MethodEntry(BaseModel):
+    method: str
+    kind: Literal["lasst", "uploaded"]
+    results: int
+    contexts: list[MethodContext]
+
+
+class SceneMethods(BaseModel):
+    scene_id: str
+    methods: list[MethodEntry]

@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session
 
 from server.core.cascade import result_holder_sentence
 from server.core.db import utcnow
-from server.core.errors import Conflict, Invalid, TooLarge, not_found
+from server.core.errors import Conflict, Gone, Invalid, TooLarge, not_found
 from server.core.models import MethodResult
 from server.core.rows import check_offset, get_scene
 from server.core.scene_files import load_scene_for_job
@@ -253,6 +253,38 @@ def list_results(session: Session, limit: int, offset: int, scene_id: str | None
                            .order_by(MethodResult.created_at, MethodResult.id)
                            .limit(limit).offset(offset))
     return [ResultStored.model_validate(r) for r in rows], total
+
+
+#: The viewer's GLB of a result, built on first request, beside its files (deleted with them).
+VIEWER_FILE = "viewer.glb.gz"
+
+
+def participant_mesh_of(storage: Storage, result: ResultStored):
+    """The stored mesh a study shows of a result (``lasst.scene.blind.ParticipantMesh``)."""
+    from lasst.scene.blind import ParticipantMesh
+
+    try:
+        with storage.local_copy(result.canonical_path) as path:
+            return ParticipantMesh.load(path)
+    except FileNotFoundError:
+        raise Gone(f"the files of result {result.id!r} are missing from storage") from None
+
+
+def result_mesh_key(session: Session, storage: Storage, result_id: str) -> str:
+    """The storage key of a result's gzipped GLB for a 3D viewer: the participant mesh in the
+    structure every study mesh has (``lasst.scene.blind``), padded to itself alone."""
+    from lasst.scene.blind import Layout, participant_glb
+
+    from server.core.viewer_mesh import cached_gz
+
+    result = get_result(session, result_id)
+    key = f"{Storage.method_result_prefix(result.id)}/{VIEWER_FILE}"
+
+    def build() -> bytes:
+        mesh = participant_mesh_of(storage, result)
+        return participant_glb(mesh, Layout.of([mesh]))
+
+    return cached_gz(storage, key, build)
 
 
 def delete_result(session: Session, storage: Storage, result_id: str) -> bool:

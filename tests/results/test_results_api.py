@@ -120,3 +120,35 @@ def test_deletes_follow_the_cascade_rules(client, scene_id, written, results_env
     assert client.delete(f"/scenes/{scene_id}?cascade=true").status_code == 204
     assert client.get(f"/results/{second['id']}").status_code == 404
     assert not (results_env["data_dir"] / "method_results" / second["id"]).exists()
+
+
+def test_methods_of_a_scene_include_lasst_jobs_and_the_viewer_glb(client, scene_id, written,
+                                                                 results_env):
+    import gzip
+    import uuid
+
+    from lasst.scene.export import parse_glb
+    from server.core.db import get_sessionmaker, utcnow
+    from server.core.models import Job
+
+    for kind, method in (("remeshed_ply", "remesh"), ("textured_glb", "texpaint")):
+        data, files = upload_form(written[kind], method)
+        assert client.post(f"/scenes/{scene_id}/results", data=data,
+                           files=files).status_code in (200, 201)
+    session = get_sessionmaker()()
+    job_id = str(uuid.uuid4())
+    session.add(Job(id=job_id, scene_id=scene_id, prompts={"floor": "wooden floor"},
+                    forbidden=[], settings={}, status="succeeded", created_at=utcnow()))
+    session.commit()
+    session.close()
+    methods = client.get(f"/scenes/{scene_id}/methods").json()["methods"]
+    assert [(m["method"], m["kind"], m["results"]) for m in methods] == [
+        ("lasst", "lasst", 1), ("remesh", "uploaded", 1), ("texpaint", "uploaded", 1)]
+    assert methods[0]["contexts"][0] == {"prompts": {"floor": "wooden floor"}, "results": 1,
+                                         "ids": [job_id]}
+    result = client.get(f"/scenes/{scene_id}/results?method=texpaint").json()["items"][0]
+    r = client.get(f"/results/{result['id']}/mesh.glb", headers={"Accept-Encoding": "gzip"})
+    assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
+    doc, _ = parse_glb(r.content if r.content[:4] == b"glTF" else gzip.decompress(r.content))
+    assert doc["images"] and doc["accessors"][0]["count"] == result["num_vertices"] + 2
+    client.delete(f"/scenes/{scene_id}?cascade=true")

@@ -37,6 +37,7 @@ from server.results.routes import router as results_router
 from server.scenes.routes import router as scenes_router
 from server.webapp.app import mount as mount_webapp
 from study_app.admin import router as studies_router
+from study_app.method_admin import router as method_studies_router
 from study_app.app import mount as mount_study
 
 log = logging.getLogger("lasst.server")
@@ -111,6 +112,7 @@ def create_app() -> FastAPI:
     application.include_router(jobs_router, **guarded)
     application.include_router(experiments_router, **guarded)
     application.include_router(results_router, **guarded)
+    application.include_router(method_studies_router)
     application.include_router(studies_router)
     study = mount_study(application)
     mount_webapp(application)

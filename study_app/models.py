@@ -30,6 +30,16 @@ def _kept_reference(type_, target: str):
     return mapped_column(type_, ForeignKey(target, ondelete="RESTRICT"), nullable=False)
 
 
+def _held_reference(target: str):
+    """An optional foreign key whose target may not be deleted while this row points at it."""
+    return mapped_column(String(36), ForeignKey(target, ondelete="RESTRICT"), nullable=True)
+
+
+#: An asset shows exactly one thing: a job's result, a scene's original, or a method's result.
+ONE_SOURCE = ("(CASE WHEN job_id IS NULL THEN 0 ELSE 1 END) + (CASE WHEN scene_id IS NULL THEN "
+              "0 ELSE 1 END) + (CASE WHEN result_id IS NULL THEN 0 ELSE 1 END) = 1")
+
+
 def new_token() -> str:
     # Hex only: no letters beyond a-f, so a token can never spell a setting name by chance.
     return secrets.token_hex(16)
@@ -63,6 +73,8 @@ class Study(Base):
                                           server_default="none")
     completion_url: Mapped[str | None] = mapped_column(Text, nullable=True)
     return_url: Mapped[str | None] = mapped_column(Text, nullable=True)
+    # A study over methods: {"methods": [names], "reference": name or null}; None: settings.
+    methods: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
 
     comparisons: Mapped[list["Comparison"]] = relationship(
         back_populates="study", order_by="Comparison.position", cascade="all, delete-orphan")
@@ -86,14 +98,16 @@ class Comparison(Base):
 class Asset(Base):
     """A mesh a participant's browser may fetch, under an opaque token.
 
-    ``job_id`` set: the job's result OBJ; ``scene_id`` set (and no job): the original room.
+    ``job_id`` set: the job's result OBJ; ``scene_id`` set: the original room; ``result_id``
+    set: a result made by another method (``method_results``). Exactly one of the three.
     """
 
     __tablename__ = "study_assets"
     __table_args__ = (
         UniqueConstraint("study_id", "job_id", name="uq_study_assets_study_job"),
         UniqueConstraint("study_id", "scene_id", name="uq_study_assets_study_scene"),
-        CheckConstraint("(job_id IS NULL) <> (scene_id IS NULL)", name="one_source"),
+        UniqueConstraint("study_id", "result_id", name="uq_study_assets_study_result"),
+        CheckConstraint(ONE_SOURCE, name="one_source"),
     )
 
     token: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_token)
@@ -103,6 +117,8 @@ class Asset(Base):
         String(36), ForeignKey("jobs.id", ondelete="RESTRICT"), nullable=True)
     scene_id: Mapped[str | None] = mapped_column(
         String(36), ForeignKey("scenes.id", ondelete="RESTRICT"), nullable=True)
+    result_id: Mapped[str | None] = mapped_column(
+        String(36), ForeignKey("method_results.id", ondelete="RESTRICT"), nullable=True)
 
 
 class Pair(Base):
@@ -118,8 +134,11 @@ class Pair(Base):
     comparison_id: Mapped[int] = mapped_column(
         Integer, ForeignKey("study_comparisons.id", ondelete="CASCADE"), nullable=False, index=True)
     scene_id: Mapped[str] = _kept_reference(String(36), "scenes.id")
-    job_a_id: Mapped[str] = _kept_reference(String(36), "jobs.id")
-    job_b_id: Mapped[str] = _kept_reference(String(36), "jobs.id")
+    # Each side is a lasst job or, in a study over methods, a result made elsewhere.
+    job_a_id: Mapped[str | None] = _held_reference("jobs.id")
+    job_b_id: Mapped[str | None] = _held_reference("jobs.id")
+    result_a_id: Mapped[str | None] = _held_reference("method_results.id")
+    result_b_id: Mapped[str | None] = _held_reference("method_results.id")
     prompt: Mapped[str] = mapped_column(Text, nullable=False)
     asset_original: Mapped[str] = _kept_reference(String(32), "study_assets.token")
     asset_a: Mapped[str] = _kept_reference(String(32), "study_assets.token")

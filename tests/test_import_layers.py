@@ -40,6 +40,8 @@ UNITS = {unit: rank for rank, (_, units) in enumerate(LAYERS) for unit in units}
 ROOM_EDGES: dict[tuple[str, str], str] = {
     ("study_app", "server.experiments"): "a study made from an experiment pairs its cells "
                                          "(server.experiments.cells)",
+    ("study_app", "server.results"): "a study over methods shows results made elsewhere "
+                                     "(server.results.methods, server.results.participant)",
     ("server.results", "server.scenes"): "an uploaded result arrives as a scene's upload does "
                                          "(server.scenes.uploads)",
 }

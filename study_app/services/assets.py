@@ -40,6 +40,8 @@ def asset_file(session: Session, study: Study, token: str, storage: Storage) -> 
     asset = session.get(Asset, token)
     if asset is None or asset.study_id != study.id:
         raise NotFound("no such asset")
+    if study.methods:
+        return _method_study_file(session, study, asset, storage)
     out = storage.viewer_mesh_key(token)
     if storage.exists(out):
         return out
@@ -61,3 +63,31 @@ def asset_file(session: Session, study: Study, token: str, storage: Storage) -> 
             storage, SceneStored.model_validate(scene), colors, labels=False))
     except Invalid as exc:
         raise Invalid(f"this mesh cannot be shown in the viewer: {exc}") from None
+
+
+def _source(asset: Asset) -> tuple[str, str]:
+    if asset.result_id is not None:
+        return "result", asset.result_id
+    return ("job", asset.job_id) if asset.job_id is not None else ("scene", asset.scene_id)
+
+
+def _method_study_file(session: Session, study: Study, asset: Asset, storage: Storage) -> str:
+    """A study over methods: every mesh of one room (the original, lasst's jobs, the uploaded
+    results) in the one structure of ``lasst.scene.blind``, filled to one size
+    (``server.results.participant``), so no file tells its method by its bytes' count or JSON."""
+    from study_app.models import Pair
+    from server.results.participant import room_files
+
+    pair = session.scalar(select(Pair).where(Pair.study_id == study.id, (
+        (Pair.asset_a == asset.token) | (Pair.asset_b == asset.token)
+        | (Pair.asset_original == asset.token))).limit(1))
+    if pair is None:
+        raise NotFound("no such asset")
+    tokens = set()
+    for a, b, o in session.execute(select(Pair.asset_a, Pair.asset_b, Pair.asset_original).where(
+            Pair.study_id == study.id, Pair.scene_id == pair.scene_id)).all():
+        tokens |= {a, b, o}
+    room = [session.get(Asset, t) for t in sorted(tokens)]
+    keys = room_files(session, storage, pair.scene_id, [_source(a) for a in room],
+                      f"study_cache/{study.id}")
+    return keys[_source(asset)]

@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from server.core.db import utcnow
 from server.core.errors import Conflict, Gone, Invalid, NotFound, ServiceError, Unavailable
-from server.core.models import Job
+from server.core.models import Job, MethodResult
 from study_app import assignment
 from study_app.models import Choice, Group, Pair, Participant, Study, Trial, new_token
 from study_app.services.pairs import plain_description
@@ -329,8 +329,10 @@ def describe_pair(session: Session, pair: Pair) -> str:
     """The pair's prompts as a participant reads them, in sentences (both jobs of a pair have
     the same prompts; the stored ``Pair.prompt`` keeps the ``category: prompt`` form for the
     exports)."""
-    job = session.get(Job, pair.job_a_id)
-    return plain_description(job.prompts) if job is not None and job.prompts else pair.prompt
+    # In a study over methods a side may be a result made elsewhere, stored with its prompts.
+    source = (session.get(Job, pair.job_a_id) if pair.job_a_id is not None
+              else session.get(MethodResult, pair.result_a_id))
+    return plain_description(source.prompts) if source is not None and source.prompts else pair.prompt
 
 
 def trial_asset(session: Session, participant: Participant, name: str) -> str | None:

@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import os
 import secrets
+import socket
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -80,3 +83,26 @@ def written(scans, tmp_path_factory):
     from results_fixtures import write_results
 
     return write_results(scans, tmp_path_factory.mktemp("made-elsewhere"))
+
+
+@pytest.fixture
+def served(results_env):
+    """The app served by uvicorn in a thread of this process; its base URL."""
+    import uvicorn
+
+    from server.app import app
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        if time.monotonic() > deadline:
+            raise TimeoutError("uvicorn did not start")
+        time.sleep(0.05)
+    yield f"http://127.0.0.1:{port}"
+    server.should_exit = True
+    thread.join(timeout=30)

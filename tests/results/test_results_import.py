@@ -4,8 +4,6 @@ and a summary; run again it stores nothing new."""
 from __future__ import annotations
 
 import csv
-import socket
-import threading
 import time
 
 import pytest
@@ -14,28 +12,6 @@ from results_fixtures import (OTHER_ROOM, SCANNET, SCANNET_LABELS, TOKEN, cluste
                               write_obj_mtl_jpg, write_ply, write_textured_glb)
 
 BATHROOM = "3rscan_0ad2d3a3/labels.instances.annotated.v2.ply"
-
-
-@pytest.fixture
-def served(results_env):
-    import uvicorn
-
-    from server.app import app
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        if time.monotonic() > deadline:
-            raise TimeoutError("uvicorn did not start")
-        time.sleep(0.05)
-    yield f"http://127.0.0.1:{port}"
-    server.should_exit = True
-    thread.join(timeout=30)
 
 
 def _folder(scans, tmp_path, scene_keys: dict[str, str]):

@@ -27,14 +27,22 @@ from server.results.schemas import ResultStored
 SOURCE_KINDS = ("scene", "job", "result")
 
 
-def _scene_mesh(storage: Storage, scene_row: Scene, colors: np.ndarray | None):
+def _load(storage: Storage, scene_row: Scene, loaded: dict):
     from lasst.scene import SceneError
+
+    if scene_row.id not in loaded:
+        try:
+            loaded[scene_row.id] = load_scene_for_job(
+                storage, SceneStored.model_validate(scene_row), "gt")
+        except (SceneError, ValueError) as exc:
+            raise Invalid(f"the mesh of scene {scene_row.id!r} cannot be read: {exc}") from None
+    return loaded[scene_row.id]
+
+
+def _scene_mesh(storage: Storage, scene_row: Scene, colors: np.ndarray | None, loaded: dict):
     from lasst.scene.blind import ParticipantMesh
 
-    try:
-        scene = load_scene_for_job(storage, SceneStored.model_validate(scene_row), "gt")
-    except (SceneError, ValueError) as exc:
-        raise Invalid(f"the mesh of scene {scene_row.id!r} cannot be read: {exc}") from None
+    scene = _load(storage, scene_row, loaded)
     c = scene.colors if colors is None else colors
     if len(c) != scene.n_vertices:
         raise Invalid(f"the result has {len(c)} vertex colours but scene {scene_row.id!r} has "
@@ -42,8 +50,11 @@ def _scene_mesh(storage: Storage, scene_row: Scene, colors: np.ndarray | None):
     return ParticipantMesh(vertices=scene.vertices, faces=scene.faces, colors=c)
 
 
-def source_mesh(session: Session, storage: Storage, scene_id: str, source: tuple[str, str]):
-    """The participant mesh of one source of ``scene_id`` (see the module's docstring)."""
+def source_mesh(session: Session, storage: Storage, scene_id: str, source: tuple[str, str],
+                loaded: dict | None = None):
+    """The participant mesh of one source of ``scene_id`` (see the module's docstring);
+    ``loaded`` keeps the scene read once for several sources."""
+    loaded = {} if loaded is None else loaded
     from server.results.service import participant_mesh_of
 
     kind, ident = source
@@ -51,13 +62,13 @@ def source_mesh(session: Session, storage: Storage, scene_id: str, source: tuple
     if scene_row is None:
         raise NotFound(f"scene {scene_id!r} not found")
     if kind == "scene" and ident == scene_id:
-        return _scene_mesh(storage, scene_row, None)
+        return _scene_mesh(storage, scene_row, None, loaded)
     if kind == "job":
         job = session.get(Job, ident)
         obj = storage.result_key(job.result_dir) if job is not None else None
         if job is None or job.scene_id != scene_id or obj is None or not storage.exists(obj):
             raise Gone(f"the result of job {ident!r} is not in storage")
-        return _scene_mesh(storage, scene_row, result_colors(storage, obj))
+        return _scene_mesh(storage, scene_row, result_colors(storage, obj), loaded)
     if kind == "result":
         row = session.get(MethodResult, ident)
         if row is None or row.scene_id != scene_id:
@@ -79,7 +90,8 @@ def room_files(session: Session, storage: Storage, scene_id: str,
             for s in unique}
     if all(storage.exists(k) for k in keys.values()):
         return keys
-    meshes = {s: source_mesh(session, storage, scene_id, s) for s in unique}
+    loaded: dict = {}
+    meshes = {s: source_mesh(session, storage, scene_id, s, loaded) for s in unique}
     layout = Layout.of(list(meshes.values()))
     glbs = {s: participant_glb(m, layout) for s, m in meshes.items()}
     size = max(gzip_size(b) for b in glbs.values()) + 2

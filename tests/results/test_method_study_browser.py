@@ -89,6 +89,8 @@ def _trial_truth(url: str, token: str) -> tuple[bool, bool, str, str]:
     return bool(row[0]), bool(row[1]), a["method"], b["method"]
 
 
+@pytest.mark.slow  # 3 participants x 8 pages of a 67k-vertex room: ~8 min on 2 busy cores;
+# its parts run by default in test_participant_assets, test_method_study_form, test_ranking
 def test_four_methods_in_chromium(client, served, scans, written, results_env):
     _need_browser()
     import json
@@ -141,6 +143,8 @@ def test_four_methods_in_chromium(client, served, scans, written, results_env):
                     start = time.perf_counter()
                     page.wait_for_selector("body[data-ready='1']", timeout=120_000)
                     timings.append(time.perf_counter() - start)
+                    print(f"participant {person} trial {i + 1}: ready in {timings[-1]:.1f} s",
+                          flush=True)
                     read_pending()
                     token = json.loads(page.locator("#trial-config").text_content())["trial"]
                     catch, a_left, ma, mb = _trial_truth(results_env["url"], token)

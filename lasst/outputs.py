@@ -10,14 +10,12 @@ import numpy as np
 import torch
 
 from .render import RenderContext, grid_image, interpolate, rasterize_hits
+from .output_files import AFTER_IMAGE, BEFORE_IMAGE, MESH_FILE, OUTPUT_FILES
 from .report import REPORT_FILE, RunReport
 from .result import StylizeResult
 from .scene import Scene, write_obj
 from .session import normalize_vertices
 from .views import overview_cameras
-
-OUTPUT_FILES = ("scene.obj", "before.png", "after.png", REPORT_FILE)
-
 
 def package_versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
@@ -58,10 +56,34 @@ def write_outputs(result: StylizeResult, directory: Path) -> RunReport:
 
     scene, cull, rule = result.scene, result.settings.cull_back_faces, result.settings.cull_rule
     # in the input file's own frame (a y-up scan was turned to z-up only for the run)
-    write_obj(directory / "scene.obj", scene.input_vertices(), scene.faces, result.colors)
-    for name, colors in (("before.png", scene.colors), ("after.png", result.colors)):
+    write_obj(directory / MESH_FILE, scene.input_vertices(), scene.faces, result.colors)
+    for name, colors in ((BEFORE_IMAGE, scene.colors), (AFTER_IMAGE, result.colors)):
         Image.fromarray(render_overview(scene, colors, cull_back_faces=cull,
                                         cull_rule=rule)).save(directory / name)
     report = build_report(result)
     (directory / REPORT_FILE).write_text(json.dumps(report.to_json(), indent=2))
     return report
+
+
+def styled_texture(result: StylizeResult) -> np.ndarray | None:
+    """The styled texture of a run on a textured scan (uint8, the input texture's size), None
+    for a scan without UVs: the texture styled in texel space (``color_space="texture"``), or
+    else the input texture plus the vertices' colour change (``lasst.scene.texel``)."""
+    from .scene.texel import residual_texture
+
+    scene = result.scene
+    if scene.texture is None:
+        return None
+    if result.texture is not None:
+        return result.texture
+    return residual_texture(scene.texture.uv, scene.faces, scene.texture.image, scene.colors,
+                            result.colors)
+
+
+def write_textured_outputs(result: StylizeResult, directory: Path) -> list[Path]:
+    """``styled_texture.glb`` and ``styled_texture.obj`` (+ ``.mtl``, ``.png``) for a textured
+    scan, on its own UVs at its texture's resolution; nothing for a scan without UVs."""
+    from .scene.texel import write_textured_outputs as write
+
+    image = styled_texture(result)
+    return [] if image is None else write(directory, result.scene, image)

@@ -25,7 +25,8 @@ which_python() {
 }
 if [ "${1:-}" = "--which-python" ]; then which_python; exit 0; fi
 PY=$(which_python)
-EXTRAS=${LASST_EXTRAS:-server,test}
+# What running the service needs; `make test` asks for the test tools too (LASST_EXTRAS=server,test).
+EXTRAS=${LASST_EXTRAS:-server}
 STAMP=.lasst-setup.stamp
 
 # What a setup depends on: the interpreter, the extras and the three files that list packages.
@@ -36,7 +37,8 @@ fingerprint() {
 }
 npm_packages_present() {
     "$PY" -c 'import json, os, sys
-deps = json.load(open("package.json")).get("dependencies", {})
+pkg = json.load(open("package.json"))
+deps = {**pkg.get("dependencies", {}), **pkg.get("devDependencies", {})}
 sys.exit(0 if all(os.path.isfile(os.path.join("node_modules", n, "package.json")) for n in deps) else 1)' 2>/dev/null
 }
 if [ "${1:-}" = "--fingerprint" ]; then fingerprint; exit 0; fi
@@ -44,8 +46,12 @@ if [ "${1:-}" = "--if-changed" ]; then
     why=""
     if [ ! -f "$STAMP" ]; then why="no complete setup is recorded in $STAMP"
     else
-        changed=$({ diff "$STAMP" <(fingerprint) || true; } | sed -n 's/^> //p' \
-                  | awk '{ print ($1 == "python" || $1 == "extras") ? "the " $1 : $2 }' | paste -sd' ' -)
+        # A setup with more extras than asked for covers this one (`make serve` after `make test`).
+        recorded=$(sed -n 's/^extras //p' "$STAMP" | tr ',' '\n')
+        lacking=$(echo "$EXTRAS" | tr ',' '\n' | grep -vxF -f <(echo "$recorded") || true)
+        changed=$({ diff <(grep -v '^extras ' "$STAMP") <(fingerprint | grep -v '^extras ') || true; } \
+                  | sed -n 's/^> //p' | awk '{ print ($1 == "python") ? "the " $1 : $2 }' | paste -sd' ' -)
+        [ -n "$lacking" ] && changed="${changed:+$changed }the extras ($(echo $lacking | tr ' ' ','))"
         if [ -n "$changed" ]; then why="changed since the last setup: $changed"
         elif [ ! -x "$PY" ]; then why="$PY does not exist"
         elif ! npm_packages_present; then why="node_modules lacks a package of package.json"
@@ -96,7 +102,7 @@ fi
 "$PY" -m pip install --disable-pip-version-check -e ".[$EXTRAS]"
 
 # A node_modules that is a symlink is another checkout's: npm ci would empty it, so leave it.
-echo "setup: [4/4] npm packages of package-lock.json (three, swagger-ui-dist, redoc)"
+echo "setup: [4/4] npm packages of package-lock.json (three, swagger-ui-dist, redoc; gltf-validator for the tests)"
 if [ -f package-lock.json ] && [ ! -L node_modules ]; then
     if ! npm_packages_present || [ package-lock.json -nt node_modules/.package-lock.json ]; then
         npm ci --no-audit --no-fund
@@ -105,6 +111,10 @@ if [ -f package-lock.json ] && [ ! -L node_modules ]; then
     fi
 elif [ -L node_modules ]; then
     echo "setup:       node_modules links to another checkout's: left as it is"
+fi
+# Keep the union of the extras installed so far: the environment still has them all.
+if [ -n "${recorded:-}" ]; then
+    EXTRAS=$(printf '%s\n' $recorded $(echo "$EXTRAS" | tr ',' ' ') | sort -u | paste -sd, -)
 fi
 fingerprint > "$STAMP"
 echo "setup: done ($PY); \`make serve\` starts the service"

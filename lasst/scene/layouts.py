@@ -75,7 +75,8 @@ def _load_mesh(p: Path, label_path: Path | None, up: str | None,
         return load_textured_scene(p, label_path, up=up, densify=densify, budget=budget)
     if densify is not None:
         raise SceneError(f"--densify samples a texture, but {p.name} has none (vertex colours)")
-    scene = _load_ply_scene(p, label_path) if kind == "ply" else _load_obj_scene(p, label_path)
+    scene = (_load_ply_scene(p, label_path) if kind == "ply"
+             else _load_obj_scene(p, label_path, budget))
     if up is None:
         return scene
     axis = detect_up_axis(scene.vertices, scene.faces).axis if up == "auto" else parse_axis(up)
@@ -109,6 +110,10 @@ def _pick_in_directory(d: Path) -> Path:
     scannet = sorted(d.glob("*_vh_clean_2.ply"))
     if len(scannet) == 1:
         return scannet[0]
+    # a 3RScan scan: its labelled mesh (NYU40 per vertex) beside mesh.refined.v2.obj
+    rscan = d / "labels.instances.annotated.v2.ply"
+    if rscan.is_file():
+        return rscan
     meshes = sorted(
         q
         for q in d.iterdir()

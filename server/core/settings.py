@@ -15,6 +15,8 @@ from pathlib import Path
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from lasst.env import DEFAULT_CLIP_MODEL
+
 from server.core.storage import Storage
 from server.core.storage_open import check_storage_url, open_storage
 
@@ -22,6 +24,11 @@ from server.core.storage_open import check_storage_url, open_storage
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="LASST_", extra="ignore")
 
+    node_modules: Path | None = Field(
+        default=None,
+        description="Where three.js and the API docs' scripts are installed (npm ci). Default: "
+                    "the repository's node_modules.",
+    )
     data_dir: Path = Field(
         default=Path(".lasst-data"),
         description="Scenes, results and (embedded mode) the SQLite files live here.",
@@ -45,7 +52,7 @@ class Settings(BaseSettings):
         description="Bearer token. Default: read from <data_dir>/api_token, generated on first use.",
     )
     clip_model: str = Field(
-        default="openai/clip-vit-base-patch32",
+        default=DEFAULT_CLIP_MODEL,
         description="CLIP model used by every job: a hub id or a local directory (server's choice).",
     )
     segmenter_model: str | None = Field(
@@ -63,8 +70,9 @@ class Settings(BaseSettings):
         "it is read; uploads have LASST_MAX_UPLOAD_MB)."
     )
     max_texture_mpx: float = Field(
-        default=8, gt=0, description="Most texels (millions) the textures of one uploaded scene "
-        "may hold, read from their headers before anything is decoded."
+        default=17, gt=0, description="Most texels (millions) the textures of one uploaded scene "
+        "may hold, read from their headers before anything is decoded (17 admits a 4096² "
+        "phone-scan atlas)."
     )
     max_scene_vertices: int = Field(
         default=4_000_000, ge=1, description="Most vertices an uploaded scene may have once "
@@ -73,6 +81,23 @@ class Settings(BaseSettings):
     max_side_file_mb: float = Field(
         default=64, gt=0, description="Cap on each file an uploaded mesh names (an OBJ's "
         "material library and textures), in MiB."
+    )
+    max_scene_faces: int = Field(
+        default=8_000_000, ge=1, description="Most faces an uploaded scene may have once every "
+        "mesh instance of a glTF is placed (an index accessor's count / 3, counted from headers)."
+    )
+    max_decoded_mb: float = Field(
+        default=1024, gt=0, description="Most MiB the arrays of an uploaded scene may decode to, "
+        "counted before decoding: every glTF accessor's count x components x 8 bytes for each "
+        "placed instance, an OBJ's numbers x 8 bytes."
+    )
+    upload_memory_mb: float = Field(
+        default=4096, gt=0, description="Address space of the child process that reads an "
+        "uploaded scene (RLIMIT_AS), in MiB: the API itself never decodes an upload."
+    )
+    upload_read_s: float = Field(
+        default=300, gt=0, description="Seconds the child process that reads an uploaded scene "
+        "(and predicts its labels for labels=auto) may take before it is stopped."
     )
     db_pool_size: int = Field(default=5, ge=1, description="Database connections kept open "
                               "per API or worker process (PostgreSQL).")
@@ -215,9 +240,13 @@ class Settings(BaseSettings):
         return LoadBudget(max_texels=int(self.max_texture_mpx * 1_000_000),
                           max_vertices=self.max_scene_vertices,
                           max_side_file_bytes=int(self.max_side_file_mb * 2**20),
+                          max_faces=self.max_scene_faces,
+                          max_decoded_bytes=int(self.max_decoded_mb * 2**20),
                           texels_setting="LASST_MAX_TEXTURE_MPX",
                           vertices_setting="LASST_MAX_SCENE_VERTICES",
-                          side_file_setting="LASST_MAX_SIDE_FILE_MB")
+                          side_file_setting="LASST_MAX_SIDE_FILE_MB",
+                          faces_setting="LASST_MAX_SCENE_FACES",
+                          decoded_setting="LASST_MAX_DECODED_MB")
 
     @property
     def storage(self) -> Storage:

@@ -111,6 +111,7 @@ def _id_checker(what: str):
 #: A path id (``/jobs/{job_id}``): checked text of at most ``MAX_ID`` characters, else 422.
 JobIdPath = Annotated[str, Path(), AfterValidator(_id_checker("the job id"))]
 SceneIdPath = Annotated[str, Path(), AfterValidator(_id_checker("the scene id"))]
+ResultIdPath = Annotated[str, Path(), AfterValidator(_id_checker("the result id"))]
 #: An id given as a query filter.
 SceneIdQuery = Annotated[str | None, Query(),
                          AfterValidator(lambda v: v if v is None else _id_checker("scene_id")(v))]

@@ -3,21 +3,19 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Query, Request, status
+from fastapi import APIRouter, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
-from pydantic import AfterValidator
 
 from server.core.deps import SessionDep, SettingsDep
-from server.core.text import SceneIdPath, check_id
+from server.core.request_guards import streams_body
+from server.core.text import ResultIdPath, SceneIdPath
 from server.core.viewer_mesh import GLB_MEDIA_TYPE, gz_response
 from server.results import service
 from server.results.schemas import ResultList, ResultPublic, SceneMethods
 from server.scenes.uploads import receive_multipart
 
 router = APIRouter(tags=["results"])
-
-ResultIdPath = Annotated[str, Path(), AfterValidator(lambda v: check_id(v, "the result id"))]
 
 _FILE = {"type": "string", "format": "binary"}
 RESULT_UPLOAD_SCHEMA = {
@@ -57,6 +55,7 @@ RESULT_UPLOAD_SCHEMA = {
     responses={200: {"model": ResultPublic, "description": (
         "the same files, method and prompts were stored for this scene before, and this is "
         "that result; nothing new is stored")}})
+@streams_body
 async def create_result(scene_id: SceneIdPath, request: Request, response: Response,
                         settings: SettingsDep, session: SessionDep):
     """Multipart upload, streamed to disk under `LASST_MAX_UPLOAD_MB`, read by the scene
@@ -120,13 +119,3 @@ def scene_methods(scene_id: SceneIdPath, session: SessionDep):
     get_scene(session, scene_id)
     return SceneMethods(scene_id=scene_id,
                         methods=[m.to_dict() for m in methods_of(session, scene_id)])
-
-
-@router.delete("/results/{result_id}", status_code=status.HTTP_204_NO_CONTENT,
-               response_class=Response)
-def delete_result(result_id: ResultIdPath, session: SessionDep,
-                  settings: SettingsDep) -> Response:
-    """Delete a result and its files. Refused (409) while a study shows it (delete the study
-    first). An unknown or already deleted result also answers 204."""
-    service.delete_result(session, settings.storage, result_id)
-    return Response(status_code=status.HTTP_204_NO_CONTENT)

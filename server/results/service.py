@@ -1,5 +1,6 @@
 """The results room's service: store a result of a scene made by other code, after checking that
-it is that scene's room; list, read and delete results.
+it is that scene's room; list and read results (deleting one crosses domains: a study may show
+it, ``server.deletion.cascade``).
 
 An upload (``receive_multipart`` with ``UPLOAD_FILES``/``UPLOAD_FIELDS``) carries the mesh and
 the files it names (an OBJ's MTL and images, a glTF's buffers and images) under their own names,
@@ -23,9 +24,8 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.core.cascade import result_holder_sentence
 from server.core.db import utcnow
-from server.core.errors import Conflict, Gone, Invalid, TooLarge, not_found
+from server.core.errors import Gone, Invalid, TooLarge, not_found
 from server.core.models import MethodResult
 from server.core.rows import check_offset, get_scene
 from server.core.scene_files import load_scene_for_job
@@ -285,24 +285,3 @@ def result_mesh_key(session: Session, storage: Storage, result_id: str) -> str:
         return participant_glb(mesh, Layout.of([mesh]))
 
     return cached_gz(storage, key, build)
-
-
-def delete_result(session: Session, storage: Storage, result_id: str) -> bool:
-    """Delete a result's row and files; 409 naming the study that shows it. A result that does
-    not exist is not an error (returns False), so a retried DELETE has the same effect."""
-    if session.get(MethodResult, result_id) is None:
-        return False
-    held = result_holder_sentence(session, result_id)
-    if held is not None:
-        raise Conflict(held)
-    try:
-        session.query(MethodResult).filter(MethodResult.id == result_id).delete(
-            synchronize_session=False)
-        session.commit()
-    except IntegrityError:
-        session.rollback()
-        raise Conflict(result_holder_sentence(session, result_id)
-                       or f"result {result_id!r} is used by a study; delete the study first"
-                       ) from None
-    storage.delete(Storage.method_result_prefix(result_id))
-    return True

@@ -9,6 +9,7 @@ from fastapi.responses import Response
 
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import DATASETS, Dataset
+from server.core.request_guards import streams_body
 from server.core.text import SceneIdPath
 from server.core.viewer_mesh import GLB_MEDIA_TYPE, gz_response
 from server.scenes import service
@@ -62,6 +63,7 @@ SCENE_UPLOAD_SCHEMA = {
         "labels or labels=auto, predicted labels, dataset and name), and this is that scene; "
         "nothing new is stored, and experiments on it reuse its finished jobs")}},
 )
+@streams_body
 async def create_scene(request: Request, response: Response, settings: SettingsDep,
                        session: SessionDep):
     """Multipart upload, streamed to disk under `LASST_MAX_UPLOAD_MB`; validated like the CLI."""
@@ -123,13 +125,3 @@ def get_predicted_structure(scene_id: SceneIdPath, session: SessionDep, settings
     return service.predicted_structure(session, settings.storage, scene_id)
 
 
-@router.delete("/scenes/{scene_id}", status_code=status.HTTP_204_NO_CONTENT,
-               response_class=Response)
-def delete_scene(scene_id: SceneIdPath, session: SessionDep, settings: SettingsDep,
-                 cascade: bool = False) -> Response:
-    """Delete a scene and its files. Refused (409) while jobs use it, unless `cascade=true`,
-    which deletes those jobs too (a queued or running one is cancelled first). A scene that a
-    study shows is refused (409: delete the study first). An unknown or already deleted scene
-    also answers 204."""
-    service.delete_scene(session, settings.storage, scene_id, cascade)
-    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -95,7 +95,9 @@ def test_experiment_prompts_have_the_jobs_length_and_style_rules(any_service, sc
     ("GET", "/app/jobs/a%00b", {}),
     ("GET", "/app/scenes/a%00b", {}),
     ("GET", "/app/studies/a%00b", {}),
-    ("POST", "/app/login", {"data": {"token": "t\x00", "next": "/app"}}),
+    # with the sign-in page's cookie (without it the form is refused unread, 403)
+    ("POST", "/app/login", {"data": {"token": "t\x00", "next": "/app"},
+                            "headers": {"Cookie": "lasst_app_login=nonce"}}),
     ("GET", "/experiments/a%00b", {}),
     ("GET", "/jobs?status=%00", {}),
     ("GET", "/jobs?x%00=1", {}),
@@ -382,10 +384,16 @@ def test_uploads_over_the_decoded_budgets(any_service, tmp_path):
     files_module = _budget_files()
     before = _rows(any_service)
     files = set(any_service.stored_files())
-    texture = files_module.textured_glb(tmp_path / "texture.glb", 4000)
+    texture = files_module.textured_glb(tmp_path / "texture.glb", 6000)
     instances = files_module.instanced_glb(tmp_path / "instances.glb", 5000)
+    indices = files_module.index_bomb_glb(tmp_path / "indices.glb")
+    wide = files_module.wide_line_obj(tmp_path / "wide.obj")
+    draco = files_module.draco_glb(tmp_path / "draco.glb")
     for path, words in ((texture, ["texels", "LASST_MAX_TEXTURE_MPX"]),
-                        (instances, ["vertices", "LASST_MAX_SCENE_VERTICES"])):
+                        (instances, ["vertices", "LASST_MAX_SCENE_VERTICES"]),
+                        (indices, ["10,000,000 faces", "LASST_MAX_SCENE_FACES"]),
+                        (wide, ["2,500 numbers"]),
+                        (draco, ["KHR_draco_mesh_compression", "cannot decode"])):
         r = any_service.client.post("/scenes", files={"mesh": (path.name, path.read_bytes())})
         detail = _one_sentence(r, 413, 422)
         for w in words:
@@ -396,4 +404,15 @@ def test_uploads_over_the_decoded_budgets(any_service, tmp_path):
         assert "beside" in _one_sentence(r, 422)
     assert _rows(any_service) == before
     assert set(any_service.stored_files()) == files
+    _still_answers(any_service)
+
+
+# --- an integer longer than Python reads --------------------------------------------------------
+@pytest.mark.parametrize("path", ["/jobs", "/experiments", "/studies"])
+def test_an_integer_of_5000_digits_is_the_documented_422(any_service, path):
+    before = _rows(any_service)
+    body = '{"scene_id": "x", "iterations": ' + "9" * 5000 + ', "prompts": {"floor": "wood"}}'
+    r = any_service.client.post(path, content=body, headers={"Content-Type": "application/json"})
+    assert "4300 digits" in _one_sentence(r, 422)
+    assert _rows(any_service) == before
     _still_answers(any_service)

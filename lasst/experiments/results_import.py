@@ -13,7 +13,7 @@ extension), by id, or by content hash (or its first 12 or more characters). Each
 as ``POST /scenes/{id}/results``; the service stores it (201), answers that it holds it already
 (200: nothing new is stored, so a second run of the same folder stores nothing), or refuses it
 with one sentence (422: another room, a unit scale, ...). One line per file, then a summary.
-Standard library only, like `lasst experiment submit`.
+Through ``lasst.remote.ServiceClient``, like `lasst experiment submit`.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .client import SubmitError, _multipart, _request
+from ..remote import ServiceClient, SubmitError, multipart_body
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf")
 MANIFEST = "manifest.csv"
@@ -146,11 +146,10 @@ def folder_entries(root: Path, default_prompts: dict[str, str] | None) -> list[E
     return entries
 
 
-def service_scenes(url: str, token: str | None, timeout: float) -> list[dict]:
+def service_scenes(client: ServiceClient) -> list[dict]:
     scenes, offset = [], 0
     while True:
-        _, page = _request("GET", f"{url.rstrip('/')}/scenes?limit=500&offset={offset}", token,
-                           None, {}, timeout)
+        _, page = client.request("GET", f"/scenes?limit=500&offset={offset}")
         scenes += page.get("items", [])
         offset += 500
         if offset >= int(page.get("total", 0)):
@@ -197,7 +196,8 @@ def import_results(root: str | Path, url: str, token: str | None,
     """Upload every result of the folder; ``echo`` receives each line as it is decided."""
     root = Path(root).resolve()
     entries = folder_entries(root, default_prompts)
-    scenes = service_scenes(url, token, timeout)
+    client = ServiceClient(url, token, timeout)
+    scenes = service_scenes(client)
     out = ImportOutcome()
 
     def say(line: str) -> None:
@@ -218,14 +218,13 @@ def import_results(root: str | Path, url: str, token: str | None,
             say(f"refused  {label}: {problem}")
             continue
         files = {"mesh": entry.path, **{f"file{i}": p for i, p in enumerate(side, start=1)}}
-        body, ctype, length = _multipart(
+        body, ctype, length = multipart_body(
             {"method": entry.method, "prompts": json.dumps(entry.prompts)}, files)
-        target = f"{url.rstrip('/')}/scenes/{scene_id}/results"
         try:
             with body:
-                code, answer = _request("POST", target, token, body,
-                                        {"Content-Type": ctype, "Content-Length": str(length)},
-                                        timeout)
+                code, answer = client.request(
+                    "POST", f"/scenes/{scene_id}/results", body,
+                    {"Content-Type": ctype, "Content-Length": str(length)})
         except SubmitError as exc:
             if " answered " not in str(exc) or re.search(r" answered (401|403|5\d\d)", str(exc)):
                 raise
@@ -249,7 +248,7 @@ def add_study_parser(sub) -> None:
                                     "on a lasst service.")
     st_sub = st.add_subparsers(dest="study_command", metavar="ACTION")
     imp = st_sub.add_parser("import", help="upload a folder of results (DIR/<method>/<scene>.<ext>)",
-                            description=__doc__.split("\n\n", 1)[1].split("Standard library")[0])
+                            description=__doc__.split("\n\n", 1)[1].split("Through ``lasst.remote")[0])
     imp.add_argument("folder", metavar="DIR")
     imp.add_argument("--server", required=True, metavar="URL", help="the service's base URL")
     imp.add_argument("--token", default=None, help="API token (default: $LASST_API_TOKEN)")

@@ -106,3 +106,15 @@ def served(results_env):
     yield f"http://127.0.0.1:{port}"
     server.should_exit = True
     thread.join(timeout=30)
+
+
+@pytest.fixture
+def fresh(results_env):
+    """Tables of scenes, results, jobs and studies emptied first: a test that counts what the
+    service holds sees only its own rows."""
+    engine = create_engine(results_env["url"])
+    with engine.begin() as c:
+        c.execute(text("TRUNCATE study_choices, study_trials, study_groups, study_participants, "
+                       "study_pairs, study_assets, study_comparisons, studies, experiment_jobs, "
+                       "experiments, method_results, job_losses, jobs, scenes CASCADE"))
+    engine.dispose()

@@ -91,7 +91,7 @@ def _trial_truth(url: str, token: str) -> tuple[bool, bool, str, str]:
 
 @pytest.mark.slow  # 3 participants x 8 pages of a 67k-vertex room: ~8 min on 2 busy cores;
 # its parts run by default in test_participant_assets, test_method_study_form, test_ranking
-def test_four_methods_in_chromium(client, served, scans, written, results_env):
+def test_four_methods_in_chromium(fresh, client, served, scans, written, results_env):
     _need_browser()
     import json
 

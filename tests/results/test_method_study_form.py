@@ -14,7 +14,8 @@ def _csrf(html: str) -> str:
     return re.search(r'name="csrf_token" value="([^"]+)"', html).group(1)
 
 
-def test_the_form_lists_methods_and_counts_pairs(client, served, scans, written, results_env):
+def test_the_form_lists_methods_and_counts_pairs(fresh, client, served, scans, written,
+                                                 results_env):
     _world(client, scans, written, results_env)
     c = httpx.Client(base_url=served, timeout=120)
     login = c.get("/app/login")

@@ -10,7 +10,7 @@ import uuid
 from results_fixtures import SCANNET, SCANNET_LABELS, upload_form
 
 
-def test_every_method_of_a_room_is_sent_alike(client, scans, written, results_env):
+def test_every_method_of_a_room_is_sent_alike(fresh, client, scans, written, results_env):
     from lasst.scene import load_scene, write_obj
     from lasst.scene.export import parse_glb
     from server.core.db import get_sessionmaker, utcnow

@@ -27,7 +27,7 @@ def _stored_dirs(results_env) -> list:
 
 
 @pytest.fixture
-def scene_id(client, scans):
+def scene_id(fresh, client, scans):
     mesh, labels = scans / SCANNET, scans / SCANNET_LABELS
     r = client.post("/scenes", data={"dataset": "scannet", "name": "scene0470_00"},
                     files=[("mesh", (mesh.name, mesh.read_bytes())),

@@ -37,7 +37,8 @@ def _folder(scans, tmp_path, scene_keys: dict[str, str]):
     return root
 
 
-def test_a_folder_of_twelve_results_imports_once(client, served, scans, tmp_path, capsys):
+def test_a_folder_of_twelve_results_imports_once(fresh, client, served, scans, tmp_path,
+                                                  capsys):
     from lasst.cli import main
 
     ids = {}

@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import time
 
-import pytest
 
 from results_fixtures import (OTHER_ROOM, SCANNET, SCANNET_LABELS, TOKEN, cluster, displaced,
                               write_obj_mtl_jpg, write_ply, write_textured_glb)

@@ -7,7 +7,7 @@ is given with every label 0) on every labelled scan it is given: ScanNet folders
 in `../shared/scans` beside the repository. Floor, wall and ceiling IoU, precision and recall
 (NYU40 2, 1, 22), CPU seconds, one row each and the mean of the real scans; then the same
 figures keeping only vertices of confidence 0.5 and above and 0.75 and above (`--min-confidence`
-trading recall for precision), and the synthetic scan variants (`lasst.synthetic_scans`).
+trading recall for precision), and the synthetic scan variants (`lasst.testing.synthetic_scans`).
 
     python benchmarks/bench_labels.py --json benchmarks/results/labels-cpu-xeon.json
     python benchmarks/bench_labels.py ../shared/scans/scene0470_00 ../shared/scans/scene0000_00
@@ -32,7 +32,7 @@ from lasst.labeling import label_scene
 from lasst.labeling.scores import STRUCTURE_CLASSES, class_scores, is_labelled_scan, labelled_scan, \
     scannet_mesh
 from lasst.scene import Scene, load_scene
-from lasst.synthetic_scans import make_scan_room
+from lasst.testing.synthetic_scans import make_scan_room
 
 REPO = Path(__file__).resolve().parents[1]
 SCANS = REPO.parent / "shared" / "scans"

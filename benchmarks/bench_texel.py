@@ -1,6 +1,6 @@
 """Texel-space styling (color_space=texture) against vertex styling: seconds per iteration and
 peak memory of one category's optimisation, each mode in its own process, on the textured room
-of lasst.synthetic_textures (2048² atlas over 1 m faces), its floor.
+of lasst.testing.synthetic_textures (2048² atlas over 1 m faces), its floor.
 
     python benchmarks/bench_texel.py --iterations 5 --json out.json
 
@@ -35,7 +35,7 @@ def _child(clip_dir: str, mode: str, budget: int, iterations: int) -> None:
     from lasst.scene.container import SurfaceTexture
     from lasst.session import RunSession, configure_threads
     from lasst.settings import StylizeSettings
-    from lasst.synthetic_textures import detailed_scan_room
+    from lasst.testing.synthetic_textures import detailed_scan_room
     from lasst.texel_style import TexelCategoryRun
     import dataclasses
     import torch

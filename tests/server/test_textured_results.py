@@ -32,7 +32,7 @@ def _status_kb(pid: int, field: str) -> int:
 
 @pytest.mark.slow
 def test_a_4096_atlas_uploads_with_the_default_budget(service, tmp_path):
-    from lasst.synthetic_scans import make_scan_room, write_scan_glb
+    from lasst.testing.synthetic_scans import make_scan_room, write_scan_glb
 
     room = make_scan_room(seed=3, step=1.0)
     image = np.random.default_rng(1).integers(0, 256, (4096, 4096, 3), dtype=np.uint8)
@@ -51,8 +51,8 @@ def test_a_4096_atlas_uploads_with_the_default_budget(service, tmp_path):
 def test_a_textured_job_serves_its_styled_texture(service, tmp_path):
     from PIL import Image
 
-    from lasst.synthetic_scans import write_scan_glb
-    from lasst.synthetic_textures import detailed_scan_room
+    from lasst.testing.synthetic_scans import write_scan_glb
+    from lasst.testing.synthetic_textures import detailed_scan_room
 
     room = detailed_scan_room(seed=6, scale=2)
     glb = write_scan_glb(room, tmp_path / "scan.glb")
@@ -86,7 +86,7 @@ def test_a_textured_job_serves_its_styled_texture(service, tmp_path):
 
 
 def test_a_scan_without_uvs_has_no_styled_texture(service, tmp_path):
-    from lasst.synthetic_scans import make_scan_room, write_scan_ply
+    from lasst.testing.synthetic_scans import make_scan_room, write_scan_ply
 
     room = make_scan_room(seed=7, step=1.0)
     ply = write_scan_ply(room, tmp_path / "plain.ply", textured=False)

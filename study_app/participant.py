@@ -271,10 +271,15 @@ def trial_page(study_id: StudyIdPath, request: Request, session: SessionDep) -> 
     view = participation.trial_view(session, study, st.trial)
     pair = participation.trial_pair(session, st.trial)
     base = f"/study/{study.id}"
+    if study.methods:   # results made elsewhere: whole meshes, every one in one structure
+        rooms = {"meshes": {k: f"{base}/asset/{view[k]}.glb" for k in ("original", "left",
+                                                                      "right")}}
+    else:
+        rooms = {"room": f"{base}/room/{trial_assets.room_name(participant, pair.asset_original)}"
+                         ".glb",
+                 "colors": {k: f"{base}/colors/{view[k]}.bin" for k in ("left", "right")}}
     config = trial_config(
-        room=f"{base}/room/{trial_assets.room_name(participant, pair.asset_original)}.glb",
-        colors={k: f"{base}/colors/{view[k]}.bin" for k in ("left", "right")},
-        trial=st.trial.token, position=st.position, count=st.group_trials,
+        **rooms, trial=st.trial.token, position=st.position, count=st.group_trials,
         shownMs=participation.shown_ms(st.trial), choiceUrl=f"{base}/choice",
         nextUrl=f"{base}/trial", noWebglUrl=f"{base}/no-webgl")
     return _page(request, "trial.html", study, participant=participant, group=st.group,

@@ -1,7 +1,7 @@
 """method_results: results of a scene made by other code (``POST /scenes/{id}/results``)
 
-Revision ID: 0011_method_results
-Revises: 0010_job_phase_losses
+Revision ID: 0012_method_results
+Revises: 0011_study_validity
 Create Date: 2026-12-24
 """
 from __future__ import annotations
@@ -11,8 +11,8 @@ from alembic import op
 
 from server.core.db import UTCDateTime
 
-revision = "0011_method_results"
-down_revision = "0010_job_phase_losses"
+revision = "0012_method_results"
+down_revision = "0011_study_validity"
 branch_labels = None
 depends_on = None
 

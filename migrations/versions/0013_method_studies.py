@@ -1,8 +1,8 @@
 """Studies over methods: a study's methods, assets and pair sides that are results made
 elsewhere (``method_results``)
 
-Revision ID: 0012_method_studies
-Revises: 0011_method_results
+Revision ID: 0013_method_studies
+Revises: 0012_method_results
 Create Date: 2026-12-24
 """
 from __future__ import annotations
@@ -10,8 +10,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0012_method_studies"
-down_revision = "0011_method_results"
+revision = "0013_method_studies"
+down_revision = "0012_method_results"
 branch_labels = None
 depends_on = None
 

@@ -40,7 +40,7 @@ def asset_file(session: Session, study: Study, token: str, storage: Storage) -> 
     asset = session.get(Asset, token)
     if asset is None or asset.study_id != study.id:
         raise NotFound("no such asset")
-    if study.methods:
+    if study.methods and asset.scene_id is None:
         return _method_study_file(session, study, asset, storage)
     out = storage.viewer_mesh_key(token)
     if storage.exists(out):
@@ -79,14 +79,14 @@ def _method_study_file(session: Session, study: Study, asset: Asset, storage: St
     from server.results.participant import room_files
 
     pair = session.scalar(select(Pair).where(Pair.study_id == study.id, (
-        (Pair.asset_a == asset.token) | (Pair.asset_b == asset.token)
-        | (Pair.asset_original == asset.token))).limit(1))
+        (Pair.asset_a == asset.token) | (Pair.asset_b == asset.token))).limit(1))
     if pair is None:
         raise NotFound("no such asset")
+    # The candidates of one room; its original is one file whatever the pair, as in any study.
     tokens = set()
-    for a, b, o in session.execute(select(Pair.asset_a, Pair.asset_b, Pair.asset_original).where(
+    for a, b in session.execute(select(Pair.asset_a, Pair.asset_b).where(
             Pair.study_id == study.id, Pair.scene_id == pair.scene_id)).all():
-        tokens |= {a, b, o}
+        tokens |= {a, b}
     room = [session.get(Asset, t) for t in sorted(tokens)]
     keys = room_files(session, storage, pair.scene_id, [_source(a) for a in room],
                       f"study_cache/{study.id}")

@@ -134,14 +134,19 @@ def _practice_choice(session: Session, study: Study, storage: Storage) -> tuple[
         data = colors_bytes(session, study, token, storage)
         return read_color_payload(data, len(data) // 3)
 
+    # A result made elsewhere has its own geometry, no colours on the room's: not a practice.
+    made_elsewhere = set(session.scalars(select(Asset.token).where(
+        Asset.study_id == study.id, Asset.result_id.is_not(None))).all())
     best = None
-    for pair in pairs[:PRACTICE_CANDIDATES]:
+    for pair in [p for p in pairs if {p.asset_a, p.asset_b} - made_elsewhere][:PRACTICE_CANDIDATES]:
         original = colours(pair.asset_original)
-        for token in (pair.asset_a, pair.asset_b):
+        for token in {pair.asset_a, pair.asset_b} - made_elsewhere:
             edited = colours(token)
             change = float(np.abs(edited - original).mean() * 255.0)
             if best is None or change > best[0]:
                 best = (change, pair, original, edited)
+    if best is None:
+        return None
     change, pair, original, edited = best
     if 0 < change < VISIBLE_CHANGE:  # strengthen the same edit until it is plain
         edited = np.clip(original + (edited - original) * (VISIBLE_CHANGE / change), 0.0, 1.0)

@@ -112,6 +112,7 @@ def test_four_methods_in_chromium(fresh, client, served, scans, written, results
     sid = r.json()["id"]
 
     made: Counter = Counter()
+    originals: set[str] = set()
     assets: list[tuple[str, bytes, dict]] = []
     errors: list[str] = []
     timings = []
@@ -146,7 +147,9 @@ def test_four_methods_in_chromium(fresh, client, served, scans, written, results
                     print(f"participant {person} trial {i + 1}: ready in {timings[-1]:.1f} s",
                           flush=True)
                     read_pending()
-                    token = json.loads(page.locator("#trial-config").text_content())["trial"]
+                    cfg = json.loads(page.locator("#trial-config").text_content())
+                    token = cfg["trial"]
+                    originals.add(cfg["meshes"]["original"])
                     catch, a_left, ma, mb = _trial_truth(results_env["url"], token)
                     if catch:
                         side = "left" if a_left else "right"      # the edited room
@@ -177,7 +180,9 @@ def test_four_methods_in_chromium(fresh, client, served, scans, written, results
     assert client.get(f"/studies/{sid}/ranking.png").content[:4] == b"\x89PNG"
 
     # What the browser received of every method: one length, one set of headers, one JSON.
-    assert len(assets) >= PARTICIPANTS * 7 * 3
+    # (The original is one file for every trial of the room, whatever the methods compared.)
+    assets = [a for a in assets if not any(a[0].endswith(o) for o in originals)]
+    assert len(assets) >= PARTICIPANTS * 7 * 2
     assert len({len(body) for _, body, _ in assets}) == 1, Counter(len(b) for _, b, _ in assets)
     skip = {"date"}
     assert len({tuple(sorted((k, v) for k, v in h.items() if k not in skip))
@@ -185,7 +190,7 @@ def test_four_methods_in_chromium(fresh, client, served, scans, written, results
     chunks = {b[20:20 + int.from_bytes(b[12:16], "little")] for _, b, _ in assets}
     assert len(chunks) == 1
     assert parse_glb(assets[0][1])[0]["images"]
-    # Different looks: the original, lasst's job and the three uploads (5 distinct bodies).
-    assert len({body for _, body, _ in assets}) == 5
+    # Different looks: lasst's job and the three uploads (4 distinct bodies).
+    assert len({body for _, body, _ in assets}) == 4
     print(f"trial ready after {sorted(timings)[len(timings) // 2]:.1f} s (median), "
           f"{max(timings):.1f} s at most; {len(assets[0][1]) / 1e6:.1f} MB per mesh")

@@ -17,7 +17,7 @@ from lasst.scene.export import parse_glb
 def _three_methods():
     import xatlas
 
-    from lasst.synthetic import make_room
+    from lasst.testing.synthetic import make_room
 
     room = make_room(seed=5, target_vertices=1500)
     v, f, c = room.vertices, room.faces, room.colors

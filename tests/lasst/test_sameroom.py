@@ -11,7 +11,7 @@ from lasst.scene.sameroom import TOLERANCE, Surface, match_room
 
 @pytest.fixture(scope="module")
 def room():
-    from lasst.synthetic import make_room
+    from lasst.testing.synthetic import make_room
 
     r = make_room(seed=2, target_vertices=3000)
     return r.vertices, r.faces

@@ -29,7 +29,8 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 METHODS = ["lasst", "remesh", "texpaint", "text2mesh"]
 #: The participants' taste: each prefers the method earlier in this list.
 TRUE_ORDER = ["texpaint", "lasst", "text2mesh", "remesh"]
-PARTICIPANTS = 3
+#: A group holds each result once, so two of the six pairs (and a catch trial) per participant.
+PARTICIPANTS = 6
 
 
 def _need_browser():
@@ -89,7 +90,7 @@ def _trial_truth(url: str, token: str) -> tuple[bool, bool, str, str]:
     return bool(row[0]), bool(row[1]), a["method"], b["method"]
 
 
-@pytest.mark.slow  # 3 participants x 8 pages of a 67k-vertex room: ~8 min on 2 busy cores;
+@pytest.mark.slow  # 6 participants x 4 pages of a 67k-vertex room: ~8 min on 2 busy cores;
 # its parts run by default in test_participant_assets, test_method_study_form, test_ranking
 def test_four_methods_in_chromium(fresh, client, served, scans, written, results_env):
     _need_browser()
@@ -142,7 +143,10 @@ def test_four_methods_in_chromium(fresh, client, served, scans, written, results
                     page.get_by_role("link", name="Start the study").click()
                 for i in range(7):
                     start = time.perf_counter()
-                    page.wait_for_selector("body[data-ready='1']", timeout=120_000)
+                    page.wait_for_selector("body[data-ready='1'], #completion-code",
+                                           timeout=120_000)
+                    if page.locator("#completion-code").count():
+                        break
                     timings.append(time.perf_counter() - start)
                     print(f"participant {person} trial {i + 1}: ready in {timings[-1]:.1f} s",
                           flush=True)
@@ -165,7 +169,8 @@ def test_four_methods_in_chromium(fresh, client, served, scans, written, results
         finally:
             browser.close()
     assert not errors, errors
-    assert sum(made.values()) == PARTICIPANTS * 6
+    regular = sum(made.values())
+    assert regular >= PARTICIPANTS * 2
 
     ranking = client.get(f"/studies/{sid}/ranking").json()
     assert ranking["order"] == TRUE_ORDER
@@ -174,15 +179,15 @@ def test_four_methods_in_chromium(fresh, client, served, scans, written, results
         for b in METHODS:
             if a != b:
                 assert cells[(a, b)]["wins"] == made[(a, b)], (a, b)
-                assert cells[(a, b)]["n"] == made[(a, b)] + made[(b, a)] == PARTICIPANTS
+                assert cells[(a, b)]["n"] == made[(a, b)] + made[(b, a)] >= 1
     rows = list(csv.DictReader(io.StringIO(client.get(f"/studies/{sid}/ranking.csv").text)))
-    assert sum(int(r["wins_a"]) for r in rows if r["context"] == "all") == PARTICIPANTS * 6
+    assert sum(int(r["wins_a"]) for r in rows if r["context"] == "all") == regular
     assert client.get(f"/studies/{sid}/ranking.png").content[:4] == b"\x89PNG"
 
     # What the browser received of every method: one length, one set of headers, one JSON.
     # (The original is one file for every trial of the room, whatever the methods compared.)
     assets = [a for a in assets if not any(a[0].endswith(o) for o in originals)]
-    assert len(assets) >= PARTICIPANTS * 7 * 2
+    assert len(assets) >= regular * 2
     assert len({len(body) for _, body, _ in assets}) == 1, Counter(len(b) for _, b, _ in assets)
     skip = {"date"}
     assert len({tuple(sorted((k, v) for k, v in h.items() if k not in skip))

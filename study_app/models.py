@@ -1,7 +1,8 @@
 """Tables of the user-study toolbox, on the service's ``server.core.db.Base``.
 
 Created only by the Alembic revisions ``migrations/versions/0002_study_app.py`` and
-``0004_study_crowd.py`` (and ``0008_participant_practice.py``, ``0011_study_validity.py``). Participants
+``0004_study_crowd.py`` (and ``0008_participant_practice.py``, ``0011_study_validity.py``,
+``0013_method_studies.py``). Participants
 never see a database id: trials and meshes are addressed by random tokens (``Trial.token``,
 ``Asset.token``), so a URL says nothing about the setting behind it.
 """

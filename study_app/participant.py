@@ -437,7 +437,7 @@ def room(study_id: StudyIdPath, name: str, request: Request, session: SessionDep
                                              practice.pair if practice else None)
     if source is None:
         raise NotFound("no such room")
-    key = assets.asset_file(session, study, source, settings.storage)
+    key = assets.asset_file(session, study, source, settings.storage, light=True)
     with settings.storage.open(key) as raw:
         body = raw.read()
     headers = {**_PAYLOAD_HEADERS, "Vary": "Accept-Encoding"}

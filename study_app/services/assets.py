@@ -25,7 +25,8 @@ def asset_token(session: Session, study: Study, *, job_id: str | None = None,
     return a.token
 
 
-def asset_file(session: Session, study: Study, token: str, storage: Storage) -> str | bytes:
+def asset_file(session: Session, study: Study, token: str, storage: Storage,
+               light: bool = False) -> str | bytes:
     """The storage key of the gzip-compressed GLB of one asset token, built on first use and
     cached in the storage (``study_cache/``), so every server sees the same cache.
 
@@ -40,7 +41,9 @@ def asset_file(session: Session, study: Study, token: str, storage: Storage) -> 
     asset = session.get(Asset, token)
     if asset is None or asset.study_id != study.id:
         raise NotFound("no such asset")
-    if study.methods and asset.scene_id is None:
+    # A study over methods sends whole meshes, each in its room's one structure (an original
+    # shown as a catch trial's candidate too); ``light``: the room under colour payloads.
+    if study.methods and not light:
         return _method_study_file(session, study, asset, storage)
     out = storage.viewer_mesh_key(token)
     if storage.exists(out):
@@ -79,14 +82,14 @@ def _method_study_file(session: Session, study: Study, asset: Asset, storage: St
     from server.results.participant import room_files
 
     pair = session.scalar(select(Pair).where(Pair.study_id == study.id, (
-        (Pair.asset_a == asset.token) | (Pair.asset_b == asset.token))).limit(1))
+        (Pair.asset_a == asset.token) | (Pair.asset_b == asset.token)
+        | (Pair.asset_original == asset.token))).limit(1))
     if pair is None:
         raise NotFound("no such asset")
-    # The candidates of one room; its original is one file whatever the pair, as in any study.
     tokens = set()
-    for a, b in session.execute(select(Pair.asset_a, Pair.asset_b).where(
+    for a, b, o in session.execute(select(Pair.asset_a, Pair.asset_b, Pair.asset_original).where(
             Pair.study_id == study.id, Pair.scene_id == pair.scene_id)).all():
-        tokens |= {a, b}
+        tokens |= {a, b, o}
     room = [session.get(Asset, t) for t in sorted(tokens)]
     keys = room_files(session, storage, pair.scene_id, [_source(a) for a in room],
                       f"study_cache/{study.id}")

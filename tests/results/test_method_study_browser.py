@@ -185,9 +185,8 @@ def test_four_methods_in_chromium(fresh, client, served, scans, written, results
     assert client.get(f"/studies/{sid}/ranking.png").content[:4] == b"\x89PNG"
 
     # What the browser received of every method: one length, one set of headers, one JSON.
-    # (The original is one file for every trial of the room, whatever the methods compared.)
-    assets = [a for a in assets if not any(a[0].endswith(o) for o in originals)]
-    assert len(assets) >= regular * 2
+    # The original too, in its viewport and as a catch trial's candidate.
+    assert len(assets) >= regular * 3
     assert len({len(body) for _, body, _ in assets}) == 1, Counter(len(b) for _, b, _ in assets)
     skip = {"date"}
     assert len({tuple(sorted((k, v) for k, v in h.items() if k not in skip))
@@ -195,7 +194,7 @@ def test_four_methods_in_chromium(fresh, client, served, scans, written, results
     chunks = {b[20:20 + int.from_bytes(b[12:16], "little")] for _, b, _ in assets}
     assert len(chunks) == 1
     assert parse_glb(assets[0][1])[0]["images"]
-    # Different looks: lasst's job and the three uploads (4 distinct bodies).
-    assert len({body for _, body, _ in assets}) == 4
+    # Different looks: the original, lasst's job and the three uploads (5 distinct bodies).
+    assert len({body for _, body, _ in assets}) == 5
     print(f"trial ready after {sorted(timings)[len(timings) // 2]:.1f} s (median), "
           f"{max(timings):.1f} s at most; {len(assets[0][1]) / 1e6:.1f} MB per mesh")

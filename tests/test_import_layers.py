@@ -34,7 +34,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("library", ("lasst",)),
     ("server core", ("server.core",)),
     ("domains", ("server.health", "server.scenes", "server.jobs", "server.experiments",
-                 "study_app")),
+                 "server.results", "study_app")),
     ("across domains", ("server.deletion",)),
     ("front ends and processes", ("server.webapp", "worker")),
     ("composition root", ("server.app", "server.cli", "server")),
@@ -50,6 +50,10 @@ DOMAIN_EDGES: dict[tuple[str, str], str] = {
     ("study_app", "server.jobs"): "a study compares jobs by the settings they ran with "
                                   "(server.jobs.job_settings)",
     ("server.health", "server.jobs"): "/healthz shows the workers' rows and the broker",
+    ("server.results", "server.scenes"): "an uploaded result arrives as a scene's upload does "
+                                         "(server.scenes.uploads)",
+    ("study_app", "server.results"): "a study over methods shows results made elsewhere "
+                                     "(server.results.methods, server.results.participant)",
 }
 #: Top-level packages in the order they build on each other: ``study_app`` and ``worker`` stand
 #: on ``server`` (its core); an import from ``server`` into one of them goes against that order.

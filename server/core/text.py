@@ -123,6 +123,7 @@ JobIdPath = _id_path("the job id")
 SceneIdPath = _id_path("the scene id")
 ExperimentIdPath = _id_path("the experiment id")
 StudyIdPath = _id_path("the study id")
+ResultIdPath = _id_path("the result id")
 #: An id given as a query filter.
 SceneIdQuery = Annotated[str | None, Query(pattern=ID_PATTERN, max_length=MAX_ID),
                          AfterValidator(lambda v: v if v is None else _id_checker("scene_id")(v))]

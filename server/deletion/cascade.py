@@ -16,19 +16,26 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.core.errors import Conflict
-from server.core.models import Experiment, ExperimentJob, Job, Scene
+from server.core.models import Experiment, ExperimentJob, Job, MethodResult, Scene
 from server.core.storage import Storage
 from server.jobs import lifecycle
 from study_app.models import Asset, Pair, Study
 
 
-def study_holding(session: Session, job_ids: list[str]) -> tuple[str, str] | None:
-    """(id, name) of a study that shows one of the jobs (an asset or a pair of it), or None."""
+def study_holding(session: Session, job_ids: list[str], results: bool = False
+                  ) -> tuple[str, str] | None:
+    """(id, name) of a study that shows one of the jobs (an asset or a pair of it), or None;
+    with ``results``, the ids are of results made elsewhere (``method_results``)."""
     if not job_ids:
         return None
-    shown = (select(Asset.study_id).where(Asset.job_id.in_(job_ids))
-             .union(select(Pair.study_id).where(or_(Pair.job_a_id.in_(job_ids),
-                                                    Pair.job_b_id.in_(job_ids)))))
+    if results:
+        shown = (select(Asset.study_id).where(Asset.result_id.in_(job_ids))
+                 .union(select(Pair.study_id).where(or_(Pair.result_a_id.in_(job_ids),
+                                                        Pair.result_b_id.in_(job_ids)))))
+    else:
+        shown = (select(Asset.study_id).where(Asset.job_id.in_(job_ids))
+                 .union(select(Pair.study_id).where(or_(Pair.job_a_id.in_(job_ids),
+                                                        Pair.job_b_id.in_(job_ids)))))
     row = session.execute(select(Study.id, Study.name).where(Study.id.in_(shown))
                           .order_by(Study.id).limit(1)).first()
     return None if row is None else (str(row[0]), str(row[1]))
@@ -55,6 +62,34 @@ def job_holder_sentence(session: Session, job_id: str) -> str | None:
                 f"delete the experiment, which deletes its jobs")
     study = study_holding(session, [job_id])
     return None if study is None else study_sentence(f"job {job_id!r}", study, "job")
+
+
+def result_holder_sentence(session: Session, result_id: str) -> str | None:
+    """Why a result made by other code cannot be deleted: the study showing it (None: none)."""
+    study = study_holding(session, [result_id], results=True)
+    return None if study is None else study_sentence(f"result {result_id!r}", study, "result")
+
+
+def delete_result(session: Session, storage: Storage, result_id: str) -> bool:
+    """Delete a result made elsewhere, its row and files; 409 naming the study that shows it.
+    A result that does not exist is not an error (returns False): a retried DELETE has the same
+    effect."""
+    if session.get(MethodResult, result_id) is None:
+        return False
+    held = result_holder_sentence(session, result_id)
+    if held is not None:
+        raise Conflict(held)
+    try:
+        session.query(MethodResult).filter(MethodResult.id == result_id).delete(
+            synchronize_session=False)
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict(result_holder_sentence(session, result_id)
+                       or f"result {result_id!r} is used by a study; delete the study first"
+                       ) from None
+    storage.delete(storage.method_result_prefix(result_id))
+    return True
 
 
 def delete_experiment(session: Session, storage: Storage, experiment_id: str) -> list[str]:
@@ -115,9 +150,10 @@ def delete_job(session: Session, storage: Storage, job_id: str) -> bool:
 
 
 def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: bool = False) -> bool:
-    """Delete a scene's row and files; with ``cascade`` its jobs too (each cancelled first).
+    """Delete a scene's row and files; with ``cascade`` its jobs (each cancelled first) and its
+    uploaded results too.
 
-    Without ``cascade`` a scene that jobs use is refused (409). One transaction: when a study
+    Without ``cascade`` a scene that jobs or results use is refused (409). One transaction: when a study
     uses the scene or one of its jobs, nothing is deleted (409). A scene that does not exist is
     not an error (returns False), so a retried DELETE has the same effect.
     """
@@ -126,21 +162,36 @@ def delete_scene(session: Session, storage: Storage, scene_id: str, cascade: boo
     session.execute(update(Scene).where(Scene.id == scene_id)
                     .values(content_hash=Scene.content_hash))
     job_ids = list(session.scalars(select(Job.id).where(Job.scene_id == scene_id)))
-    if job_ids and not cascade:
+    result_ids = list(session.scalars(select(MethodResult.id)
+                                      .where(MethodResult.scene_id == scene_id)))
+    if (job_ids or result_ids) and not cascade:
         session.rollback()
-        raise Conflict(f"scene {scene_id!r} is used by {len(job_ids)} job(s); delete them first "
+        used = " and ".join(part for part in (
+            f"{len(job_ids)} job(s)" if job_ids else "",
+            f"{len(result_ids)} uploaded result(s)" if result_ids else "") if part)
+        raise Conflict(f"scene {scene_id!r} is used by {used}; delete them first "
                        "or send DELETE /scenes/{id}?cascade=true")
+    held = next(filter(None, (result_holder_sentence(session, r) for r in result_ids)), None)
+    if held is not None:
+        session.rollback()
+        raise Conflict(held)
     try:
+        session.query(MethodResult).filter(MethodResult.id.in_(result_ids)).delete(
+            synchronize_session=False)
         lifecycle.discard(session, job_ids)
         existed = session.get(Scene, scene_id) is not None
         session.query(Scene).filter(Scene.id == scene_id).delete(synchronize_session=False)
         session.commit()
     except IntegrityError:
         session.rollback()
-        held = next(filter(None, (job_holder_sentence(session, j) for j in job_ids)), None)
+        held = next(filter(None, [*(job_holder_sentence(session, j) for j in job_ids),
+                                  *(result_holder_sentence(session, r) for r in result_ids)]),
+                    None)
         raise Conflict(held or f"scene {scene_id!r} or one of its jobs is used by a study (its "
                        "pairs show it); delete the study first") from None
     for job_id in job_ids:
         storage.delete_job_files(job_id)
+    for result_id in result_ids:
+        storage.delete(storage.method_result_prefix(result_id))
     storage.delete(storage.scene_prefix(scene_id))
     return existed

@@ -113,7 +113,7 @@ def create_app() -> FastAPI:
     application.include_router(jobs_router, **guarded)
     application.include_router(experiments_router, **guarded)
     application.include_router(results_router, **guarded)
-    application.include_router(method_studies_router)
+    application.include_router(method_studies_router, responses=API_ERRORS)
     application.include_router(deletion_router, **guarded)
     application.include_router(studies_router, responses=API_ERRORS)
     study = mount_study(application)

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Depends, Query, status
 from fastapi.responses import PlainTextResponse, Response
 
 from server.core.deps import SessionDep, require_access
+from server.core.text import StudyIdPath
 from study_app.method_schemas import MethodStudyCreate
 from study_app.services import method_study, studies
 
@@ -32,13 +33,13 @@ def create_method_study(spec: MethodStudyCreate, session: SessionDep,
 
 
 @router.get("/studies/{study_id}/ranking", summary="The methods' matrix and Bradley-Terry ranking")
-def ranking(study_id: str, session: SessionDep, exclusion: bool | None = None) -> dict:
+def ranking(study_id: StudyIdPath, session: SessionDep, exclusion: bool | None = None) -> dict:
     return method_study.ranking_of(session, studies.get_study(session, study_id),
                                    exclusion).to_dict()
 
 
 @router.get("/studies/{study_id}/ranking.csv", response_class=PlainTextResponse)
-def ranking_csv(study_id: str, session: SessionDep, exclusion: bool | None = None,
+def ranking_csv(study_id: StudyIdPath, session: SessionDep, exclusion: bool | None = None,
                 table: Annotated[str, Query(pattern="^(matrix|scores)$")] = "matrix"
                 ) -> PlainTextResponse:
     """`table=matrix`: every ordered pair overall, per scene and per prompt; `table=scores`:
@@ -51,7 +52,7 @@ def ranking_csv(study_id: str, session: SessionDep, exclusion: bool | None = Non
 
 
 @router.get("/studies/{study_id}/ranking.png", response_class=Response)
-def ranking_png(study_id: str, session: SessionDep, exclusion: bool | None = None) -> Response:
+def ranking_png(study_id: StudyIdPath, session: SessionDep, exclusion: bool | None = None) -> Response:
     from study_app.ranking import ranking_png as draw
 
     r = method_study.ranking_of(session, studies.get_study(session, study_id), exclusion)

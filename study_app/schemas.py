@@ -5,7 +5,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-#: What ``_http_url`` takes, declared for the OpenAPI document.
+#: What ``_http_url`` takes, declared for the OpenAPI document (the validator enforces it, in a
+#: sentence a person reads).
 HTTP_URL_PATTERN = r"^[hH][tT][tT][pP][sS]?://"
 
 SettingValue = str | int | float | bool | list[Any]
@@ -66,10 +67,10 @@ class StudyCreate(BaseModel):
                     "session: prolific (PROLIFIC_PID, STUDY_ID, SESSION_ID), mturk (workerId, "
                     "hitId, assignmentId), none (pid)")
     completion_url: str | None = Field(
-        default=None, min_length=1, max_length=2000, pattern=HTTP_URL_PATTERN,
+        default=None, min_length=1, max_length=2000, json_schema_extra={"pattern": HTTP_URL_PATTERN},
         description="Where a finished participant is sent; {code} is replaced by the completion code")
     return_url: str | None = Field(
-        default=None, min_length=1, max_length=2000, pattern=HTTP_URL_PATTERN,
+        default=None, min_length=1, max_length=2000, json_schema_extra={"pattern": HTTP_URL_PATTERN},
         description="Where a participant who does not consent is sent (the platform's return URL)")
     researcher_contact: str | None = Field(
         default=None, min_length=1, max_length=500,
@@ -123,12 +124,12 @@ class StudyUpdate(BaseModel):
     platform: Literal["none", "prolific", "mturk"] | None = None
     completion_code: str | None = Field(default=None, min_length=1, max_length=64)
     completion_url: str | None = Field(
-        default=None, min_length=1, max_length=2000, pattern=HTTP_URL_PATTERN,
+        default=None, min_length=1, max_length=2000, json_schema_extra={"pattern": HTTP_URL_PATTERN},
         description="Where a finished participant is sent; {code} is replaced by the "
                     "completion code; null removes it (only before the first participant "
                     "starts)")
     return_url: str | None = Field(default=None, min_length=1, max_length=2000,
-                                   pattern=HTTP_URL_PATTERN)
+                                   json_schema_extra={"pattern": HTTP_URL_PATTERN})
 
     @field_validator("completion_url", "return_url")
     @classmethod

@@ -72,10 +72,23 @@ _METHODS = ("GET", "POST", "PUT", "PATCH", "DELETE")
 
 
 def allowed_methods(request: Request) -> list[str]:
-    """Every method some route of the answering application takes at this path (Starlette's
-    own 405 names only the first matching route's)."""
+    """The methods the answering application documents for this path (Starlette's own 405 names
+    only the first matching route's): from its OpenAPI document, a literal path before the
+    parametrised ones it also fits (``/studies/methods``, not ``/studies/{study_id}``); else from
+    its routes."""
+    import re
+
     from starlette.routing import Match, Mount
 
+    root, path = request.scope.get("root_path", ""), request.scope["path"]
+    if root and path.startswith(root):
+        path = path[len(root):]
+    documented = request.app.openapi().get("paths", {}) if request.app.openapi_url else {}
+    fits = [(template, item) for template, item in documented.items()
+            if re.fullmatch(re.sub(r"\\\{[^}]+\\\}", "[^/]+", re.escape(template)), path)]
+    literal = [(t, item) for t, item in fits if "{" not in t]
+    for _, item in literal or fits[:1]:
+        return [m for m in _METHODS if m.lower() in item]
     routes = [r for r in request.app.routes if not isinstance(r, Mount)]
     return [m for m in _METHODS
             if any(r.matches({**request.scope, "method": m})[0] == Match.FULL for r in routes)]

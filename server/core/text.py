@@ -113,7 +113,8 @@ ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]*$"
 
 
 def _id_path(what: str):
-    return Annotated[str, Path(pattern=ID_PATTERN, max_length=MAX_ID,
+    # The pattern is declared for clients; ``check_id`` enforces it with its own sentence.
+    return Annotated[str, Path(max_length=MAX_ID, json_schema_extra={"pattern": ID_PATTERN},
                                description=f"{what}: letters, digits, '-' and '_'"),
                      AfterValidator(_id_checker(what))]
 
@@ -125,5 +126,5 @@ ExperimentIdPath = _id_path("the experiment id")
 StudyIdPath = _id_path("the study id")
 ResultIdPath = _id_path("the result id")
 #: An id given as a query filter.
-SceneIdQuery = Annotated[str | None, Query(pattern=ID_PATTERN, max_length=MAX_ID),
+SceneIdQuery = Annotated[str | None, Query(max_length=MAX_ID, json_schema_extra={"pattern": ID_PATTERN}),
                          AfterValidator(lambda v: v if v is None else _id_checker("scene_id")(v))]

@@ -26,7 +26,8 @@ def test_losses_of_a_finished_two_category_job(any_service, any_worker, scannet_
     assert s.client.get(f"/jobs/{job['id']}/losses").json() == {"categories": []}
     any_worker()
     done = s.wait_status(job["id"], ("succeeded",), timeout=120)
-    assert done["phase"] == "exporting", done
+    # the run's last phase ends with it: a finished job is "done", not "exporting"
+    assert done["phase"] == "done", done
     r = s.client.get(f"/jobs/{job['id']}/losses")
     assert r.status_code == 200, r.text
     assert r.headers["cache-control"] == "no-store"

@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 
 from server.core.migrate import REPO_ROOT, upgrade_database
-from server.jobs import lifecycle, queue
-from server.jobs.workers import worker_name
+from server.jobs import lifecycle
+from server.jobs.workers import purge as purge_queue, worker_name
 
 log = logging.getLogger("lasst.serve")
 
@@ -76,7 +76,7 @@ def worker_main(argv: list[str] | None = None) -> int:
     if args.concurrency < 1:
         raise SystemExit("lasst worker: --concurrency must be at least 1")
     _settings("worker", args.data_dir, args.loglevel)
-    from server.jobs.queue import QUEUE
+    from server.jobs.workers import QUEUE
     from worker.app import celery_app
 
     hostname = args.hostname or f"lasst@{socket.gethostname()}.{os.getpid()}"
@@ -290,7 +290,7 @@ def _serve(args: argparse.Namespace, running: list[WorkerSupervisor]) -> None:
         if settings.resolved_broker_url.startswith("sqla+"):
             # Messages of a previous run are re-sent by the startup recovery from the jobs table.
             try:
-                queue.purge()
+                purge_queue()
             except Exception as exc:  # noqa: BLE001
                 log.warning("could not purge the embedded broker: %s", exc)
         env = dict(os.environ)

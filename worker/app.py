@@ -1,11 +1,11 @@
-"""The Celery application that runs jobs: the queue's contract (``server.jobs.queue``) plus the
+"""The Celery application that runs jobs: the queue's contract (``server.jobs.workers``) plus the
 task module ``worker.tasks``.
 
 Start a worker with ``lasst worker`` or ``celery -A worker.app worker --pool=solo --concurrency=1``.
 """
 from __future__ import annotations
 
-from server.jobs.queue import make_celery
+from server.jobs.workers import make_celery
 
 celery_app = make_celery(include=("worker.tasks",))
 # What a library prints (not our log lines) is logged at INFO: it is not a warning.

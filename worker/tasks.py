@@ -13,9 +13,8 @@ from celery.signals import (after_setup_logger, worker_process_init, worker_proc
 
 from server.core.settings import get_settings
 from server.deletion import retention
-from server.jobs.queue import TASK_NAME
 from server.jobs.run import execute_job, reap_once
-from server.jobs.workers import start_preload, stop_reporter
+from server.jobs.workers import TASK_NAME, start_preload, stop_reporter
 from worker.app import celery_app
 
 log = logging.getLogger("lasst.worker")

@@ -22,13 +22,13 @@ from lasst.settings import StylizeSettings
 from server.core.db import utcnow
 from server.core.errors import Conflict, Invalid
 from server.core.models import JOB_STATUSES, TERMINAL_STATUSES, Experiment, ExperimentJob, Job
-from server.core.prompt_tokens import check_prompts_fit
 from server.core.rows import by_idempotency_key, check_offset, commit_or_existing
 from server.core.settings import Settings
 from server.core.storage import Storage
 from server.experiments.cells import Cell, cells, get_experiment, scene_refs
 from server.experiments.schemas import ExperimentCreate
 from server.jobs import lifecycle
+from server.jobs.job_settings import check_prompts_fit
 
 __all__ = ["cancel_experiment", "create_experiment", "experiment_view",
            "get_experiment", "list_experiments"]

@@ -20,7 +20,6 @@ from sqlalchemy.pool import NullPool
 from server.core.assets import missing_npm_files
 from server.core.settings import Settings
 from server.health.schemas import Health, HealthCheck, WorkerModel
-from server.jobs import queue
 from server.jobs import workers as worker_registry
 
 #: How long the whole check may take (seconds); each probe gets this much.
@@ -133,7 +132,7 @@ async def health(settings: Settings, details: bool) -> Health:
     late = HealthCheck(ok=False, detail=f"no answer within {DEADLINE_S:g} s")
     db, broker, storage, (model, workers) = await asyncio.gather(
         _within_deadline(lambda: _check(lambda: _database(settings)), late),
-        _within_deadline(lambda: _check(lambda: queue.check_broker(DEADLINE_S)), late),
+        _within_deadline(lambda: _check(lambda: worker_registry.check_broker(DEADLINE_S)), late),
         _within_deadline(lambda: _check(lambda: _storage(settings)), late),
         _within_deadline(lambda: _workers(settings), (late, [])),
     )

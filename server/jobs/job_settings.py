@@ -1,15 +1,30 @@
-"""The settings a job runs with: lasst's ``StylizeSettings``, less what the server chooses.
+"""The settings a job runs with: lasst's ``StylizeSettings``, less what the server chooses, and
+the length of its prompts.
 
 The API's choices and defaults come from ``lasst.settings`` (one place): a field a request leaves
 out means lasst's default, and the stored job records every value it runs with.
+
+Prompt lengths in the API process: a prompt CLIP would cut is refused (422) before a job exists.
+The configured model's tokenizer (``LASST_CLIP_MODEL``: a local directory, or a hub id in this
+machine's Hugging Face cache; never fetched from the network, so a request never waits on the
+hub) counts exactly. Where it cannot be loaded (the model is not on the API's machine, as in a
+deployment whose workers hold the models), ``lasst.prompts.min_clip_tokens`` counts a lower
+bound: what it refuses is too long under any CLIP vocabulary, and what it lets through is counted
+again by the worker's tokenizer before the run (the job then fails with the same sentence). The
+lower bound is retried for the tokenizer every ``TOKENIZER_RETRY_S`` seconds: a worker on this
+machine may download the model meanwhile.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import threading
+import time
 import typing
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
+from lasst.prompts import PromptTooLongError, TokenCounter, check_prompt_tokens, load_token_counter
 from lasst.settings import (MASK_CHOICES, REGULARIZATION_CHOICES, RUN_SETTINGS,
                             SAMPLING_CHOICES, StylizeSettings)
 
@@ -123,3 +138,32 @@ def check_job_memory(job_settings: dict[str, Any], n_vertices: int, n_faces: int
             f"vertices, more than the {limit:,.0f} MiB a job may use here "
             "(LASST_MAX_JOB_MEMORY_MB); lower n_views, n_augs, image_size, view_pool or the "
             "MLP's size")
+
+
+TOKENIZER_RETRY_S = 60.0
+_counters_lock = threading.Lock()
+_counters: dict[str, tuple[float, TokenCounter]] = {}
+
+
+def token_counter(model: str) -> TokenCounter:
+    """The counter for ``model``, loaded once (the lower bound: again after
+    ``TOKENIZER_RETRY_S``)."""
+    with _counters_lock:
+        cached = _counters.get(model)
+        if cached is not None and (cached[1].exact
+                                   or time.monotonic() - cached[0] < TOKENIZER_RETRY_S):
+            return cached[1]
+        counter = load_token_counter(model)
+        _counters[model] = (time.monotonic(), counter)
+        return counter
+
+
+def check_prompts_fit(prompts: Sequence[tuple[str, str]], job_settings: Mapping[str, Any] | Any,
+                      model: str, where: str = "") -> None:
+    """Raise `Invalid` (422) when a text of the run (prompts in the template, joined for
+    ``mask=none``, forbidden prompts) is over CLIP's token limit; ``where`` prefixes the sentence
+    (e.g. which run of an experiment)."""
+    try:
+        check_prompt_tokens(list(prompts), job_settings, token_counter(model))
+    except PromptTooLongError as exc:
+        raise Invalid(f"{where}{exc}") from None

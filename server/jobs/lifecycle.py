@@ -32,7 +32,7 @@ from server.core.rows import get_job
 from server.core.schemas import JobStored
 from server.core.settings import Settings
 from server.core.storage import Storage
-from server.jobs import queue
+from server.jobs import workers
 
 log = logging.getLogger("lasst.server")
 
@@ -53,7 +53,7 @@ def send(job_ids: Iterable[str]) -> list[str]:
     sent = []
     for job_id in job_ids:
         try:
-            queue.send_job(job_id)
+            workers.send_job(job_id)
             sent.append(job_id)
         except Exception as exc:  # noqa: BLE001 - any broker failure means "not sent"
             log.error("could not enqueue job %s: %s", job_id, exc)
@@ -299,6 +299,39 @@ def adopt(session: Session, storage: Storage, claim: Claim) -> bool | None:
                    total_s=None, progress=progress)
 
 
+def start(session: Session, settings: Settings, storage: Storage, job_id: str, worker: str
+          ) -> tuple[Claim | None, bool | None]:
+    """A run's first step, one call: claim the job, remove what an earlier, killed attempt left
+    (``results/.<id>.tmp-*``, a partial ``results/<id>``) or adopt the complete result it wrote
+    but could not record. Returns (the claim, None: run it), (the claim, what adopting recorded:
+    nothing to run) or (None, None) when the job is not ours to run."""
+    taken = claim(session, settings, job_id, worker)
+    if taken is None:
+        return None, None
+    storage.remove_partial_results(taken.job.id)
+    adopted = adopt(session, storage, taken)
+    if adopted is None:
+        storage.delete(storage.result_ref(taken.job.id))
+    return taken, adopted
+
+
+def finish(session: Session, claim: Claim, status: str, *, error: str = "",
+           progress: dict[str, Any] | None = None, report: RunReport | None = None,
+           result_dir: str | None = None, total_s: float | None = None) -> bool:
+    """A run's last step, one call: its final status (``succeeded`` with its report and result,
+    ``failed`` with its error, ``cancelled``), written only while this attempt owns the job."""
+    if status == "succeeded":
+        if report is None or result_dir is None:
+            raise ValueError("a job that succeeded needs its report and its result directory")
+        return succeed(session, claim, report, result_dir=result_dir, total_s=total_s,
+                       progress=progress)
+    if status == "failed":
+        return fail(session, claim, error, progress)
+    if status == "cancelled":
+        return cancelled(session, claim, progress)
+    raise ValueError(f"a run ends succeeded, failed or cancelled, not {status!r}")
+
+
 def fail(session: Session, claim: Claim, error: str,
          progress: dict[str, Any] | None = None) -> bool:
     return _finish(session, claim, "failed", error=error, progress=progress)
@@ -310,7 +343,7 @@ def cancelled(session: Session, claim: Claim, progress: dict[str, Any] | None = 
 
 # --- recovery: queued jobs whose message the broker lost --------------------------------------
 def resend_stranded(session: Session, settings: Settings,
-                    waiting: Callable[[], int | None] = queue.waiting_count) -> list[str]:
+                    waiting: Callable[[], int | None] = workers.waiting_count) -> list[str]:
     """Send again the queued jobs a broker lost (a Redis restarted without persistence).
 
     Only when the broker holds fewer messages than there are queued jobs, and only jobs queued

@@ -6,7 +6,7 @@ A run, step by step:
 1. claim the job with one conditional UPDATE (queued -> running, or a running job whose heartbeat
    stopped -> running under a new attempt number); a message for a job that is finished, cancelled
    or owned by a live worker is dropped;
-2. remove what an earlier, killed attempt left (``results/.<id>.tmp-*``, a partial
+2. in the same call (``lifecycle.start``), remove what an earlier, killed attempt left (``results/.<id>.tmp-*``, a partial
    ``results/<id>``), or adopt a complete result a killed attempt wrote but could not record;
 3. load the scene (from local copies of its stored files) and CLIP, run
    ``lasst.pipeline.run_to_directory`` into the storage's ``output_dir`` for ``results/<id>``
@@ -14,14 +14,14 @@ A run, step by step:
    ``report.json`` last; the run writes the mesh and its exports into a temporary directory and
    renames it), while a monitor thread writes progress and a heartbeat at most every
    ``progress_interval_s`` and watches the cancel flag and the soft limit;
-4. record the final status only if this attempt still owns the job.
+4. record the final status (``lifecycle.finish``) only if this attempt still owns the job.
 """
 from __future__ import annotations
 
 import logging
 import threading
 import time
-from typing import Any, Callable
+from typing import Any
 
 from celery.exceptions import SoftTimeLimitExceeded
 
@@ -112,6 +112,7 @@ class JobMonitor(threading.Thread):
                 self.tick()
             except Exception as exc:  # noqa: BLE001 - a DB hiccup must not kill the job
                 log.warning("job %s: progress write failed: %s", self.job_id, exc)
+        self._write_last_losses()
 
     def tick(self) -> None:
         if time.monotonic() - self.started > self.settings.soft_time_limit_s:
@@ -138,13 +139,12 @@ class JobMonitor(threading.Thread):
         if cancel:
             self.cancel.set()
 
-    def stop(self) -> None:
-        self._halt.set()
-        if self.is_alive():
-            self.join(timeout=10)
+    def _write_last_losses(self) -> None:
+        """The curve's last iterations, written by this thread once halted: ``stop`` waits
+        for it, so they are in before the final status is recorded."""
         if self.lost or self._losses_written == (self.losses.version, self.clock.version):
             return
-        try:  # the curve's last iterations, before the final status is recorded
+        try:
             with self._lock:
                 snapshot = self._losses_if_changed()
             if snapshot is not None:
@@ -153,6 +153,11 @@ class JobMonitor(threading.Thread):
                 self._losses_written = self._pending_versions
         except Exception as exc:  # noqa: BLE001 - the curve is a view; the result stands
             log.warning("job %s: loss curve write failed: %s", self.job_id, exc)
+
+    def stop(self) -> None:
+        self._halt.set()
+        if self.is_alive():
+            self.join(timeout=10)
 
     @property
     def last_progress(self) -> dict[str, Any] | None:
@@ -198,30 +203,25 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
     storage = settings.storage
     worker = worker or worker_name()
     with session_scope() as session:
-        claim = lifecycle.claim(session, settings, job_id, worker)
+        claim, adopted = lifecycle.start(session, settings, storage, job_id, worker)
     if claim is None:
         log.info("job %s: not claimable (finished, cancelled or running elsewhere); skipped", job_id)
         return "skipped"
     job, attempt = claim.job, claim.attempt
     log.info("job %s: attempt %d started on %s", job_id, attempt, worker)
-    started = time.monotonic()
-
-    def record(status: str, transition: Callable[[Any], bool], detail: str = "") -> str:
-        with session_scope() as session:
-            ok = transition(session)
-        return _outcome(job_id, attempt, ok, status, detail, time.monotonic() - started)
-
-    def fail(error: str, progress: dict[str, Any] | None = None) -> str:
-        return record("failed", lambda s: lifecycle.fail(s, claim, error, progress), error)
-
-    storage.remove_partial_results(job.id)
-    result_ref = storage.result_ref(job.id)
-    with session_scope() as session:
-        adopted = lifecycle.adopt(session, storage, claim)
     if adopted is not None:
         # A killed attempt finished writing but died before recording it: that result stands.
         return _outcome(job_id, attempt, adopted, "succeeded")
-    storage.delete(result_ref)
+    started = time.monotonic()
+    result_ref = storage.result_ref(job.id)
+
+    def record(status: str, detail: str = "", **values: Any) -> str:
+        with session_scope() as session:
+            ok = lifecycle.finish(session, claim, status, error=detail, **values)
+        return _outcome(job_id, attempt, ok, status, detail, time.monotonic() - started)
+
+    def fail(error: str, progress: dict[str, Any] | None = None) -> str:
+        return record("failed", error, progress=progress)
 
     monitor = JobMonitor(settings, claim)
     monitor.start()
@@ -261,7 +261,7 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
                 return "skipped"
             if monitor.timed_out:
                 return fail(time_limit, monitor.last_progress)
-            return record("cancelled", lambda s: lifecycle.cancelled(s, claim, monitor.last_progress))
+            return record("cancelled", progress=monitor.last_progress)
         except SoftTimeLimitExceeded:
             return fail(time_limit, monitor.last_progress)
         except ServiceError as exc:
@@ -282,9 +282,8 @@ def _execute_job(job_id: str, worker: str | None = None) -> str:
         if final.get("iterations"):
             final["iteration"] = final["iterations"]
         total_s = round(time.monotonic() - started, 3)
-        return record("succeeded", lambda s: lifecycle.succeed(
-            s, claim, report, result_dir=result_ref, total_s=total_s,
-            progress=final or None))
+        return record("succeeded", report=report, result_dir=result_ref, total_s=total_s,
+                      progress=final or None)
     finally:
         monitor.stop()
 

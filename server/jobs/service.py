@@ -13,7 +13,6 @@ from sqlalchemy.orm import Session
 
 from server.core.errors import Conflict, Gone, Invalid, NotFound, Unavailable, not_found
 from server.core.models import Experiment, ExperimentJob, Job, JobLosses
-from server.core.prompt_tokens import check_prompts_fit
 from server.core.rows import by_idempotency_key, commit_or_existing, get_job, get_scene, page
 from server.core.scene_files import PREDICTED_MISSING
 from server.core.schemas import JobStored, SceneStored
@@ -21,7 +20,7 @@ from server.core.settings import Settings
 from server.core.storage import RESULT_FILES, TEXTURED_RESULT_FILES, Storage
 from server.core.text import MAX_IDEMPOTENCY_KEY, text_problem
 from server.jobs import lifecycle
-from server.jobs.job_settings import check_job_memory, full_settings
+from server.jobs.job_settings import check_job_memory, check_prompts_fit, full_settings
 from server.jobs.schemas import JobCreate
 from server.jobs.workers import live_workers, model_unready
 

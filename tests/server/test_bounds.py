@@ -119,7 +119,7 @@ def _insert_and_send(service, scene_id: str, settings: dict) -> str:
             job_id = row.id
     finally:
         engine.dispose()
-    subprocess.run([sys.executable, "-c", f"from server.jobs.queue import send_job; "
+    subprocess.run([sys.executable, "-c", f"from server.jobs.workers import send_job; "
                     f"send_job({job_id!r})"], env=service.env, check=True, timeout=60)
     return job_id
 

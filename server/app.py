@@ -39,6 +39,7 @@ from server.scenes.routes import router as scenes_router
 from server.webapp.app import mount as mount_webapp
 from study_app.admin import router as studies_router
 from study_app.app import mount as mount_study
+from study_app.job_holders import register as register_study_job_holder
 
 log = logging.getLogger("lasst.server")
 
@@ -89,6 +90,7 @@ def _with_mounted_docs(application: FastAPI, mounted: dict[str, FastAPI]):
 
 
 def create_app() -> FastAPI:
+    register_study_job_holder()  # a delete across domains asks the study what it shows
     application = FastAPI(
         title="lasst job service",
         version="0.1.0",

@@ -48,7 +48,8 @@ DOMAIN_EDGES: dict[tuple[str, str], str] = {
     ("server.experiments", "server.jobs"): "an experiment's cells are jobs, created and "
                                            "cancelled through the job lifecycle",
     ("study_app", "server.jobs"): "a study compares jobs by the settings they ran with "
-                                  "(server.jobs.job_settings)",
+                                  "(server.jobs.job_settings) and holds the jobs it shows "
+                                  "(server.jobs.holders)",
     ("server.health", "server.jobs"): "/healthz shows the workers' rows and the broker",
 }
 #: Top-level packages in the order they build on each other: ``study_app`` and ``worker`` stand
@@ -58,7 +59,10 @@ PACKAGE_FLOORS = {"lasst": 0, "server": 1, "study_app": 2, "worker": 2}
 UPWARD_PACKAGE_ARROWS: dict[tuple[str, str], str] = {
     ("server.app", "study_app"): "the app factory includes /studies and mounts /study",
     ("server.cli", "worker"): "lasst serve starts the embedded worker",
-    ("server.deletion", "study_app"): "a delete must know which study shows a job (its tables)",
+    # The web app is the researcher's front end of every domain, the study's included: its
+    # study pages and the experiment page's "make a study" button call the study's services as
+    # its other pages call the domains inside server/. The arrow goes against the floors only
+    # because the study domain is a top-level package.
     ("server.webapp", "study_app"): "the web app's study pages call the study's services",
 }
 #: Units that are one module, not a prefix: the bare ``server`` package (its ``__init__``).
@@ -226,6 +230,8 @@ def test_server_reaches_up_only_along_declared_arrows():
     assert upward_package_arrows({"server.core.db": "import study_app.models\n"})
     assert upward_package_arrows({"server.cli": "from study_app import admin\n"})
     assert upward_package_arrows({"server.cli": "from worker.app import celery_app\n"}) == []
+    # A delete across domains asks server.jobs.holders, which the composition root fills.
+    assert upward_package_arrows({"server.deletion.cascade": "from study_app.models import Pair\n"})
 
 
 def test_server_core_imports_no_domain():

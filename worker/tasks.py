@@ -15,9 +15,12 @@ from server.core.settings import get_settings
 from server.deletion import retention
 from server.jobs.run import execute_job, reap_once
 from server.jobs.workers import TASK_NAME, start_preload, stop_reporter
+from study_app.job_holders import register as register_study_job_holder
 from worker.app import celery_app
 
 log = logging.getLogger("lasst.worker")
+# The retention sweep deletes jobs: the study tells it which it shows.
+register_study_job_holder()
 
 # A worker's log is read by people: no progress bars of the model's loading (Celery would log
 # each redraw of one as a line); each job's outcome is our own line, not Celery's

@@ -4,14 +4,15 @@ sweep, ``server.deletion.retention``).
 
 A job may be held by experiments (``experiment_jobs``) and by studies (their assets and pairs
 show its result files, which are not copies: deleting them would break the study's pages and its
-export). Deleting an experiment deletes the jobs it created that no other experiment holds; a job
-it reused (it was there before) stays, and a job another experiment also holds passes to that
+export); the study is asked through ``server.jobs.holders``, which the composition root wires.
+Deleting an experiment deletes the jobs it created that no other experiment holds; a job it
+reused (it was there before) stays, and a job another experiment also holds passes to that
 experiment (its cell stops being "reused"), so that whoever is deleted last takes it. A study
 that shows one of those jobs refuses the whole delete (409 naming it); nothing is changed then.
 """
 from __future__ import annotations
 
-from sqlalchemy import func, or_, select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -19,19 +20,7 @@ from server.core.errors import Conflict
 from server.core.models import Experiment, ExperimentJob, Job, Scene
 from server.core.storage import Storage
 from server.jobs import lifecycle
-from study_app.models import Asset, Pair, Study
-
-
-def study_holding(session: Session, job_ids: list[str]) -> tuple[str, str] | None:
-    """(id, name) of a study that shows one of the jobs (an asset or a pair of it), or None."""
-    if not job_ids:
-        return None
-    shown = (select(Asset.study_id).where(Asset.job_id.in_(job_ids))
-             .union(select(Pair.study_id).where(or_(Pair.job_a_id.in_(job_ids),
-                                                    Pair.job_b_id.in_(job_ids)))))
-    row = session.execute(select(Study.id, Study.name).where(Study.id.in_(shown))
-                          .order_by(Study.id).limit(1)).first()
-    return None if row is None else (str(row[0]), str(row[1]))
+from server.jobs.holders import Holder, holding
 
 
 def experiment_holding(session: Session, job_id: str) -> tuple[str, str] | None:
@@ -42,9 +31,9 @@ def experiment_holding(session: Session, job_id: str) -> tuple[str, str] | None:
     return None if row is None else (str(row[0]), str(row[1]))
 
 
-def study_sentence(what: str, study: tuple[str, str], keep: str) -> str:
-    return (f"{what} is shown by study '{study[1]}' ({study[0]}); delete the study first, or "
-            f"keep the {keep}")
+def holder_sentence(what: str, holder: Holder, keep: str) -> str:
+    return (f"{what} is shown by {holder.kind} '{holder.name}' ({holder.id}); delete the "
+            f"{holder.kind} first, or keep the {keep}")
 
 
 def job_holder_sentence(session: Session, job_id: str) -> str | None:
@@ -53,8 +42,8 @@ def job_holder_sentence(session: Session, job_id: str) -> str | None:
     if experiment is not None:
         return (f"job {job_id!r} is a cell of experiment '{experiment[1]}' ({experiment[0]}); "
                 f"delete the experiment, which deletes its jobs")
-    study = study_holding(session, [job_id])
-    return None if study is None else study_sentence(f"job {job_id!r}", study, "job")
+    holder = holding(session, [job_id])
+    return None if holder is None else holder_sentence(f"job {job_id!r}", holder, "job")
 
 
 def delete_experiment(session: Session, storage: Storage, experiment_id: str) -> list[str]:
@@ -73,10 +62,10 @@ def delete_experiment(session: Session, storage: Storage, experiment_id: str) ->
         .group_by(ExperimentJob.job_id)).all())
     doomed = sorted(created - set(held_elsewhere))
     what = f"experiment '{experiment.name}' ({experiment_id})"
-    study = study_holding(session, doomed)
-    if study is not None:
+    holder = holding(session, doomed)
+    if holder is not None:
         session.rollback()
-        raise Conflict(study_sentence(f"a job of {what}", study, "experiment"))
+        raise Conflict(holder_sentence(f"a job of {what}", holder, "experiment"))
     if held_elsewhere:
         session.execute(update(ExperimentJob).where(ExperimentJob.id.in_(held_elsewhere.values()))
                         .values(reused=False))
@@ -87,8 +76,8 @@ def delete_experiment(session: Session, storage: Storage, experiment_id: str) ->
         session.commit()
     except IntegrityError:              # a study took one of the jobs meanwhile
         session.rollback()
-        study = study_holding(session, doomed)
-        raise Conflict(study_sentence(f"a job of {what}", study, "experiment") if study else
+        holder = holding(session, doomed)
+        raise Conflict(holder_sentence(f"a job of {what}", holder, "experiment") if holder else
                        f"{what} cannot be deleted now: another row took one of its jobs") from None
     for job_id in doomed:
         storage.delete_job_files(job_id)

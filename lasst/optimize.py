@@ -14,14 +14,13 @@ import numpy as np
 import torch
 
 from .cancel import checkpoint
-from .clip import bf16_is_fast
 from .losses import forbidden_loss, hsv_loss, rgb_loss, semantic_loss
 from .prompts import PromptError, PromptSpec
 from .render import Cameras, HitFragments, rasterize_hits
 from .report import CategoryReport, KeptView
 from .session import RunSession, seeded
 from .settings import StylizeSettings
-from .vcdn import VCDN, stylized_colors
+from .vcdn import VCDN, mlp_uses_bf16, stylized_colors
 from .views import (CategoryNotVisibleError, ViewSearch, jittered_lasst_cameras,
                     search_lasst_views, text2mesh_cameras)
 
@@ -81,7 +80,10 @@ class CategoryRun:
     """
 
     def __init__(self, session: RunSession, colors: torch.Tensor, target: RunTarget, index: int,
-                 count: int, log: Callable[[str], None] | None = None) -> None:
+                 count: int, log: Callable[[str], None] | None = None,
+                 start_bounds: tuple[float, float] | None = None) -> None:
+        """`start_bounds`: where the view search's bounds start under
+        search_bounds="carry_over" (the previous category's end bounds)."""
         log = log or (lambda msg: None)
         settings, device = session.settings, session.device
         self.session, self.settings, self.device = session, settings, device
@@ -100,9 +102,10 @@ class CategoryRun:
                      if settings.ratio_mode == "alone" else None)
             try:
                 self.search = search_lasst_views(session.ctx, torch.from_numpy(
-                    target.face_is_target), settings, self.rng, look, alone)
+                    target.face_is_target), settings, self.rng, look, alone, start_bounds)
             except CategoryNotVisibleError as exc:
-                raise CategoryNotVisibleError(f"category '{target.name}': {exc}") from None
+                raise CategoryNotVisibleError(f"category '{target.name}': {exc}",
+                                              exc.search) from None
             log(f"{target.name}: {len(self.free)} vertices, {len(self.search.views)} views kept "
                 f"of {self.search.candidates} candidates in {self.search.attempts} attempts, "
                 f"bounds {self.search.bounds[0]:.2f}-{self.search.bounds[1]:.2f}")
@@ -133,11 +136,13 @@ class CategoryRun:
 
         self.pool: HitFragments | None = None
         self._executor: ThreadPoolExecutor | None = None
-        self._pending: Future | None = None
+        self._pending: collections.deque[Future] = collections.deque()
+        self._cast_iterations = 0       # iterations whose views were drawn and sent to a cast
         self.start_rendering()
         self.preprocess_seconds = time.perf_counter() - t0
         self.optimize_seconds = 0.0
         self.losses: dict[str, float] = {}
+        self.forward_colors: torch.Tensor | None = None
 
     # -- set-up a benchmark may replace -------------------------------------------------------
     def build_network(self, generator: torch.Generator) -> VCDN:
@@ -158,7 +163,8 @@ class CategoryRun:
         if self.settings.view_pool:
             self.pool = self._build_pool(self.settings.view_pool)
         elif self.settings.render_ahead:
-            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lasst-raycast")
+            self._executor = ThreadPoolExecutor(max_workers=self.settings.render_threads,
+                                                thread_name_prefix="lasst-raycast")
 
     # -- stages --------------------------------------------------------------------------------
     def draw_cameras(self) -> Cameras:
@@ -178,27 +184,30 @@ class CategoryRun:
         return HitFragments.concat(chunks)
 
     def fragments(self, it: int) -> HitFragments:
-        """Fragments of iteration `it`'s views: from the pool, from the ray cast started during
-        the previous iteration, or cast now."""
+        """Fragments of iteration `it`'s views: from the pool, from a ray cast started during
+        an earlier iteration (up to `render_threads` iterations ahead, views drawn in iteration
+        order), or cast now."""
         if self.pool is not None:
             pick = self.rng.choice(len(self.pool), size=self.settings.n_views, replace=False)
             return self.pool.select(pick).to(self.device, non_blocking=True)
         if self._executor is None:
             return rasterize_hits(self.session.ctx, self.draw_cameras()).to(self.device)
-        if self._pending is None:
-            self._pending = self._executor.submit(rasterize_hits, self.session.ctx,
-                                                  self.draw_cameras())
-        frags = self._pending.result()
-        self._pending = None
-        if it + 1 < self.settings.iterations:
-            self._pending = self._executor.submit(rasterize_hits, self.session.ctx,
-                                                  self.draw_cameras())
+        self._cast_ahead(1)
+        frags = self._pending.popleft().result()
+        self._cast_ahead(self.settings.render_threads)
         return frags.to(self.device)
+
+    def _cast_ahead(self, depth: int) -> None:
+        """Send casts until `depth` are in flight or every iteration's views are drawn."""
+        while len(self._pending) < depth and self._cast_iterations < self.settings.iterations:
+            self._pending.append(self._executor.submit(rasterize_hits, self.session.ctx,
+                                                       self.draw_cameras()))
+            self._cast_iterations += 1
 
     def mlp(self) -> torch.Tensor:
         """All vertex colours (n, 3) with the target's stylised by the network."""
         with self._mlp_precision():
-            residual = self.net.forward_encoded(self.encoded)
+            residual = self.session.kernels.vcdn(self.net, self.encoded)
         return self.colors.index_put((self.free_t,), stylized_colors(self.initial,
                                                                     residual.float()))
 
@@ -244,6 +253,9 @@ class CategoryRun:
         with timer("mlp"):
             full = self.mlp()
         full_in = _leaf(full)
+        # the colours of this forward pass, before its step: what the released code exports
+        # after the last iteration
+        self.forward_colors = full_in.detach()
         with timer("render"):
             images = self.render(full_in, frags)
         images_in = _leaf(images)
@@ -277,8 +289,12 @@ class CategoryRun:
         return self.losses
 
     def final_colors(self) -> torch.Tensor:
-        """The colours after the last optimiser step, with the progressive encoding one step
-        on (its counter at `iterations`), as the released code exports them."""
+        """final_colors="last_forward" (the released export): the colours of the last
+        iteration's forward pass, computed before its optimiser step (T-1 steps taken, the
+        progressive encoding's counter at T-1). "after_last_step": one more forward pass
+        after the loop, the network after its last step, its encoding counter at T."""
+        if self.settings.final_colors == "last_forward" and self.forward_colors is not None:
+            return self.forward_colors
         self.net.set_step(self.settings.iterations, self.settings.iterations)
         with torch.no_grad():
             return self.mlp().detach()
@@ -318,17 +334,11 @@ class CategoryRun:
     def close(self) -> None:
         """Stop the background ray cast (if any)."""
         if self._executor is not None:
-            if self._pending is not None:
-                self._pending.cancel()
+            for pending in self._pending:
+                pending.cancel()
             self._executor.shutdown(wait=True)
             self._executor = None
-            self._pending = None
-
-
-def mlp_uses_bf16(settings: StylizeSettings, device: torch.device) -> bool:
-    if settings.mlp_precision == "float32":
-        return False
-    return settings.mlp_precision == "bfloat16" or bf16_is_fast(device)
+            self._pending.clear()
 
 
 def regularizer(settings: StylizeSettings, styled: torch.Tensor, initial: torch.Tensor,

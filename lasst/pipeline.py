@@ -21,24 +21,29 @@ import numpy as np
 import torch
 
 from .clip import ClipGuide
-from .optimize import CategoryRun, mlp_uses_bf16, run_targets
+from .compiling import pending as compile_pending
+from .optimize import CategoryRun, RunTarget, run_targets
 from .outputs import OUTPUT_FILES, write_outputs, write_textured_outputs
 from .prompts import PromptSpec, resolve_prompts
-from .report import CategoryReport, RunReport
+from .report import CategoryReport, RunReport, SkippedCategory
 from .result import StylizeResult
 from .scene import Scene
 from .scene.export import check_formats, write_result_files
 from .cancel import Cancelled, cancel_checks, checkpoint
 from .session import RunSession, configure_threads, normalize_vertices
 from .settings import StylizeSettings
+from .vcdn import mlp_uses_bf16
+from .views import CategoryNotVisibleError
 
 __all__ = ["stylize", "run_to_directory", "StylizeResult", "CategoryReport", "RunReport",
+           "SkippedCategory", "CategoryNotVisibleError",
            "ProgressEvent", "PHASES", "Cancelled", "PromptSpec", "normalize_vertices"]
 
 
 #: The phases of a run, in order; "searching views" and "optimising" come once per category
-#: ("searching views" only with sampling="lasst"), "baking" only with bake_texture.
-PHASES = ("loading", "searching views", "optimising", "exporting", "baking")
+#: ("searching views" only with sampling="lasst"), "compiling" only when the process has not
+#: compiled this run's kernels yet, "baking" only with bake_texture.
+PHASES = ("loading", "compiling", "searching views", "optimising", "exporting", "baking")
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,10 @@ def stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings: 
 
     `should_cancel` is checked in every phase (`lasst.cancel`: the view search's batches, each
     iteration, the evaluation views), several times a second; when True, `Cancelled` is raised.
+    A category with fewer than `min_views` views is left unstyled and listed in
+    `StylizeResult.skipped` (too_few_views="skip", the released code); the run fails with
+    CategoryNotVisibleError only when every category is skipped, or at the first one under
+    too_few_views="fail".
     """
     with cancel_checks(should_cancel):
         return _stylize(scene, prompts, settings, clip, progress, log)
@@ -102,25 +111,41 @@ def _stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings:
 
     phase("loading", 0, max(1, len(specs)) if settings.mask != "none" else 1)
     checkpoint("loading")
-    session = RunSession(scene, settings, clip)
+    if compile_pending(clip, settings, mlp_uses_bf16(settings, clip.device)):
+        phase("compiling", 0, max(1, len(specs)))
+    session = RunSession(scene, settings, clip, log)
     targets = run_targets(session, specs)
     colors = torch.from_numpy(scene.colors.astype(np.float32)).to(session.device)
     initial = colors
     in_turn = settings.category_mode == "in_turn"
-    reports = []
     texture, run_class = None, CategoryRun
     if settings.color_space == "texture":
         from .texel_style import TexelCategoryRun, check_textured
 
         check_textured(scene)
         texture, run_class = scene.texture.image, TexelCategoryRun
+    reports: list[CategoryReport] = []
+    skipped: list[SkippedCategory] = []
+    # search_bounds="carry_over": each category's search starts where the previous one's ended
+    bounds = (settings.ratio_min, settings.ratio_max)
     for index, target in enumerate(targets):
         # categories run one after the other even when independent: on a CPU torch already
         # uses every core for one (docs/speed.md, "Independent categories")
         if settings.sampling == "lasst":
             phase("searching views", index, len(targets), target.name)
-        run = run_class(session, colors if in_turn else initial, target, index,
-                        len(targets), log)
+        try:
+            run = run_class(session, colors if in_turn else initial, target, index,
+                            len(targets), log, start_bounds=bounds)
+        except CategoryNotVisibleError as exc:
+            if exc.search is not None:
+                bounds = exc.search.end_bounds
+            if settings.too_few_views == "fail" or exc.search is None:
+                raise
+            skipped.append(_skipped(target, exc, settings))
+            log(f"{target.name}: skipped, left unstyled: {exc}")
+            continue
+        if run.search is not None:
+            bounds = run.search.end_bounds
         try:
             phase("optimising", index, len(targets), target.name)
             for it in range(settings.iterations):
@@ -144,11 +169,24 @@ def _stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings:
         finally:
             run.close()
         reports.append(report)
+    if skipped and not reports:
+        raise CategoryNotVisibleError("no category can be styled: " + "; ".join(
+            s.reason for s in skipped))
     return StylizeResult(scene, colors.cpu().numpy().astype(np.float32), reports, settings,
                          clip.model_id, clip.precision, str(session.device),
                          list(scene.warnings),
                          "bfloat16" if mlp_uses_bf16(settings, session.device) else "float32",
-                         texture)
+                         skipped=skipped, texture=texture)
+
+
+def _skipped(target: RunTarget, exc: CategoryNotVisibleError,
+             settings: StylizeSettings) -> SkippedCategory:
+    search = exc.search
+    return SkippedCategory(
+        name=target.name, id=target.id, prompt=target.spec.label, vertices=int(len(target.free)),
+        views_found=len(search.views), min_views=settings.min_views,
+        view_candidates=search.candidates, search_attempts=search.attempts,
+        ratio_bounds=tuple(round(b, 4) for b in search.bounds), reason=str(exc))
 
 
 def _give_default_modes(directory: Path) -> None:

@@ -45,7 +45,7 @@ def test_sqlite_group_and_downgrade(sqlite_env):
     from server.app import app
 
     world, cfg = sqlite_env
-    build_two_comparison_world(world, n_scenes=2, prompt_sets=2)   # 8 pairs
+    build_two_comparison_world(world, n_scenes=4, prompt_sets=2)   # 16 pairs, 8 contexts
     auth = {"Authorization": f"Bearer {TOKEN}"}
     with TestClient(app) as admin:
         sid = make_study(admin, name="s", group_size=6, groups_per_participant=1)["id"]
@@ -59,8 +59,10 @@ def test_sqlite_group_and_downgrade(sqlite_env):
                 for _ in range(6):
                     page = c.get(f"/study/{sid}/trial").text
                     cfg_ = json.loads(re.search(r'id="trial-config">(.*?)</script>', page).group(1))
-                    glb = c.get(cfg_["meshes"]["right"])
+                    glb = c.get(cfg_["room"])
                     assert glb.status_code == 200 and glb.content[:4] == b"glTF"
+                    colours = c.get(cfg_["colors"]["right"])
+                    assert colours.status_code == 200 and len(colours.content) % 3 == 0
                     r = c.post(f"/study/{sid}/choice", json={"trial": cfg_["trial"], "side": "left"})
                     assert r.status_code == 201, r.text
                 assert "completion code" in c.get(f"/study/{sid}/trial").text

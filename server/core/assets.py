@@ -31,7 +31,7 @@ DOC_ASSETS: dict[str, tuple[str, str]] = {
 #: three.js's module build: ``three.module.js`` imports ``three.core.js``.
 THREE_BUILD_FILES = ("three.module.js", "three.core.js")
 #: Where the pages' own scripts are, searched for the ``three/addons/...`` modules they import.
-PAGE_SCRIPT_DIRS = ("static", "server/webapp/static", "study_app/templates", "server/webapp/templates")
+PAGE_SCRIPT_DIRS = ("static", "study_app/templates", "server/webapp/templates")
 
 _ADDON_IMPORT = re.compile(r"three/addons/([A-Za-z0-9_./-]+\.js)")
 _RELATIVE_IMPORT = re.compile(r"""(?:from|import)\s*['"](\.{1,2}/[^'"]+\.js)['"]""")

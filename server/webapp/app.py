@@ -1,7 +1,8 @@
 """The web app as a sub-application, mounted at ``/app`` by the composition root.
 
-Its own static files (``/app/static``; ``/app/lib``, the repository's ``static/`` with the
-service's one viewer module ``viewer.js``; three.js under ``/app/vendor/three``), the security headers of its pages
+Its own static files (``/app/static``, the ``static/app/`` folder of the repository's one
+front-end folder; ``/app/lib``, ``static/`` itself with the service's one viewer module
+``viewer.js``; three.js under ``/app/vendor/three``), the security headers of its pages
 (``server.core.headers``), its routers by concern (``session``, ``scenes``, ``jobs``,
 ``experiments``, ``studies``) and its own exception handlers:
 

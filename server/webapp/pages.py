@@ -19,10 +19,12 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from server.core.deps import Access
 from server.core.errors import ServiceError
 from server.core.pages import page_templates
-from server.core.threejs import import_map
+from server.core.threejs import STATIC_DIR as FRONT_END_DIR, import_map
 
 HERE = Path(__file__).resolve().parent
-STATIC_DIR = HERE / "static"
+#: The web app's own scripts and styles (``/app/static``): the ``app/`` folder of the one
+#: front-end folder.
+STATIC_DIR = FRONT_END_DIR / "app"
 TEMPLATES = page_templates(HERE / "templates")
 THREE_PREFIX = "/app/vendor/three"
 IMPORT_MAP = import_map(THREE_PREFIX)

@@ -1,1 +1,1 @@
-"""What every room of the service shares; imports only lasst and third-party packages."""
+"""What every domain of the service shares; imports only lasst and third-party packages."""

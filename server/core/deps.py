@@ -1,4 +1,4 @@
-"""FastAPI dependencies shared by the rooms: ``SettingsDep``, ``SessionDep`` and the one way in,
+"""FastAPI dependencies shared by the domains: ``SettingsDep``, ``SessionDep`` and the one way in,
 ``require_access``.
 
 ``dependencies=[Depends(require_access)]`` on a router guards its endpoints: a request passes with

@@ -1,8 +1,8 @@
 """The service's one error family: an error a client caused or must know about.
 
-Every room raises these; the composition root (``server.app``) turns them into
+Every domain raises these; the composition root (``server.app``) turns them into
 ``{"detail": "<one sentence>"}`` with the class's HTTP status, in one handler
-(``server.core.http``), which also answers what no room raised through :func:`outage`: a
+(``server.core.http``), which also answers what no domain raised through :func:`outage`: a
 database, broker or disk outage is a 503 with ``Retry-After``, a full disk a 507, anything else a
 500, all in the same JSON shape.
 """
@@ -54,7 +54,7 @@ _FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
 
 
 def outage(exc: BaseException) -> ServiceError | None:
-    """The answer to an exception no room raised, when it is an outage of what the service
+    """The answer to an exception no domain raised, when it is an outage of what the service
     stands on: the database (503), the broker (503), the disk (full: 507; failing: 503); None
     for anything else (a bug: 500)."""
     import sqlalchemy.exc as sa

@@ -158,7 +158,7 @@ class Experiment(Base):
     request_hash: Mapped[str | None] = mapped_column(String(64), nullable=True)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False)
     # The study made from this experiment (``POST /experiments/{id}/study``). No foreign key:
-    # the study's tables belong to the study room, a layer above these models.
+    # the study's tables belong to the study domain, a layer above these models.
     study_id: Mapped[str | None] = mapped_column(String(36), nullable=True, unique=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
 

@@ -1,7 +1,7 @@
 """The HTML skeleton that the study's participant pages and the researchers' web app share.
 
 ``page.html`` (in ``server/core/templates``) holds the doctype, the head every page needs and the
-body; each room's ``base.html`` extends it, filling the blocks ``referrer`` (the Referrer-Policy
+body; each domain's ``base.html`` extends it, filling the blocks ``referrer`` (the Referrer-Policy
 of its pages), ``title``, ``page_head`` (its stylesheet, and a ``head`` block for its pages),
 ``body_attrs`` and ``body``.
 """

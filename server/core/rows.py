@@ -1,4 +1,4 @@
-"""Reading scene and job rows as the typed views every room shares."""
+"""Reading scene and job rows as the typed views every domain shares."""
 from __future__ import annotations
 
 from typing import Any, TypeVar

@@ -1,6 +1,6 @@
 """Reading a stored scene's files with lasst, exactly as ``lasst stylize`` reads them.
 
-Shared by the scenes room (validating an upload) and the worker (loading a job's scene).
+Shared by the scenes domain (validating an upload) and the worker (loading a job's scene).
 """
 from __future__ import annotations
 

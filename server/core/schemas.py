@@ -1,8 +1,8 @@
-"""Pydantic views shared by the rooms: a stored row as the service sees it, the error body.
+"""Pydantic views shared by the domains: a stored row as the service sees it, the error body.
 
-Each room has three shapes per resource: ``*Create`` (what a client sends, in the room's
+Each domain has three shapes per resource: ``*Create`` (what a client sends, in the domain's
 ``schemas``), ``*Stored`` (a full row with paths and bookkeeping, here, read from the ORM) and
-``*Public`` (what the API answers, in the room's ``schemas``).
+``*Public`` (what the API answers, in the domain's ``schemas``).
 """
 from __future__ import annotations
 

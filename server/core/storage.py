@@ -1,7 +1,7 @@
 """Where the service's files live, behind one object: the local data directory or an object store.
 
 Rows store *keys*: relative POSIX paths such as ``scenes/<id>/mesh.ply`` or ``results/<id>``.
-The rooms only name keys and call the verbs below, so they do not know which backend holds the
+The domains only name keys and call the verbs below, so they do not know which backend holds the
 files. Two backends:
 
 * :class:`LocalStorage` (the default): the keys are paths under ``LASST_DATA_DIR``. Servers and
@@ -97,7 +97,7 @@ def check_id(ident: str, what: str = "an id") -> str:
 class Storage:
     """The names of the keys and the local directories every backend has; the verbs are abstract."""
 
-    #: ``file`` or ``s3``: for messages and /healthz, never for branching in the rooms.
+    #: ``file`` or ``s3``: for messages and /healthz, never for branching in the domains.
     kind = "abstract"
 
     def __init__(self, data_dir: Path) -> None:

@@ -1,6 +1,6 @@
 """Meshes for the browsers' 3D viewers: a stored scene as GLB, built once and cached gzipped.
 
-The scenes room (``GET /scenes/{id}/mesh.glb``) and the study's assets build the file the same
+The scenes domain (``GET /scenes/{id}/mesh.glb``) and the study's assets build the file the same
 way, with lasst's one GLB writer (:func:`lasst.scene.export.scene_glb_bytes`): the scene's
 geometry in its file's frame, stood upright by the node, with its own colours or a result's.
 Every mesh of one room then has the same geometry, bounds and length, whatever its colours.

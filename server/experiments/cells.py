@@ -1,6 +1,6 @@
 """An experiment's cells read back as ``lasst.experiments`` planned jobs, with their job rows.
 
-Used by this room (status, tables) and by the study room, whose study of an experiment pairs its
+Used by this domain (status, tables) and by the study domain, whose study of an experiment pairs its
 cells (``study_app -> server.experiments`` is a declared edge of the import layers). The stored
 request is expanded again with ``lasst.experiments.plan`` (deterministic), so a cell's scene,
 prompts and settings are what the library computes, never a second copy of its rules; the

@@ -2,7 +2,7 @@
 Table 2.
 
 ``POST /experiments/{id}/study`` (a study whose comparisons are the variants against the base)
-is the study room's route: it creates a study, which only that room does.
+is the study domain's route: it creates a study, which only that domain does.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Request and response shapes of the experiments room.
+"""Request and response shapes of the experiments domain.
 
 The request's rules beyond its shape (known scenes, categories present, variant keys and values,
 an empty matrix, the job cap) are ``lasst.experiments.ExperimentSpec``'s and ``plan``'s; here

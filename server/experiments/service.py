@@ -1,4 +1,4 @@
-"""The experiments room's service: a request becomes an experiment of jobs; its status, its
+"""The experiments domain's service: a request becomes an experiment of jobs; its status, its
 tables.
 
 The expansion (runs x variants x seeds, what is skipped, the content key) and the tables are
@@ -40,7 +40,7 @@ def _request_hash(body: ExperimentCreate) -> str:
 
 
 def _job_prompts(job: PlannedJob) -> dict[str, str]:
-    """``{NYU40 name: prompt}`` as the jobs room stores them, checked by lasst's one prompt
+    """``{NYU40 name: prompt}`` as the jobs domain stores them, checked by lasst's one prompt
     validation against the labels the job runs on."""
     from lasst.prompts import PromptError, resolve_prompts
 

@@ -1,1 +1,1 @@
-"""The health room: ``GET /healthz``."""
+"""The health domain: ``GET /healthz``."""

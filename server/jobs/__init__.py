@@ -1,1 +1,1 @@
-"""The jobs room: ``/jobs``, from a request to a queued job, and its result files."""
+"""The jobs domain: ``/jobs``, from a request to a queued job, and its result files."""

@@ -1,4 +1,4 @@
-"""Request and response shapes of the jobs room."""
+"""Request and response shapes of the jobs domain."""
 from __future__ import annotations
 
 import datetime as dt

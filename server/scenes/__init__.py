@@ -1,1 +1,1 @@
-"""The scenes room: ``/scenes``, uploading and reading labelled rooms."""
+"""The scenes domain: ``/scenes``, uploading and reading labelled scenes."""

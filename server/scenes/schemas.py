@@ -1,4 +1,4 @@
-"""Request and response shapes of the scenes room."""
+"""Request and response shapes of the scenes domain."""
 from __future__ import annotations
 
 import datetime as dt

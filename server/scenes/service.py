@@ -1,4 +1,4 @@
-"""The scenes room's service: validate an uploaded room with lasst and store it.
+"""The scenes domain's service: validate an uploaded scene with lasst and store it.
 
 An upload arrives as files staged on the local disk (``server.scenes.uploads``); ``create_scene``
 reads them exactly as ``lasst stylize`` does, stores them under ``scenes/<id>/`` and inserts the

@@ -1,6 +1,6 @@
 """The web app's experiment pages: the list, the new-experiment form with its run-time estimate,
 one experiment's matrix, progress, gallery of variants in 3D and Table 2, its buttons (create the
-study, cancel, delete). They call ``server.experiments.service`` and the study room's
+study, cancel, delete). They call ``server.experiments.service`` and the study domain's
 ``study_from_experiment``, as ``/experiments`` does; Table 2's files and the meshes are the JSON
 API's."""
 from __future__ import annotations

@@ -56,7 +56,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--json")
     args = ap.parse_args()
-    from lasst.session import physical_cores
+    from lasst.run_env import physical_cores
     from lasst.testing import save_clip_sized
 
     cores = physical_cores()

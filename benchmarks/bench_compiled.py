@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         if not (directory / "config.json").is_file():
             save_vit_b32_sized_clip(directory)
         args.clip = str(directory)
-    from lasst.session import configure_threads
+    from lasst.run_env import configure_threads
 
     settings = StylizeSettings(compile="on", threads=args.threads)
     threads = configure_threads(settings)

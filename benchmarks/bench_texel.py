@@ -33,7 +33,7 @@ def _child(clip_dir: str, mode: str, budget: int, iterations: int) -> None:
     from lasst.prompts import resolve_prompts
     from lasst.scene.container import _assemble
     from lasst.scene.container import SurfaceTexture
-    from lasst.session import RunSession, configure_threads
+    from lasst.run_env import RunEnv, configure_threads
     from lasst.settings import StylizeSettings
     from lasst.testing.synthetic_textures import detailed_scan_room
     from lasst.texel_style import TexelCategoryRun
@@ -47,7 +47,7 @@ def _child(clip_dir: str, mode: str, budget: int, iterations: int) -> None:
                                score_views=2)
     configure_threads(settings)
     clip = load_clip(clip_dir, "cpu")
-    session = RunSession(scene, settings, clip)
+    session = RunEnv(scene, settings, clip)
     specs = resolve_prompts({"floor": "wooden floor"}, scene.categories())
     target = run_targets(session, specs)[0]
     colors = torch.from_numpy(scene.colors.astype(np.float32))

@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # this checkout's
 
 from lasst.render import INVALID_ID, RenderContext, category_faces, face_labels
 from lasst.scene import load_scene
-from lasst.session import normalize_vertices
+from lasst.run_env import normalize_vertices
 from lasst.settings import StylizeSettings
 from lasst.views import fraction_measure, search_lasst_views, text2mesh_cameras
 

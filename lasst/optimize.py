@@ -18,7 +18,7 @@ from .losses import forbidden_loss, hsv_loss, rgb_loss, semantic_loss
 from .prompts import PromptError, PromptSpec
 from .render import Cameras, HitFragments, rasterize_hits
 from .report import CategoryReport, KeptView
-from .session import RunSession, seeded
+from .run_env import RunEnv, seeded
 from .settings import StylizeSettings
 from .vcdn import VCDN, mlp_uses_bf16, stylized_colors
 from .views import (CategoryNotVisibleError, ViewSearch, jittered_lasst_cameras,
@@ -45,20 +45,20 @@ class RunTarget:
     scored: tuple[PromptSpec, ...]
 
 
-def run_targets(session: RunSession, specs: list[PromptSpec]) -> list[RunTarget]:
+def run_targets(run_env: RunEnv, specs: list[PromptSpec]) -> list[RunTarget]:
     """Per category, or with mask="none" the released single run: prompts joined ("a room with
     p1,p2"), every vertex free, views chosen by the whole room's coverage."""
-    labels, n = session.scene.labels, len(session.scene.vertices)
-    if session.settings.mask != "none":
+    labels, n = run_env.scene.labels, len(run_env.scene.vertices)
+    if run_env.settings.mask != "none":
         return [RunTarget(s.category.name, s.category.id, s,
                           np.flatnonzero(labels == s.category.id),
-                          session.category_faces(s.category.id), (s,)) for s in specs]
+                          run_env.category_faces(s.category.id), (s,)) for s in specs]
     if len(specs) > 1 and any(s.image is not None for s in specs):
         raise PromptError("mask=none joins the prompts into one text; a style image cannot be "
                           "joined with other prompts")
     joint = specs[0] if len(specs) == 1 else PromptSpec(
         specs[0].category, text=",".join(s.text for s in specs))
-    return [RunTarget("room", 0, joint, np.arange(n), np.ones(len(session.scene.faces), bool),
+    return [RunTarget("room", 0, joint, np.arange(n), np.ones(len(run_env.scene.faces), bool),
                       tuple(specs))]
 
 
@@ -79,29 +79,29 @@ class CategoryRun:
     forward and backward time can be measured where it is spent.
     """
 
-    def __init__(self, session: RunSession, colors: torch.Tensor, target: RunTarget, index: int,
+    def __init__(self, run_env: RunEnv, colors: torch.Tensor, target: RunTarget, index: int,
                  count: int, log: Callable[[str], None] | None = None,
                  start_bounds: tuple[float, float] | None = None) -> None:
         """`start_bounds`: where the view search's bounds start under
         search_bounds="carry_over" (the previous category's end bounds)."""
         log = log or (lambda msg: None)
-        settings, device = session.settings, session.device
-        self.session, self.settings, self.device = session, settings, device
-        self.clip = session.clip
+        settings, device = run_env.settings, run_env.device
+        self.run_env, self.settings, self.device = run_env, settings, device
+        self.clip = run_env.clip
         self.target, self.spec, self.index, self.count = target, target.spec, index, count
         self.colors = colors
         t0 = time.perf_counter()
         # the category's own streams: its result does not depend on the other categories
         self.rng, gen = seeded(settings, target.id)
         self.free = target.free
-        look = (session.unit[target.free].mean(axis=0) if settings.look_at == "category"
+        look = (run_env.unit[target.free].mean(axis=0) if settings.look_at == "category"
                 else np.zeros(3))
         self.search: ViewSearch | None = None
         if settings.sampling == "lasst":
-            alone = (session.alone_context(target.face_is_target)
+            alone = (run_env.alone_context(target.face_is_target)
                      if settings.ratio_mode == "alone" else None)
             try:
-                self.search = search_lasst_views(session.ctx, torch.from_numpy(
+                self.search = search_lasst_views(run_env.ctx, torch.from_numpy(
                     target.face_is_target), settings, self.rng, look, alone, start_bounds)
             except CategoryNotVisibleError as exc:
                 raise CategoryNotVisibleError(f"category '{target.name}': {exc}",
@@ -113,7 +113,7 @@ class CategoryRun:
             log(f"{target.name}: {len(self.free)} vertices, Text2Mesh views")
 
         checkpoint("the view search")
-        self.embedding = session.target_embedding(self.spec)
+        self.embedding = run_env.target_embedding(self.spec)
         self.free_t = torch.from_numpy(self.free).to(device)
         self.initial = colors[self.free_t].clone()
         self.net = self.build_network(gen).to(device)
@@ -126,8 +126,8 @@ class CategoryRun:
         self.scored = []
         for s in target.scored:
             checkpoint("the evaluation views")
-            self.scored.append((s, session.target_embedding(s),
-                                session.evaluation_fragments(s.category.id)))
+            self.scored.append((s, run_env.target_embedding(s),
+                                run_env.evaluation_fragments(s.category.id)))
         checkpoint("the evaluation views")
         self.score_before = self.evaluation_score(colors)
         checkpoint("the evaluation views")
@@ -153,7 +153,7 @@ class CategoryRun:
 
     def prepare_inputs(self) -> None:
         """The Fourier features of the free vertices, computed once (they never change)."""
-        points = torch.from_numpy(self.session.unit[self.free].astype(np.float32)).to(self.device)
+        points = torch.from_numpy(self.run_env.unit[self.free].astype(np.float32)).to(self.device)
         with torch.no_grad():
             self.encoded = self.net.encode(points)
         if self.mlp_bf16:
@@ -179,7 +179,7 @@ class CategoryRun:
             checkpoint("the view pool")
             cams = self.draw_cameras()
             cams = cams[: size - drawn]
-            chunks.append(rasterize_hits(self.session.ctx, cams))
+            chunks.append(rasterize_hits(self.run_env.ctx, cams))
             drawn += len(cams)
         return HitFragments.concat(chunks)
 
@@ -191,7 +191,7 @@ class CategoryRun:
             pick = self.rng.choice(len(self.pool), size=self.settings.n_views, replace=False)
             return self.pool.select(pick).to(self.device, non_blocking=True)
         if self._executor is None:
-            return rasterize_hits(self.session.ctx, self.draw_cameras()).to(self.device)
+            return rasterize_hits(self.run_env.ctx, self.draw_cameras()).to(self.device)
         self._cast_ahead(1)
         frags = self._pending.popleft().result()
         self._cast_ahead(self.settings.render_threads)
@@ -200,20 +200,20 @@ class CategoryRun:
     def _cast_ahead(self, depth: int) -> None:
         """Send casts until `depth` are in flight or every iteration's views are drawn."""
         while len(self._pending) < depth and self._cast_iterations < self.settings.iterations:
-            self._pending.append(self._executor.submit(rasterize_hits, self.session.ctx,
+            self._pending.append(self._executor.submit(rasterize_hits, self.run_env.ctx,
                                                        self.draw_cameras()))
             self._cast_iterations += 1
 
     def mlp(self) -> torch.Tensor:
         """All vertex colours (n, 3) with the target's stylised by the network."""
         with self._mlp_precision():
-            residual = self.session.kernels.vcdn(self.net, self.encoded)
+            residual = self.run_env.kernels.vcdn(self.net, self.encoded)
         return self.colors.index_put((self.free_t,), stylized_colors(self.initial,
                                                                     residual.float()))
 
     def render(self, styled: torch.Tensor, frags: HitFragments) -> torch.Tensor:
         """(B, 3, H, W) renders of what `mlp` returned (here per-vertex colours)."""
-        return self.session.render(styled, frags)
+        return self.run_env.render(styled, frags)
 
     def _mlp_precision(self):
         return (torch.autocast(self.device.type, dtype=torch.bfloat16) if self.mlp_bf16
@@ -221,7 +221,7 @@ class CategoryRun:
 
     def augment(self, images: torch.Tensor) -> list[torch.Tensor]:
         """The augmentation batches, concatenated into one batch (one CLIP call)."""
-        return [torch.cat([augment(images) for augment in self.session.augments])]
+        return [torch.cat([augment(images) for augment in self.run_env.augments])]
 
     def loss(self, embeddings: torch.Tensor, full: torch.Tensor
              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -232,8 +232,8 @@ class CategoryRun:
         sem = sum(sems)
         loss = sem
         forb = torch.zeros((), device=self.device)
-        if self.session.forbidden is not None:
-            forb = sum(forbidden_loss(emb[b], self.session.forbidden, settings.forbidden_weight)
+        if self.run_env.forbidden is not None:
+            forb = sum(forbidden_loss(emb[b], self.run_env.forbidden, settings.forbidden_weight)
                        for b in range(settings.n_augs))
             loss = loss + forb
         reg = regularizer(settings, full[self.free_t], self.initial, self.device)
@@ -247,7 +247,7 @@ class CategoryRun:
         t = time.perf_counter()
         settings = self.settings
         self.net.set_step(it, settings.iterations)
-        self.session.set_iteration(it)
+        self.run_env.set_iteration(it)
         with timer("render"):
             frags = self.fragments(it)
         with timer("mlp"):
@@ -302,7 +302,7 @@ class CategoryRun:
     def evaluation_score(self, colors: torch.Tensor) -> float:
         """Mean over the scored categories of cos(mean embedding of its evaluation views, its
         prompt's embedding)."""
-        scores = [self.session.clip_score(colors, frags, emb) for _, emb, frags in self.scored]
+        scores = [self.run_env.clip_score(colors, frags, emb) for _, emb, frags in self.scored]
         return float(np.mean(scores))
 
     def finish(self) -> tuple[torch.Tensor, CategoryReport]:

@@ -15,7 +15,7 @@ from .render import RenderContext, grid_image, interpolate, rasterize_hits
 from .report import REPORT_FILE, RunReport
 from .result import StylizeResult
 from .scene import Scene, write_obj
-from .session import normalize_vertices
+from .run_env import normalize_vertices
 from .views import overview_cameras
 
 def package_versions() -> dict[str, str]:

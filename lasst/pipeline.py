@@ -3,7 +3,7 @@ the target's vertices against CLIP, seen through renders of the whole room.
 
 `stylize` is the library entry point; `run_to_directory` also writes the four outputs
 (`scene.obj`, `before.png`, `after.png`, `report.json`) atomically. The pieces live beside
-it: prompts (`lasst.prompts`), the run environment (`lasst.session`), one target's
+it: prompts (`lasst.prompts`), the run environment (`lasst.run_env`), one target's
 optimisation (`lasst.optimize`), the outputs (`lasst.outputs`) and the report
 (`lasst.report`).
 """
@@ -30,7 +30,7 @@ from .result import StylizeResult
 from .scene import Scene
 from .scene.export import check_formats, write_result_files
 from .cancel import Cancelled, cancel_checks, checkpoint
-from .session import RunSession, configure_threads, normalize_vertices
+from .run_env import RunEnv, configure_threads, normalize_vertices
 from .settings import StylizeSettings
 from .vcdn import mlp_uses_bf16
 from .views import CategoryNotVisibleError
@@ -113,9 +113,9 @@ def _stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings:
     checkpoint("loading")
     if compile_pending(clip, settings, mlp_uses_bf16(settings, clip.device)):
         phase("compiling", 0, max(1, len(specs)))
-    session = RunSession(scene, settings, clip, log)
-    targets = run_targets(session, specs)
-    colors = torch.from_numpy(scene.colors.astype(np.float32)).to(session.device)
+    run_env = RunEnv(scene, settings, clip, log)
+    targets = run_targets(run_env, specs)
+    colors = torch.from_numpy(scene.colors.astype(np.float32)).to(run_env.device)
     initial = colors
     in_turn = settings.category_mode == "in_turn"
     texture, run_class = None, CategoryRun
@@ -134,7 +134,7 @@ def _stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings:
         if settings.sampling == "lasst":
             phase("searching views", index, len(targets), target.name)
         try:
-            run = run_class(session, colors if in_turn else initial, target, index,
+            run = run_class(run_env, colors if in_turn else initial, target, index,
                             len(targets), log, start_bounds=bounds)
         except CategoryNotVisibleError as exc:
             if exc.search is not None:
@@ -164,7 +164,7 @@ def _stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings:
                 colors = final
             else:
                 # the category's own vertices take its result; the others keep theirs
-                free = torch.from_numpy(target.free).to(session.device)
+                free = torch.from_numpy(target.free).to(run_env.device)
                 colors = colors.index_copy(0, free, final[free])
         finally:
             run.close()
@@ -173,9 +173,9 @@ def _stylize(scene: Scene, prompts: dict[str, str] | list[PromptSpec], settings:
         raise CategoryNotVisibleError("no category can be styled: " + "; ".join(
             s.reason for s in skipped))
     return StylizeResult(scene, colors.cpu().numpy().astype(np.float32), reports, settings,
-                         clip.model_id, clip.precision, str(session.device),
+                         clip.model_id, clip.precision, str(run_env.device),
                          list(scene.warnings),
-                         "bfloat16" if mlp_uses_bf16(settings, session.device) else "float32",
+                         "bfloat16" if mlp_uses_bf16(settings, run_env.device) else "float32",
                          skipped=skipped, texture=texture)
 
 

@@ -79,7 +79,7 @@ def configure_threads(settings: StylizeSettings) -> int:
     return n
 
 
-class RunSession:
+class RunEnv:
     """State shared by every category of one run."""
 
     def __init__(self, scene: Scene, settings: StylizeSettings, clip: ClipGuide,

@@ -56,7 +56,7 @@ class TexelCategoryRun(CategoryRun):
     def prepare_inputs(self) -> None:
         from PIL import Image
 
-        scene, session = self.session.scene, self.session
+        scene, run_env = self.run_env.scene, self.run_env
         check_textured(scene)
         faces = np.asarray(scene.faces, dtype=np.int64)
         self.face_is_cat = np.asarray(self.target.face_is_target, dtype=bool)
@@ -71,7 +71,7 @@ class TexelCategoryRun(CategoryRun):
                              f"{w}x{h}; raise texel_budget")
         hits = TexelHits(hits.rows[first], hits.cols[first], hits.face[first], hits.bary[first])
         self.work_flat = flat
-        points = np.einsum("kj,kjc->kc", hits.bary, session.unit[faces[hits.face]])
+        points = np.einsum("kj,kjc->kc", hits.bary, run_env.unit[faces[hits.face]])
         work = np.asarray(Image.fromarray(self.atlas).resize((w, h), Image.Resampling.BOX),
                           dtype=np.float32) / 255.0
         device = self.device
@@ -102,7 +102,7 @@ class TexelCategoryRun(CategoryRun):
     def render(self, styled: torch.Tensor, frags: HitFragments) -> torch.Tensor:
         frags = frags.to(self.device)
         b, h, w = frags.shape
-        base = interpolate(self.colors, frags, self.session.background).reshape(-1, 3)
+        base = interpolate(self.colors, frags, self.run_env.background).reshape(-1, 3)
         vids = frags.vertex_ids.to(torch.int64)
         on_cat = self.cat_vertex[vids].all(dim=1)
         which = torch.nonzero(on_cat).squeeze(1)
@@ -122,7 +122,7 @@ class TexelCategoryRun(CategoryRun):
         self.net.set_step(self.settings.iterations, self.settings.iterations)
         with torch.no_grad():
             self.final_work = self.working_texture(self.mlp()).cpu().numpy().astype(np.float64)
-        scene = self.session.scene
+        scene = self.run_env.scene
         free = self.target.free
         colors = self.colors.clone()
         at_vertices = bilinear(self.final_work, np.asarray(scene.texture.uv)[free])
@@ -133,7 +133,7 @@ class TexelCategoryRun(CategoryRun):
     def apply_to(self, image: np.ndarray) -> np.ndarray:
         """``image`` (the atlas so far) with this category's styled change upsampled onto every
         atlas texel of its faces (texels of other faces keep their bytes)."""
-        scene = self.session.scene
+        scene = self.run_env.scene
         h, w = self.work_size
         known = np.zeros(h * w, dtype=bool)
         known[self.work_flat] = True

@@ -1,7 +1,7 @@
 """Viewpoint sampling: LASST's category-aware search and the Text2Mesh baseline.
 
 All random draws take an explicit `numpy.random.Generator`, created in one seeded place
-(`lasst.session`), so a run can be replayed.
+(`lasst.run_env`), so a run can be replayed.
 
 Coordinates are those of the normalised mesh (unit ball, z up for scans).
 """

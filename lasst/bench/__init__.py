@@ -45,7 +45,7 @@ from ..optimize import CategoryRun, run_targets
 from ..prompts import PromptSpec
 from ..render import rasterize_hits
 from ..scene import Scene
-from ..session import RunSession, configure_threads
+from ..run_env import RunEnv, configure_threads
 from ..settings import StylizeSettings
 from ..vcdn import VCDN, mlp_uses_bf16, stylized_colors
 
@@ -76,8 +76,8 @@ class StageTimer:
             self.seconds[stage] += time.perf_counter() - t
 
 
-class ReferenceSession(RunSession):
-    """The released pattern's session: kornia's augmentation modules themselves."""
+class ReferenceRunEnv(RunEnv):
+    """The released pattern's run environment: kornia's augmentation modules themselves."""
 
     def __init__(self, scene: Scene, settings: StylizeSettings, clip: ClipGuide) -> None:
         super().__init__(scene, settings.replace(compile="off"), clip)
@@ -104,7 +104,7 @@ class ReferenceCategoryRun(CategoryRun):
 
     def prepare_inputs(self) -> None:
         self.mlp_bf16 = False
-        unit = self.session.unit
+        unit = self.run_env.unit
         self.points = torch.from_numpy(unit.astype(np.float32)).to(self.device)
         mask = np.zeros(len(unit), dtype=bool)
         mask[self.free] = True
@@ -121,7 +121,7 @@ class ReferenceCategoryRun(CategoryRun):
         return torch.where(self.mask, styled, self.colors)
 
     def augment(self, images: torch.Tensor) -> list[torch.Tensor]:
-        return [augment(images) for augment in self.session.augments]
+        return [augment(images) for augment in self.run_env.augments]
 
 
 def peak_rss_mb() -> float:
@@ -171,16 +171,16 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
     reference = mode == "reference"
     if mode == "eager":
         settings = settings.replace(compile="off")
-    session = (ReferenceSession(scene, settings, guide) if reference
-               else RunSession(scene, settings, guide, log))
+    run_env = (ReferenceRunEnv(scene, settings, guide) if reference
+               else RunEnv(scene, settings, guide, log))
     run_class = ReferenceCategoryRun if reference else CategoryRun
-    timer = StageTimer(session.device)
-    colors = torch.from_numpy(scene.colors).to(session.device)
+    timer = StageTimer(run_env.device)
+    colors = torch.from_numpy(scene.colors).to(run_env.device)
     totals: list[float] = []
     stages: dict[str, list[float]] = {k: [] for k in StageTimer.STAGES}
     first_losses, setup = [], 0.0
-    for index, target in enumerate(run_targets(session, specs)):
-        run = run_class(session, colors, target, index, len(specs), log)
+    for index, target in enumerate(run_targets(run_env, specs)):
+        run = run_class(run_env, colors, target, index, len(specs), log)
         setup += run.preprocess_seconds
         try:
             for it in range(settings.iterations):
@@ -207,8 +207,8 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
     breakdown["outside_clip"] = _median([t - c for t, c in zip(totals, stages["clip"])])
     return {"iteration_s": _median(totals), "breakdown": breakdown,
             "iterations_timed": len(totals), "setup_s": round(setup, 3),
-            "kernels": session.kernels.mode, "kernels_reason": session.kernels.reason,
-            "compile_s": round(session.kernels.compile_seconds, 2),
+            "kernels": run_env.kernels.mode, "kernels_reason": run_env.kernels.reason,
+            "compile_s": round(run_env.kernels.compile_seconds, 2),
             "clip_precision": guide.precision, "attention": guide.attention,
             "first_iteration_loss": first_losses, "peak_rss_mb": round(peak_rss_mb(), 1)}
 
@@ -222,11 +222,11 @@ def time_culling(scene: Scene, specs: list[PromptSpec], settings: StylizeSetting
     runs, timers, totals = {}, {}, {}
     for name, cull in variants.items():
         st = settings.replace(cull_back_faces=cull)
-        session = RunSession(scene, st, guide)
-        target = run_targets(session, specs)[0]
-        colors = torch.from_numpy(scene.colors).to(session.device)
-        runs[name] = CategoryRun(session, colors, target, 0, 1, log)
-        timers[name] = StageTimer(session.device)
+        run_env = RunEnv(scene, st, guide)
+        target = run_targets(run_env, specs)[0]
+        colors = torch.from_numpy(scene.colors).to(run_env.device)
+        runs[name] = CategoryRun(run_env, colors, target, 0, 1, log)
+        timers[name] = StageTimer(run_env.device)
         totals[name] = {"iteration": [], **{k: [] for k in StageTimer.STAGES}}
     try:
         for it in range(settings.iterations):
@@ -252,7 +252,7 @@ def time_culling(scene: Scene, specs: list[PromptSpec], settings: StylizeSetting
     for _ in range(max(5, settings.iterations)):
         for name, run in runs.items():
             t = time.perf_counter()
-            rasterize_hits(run.session.ctx, cams)
+            rasterize_hits(run.run_env.ctx, cams)
             casts[name].append(time.perf_counter() - t)
     for name in runs:
         out[name]["raycast"] = _median(casts[name])

@@ -94,10 +94,10 @@ def test_reference_run_has_the_same_colour_network_and_leaves_the_generator(smal
     draws that follow (torch's global generator)."""
     import torch
 
-    from lasst.bench import ReferenceCategoryRun, ReferenceSession
+    from lasst.bench import ReferenceCategoryRun, ReferenceRunEnv
     from lasst.optimize import CategoryRun, run_targets
     from lasst.prompts import resolve_prompts
-    from lasst.session import RunSession
+    from lasst.run_env import RunEnv
     from lasst.settings import StylizeSettings
 
     s = StylizeSettings(iterations=2, image_size=64, max_views=5, search_image_size=32,
@@ -105,8 +105,8 @@ def test_reference_run_has_the_same_colour_network_and_leaves_the_generator(smal
     specs = resolve_prompts({"floor": "wooden floor"}, small_room.categories())
     colors = torch.from_numpy(small_room.colors)
     nets, draws, losses = [], [], []
-    for session_class, run_class in ((RunSession, CategoryRun),
-                                     (ReferenceSession, ReferenceCategoryRun)):
+    for session_class, run_class in ((RunEnv, CategoryRun),
+                                     (ReferenceRunEnv, ReferenceCategoryRun)):
         session = session_class(small_room, s, tiny_clip)
         run = run_class(session, colors, run_targets(session, specs)[0], 0, 1)
         try:

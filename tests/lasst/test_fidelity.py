@@ -13,7 +13,7 @@ from lasst.optimize import CategoryRun, run_targets
 from lasst.pipeline import run_to_directory, stylize
 from lasst.prompts import resolve_prompts
 from lasst.render import RenderContext, look_at_rays
-from lasst.session import RunSession
+from lasst.run_env import RunEnv
 from lasst.settings import StylizeSettings
 from lasst.testing.synthetic import make_open_room
 from lasst.vcdn import VCDN, progressive_band_weights
@@ -201,7 +201,7 @@ def _at_scale(areas, scale):
 
 
 def test_second_batch_crop_anneals_from_0_9_to_0_6(open_room, tiny_clip):
-    session = RunSession(open_room, StylizeSettings(**{**SMALL, "iterations": 700}), tiny_clip)
+    session = RunEnv(open_room, StylizeSettings(**{**SMALL, "iterations": 700}), tiny_clip)
     first, second = session.augments
     torch.manual_seed(0)
     for it, scale in ((0, 0.9), (1, 0.9 - 0.3 / 700), (350, 0.75), (699, 0.6 + 0.3 / 700)):
@@ -252,7 +252,7 @@ def test_evaluation_views_do_not_depend_on_sampling_or_mask(open_room, tiny_clip
 
 
 def test_without_mask_joins_the_prompts_into_one_run(open_room, tiny_clip):
-    session = RunSession(open_room, StylizeSettings(**SMALL, mask="none"), tiny_clip)
+    session = RunEnv(open_room, StylizeSettings(**SMALL, mask="none"), tiny_clip)
     specs = resolve_prompts({"floor": "wooden floor", "fridge": "steel fridge"},
                             open_room.categories())
     (target,) = run_targets(session, specs)
@@ -265,7 +265,7 @@ def test_without_mask_joins_the_prompts_into_one_run(open_room, tiny_clip):
 def test_learning_rate_after_a_step_lr_step(open_room, tiny_clip):
     settings = StylizeSettings(**{**SMALL, "iterations": 4}, max_views=5, lr_step=2,
                                lr_gamma=0.5, lr=1e-3)
-    session = RunSession(open_room, settings, tiny_clip)
+    session = RunEnv(open_room, settings, tiny_clip)
     target = run_targets(session, resolve_prompts({"floor": "x"}, open_room.categories()))[0]
     colors = torch.from_numpy(open_room.colors)
     run = CategoryRun(session, colors, target, 0, 1)
@@ -316,7 +316,7 @@ def test_in_turn_renders_the_previous_categories_results(open_room, tiny_clip, m
 
 def test_next_category_in_turn_keeps_its_own_initial_colours(open_room, tiny_clip):
     settings = StylizeSettings(**SMALL, max_views=5, category_mode="in_turn")
-    session = RunSession(open_room, settings, tiny_clip)
+    session = RunEnv(open_room, settings, tiny_clip)
     floor_t, fridge_t = run_targets(session, resolve_prompts(
         {"floor": "wooden floor", "refrigerator": "steel"}, open_room.categories()))
     original = torch.from_numpy(open_room.colors)

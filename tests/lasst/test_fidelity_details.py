@@ -13,7 +13,7 @@ import lasst.optimize as optimize
 from lasst.optimize import CategoryRun, regularizer, run_targets
 from lasst.prompts import resolve_prompts
 from lasst.render import RenderContext, camera_rotations, rasterize
-from lasst.session import RunSession, normalize_vertices
+from lasst.run_env import RunEnv, normalize_vertices
 from lasst.settings import StylizeSettings
 from lasst.testing.synthetic import make_open_room
 from lasst.vcdn import progressive_band_weights
@@ -84,7 +84,7 @@ def test_azimuth_jitter_is_clamped_to_0_2pi():
 
 
 def test_text_prompt_is_wrapped_in_a_room_with(open_room, tiny_clip):
-    session = RunSession(open_room, StylizeSettings(**SMALL), tiny_clip)
+    session = RunEnv(open_room, StylizeSettings(**SMALL), tiny_clip)
     (spec,) = resolve_prompts({"floor": "wooden floor"}, open_room.categories())
     got = session.target_embedding(spec)
     torch.testing.assert_close(got, tiny_clip.encode_text(["a room with wooden floor"])[0])
@@ -135,7 +135,7 @@ def _run(open_room, tiny_clip, monkeypatch, iterations, **kw):
 
     monkeypatch.setattr(optimize, "semantic_loss", spy)
     settings = StylizeSettings(**{**SMALL, "iterations": iterations, **kw})
-    session = RunSession(open_room, settings, tiny_clip)
+    session = RunEnv(open_room, settings, tiny_clip)
     target = run_targets(session, resolve_prompts({"floor": "x"}, open_room.categories()))[0]
     run = CategoryRun(session, torch.from_numpy(open_room.colors), target, 0, 1)
     try:
@@ -161,7 +161,7 @@ def _last_forward_and_final(room, clip, **kw):
     """Run 3 iterations; return the colours the network gives before the last iteration
     (weights after 2 steps, encoding counter at 2), the run and its final colours."""
     settings = StylizeSettings(**{**SMALL, "iterations": 3, "mlp_precision": "float32", **kw})
-    session = RunSession(room, settings, clip)
+    session = RunEnv(room, settings, clip)
     target = run_targets(session, resolve_prompts({"floor": "x"}, room.categories()))[0]
     run = CategoryRun(session, torch.from_numpy(room.colors), target, 0, 1)
     points = torch.from_numpy(session.unit[run.free].astype(np.float32))

@@ -16,7 +16,7 @@ import pytest
 from lasst.pipeline import stylize
 from lasst.render import INVALID_ID, RenderContext, category_faces
 from lasst.scene import load_scene, read_obj
-from lasst.session import normalize_vertices, seeded
+from lasst.run_env import normalize_vertices, seeded
 from lasst.settings import StylizeSettings
 from lasst.views import CategoryNotVisibleError, lasst_cameras
 

@@ -8,7 +8,7 @@ from lasst.pipeline import (Cancelled, ProgressEvent, normalize_vertices,
                             run_to_directory, stylize)
 from lasst.render import rasterize
 from lasst.report import RunReport
-from lasst.session import RunSession
+from lasst.run_env import RunEnv
 from lasst.scene import read_obj
 from lasst.settings import StylizeSettings
 from lasst.views import CategoryNotVisibleError, ViewSet, jittered_lasst_cameras
@@ -37,7 +37,7 @@ def test_only_target_vertices_change(small_room, tiny_clip):
 def test_non_target_pixels_carry_no_gradient(small_room, tiny_clip):
     """Stop-gradient local awareness: pixels of other categories do not depend on the
     optimised colours."""
-    session = RunSession(small_room, _settings(), tiny_clip)
+    session = RunEnv(small_room, _settings(), tiny_clip)
     floor = np.flatnonzero(small_room.labels == 2)
     free = torch.from_numpy(floor)
     base = torch.from_numpy(small_room.colors)

@@ -26,7 +26,7 @@ from fastapi.routing import APIRoute
 from starlette.background import BackgroundTask
 
 from server.core import auth, throttle
-from server.core.deps import SessionDep, SettingsDep, live_session
+from server.core.deps import SessionDep, SettingsDep, live_sign_in
 from server.core.errors import Conflict, Gone, NotFound
 from server.core.pages import page_templates
 from server.core.request_guards import cap_router_bodies
@@ -133,7 +133,7 @@ def _is_admin(request: Request, settings, token: str | None) -> bool:
     given = header[7:] if header.lower().startswith("bearer ") else token
     if auth.token_matches(given, expected):
         return True
-    return live_session(request, expected) is not None
+    return live_sign_in(request, expected) is not None
 
 
 def _ask_code(request: Request, study: Study, pid: str, status_code: int = 200,

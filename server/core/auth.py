@@ -8,7 +8,7 @@ CSRF tokens, using only the standard library (``hmac``).
   token, so the cookie never carries the token and changing the token signs everybody out.
 * The cookie is ``HttpOnly``, ``SameSite=Strict``, sent to the whole service (path ``/``, so that
   the JSON API's downloads which the pages link to are authorised by it; ``Secure`` over HTTPS)
-  and expires after ``SESSION_MAX_AGE_S``.
+  and expires after ``SIGN_IN_MAX_AGE_S``.
 * CSRF: every form of a signed-in page carries ``HMAC(key, "csrf:" + session id)`` (hidden
   field ``csrf_token`` or header ``X-CSRF-Token`` for scripts); the sign-in form, which has no
   session yet, is bound the same way to a random nonce cookie set with the form.
@@ -23,11 +23,11 @@ import secrets
 import time
 from dataclasses import dataclass
 
-SESSION_COOKIE = "lasst_app_session"
+SIGN_IN_COOKIE = "lasst_app_session"
 LOGIN_COOKIE = "lasst_app_login"
 COOKIE_PATH = "/"
 LOGIN_PATH = "/app/login"
-SESSION_MAX_AGE_S = 12 * 3600
+SIGN_IN_MAX_AGE_S = 12 * 3600
 LOGIN_MAX_AGE_S = 3600
 CSRF_FIELD = "csrf_token"
 CSRF_HEADER = "x-csrf-token"
@@ -47,7 +47,9 @@ def _mac(key: bytes, message: str) -> str:
 
 
 @dataclass(frozen=True)
-class AppSession:
+class SignIn:
+    """A researcher's sign-in to the web app (what its cookie proves); not a database session
+    nor a participant's visit."""
     session_id: str
     issued_at: int
 
@@ -59,16 +61,16 @@ def token_matches(given: str | None, api_token: str) -> bool:
     return hmac.compare_digest(given.strip().encode(), api_token.encode())
 
 
-def issue_session(api_token: str, now: float | None = None) -> tuple[AppSession, str]:
+def issue_sign_in(api_token: str, now: float | None = None) -> tuple[SignIn, str]:
     """A new session and its cookie value."""
-    sess = AppSession(session_id=secrets.token_urlsafe(18), issued_at=int(now or time.time()))
+    sess = SignIn(session_id=secrets.token_urlsafe(18), issued_at=int(now or time.time()))
     payload = base64.urlsafe_b64encode(
         json.dumps({"sid": sess.session_id, "iat": sess.issued_at}, separators=(",", ":")).encode()
     ).decode().rstrip("=")
     return sess, f"{payload}.{_mac(_key(api_token), 'session:' + payload)}"
 
 
-def read_session(cookie: str | None, api_token: str, now: float | None = None) -> AppSession | None:
+def read_sign_in(cookie: str | None, api_token: str, now: float | None = None) -> SignIn | None:
     """The session a cookie proves, or None (missing, forged, signed with an old token, expired)."""
     if not cookie or cookie.count(".") != 1:
         return None
@@ -77,16 +79,16 @@ def read_session(cookie: str | None, api_token: str, now: float | None = None) -
         return None
     try:
         data = json.loads(base64.urlsafe_b64decode(payload + "=" * (-len(payload) % 4)))
-        sess = AppSession(session_id=str(data["sid"]), issued_at=int(data["iat"]))
+        sess = SignIn(session_id=str(data["sid"]), issued_at=int(data["iat"]))
     except (ValueError, KeyError, TypeError):
         return None
     age = (now or time.time()) - sess.issued_at
-    if age < -60 or age > SESSION_MAX_AGE_S:
+    if age < -60 or age > SIGN_IN_MAX_AGE_S:
         return None
     return sess
 
 
-def csrf_token(api_token: str, session: AppSession) -> str:
+def csrf_token(api_token: str, session: SignIn) -> str:
     return _mac(_key(api_token), "csrf:" + session.session_id)
 
 

@@ -43,19 +43,19 @@ class Access:
     """
 
     by: str
-    session: auth.AppSession | None = None
+    sign_in: auth.SignIn | None = None
     csrf: str = ""
     csrf_pending: bool = False
 
     def check_csrf(self, given: str | None) -> None:
         """CsrfError unless a cookie caller's ``given`` token is the session's."""
-        if self.session is not None:
+        if self.sign_in is not None:
             auth.check_csrf(self.csrf, given)
 
 
-def live_session(request: Request, api_token: str) -> auth.AppSession | None:
+def live_sign_in(request: Request, api_token: str) -> auth.SignIn | None:
     """The web-app session the request's cookie proves and nobody signed out, or None."""
-    sess = auth.read_session(request.cookies.get(auth.SESSION_COOKIE), api_token)
+    sess = auth.read_sign_in(request.cookies.get(auth.SIGN_IN_COOKIE), api_token)
     if sess is None:
         return None
     with get_sessionmaker()() as db:
@@ -90,10 +90,10 @@ class RequireAccess:
                 return Access(by="token")
             raise _unauthorised()
         # A database read (sign-outs are recorded there), off the event loop.
-        sess = await run_in_threadpool(live_session, request, expected)
+        sess = await run_in_threadpool(live_sign_in, request, expected)
         if sess is None:
             raise _unauthorised()
-        access = Access(by="session", session=sess, csrf=auth.csrf_token(expected, sess))
+        access = Access(by="session", sign_in=sess, csrf=auth.csrf_token(expected, sess))
         if request.method in SAFE_METHODS:
             return access
         given = request.headers.get(auth.CSRF_HEADER)
@@ -106,7 +106,7 @@ class RequireAccess:
                 value = (await request.form()).get(auth.CSRF_FIELD)
                 given = value if isinstance(value, str) else None
             elif kind == "multipart/form-data" and self.csrf_in_multipart:
-                return Access(by="session", session=sess, csrf=access.csrf, csrf_pending=True)
+                return Access(by="session", sign_in=sess, csrf=access.csrf, csrf_pending=True)
         access.check_csrf(given)
         return access
 

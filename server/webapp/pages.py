@@ -33,7 +33,7 @@ IMPORT_MAP = import_map(THREE_PREFIX)
 def page(request: Request, name: str, access: Access | None, status_code: int = 200,
          **ctx: Any) -> HTMLResponse:
     """The template ``name`` for the caller (its CSRF token in every form), never cached."""
-    signed_in = access is not None and access.session is not None
+    signed_in = access is not None and access.sign_in is not None
     if signed_in and "banner" not in ctx:
         # while no job can run, every signed-in page says so, with the fix
         from server.core.settings import get_settings

@@ -10,7 +10,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
 from server.core import auth, throttle
-from server.core.deps import AccessDep, SessionDep, SettingsDep, live_session
+from server.core.deps import AccessDep, SessionDep, SettingsDep, live_sign_in
 from server.core.request_guards import body_rule
 from server.webapp.pages import field, page, see_other
 
@@ -42,7 +42,7 @@ def _login_page(request: Request, settings, next_path: str, error: str | None = 
 @router.get("/login", response_class=HTMLResponse)
 def login_form(request: Request, settings: SettingsDep, next: str | None = None) -> Response:
     token = settings.resolve_api_token(create=True)
-    if live_session(request, token) is not None:
+    if live_sign_in(request, token) is not None:
         return see_other(auth.safe_next(next))
     return _login_page(request, settings, auth.safe_next(next))
 
@@ -91,9 +91,9 @@ async def login(request: Request, settings: SettingsDep, db: SessionDep) -> Resp
                                  "serve printed at start, or from the LASST_API_TOKEN "
                                  "environment variable.")
     await run_in_threadpool(throttle.record_success, db, rule, client)
-    _sess, cookie = auth.issue_session(token)
+    _sess, cookie = auth.issue_sign_in(token)
     resp = see_other(next_path)
-    resp.set_cookie(auth.SESSION_COOKIE, cookie, max_age=auth.SESSION_MAX_AGE_S,
+    resp.set_cookie(auth.SIGN_IN_COOKIE, cookie, max_age=auth.SIGN_IN_MAX_AGE_S,
                     path=auth.COOKIE_PATH, httponly=True, samesite="strict", secure=_secure(request))
     resp.delete_cookie(auth.LOGIN_COOKIE, path=auth.LOGIN_PATH)
     return resp
@@ -101,10 +101,10 @@ async def login(request: Request, settings: SettingsDep, db: SessionDep) -> Resp
 
 @router.post("/logout")
 def logout(access: AccessDep, db: SessionDep) -> Response:
-    if access.session is not None:  # the cookie is refused from now on, wherever it was copied
-        throttle.revoke(db, access.session.session_id, dt.datetime.fromtimestamp(
-            access.session.issued_at + auth.SESSION_MAX_AGE_S, dt.timezone.utc))
+    if access.sign_in is not None:  # the cookie is refused from now on, wherever it was copied
+        throttle.revoke(db, access.sign_in.session_id, dt.datetime.fromtimestamp(
+            access.sign_in.issued_at + auth.SIGN_IN_MAX_AGE_S, dt.timezone.utc))
     resp = see_other("/app/login")
-    resp.delete_cookie(auth.SESSION_COOKIE, path=auth.COOKIE_PATH, httponly=True,
+    resp.delete_cookie(auth.SIGN_IN_COOKIE, path=auth.COOKIE_PATH, httponly=True,
                        samesite="strict")
     return resp

@@ -159,13 +159,13 @@ def test_wrong_token_and_sign_out(webapp_service, ids):
 
 
 def test_session_cookie_is_signed_with_the_token():
-    sess, cookie = auth.issue_session("token-a")
-    assert auth.read_session(cookie, "token-a") == sess
-    assert auth.read_session(cookie, "token-b") is None  # a new token signs everybody out
+    sess, cookie = auth.issue_sign_in("token-a")
+    assert auth.read_sign_in(cookie, "token-a") == sess
+    assert auth.read_sign_in(cookie, "token-b") is None  # a new token signs everybody out
     payload, mac = cookie.split(".")
-    assert auth.read_session(payload[:-2] + "AA." + mac, "token-a") is None
-    old = auth.issue_session("token-a", now=time.time() - auth.SESSION_MAX_AGE_S - 5)[1]
-    assert auth.read_session(old, "token-a") is None
+    assert auth.read_sign_in(payload[:-2] + "AA." + mac, "token-a") is None
+    old = auth.issue_sign_in("token-a", now=time.time() - auth.SIGN_IN_MAX_AGE_S - 5)[1]
+    assert auth.read_sign_in(old, "token-a") is None
     assert auth.safe_next("//evil.example/app/") == "/app/scenes"
     assert auth.safe_next("/app/jobs/1") == "/app/jobs/1"
 

@@ -1,4 +1,4 @@
-"""The experiments room's service: a request becomes an experiment of jobs; its status, its
+"""The experiments domain's service: a request becomes an experiment of jobs; its status, its
 tables.
 
 The expansion (runs x variants x seeds, what is skipped, the content key) and the tables are
@@ -22,13 +22,13 @@ from lasst.settings import StylizeSettings
 from server.core.db import utcnow
 from server.core.errors import Conflict, Invalid
 from server.core.models import JOB_STATUSES, TERMINAL_STATUSES, Experiment, ExperimentJob, Job
-from server.core.prompt_tokens import check_prompts_fit
 from server.core.rows import by_idempotency_key, check_offset, commit_or_existing
 from server.core.settings import Settings
 from server.core.storage import Storage
 from server.experiments.cells import Cell, cells, get_experiment, scene_refs
 from server.experiments.schemas import ExperimentCreate
 from server.jobs import lifecycle
+from server.jobs.job_settings import check_prompts_fit
 
 __all__ = ["cancel_experiment", "create_experiment", "experiment_view",
            "get_experiment", "list_experiments"]
@@ -40,7 +40,7 @@ def _request_hash(body: ExperimentCreate) -> str:
 
 
 def _job_prompts(job: PlannedJob) -> dict[str, str]:
-    """``{NYU40 name: prompt}`` as the jobs room stores them, checked by lasst's one prompt
+    """``{NYU40 name: prompt}`` as the jobs domain stores them, checked by lasst's one prompt
     validation against the labels the job runs on."""
     from lasst.prompts import PromptError, resolve_prompts
 

@@ -19,10 +19,12 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from server.core.deps import Access
 from server.core.errors import ServiceError
 from server.core.pages import page_templates
-from server.core.threejs import import_map
+from server.core.threejs import STATIC_DIR as FRONT_END_DIR, import_map
 
 HERE = Path(__file__).resolve().parent
-STATIC_DIR = HERE / "static"
+#: The web app's own scripts and styles (``/app/static``): the ``app/`` folder of the one
+#: front-end folder.
+STATIC_DIR = FRONT_END_DIR / "app"
 TEMPLATES = page_templates(HERE / "templates")
 THREE_PREFIX = "/app/vendor/three"
 IMPORT_MAP = import_map(THREE_PREFIX)
@@ -31,7 +33,7 @@ IMPORT_MAP = import_map(THREE_PREFIX)
 def page(request: Request, name: str, access: Access | None, status_code: int = 200,
          **ctx: Any) -> HTMLResponse:
     """The template ``name`` for the caller (its CSRF token in every form), never cached."""
-    signed_in = access is not None and access.session is not None
+    signed_in = access is not None and access.sign_in is not None
     if signed_in and "banner" not in ctx:
         # while no job can run, every signed-in page says so, with the fix
         from server.core.settings import get_settings

@@ -14,7 +14,7 @@ from server.core.text import JobIdPath, SceneIdQuery
 from server.core.viewer_mesh import accepts_gzip, gz_response
 from server.jobs import lifecycle
 from server.jobs import service
-from server.jobs.schemas import JobCreate, JobList, JobLosses, JobPublic
+from server.jobs.schemas import JobCreate, JobList, JobLosses, JobPublic, JobQueue
 
 router = APIRouter()
 
@@ -34,19 +34,30 @@ def create_job(
 @router.get("/jobs", response_model=JobList, tags=["jobs"])
 def list_jobs(
     session: SessionDep,
+    settings: SettingsDep,
     status_: Annotated[JobStatus | None, Query(alias="status")] = None,
     scene_id: SceneIdQuery = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
     offset: Annotated[int, Query(ge=0)] = 0,
 ):
     items, total = service.list_jobs(session, limit, offset, status_, scene_id)
-    return JobList(items=[JobPublic.from_stored(j) for j in items], total=total, limit=limit,
+    places = (service.queue_places(session, settings)
+              if any(j.status == "queued" for j in items) else {})
+    return JobList(items=[_public(j, places) for j in items], total=total, limit=limit,
                    offset=offset)
 
 
+def _public(job, places) -> JobPublic:
+    queue = service.queue_public(places.get(job.id))
+    return JobPublic.from_stored(job, queue=JobQueue(**queue) if queue else None)
+
+
 @router.get("/jobs/{job_id}", response_model=JobPublic, tags=["jobs"])
-def get_job(job_id: JobIdPath, session: SessionDep):
-    return JobPublic.from_stored(service.get_job(session, job_id))
+def get_job(job_id: JobIdPath, session: SessionDep, settings: SettingsDep):
+    """The job; a queued one also has its place in the queue and its expected start."""
+    job = service.get_job(session, job_id)
+    places = service.queue_places(session, settings) if job.status == "queued" else {}
+    return _public(job, places)
 
 
 @router.get("/jobs/{job_id}/losses", response_model=JobLosses, tags=["jobs"])

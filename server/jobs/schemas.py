@@ -93,6 +93,14 @@ class JobProgress(BaseModel):
     loss: float | None = None
 
 
+class JobQueue(BaseModel):
+    position: int = Field(description="1 for the next job to start")
+    ahead: int = Field(description="jobs running or queued before this one")
+    expected_start_at: dt.datetime
+    estimated_seconds: float = Field(description="the job's expected run time once started")
+    basis: str = Field(description="what the expected start and run time are computed from")
+
+
 class JobPublic(BaseModel):
     id: str
     scene_id: str
@@ -119,14 +127,16 @@ class JobPublic(BaseModel):
     results: dict[str, str] | None = Field(
         default=None, description="download URLs, once the job succeeded"
     )
+    queue: JobQueue | None = Field(
+        default=None, description="a queued job's place in the queue and expected start")
 
     @classmethod
-    def from_stored(cls, j: JobStored) -> "JobPublic":
+    def from_stored(cls, j: JobStored, queue: "JobQueue | None" = None) -> "JobPublic":
         results = None
         if j.status == "succeeded":
             results = {name: f"/jobs/{j.id}/{name}" for name in RESULT_FILES}
         return cls(**shared_fields(j, cls), progress=JobProgress(**shared_fields(j, JobProgress)),
-                   results=results)
+                   results=results, queue=queue if j.status == "queued" else None)
 
 
 class CategoryLosses(BaseModel):

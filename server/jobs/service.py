@@ -26,7 +26,7 @@ from server.jobs.schemas import JobCreate
 from server.jobs.workers import live_workers, model_unready
 
 __all__ = ["download_name", "experiment_cells", "get_job", "get_losses", "get_run_clock", "list_jobs",
-           "result_glb_gz_key", "result_key", "submit_job"]
+           "queue_places", "queue_public", "result_glb_gz_key", "result_key", "submit_job"]
 
 def _request_hash(body: JobCreate) -> str:
     payload = json.dumps(body.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
@@ -194,3 +194,38 @@ def result_glb_gz_key(storage: Storage, job: JobStored) -> str:
 
 def missing_result(job: JobStored, name: str) -> Gone:
     return Gone(f"the result file {name} of job {job.id!r} is missing from storage")
+
+
+def queue_places(session: Session, settings: Settings) -> dict[str, Any]:
+    """Per queued job: its ``server.jobs.estimate.Forecast`` (place, expected start, basis),
+    with the running jobs' time left from their workers' clocks."""
+    import datetime as dt
+
+    from server.core.db import utcnow
+    from server.jobs.estimate import queue_forecast
+    from server.jobs.progress import run_estimate
+
+    now = utcnow()
+    if now.tzinfo is None:
+        now = now.replace(tzinfo=dt.timezone.utc)
+    left: dict[str, float] = {}
+    running = session.execute(select(Job, JobLosses.clock)
+                              .outerjoin(JobLosses, JobLosses.job_id == Job.id)
+                              .where(Job.status == "running")).all()
+    for job, clock in running:
+        n = job.category_count or len(job.prompts) or 1
+        per = job.iterations or 1
+        done = min(n * per, ((job.category_index or 1) - 1) * per + (job.iteration or 0))
+        _, eta = run_estimate(job, clock, n, n * per, done, now)
+        if eta is not None:
+            left[job.id] = eta
+    return queue_forecast(session, len(live_workers(session, settings)), now, time_left=left)
+
+
+def queue_public(forecast) -> dict[str, Any] | None:
+    """A forecast as ``JobPublic.queue`` has it."""
+    if forecast is None:
+        return None
+    return {"position": forecast.position, "ahead": forecast.ahead,
+            "expected_start_at": forecast.expected_start_at,
+            "estimated_seconds": round(forecast.estimate.seconds, 1), "basis": forecast.basis}

@@ -47,8 +47,10 @@ TEXTURED_DOWNLOADS = {  # offered when the job's scene has a texture on UVs
 
 
 @router.get("/jobs", response_class=HTMLResponse)
-def jobs_page(request: Request, access: AccessDep, session: SessionDep) -> Response:
+def jobs_page(request: Request, access: AccessDep, session: SessionDep,
+              settings: SettingsDep) -> Response:
     rows, total = jobs.list_jobs(session, 200, 0)
+    places = jobs.queue_places(session, settings) if any(j.status == "queued" for j in rows) else {}
     known = {}
     for j in rows:
         if j.scene_id not in known:
@@ -59,7 +61,7 @@ def jobs_page(request: Request, access: AccessDep, session: SessionDep) -> Respo
     cells = jobs.experiment_cells(session, [j.id for j in rows])
     listed = []
     for j in rows:
-        row = presenters.job_row(j, known)
+        row = presenters.job_row(j, known, places.get(j.id))
         row["cells"] = cells.get(j.id, [])
         listed.append(row)
     return page(request, "jobs.html", access, title="Jobs", total=total, jobs=listed,
@@ -67,13 +69,18 @@ def jobs_page(request: Request, access: AccessDep, session: SessionDep) -> Respo
 
 
 @router.get("/jobs/progress.json")
-def jobs_progress(access: AccessDep, session: SessionDep, ids: str = "") -> JSONResponse:
+def jobs_progress(access: AccessDep, session: SessionDep, settings: SettingsDep,
+                  ids: str = "") -> JSONResponse:
     """Progress of the given jobs (comma-separated ids, at most 200), polled by the pages."""
     out = []
+    places = None
     for job_id in [i for i in ids.split(",") if i][:200]:
         try:
             job = jobs.get_job(session, job_id)
-            out.append(presenters.progress(job, clock=jobs.get_run_clock(session, job.id)))
+            if job.status == "queued" and places is None:
+                places = jobs.queue_places(session, settings)
+            out.append(presenters.progress(job, clock=jobs.get_run_clock(session, job.id),
+                                           forecast=(places or {}).get(job.id)))
         except ServiceError:
             out.append({"id": job_id, "missing": True})
     return JSONResponse({"jobs": out}, headers={"Cache-Control": "no-store"})
@@ -114,8 +121,10 @@ def job_page(job_id: str, request: Request, access: AccessDep, settings: Setting
               "result": f"/jobs/{job.id}/result.glb" if job.status == "succeeded" else None,
               "progress": f"/app/jobs/progress.json?ids={job.id}",
               "losses": f"/jobs/{job.id}/losses", "restyled": restyled_ids(job)}
+    places = jobs.queue_places(session, settings) if job.status == "queued" else {}
     row = presenters.job_row(job, {scene.id: scene})
-    row["progress"] = presenters.progress(job, clock=jobs.get_run_clock(session, job.id))
+    row["progress"] = presenters.progress(job, clock=jobs.get_run_clock(session, job.id),
+                                          forecast=places.get(job.id))
     return page(request, "job.html", access, title=f"Job {job.id[:8]}", job=row, raw=job,
                 scene=presenters.scene_row(scene), report=presenters.report_rows(report),
                 settings_rows=presenters.settings_rows(job), downloads=downloads, config=config,

@@ -183,12 +183,28 @@ def timeline(clock: dict[str, Any] | None, n: int) -> list[dict[str, Any]]:
     return out
 
 
+def ordinal(n: int) -> str:
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
+
+
+def queue_caption(forecast) -> str:
+    """A queued job's place and expected start ("2nd in line (1 ahead) · starts in about 40 s")."""
+    place = ("next in line" if forecast.ahead == 0 else
+             f"{ordinal(forecast.position)} in line ({forecast.ahead} ahead)")
+    start = ("starts as soon as a worker is free" if forecast.start_in_s < 1 else
+             f"starts in about {duration_text(forecast.start_in_s)}")
+    return (f"waiting for a worker: {place} · {start} · runs about "
+            f"{duration_text(forecast.estimate.seconds)}")
+
+
 def progress(job, now: dt.datetime | None = None,
-             clock: dict[str, Any] | None = None) -> dict[str, Any]:
+             clock: dict[str, Any] | None = None, forecast=None) -> dict[str, Any]:
     """A job's progress as the bar and its caption show it.
 
     The rate and the time left are ``server.jobs.progress.run_estimate``'s, from the worker's
-    clock (``clock``).
+    clock (``clock``); a queued job's place and start are ``forecast``'s
+    (``server.jobs.estimate.queue_forecast``). ``basis`` says what the estimate shown rests on.
     """
     now = now or dt.datetime.now(dt.timezone.utc)
     n = job.category_count or len(job.prompts) or 1
@@ -205,6 +221,10 @@ def progress(job, now: dt.datetime | None = None,
     phase = getattr(job, "phase", None)
     rate, eta_s = run_estimate(job, clock, n, total, done, now)
     parts: list[str] = []
+    basis = ""
+    if running and eta_s is not None and rate:
+        basis = (f"this run's own clock: {total - done} iterations left at {rate:.2f} per second"
+                 " of optimisation, plus the mean of its view searches so far for each one to come")
     if running:
         parts.extend(_running_caption(job, n, per, index, it))
         if job.cancel_requested:
@@ -214,7 +234,11 @@ def progress(job, now: dt.datetime | None = None,
         elif phase in ("loading", "searching views", "optimising"):
             parts.append("estimating the time left")
     elif job.status == "queued":
-        parts.append("waiting for a worker")
+        if forecast is not None:
+            parts.append(queue_caption(forecast))
+            basis = forecast.basis
+        else:
+            parts.append("waiting for a worker")
     elif job.status == "succeeded":
         total_s = (job.timings or {}).get("total_s")
         parts.append(f"{n} categor{'y' if n == 1 else 'ies'} × {per} iterations"
@@ -235,16 +259,20 @@ def progress(job, now: dt.datetime | None = None,
         "caption": " · ".join(parts), "cancel_requested": job.cancel_requested,
         "can_cancel": job.status in ("queued", "running") and not job.cancel_requested,
         "error": job.error,
-        "timeline": timeline(clock, n),
+        "timeline": timeline(clock, n), "basis": basis,
+        "queue_position": forecast.position if forecast is not None and job.status == "queued"
+        else None,
+        "start_in_s": round(forecast.start_in_s, 1) if forecast is not None
+        and job.status == "queued" else None,
     }
 
 
-def job_row(job, scenes_by_id: dict[str, Any]) -> dict[str, Any]:
+def job_row(job, scenes_by_id: dict[str, Any], forecast=None) -> dict[str, Any]:
     scene = scenes_by_id.get(job.scene_id)
     return {"id": job.id, "short": job.id[:8], "scene_id": job.scene_id,
             "scene_name": (scene.name or scene.id[:8]) if scene is not None else job.scene_id[:8],
             "prompts": job.prompts, "created": job.created_at.strftime("%Y-%m-%d %H:%M:%S"),
-            "progress": progress(job)}
+            "progress": progress(job, forecast=forecast)}
 
 
 def _num(x: Any, digits: int = 4) -> str:

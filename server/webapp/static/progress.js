@@ -9,7 +9,10 @@ function update(el, p) {
   const bar = el.querySelector('[data-role="bar"]');
   bar.value = p.percent;
   bar.setAttribute('aria-valuetext', `${p.percent}%: ${p.caption}`);
-  el.querySelector('[data-role="caption"]').textContent = p.caption;
+  const caption = el.querySelector('[data-role="caption"]');
+  caption.textContent = p.caption;
+  caption.title = p.basis || ''; // what the estimate shown rests on
+  caption.dataset.queuePosition = p.queue_position ? String(p.queue_position) : '';
   const cancel = el.querySelector('[data-role="cancel"]');
   if (cancel) cancel.hidden = !p.can_cancel;
   const open = el.querySelector('[data-role="open"]');

@@ -179,7 +179,7 @@ def queue_forecast(session: Session, workers: int, now: dt.datetime,
 
     The running jobs' time left is ``time_left``'s where given (the worker's clock), else their
     estimate less the time they ran; the queued ones follow in the order they were sent, each
-    taking the first worker that comes free.
+    taking the first worker that comes free. Under the key ``None``: a job sent now.
     """
     runs = measured_runs(session) if runs is None else runs
     rows = session.execute(
@@ -212,6 +212,11 @@ def queue_forecast(session: Session, workers: int, now: dt.datetime,
         out[job_id] = Forecast(i + 1, running + i, start, now + dt.timedelta(seconds=start),
                                est, basis)
         slots[slot] = start + est.seconds
+    start = min(slots)
+    nothing = Estimate(0.0, 0.0, 0.0, 0.0, 0, 1, "measured", "")
+    out[None] = Forecast(len(queued) + 1, running + len(queued), start,  # type: ignore[index]
+                         now + dt.timedelta(seconds=start), nothing,
+                         f"{running} running and {len(queued)} queued ahead")
     return out
 
 

@@ -19,6 +19,7 @@ from server.core.models import TERMINAL_STATUSES
 from server.core.settings import Settings
 from server.experiments import service as experiments
 from server.experiments.estimate import estimate_experiment
+from server.jobs import service as jobs_service
 from server.experiments.schemas import ExperimentCreate
 from server.experiments.tables import tables
 from server.scenes import service as scenes
@@ -157,7 +158,7 @@ def _form_page(request: Request, access: Access, session, settings: Settings,
                 session, experiment_form.experiment_body(
                     {**form, "name": form.get("name") or "estimate",
                      "prompts": form["prompts"] or {c.name: "x" for c in scene.categories[:1]}},
-                    scene), settings.max_experiment_jobs))
+                    scene), settings.max_experiment_jobs, _queue_s(session, settings)))
         except (ValueError, ServiceError):
             estimate = None
     return page(request, "experiment_new.html", access, status_code=status_code,
@@ -171,21 +172,32 @@ def _form_page(request: Request, access: Access, session, settings: Settings,
                 config={"estimate": "/app/experiments/estimate.json"})
 
 
+def _queue_s(session, settings: Settings) -> float:
+    """How long a job sent now waits for a worker."""
+    return jobs_service.queue_places(session, settings)[None].start_in_s
+
+
 def _estimate_text(est: dict[str, Any]) -> dict[str, Any]:
-    """The estimate as the form shows it (and its script receives)."""
+    """The estimate as the form shows it (and its script receives); each line's ``basis`` is its
+    hover text."""
     rows = []
     for v in est["variants"]:
-        rate = v["seconds_per_iteration"]
+        per_job = v["seconds"] / v["jobs"] if v["jobs"] else 0.0
         rows.append({"variant": v["variant"], "jobs": v["jobs"], "seconds": v["seconds"],
-                     "source": v["source"],
+                     "source": v["source"], "basis": f'Per job: {v["basis"]}',
                      "text": (f'{v["variant"]}: about {presenters.duration_text(v["seconds"])} '
-                              f'({v["jobs"]} job{"" if v["jobs"] == 1 else "s"}, '
-                              f'{v["iterations"]} iterations at '
-                              f'{rate:.2f} s each, {v["source"]})')})
-    return {"seconds": est["seconds"], "jobs": est["jobs"], "variants": rows,
+                              f'({v["jobs"]} job{"" if v["jobs"] == 1 else "s"} of about '
+                              f'{presenters.duration_text(per_job)}, {v["source"]})')})
+    wait = est.get("queue_s") or 0.0
+    queue = (f', after about {presenters.duration_text(wait)} of jobs already queued or running'
+             if wait >= 1 else "")
+    return {"seconds": est["seconds"], "jobs": est["jobs"], "variants": rows, "queue_s": wait,
             "total_text": (f'About {presenters.duration_text(est["seconds"])} for '
                            f'{est["jobs"]} job{"" if est["jobs"] == 1 else "s"}, run one after '
-                           f'another'),
+                           f'another{queue}'),
+            "basis": ("Each job: loading and export, a view search per category and its "
+                      f'iterations, from {est["measured_jobs"]} finished jobs measured on this '
+                      "service (hover a variant for its figures)"),
             "measured_jobs": est["measured_jobs"]}
 
 
@@ -206,7 +218,8 @@ def experiment_estimate(request: Request, access: AccessDep, settings: SettingsD
             shown["prompts"] = {c.name: "x" for c in scene.categories[:1]}
         body = experiment_form.experiment_body({**shown, "name": shown["name"] or "estimate"},
                                                scene)
-        est = estimate_experiment(session, body, settings.max_experiment_jobs)
+        est = estimate_experiment(session, body, settings.max_experiment_jobs,
+                                  _queue_s(session, settings))
     except ServiceError as exc:
         return JSONResponse({"detail": exc.detail}, status_code=exc.status_code)
     except ValueError as exc:

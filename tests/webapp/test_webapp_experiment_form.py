@@ -87,7 +87,8 @@ def test_experiment_from_the_web_app(webapp_service, shot_dir, tmp_path):  # noq
         for box in checked:
             expect(box).to_be_checked()
 
-        # --- the estimate follows the form; mask=none is slower per iteration ----------------
+        # --- the estimate follows the form: fixed costs once per job, mask=none slower per
+        # iteration ------------------------------------------------------------------------
         asked = None
         page.get_by_label("Prompt for floor").fill("wooden floor")
         asked = _wait_estimate(page, asked)
@@ -96,11 +97,15 @@ def test_experiment_from_the_web_app(webapp_service, shot_dir, tmp_path):  # noq
         ten = _estimate(page)
         assert set(ten) == {"base", "sampling=text2mesh", "mask=none", "regularization=rgb",
                             "regularization=none"}, ten
-        assert ten["mask=none"] > 1.5 * ten["base"], ten
         page.get_by_label("Iterations per category").fill("20")
         asked = _wait_estimate(page, asked)
         twenty = _estimate(page)
-        assert twenty["base"] == pytest.approx(2 * ten["base"], rel=0.02), (ten, twenty)
+        per_ten = {k: twenty[k] - ten[k] for k in ten}  # what ten more iterations cost
+        assert per_ten["mask=none"] > 1.5 * per_ten["base"] > 0, (ten, twenty)
+        # loading, the view search and export do not grow with the iterations
+        assert ten["base"] < twenty["base"] < 2 * ten["base"], (ten, twenty)
+        basis = page.locator("#estimate [data-variant='base']").get_attribute("title")
+        assert "per job" in basis and "iterations" in basis, basis
         form.get_by_role("checkbox", name="regularization=none").uncheck()
         asked = _wait_estimate(page, asked)
         assert "regularization=none" not in _estimate(page)

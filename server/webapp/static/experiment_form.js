@@ -13,13 +13,16 @@ let timer = null;
 let asked = 0;
 
 function show(est) {
-  box.querySelector('[data-role="total"]').textContent = est.total_text;
+  const total = box.querySelector('[data-role="total"]');
+  total.textContent = est.total_text;
+  total.title = est.basis || '';
   const list = box.querySelector('[data-role="variants"]');
   list.replaceChildren(...est.variants.map((v) => {
     const li = document.createElement('li');
     li.dataset.variant = v.variant;
     li.dataset.seconds = String(v.seconds);
     li.textContent = v.text;
+    li.title = v.basis || '';
     return li;
   }));
 }

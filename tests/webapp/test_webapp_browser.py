@@ -211,11 +211,11 @@ def test_researcher_session(webapp_service, small_room, shot_dir, tmp_path):
         running = [c for c in captions if "iteration" in c and "of 2" in c]
         assert running, f"never saw the running progress; captions: {sorted(set(captions))}"
         expect(page.locator("#job-status [data-role='cancel']")).to_be_hidden()
-        page.get_by_role("link", name="Show the result").click()
-
-        # --- the result: side by side in 3D, report, pictures, downloads ---------------------
-        page.wait_for_url(job_url)
-        page.wait_for_selector("body[data-ready='1']")
+        # --- the result, shown in place (no reload): side by side in 3D, report, pictures,
+        # downloads --------------------------------------------------------------------------
+        page.wait_for_selector("body[data-ready='1']", timeout=30_000)
+        assert page.evaluate("window.__sameDocument") == "yes", "the page was reloaded"
+        assert page.url == job_url
         originals = page.locator("#view-original canvas").screenshot()
         results = page.locator("#view-result canvas").screenshot()
         for key, png in (("original", originals), ("result", results)):

@@ -53,8 +53,31 @@ function showTimeline(items) {
 }
 statusEl.addEventListener('job-progress', (e) => {
   showTimeline(e.detail.timeline);
-  if (e.detail.terminal) drawLosses();
+  if (e.detail.terminal) {
+    drawLosses();
+    showOutcome();
+  }
 });
+
+// --- the outcome in place: when the job ends, its result sections (3D views, pictures, report,
+// downloads, "run again") come from the page as it is now, without reloading this one ---------
+async function showOutcome() {
+  const box = document.getElementById('job-result');
+  if (!box || box.dataset.status === statusEl.dataset.status) return;
+  try {
+    const res = await fetch(window.location.pathname, { credentials: 'same-origin', cache: 'no-store' });
+    if (!res.ok) return;
+    const fresh = new DOMParser().parseFromString(await res.text(), 'text/html');
+    const outcome = fresh.getElementById('job-result');
+    if (!outcome) return;
+    box.replaceWith(document.adoptNode(outcome));
+    Object.assign(cfg, JSON.parse(fresh.getElementById('page-config').textContent));
+    document.getElementById('loss-hint').textContent = fresh.getElementById('loss-hint').textContent;
+    start();
+  } catch (err) {
+    console.warn('could not show the outcome', err);
+  }
+}
 pollLosses();
 
 // --- the 3D views ------------------------------------------------------------------------------

@@ -38,6 +38,8 @@ DEFAULTS = {"masked": (12.0, 4.0, 0.5, 0.7), "none": (12.0, 0.0, 1.0, 2.5)}
 DEFAULT_VERTICES = 50_000
 #: How many of the nearest measured jobs (by vertex count) each part is the median of.
 NEAREST = 5
+#: Rooms within this factor (as a log) of a job's vertex count are "about its size".
+SIZE_SPAN = math.log(2.0)
 #: How many of the latest finished jobs are read.
 RECENT_JOBS = 500
 
@@ -127,6 +129,8 @@ def estimate_run(runs: list[Measured], mask: str, device: str, vertices: int, it
     n = max(0, iterations) * max(1, categories)
     k = max(1, categories) if searches else 0
     mine = [r for r in runs if r.mode == mode and r.device == device]
+    alike = [r for r in mine if abs(math.log(max(r.vertices, 1) / max(vertices, 1))) <= SIZE_SPAN]
+    mine = alike or mine  # rooms of about this size, where the service measured any
     if mine:
         mine.sort(key=lambda r: abs(math.log(max(r.vertices, 1) / max(vertices, 1))))
         near = mine[:NEAREST]
@@ -208,7 +212,7 @@ def queue_forecast(session: Session, workers: int, now: dt.datetime,
         slot = min(range(len(slots)), key=slots.__getitem__)
         start = slots[slot]
         basis = (f"{running} running and {i} queued ahead, on {max(1, workers)} worker"
-                 f"{'' if max(1, workers) == 1 else 's'}, each job estimated as {est.basis}")
+                 f"{'' if max(1, workers) == 1 else 's'}; this job's run: {est.basis}")
         out[job_id] = Forecast(i + 1, running + i, start, now + dt.timedelta(seconds=start),
                                est, basis)
         slots[slot] = start + est.seconds

@@ -189,9 +189,11 @@ def ordinal(n: int) -> str:
 
 
 def queue_caption(forecast) -> str:
-    """A queued job's place and expected start ("2nd in line (1 ahead) · starts in about 40 s")."""
-    place = ("next in line" if forecast.ahead == 0 else
-             f"{ordinal(forecast.position)} in line ({forecast.ahead} ahead)")
+    """A queued job's place and expected start ("2nd in line (3 jobs ahead) · starts in about
+    40 s · runs about 1 min 10 s")."""
+    place = "next to start" if forecast.position == 1 else f"{ordinal(forecast.position)} in line"
+    if forecast.ahead:
+        place += f" ({forecast.ahead} job{'' if forecast.ahead == 1 else 's'} ahead)"
     start = ("starts as soon as a worker is free" if forecast.start_in_s < 1 else
              f"starts in about {duration_text(forecast.start_in_s)}")
     return (f"waiting for a worker: {place} · {start} · runs about "

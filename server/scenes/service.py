@@ -45,7 +45,7 @@ AUTO_LABELS_FILE = "mesh.txt"
 VIEWER_MESH_FILE = "viewer.glb.gz"
 
 #: How lasst's loader says a mesh came without labels (dropped when labels=auto supplies them).
-NO_LABELS_WARNING = "no semantic labels found"
+NO_LABELS_WARNING = "no semantic labels"  # PLY/OBJ: "... found for ...", GLB: "... carries no ..."
 #: The way on for an unlabelled scene, added to its upload's warnings.
 UNLABELLED_HINT = (f"the scene has no labels: upload it again with labels={AUTO_LABELS} to "
                    "predict floor, walls and ceiling from its geometry, or style the whole room "
@@ -201,7 +201,7 @@ def store_scene(
     predicted_counts = (None if summary.predicted_counts is None
                         else category_counts(summary.predicted_counts))
     warnings = [_client_message(w, replacements) for w in summary.warnings
-                if not (auto_labels and w.startswith(NO_LABELS_WARNING))]
+                if not (auto_labels and NO_LABELS_WARNING in w)]
     if labels is None and not auto_labels and not counts:
         warnings.append(UNLABELLED_HINT)
 

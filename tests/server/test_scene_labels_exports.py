@@ -88,6 +88,8 @@ def test_labels_auto_on_a_textured_yup_glb(pg_service, scan_room, tmp_path):
     assert {"wall", "floor", "ceiling"} <= {c["name"] for c in scene["categories"]}
     assert scene["labels_provenance"]["structure"]["up_axis"] == "+y"  # in the file's own frame
     assert (pg_service.data_dir / "scenes" / scene["id"] / "mesh.glb").is_file()
+    # the labels were predicted: no warning says the scene has none
+    assert not [w for w in scene["warnings"] if "no semantic labels" in w], scene["warnings"]
 
 
 def test_uploaded_labels_have_no_provenance(pg_service, scannet_pair):

@@ -88,18 +88,32 @@ def _grid(view: dict[str, Any]) -> dict[str, Any]:
             "rows": [{"run": r, "cells": [table.get((r, v), []) for v in variants]} for r in runs]}
 
 
+#: Fixed decimals of Table 2's numbers on the page (every row alike).
+TABLE2_DECIMALS = {"clip_score_eval_mean": 4, "clip_score_eval_sd": 4, "optimize_seconds_mean": 2}
+
+
 def table2_cells(row: dict[str, Any]) -> list[str]:
-    """One Table 2 row as the page shows it: the paper's words for settings, numbers to 4."""
+    """One Table 2 row as the page shows it: the paper's words for settings, numbers to fixed
+    decimals (``TABLE2_DECIMALS``)."""
     out = []
     for key, _ in TABLE2_SHOWN:
         v = row.get(key)
         if key in ("regularization", "sampling", "mask", "dataset"):
             out.append(PAPER_WORDS.get(str(v), str(v)) if v not in (None, "") else fmt(v))
-        elif key == "optimize_seconds_mean":
-            out.append(fmt(v if v is None else round(float(v), 2), 6))
+        elif key in TABLE2_DECIMALS and isinstance(v, (int, float)) and not isinstance(v, bool):
+            out.append(f"{float(v):.{TABLE2_DECIMALS[key]}f}")
         else:
             out.append(fmt(v))
     return out
+
+
+def table2_shown_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Table 2's rows for the page: with one dataset, its "all" rows repeat its own ones and are
+    left out (the CSV and JSON keep them)."""
+    datasets = {r.get("dataset") for r in rows} - {"all"}
+    if len(datasets) <= 1:
+        return [r for r in rows if r.get("dataset") != "all"] or rows
+    return rows
 
 
 def skipped_text(skipped: list[dict[str, Any]]) -> list[str]:
@@ -266,7 +280,7 @@ def experiment_page(experiment_id: str, request: Request, access: AccessDep,
     shown = gallery(view)
     return page(request, "experiment.html", access, title=view["name"], exp=summary,
                 grid=_grid(summary), gallery=shown,
-                table2=[table2_cells(r) for r in found.rows],
+                table2=[table2_cells(r) for r in table2_shown_rows(found.rows)],
                 table2_head=[label for _, label in TABLE2_SHOWN],
                 table_failures=found.body.get("failures", []),
                 skipped=skipped_text(view["skipped"]),

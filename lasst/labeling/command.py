@@ -60,11 +60,11 @@ def cmd_label(args: argparse.Namespace) -> int:
     if args.views < 1:
         raise ValueError(f"--views must be at least 1, got {args.views}")
     targets = resolve_find_terms(args.find) if args.find else []
-    scene = load_scene(args.scene, up=args.up, densify=args.densify)
     segmenter = None
-    if targets:
+    if targets:  # before the scene: a missing segmenter fails at once, not after the loading
         model = args.segmenter or read_env().segmenter_model or DEFAULT_SEGMENTER_MODEL
         segmenter = load_segmenter(model, args.device)
+    scene = load_scene(args.scene, up=args.up, densify=args.densify)
     for t in targets:
         log.info("find '%s' -> %s (%d)", t.text, t.category.name, t.category.id)
     result = label_scene(scene, args.find, segmenter, views=args.views,

@@ -217,3 +217,16 @@ def test_label_bad_input_writes_nothing(rooms, tmp_path, capsys, case):
     assert not (tmp_path / "labels.txt").exists()
     assert not sidecar_path(tmp_path / "labels.txt").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".labels")]
+
+
+def test_find_checks_its_segmenter_before_reading_the_scene(tmp_path, capsys):
+    """A missing segmenter is the first thing said, before the (long) loading of the scene:
+    here the scene would fail too, and the segmenter's sentence comes instead."""
+    broken = tmp_path / "room.ply"
+    broken.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    args = ["label", str(broken), "-o", str(tmp_path / "labels.txt"), "--find", "sofa",
+            "--segmenter", str(tmp_path / "no-model")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "no-model" in err and "segment" in err, err
+    assert not (tmp_path / "labels.txt").exists()

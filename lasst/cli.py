@@ -203,13 +203,25 @@ def _model_id(args: argparse.Namespace) -> str:
 
 
 class _Progress:
-    """tqdm bar on a terminal, plain log lines (every ~10%) otherwise."""
+    """One tqdm bar over every iteration of the run (categories one after another, the caption
+    naming the current one) on a terminal; plain log lines (every ~10 % of a category)
+    otherwise. Both give the time left: the iterations to go at the rate so far, view searches
+    and loading included."""
 
     def __init__(self, quiet: bool) -> None:
         self.quiet = quiet
         self.tty = sys.stderr.isatty()
         self.bar = None
-        self.current = None
+        self.started = time.monotonic()
+        self.done = 0
+
+    def time_left(self, total: int) -> str:
+        elapsed = time.monotonic() - self.started
+        if self.done <= 0 or elapsed <= 0:
+            return "estimating the time left"
+        left = round((total - self.done) * elapsed / self.done)
+        return f"about {left // 60} min {left % 60:02d} s left" if left >= 60 else \
+            f"about {left} s left"
 
     def __call__(self, ev) -> None:
         if self.quiet:
@@ -218,28 +230,25 @@ class _Progress:
             if not self.tty or ev.phase in ("exporting", "baking"):
                 log.info("%s%s", ev.phase, f" for {ev.category_name}" if ev.category_name else "")
             return
-        key = (ev.category_index, ev.category_name)
+        total = ev.iterations * ev.category_count
+        self.done += 1
+        desc = f"[{ev.category_index + 1}/{ev.category_count}] {ev.category_name}"
         if self.tty:
             from tqdm import tqdm
 
-            if key != self.current:
-                if self.bar is not None:
-                    self.bar.close()
-                self.bar = tqdm(total=ev.iterations, file=sys.stderr, unit="it",
-                                desc=f"[{ev.category_index + 1}/{ev.category_count}] "
-                                     f"{ev.category_name}")
-                self.current = key
+            if self.bar is None:
+                self.bar = tqdm(total=total, file=sys.stderr, unit="it", desc=desc)
+            self.bar.set_description(desc, refresh=False)
             self.bar.update(1)
             self.bar.set_postfix(loss=f"{ev.loss:.4f}")
-            if ev.iteration == ev.iterations:
+            if self.done >= total:
                 self.bar.close()
                 self.bar = None
         else:
             step = max(1, ev.iterations // 10)
             if ev.iteration % step == 0 or ev.iteration == ev.iterations:
-                log.info("[%d/%d] %s: iteration %d/%d, loss %.4f", ev.category_index + 1,
-                         ev.category_count, ev.category_name, ev.iteration, ev.iterations,
-                         ev.loss)
+                log.info("%s: iteration %d/%d, loss %.4f, %s", desc, ev.iteration,
+                         ev.iterations, ev.loss, self.time_left(total))
 
 
 def cmd_stylize(args: argparse.Namespace) -> int:

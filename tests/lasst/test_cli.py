@@ -1,6 +1,7 @@
 """`lasst stylize` as a user runs it: a real subprocess, real files, a saved tiny model."""
 
 import json
+import re
 import os
 import subprocess
 import sys
@@ -191,3 +192,23 @@ def test_config_file_and_override(room_files, tiny_clip_dir, tmp_path):
     s = report["settings"]
     assert (s["regularization"], s["seed"], s["iterations"]) == ("rgb", 7, 2)
     assert "iteration 2/2" in proc.stderr           # plain log lines when not on a terminal
+    assert re.search(r"iteration 2/2, loss [-\d.]+, about \d+ s left", proc.stderr), proc.stderr
+
+
+def test_the_progress_bar_spans_the_run_with_its_time_left(capsys, monkeypatch):
+    """On a terminal: one bar over every category's iterations, tqdm's time left on it."""
+    from types import SimpleNamespace
+
+    from lasst import cli
+
+    progress = cli._Progress(quiet=False)
+    progress.tty = True
+    for k, name in enumerate(("floor", "wall")):
+        progress(SimpleNamespace(iteration=0, phase="searching views", category_name=name))
+        for it in range(1, 4):
+            progress(SimpleNamespace(iteration=it, iterations=3, category_index=k,
+                                     category_count=2, category_name=name, loss=0.5,
+                                     phase="optimising"))
+    err = capsys.readouterr().err
+    assert "6/6" in err and "[2/2] wall" in err and "<" in err, err  # tqdm's "elapsed<left"
+    assert "3/3" not in err, "a bar per category"

@@ -1,7 +1,7 @@
 """A second job's place in the queue while one runs, and an estimate that holds: in Chromium
 against the real service, PostgreSQL, Redis, one Celery worker and a tiny CLIP.
 
-A measured run on a room gives the estimator its figures; of two more jobs like it, the second
+Measured runs on a room give the estimator its figures; of two more jobs like it, the second
 waits behind the first: its page says it is next in line behind one running job, with the basis
 on hover, and the run time the service expected for it is within 25 % of the time it ran. Its
 page then shows the outcome in place.
@@ -61,9 +61,11 @@ def test_queue_place_and_an_estimate_that_holds(webapp_service, queue_room, smal
     body = {"scene_id": r.json()["id"], "prompts": {"floor": "a wooden floor",
                                                     "wall": "a brick wall"},
             "iterations": 40, "seed": 1, "options": FAST_OPTIONS}
-    measured = s.client.post("/jobs", json=body).json()["id"]
-    done = _wait(s.client, measured, lambda j: j["finished_at"])
-    assert done["status"] == "succeeded", done
+    # two measured runs (the estimate is their median: one run on a busy machine does not decide)
+    for seed in (1, 4):
+        measured = s.client.post("/jobs", json={**body, "seed": seed}).json()["id"]
+        done = _wait(s.client, measured, lambda j: j["finished_at"])
+        assert done["status"] == "succeeded", done
 
     first = s.client.post("/jobs", json={**body, "seed": 2}).json()["id"]
     second = s.client.post("/jobs", json={**body, "seed": 3}).json()

@@ -111,7 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scene_options(be)
     be.add_argument("--json", metavar="OUT.json", help="write the measurements as JSON")
     be.add_argument("--modes", default="reference,fast", help="modes to run, comma separated: "
-                    "reference, fast, culling (culled against two-sided, interleaved)")
+                    "reference, fast, eager (the fast path uncompiled), culling (culled against "
+                    "two-sided, interleaved)")
     _add_settings_options(be)
 
     su = sub.add_parser("submit", help="style a room on a lasst job service",
@@ -284,6 +285,10 @@ def cmd_stylize(args: argparse.Namespace) -> int:
         log.info("%s: CLIP score %.4f (before %.4f), %d views, %.1f s + %.1f s", cat["name"],
                  cat["clip_score"], cat["clip_score_before"], cat["views_found"],
                  cat["preprocess_seconds"], cat["optimize_seconds"])
+    for cat in report.get("skipped", []):
+        log.warning("warning: %s not styled (%d views found, bounds %s): %s", cat["name"],
+                    cat["views_found"], "-".join(f"{b:.2f}" for b in cat["ratio_bounds"]),
+                    cat["reason"])
     log.info("wrote %s", out)
     return 0
 

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .output_files import AFTER_IMAGE, BEFORE_IMAGE, MESH_FILE
+from .output_files import OUTPUT_FILES  # noqa: F401  (lasst.pipeline re-exports it)
 from .render import RenderContext, grid_image, interpolate, rasterize_hits
-from .output_files import AFTER_IMAGE, BEFORE_IMAGE, MESH_FILE, OUTPUT_FILES
 from .report import REPORT_FILE, RunReport
 from .result import StylizeResult
 from .scene import Scene, write_obj
@@ -37,7 +38,8 @@ def build_report(result: StylizeResult) -> RunReport:
         mlp_precision=result.mlp_precision, device=result.device,
         vertices=int(len(result.scene.vertices)), faces=int(len(result.scene.faces)),
         source=result.scene.source, warnings=tuple(result.warnings),
-        versions=package_versions(), labels_predicted=result.scene.label_provenance)
+        versions=package_versions(), labels_predicted=result.scene.label_provenance,
+        skipped=tuple(result.skipped))
 
 
 def render_overview(scene: Scene, colors: np.ndarray, size: int = 256,

@@ -28,6 +28,7 @@ MASK_CHOICES = ("gt", "predicted", "none")
 REGULARIZATION_CHOICES = ("hsv", "rgb", "none")
 PRECISION_CHOICES = ("auto", "float32", "bfloat16", "float16")
 MLP_PRECISION_CHOICES = ("auto", "float32", "bfloat16")
+COMPILE_CHOICES = ("auto", "on", "off")
 RATIO_MODE_CHOICES = ("alone", "visible")
 SEARCH_FOV_CHOICES = ("released", "folded", "training")
 SECOND_CROP_SCHEDULE_CHOICES = ("anneal", "fixed", "range")
@@ -42,6 +43,9 @@ HSV_INPUT_CHOICES = ("shifted", "plain")
 TEXT2MESH_FRONT_CHOICES = ("x", "z")
 LOOK_AT_CHOICES = ("scene", "category")
 COLOR_SPACE_CHOICES = ("vertex", "texture")
+SEARCH_BOUNDS_CHOICES = ("independent", "carry_over")
+TOO_FEW_VIEWS_CHOICES = ("skip", "fail")
+FINAL_COLORS_CHOICES = ("last_forward", "after_last_step")
 
 DEFAULT_FORBIDDEN = ("human face", "English alphabet", "lighting", "human")
 
@@ -187,6 +191,10 @@ class StylizeSettings:
                            BAND_ORDER_CHOICES)
     mlp_width: int = _opt(256, "MLP width", min=1, max=4096)
     mlp_depth: int = _opt(4, "hidden ReLU layers of the MLP trunk", min=1, max=32)
+    final_colors: str = _opt(
+        "last_forward", "the colours a category ends with: last_forward = those of the last "
+        "iteration's forward pass, before its optimiser step (the released export); "
+        "after_last_step = one more forward pass after the loop", FINAL_COLORS_CHOICES)
     # --- rendering --------------------------------------------------------------------------------
     image_size: int = _opt(224, "render resolution (square)", min=1, max=1024)
     fov: float = _opt(math.pi / 3, "vertical field of view in radians", min=0.01, max=3.13)
@@ -225,6 +233,16 @@ class StylizeSettings:
     search_candidates: int = _opt(1000, "candidates one attempt draws at most; only an attempt "
                                   "whose candidates all fail widens the bounds (0.01 per side)",
         min=1, max=100000)
+    search_bounds: str = _opt(
+        "independent", "pixel-fraction bounds across categories: independent = every category "
+        "starts from ratio_min, ratio_max and a widened lower bound stops at 0 (the paper's "
+        "description); carry_over = a category starts from the bounds the previous one widened "
+        "to, neither bound held (the released code's in-place widening: past 0 views showing "
+        "nothing of the category are kept)", SEARCH_BOUNDS_CHOICES)
+    too_few_views: str = _opt(
+        "skip", "a category with fewer than min_views views: skip = leave it unstyled, style "
+        "the others and name it in the report (the released code), failing only when every "
+        "category is skipped; fail = the whole run fails", TOO_FEW_VIEWS_CHOICES)
     search_batch: int = _opt(64, "candidates ray-cast together (speed only: the outcome is that "
                              "of drawing them one by one)", min=1, max=1024, run=True)
     search_fov: str = _opt("released", "field of view of candidate views: released = "
@@ -274,8 +292,19 @@ class StylizeSettings:
         "measured harmless: weight gradients agree with float32 to cosine >= 0.99, and whole runs "
         "differ from float32 no more than float32 does under another thread count "
         "(benchmarks/results/mlp-precision-agreement.json)", MLP_PRECISION_CHOICES, run=True)
+    compile: str = _opt(
+        "auto", "compiled kernels for CLIP's image tower and the VCDN (torch.compile; needs a C++ "
+        "compiler on CPU, Triton on CUDA; compiled once per machine, cached on disk, kept "
+        "across jobs in a process): auto (on for real-sized CLIP models), on, off (eager). "
+        "Without a compiler, or if compiling fails, the run goes on eager and says so",
+        COMPILE_CHOICES, run=True)
     render_ahead: bool = _opt(True, "ray-cast the next iteration's views in a background thread "
                               "while this one runs (exact: same views, same order)", run=True)
+    render_threads: int = _opt(
+        1, "with render_ahead: how many iterations ahead views are ray-cast, each cast in a "
+        "thread of its own (exact: the views are drawn in iteration order). 1 suits a CPU run; "
+        "beside a GPU, whose iteration is shorter than one 5-view cast, more threads keep the "
+        "casts off the critical path (docs/speed.md)", min=1, max=64, run=True)
     view_pool: int = _opt(0, "approximation, off (0) by default: ray-cast this many jittered "
                           "views once per category and draw each iteration's views from them "
                           "instead of jittering afresh (a finite sample of the same distribution; "

@@ -11,9 +11,11 @@ from fastapi import FastAPI, Request
 from fastapi.responses import HTMLResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.routing import Route
+from starlette.middleware.gzip import GZipMiddleware
 
 from server.core.errors import ServiceError
 from server.core.headers import SecurityHeaders, page_csp
+from server.core.schemas import error_responses
 from server.core.http import add_json_handlers, error_json
 from server.core.threejs import STATIC_DIR, mount_three
 from study_app import participant
@@ -22,7 +24,8 @@ from study_app.participant import IMPORT_MAP, PREFIX, TEMPLATES
 
 def _wants_html(request: Request) -> bool:
     path = request.url.path
-    return (not path.endswith("/choice") and "/asset/" not in path
+    return (not path.endswith(("/choice", "/no-webgl"))
+            and not any(k in path for k in ("/asset/", "/room/", "/colors/"))
             and "text/html" in request.headers.get("accept", ""))
 
 
@@ -43,11 +46,15 @@ def _secured(app):
 def create_app() -> FastAPI:
     """The ``/study`` sub-application; its routes join the service's OpenAPI document through
     ``server.app``."""
-    app = FastAPI(title="lasst study participants", docs_url=None, redoc_url=None)
+    app = FastAPI(title="lasst study participants", docs_url=None, redoc_url=None,
+                  responses=error_responses(400, 403, 404, 409, 410, 413, 415, 422, 429, 503, 507))
     add_json_handlers(app)
     app.add_exception_handler(ServiceError, _service_error)
     app.add_middleware(SecurityHeaders, csp=page_csp([IMPORT_MAP]), referrer="no-referrer",
                        every_answer=True)
+    # Pages, scripts and three.js compressed; a room and its colour payloads set their own
+    # Content-Encoding, which this leaves alone.
+    app.add_middleware(GZipMiddleware, minimum_size=500)
     app.mount("/static", StaticFiles(directory=str(STATIC_DIR)), name="study-static")
     mount_three(app, "/vendor/three", "three", "the study viewer")
     app.include_router(participant.router)

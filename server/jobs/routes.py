@@ -11,6 +11,7 @@ from server.core.models import JobStatus
 from server.core.storage import (EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES, RESULT_MESH,
                                  TEXTURED_RESULT_FILES)
 from server.core.text import JobIdPath, SceneIdQuery
+from server.core.rows import MAX_OFFSET
 from server.core.viewer_mesh import accepts_gzip, gz_response
 from server.jobs import lifecycle
 from server.jobs import service
@@ -24,7 +25,8 @@ def create_job(
     body: JobCreate,
     settings: SettingsDep,
     session: SessionDep,
-    idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None,
+    idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key", min_length=1,
+                                                  max_length=255)] = None,
 ):
     """Queue a stylisation. A retry with the same `Idempotency-Key` returns the same job."""
     job, _ = service.submit_job(session, settings, body, idempotency_key)
@@ -38,7 +40,7 @@ def list_jobs(
     status_: Annotated[JobStatus | None, Query(alias="status")] = None,
     scene_id: SceneIdQuery = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ):
     items, total = service.list_jobs(session, limit, offset, status_, scene_id)
     places = (service.queue_places(session, settings)

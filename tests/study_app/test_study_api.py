@@ -11,6 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
+from study_fixtures import payload_urls
 from study_fixtures import (BLIND_WORDS, COMPARISONS, TOKEN, build_two_comparison_world,
                             make_study)
 
@@ -142,9 +143,10 @@ def test_admin_needs_token(world, client):
 
 # --- participants ---------------------------------------------------------------------------------
 def test_participant_flow_resume_and_end(world, app):
-    build_two_comparison_world(world, n_scenes=1, prompt_sets=3)   # 6 pairs
+    build_two_comparison_world(world, n_scenes=2, prompt_sets=3)   # 6 pairs of the first
     with TestClient(app) as admin:
-        st = make_study(admin, group_size=4, groups_per_participant=2)
+        st = make_study(admin, group_size=4, groups_per_participant=2,
+                        comparisons=[COMPARISONS[0]])
     sid = st["id"]
     c = new_client(app)
     r = c.get(f"/study/{sid}/trial", follow_redirects=False)
@@ -203,9 +205,9 @@ def test_participant_flow_resume_and_end(world, app):
 def test_choice_idempotent_and_private(world, app, session):
     from study_app.models import Choice
 
-    build_two_comparison_world(world, n_scenes=1, prompt_sets=2)
+    build_two_comparison_world(world, n_scenes=2, prompt_sets=2)
     with TestClient(app) as admin:
-        st = make_study(admin, group_size=4)
+        st = make_study(admin, group_size=4, comparisons=[COMPARISONS[0]])
     sid = st["id"]
     a, b = new_client(app), new_client(app)
     enrol(a, sid)
@@ -234,18 +236,21 @@ def test_choice_idempotent_and_private(world, app, session):
     session.expire_all()
     assert session.scalar(select(func.count()).select_from(Choice)) == 2
     # Assets need the participant's cookie.
-    url = cfg_b["meshes"]["left"]
+    url = cfg_b["colors"]["left"]
     assert new_client(app).get(url).status_code == 404
     r = b.get(url, headers={"Accept-Encoding": "gzip"})
-    assert r.status_code == 200 and r.content[:4] == b"glTF"
+    assert r.status_code == 200 and len(r.content) > 0 and len(r.content) % 3 == 0
+    assert new_client(app).get(cfg_b["room"]).status_code == 404
+    assert b.get(cfg_b["room"]).content[:4] == b"glTF"
 
 
 def test_concurrent_participants_get_own_balanced_trials(world, app, session):
     from study_app.models import Group, Pair, Trial
 
-    build_two_comparison_world(world, n_scenes=2, prompt_sets=3)  # 12 pairs
+    build_two_comparison_world(world, n_scenes=4, prompt_sets=3)  # 12 pairs of the first
     with TestClient(app) as admin:
-        st = make_study(admin, group_size=5, groups_per_participant=1)
+        st = make_study(admin, group_size=5, groups_per_participant=1,
+                        comparisons=[COMPARISONS[0]])
     sid = st["id"]
     results = {}
     errors = []
@@ -280,9 +285,10 @@ def test_concurrent_participants_get_own_balanced_trials(world, app, session):
 
 
 def test_trial_page_is_blind(world, app):
-    build_two_comparison_world(world, n_scenes=1, prompt_sets=2)
+    build_two_comparison_world(world, n_scenes=2, prompt_sets=2)
     with TestClient(app) as admin:
-        st = make_study(admin, group_size=4, title="Room style study")
+        st = make_study(admin, group_size=4, title="Room style study",
+                        comparisons=[COMPARISONS[0]])
     sid = st["id"]
     c = new_client(app)
     enrol(c, sid)
@@ -290,8 +296,8 @@ def test_trial_page_is_blind(world, app):
     for _ in range(4):
         r, cfg = trial_config(c, sid)
         pages.append(r.text)
-        pages.append(" ".join(cfg["meshes"].values()))
-        for url in cfg["meshes"].values():
+        pages.append(" ".join(payload_urls(cfg)))
+        for url in payload_urls(cfg):
             asset = c.get(url)
             assert asset.status_code == 200
             assert "content-disposition" not in asset.headers
@@ -307,7 +313,7 @@ def test_trial_page_is_blind(world, app):
 
 
 def test_csv_columns_and_results_match_choices(world, app):
-    build_two_comparison_world(world, n_scenes=2, prompt_sets=2)  # 8 pairs
+    build_two_comparison_world(world, n_scenes=4, prompt_sets=2)  # 16 pairs, 8 contexts
     with TestClient(app) as admin:
         st = make_study(admin, group_size=8, groups_per_participant=1, catch_trials=2,
                         exclusion={"enabled": True, "max_catch_failure_rate": 0.4})
@@ -373,10 +379,10 @@ def test_a_mesh_that_cannot_be_converted_is_a_clear_4xx(world, app, study_env):
     c = new_client(app)
     enrol(c, st["id"])
     _, cfg = trial_config(c, st["id"])
-    original = c.get(cfg["meshes"]["original"])
+    original = c.get(cfg["room"])
     assert original.status_code == 200
     for side in ("left", "right"):
-        r = c.get(cfg["meshes"][side])
+        r = c.get(cfg["colors"][side])
         assert r.status_code == 422, (r.status_code, r.text)
         assert r.headers["content-type"].startswith("application/json")
         assert "cannot be shown in the viewer" in r.json()["detail"]

@@ -167,7 +167,7 @@ def test_study_pages_at_both_sizes(world, server, tmp_path, device):  # noqa: F8
 def _many_category_room(tmp_path: Path) -> tuple[Path, Path, int]:
     """A synthetic ScanNet-layout room whose walls and floor are cut into more categories: 15
     in all, bag among them with a few dozen vertices."""
-    from lasst.synthetic import make_room, write_scannet_pair
+    from lasst.testing.synthetic import make_room, write_scannet_pair
 
     room = make_room(seed=3, target_vertices=3000)
     labels = room.labels.copy()
@@ -246,12 +246,12 @@ def test_study_admin_page_and_legend_at_both_sizes(world, server, tmp_path, devi
             _sign_in(page, server, f"/app/studies/{sid}")
             s.problems = [x for x in s.problems if not x.startswith("401 ")
                           and "Failed to load resource" not in x]  # the wrong token, refused
-            expect(page.get_by_role("heading", name="Design")).to_be_visible()
+            expect(page.get_by_role("heading", name="Settings")).to_be_visible()
             s.look("study-admin")
             page.get_by_label("Trials per group", exact=True).fill("1")
             page.get_by_label("Catch trials per group").fill("1")
             page.get_by_label(re.compile("Completion link")).fill("https://example.org/c/{code}")
-            page.get_by_role("button", name="Save the design").click()
+            page.get_by_role("button", name="Save the settings").click()
             expect(page.locator("#design-saved")).to_have_text("Saved.")
             s.look("study-admin-saved")
             got = httpx.get(f"{server}/studies/{sid}", headers=AUTH).json()

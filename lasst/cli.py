@@ -255,6 +255,7 @@ class _Progress:
 def cmd_stylize(args: argparse.Namespace) -> int:
     from .clip import load_clip
     from .pipeline import run_to_directory
+    from .report import unchanged_text
     from .prompts import check_prompt_tokens, guide_counter, load_token_counter
 
     from .scene.export import check_formats
@@ -285,6 +286,9 @@ def cmd_stylize(args: argparse.Namespace) -> int:
         log.info("%s: CLIP score %.4f (before %.4f), %d views, %.1f s + %.1f s", cat["name"],
                  cat["clip_score"], cat["clip_score_before"], cat["views_found"],
                  cat["preprocess_seconds"], cat["optimize_seconds"])
+    for cat in report["categories"]:
+        if cat.get("unchanged"):
+            log.warning("warning: %s", unchanged_text(cat["name"], cat["color_change"]))
     for cat in report.get("skipped", []):
         log.warning("warning: %s not styled (%d views found, bounds %s): %s", cat["name"],
                     cat["views_found"], "-".join(f"{b:.2f}" for b in cat["ratio_bounds"]),

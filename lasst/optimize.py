@@ -17,7 +17,7 @@ from .cancel import checkpoint
 from .losses import forbidden_loss, hsv_loss, rgb_loss, semantic_loss
 from .prompts import PromptError, PromptSpec
 from .render import Cameras, HitFragments, rasterize_hits
-from .report import CategoryReport, KeptView
+from .report import UNCHANGED_BELOW, CategoryReport, KeptView
 from .session import RunSession, seeded
 from .settings import StylizeSettings
 from .vcdn import VCDN, mlp_uses_bf16, stylized_colors
@@ -318,6 +318,8 @@ class CategoryRun:
                      for e, a, f, r in zip(views.elev, views.azim, views.fov, views.ratios)
                      ) if views is not None else ()
         train = float(np.mean(self.train_scores)) if self.train_scores else float("nan")
+        change = float((final[self.free_t].float() - self.initial.float()).abs().mean()) \
+            if len(self.free) else 0.0
         report = CategoryReport(
             name=target.name, id=target.id, prompt=self.spec.label, vertices=int(len(self.free)),
             views_found=len(kept), view_candidates=search.candidates if search else 0,
@@ -328,7 +330,8 @@ class CategoryRun:
             optimize_seconds=round(self.optimize_seconds, 3), final_losses=dict(self.losses),
             clip_score=score, clip_score_before=self.score_before, clip_score_eval=score,
             clip_score_train=train, views=kept,
-            scored_categories=tuple(s.category.name for s in target.scored))
+            scored_categories=tuple(s.category.name for s in target.scored),
+            color_change=change, unchanged=change < UNCHANGED_BELOW)
         return final.detach(), report
 
     def close(self) -> None:

@@ -103,6 +103,17 @@ class KeptView:
     ratio: float
 
 
+#: A category whose colours changed by less than this on average (0..1 units: 0.05 of one
+#: 8-bit level) is reported as unchanged.
+UNCHANGED_BELOW = 0.05 / 255
+
+
+def unchanged_text(name: str, change: float) -> str:
+    """The sentence that flags an unchanged category (the CLI's and the job page's)."""
+    return (f"{name} did not change: its colours moved {change * 255:.3f}/255 on average "
+            f"(under {UNCHANGED_BELOW * 255:.2f}/255)")
+
+
 @dataclass(frozen=True)
 class CategoryReport:
     """What one optimisation did (one category, or the whole room with mask=none: name
@@ -137,6 +148,10 @@ class CategoryReport:
     clip_score_train: float | None = None
     views: tuple[KeptView, ...] = ()
     scored_categories: tuple[str, ...] = ()
+    # mean |final - input| over the category's vertices and channels (colours in 0..1), and
+    # whether it is below UNCHANGED_BELOW: the run left the category as it was
+    color_change: float | None = None
+    unchanged: bool = False
 
     def to_json(self) -> dict[str, Any]:
         return _to_jsonable(self)

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from lasst.categories import category_color as palette_color
+from lasst.report import unchanged_text
 
 from server.core.models import TERMINAL_STATUSES
 from server.jobs.progress import run_estimate
@@ -312,6 +313,8 @@ def report_rows(report: dict[str, Any] | None) -> list[dict[str, Any]]:
             "losses": ", ".join(f"{k} {_num(v)}" for k, v in losses.items() if k != "total"),
             "clip_before": _num(c.get("clip_score_before")), "clip_after": _num(c.get("clip_score")),
             "clip_change": signed_change(c.get("clip_score_before"), c.get("clip_score")),
+            "unchanged": (unchanged_text(str(c.get("name")), float(c["color_change"]))
+                          if c.get("unchanged") and c.get("color_change") is not None else None),
             "preprocess_s": _num(c.get("preprocess_seconds"), 2),
             "optimize_s": _num(c.get("optimize_seconds"), 2),
         })

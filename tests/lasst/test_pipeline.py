@@ -32,6 +32,10 @@ def test_only_target_vertices_change(small_room, tiny_clip):
     assert (rep.name, rep.id, rep.vertices, rep.iterations) == ("floor", 2, int(floor.sum()), 3)
     assert rep.views_found == 10 and set(rep.final_losses) == {
         "total", "semantic", "forbidden", "regularization"}
+    # the measured change is the category's own, and above the "unchanged" bar
+    change = float(np.abs(res.colors[floor] - small_room.colors[floor]).mean())
+    assert rep.color_change == pytest.approx(change, rel=1e-3, abs=1e-7)
+    assert rep.unchanged is False
 
 
 def test_non_target_pixels_carry_no_gradient(small_room, tiny_clip):

@@ -25,3 +25,17 @@ def test_two_datasets_keep_their_all_rows():
     rows = [_row("scannet", 0.2, 0.01, 3.0), _row("scenenn", 0.3, 0.01, 3.0),
             _row("all", 0.25, 0.05, 3.0)]
     assert table2_shown_rows(rows) == rows
+
+
+def test_an_unchanged_category_is_flagged_with_its_measured_change():
+    from lasst.report import UNCHANGED_BELOW
+    from server.webapp.presenters import report_rows
+
+    report = {"categories": [
+        {"name": "floor", "color_change": 0.02 / 255, "unchanged": True},
+        {"name": "wall", "color_change": 3.0 / 255, "unchanged": False}]}
+    rows = report_rows(report)
+    assert rows[0]["unchanged"] == ("floor did not change: its colours moved 0.020/255 on "
+                                    "average (under 0.05/255)")
+    assert rows[1]["unchanged"] is None
+    assert UNCHANGED_BELOW == 0.05 / 255

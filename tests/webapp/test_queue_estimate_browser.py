@@ -23,7 +23,7 @@ pytestmark = pytest.mark.browser
 
 @pytest.fixture(scope="module")
 def queue_room(tmp_path_factory):
-    from lasst.synthetic import make_room, write_scannet_pair
+    from lasst.testing.synthetic import make_room, write_scannet_pair
 
     room = make_room(seed=11, target_vertices=5000)
     return write_scannet_pair(room, tmp_path_factory.mktemp("room"), "scene0103_00")

@@ -61,8 +61,9 @@ def test_queue_place_and_an_estimate_that_holds(webapp_service, queue_room, smal
     body = {"scene_id": r.json()["id"], "prompts": {"floor": "a wooden floor",
                                                     "wall": "a brick wall"},
             "iterations": 40, "seed": 1, "options": FAST_OPTIONS}
-    # two measured runs (the estimate is their median: one run on a busy machine does not decide)
-    for seed in (1, 4):
+    # three measured runs: the estimate is their median, so the first one on this room, which
+    # also compiles the kernels for its size, does not decide
+    for seed in (1, 4, 5):
         measured = s.client.post("/jobs", json={**body, "seed": seed}).json()["id"]
         done = _wait(s.client, measured, lambda j: j["finished_at"])
         assert done["status"] == "succeeded", done

@@ -206,13 +206,25 @@ def _model_id(args: argparse.Namespace) -> str:
 
 
 class _Progress:
-    """tqdm bar on a terminal, plain log lines (every ~10%) otherwise."""
+    """One tqdm bar over every iteration of the run (categories one after another, the caption
+    naming the current one) on a terminal; plain log lines (every ~10 % of a category)
+    otherwise. Both give the time left: the iterations to go at the rate so far, view searches
+    and loading included."""
 
     def __init__(self, quiet: bool) -> None:
         self.quiet = quiet
         self.tty = sys.stderr.isatty()
         self.bar = None
-        self.current = None
+        self.started = time.monotonic()
+        self.done = 0
+
+    def time_left(self, total: int) -> str:
+        elapsed = time.monotonic() - self.started
+        if self.done <= 0 or elapsed <= 0:
+            return "estimating the time left"
+        left = round((total - self.done) * elapsed / self.done)
+        return f"about {left // 60} min {left % 60:02d} s left" if left >= 60 else \
+            f"about {left} s left"
 
     def __call__(self, ev) -> None:
         if self.quiet:
@@ -221,33 +233,31 @@ class _Progress:
             if not self.tty or ev.phase in ("exporting", "baking"):
                 log.info("%s%s", ev.phase, f" for {ev.category_name}" if ev.category_name else "")
             return
-        key = (ev.category_index, ev.category_name)
+        total = ev.iterations * ev.category_count
+        self.done += 1
+        desc = f"[{ev.category_index + 1}/{ev.category_count}] {ev.category_name}"
         if self.tty:
             from tqdm import tqdm
 
-            if key != self.current:
-                if self.bar is not None:
-                    self.bar.close()
-                self.bar = tqdm(total=ev.iterations, file=sys.stderr, unit="it",
-                                desc=f"[{ev.category_index + 1}/{ev.category_count}] "
-                                     f"{ev.category_name}")
-                self.current = key
+            if self.bar is None:
+                self.bar = tqdm(total=total, file=sys.stderr, unit="it", desc=desc)
+            self.bar.set_description(desc, refresh=False)
             self.bar.update(1)
             self.bar.set_postfix(loss=f"{ev.loss:.4f}")
-            if ev.iteration == ev.iterations:
+            if self.done >= total:
                 self.bar.close()
                 self.bar = None
         else:
             step = max(1, ev.iterations // 10)
             if ev.iteration % step == 0 or ev.iteration == ev.iterations:
-                log.info("[%d/%d] %s: iteration %d/%d, loss %.4f", ev.category_index + 1,
-                         ev.category_count, ev.category_name, ev.iteration, ev.iterations,
-                         ev.loss)
+                log.info("%s: iteration %d/%d, loss %.4f, %s", desc, ev.iteration,
+                         ev.iterations, ev.loss, self.time_left(total))
 
 
 def cmd_stylize(args: argparse.Namespace) -> int:
     from .clip import load_clip
     from .pipeline import run_to_directory
+    from .report import unchanged_text
     from .prompts import check_prompt_tokens, guide_counter, load_token_counter
 
     from .scene.export import check_formats
@@ -278,6 +288,9 @@ def cmd_stylize(args: argparse.Namespace) -> int:
         log.info("%s: CLIP score %.4f (before %.4f), %d views, %.1f s + %.1f s", cat["name"],
                  cat["clip_score"], cat["clip_score_before"], cat["views_found"],
                  cat["preprocess_seconds"], cat["optimize_seconds"])
+    for cat in report["categories"]:
+        if cat.get("unchanged"):
+            log.warning("warning: %s", unchanged_text(cat["name"], cat["color_change"]))
     for cat in report.get("skipped", []):
         log.warning("warning: %s not styled (%d views found, bounds %s): %s", cat["name"],
                     cat["views_found"], "-".join(f"{b:.2f}" for b in cat["ratio_bounds"]),

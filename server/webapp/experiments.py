@@ -20,6 +20,7 @@ from server.core.settings import Settings
 from server.deletion import cascade as deletes
 from server.experiments import service as experiments
 from server.experiments.estimate import estimate_experiment
+from server.jobs import service as jobs_service
 from server.experiments.schemas import ExperimentCreate
 from server.experiments.tables import tables
 from server.scenes import service as scenes
@@ -88,18 +89,32 @@ def _grid(view: dict[str, Any]) -> dict[str, Any]:
             "rows": [{"run": r, "cells": [table.get((r, v), []) for v in variants]} for r in runs]}
 
 
+#: Fixed decimals of Table 2's numbers on the page (every row alike).
+TABLE2_DECIMALS = {"clip_score_eval_mean": 4, "clip_score_eval_sd": 4, "optimize_seconds_mean": 2}
+
+
 def table2_cells(row: dict[str, Any]) -> list[str]:
-    """One Table 2 row as the page shows it: the paper's words for settings, numbers to 4."""
+    """One Table 2 row as the page shows it: the paper's words for settings, numbers to fixed
+    decimals (``TABLE2_DECIMALS``)."""
     out = []
     for key, _ in TABLE2_SHOWN:
         v = row.get(key)
         if key in ("regularization", "sampling", "mask", "dataset"):
             out.append(PAPER_WORDS.get(str(v), str(v)) if v not in (None, "") else fmt(v))
-        elif key == "optimize_seconds_mean":
-            out.append(fmt(v if v is None else round(float(v), 2), 6))
+        elif key in TABLE2_DECIMALS and isinstance(v, (int, float)) and not isinstance(v, bool):
+            out.append(f"{float(v):.{TABLE2_DECIMALS[key]}f}")
         else:
             out.append(fmt(v))
     return out
+
+
+def table2_shown_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Table 2's rows for the page: with one dataset, its "all" rows repeat its own ones and are
+    left out (the CSV and JSON keep them)."""
+    datasets = {r.get("dataset") for r in rows} - {"all"}
+    if len(datasets) <= 1:
+        return [r for r in rows if r.get("dataset") != "all"] or rows
+    return rows
 
 
 def skipped_text(skipped: list[dict[str, Any]]) -> list[str]:
@@ -158,7 +173,7 @@ def _form_page(request: Request, access: Access, session, settings: Settings,
                 session, experiment_form.experiment_body(
                     {**form, "name": form.get("name") or "estimate",
                      "prompts": form["prompts"] or {c.name: "x" for c in scene.categories[:1]}},
-                    scene), settings.max_experiment_jobs))
+                    scene), settings.max_experiment_jobs, _queue_s(session, settings)))
         except (ValueError, ServiceError):
             estimate = None
     return page(request, "experiment_new.html", access, status_code=status_code,
@@ -172,21 +187,32 @@ def _form_page(request: Request, access: Access, session, settings: Settings,
                 config={"estimate": "/app/experiments/estimate.json"})
 
 
+def _queue_s(session, settings: Settings) -> float:
+    """How long a job sent now waits for a worker."""
+    return jobs_service.queue_places(session, settings)[None].start_in_s
+
+
 def _estimate_text(est: dict[str, Any]) -> dict[str, Any]:
-    """The estimate as the form shows it (and its script receives)."""
+    """The estimate as the form shows it (and its script receives); each line's ``basis`` is its
+    hover text."""
     rows = []
     for v in est["variants"]:
-        rate = v["seconds_per_iteration"]
+        per_job = v["seconds"] / v["jobs"] if v["jobs"] else 0.0
         rows.append({"variant": v["variant"], "jobs": v["jobs"], "seconds": v["seconds"],
-                     "source": v["source"],
+                     "source": v["source"], "basis": f'Per job: {v["basis"]}',
                      "text": (f'{v["variant"]}: about {presenters.duration_text(v["seconds"])} '
-                              f'({v["jobs"]} job{"" if v["jobs"] == 1 else "s"}, '
-                              f'{v["iterations"]} iterations at '
-                              f'{rate:.2f} s each, {v["source"]})')})
-    return {"seconds": est["seconds"], "jobs": est["jobs"], "variants": rows,
+                              f'({v["jobs"]} job{"" if v["jobs"] == 1 else "s"} of about '
+                              f'{presenters.duration_text(per_job)}, {v["source"]})')})
+    wait = est.get("queue_s") or 0.0
+    queue = (f', after about {presenters.duration_text(wait)} of jobs already queued or running'
+             if wait >= 1 else "")
+    return {"seconds": est["seconds"], "jobs": est["jobs"], "variants": rows, "queue_s": wait,
             "total_text": (f'About {presenters.duration_text(est["seconds"])} for '
                            f'{est["jobs"]} job{"" if est["jobs"] == 1 else "s"}, run one after '
-                           f'another'),
+                           f'another{queue}'),
+            "basis": ("Each job: loading and export, a view search per category and its "
+                      f'iterations, from {est["measured_jobs"]} finished jobs measured on this '
+                      "service (hover a variant for its figures)"),
             "measured_jobs": est["measured_jobs"]}
 
 
@@ -207,7 +233,8 @@ def experiment_estimate(request: Request, access: AccessDep, settings: SettingsD
             shown["prompts"] = {c.name: "x" for c in scene.categories[:1]}
         body = experiment_form.experiment_body({**shown, "name": shown["name"] or "estimate"},
                                                scene)
-        est = estimate_experiment(session, body, settings.max_experiment_jobs)
+        est = estimate_experiment(session, body, settings.max_experiment_jobs,
+                                  _queue_s(session, settings))
     except ServiceError as exc:
         return JSONResponse({"detail": exc.detail}, status_code=exc.status_code)
     except ValueError as exc:
@@ -254,7 +281,7 @@ def experiment_page(experiment_id: str, request: Request, access: AccessDep,
     shown = gallery(view)
     return page(request, "experiment.html", access, title=view["name"], exp=summary,
                 grid=_grid(summary), gallery=shown,
-                table2=[table2_cells(r) for r in found.rows],
+                table2=[table2_cells(r) for r in table2_shown_rows(found.rows)],
                 table2_head=[label for _, label in TABLE2_SHOWN],
                 table_failures=found.body.get("failures", []),
                 skipped=skipped_text(view["skipped"]),

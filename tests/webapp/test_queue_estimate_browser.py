@@ -18,7 +18,10 @@ from test_job_page_browser import _sign_in
 from test_study_browser import _need_browser
 from test_webapp_browser import chromium_page
 
-pytestmark = pytest.mark.browser
+# Slow: it times several runs to hold the estimate within 25 %, which a loaded machine's
+# timing noise can break; the queue and the in-place result are also covered by the job page's
+# default-suite tests.
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")

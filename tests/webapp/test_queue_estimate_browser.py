@@ -19,8 +19,8 @@ from test_study_browser import _need_browser
 from test_webapp_browser import chromium_page
 
 # Slow: it times several runs to hold the estimate within 25 %, which a loaded machine's
-# timing noise can break; the queue and the in-place result are also covered by the job page's
-# default-suite tests.
+# timing noise can break (`make test-all` runs it); the in-place result is also covered by
+# test_webapp_browser.py in the default suite.
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 

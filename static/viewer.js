@@ -1,6 +1,6 @@
 // The one 3D viewer of the service's pages (the study's trials, the web app's scene and job
 // pages): a room from a GLB (the project's one writer: vertex colours, optional `_LABEL` per
-// vertex), lit and drawn both-sided, with orbit / zoom / pan / reset, and views that move
+// vertex; or a base-colour texture on UVs, drawn as loaded), lit and drawn both-sided, with orbit / zoom / pan / reset, and views that move
 // together.
 //
 // Needs an import map that names `three` and `three/addons/` (three.js's build and
@@ -16,6 +16,7 @@
 //   view.render(); view.resize(); view.home(); view.dispose();
 //   view.camera, view.controls, view.renderer, view.scene, view.mesh, view.box (world Box3)
 //   view.labels            // Float32Array of the `_LABEL` attribute, or null
+//   view.textured          // true when the mesh is drawn with its GLB's base-colour texture
 //   view.originalColors()  // linear colours, 3 floats per vertex, as loaded
 //   view.setColors(colours) // linear, 3 floats per vertex; null restores the loaded ones
 //   view.setSrgbBytes(bytes) // 8-bit sRGB, 3 bytes per vertex (the study's colour payloads)
@@ -151,8 +152,15 @@ class Viewer {
     this.geometry.setAttribute('color', new THREE.BufferAttribute(this.loadedColors.slice(), 3));
     const labels = this.geometry.getAttribute('_label');
     this.labels = labels ? Float32Array.from({ length: n }, (_, i) => labels.getX(i)) : null;
+    // A base-colour texture on UVs (a textured scan's styled texture) is drawn as loaded; its
+    // vertex colours, if any, are not drawn (setColors has no visible effect on it).
+    const map = mesh.material && mesh.material.map && this.geometry.getAttribute('uv')
+      ? mesh.material.map : null;
+    this.textured = Boolean(map);
     // Scans are open, single-sided surfaces: both sides are drawn.
-    mesh.material = new THREE.MeshLambertMaterial({ vertexColors: true, side: THREE.DoubleSide });
+    mesh.material = map
+      ? new THREE.MeshLambertMaterial({ map, side: THREE.DoubleSide })
+      : new THREE.MeshLambertMaterial({ vertexColors: true, side: THREE.DoubleSide });
     this.scene.add(gltf.scene);
     gltf.scene.updateMatrixWorld(true);
     this.box = new THREE.Box3().setFromObject(gltf.scene);
@@ -277,6 +285,7 @@ class Viewer {
     this.resizeObserver.disconnect();
     this.controls.dispose();
     this.geometry.dispose();
+    if (this.mesh.material.map) this.mesh.material.map.dispose();
     this.mesh.material.dispose();
     this.renderer.dispose();
   }

@@ -113,7 +113,8 @@ def job_page(job_id: str, request: Request, access: AccessDep, settings: Setting
     config = {"job": job.id, "mesh": f"/scenes/{scene.id}/mesh.glb",
               "result": f"/jobs/{job.id}/result.glb" if job.status == "succeeded" else None,
               "progress": f"/app/jobs/progress.json?ids={job.id}",
-              "losses": f"/jobs/{job.id}/losses", "restyled": restyled_ids(job)}
+              "losses": f"/jobs/{job.id}/losses", "restyled": restyled_ids(job),
+              "texture": next((d["url"] for d in downloads if d["name"] == "texture.glb"), None)}
     row = presenters.job_row(job, {scene.id: scene})
     row["progress"] = presenters.progress(job, clock=jobs.get_run_clock(session, job.id))
     return page(request, "job.html", access, title=f"Job {job.id[:8]}", job=row, raw=job,

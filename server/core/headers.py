@@ -30,6 +30,8 @@ def page_csp(inline_scripts: Iterable[str] = ()) -> str:
         f"script-src {scripts}",
         "style-src 'self' 'unsafe-inline'",
         "img-src 'self' data: blob:",
+        # three.js's GLTFLoader reads a GLB's embedded textures through blob: URLs with fetch()
+        "connect-src 'self' blob:",
         "object-src 'none'",
         "base-uri 'none'",
         "form-action 'self'",

@@ -53,6 +53,9 @@ def test_a_textured_job_shows_its_styled_texture(webapp_service, tmp_path, shot_
     assert r.status_code == 202, r.text
     job = s.wait_status(r.json()["id"], ("succeeded",), timeout=300)
     with chromium_page() as (context, page):
+        errors: list[str] = []
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
         _sign_in(page, s.base_url)
         page.goto(f"{s.base_url}/app/jobs/{job['id']}")
         page.wait_for_selector("body[data-ready='1']")
@@ -63,29 +66,40 @@ def test_a_textured_job_shows_its_styled_texture(webapp_service, tmp_path, shot_
         page.wait_for_timeout(300)
         vertex = result.screenshot()
 
-        page.get_by_label("Show the styled texture").check()
-        page.wait_for_selector("body[data-texture='shown']", timeout=30_000)
+        page.get_by_label("Show the styled texture").click()
+        for _ in range(300):
+            if page.locator("body").get_attribute("data-texture") == "shown" or errors:
+                break
+            page.wait_for_timeout(100)
+        assert not errors, errors
+        assert page.locator("body").get_attribute("data-texture") == "shown", (
+            page.locator("#texture-status").inner_text())
         assert page.evaluate("window.appTexture.view.textured") is True
         expect(page.locator("#view-result")).to_be_hidden()
         page.wait_for_timeout(300)
         textured = page.locator("#view-texture canvas").screenshot()
+        (shot_dir / "job-result-vertex-colours.png").write_bytes(vertex)
+        (shot_dir / "job-result-styled-texture.png").write_bytes(textured)
         _shoot(page, shot_dir, "job-styled-texture")
         vertex_detail, vertex_drawn = _detail(vertex)
         texture_detail, texture_drawn = _detail(textured)
         print(f"mean |Laplacian| over the drawn room: vertex colours {vertex_detail:.2f}, "
               f"styled texture {texture_detail:.2f} (drawn {vertex_drawn:.2f}, {texture_drawn:.2f})")
-        # the same pose: the same room drawn, in the same place
-        assert abs(vertex_drawn - texture_drawn) < 0.05 and _drawn_fraction(textured) > 0.3
+        # the same room from the same place (the views move together)
+        poses = page.evaluate("[window.appViewer.views[1], window.appTexture.view].map("
+                              "v => v.camera.position.toArray())")
+        assert np.allclose(poses[0], poses[1], atol=1e-6), poses
+        assert vertex_drawn > 0.3 and texture_drawn > 0.3 and _drawn_fraction(textured) > 0.3
         assert texture_detail > 3 * vertex_detail and texture_detail > 2.0, (
             vertex_detail, texture_detail)
 
         # the highlight and Before are vertex colours: the vertex-coloured result comes back
         page.get_by_label("Highlight the restyled categories", exact=False).check()
-        page.wait_for_selector("body[data-texture='hidden']")
+        page.wait_for_selector("body[data-texture='hidden']", state="attached")
         expect(page.locator("#view-result")).to_be_visible()
         expect(page.locator("#texture-status")).to_contain_text("vertex-coloured result")
         page.get_by_label("Highlight the restyled categories", exact=False).uncheck()
-        page.wait_for_selector("body[data-texture='shown']")
+        page.wait_for_selector("body[data-texture='shown']", state="attached")
         page.get_by_label("Before", exact=True).check()
-        page.wait_for_selector("body[data-texture='hidden']")
+        page.wait_for_selector("body[data-texture='hidden']", state="attached")
         expect(page.locator("#texture-status")).to_contain_text("colours per vertex")

@@ -134,9 +134,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .labeling.command import add_label_parser
     from .experiments.cli import add_experiment_parser
+    from .experiments.results_import import add_study_parser
 
     add_label_parser(sub)
     add_experiment_parser(sub)
+    add_study_parser(sub)
 
     # Listed for --help; dispatched before parsing (they have their own options and --help).
     sub.add_parser("serve", help="run the job service with an embedded worker "
@@ -276,6 +278,10 @@ def cmd_stylize(args: argparse.Namespace) -> int:
         log.info("%s: CLIP score %.4f (before %.4f), %d views, %.1f s + %.1f s", cat["name"],
                  cat["clip_score"], cat["clip_score_before"], cat["views_found"],
                  cat["preprocess_seconds"], cat["optimize_seconds"])
+    for cat in report.get("skipped", []):
+        log.warning("warning: %s not styled (%d views found, bounds %s): %s", cat["name"],
+                    cat["views_found"], "-".join(f"{b:.2f}" for b in cat["ratio_bounds"]),
+                    cat["reason"])
     log.info("wrote %s", out)
     return 0
 
@@ -397,6 +403,10 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_experiment(args)
         if args.command == "submit":
             return cmd_submit(args)
+        if args.command == "study":
+            from .experiments.results_import import cmd_study
+
+            return cmd_study(args)
         return cmd_stylize(args) if args.command == "stylize" else cmd_bench(args)
     except (CliError, ValueError, ModelUnavailableError) as exc:
         print(f"lasst: error: {exc}", file=sys.stderr)

@@ -34,10 +34,12 @@ from server.experiments.routes import router as experiments_router
 from server.health.routes import router as health_router
 from server.jobs import lifecycle
 from server.jobs.routes import router as jobs_router
+from server.results.routes import router as results_router
 from server.scenes.reading import warm_in_background as warm_upload_reader
 from server.scenes.routes import router as scenes_router
 from server.webapp.app import mount as mount_webapp
 from study_app.admin import router as studies_router
+from study_app.method_admin import router as method_studies_router
 from study_app.app import mount as mount_study
 
 log = logging.getLogger("lasst.server")
@@ -110,6 +112,8 @@ def create_app() -> FastAPI:
     application.include_router(scenes_router, **guarded)
     application.include_router(jobs_router, **guarded)
     application.include_router(experiments_router, **guarded)
+    application.include_router(results_router, **guarded)
+    application.include_router(method_studies_router, responses=API_ERRORS)
     application.include_router(deletion_router, **guarded)
     application.include_router(studies_router, responses=API_ERRORS)
     study = mount_study(application)

@@ -349,9 +349,9 @@ def _floor(guide: ClipGuide, settings: StylizeSettings) -> dict:
     # other processes only ever slows a window down
     rates = {"float32": max(matmul_gflops(guide.device, torch.float32, seconds=0.2)
                             for _ in range(5))}
-    if guide.precision == "bfloat16":
-        rates["bfloat16"] = max(matmul_gflops(guide.device, torch.bfloat16, seconds=0.2)
-                                for _ in range(5))
+    if guide.precision in ("bfloat16", "float16"):   # float16: CUDA's default precision
+        rates[guide.precision] = max(matmul_gflops(guide.device, getattr(torch, guide.precision),
+                                                   seconds=0.2) for _ in range(5))
     return {"clip_gflop_per_iteration": flops / 1e9, "matmul_gflops": rates,
             "floor_precision": guide.precision,
             "clip_floor_s": flops / (rates[guide.precision] * 1e9)}

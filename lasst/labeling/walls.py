@@ -5,8 +5,10 @@ standing open and the backs of furniture are vertical and planar too; what tells
 measured on the scan: a wall spans most of the floor-to-top height, has at most a little of the
 floor beyond it, reaches the top of what is scanned above and behind it (furniture stands in
 front of a wall that goes on above it), and has no parallel plane standing behind it on a
-surface of its own. Every distance is in the scan's tolerance (1 % of its floor-to-top height)
-or a share of that height.
+surface of its own; it is flat, where a curtain hanging in front of a wall folds (its normals
+turn from the plane several times as far as the floor's turn from up, this scan's noise on a
+flat surface). Every distance is in the scan's tolerance (1 % of its floor-to-top height) or a
+share of that height; every angle a multiple of the floor's.
 """
 
 from __future__ import annotations
@@ -22,6 +24,10 @@ _VERTICAL = 0.25     # |cos| below which a face is part of a wall candidate
 _STEEP = 0.75        # |cos| below which a noisy face can still be part of a wall
 _FLOOR_BEYOND = 0.15  # a wall has at most this fraction of the floor's area behind it (a doorway)
 _MAX_PLANES = 40
+_LEAST_NOISE = np.radians(1.0)  # the least noise a scan's floor is taken to have
+_CRUMPLED = 2.25    # a wall plane's normals stray at most this many times as far as the floor's
+_PATCH = 24         # faces around a wall face over which its surface's folds are measured
+_FOLDED = 5.0       # ... and there at most this many times as far as the floor's
 _BEHIND = 0.3       # of the floor-to-top height: how deep behind a plane a wall above it may stand
 _TOP_GAP = 0.1      # of the floor-to-top height: how far below the local top a wall may stop
 _SAMPLES = 4000      # area samples each RANSAC fit runs on
@@ -78,6 +84,11 @@ def find_walls(m, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarr
     floor_w = m.areas[floor]
     floor_total = max(float(floor_w.sum()), 1e-30)
     rise = top - floor_h
+    # how far a flat surface's normals stray in this scan: measured on its floor
+    floor_misalignment = float(np.arccos(np.clip(np.abs(m.up_cos[floor]), 0, 1)) @ floor_w) \
+        / floor_total if len(floor_pts) else np.pi / 2
+    # a mesh without noise (a model, not a scan) still has its corners and its rounding
+    floor_misalignment = max(floor_misalignment, _LEAST_NOISE)
     planes, seeds = [], np.zeros(len(m.f), dtype=bool)
     for i in range(_MAX_PLANES):
         # what is left is furniture sides and clutter once most of the vertical area is gone
@@ -109,6 +120,8 @@ def find_walls(m, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarr
                 continue
         if not _reaches_top(m, wn, wd, corner_h, width, rise, tol):
             continue
+        if _misalignment(m, wn, wd, inliers, tol) > _CRUMPLED * floor_misalignment:
+            continue
         planes.append((wn, wd, inliers))
     steep = (np.abs(m.up_cos) < _STEEP) & (face_class == 0)
     planes = _outermost(m, planes, rise, tol, smooth_regions(m.pairs, steep, m.normals, 0.5))
@@ -116,18 +129,62 @@ def find_walls(m, face_class: np.ndarray, face_conf: np.ndarray, floor: np.ndarr
         return 0
     for _, _, inliers in planes:
         seeds |= inliers
-    dist = np.min(np.abs(np.stack([m.centroids @ n + d for n, d, _ in planes])), axis=0)
+    all_dist = np.abs(np.stack([m.centroids @ n + d for n, d, _ in planes]))
+    nearest = np.argmin(all_dist, axis=0)
+    dist = all_dist[nearest, np.arange(len(m.f))]
     near_seed = seeds
     spread = robust_spread(dist[near_seed], m.areas[near_seed])
     band = float(np.clip(4 * spread, 2 * tol, _WALL_BAND * tol))
     cand = (np.abs(m.up_cos) < _STEEP) & (face_class == 0) & (dist < band)
     region = smooth_regions(m.pairs, cand, m.normals, 0.0)
     wall = regions_touching(region, seeds, m.areas, _SEED_SHARE)
+    folds = _folds(m, wall, np.stack([n for n, _, _ in planes])[nearest])
+    fold_limit = _FOLDED * floor_misalignment
+    wall &= folds <= fold_limit
     lean = np.clip((_STEEP - np.abs(m.up_cos)) / (_STEEP - _VERTICAL), 0.0, 1.0)
     off = np.clip((dist - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
     face_class[wall] = WALL
-    face_conf[wall] = (0.5 + 0.5 * lean * (1.0 - off))[wall]
+    # sure up to the folds a wall plane may have, unsure towards those of a curtain
+    plain = _CRUMPLED * floor_misalignment
+    flat = 1.0 - np.clip((folds - plain) / max(fold_limit - plain, 1e-12), 0.0, 1.0)
+    face_conf[wall] = (0.5 + 0.5 * lean * (1.0 - off) * flat)[wall]
     return len(planes)
+
+
+def _folds(m, faces: np.ndarray, plane_normals: np.ndarray) -> np.ndarray:
+    """Per face of ``faces`` (0 elsewhere) the mean angle, in radians, by which the normals of
+    its neighbourhood (the ``_PATCH`` nearest of ``faces``) turn from their wall's plane: near
+    the floor's noise on a wall, several times it on the folds of a curtain hanging in front
+    of one."""
+    from scipy.spatial import cKDTree
+
+    idx = np.flatnonzero(faces)
+    out = np.zeros(len(faces))
+    if len(idx) < 2:
+        return out
+    angle = np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", m.normals[idx],
+                                                 plane_normals[idx])), 0.0, 1.0))
+    k = min(_PATCH, len(idx))
+    _, near = cKDTree(m.centroids[idx]).query(m.centroids[idx], k=k)
+    w = m.areas[idx][near]
+    local = (angle[near] * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-30)
+    out[idx] = local
+    return out
+
+
+def _misalignment(m, n: np.ndarray, d: float, inliers: np.ndarray, tol: float) -> float:
+    """One minus the area-weighted mean ``|cos|`` between ``n`` and the normals of the steep
+    faces within ``_WALL_BAND`` tolerances of the plane, over its width: near the floor's for a
+    wall; several times it for a curtain, whose folds turn its faces one way and another."""
+    along = np.cross(m.u, n)
+    pos = m.centroids @ along
+    width = m.v[m.f[inliers]].reshape(-1, 3) @ along
+    zone = (np.abs(m.centroids @ n + d) < tol) & (np.abs(m.up_cos) < _STEEP)
+    zone &= (pos > float(width.min())) & (pos < float(width.max()))
+    w = m.areas[zone]
+    if w.sum() <= 0:
+        return 1.0
+    return float(np.arccos(np.clip(np.abs(m.normals[zone] @ n), 0, 1)) @ w) / float(w.sum())
 
 
 def _reaches_top(m, n: np.ndarray, d: float, corner_h: np.ndarray, width: np.ndarray,

@@ -6,7 +6,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Response, status
 
 from server.core.deps import SessionDep, SettingsDep
-from server.core.text import JobIdPath, SceneIdPath
+from server.core.text import JobIdPath, ResultIdPath, SceneIdPath
 from server.deletion import cascade as deletes
 
 router = APIRouter()
@@ -44,4 +44,14 @@ def delete_experiment(experiment_id: str, session: SessionDep, settings: Setting
     there before). A study that shows one of its jobs refuses the delete (409 naming the
     study) and nothing changes. Deleting one that does not exist is not an error (204)."""
     deletes.delete_experiment(session, settings.storage, experiment_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.delete("/results/{result_id}", status_code=status.HTTP_204_NO_CONTENT, tags=["results"],
+               response_class=Response)
+def delete_result(result_id: ResultIdPath, session: SessionDep,
+                  settings: SettingsDep) -> Response:
+    """Delete a result made elsewhere and its files. Refused (409) while a study shows it
+    (delete the study first). An unknown or already deleted result also answers 204."""
+    deletes.delete_result(session, settings.storage, result_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -258,7 +258,6 @@ def add_study_parser(sub) -> None:
 
 
 def cmd_study(args) -> int:
-    import os
     import sys
 
     if args.study_command is None:
@@ -267,7 +266,9 @@ def cmd_study(args) -> int:
     prompts = {}
     for item in args.prompt:
         prompts.update(parse_prompt(item))
-    token = args.token or os.environ.get("LASST_API_TOKEN")
+    from ..env import read_env
+
+    token = args.token or read_env().api_token
     try:
         outcome = import_results(args.folder, args.server, token, prompts or None,
                                  echo=lambda line: print(line, flush=True))

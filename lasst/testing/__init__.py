@@ -13,8 +13,6 @@ import collections
 import json
 from pathlib import Path
 
-import torch
-
 _CORPUS = ("a room with wooden floor steel refrigerator marble table leather sofa brick wall "
            "red chair human face english alphabet lighting blue green white black carpet door "
            "window bed cabinet curtain").split()
@@ -117,6 +115,8 @@ def save_clip_sized(directory: str | Path, *, hidden: int, layers: int, heads: i
                            image_size=image_size, patch_size=patch_size),
         projection_dim=projection_dim,
     )
+    import torch  # here, not at import: the synthetic rooms beside this need no torch
+
     torch.manual_seed(seed)
     model = CLIPModel(config)
     model.save_pretrained(directory)
@@ -155,6 +155,8 @@ def save_tiny_clipseg(directory: str | Path, seed: int = 0, image_size: int = 64
                            num_attention_heads=2, image_size=image_size, patch_size=16),
         projection_dim=16, reduce_dim=16, extract_layers=[0, 1], decoder_num_attention_heads=2,
         decoder_intermediate_size=32)
+    import torch  # here, not at import: the synthetic rooms beside this need no torch
+
     torch.manual_seed(seed)
     model = CLIPSegForImageSegmentation(config)
     model.save_pretrained(directory)

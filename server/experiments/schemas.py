@@ -50,7 +50,8 @@ class ExperimentCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     name: str = Field(min_length=1, max_length=MAX_NAME)
-    runs: list[RunCreate] = Field(min_length=1, max_length=1000,
+    # minItems declared for clients; the service says "no run" in its own sentence
+    runs: list[RunCreate] = Field(max_length=1000, json_schema_extra={"minItems": 1},
                                   description="one scene with one prompt set each")
     variants: dict[str, dict[str, Any]] | None = Field(
         default=None, max_length=50,

@@ -137,7 +137,7 @@ def test_auto_labelled_scan_stylised_and_served_as_obj_glb_ply(pg_service, worke
     worker_factory()
     r = pg_service.client.post("/jobs", json={
         "scene_id": scene["id"], "prompts": {"floor": "a wooden floor", "wall": "red brick"},
-        "iterations": 3, "seed": 1, "options": dict(FAST_OPTIONS)})
+        "iterations": 10, "seed": 1, "options": dict(FAST_OPTIONS)})
     assert r.status_code == 202, r.text
     job = pg_service.wait_status(r.json()["id"], ("succeeded",), timeout=240)
 

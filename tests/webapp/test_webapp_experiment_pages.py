@@ -91,11 +91,12 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
         expect(page.locator("#experiment-status [data-role='status']")).to_have_text("Done")
         # the page reloaded itself once at the end: Table 2 and its picture are there
         table2 = page.locator("#table2 tbody tr")
-        expect(table2).to_have_count(4, timeout=30_000)   # each variant: scannet and all
+        # one dataset: each variant's ScanNet row, no duplicate "all" row
+        expect(table2).to_have_count(2, timeout=30_000)
         # the paper's layout: regulariser, sampling, mask, dataset, runs, score, sd, time, variant
         shown = {(t[-1], t[3], t[4]) for t in (r.locator("td").all_inner_texts()
                                                for r in table2.all())}
-        assert shown == {(v, d, "1") for v in ("base", "rgb") for d in ("ScanNet", "all")}, shown
+        assert shown == {(v, "ScanNet", "1") for v in ("base", "rgb")}, shown
         for r in table2.all():
             score = r.locator("td").nth(5).inner_text()
             assert 0 < float(score) <= 1, score
@@ -143,14 +144,14 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
 
         # --- participants answer: the page's counts and Table 1 follow, without a reload ---
         page.evaluate("window.__sameDocument = 'yes'")
-        # the button's study has catch trials: each participant sees the pair and one catch
-        assert api["study_id"] and webapp_service.client.get(
-            f"/studies/{sid}").json()["catch_trials"] >= 1
-        assert _answer(base, sid, "left") == 2
-        assert _answer(base, sid, "left") == 2
+        # the button's study has catch trials: each participant sees the pair and every catch
+        catch = webapp_service.client.get(f"/studies/{sid}").json()["catch_trials"]
+        assert api["study_id"] and catch >= 1
+        assert _answer(base, sid, "left") == 1 + catch
+        assert _answer(base, sid, "left") == 1 + catch
         expect(counts.locator("[data-role='started']")).to_have_text("2", timeout=30_000)
         expect(counts.locator("[data-role='finished']")).to_have_text("2")
-        expect(counts.locator("[data-role='choices']")).to_have_text("4")   # catch ones too
+        expect(counts.locator("[data-role='choices']")).to_have_text(str(2 * (1 + catch)))
         expect(pairs.first.locator("[data-role='judged']")).to_have_text("2")
         # Table 1 leaves out a participant who failed the catch trial (answering "left" on
         # every trial fails it when the stylised room is on the right): the API's count
@@ -169,13 +170,15 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
                 page.get_by_role("link", name=label).click()
             assert dl.value.suggested_filename == f"study-{sid}-{name}"
             lines = list(csv.DictReader(io.StringIO(open(dl.value.path()).read())))
-            assert len(lines) == {"results.csv": 1, "choices.csv": 4, "participants.csv": 2}[name]
+            assert len(lines) == {"results.csv": 1, "choices.csv": 2 * (1 + catch),
+                                  "participants.csv": 2}[name]
         _shoot(page, shot_dir, "study-answered")
 
         # --- the studies list --------------------------------------------------------------
         page.get_by_role("link", name="Studies", exact=True).click()
         listed = page.locator("#study-list tbody tr", has_text="tiny matrix")
-        expect(listed.locator("td")).to_have_text(["tiny matrix", "open", "1", "2", "2", "4"])
+        expect(listed.locator("td")).to_have_text(["tiny matrix", "open", "1", "2", "2",
+                                                   str(2 * (1 + catch))])
         _shoot(page, shot_dir, "studies")
 
         # --- with the session but without the CSRF token: refused ----------------------------

@@ -22,6 +22,9 @@ from test_webapp_browser import _shoot, chromium_page, shot_dir  # noqa: F401 - 
 pytestmark = pytest.mark.browser
 
 #: The picture's search draws up to 600 candidates per attempt and fails most: seconds of search.
+#: Per category: long enough that the chart's 2-s poll sees a category's curve part-way
+#: even on a fast machine.
+ITERATIONS = 80
 SEARCHY = dict(FAST_OPTIONS, max_views=12, search_candidates=600)
 PROMPTS = {"floor": "a wooden floor", "picture": "a gold framed painting"}
 
@@ -59,7 +62,7 @@ def test_job_page_is_a_run_page(webapp_service, scan_like_room, shot_dir):
     with chromium_page() as (context, page):
         _sign_in(page, base)
         r = s.client.post("/jobs", json={"scene_id": scene_id, "prompts": PROMPTS,
-                                         "iterations": 20, "seed": 1, "options": SEARCHY})
+                                         "iterations": ITERATIONS, "seed": 1, "options": SEARCHY})
         assert r.status_code == 202, r.text
         job_id = r.json()["id"]
         page.goto(f"{base}/app/jobs/{job_id}")
@@ -105,12 +108,13 @@ def test_job_page_is_a_run_page(webapp_service, scan_like_room, shot_dir):
                          "optimising picture (2 of 2)", "exporting"], log
         assert all(re.search(r" · [\d.]+ s$", x) for x in log[:-1]), log
 
-        # the loss curve grew while the job ran and ends with both categories' 20 iterations
+        # the loss curve grew while the job ran and ends with both categories' iterations
         counts = [n for *_, n in samples]
         running_counts = [n for _, _, ph, _, n in samples if ph == "optimising"]
-        assert running_counts and 0 < min(n for n in running_counts if n) < 20, running_counts
-        expect(page.locator("#loss-chart")).to_have_attribute("data-count", "40", timeout=10_000)
-        assert counts == sorted(counts[:len(counts)]) or max(counts) <= 40
+        assert running_counts and 0 < min(n for n in running_counts if n) < ITERATIONS, running_counts
+        expect(page.locator("#loss-chart")).to_have_attribute("data-count", str(2 * ITERATIONS),
+                                                              timeout=10_000)
+        assert counts == sorted(counts[:len(counts)]) or max(counts) <= 2 * ITERATIONS
         chart = page.locator("#loss-chart svg")
         expect(chart).to_have_attribute("role", "img")
         legend = [t.text_content() for t in chart.locator(".legend text").all()]
@@ -149,7 +153,7 @@ def test_job_page_is_a_run_page(webapp_service, scan_like_room, shot_dir):
         # run again: the form holds this job's settings and starts an identical job
         form = page.locator("#again-form")
         assert form.get_by_label("Prompt 2", exact=True).input_value() == PROMPTS["picture"]
-        assert form.get_by_label("Iterations per category").input_value() == "20"
+        assert form.get_by_label("Iterations per category").input_value() == str(ITERATIONS)
         assert "search_candidates = 600" in form.get_by_label(re.compile("Other settings")).input_value()
         form.get_by_role("button", name="Run again").click()
         page.wait_for_url(re.compile(r".*/app/jobs/[0-9a-f-]+$"))

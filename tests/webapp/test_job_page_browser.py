@@ -25,7 +25,7 @@ pytestmark = pytest.mark.browser
 #: Per category: long enough that the chart's 2-s poll sees a category's curve part-way
 #: even on a fast machine.
 ITERATIONS = 80
-SEARCHY = dict(FAST_OPTIONS, max_views=12, search_candidates=600)
+SEARCHY = dict(FAST_OPTIONS, max_views=12, search_candidates=2000)
 PROMPTS = {"floor": "a wooden floor", "picture": "a gold framed painting"}
 
 
@@ -154,7 +154,7 @@ def test_job_page_is_a_run_page(webapp_service, scan_like_room, shot_dir):
         form = page.locator("#again-form")
         assert form.get_by_label("Prompt 2", exact=True).input_value() == PROMPTS["picture"]
         assert form.get_by_label("Iterations per category").input_value() == str(ITERATIONS)
-        assert "search_candidates = 600" in form.get_by_label(re.compile("Other settings")).input_value()
+        assert "search_candidates = 2000" in form.get_by_label(re.compile("Other settings")).input_value()
         form.get_by_role("button", name="Run again").click()
         page.wait_for_url(re.compile(r".*/app/jobs/[0-9a-f-]+$"))
         again_id = page.url.rsplit("/", 1)[1]

@@ -188,11 +188,14 @@ def test_experiment_from_the_web_app(webapp_service, shot_dir, tmp_path):  # noq
         words = {"hsv": "HSV", "rgb": "RGB", "none": "None", "lasst": "LASST", "gt": "GT",
                  "scannet": "ScanNet"}
         rows = list(csv.DictReader(io.StringIO(open(dl.value.path()).read())))
+        # one dataset: the page leaves out the CSV's "all" rows, which repeat it
+        assert {r["dataset"] for r in rows} == {"scannet", "all"}
+        rows = [r for r in rows if r["dataset"] != "all"]
         assert shown == [tuple(words.get(r[k], r[k]) for k in
                                ("regularization", "sampling", "mask", "dataset")) for r in rows]
         # the paper's layout: regulariser rows (rgb before hsv) on the gt mask, then mask=none
-        assert [r[:3] for r in shown[::2]] == [("RGB", "LASST", "GT"), ("HSV", "LASST", "GT"),
-                                              ("HSV", "LASST", "None")], shown
+        assert [r[:3] for r in shown] == [("RGB", "LASST", "GT"), ("HSV", "LASST", "GT"),
+                                          ("HSV", "LASST", "None")], shown
         _shoot(page, shot_dir, "experiment-gallery")
 
         # --- the study button: a study with catch trials --------------------------------------

@@ -28,7 +28,7 @@ sys.path.insert(0, str(REPO / "tests" / "server"))
 sys.path.insert(0, str(REPO / "tests" / "study_app"))
 from lasst_server_testlib import free_port, stop_proc, wait_http  # noqa: E402
 from study_fixtures import World  # noqa: E402
-from test_apidocs import assert_docs_render_offline  # noqa: E402
+from test_apidocs import assert_docs_render_offline, only_the_service  # noqa: E402
 from test_study_browser import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
 from test_study_pages_browser import _views_drawn  # noqa: E402
 
@@ -158,18 +158,11 @@ def _a_trial_draws_both_rooms(url: str, data: Path) -> None:
     sid = made.json()["id"]
     blocked: list[str] = []
 
-    def only_the_service(route):
-        if route.request.url.startswith(url + "/"):
-            route.continue_()
-        else:
-            blocked.append(route.request.url)
-            route.abort("internetdisconnected")
-
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
             context = browser.new_context(viewport={"width": 1280, "height": 800})
-            context.route("**/*", only_the_service)
+            context.route("**/*", only_the_service(url, blocked))
             page = context.new_page()
             page.set_default_timeout(120_000)
             page.goto(f"{url}/study/{sid}")

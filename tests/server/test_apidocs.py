@@ -60,6 +60,18 @@ def test_unknown_asset_is_404(docs_service):
     assert httpx.get(docs_service + "/docs/assets/package.json", timeout=30).status_code == 404
 
 
+def only_the_service(service_url: str, blocked: list[str]):
+    """A Playwright route handler that lets requests to ``service_url`` through and aborts (and
+    records in ``blocked``) every request to any other host."""
+    def route(route):
+        if route.request.url.startswith(service_url + "/"):
+            route.continue_()
+        else:
+            blocked.append(route.request.url)
+            route.abort("internetdisconnected")
+    return route
+
+
 def assert_docs_render_offline(service_url: str) -> None:
     """``/docs`` and ``/redoc`` of the service at ``service_url`` render in Chromium with every
     request to another host aborted, and ask for nothing elsewhere."""
@@ -69,18 +81,11 @@ def assert_docs_render_offline(service_url: str) -> None:
     blocked: list[str] = []
     problems: list[str] = []
 
-    def only_the_service(route):
-        if route.request.url.startswith(service_url + "/"):
-            route.continue_()
-        else:
-            blocked.append(route.request.url)
-            route.abort("internetdisconnected")
-
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
             context = browser.new_context(viewport={"width": 1280, "height": 800})
-            context.route("**/*", only_the_service)
+            context.route("**/*", only_the_service(service_url, blocked))
             page = context.new_page()
             page.set_default_timeout(60_000)
             page.on("pageerror", lambda e: problems.append(str(e)))

@@ -305,6 +305,11 @@ class CategoryRun:
         scores = [self.run_env.clip_score(colors, frags, emb) for _, emb, frags in self.scored]
         return float(np.mean(scores))
 
+    def color_change(self, final: torch.Tensor) -> float:
+        """Mean absolute change (0-1 per channel) of the category's colours, ``final`` (n, 3)
+        against its colours before the run."""
+        return float((final[self.free_t].float() - self.initial.float()).abs().mean())
+
     def finish(self) -> tuple[torch.Tensor, CategoryReport]:
         """The target's final colours (n, 3) and its report."""
         checkpoint("the evaluation views")
@@ -318,8 +323,7 @@ class CategoryRun:
                      for e, a, f, r in zip(views.elev, views.azim, views.fov, views.ratios)
                      ) if views is not None else ()
         train = float(np.mean(self.train_scores)) if self.train_scores else float("nan")
-        change = float((final[self.free_t].float() - self.initial.float()).abs().mean()) \
-            if len(self.free) else 0.0
+        change = self.color_change(final) if len(self.free) else 0.0
         report = CategoryReport(
             name=target.name, id=target.id, prompt=self.spec.label, vertices=int(len(self.free)),
             views_found=len(kept), view_candidates=search.candidates if search else 0,

@@ -130,6 +130,12 @@ class TexelCategoryRun(CategoryRun):
             np.clip(at_vertices, 0, 1).astype(np.float32)).to(self.device)
         return colors
 
+    def color_change(self, final: torch.Tensor) -> float:
+        """Mean absolute change of the category's working texels (``final_colors`` keeps them)
+        against the atlas's texels before the run; ``final`` (the vertex colours) is not used."""
+        styled = torch.from_numpy(self.final_work.reshape(-1, 3)[self.work_flat])
+        return float((styled.float() - self.initial.cpu().float()).abs().mean())
+
     def apply_to(self, image: np.ndarray) -> np.ndarray:
         """``image`` (the atlas so far) with this category's styled change upsampled onto every
         atlas texel of its faces (texels of other faces keep their bytes)."""

@@ -65,6 +65,7 @@ def test_deletes_racing_reuploads_through_the_api_stay_consistent(any_service, s
     r = _upload(any_service, files)
     assert r.status_code in (200, 201), r.text
     current = r.json()["id"]
+    seen = {current}
     for _ in range(8):
         go = threading.Barrier(2)
         out: dict = {}
@@ -86,6 +87,7 @@ def test_deletes_racing_reuploads_through_the_api_stay_consistent(any_service, s
         up = out["upload"]
         assert up.status_code in (200, 201), (up.status_code, up.text[:300])
         answered = up.json()["id"]
+        seen.add(answered)
         if any_service.client.get(f"/scenes/{answered}").status_code != 200:
             assert answered == current and up.status_code == 200, (answered, current)
         current = answered
@@ -93,7 +95,9 @@ def test_deletes_racing_reuploads_through_the_api_stay_consistent(any_service, s
             again = _upload(any_service, files)
             assert again.status_code == 201, again.text
             current = again.json()["id"]
-    rows = {s["id"] for s in any_service.client.get("/scenes", params={"limit": 500}).json()["items"]}
+            seen.add(current)
+    # Only this test's scenes: other tests' services share the schema with other data dirs.
     scenes_dir = any_service.data_dir / "scenes"
-    for scene_id in rows:
-        assert (scenes_dir / scene_id).is_dir() or not scenes_dir.exists(), scene_id
+    for scene_id in seen:
+        stored = any_service.client.get(f"/scenes/{scene_id}").status_code == 200
+        assert (scenes_dir / scene_id).is_dir() == stored, (scene_id, stored)

@@ -29,7 +29,7 @@ def main() -> None:
     from lasst.scene.blind import Layout, gzip_size, gzip_to_size, participant_glb
     from lasst.scene.sameroom import Surface, match_room
     from results_fixtures import SCANNET, SCANS, write_results
-    from server.results.service import participant_mesh, result_frames
+    from server.results.reading import participant_mesh, result_frames
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--json", type=Path)

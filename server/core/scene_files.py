@@ -5,7 +5,8 @@ Shared by the scenes domain (validating an upload) and the worker (loading a job
 from __future__ import annotations
 
 import dataclasses
-from contextlib import ExitStack
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +21,6 @@ def load_scene_files(mesh: Path, labels: Path | None, predicted: Path | None):
     The files are read under the service's decoded-size budget (``Settings.scene_budget``:
     texels, vertices after instancing, files the mesh names), checked before decoding."""
     from lasst.scene import load_labels, load_scene
-
     from server.core.settings import get_settings
 
     scene = load_scene(mesh, labels=labels, budget=get_settings().scene_budget)
@@ -63,12 +63,11 @@ def _sidecar_beside(storage: Storage, labels_key: str, labels: Path) -> None:
 PREDICTED_MISSING = "mask 'predicted' needs a scene uploaded with predicted labels"
 
 
-def load_scene_for_job(storage: Storage, scene_row: SceneStored, mask: str):
-    """The ``lasst.scene.Scene`` a job runs on: ground-truth labels, or the predicted ones.
-
-    The files are read from local copies (the files themselves with the local backend), removed
-    once the scene is in memory.
-    """
+@contextmanager
+def scene_file_copies(storage: Storage, scene_row: SceneStored, mask: str
+                      ) -> Iterator[tuple[Path, Path | None, Path | None]]:
+    """(mesh, labels, predicted labels or None) of a stored scene as local paths (the files
+    themselves with the local backend), removed on exit; ``Gone`` when they are missing."""
     if mask == "predicted" and not scene_row.predicted_labels_path:
         raise Invalid(PREDICTED_MISSING)
     with ExitStack() as stack:
@@ -85,6 +84,12 @@ def load_scene_for_job(storage: Storage, scene_row: SceneStored, mask: str):
         if labels is not None:
             _sidecar_beside(storage, scene_row.labels_path, labels)
         predicted = local(scene_row.predicted_labels_path) if mask == "predicted" else None
+        yield mesh, labels, predicted
+
+
+def load_scene_for_job(storage: Storage, scene_row: SceneStored, mask: str):
+    """The ``lasst.scene.Scene`` a job runs on: ground-truth labels, or the predicted ones."""
+    with scene_file_copies(storage, scene_row, mask) as (mesh, labels, predicted):
         scene, predicted_labels = load_scene_files(mesh, labels, predicted)
     if predicted_labels is not None:
         scene = dataclasses.replace(scene, labels=predicted_labels)

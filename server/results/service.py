@@ -5,8 +5,8 @@ it, ``server.deletion.cascade``).
 An upload (``receive_multipart`` with ``UPLOAD_FILES``/``UPLOAD_FIELDS``) carries the mesh and
 the files it names (an OBJ's MTL and images, a glTF's buffers and images) under their own names,
 a ``method`` name, ``prompts`` as a JSON object and optional ``notes``. The mesh is read by
-lasst's loaders under the scene uploads' budget (``Settings.scene_budget``), exactly as a scene
-is, and lies in the scene's frame after the same normalisation (an up axis turned to +z). It
+lasst's loaders under the scene uploads' budget (``Settings.scene_budget``), in a child process
+with the upload memory and time limits (``server.results.reading``), exactly as a scene is, and lies in the scene's frame after the same normalisation (an up axis turned to +z). It
 must be the scene's room (``lasst.scene.sameroom``): refused otherwise, with the distance
 measured, the tolerance and the likely cause, and nothing stored.
 """
@@ -19,21 +19,22 @@ import re
 import uuid
 from pathlib import Path
 
-import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.core.db import utcnow
-from server.core.errors import Gone, Invalid, TooLarge, not_found
+from server.core.errors import Gone, Invalid, not_found
 from server.core.models import MethodResult
 from server.core.rows import check_offset, get_scene
-from server.core.scene_files import load_scene_for_job
+from server.core.scene_files import scene_file_copies
 from server.core.schemas import SceneStored
 from server.core.settings import get_settings
 from server.core.storage import Storage
 from server.core.text import check_prompts, preview, text_problem
+from server.results.reading import ResultFiles, summarise_result
 from server.results.schemas import ResultStored
+from server.scenes.reading import read_in_child
 from server.scenes.uploads import StagedFile, StagedUpload
 
 #: The files of an upload: the mesh, and up to eight files it names, each under its own name.
@@ -118,42 +119,6 @@ def _by_content(session: Session, digest: str) -> ResultStored | None:
     return None if row is None else ResultStored.model_validate(row)
 
 
-def result_frames(scene, result) -> list[np.ndarray]:
-    """The result's vertices in the scene's frame, each way its file may be meant: after its
-    own format's normalisation (a glTF's y-up, a detected up axis), and, where that differs, in
-    the scene file's own coordinates (an exporter that kept them as the scene had them)."""
-    own = np.asarray(result.vertices, dtype=np.float64)
-    raw = result.input_vertices()
-    as_scene_file = raw @ np.asarray(scene.frame.rotation) if scene.frame is not None else raw
-    same = as_scene_file.shape == own.shape and np.allclose(as_scene_file, own)
-    return [own] if same else [own, as_scene_file]
-
-
-def participant_mesh(result, vertices: np.ndarray):
-    """The mesh a study shows of a loaded result (its texture resampled to the one size)."""
-    from lasst.scene.blind import ParticipantMesh, resample_texture
-
-    if result.texture is not None:
-        return ParticipantMesh(vertices=vertices, faces=result.faces, uv=result.texture.uv,
-                               texture=resample_texture(result.texture.image))
-    return ParticipantMesh(vertices=vertices, faces=result.faces, colors=result.colors)
-
-
-def check_same_room(scene, result):
-    """(vertices in the scene's frame, the match) of a result that is the scene's room;
-    ``Invalid`` naming the distance, the tolerance and the likely cause otherwise."""
-    from lasst.scene.sameroom import Surface, match_room
-
-    surface = Surface(scene.vertices, scene.faces)
-    first = None
-    for vertices in result_frames(scene, result):
-        match = match_room(scene.vertices, scene.faces, vertices, result.faces, scene=surface)
-        if match.passed:
-            return vertices, match
-        first = first or match
-    raise Invalid(first.sentence())
-
-
 def store_result(session: Session, storage: Storage, scene_id: str,
                  staged: StagedUpload) -> tuple[ResultStored, bool]:
     """Validate and store an uploaded result of ``scene_id``; returns (result, created).
@@ -161,8 +126,6 @@ def store_result(session: Session, storage: Storage, scene_id: str,
     The same files, method and prompts for the same scene again are the result stored the
     first time (created False; nothing new is stored). On any error nothing is stored (the
     caller removes ``staged``)."""
-    from lasst.scene import SceneError, load_scene
-
     scene_row = get_scene(session, scene_id)
     if "mesh" not in staged.files:
         raise Invalid("the upload has no 'mesh' file")
@@ -194,32 +157,24 @@ def store_result(session: Session, storage: Storage, scene_id: str,
         message = message.replace(str(staged.dir) + os.sep, "").replace(str(staged.dir), "")
         return message.replace(mesh_name, shown[mesh_name])
 
-    try:
-        result = load_scene(files[mesh_name], budget=get_settings().scene_budget)
-    except (SceneError, ValueError) as exc:
-        raise Invalid(client(str(exc))) from None
-    except MemoryError:
-        raise TooLarge("the result is too large to load") from None
-    if not result.has_colors:
-        raise Invalid(f"{shown[mesh_name]} carries no colour (neither vertex colours nor a "
-                      "base-colour texture): there is nothing to compare")
-    try:
-        scene = load_scene_for_job(storage, SceneStored.model_validate(scene_row), "gt")
-    except (SceneError, ValueError) as exc:
-        raise Invalid(f"the mesh of scene {scene_id!r} cannot be read: {exc}") from None
-    vertices, match = check_same_room(scene, result)
-    mesh = participant_mesh(result, vertices)
-    mesh.save(staged.dir / CANONICAL_FILE)
-    warnings = [client(w) for w in result.warnings if "label" not in w]
+    settings = get_settings()
+    with scene_file_copies(storage, SceneStored.model_validate(scene_row), "gt") as (
+            scene_mesh, scene_labels, _):
+        summary = read_in_child(summarise_result, ResultFiles(
+            mesh=files[mesh_name], mesh_name=shown[mesh_name], scene_id=scene_id,
+            scene_mesh=scene_mesh, scene_labels=scene_labels,
+            canonical=staged.dir / CANONICAL_FILE, budget=settings.scene_budget),
+            settings.upload_memory_mb, settings.upload_read_s, client, what="the result")
+    warnings = [client(w) for w in summary.warnings]
     result_id = str(uuid.uuid4())
     prefix = Storage.method_result_prefix(result_id)
     row = MethodResult(
         id=result_id, scene_id=scene_id, method=method, prompts=prompts, notes=notes,
         mesh_path=f"{prefix}/{mesh_name}",
         files=[mesh_name, *sorted(n for n in files if n != mesh_name)],
-        canonical_path=f"{prefix}/{CANONICAL_FILE}", colour_kind=mesh.kind,
-        num_vertices=int(result.n_vertices), num_faces=int(result.n_faces),
-        distance=float(match.distance), tolerance=float(match.tolerance), warnings=warnings,
+        canonical_path=f"{prefix}/{CANONICAL_FILE}", colour_kind=summary.colour_kind,
+        num_vertices=summary.n_vertices, num_faces=summary.n_faces,
+        distance=summary.distance, tolerance=summary.tolerance, warnings=warnings,
         content_hash=digest, created_at=utcnow())
     try:
         storage.put_dir(prefix, staged.dir, last=CANONICAL_FILE)
@@ -274,7 +229,6 @@ def result_mesh_key(session: Session, storage: Storage, result_id: str) -> str:
     """The storage key of a result's gzipped GLB for a 3D viewer: the participant mesh in the
     structure every study mesh has (``lasst.scene.blind``), padded to itself alone."""
     from lasst.scene.blind import Layout, participant_glb
-
     from server.core.viewer_mesh import cached_gz
 
     result = get_result(session, result_id)

@@ -7,7 +7,8 @@ imported, so a fork costs milliseconds) with an address-space limit (``RLIMIT_AS
 ``LASST_UPLOAD_MEMORY_MB``) and a CPU-time limit, and waits at most ``LASST_UPLOAD_READ_S``.
 The child reads the files, predicts the labels for ``labels=auto`` (writing the label file
 into the staging directory) and sends back only what the scene's row needs
-(:class:`UploadSummary`): the API never holds the decoded arrays.
+(:class:`UploadSummary`): the API never holds the decoded arrays. :func:`read_in_child` runs
+any such reading (a result made elsewhere is read through it too).
 """
 from __future__ import annotations
 
@@ -129,16 +130,16 @@ class _LabellingFailed(Exception):
     """labels=auto found no floor, walls or ceiling (its sentence)."""
 
 
-def _child(conn, files: UploadFiles, memory_bytes: int, cpu_s: int) -> None:
+def _child(conn, work: Callable[[Any], Any], files: Any, memory_bytes: int, cpu_s: int) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
     resource.setrlimit(resource.RLIMIT_CPU, (cpu_s, cpu_s + 1))
     from lasst.scene import SceneError
 
     try:
-        answer: tuple[str, Any] = ("ok", summarise(files))
+        answer: tuple[str, Any] = ("ok", work(files))
     except _LabellingFailed as exc:
         answer = ("labelling", str(exc))
-    except (SceneError, ValueError) as exc:
+    except (SceneError, ValueError, Invalid) as exc:
         answer = ("invalid", str(exc))
     except MemoryError:
         answer = ("memory", None)
@@ -153,13 +154,20 @@ def _child(conn, files: UploadFiles, memory_bytes: int, cpu_s: int) -> None:
 
 def read_upload(files: UploadFiles, memory_mb: float, seconds: float,
                 shown: Callable[[str], str] = str) -> UploadSummary:
-    """``summarise(files)`` in a child process limited to ``memory_mb`` of address space and
-    ``seconds``. Raises ``Invalid`` (a bad file: lasst's sentence through ``shown``, which names
-    the client's files; labels=auto's prefixed ``labels=auto could not label the room:``) or
-    ``TooLarge`` (a limit, named with its figure)."""
+    """``summarise(files)`` in a child process (``read_in_child``)."""
+    return read_in_child(summarise, files, memory_mb, seconds, shown)
+
+
+def read_in_child(work: Callable[[Any], Any], files: Any, memory_mb: float, seconds: float,
+                  shown: Callable[[str], str] = str, what: str = "the scene") -> Any:
+    """``work(files)`` in a child process limited to ``memory_mb`` of address space and
+    ``seconds``; ``work`` is a module-level function (it is pickled by name) whose answer is
+    small. Raises ``Invalid`` (a bad file: lasst's sentence through ``shown``, which names the
+    client's files; labels=auto's prefixed ``labels=auto could not label the room:``) or
+    ``TooLarge`` (a limit, named with its figure and ``what`` was read)."""
     ctx = _fork_server()
     receiving, sending = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_child, args=(sending, files, int(memory_mb * 2**20),
+    child = ctx.Process(target=_child, args=(sending, work, files, int(memory_mb * 2**20),
                                              int(seconds) + _CPU_GRACE_S), daemon=True)
     child.start()
     sending.close()
@@ -176,7 +184,7 @@ def read_upload(files: UploadFiles, memory_mb: float, seconds: float,
             child.kill()
             child.join()
     if answer is None or (answer[0] == "died" and child.exitcode == -signal.SIGXCPU):
-        raise TooLarge(f"reading the scene took longer than {seconds:g} s "
+        raise TooLarge(f"reading {what} took longer than {seconds:g} s "
                        "(LASST_UPLOAD_READ_S); nothing was stored")
     kind, value = answer
     if kind == "ok":
@@ -186,9 +194,9 @@ def read_upload(files: UploadFiles, memory_mb: float, seconds: float,
     if kind == "labelling":
         raise Invalid("labels=auto could not label the room: " + shown(value))
     if kind == "died" and (child.exitcode or 0) > 0:
-        raise RuntimeError(f"the process reading an uploaded scene exited with code "
+        raise RuntimeError(f"the process reading an upload exited with code "
                            f"{child.exitcode}")
     if kind in ("memory", "died"):
-        raise TooLarge(f"reading the scene needed more than {memory_mb:g} MiB of memory "
+        raise TooLarge(f"reading {what} needed more than {memory_mb:g} MiB of memory "
                        "(LASST_UPLOAD_MEMORY_MB); nothing was stored")
-    raise RuntimeError(f"reading an uploaded scene failed: {value}")
+    raise RuntimeError(f"reading an upload failed: {value}")

@@ -67,39 +67,76 @@ def _bombs(tmp_path: Path) -> list[tuple[Path, int, list[str]]]:
     ]
 
 
-def test_each_bomb_leaves_the_api_memory_flat(roomy_api, tmp_path):
-    proc, url, service = roomy_api
-    bombs = _bombs(tmp_path)
+def _post_sampled(proc, client, path_, **files_and_data):
+    """(answer, the API's resident-memory growth in MB) of one POST while sampling every 5 ms."""
+    before = _rss_kb(proc.pid)
+    peak, stop = [before], threading.Event()
+
+    def sample():
+        while not stop.is_set():
+            peak[0] = max(peak[0], _rss_kb(proc.pid))
+            time.sleep(0.005)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    try:
+        r = client.post(path_, **files_and_data)
+    finally:
+        stop.set()
+        sampler.join()
+    return r, (peak[0] - before) / 1024
+
+
+def _warm_client(url: str, tmp_path: Path) -> tuple[httpx.Client, dict]:
+    """A client, and a small scene uploaded so the fork server and the routes are up."""
     client = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {TOKEN}"},
                           timeout=300)
     client.get("/scenes")
-    # warm: one small upload so the fork server and the routes are up before the baseline
     small = _budget_files().instanced_glb(tmp_path / "one.glb", 1, grid=4)
-    assert client.post("/scenes", files={"mesh": ("one.glb", small.read_bytes())}
-                       ).status_code in (200, 201)
+    r = client.post("/scenes", files={"mesh": ("one.glb", small.read_bytes())})
+    assert r.status_code in (200, 201), r.text
+    return client, r.json()
+
+
+def test_each_bomb_leaves_the_api_memory_flat(roomy_api, tmp_path):
+    proc, url, service = roomy_api
+    bombs = _bombs(tmp_path)
+    client, _ = _warm_client(url, tmp_path)
     report = []
     try:
         for path, status, words in bombs:
-            before = _rss_kb(proc.pid)
-            peak, stop = [before], threading.Event()
-
-            def sample():
-                while not stop.is_set():
-                    peak[0] = max(peak[0], _rss_kb(proc.pid))
-                    time.sleep(0.005)
-
-            sampler = threading.Thread(target=sample, daemon=True)
-            sampler.start()
-            try:
-                r = client.post("/scenes", files={"mesh": (path.name, path.read_bytes())})
-            finally:
-                stop.set()
-                sampler.join()
-            growth = (peak[0] - before) / 1024
+            r, growth = _post_sampled(proc, client, "/scenes",
+                                      files={"mesh": (path.name, path.read_bytes())})
             report.append(f"{path.name} ({path.stat().st_size:,} bytes): {r.status_code}, "
                           f"API growth {growth:.1f} MB")
             assert r.status_code == status, (path.name, r.status_code, r.text[:300])
             for w in words:
+                assert w in r.json()["detail"], (path.name, r.json()["detail"])
+            assert growth < API_GROWTH_BOUND_MB, report[-1]
+    finally:
+        client.close()
+        print("\n".join(report))
+    assert not list((service.data_dir / "uploads").glob("staging-*/*"))
+
+
+def test_each_bomb_as_a_result_leaves_the_api_memory_flat(roomy_api, tmp_path):
+    """A result made elsewhere is read in the child too: the same bombs uploaded as results of
+    a stored scene are refused (or found not to be its room) without the API growing."""
+    proc, url, service = roomy_api
+    bombs = _bombs(tmp_path)
+    client, scene = _warm_client(url, tmp_path)
+    report = []
+    try:
+        for path, status, words in bombs:
+            r, growth = _post_sampled(
+                proc, client, f"/scenes/{scene['id']}/results",
+                files={"mesh": (path.name, path.read_bytes())},
+                data={"method": "bomb", "prompts": '{"floor": "wooden floor"}'})
+            report.append(f"result {path.name}: {r.status_code}, API growth {growth:.1f} MB")
+            # the big room is read whole and found not to be the scene's room
+            assert r.status_code == (422 if status == 201 else status), (
+                path.name, r.status_code, r.text[:300])
+            for w in words or ["not this scene's room"]:
                 assert w in r.json()["detail"], (path.name, r.json()["detail"])
             assert growth < API_GROWTH_BOUND_MB, report[-1]
     finally:

@@ -46,8 +46,10 @@ def roomy_api(pg_service, tmp_path):
         stop_proc(proc)
 
 
-def _bombs(tmp_path: Path) -> list[tuple[Path, int, list[str]]]:
+@pytest.fixture(scope="module")
+def bombs(tmp_path_factory) -> list[tuple[Path, int, list[str]]]:
     """(file, expected status, words of the answer) of every bomb of the corpus."""
+    tmp_path = tmp_path_factory.mktemp("bombs")
     from lasst.scene import write_obj
     from lasst.testing.synthetic import make_room
 
@@ -98,9 +100,8 @@ def _warm_client(url: str, tmp_path: Path) -> tuple[httpx.Client, dict]:
     return client, r.json()
 
 
-def test_each_bomb_leaves_the_api_memory_flat(roomy_api, tmp_path):
+def test_each_bomb_leaves_the_api_memory_flat(roomy_api, bombs, tmp_path):
     proc, url, service = roomy_api
-    bombs = _bombs(tmp_path)
     client, _ = _warm_client(url, tmp_path)
     report = []
     try:
@@ -119,11 +120,10 @@ def test_each_bomb_leaves_the_api_memory_flat(roomy_api, tmp_path):
     assert not list((service.data_dir / "uploads").glob("staging-*/*"))
 
 
-def test_each_bomb_as_a_result_leaves_the_api_memory_flat(roomy_api, tmp_path):
+def test_each_bomb_as_a_result_leaves_the_api_memory_flat(roomy_api, bombs, tmp_path):
     """A result made elsewhere is read in the child too: the same bombs uploaded as results of
     a stored scene are refused (or found not to be its room) without the API growing."""
     proc, url, service = roomy_api
-    bombs = _bombs(tmp_path)
     client, scene = _warm_client(url, tmp_path)
     report = []
     try:

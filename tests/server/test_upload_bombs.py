@@ -100,16 +100,24 @@ def _warm_client(url: str, tmp_path: Path) -> tuple[httpx.Client, dict]:
     return client, r.json()
 
 
-def test_each_bomb_leaves_the_api_memory_flat(roomy_api, bombs, tmp_path):
+def _upload_each(roomy_api, bombs, tmp_path, as_result: bool) -> None:
+    """Upload every bomb (as a scene, or as a result of a small stored scene) while sampling
+    the API's memory: each gets its status and words, and the API grows by under the bound."""
     proc, url, service = roomy_api
-    client, _ = _warm_client(url, tmp_path)
+    client, scene = _warm_client(url, tmp_path)
     report = []
     try:
         for path, status, words in bombs:
-            r, growth = _post_sampled(proc, client, "/scenes",
-                                      files={"mesh": (path.name, path.read_bytes())})
-            report.append(f"{path.name} ({path.stat().st_size:,} bytes): {r.status_code}, "
-                          f"API growth {growth:.1f} MB")
+            files = {"files": {"mesh": (path.name, path.read_bytes())}}
+            if as_result:
+                files["data"] = {"method": "bomb", "prompts": '{"floor": "wooden floor"}'}
+                # the big room is read whole and found not to be the scene's room
+                status, words = (422, ["not this scene's room"]) if status == 201 else (
+                    status, words)
+            where = f"/scenes/{scene['id']}/results" if as_result else "/scenes"
+            r, growth = _post_sampled(proc, client, where, **files)
+            report.append(f"{where} {path.name} ({path.stat().st_size:,} bytes): "
+                          f"{r.status_code}, API growth {growth:.1f} MB")
             assert r.status_code == status, (path.name, r.status_code, r.text[:300])
             for w in words:
                 assert w in r.json()["detail"], (path.name, r.json()["detail"])
@@ -120,26 +128,11 @@ def test_each_bomb_leaves_the_api_memory_flat(roomy_api, bombs, tmp_path):
     assert not list((service.data_dir / "uploads").glob("staging-*/*"))
 
 
+def test_each_bomb_leaves_the_api_memory_flat(roomy_api, bombs, tmp_path):
+    _upload_each(roomy_api, bombs, tmp_path, as_result=False)
+
+
 def test_each_bomb_as_a_result_leaves_the_api_memory_flat(roomy_api, bombs, tmp_path):
     """A result made elsewhere is read in the child too: the same bombs uploaded as results of
     a stored scene are refused (or found not to be its room) without the API growing."""
-    proc, url, service = roomy_api
-    client, scene = _warm_client(url, tmp_path)
-    report = []
-    try:
-        for path, status, words in bombs:
-            r, growth = _post_sampled(
-                proc, client, f"/scenes/{scene['id']}/results",
-                files={"mesh": (path.name, path.read_bytes())},
-                data={"method": "bomb", "prompts": '{"floor": "wooden floor"}'})
-            report.append(f"result {path.name}: {r.status_code}, API growth {growth:.1f} MB")
-            # the big room is read whole and found not to be the scene's room
-            assert r.status_code == (422 if status == 201 else status), (
-                path.name, r.status_code, r.text[:300])
-            for w in words or ["not this scene's room"]:
-                assert w in r.json()["detail"], (path.name, r.json()["detail"])
-            assert growth < API_GROWTH_BOUND_MB, report[-1]
-    finally:
-        client.close()
-        print("\n".join(report))
-    assert not list((service.data_dir / "uploads").glob("staging-*/*"))
+    _upload_each(roomy_api, bombs, tmp_path, as_result=True)

@@ -4,8 +4,8 @@ It includes each domain's JSON router (health, scenes, jobs, experiments, the st
 ``/studies``) and the deletes that cross domains (``server.deletion``), guarded by the service's one dependency (``server.core.deps.require_access``: the
 API token or the web app's session cookie), installs the JSON error handlers
 (``server.core.http``) and mounts two sub-applications with handlers of their own: the
-researchers' web app (``/app``) and the study's participant pages (``/study``, whose routes join
-this app's OpenAPI document). It runs the startup recovery of queued jobs. A new domain is one more
+researchers' web app (``/app``, with the study's pages, ``study_app.web``) and the study's
+participant pages (``/study``, whose routes join this app's OpenAPI document). It runs the startup recovery of queued jobs. A new domain is one more
 ``include_router`` line here.
 
 Every endpoint needs ``Authorization: Bearer <token>`` (or the web app's session) except
@@ -42,6 +42,7 @@ from study_app.admin import router as studies_router
 from study_app.method_admin import router as method_studies_router
 from study_app.app import mount as mount_study
 from study_app.job_holders import register as register_study_job_holder
+from study_app.web import method_studies as method_study_pages, studies as study_pages
 
 log = logging.getLogger("lasst.server")
 
@@ -119,7 +120,7 @@ def create_app() -> FastAPI:
     application.include_router(deletion_router, **guarded)
     application.include_router(studies_router, responses=API_ERRORS)
     study = mount_study(application)
-    mount_webapp(application)
+    mount_webapp(application, (method_study_pages.router, study_pages.router))
     application.openapi = _with_mounted_docs(application, {"/study": study})
     mount_api_docs(application)
     return application

@@ -10,15 +10,18 @@ back through others.
       |                        domain only along a declared edge (DOMAIN_EDGES)
     across domains             server.deletion: deletes that cross domains (what holds a job,
       ^                        the retention sweep); imports the tables it deletes
-    front ends, processes      server.webapp (pages over several domains' services), worker
-      ^                        (the Celery app and its thin task)
+    page kit                   server.webapp.pages: what every page of the web app shares
+      ^                        (templates, the page answer, buttons, error pages)
+    front ends, processes      server.webapp (pages over server's domains), study_app.web (the
+      ^                        study's pages in the web app), worker (the Celery app and its
+      |                        thin task)
     server.app, server.cli     the composition root: builds the app, runs the commands
 
 Checked on the source (every ``import`` statement, inside functions too, relative ones resolved,
 and ``import_module("...")`` with a literal name), so a lazy upward import fails as well; and the
 graph of modules has no cycle (of any length, inside a package too). Between the top-level
 packages, ``server`` (whose core the others build on) reaches up into ``study_app`` and
-``worker`` only from the units declared in ``UPWARD_PACKAGE_ARROWS``.
+``worker`` only from the units declared in ``UPWARD_PACKAGE_ARROWS``: the composition root's.
 """
 from __future__ import annotations
 
@@ -36,7 +39,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("domains", ("server.health", "server.scenes", "server.jobs", "server.experiments",
                  "server.results", "study_app")),
     ("across domains", ("server.deletion",)),
-    ("front ends and processes", ("server.webapp", "worker")),
+    ("page kit", ("server.webapp.pages",)),
+    ("front ends and processes", ("server.webapp", "study_app.web", "worker")),
     ("composition root", ("server.app", "server.cli", "server")),
 )
 UNITS = {unit: rank for rank, (_, units) in enumerate(LAYERS) for unit in units}
@@ -61,13 +65,9 @@ DOMAIN_EDGES: dict[tuple[str, str], str] = {
 PACKAGE_FLOORS = {"lasst": 0, "server": 1, "study_app": 2, "worker": 2}
 #: The units of ``server`` allowed to import a package above it, each with why.
 UPWARD_PACKAGE_ARROWS: dict[tuple[str, str], str] = {
-    ("server.app", "study_app"): "the app factory includes /studies and mounts /study",
+    ("server.app", "study_app"): "the app factory includes /studies, adds the study's pages "
+                                 "to /app and mounts /study",
     ("server.cli", "worker"): "lasst serve starts the embedded worker",
-    # The web app is the researcher's front end of every domain, the study's included: its
-    # study pages and the experiment page's "make a study" button call the study's services as
-    # its other pages call the domains inside server/. The arrow goes against the floors only
-    # because the study domain is a top-level package.
-    ("server.webapp", "study_app"): "the web app's study pages call the study's services",
 }
 #: Units that are one module, not a prefix: the bare ``server`` package (its ``__init__``).
 SINGLE_MODULES = {"server"}
@@ -234,6 +234,10 @@ def test_server_reaches_up_only_along_declared_arrows():
     assert upward_package_arrows({"server.core.db": "import study_app.models\n"})
     assert upward_package_arrows({"server.cli": "from study_app import admin\n"})
     assert upward_package_arrows({"server.cli": "from worker.app import celery_app\n"}) == []
+    # The web app's pages reach the study only as pages the composition root hands it.
+    assert upward_package_arrows({"server.webapp.experiments":
+                                  "from study_app.services import experiment_study\n"})
+    assert upward_package_arrows({"server.webapp.app": "from study_app.web import studies\n"})
     # A delete across domains asks server.jobs.holders, which the composition root fills.
     assert upward_package_arrows({"server.deletion.cascade": "from study_app.models import Pair\n"})
 
@@ -292,3 +296,10 @@ def test_the_check_sees_upward_sideways_lazy_and_relative_imports():
     assert violations({"study_app.services.experiment_study":
                        "from server.experiments.cells import cells\n"}) == []
     assert violations({"server.experiments.service": "from study_app.models import Study\n"})
+    # The study's pages stand on the web app's page kit, not on its other pages, and no part of
+    # the study domain or the kit leans on them.
+    assert violations({"study_app.web.studies": "from server.webapp.pages import page\n"
+                                                "from study_app.services import studies\n"}) == []
+    assert violations({"study_app.web.studies": "from server.webapp import presenters\n"})
+    assert violations({"study_app.admin": "from study_app.web.studies import study_summary\n"})
+    assert violations({"server.webapp.pages": "from server.webapp.session import home\n"})

@@ -14,6 +14,7 @@ from fastapi.templating import Jinja2Templates
 CORE_TEMPLATES_DIR = Path(__file__).resolve().parent / "templates"
 
 
-def page_templates(directory: Path) -> Jinja2Templates:
-    """The templates of one room, found in ``directory`` first, then ``page.html`` here."""
-    return Jinja2Templates(directory=[str(directory), str(CORE_TEMPLATES_DIR)])
+def page_templates(*directories: Path) -> Jinja2Templates:
+    """The templates of one front end, found in ``directories`` in order, then ``page.html``
+    here."""
+    return Jinja2Templates(directory=[*map(str, directories), str(CORE_TEMPLATES_DIR)])

@@ -4,7 +4,8 @@ Its own static files (``/app/static``, the ``static/app/`` folder of the reposit
 front-end folder; ``/app/lib``, ``static/`` itself with the service's one viewer module
 ``viewer.js``; three.js under ``/app/vendor/three``), the security headers of its pages
 (``server.core.headers``), its routers by concern (``session``, ``scenes``, ``jobs``,
-``experiments``, ``studies``) and its own exception handlers:
+``experiments``; the study's pages, ``study_app.web``, are handed in by the composition root)
+and its own exception handlers:
 
 * signed out (the service's one dependency answered 401): a page's GET goes to the sign-in, any
   other GET answers 401 JSON, a POST 403 ("you are signed out");
@@ -16,7 +17,9 @@ from __future__ import annotations
 
 from urllib.parse import quote
 
-from fastapi import FastAPI, Request
+from collections.abc import Sequence
+
+from fastapi import APIRouter, FastAPI, Request
 from fastapi.responses import HTMLResponse, Response
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
@@ -27,7 +30,7 @@ from server.core.deps import SAFE_METHODS
 from server.core.headers import SecurityHeaders, page_csp
 from server.core.http import add_json_handlers, error_json, http_error
 from server.core.threejs import STATIC_DIR as REPO_STATIC_DIR, mount_three
-from server.webapp import experiments, jobs, method_studies, scenes, session, studies
+from server.webapp import experiments, jobs, scenes, session
 from server.webapp.pages import (IMPORT_MAP, STATIC_DIR, THREE_PREFIX, ShownAsPage, page,
                                  see_other, wants_json)
 
@@ -71,8 +74,9 @@ async def _csrf_refused(request: Request, exc: auth.CsrfError) -> Response:
     return _error_page(request, 403, "Refused", str(exc))
 
 
-def create_app() -> FastAPI:
-    """The ``/app`` sub-application (no OpenAPI document of its own: its routes are pages)."""
+def create_app(routers: Sequence[APIRouter] = ()) -> FastAPI:
+    """The ``/app`` sub-application (no OpenAPI document of its own: its routes are pages), with
+    ``routers``, pages of a domain above the web app, after its own."""
     app = FastAPI(openapi_url=None, docs_url=None, redoc_url=None)
     add_json_handlers(app)
     app.add_exception_handler(StarletteHTTPException, _http_error)
@@ -82,13 +86,13 @@ def create_app() -> FastAPI:
     app.mount("/static", StaticFiles(directory=str(STATIC_DIR)), name="app-static")
     app.mount("/lib", StaticFiles(directory=str(REPO_STATIC_DIR)), name="app-lib")
     mount_three(app, THREE_PREFIX.removeprefix(PREFIX), "app-three", "the web app's 3D views")
-    for module in (session, scenes, jobs, experiments, method_studies, studies):
-        app.include_router(module.router, include_in_schema=False)
+    for router in (*(m.router for m in (session, scenes, jobs, experiments)), *routers):
+        app.include_router(router, include_in_schema=False)
     return app
 
 
-def mount(parent: FastAPI) -> None:
-    """Mount the web app at ``/app`` on the service's app (``/app`` itself, which a mount does
-    not match, goes to the scenes like ``/app/``)."""
+def mount(parent: FastAPI, routers: Sequence[APIRouter] = ()) -> None:
+    """Mount the web app, with ``routers``, at ``/app`` on the service's app (``/app`` itself,
+    which a mount does not match, goes to the scenes like ``/app/``)."""
     parent.add_api_route(PREFIX, session.home, include_in_schema=False)
-    parent.mount(PREFIX, create_app(), name="webapp")
+    parent.mount(PREFIX, create_app(routers), name="webapp")

@@ -1,8 +1,8 @@
 """The web app's experiment pages: the list, the new-experiment form with its run-time estimate,
-one experiment's matrix, progress, gallery of variants in 3D and Table 2, its buttons (create the
-study, cancel, delete). They call ``server.experiments.service`` and the study domain's
-``study_from_experiment``, as ``/experiments`` does; Table 2's files and the meshes are the JSON
-API's."""
+one experiment's matrix, progress, gallery of variants in 3D and Table 2, its buttons (cancel,
+delete; "Create the study" is the study's page, ``study_app.web.studies``). They call
+``server.experiments.service``, as ``/experiments`` does; Table 2's files and the meshes are the
+JSON API's."""
 from __future__ import annotations
 
 import uuid
@@ -27,8 +27,6 @@ from server.scenes import service as scenes
 from server.webapp import experiment_form, presenters
 from server.webapp.pages import (button, errors_as_page, fmt, page,
                                  see_other)
-from study_app.schemas import ExperimentStudyCreate
-from study_app.services.experiment_study import study_from_experiment
 
 router = APIRouter()
 
@@ -294,14 +292,6 @@ def experiment_status(experiment_id: str, access: AccessDep, session: SessionDep
     """The experiment's counts, progress and cells, polled by its page."""
     return JSONResponse(experiment_summary(_view(session, experiment_id)),
                         headers={"Cache-Control": "no-store"})
-
-
-@router.post("/experiments/{experiment_id}/study")
-async def experiment_study(experiment_id: str, access: AccessDep, settings: SettingsDep,
-                           session: SessionDep) -> Response:
-    """The "Create the study" button: ``POST /experiments/{id}/study`` with its defaults."""
-    return await button(access, lambda made: f"/app/studies/{made[0].id}", study_from_experiment,
-                        session, settings.storage, experiment_id, ExperimentStudyCreate())
 
 
 @router.post("/experiments/{experiment_id}/cancel")

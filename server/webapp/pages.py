@@ -1,5 +1,7 @@
 """What every page of the web app shares: its templates, the page answer, the sign-in of pages
 (the service's one dependency, ``server.core.deps.require_access``), buttons and error pages.
+The study's pages (``study_app.web``) are built on it too, with templates of their own that
+extend this ``base.html``.
 
 A page's route is declared with ``response_class=HTMLResponse``: signed out, the sub-application's
 handler sends such a GET to the sign-in; any other signed-out GET answers 401 JSON and a signed-out
@@ -15,6 +17,7 @@ from typing import Any
 from fastapi import Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from fastapi.templating import Jinja2Templates
 
 from server.core.deps import Access
 from server.core.errors import ServiceError
@@ -25,14 +28,16 @@ HERE = Path(__file__).resolve().parent
 #: The web app's own scripts and styles (``/app/static``): the ``app/`` folder of the one
 #: front-end folder.
 STATIC_DIR = FRONT_END_DIR / "app"
-TEMPLATES = page_templates(HERE / "templates")
+TEMPLATES_DIR = HERE / "templates"
+TEMPLATES = page_templates(TEMPLATES_DIR)
 THREE_PREFIX = "/app/vendor/three"
 IMPORT_MAP = import_map(THREE_PREFIX)
 
 
 def page(request: Request, name: str, access: Access | None, status_code: int = 200,
-         **ctx: Any) -> HTMLResponse:
-    """The template ``name`` for the caller (its CSRF token in every form), never cached."""
+         templates: Jinja2Templates = TEMPLATES, **ctx: Any) -> HTMLResponse:
+    """The template ``name`` (of ``templates``) for the caller (its CSRF token in every form),
+    never cached."""
     signed_in = access is not None and access.sign_in is not None
     if signed_in and "banner" not in ctx:
         # while no job can run, every signed-in page says so, with the fix
@@ -40,7 +45,7 @@ def page(request: Request, name: str, access: Access | None, status_code: int = 
         from server.health.service import worker_banner
 
         ctx["banner"] = worker_banner(get_settings())
-    resp = TEMPLATES.TemplateResponse(
+    resp = templates.TemplateResponse(
         request, name, {"csrf": access.csrf if access else "", "signed_in": signed_in,
                         "import_map": IMPORT_MAP, **ctx},
         status_code=status_code)

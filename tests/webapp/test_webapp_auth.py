@@ -301,8 +301,15 @@ def test_the_web_app_serves_no_file_the_api_serves(webapp_service, ids):
     from fastapi.routing import APIRoute
 
     from server.webapp.app import create_app
+    from study_app.web import method_studies, studies
 
-    paths = [r.path for r in create_app().routes if isinstance(r, APIRoute)]
+    app = create_app((method_studies.router, studies.router))
+    # an included router stands in the app's routes as one entry holding the router's own
+    routes = [r for entry in app.routes
+              for r in getattr(getattr(entry, "original_router", None), "routes", [entry])]
+    paths = [r.path for r in routes if isinstance(r, APIRoute)]
+    assert {"/jobs/{job_id}", "/studies/{study_id}", "/experiments/{experiment_id}/study"
+            } <= set(paths), paths
     assert not [p for p in paths if p.endswith((".csv", ".png", ".glb", ".obj", ".ply", ".bin"))]
     assert not [p for p in paths if "/files/" in p]
     c = sign_in(webapp_service.base_url)

@@ -1,8 +1,9 @@
 """The web app's study pages: the list and one study with its counts (and what was left out and
 why), its participants (each can be excluded or included), pairs and Table 1, polled while
 participants answer; its status (open, pause, close), a preview, and the form with every setting
-``PATCH /studies/{id}`` changes (the design until the first participant starts). They call
-``study_app.services``, as ``/studies`` does; the study's CSVs and picture are the JSON API's."""
+``PATCH /studies/{id}`` changes (the design until the first participant starts); and the
+experiment page's "Create the study" button. They call ``study_app.services``, as ``/studies``
+does; the study's CSVs and picture are the JSON API's."""
 from __future__ import annotations
 
 from typing import Any
@@ -11,17 +12,17 @@ from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import ValidationError
 
-from server.core.deps import AccessDep, SessionDep
-from server.core.settings import get_settings
+from server.core.deps import AccessDep, SessionDep, SettingsDep
 from server.core.errors import Invalid, ServiceError
 from server.core.http import validation_sentence
-from server.webapp.pages import errors_as_page, field, fmt, page, see_other
-from study_app.schemas import StudyUpdate
+from server.core.settings import get_settings
+from server.webapp.pages import button, errors_as_page, field, fmt, see_other
+from study_app.schemas import ExperimentStudyCreate, StudyUpdate
 from study_app.services import pairs, results, studies
+from study_app.services.experiment_study import study_from_experiment
+from study_app.web.pages import page
 
 router = APIRouter()
-
-#: The study's files, served by ``/studies/{id}/<name>``.
 
 
 def _pct(x: Any) -> str:
@@ -204,3 +205,12 @@ def study_status(study_id: str, access: AccessDep, session: SessionDep) -> JSONR
     """Participants, choices per pair and Table 1, polled by the study page."""
     study = studies.get_study(session, study_id)
     return JSONResponse(study_summary(session, study), headers={"Cache-Control": "no-store"})
+
+
+@router.post("/experiments/{experiment_id}/study")
+async def experiment_study(experiment_id: str, access: AccessDep, settings: SettingsDep,
+                           session: SessionDep) -> Response:
+    """The experiment page's "Create the study" button: ``POST /experiments/{id}/study`` with its
+    defaults, then the study's page."""
+    return await button(access, lambda made: f"/app/studies/{made[0].id}", study_from_experiment,
+                        session, settings.storage, experiment_id, ExperimentStudyCreate())

@@ -12,10 +12,11 @@ from pydantic import ValidationError
 from server.core.deps import AccessDep, SessionDep
 from server.core.errors import ServiceError
 from server.core.http import validation_sentence
-from server.webapp.pages import page, see_other
+from server.webapp.pages import see_other
 from study_app.method_design import design_summary
 from study_app.method_schemas import MethodStudyCreate
 from study_app.services import method_study
+from study_app.web.pages import page
 
 router = APIRouter()
 PATH = "/method-studies/new"

@@ -83,7 +83,8 @@ def test_wheel_carries_the_web_assets_and_migrations(wheel):
                      "server/_bundled/node_modules/redoc/bundles/redoc.standalone.js",
                      "server/_bundled/static/viewer.js", "server/_bundled/static/trial.js",
                      "server/_bundled/migrations/env.py", "server/_bundled/alembic.ini",
-                     "server/_bundled/static/app/job_page.js", "study_app/templates/trial.html"):
+                     "server/_bundled/static/app/job_page.js", "study_app/templates/trial.html",
+                     "study_app/web/templates/study.html"):
         assert expected in names, expected
     # Only what the pages load: not the whole of three.js's examples.
     jsm = [n for n in names if "/examples/jsm/" in n]

@@ -8,8 +8,10 @@
 // forbidden, regularization, total}]}) or one of its categories. The categories are drawn one
 // after another along the x axis (as the run did them), separated by a dashed line and named
 // above it; one line per term, one legend entry per term. Options: terms (default the three
-// loss terms), category (a name: draw only that one), width and height (the viewBox; the SVG
-// itself scales to the container's width), title (the accessible name).
+// loss terms), category (a name: draw only that one), width (default the container's width,
+// and then the chart is drawn again whenever that width changes) and height, title (the
+// accessible name). The x axis numbers each category's iterations at nice steps, never two
+// labels touching (``iterationTicks``).
 // Calling it again on the same container redraws it (a live page calls it at every poll).
 // Returns {svg, points} where points[term] is the number of values drawn for that term.
 
@@ -35,17 +37,56 @@ function el(name, attrs = {}, text = null) {
   return node;
 }
 
-function niceTicks(lo, hi, count) {
-  if (!(hi > lo)) { const pad = Math.abs(lo) * 0.1 || 1; lo -= pad; hi += pad; }
-  const raw = (hi - lo) / Math.max(1, count);
+// The smallest of 1, 2, 2.5 and 5 times a power of ten that is at least `raw`.
+export function niceStep(raw) {
+  if (!(raw > 0) || !Number.isFinite(raw)) return 1;
   const mag = 10 ** Math.floor(Math.log10(raw));
-  const step = [1, 2, 2.5, 5, 10].map((m) => m * mag).find((s) => s >= raw) || raw;
+  return [1, 2, 2.5, 5, 10].map((m) => Number((m * mag).toPrecision(12))).find((s) => s >= raw * (1 - 1e-9)) || raw;
+}
+
+// Ticks at integer multiples of a nice step that cover [lo, hi] in about `count` steps.
+export function niceTicks(lo, hi, count) {
+  if (!(hi > lo)) { const pad = Math.abs(lo) * 0.1 || 1; lo -= pad; hi += pad; }
+  const step = niceStep((hi - lo) / Math.max(1, count));
   // integer multiples of the step: no 5.6e-17 where 0 is meant
-  const first = Math.floor(lo / step);
-  const last = Math.ceil(hi / step);
+  const first = Math.floor(lo / step + 1e-9);
+  const last = Math.ceil(hi / step - 1e-9);
   const ticks = [];
   for (let k = first; k <= last; k++) ticks.push(Number((k * step).toPrecision(12)) + 0);
   return ticks;
+}
+
+// Pixels a tick label of `text` takes at the charts' 11 px font, and the room kept between two.
+export const CHAR_PX = 7;
+export const TICK_GAP_PX = 10;
+
+// The x ticks of categories drawn one after another, each numbering its own iterations:
+// `spans` are [{start, length}] in iterations along the axis, `plotPx` the axis' width in pixels.
+// Each category gets ticks at multiples of one nice step (a whole number of iterations) as dense
+// as its width allows, then its first iteration where there is room; a label that would come
+// closer than `gapPx` to another (such as a category's 1 against the previous one's last tick,
+// read together as "3001") is left out. Returns [{at, text}] left to right, `at` the position
+// along the axis in iterations.
+export function iterationTicks(spans, plotPx, { charPx = CHAR_PX, gapPx = TICK_GAP_PX } = {}) {
+  const total = spans.reduce((n, s) => Math.max(n, s.start + s.length), 0) || 1;
+  const kept = [];
+  const add = (at) => {
+    const text = String(at.it);
+    const x = ((at.start + at.it) / total) * plotPx;
+    const half = (text.length * charPx) / 2;
+    if (kept.every((k) => x + half + gapPx <= k.x - k.half || x - half >= k.x + k.half + gapPx)) {
+      kept.push({ at: at.start + at.it, text, x, half });
+    }
+  };
+  for (const s of spans) {
+    const length = Math.max(1, Math.floor(s.length));
+    const labelPx = String(length).length * charPx + gapPx;
+    const fit = Math.max(1, Math.floor(((length / total) * plotPx) / labelPx));
+    const step = Math.max(1, Math.ceil(niceStep(length / fit)));
+    for (let it = step; it <= length; it += step) add({ start: s.start, it });
+  }
+  for (const s of spans) add({ start: s.start, it: 1 });
+  return kept.sort((p, q) => p.at - q.at).map(({ at, text }) => ({ at, text }));
 }
 
 function label(v) {
@@ -53,6 +94,13 @@ function label(v) {
   if (a < 1e-12) return '0';
   if (a !== 0 && (a < 1e-3 || a >= 1e5)) return v.toExponential(1);
   return String(Number(v.toPrecision(4)));
+}
+
+// The width inside the container's padding (what a 100 % wide SVG gets), 0 when not laid out.
+function contentWidth(container) {
+  if (typeof getComputedStyle !== 'function' || !container.clientWidth) return 0;
+  const cs = getComputedStyle(container);
+  return container.clientWidth - (parseFloat(cs.paddingLeft) || 0) - (parseFloat(cs.paddingRight) || 0);
 }
 
 function categoriesOf(losses, only) {
@@ -68,9 +116,10 @@ export function drawLossChart(container, losses, options = {}) {
   }
   const terms = (options.terms && options.terms.length ? options.terms : DEFAULT_TERMS)
     .filter((t) => t in TERM_COLORS);
-  const width = options.width || 640;
+  // the container's own width, so the chart fills it and its 11 px text stays 11 px
+  const width = Math.round(options.width || contentWidth(container) || 640);
   const height = options.height || 240;
-  const m = { left: 56, right: 12, top: 22, bottom: 52 };
+  const m = { left: 56, right: 14, top: 22, bottom: 58 };
   const cats = categoriesOf(losses, options.category);
 
   // x: the categories one after another; each keeps its own iteration numbers
@@ -96,7 +145,7 @@ export function drawLossChart(container, losses, options = {}) {
   }
   const empty = !(hi >= lo);
   if (empty) { lo = 0; hi = 1; }
-  const yTicks = niceTicks(lo, hi, 4);
+  const yTicks = niceTicks(lo, hi, Math.max(2, Math.min(6, Math.floor((height - 74) / 30))));
   const y0 = yTicks[0];
   const y1 = yTicks[yTicks.length - 1];
   const pw = width - m.left - m.right;
@@ -108,7 +157,6 @@ export function drawLossChart(container, losses, options = {}) {
     viewBox: `0 0 ${width} ${height}`, role: 'img', class: 'loss-chart',
     width: '100%', preserveAspectRatio: 'xMidYMid meet',
   });
-  svg.style.maxWidth = `${width}px`;
   svg.style.height = 'auto';
   svg.style.display = 'block';
   const title = options.title || 'Loss per iteration';
@@ -128,13 +176,22 @@ export function drawLossChart(container, losses, options = {}) {
     if (s.start > 0) {
       axes.appendChild(el('line', { x1: x, x2: x, y1: m.top, y2: m.top + ph, stroke: '#999', 'stroke-dasharray': '4 3' }));
     }
-    axes.appendChild(el('text', { x: x + 4, y: m.top - 8, class: 'category' }, s.cat.name || ''));
-    for (const it of [1, s.length]) {
-      if (it === 1 && s.length === 1 && s.start > 0) continue;
-      axes.appendChild(el('text', { x: sx(s.start + it), y: m.top + ph + 14, 'text-anchor': it === 1 ? 'start' : 'end' }, String(it)));
+    // the category's name, cut to its part of the axis (whole in the tooltip)
+    const name = s.cat.name || '';
+    const room = Math.floor(((s.length / xMax) * pw - 8) / CHAR_PX);
+    if (room >= 2) {
+      const shown = name.length <= room ? name : `${name.slice(0, room - 1)}…`;
+      const t = el('text', { x: x + 4, y: m.top - 8, class: 'category' }, shown);
+      if (shown !== name) t.appendChild(el('title', {}, name));
+      axes.appendChild(t);
     }
   }
-  axes.appendChild(el('text', { x: m.left + pw / 2, y: m.top + ph + 28, 'text-anchor': 'middle' }, 'iteration'));
+  for (const t of iterationTicks(spans, pw)) {
+    const x = sx(t.at);
+    axes.appendChild(el('line', { x1: x, x2: x, y1: m.top + ph, y2: m.top + ph + 4, stroke: '#777' }));
+    axes.appendChild(el('text', { x, y: m.top + ph + 16, 'text-anchor': 'middle', class: 'tick' }, t.text));
+  }
+  axes.appendChild(el('text', { x: m.left + pw / 2, y: m.top + ph + 31, 'text-anchor': 'middle' }, 'iteration'));
   svg.appendChild(axes);
 
   // one polyline per term and category (a gap where a value is missing)
@@ -171,7 +228,7 @@ export function drawLossChart(container, losses, options = {}) {
   const legend = el('g', { class: 'legend', 'font-size': 11, fill: '#222' });
   let lx = m.left;
   for (const t of terms) {
-    const ly = height - 10;
+    const ly = height - 8;
     legend.appendChild(el('line', { x1: lx, x2: lx + 18, y1: ly - 4, y2: ly - 4, stroke: TERM_COLORS[t], 'stroke-width': 3 }));
     legend.appendChild(el('text', { x: lx + 22, y: ly, 'data-term': t }, TERM_NAMES[t]));
     lx += 34 + TERM_NAMES[t].length * 7;
@@ -180,5 +237,24 @@ export function drawLossChart(container, losses, options = {}) {
   svg.dataset.points = JSON.stringify(points);
 
   container.replaceChildren(svg);
+  redrawOnResize(container, losses, options, width);
   return { svg, points };
+}
+
+// Each chart is drawn again when its container's width changes (a window resized, a phone
+// turned), with the data and options of its latest draw.
+const drawn = new WeakMap();
+function redrawOnResize(container, losses, options, width) {
+  if (options.width || typeof ResizeObserver === 'undefined') return;
+  let entry = drawn.get(container);
+  if (!entry) {
+    entry = { width };
+    entry.observer = new ResizeObserver(() => {
+      const w = Math.round(contentWidth(container));
+      if (w > 0 && Math.abs(w - entry.width) >= 2) drawLossChart(container, entry.losses, entry.options);
+    });
+    entry.observer.observe(container);
+    drawn.set(container, entry);
+  }
+  Object.assign(entry, { losses, options, width });
 }

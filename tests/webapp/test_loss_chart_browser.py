@@ -101,3 +101,55 @@ def test_loss_chart_draws_terms_categories_and_legend(static_server):
     assert out["after"] == 1 and out["totalLines"] == 1 and out["otherLines"] == 0
     assert out["empty"] == {"semantic": 0, "forbidden": 0, "regularization": 0}
     assert "no iteration yet" in out["emptyLabel"] and out["role"] == "img"
+
+
+def _long_losses(n: int) -> dict:
+    its = list(range(1, n + 1))
+    return {"categories": [
+        {"name": name, "iterations": its, "semantic": [-0.5 - i / (4 * n) for i in its],
+         "forbidden": [0.2] * n, "regularization": [0.01] * n, "total": [-0.3] * n}
+        for name in ("floor", "wall")]}
+
+
+def test_loss_chart_fills_its_width_with_ticks_apart_and_follows_a_resize(static_server):
+    """Two categories of 300 iterations: the chart is as wide as its container, its iteration
+    labels are nice numbers that never touch (no "3001" where the floor's 300 meets the wall's
+    1), and a narrower container redraws it narrower, still apart."""
+    _need_browser()
+    from playwright.sync_api import sync_playwright
+
+    measure = """() => {
+      const c = document.getElementById('c');
+      const svg = c.querySelector('svg');
+      const boxes = [...svg.querySelectorAll('.axes text.tick')].map((t) => {
+        const b = t.getBoundingClientRect(); return [t.textContent, b.left, b.right]; });
+      return { box: c.clientWidth, svg: svg.getBoundingClientRect().width,
+               view: Number(svg.getAttribute('viewBox').split(' ')[2]), ticks: boxes };
+    }"""
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(f"{static_server}/shared/")
+            page.evaluate("""async (losses) => {
+              const { drawLossChart } = await import('/loss_chart.js');
+              document.body.innerHTML = '<div id="c" style="width:1100px"></div>';
+              drawLossChart(document.getElementById('c'), losses);
+            }""", _long_losses(300))
+            wide = page.evaluate(measure)
+            page.evaluate("document.getElementById('c').style.width = '420px'")
+            page.wait_for_function(
+                "Number(document.querySelector('#c svg').getAttribute('viewBox').split(' ')[2]) < 500")
+            narrow = page.evaluate(measure)
+        finally:
+            browser.close()
+    for shown in (wide, narrow):
+        assert abs(shown["svg"] - shown["box"]) <= 1 and shown["view"] == shown["box"], shown
+        ticks = shown["ticks"]
+        assert len(ticks) >= 3, ticks
+        for (a, _, a_right), (b, b_left, _) in zip(ticks, ticks[1:]):
+            assert b_left > a_right + 2, f"tick labels {a!r} and {b!r} touch: {ticks}"
+        numbers = [int(t) for t, _, _ in ticks]
+        assert all(n == 1 or n % 10 == 0 for n in numbers), numbers
+    assert len(wide["ticks"]) > len(narrow["ticks"]), (wide["ticks"], narrow["ticks"])
+    assert "300" in [t for t, _, _ in wide["ticks"]]

@@ -9,7 +9,7 @@ compute its tables with the same functions.
   `content_key(scene_id, prompts, settings)`; `comparison_pairs(jobs)`: the study's pairs
   (each variant against the base, paired by run and seed).
 - `read_report_scores(report)`, `job_record(job, job_id, report, experiment)`,
-  `table2(records)`, `runs_rows(records)`, `write_tables(dir, ...)`, `table2_json`.
+  `table2(records)`, `seed_spread(records)`, `runs_rows(records)`, `write_tables(dir, ...)`, `table2_json`.
 - `csv_text(rows, fields)`, `csv_lines(header, rows)`, `csv_cell`: the one CSV writer, which
   neutralises cells a spreadsheet would run as formulas (`csvfile`).
 - `plots.plot_table2(rows, path)`, `plots.plot_results(rows, path)` (matplotlib, imported on use).
@@ -20,12 +20,13 @@ from .spec import (DEFAULT_MAX_JOBS, PAPER_VARIANTS, ComparisonPair, ExperimentP
                    ExperimentSpec, PlannedJob, RunSpec, SceneRef, SkippedJobs, Variant, comparison_pairs, content_key,
                    expand, plan)
 from .tables import (RUNS_FIELDS, TABLE2_FIELDS, CategoryScores, JobRecord, job_record,
-                     read_report_scores, runs_rows, table2, table2_json, write_csv, write_tables)
+                     read_report_scores, runs_rows, seed_spread, table2, table2_json, write_csv,
+                     write_tables)
 
 __all__ = [
     "DEFAULT_MAX_JOBS", "PAPER_VARIANTS", "ExperimentPlan", "ExperimentSpec", "PlannedJob",
     "RunSpec", "SceneRef", "SkippedJobs", "Variant", "content_key", "expand", "plan",
     "ComparisonPair", "comparison_pairs", "FORMULA_STARTS", "csv_cell", "csv_lines",
     "RUNS_FIELDS", "TABLE2_FIELDS", "CategoryScores", "JobRecord", "csv_text", "job_record",
-    "read_report_scores", "runs_rows", "table2", "table2_json", "write_csv", "write_tables",
+    "read_report_scores", "runs_rows", "seed_spread", "table2", "table2_json", "write_csv", "write_tables",
 ]

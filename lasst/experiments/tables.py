@@ -197,6 +197,25 @@ def table2(records: Iterable[JobRecord]) -> list[dict[str, Any]]:
     return rows
 
 
+def seed_spread(records: Iterable[JobRecord]) -> list[dict[str, Any]]:
+    """Each variant's spread over seeds: its CLIP score at each seed (the mean over that seed's
+    jobs, one per run), and the mean, sample standard deviation (n - 1; None below two seeds),
+    lowest and highest of those per-seed scores. Variants in Table 2's order."""
+    records = list(records)
+    order = [row["variant"] for row in table2(records) if row["dataset"] == ALL]
+    out = []
+    for name in order:
+        mine = [r for r in records if r.variant == name]
+        seeds = sorted({r.seed for r in mine})
+        per_seed = {s: statistics.fmean(r.clip_score_eval for r in mine if r.seed == s)
+                    for s in seeds}
+        values = list(per_seed.values())
+        out.append({"variant": name, "n_seeds": len(seeds), "per_seed": per_seed,
+                    "mean": _mean(values), "sd": _sd(values),
+                    "min": min(values), "max": max(values)})
+    return out
+
+
 RUNS_FIELDS = ("experiment", "job_id", "run", "scene", "dataset", "variant", "seed", "sampling",
                "mask", "regularization", "category", "category_id", "prompt", "clip_score_eval",
                "clip_score_train", "clip_score_eval_from", "optimize_seconds",

@@ -1,4 +1,5 @@
-"""How long an experiment would run, before it is created: per variant, from the service's one
+"""How long an experiment would run, before it is created (and, once it runs, how long it has
+left, ``time_left``): per variant, from the service's one
 run-time estimator (``server.jobs.estimate``: per-job fixed cost, view search per category,
 per-iteration rate, measured here by mask mode, device and room size), and when it would start
 behind the jobs already queued or running.
@@ -18,9 +19,10 @@ from lasst.experiments import ExperimentSpec, plan
 from server.core.errors import Invalid
 from server.core.models import Scene
 from server.experiments.cells import scene_refs
-from server.jobs.estimate import job_estimate, measured_runs, mode_of
+from server.jobs.estimate import (Outlook, duration_words, job_estimate, measured_runs,
+                                  mode_of)
 
-__all__ = ["estimate_experiment"]
+__all__ = ["estimate_experiment", "time_left"]
 
 
 def estimate_experiment(session: Session, body: dict[str, Any], max_jobs: int,
@@ -61,3 +63,30 @@ def estimate_experiment(session: Session, body: dict[str, Any], max_jobs: int,
             "queue_s": round(queue_s, 1),
             "variants": variants, "skipped": [s.to_dict() for s in the_plan.skipped],
             "measured_jobs": len(rates)}
+
+
+def time_left(jobs: dict[str, str], outlook: Outlook) -> tuple[float | None, str]:
+    """(seconds, basis) until the last of an experiment's unfinished jobs ends: ``jobs`` maps
+    each of its job ids to its status, ``outlook`` is the service's queue
+    (``server.jobs.service.queue_outlook``), so the estimate is the one the job pages and the
+    queue show. (None, "") when no job of it is queued or running."""
+    running = sorted(j for j, s in jobs.items() if s == "running")
+    queued = sorted(j for j, s in jobs.items() if s == "queued")
+    ends = [outlook.ends_in_s[j] for j in running + queued if j in outlook.ends_in_s]
+    if not ends:
+        return None, ""
+    parts = []
+    if running:
+        parts.append(f"{len(running)} running, each with the time left its worker's clock gives")
+    if queued:
+        forecasts = [outlook.forecasts[j] for j in queued if j in outlook.forecasts]
+        if forecasts:
+            last = max(forecasts, key=lambda f: f.position)
+            first = min(forecasts, key=lambda f: f.position)
+            parts.append(
+                f"{len(queued)} queued, the first with {first.ahead} job"
+                f"{'' if first.ahead == 1 else 's'} ahead of it, the last starting in about "
+                f"{duration_words(last.start_in_s)} on {outlook.workers} worker"
+                f"{'' if outlook.workers == 1 else 's'} and running about "
+                f"{duration_words(last.estimate.seconds)} ({last.estimate.basis})")
+    return max(ends), "Until the last of its jobs ends: " + "; ".join(parts)

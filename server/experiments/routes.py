@@ -16,12 +16,16 @@ from server.core.text import ExperimentIdPath
 from server.core.rows import MAX_OFFSET
 from server.experiments import service, tables
 from server.experiments.schemas import ExperimentCreate, ExperimentList, ExperimentPublic
+from server.jobs import service as jobs_service
 
 router = APIRouter(tags=["experiments"])
 
 
-def _public(session, experiment) -> ExperimentPublic:
-    return ExperimentPublic(**service.experiment_view(session, experiment))
+def _public(session, settings, experiment, outlook=None) -> ExperimentPublic:
+    """The experiment with its time left from the service's queue (``outlook``, read once for a
+    listing)."""
+    outlook = outlook or jobs_service.queue_outlook(session, settings)
+    return ExperimentPublic(**service.experiment_view(session, experiment, outlook))
 
 
 @router.post("/experiments", response_model=ExperimentPublic,
@@ -39,33 +43,36 @@ def create_experiment(
     with the same `Idempotency-Key` returns the same experiment. Any bad input is one 422
     sentence and creates nothing."""
     experiment, _ = service.create_experiment(session, settings, body, idempotency_key)
-    return _public(session, experiment)
+    return _public(session, settings, experiment)
 
 
 @router.get("/experiments", response_model=ExperimentList, summary="List experiments")
 def list_experiments(
     session: SessionDep,
+    settings: SettingsDep,
     limit: Annotated[int, Query(ge=1, le=100)] = 20,
     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ):
     items, total = service.list_experiments(session, limit, offset)
-    return ExperimentList(items=[_public(session, e) for e in items], total=total, limit=limit,
-                          offset=offset)
+    outlook = jobs_service.queue_outlook(session, settings)
+    return ExperimentList(items=[_public(session, settings, e, outlook) for e in items],
+                          total=total, limit=limit, offset=offset)
 
 
 @router.get("/experiments/{experiment_id}", response_model=ExperimentPublic,
             summary="An experiment: jobs per status, per-variant progress, ETA, failures")
-def get_experiment(experiment_id: ExperimentIdPath, session: SessionDep):
-    return _public(session, service.get_experiment(session, experiment_id))
+def get_experiment(experiment_id: ExperimentIdPath, session: SessionDep, settings: SettingsDep):
+    return _public(session, settings, service.get_experiment(session, experiment_id))
 
 
 @router.post("/experiments/{experiment_id}/cancel", response_model=ExperimentPublic,
              status_code=status.HTTP_202_ACCEPTED, summary="Cancel an experiment's jobs")
-def cancel_experiment(experiment_id: ExperimentIdPath, session: SessionDep):
+def cancel_experiment(experiment_id: ExperimentIdPath, session: SessionDep,
+                      settings: SettingsDep):
     """Queued jobs are cancelled at once, running ones stop at their next iteration; finished
     jobs (reused ones too) stay."""
     experiment = service.cancel_experiment(session, service.get_experiment(session, experiment_id))
-    return _public(session, experiment)
+    return _public(session, settings, experiment)
 
 
 def _tables(session, settings, experiment_id: str):

@@ -150,8 +150,11 @@ class ExperimentPublic(BaseModel):
     seconds_per_iteration: float | None = Field(
         description="measured on this experiment's jobs (wall time from start, per iteration)")
     eta_seconds: float | None = Field(
-        description="remaining iterations x seconds per iteration / jobs running now; null "
-                    "before any measurement")
+        description="seconds until the last of its queued or running jobs ends, from the "
+                    "service's one run-time estimator (the queue ahead included, as the jobs' "
+                    "own estimates give it); null when none is queued or running")
+    eta_basis: str | None = Field(
+        default=None, description="what eta_seconds rests on, in one sentence")
     failures: list[Failure]
     skipped: list[Skipped]
     study_id: str | None

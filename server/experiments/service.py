@@ -26,8 +26,10 @@ from server.core.rows import by_idempotency_key, check_offset, commit_or_existin
 from server.core.settings import Settings
 from server.core.storage import Storage
 from server.experiments.cells import Cell, cells, get_experiment, scene_refs
+from server.experiments.estimate import time_left
 from server.experiments.schemas import ExperimentCreate
 from server.jobs import lifecycle
+from server.jobs.estimate import Outlook
 from server.jobs.job_settings import check_prompts_fit
 
 __all__ = ["cancel_experiment", "create_experiment", "experiment_view",
@@ -188,8 +190,11 @@ def first_line(text: str | None) -> str:
     return lines[0] if lines else "failed without a message"
 
 
-def experiment_view(session: Session, experiment: Experiment) -> dict[str, Any]:
-    """``ExperimentPublic``'s fields: counts, per-variant progress, ETA, failures, cells."""
+def experiment_view(session: Session, experiment: Experiment,
+                    outlook: Outlook | None = None) -> dict[str, Any]:
+    """``ExperimentPublic``'s fields: counts, per-variant progress, failures, cells, and the time
+    left from the service's one estimator, given its queue ``outlook``
+    (``server.jobs.service.queue_outlook``; without one the time left is null)."""
     spec, the_plan, found = cells(session, experiment)
     now = utcnow()
     counts: Counter = Counter({s: 0 for s in JOB_STATUSES})
@@ -225,10 +230,9 @@ def experiment_view(session: Session, experiment: Experiment) -> dict[str, Any]:
     remaining = sum(_total_iterations(c) - _done_iterations(c) for c in unique
                     if c.job.status in ("queued", "running"))
     per_iteration = seconds / iterations if iterations else None
-    running = sum(1 for c in unique if c.job.status == "running")
-    eta = None
-    if per_iteration is not None:
-        eta = round(remaining * per_iteration / max(1, running), 3)
+    eta, basis = (None, "") if outlook is None else time_left(
+        {c.job.id: c.job.status for c in unique}, outlook)
+    eta = None if eta is None else round(eta, 1)
     base = f"/experiments/{experiment.id}"
     return {
         "id": experiment.id, "name": experiment.name, "status": _status(counts),
@@ -236,7 +240,7 @@ def experiment_view(session: Session, experiment: Experiment) -> dict[str, Any]:
         "cancel_requested": experiment.cancel_requested, "jobs": len(found),
         "reused": sum(1 for c in found if c.reused), "counts": dict(counts),
         "variants": variants, "remaining_iterations": int(remaining),
-        "seconds_per_iteration": per_iteration, "eta_seconds": eta,
+        "seconds_per_iteration": per_iteration, "eta_seconds": eta, "eta_basis": basis or None,
         "failures": [{"job_id": c.job.id, "run": c.planned.run, "variant": c.planned.variant,
                       "seed": c.planned.seed, "reason": first_line(c.job.error)}
                      for c in found if c.job.status == "failed"],

@@ -29,8 +29,8 @@ from sqlalchemy.orm import Session
 
 from server.core.models import Job, JobLosses, Scene
 
-__all__ = ["DEFAULTS", "Estimate", "Measured", "estimate_run", "job_estimate", "measured_runs",
-           "mode_of", "queue_forecast"]
+__all__ = ["DEFAULTS", "Estimate", "Measured", "Outlook", "duration_words", "estimate_run",
+           "job_estimate", "measured_runs", "mode_of", "queue_forecast", "queue_outlook"]
 
 #: When no job of the class is measured: (fixed seconds, search seconds per category, seconds
 #: per iteration at no vertices, more per ``DEFAULT_VERTICES`` vertices), CPU, default image size.
@@ -118,7 +118,8 @@ def measured_runs(session: Session) -> list[Measured]:
     return out
 
 
-def _duration(seconds: float) -> str:
+def duration_words(seconds: float) -> str:
+    """A duration as the bases write it ("12.5 s", "3.2 min")."""
     return f"{seconds:.1f} s" if seconds < 60 else f"{seconds / 60:.1f} min"
 
 
@@ -150,9 +151,9 @@ def estimate_run(runs: list[Measured], mask: str, device: str, vertices: int, it
         where = (f"default CPU figures (no job of this kind measured on {device} here yet) for "
                  f"{vertices:,} vertices")
     seconds = fixed + k * search + n * per_it
-    parts = [f"{_duration(fixed)} per job (loading, export)"]
+    parts = [f"{duration_words(fixed)} per job (loading, export)"]
     if k:
-        parts.append(f"{k} view search{'' if k == 1 else 'es'} × {_duration(search)}")
+        parts.append(f"{k} view search{'' if k == 1 else 'es'} × {duration_words(search)}")
     parts.append(f"{n} iterations × {per_it:.3f} s")
     basis = f"{' + '.join(parts)}: {where}"
     return Estimate(seconds, fixed, search, per_it, n, max(1, categories), source, basis)
@@ -176,6 +177,16 @@ class Forecast:
     basis: str
 
 
+@dataclass(frozen=True)
+class Outlook:
+    """The queue as ``queue_forecast`` sees it: each queued job's forecast (under ``None``: a
+    job sent now), and the seconds until each running or queued job ends."""
+
+    forecasts: dict[str | None, Forecast]
+    ends_in_s: dict[str, float]
+    workers: int
+
+
 def queue_forecast(session: Session, workers: int, now: dt.datetime,
                    runs: list[Measured] | None = None,
                    time_left: dict[str, float] | None = None) -> dict[str, Forecast]:
@@ -185,6 +196,14 @@ def queue_forecast(session: Session, workers: int, now: dt.datetime,
     estimate less the time they ran; the queued ones follow in the order they were sent, each
     taking the first worker that comes free. Under the key ``None``: a job sent now.
     """
+    return queue_outlook(session, workers, now, runs, time_left).forecasts
+
+
+def queue_outlook(session: Session, workers: int, now: dt.datetime,
+                  runs: list[Measured] | None = None,
+                  time_left: dict[str, float] | None = None) -> Outlook:
+    """``queue_forecast``'s forecasts, with when each running or queued job ends (a running
+    one: its time left; a queued one: its expected start plus its estimate)."""
     runs = measured_runs(session) if runs is None else runs
     rows = session.execute(
         select(Job.id, Job.status, Job.settings, Job.category_count, Job.started_at,
@@ -194,6 +213,7 @@ def queue_forecast(session: Session, workers: int, now: dt.datetime,
         .order_by(Job.enqueued_at.is_(None), Job.enqueued_at, Job.created_at, Job.id)).all()
     slots = []
     queued = []
+    ends: dict[str, float] = {}
     for job_id, status, settings, categories, started, vertices in rows:
         est = job_estimate(runs, settings or {}, int(vertices or 0), int(categories or 1))
         if status == "running":
@@ -202,6 +222,7 @@ def queue_forecast(session: Session, workers: int, now: dt.datetime,
                 ran = (now - _aware(started)).total_seconds() if started else 0.0
                 left = max(0.0, est.seconds - ran)
             slots.append(left)
+            ends[job_id] = left
         else:
             queued.append((job_id, est))
     running = len(slots)
@@ -216,12 +237,13 @@ def queue_forecast(session: Session, workers: int, now: dt.datetime,
         out[job_id] = Forecast(i + 1, running + i, start, now + dt.timedelta(seconds=start),
                                est, basis)
         slots[slot] = start + est.seconds
+        ends[job_id] = start + est.seconds
     start = min(slots)
     nothing = Estimate(0.0, 0.0, 0.0, 0.0, 0, 1, "measured", "")
     out[None] = Forecast(len(queued) + 1, running + len(queued), start,  # type: ignore[index]
                          now + dt.timedelta(seconds=start), nothing,
                          f"{running} running and {len(queued)} queued ahead")
-    return out
+    return Outlook(out, ends, max(1, workers))
 
 
 def _aware(t: dt.datetime) -> dt.datetime:

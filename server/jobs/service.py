@@ -25,7 +25,8 @@ from server.jobs.schemas import JobCreate
 from server.jobs.workers import live_workers, model_unready
 
 __all__ = ["download_name", "experiment_cells", "get_job", "get_losses", "get_run_clock", "list_jobs",
-           "queue_places", "queue_public", "result_glb_gz_key", "result_key", "submit_job"]
+           "queue_outlook", "queue_places", "queue_public", "result_glb_gz_key", "result_key",
+           "submit_job"]
 
 def _request_hash(body: JobCreate) -> str:
     payload = json.dumps(body.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
@@ -198,10 +199,16 @@ def missing_result(job: JobStored, name: str) -> Gone:
 def queue_places(session: Session, settings: Settings) -> dict[str, Any]:
     """Per queued job: its ``server.jobs.estimate.Forecast`` (place, expected start, basis),
     with the running jobs' time left from their workers' clocks."""
+    return queue_outlook(session, settings).forecasts
+
+
+def queue_outlook(session: Session, settings: Settings):
+    """``queue_places``'s forecasts and when each running or queued job ends
+    (``server.jobs.estimate.Outlook``)."""
     import datetime as dt
 
     from server.core.db import utcnow
-    from server.jobs.estimate import queue_forecast
+    from server.jobs.estimate import queue_outlook as outlook
     from server.jobs.progress import run_estimate
 
     now = utcnow()
@@ -218,7 +225,7 @@ def queue_places(session: Session, settings: Settings) -> dict[str, Any]:
         _, eta = run_estimate(job, clock, n, n * per, done, now)
         if eta is not None:
             left[job.id] = eta
-    return queue_forecast(session, len(live_workers(session, settings)), now, time_left=left)
+    return outlook(session, len(live_workers(session, settings)), now, time_left=left)
 
 
 def queue_public(forecast) -> dict[str, Any] | None:

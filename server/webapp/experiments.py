@@ -12,6 +12,8 @@ from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
+from lasst.experiments import seed_spread
+
 from server.core.deps import Access, AccessDep, SessionDep, SettingsDep
 from server.core.errors import ServiceError
 from server.core.http import validation_sentence
@@ -64,7 +66,10 @@ def experiment_summary(view: dict[str, Any]) -> dict[str, Any]:
                               if s in TERMINAL_STATUSES) / n,
         "eta_text": ("about " + presenters.duration_text(view["eta_seconds"])
                      if view["eta_seconds"] is not None and running
-                     else ("measured once a job has run" if running else "finished")),
+                     else ("estimating" if running else "finished")),
+        "eta_seconds": view["eta_seconds"] if running else None,
+        "eta_basis": (view.get("eta_basis") or "") if running else "",
+        "succeeded": view["counts"].get("succeeded", 0),
         "terminal": not running,
         "variants": [{"variant": v["variant"], "jobs": v["jobs"],
                       "percent": round(100 * v["progress"]),
@@ -123,33 +128,52 @@ def skipped_text(skipped: list[dict[str, Any]]) -> list[str]:
             for s in skipped]
 
 
-def gallery(view: dict[str, Any]) -> dict[str, Any] | None:
-    """The 3D gallery: the original and each variant's result of the first run at its first
-    seed (one room and frame, so the views line up when linked); None before any result."""
+def gallery(view: dict[str, Any], run: int | None = None,
+            seed: int | None = None) -> dict[str, Any] | None:
+    """The 3D gallery's choices: the experiment's runs and seeds, the one shown (``run`` and
+    ``seed`` where the experiment has them, else its first), the variants in order and each
+    run's original room. The page's script shows the original and each variant's result at
+    that run and seed (one room and frame, so the views line up when linked), adding results
+    as their jobs finish; None for an experiment without cells."""
     if not view["cells"]:
         return None
-    first = view["cells"][0]
-    run, seed = first["run"], first["seed"]
-    tiles = [{"key": "original", "label": "Original", "job": None,
-              "url": f"/scenes/{first['scene_id']}/mesh.glb"}]
-    for c in view["cells"]:
-        if c["run"] == run and c["seed"] == seed and c["status"] == "succeeded":
-            tiles.append({"key": f"v{len(tiles)}", "label": c["variant"], "job": c["job_id"],
-                          "url": f"/jobs/{c['job_id']}/result.glb"})
-    if len(tiles) == 1:
-        return None
-    return {"run": run, "seed": seed, "tiles": tiles}
+    runs = list(dict.fromkeys(c["run"] for c in view["cells"]))
+    seeds = list(dict.fromkeys(c["seed"] for c in view["cells"]))
+    originals = {str(c["run"]): f"/scenes/{c['scene_id']}/mesh.glb" for c in view["cells"]}
+    return {"runs": runs, "seeds": seeds, "run": run if run in runs else runs[0],
+            "seed": seed if seed in seeds else seeds[0],
+            "variants": [v["variant"] for v in view["variants"]], "originals": originals}
 
 
-def _view(session, experiment_id: str) -> dict[str, Any]:
-    return experiments.experiment_view(session, experiments.get_experiment(session, experiment_id))
+#: Fixed decimals of the spread over seeds (CLIP scores, as in Table 2).
+SPREAD_DECIMALS = 4
+
+
+def spread_rows(rows: list[dict[str, Any]], seeds: list[int]) -> list[dict[str, Any]]:
+    """``lasst.experiments.seed_spread``'s rows as the page shows them: a score per seed (a
+    dash where that seed has no result yet), mean ± sd and the range, to fixed decimals."""
+    def num(x: float | None) -> str:
+        return "–" if x is None else f"{x:.{SPREAD_DECIMALS}f}"
+
+    return [{"variant": r["variant"], "n": r["n_seeds"],
+             "per_seed": [num(r["per_seed"].get(s)) for s in seeds],
+             "mean_sd": num(r["mean"]) + ("" if r["sd"] is None else f" ± {num(r['sd'])}"),
+             "range": (f"{num(r['min'])} to {num(r['max'])}" if r["n_seeds"] > 1 else "–")}
+            for r in rows]
+
+
+def _view(session, settings: Settings, experiment_id: str) -> dict[str, Any]:
+    return experiments.experiment_view(session, experiments.get_experiment(session, experiment_id),
+                                       jobs_service.queue_outlook(session, settings))
 
 
 @router.get("/experiments", response_class=HTMLResponse)
-def experiments_page(request: Request, access: AccessDep, session: SessionDep) -> Response:
+def experiments_page(request: Request, access: AccessDep, settings: SettingsDep,
+                     session: SessionDep) -> Response:
     rows, total = experiments.list_experiments(session, 100, 0)
+    outlook = jobs_service.queue_outlook(session, settings)
     return page(request, "experiments.html", access, title="Experiments", total=total,
-                experiments=[experiment_summary(experiments.experiment_view(session, e))
+                experiments=[experiment_summary(experiments.experiment_view(session, e, outlook))
                              for e in rows])
 
 
@@ -270,29 +294,55 @@ async def create_experiment(request: Request, access: AccessDep, settings: Setti
     return see_other(f"/app/experiments/{exp.id}")
 
 
+def _tables_context(session, settings: Settings, exp, view: dict[str, Any]) -> dict[str, Any]:
+    """What ``_experiment_tables.html`` shows: Table 2, each variant's spread over seeds, the
+    picture (its address changes with the jobs that succeeded, so a browser fetches it anew)."""
+    found = tables(session, settings.storage, exp)
+    seeds = list(dict.fromkeys(c["seed"] for c in view["cells"]))
+    return {"exp_id": view["id"],
+            "table2": [table2_cells(r) for r in table2_shown_rows(found.rows)],
+            "table2_head": [label for _, label in TABLE2_SHOWN],
+            "spread": spread_rows(seed_spread(found.records), seeds), "seeds": seeds,
+            "picture_version": len(found.records)}
+
+
 @router.get("/experiments/{experiment_id}", response_class=HTMLResponse)
 def experiment_page(experiment_id: str, request: Request, access: AccessDep,
-                    settings: SettingsDep, session: SessionDep) -> Response:
+                    settings: SettingsDep, session: SessionDep, seed: int | None = None,
+                    run: int | None = None) -> Response:
+    """An experiment's page; ``seed`` and ``run`` choose what its gallery shows first."""
     with errors_as_page(access):
         exp = experiments.get_experiment(session, experiment_id)
-        view = experiments.experiment_view(session, exp)
-        found = tables(session, settings.storage, exp)
+        view = experiments.experiment_view(session, exp,
+                                           jobs_service.queue_outlook(session, settings))
+        shown_tables = _tables_context(session, settings, exp, view)
     summary = experiment_summary(view)
-    shown = gallery(view)
+    shown = gallery(view, run, seed)
     return page(request, "experiment.html", access, title=view["name"], exp=summary,
-                grid=_grid(summary), gallery=shown,
-                table2=[table2_cells(r) for r in table2_shown_rows(found.rows)],
-                table2_head=[label for _, label in TABLE2_SHOWN],
-                table_failures=found.body.get("failures", []),
+                grid=_grid(summary), gallery=shown, **shown_tables,
                 skipped=skipped_text(view["skipped"]),
                 config={"status": f"/app/experiments/{view['id']}/status.json",
-                        "gallery": shown["tiles"] if shown else []})
+                        "tables": f"/app/experiments/{view['id']}/tables.html",
+                        "gallery": shown, "cells": summary["cells"],
+                        "terminal": summary["terminal"], "succeeded": summary["succeeded"]})
+
+
+@router.get("/experiments/{experiment_id}/tables.html", response_class=HTMLResponse)
+def experiment_tables(experiment_id: str, request: Request, access: AccessDep,
+                      settings: SettingsDep, session: SessionDep) -> Response:
+    """Table 2, the spread over seeds and the picture as the page shows them: fetched by the
+    page's script as jobs finish."""
+    exp = experiments.get_experiment(session, experiment_id)
+    view = experiments.experiment_view(session, exp)
+    return page(request, "_experiment_tables.html", access, banner=None,
+                **_tables_context(session, settings, exp, view))
 
 
 @router.get("/experiments/{experiment_id}/status.json")
-def experiment_status(experiment_id: str, access: AccessDep, session: SessionDep) -> JSONResponse:
-    """The experiment's counts, progress and cells, polled by its page."""
-    return JSONResponse(experiment_summary(_view(session, experiment_id)),
+def experiment_status(experiment_id: str, access: AccessDep, settings: SettingsDep,
+                      session: SessionDep) -> JSONResponse:
+    """The experiment's counts, progress, time left and cells, polled by its page."""
+    return JSONResponse(experiment_summary(_view(session, settings, experiment_id)),
                         headers={"Cache-Control": "no-store"})
 
 

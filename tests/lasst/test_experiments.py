@@ -13,7 +13,8 @@ from PIL import Image
 
 from lasst.experiments import (PAPER_VARIANTS, RUNS_FIELDS, TABLE2_FIELDS, ExperimentSpec,
                                RunSpec, SceneRef, Variant, content_key, expand, job_record, plan,
-                               read_report_scores, runs_rows, table2, write_tables)
+                               read_report_scores, runs_rows, seed_spread, table2,
+                               write_tables)
 from lasst.experiments.plots import plot_results, plot_table2
 from lasst.settings import MASK_CHOICES, SAMPLING_CHOICES, StylizeSettings
 
@@ -269,6 +270,40 @@ def test_table2_cells_against_hand_computed_values(records):
     assert r["clip_score_train_mean"] is None
     assert (r["clip_score_eval_from"], r["device"]) == ("clip_score", "cpu")
     assert (r["regularization"], r["sampling"], r["mask"]) == ("none", "lasst", "gt")
+
+
+def test_seed_spread_is_over_the_per_seed_means(records):
+    """Two seeds: each seed's score is the mean over its runs' jobs, and the spread is over
+    those per-seed scores (not over every job)."""
+    s = spec(variants=(PAPER_VARIANTS[0], PAPER_VARIANTS[5]), seeds=(0, 1))
+    shift = {0: 0.0, 1: 0.1}  # seed 1 scores 0.1 higher in every category
+
+    def report(j):
+        r = json.loads(json.dumps(REPORTS[(j.run, j.variant)]))
+        for c in r["categories"]:
+            for key in ("clip_score", "clip_score_eval"):
+                if key in c:
+                    c[key] += shift[j.seed]
+        return r
+
+    two = [job_record(j, f"job-{j.run}-{j.variant_index}-{j.seed}", report(j), "t")
+           for j in expand(s)]
+    spread = {row["variant"]: row for row in seed_spread(two)}
+    assert list(spread) == [row["variant"] for row in table2(two) if row["dataset"] == "all"]
+    base = spread["base"]
+    # base per job at seed 0: run 0 mean(0.30, 0.20) = 0.25, run 1 0.35, run 2 0.10
+    seed0 = statistics.fmean([0.25, 0.35, 0.10])
+    assert base["n_seeds"] == 2
+    assert base["per_seed"][0] == pytest.approx(seed0)
+    assert base["per_seed"][1] == pytest.approx(seed0 + 0.1)
+    assert base["mean"] == pytest.approx(seed0 + 0.05)
+    assert base["sd"] == pytest.approx(statistics.stdev([seed0, seed0 + 0.1]))
+    assert (base["min"], base["max"]) == (pytest.approx(seed0), pytest.approx(seed0 + 0.1))
+    # one seed: no standard deviation, never 0
+    one = {row["variant"]: row for row in seed_spread(records)}
+    assert one["base"]["n_seeds"] == 1 and one["base"]["sd"] is None
+    assert one["base"]["mean"] == pytest.approx(seed0)
+    assert seed_spread([]) == []
 
 
 def test_runs_rows_trace_every_number_to_a_job(records):

@@ -89,7 +89,7 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
             expect(grid.locator(f"a[data-job='{c['job_id']}'] [data-role='status']")
                    ).to_have_text("Done", timeout=300_000)
         expect(page.locator("#experiment-status [data-role='status']")).to_have_text("Done")
-        # the page reloaded itself once at the end: Table 2 and its picture are there
+        # Table 2 and its picture filled in as the jobs finished
         table2 = page.locator("#table2 tbody tr")
         # one dataset: each variant's ScanNet row, no duplicate "all" row
         expect(table2).to_have_count(2, timeout=30_000)
@@ -105,7 +105,8 @@ def test_experiment_and_study_pages(webapp_service, shot_dir, tmp_path):  # noqa
         expect(page.locator("#failures")).to_have_text("No job has failed.")
         img = page.get_by_alt_text("Table 2: CLIP score per variant and dataset")
         expect(img).to_be_visible()
-        assert img.get_attribute("src") == f"/experiments/{eid}/table2.png"
+        # (its address names how many jobs it was drawn from, so a new result fetches it anew)
+        assert img.get_attribute("src").split("?")[0] == f"/experiments/{eid}/table2.png"
         assert _natural_width(page, "img.figure") > 0, "Table 2's picture was not drawn"
         with page.expect_download() as dl:
             page.get_by_role("link", name="Table 2 (CSV)").click()

@@ -152,7 +152,7 @@ class ExperimentPublic(BaseModel):
     eta_seconds: float | None = Field(
         description="seconds until the last of its queued or running jobs ends, from the "
                     "service's one run-time estimator (the queue ahead included, as the jobs' "
-                    "own estimates give it); null when none is queued or running")
+                    "own estimates give it); 0 when none is queued or running")
     eta_basis: str | None = Field(
         default=None, description="what eta_seconds rests on, in one sentence")
     failures: list[Failure]

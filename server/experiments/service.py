@@ -230,9 +230,10 @@ def experiment_view(session: Session, experiment: Experiment,
     remaining = sum(_total_iterations(c) - _done_iterations(c) for c in unique
                     if c.job.status in ("queued", "running"))
     per_iteration = seconds / iterations if iterations else None
-    eta, basis = (None, "") if outlook is None else time_left(
-        {c.job.id: c.job.status for c in unique}, outlook)
-    eta = None if eta is None else round(eta, 1)
+    eta, basis = None, ""
+    if outlook is not None:
+        eta, basis = time_left({c.job.id: c.job.status for c in unique}, outlook)
+        eta = 0.0 if eta is None else round(eta, 1)  # nothing left to run
     base = f"/experiments/{experiment.id}"
     return {
         "id": experiment.id, "name": experiment.name, "status": _status(counts),

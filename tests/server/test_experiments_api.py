@@ -79,7 +79,9 @@ def test_experiment_expands_into_recorded_jobs_and_cancels(pg_service, scenes):
     # 3 runs x 6 variants, less mask=predicted on the two scenes without predicted labels
     assert exp["jobs"] == 16 and exp["reused"] == 0
     assert exp["status"] == "queued" and exp["counts"]["queued"] == 16
-    assert exp["eta_seconds"] is None and exp["remaining_iterations"] == 6 * 2 * 2 + 10 * 1 * 2
+    assert exp["remaining_iterations"] == 6 * 2 * 2 + 10 * 1 * 2
+    # queued: the time left is the one estimator's, the queue ahead included
+    assert exp["eta_seconds"] > 0 and "16 queued" in exp["eta_basis"], exp["eta_basis"]
     assert [(s["run"], s["variant"]) for s in exp["skipped"]] == [(1, "mask=predicted"),
                                                                    (2, "mask=predicted")]
     assert "has no predicted labels" in exp["skipped"][0]["reason"]

@@ -83,15 +83,14 @@ def test_submitted_experiment_runs_and_reports_progress(served):
     assert {v["variant"]: v["jobs"] for v in exp["variants"]} == {
         "base": 6, "sampling=text2mesh": 6, "mask=none": 6, "mask=predicted": 2,
         "regularization=rgb": 6, "regularization=none": 6}
-    # while it ran: an ETA from the measured rate once a job had finished
+    # while it ran: the time left from the service's one estimator, with its basis
     mid = [e for e in seen if e["status"] == "running" and e["counts"]["succeeded"] > 0]
     assert mid, "no progress snapshot while the experiment ran"
     assert any(e["remaining_iterations"] > 0 for e in mid)
     for e in mid:
         assert e["seconds_per_iteration"] > 0
-        assert e["eta_seconds"] == pytest.approx(
-            e["remaining_iterations"] * e["seconds_per_iteration"]
-            / max(1, e["counts"]["running"]), rel=1e-3)
+        assert e["eta_seconds"] > 0 and e["eta_basis"].startswith(
+            "Until the last of its jobs ends"), e
     assert any(0 < v["progress"] < 1 for e in mid for v in e["variants"])
     listed = s.client.get("/experiments").json()
     assert listed["total"] == 1 and listed["items"][0]["id"] == exp["id"]

@@ -120,6 +120,18 @@ export function drawLossChart(container, losses, options = {}) {
   const width = Math.round(options.width || contentWidth(container) || 640);
   const height = options.height || 240;
   const m = { left: 56, right: 14, top: 22, bottom: 58 };
+  // the legend's entries in rows that fit the width (a narrow chart gets a second row)
+  const legendAt = [];
+  let lx = m.left;
+  let row = 0;
+  for (const t of terms) {
+    const w = 22 + TERM_NAMES[t].length * CHAR_PX;
+    if (lx + w > width - m.right && lx > m.left) { row += 1; lx = m.left; }
+    legendAt.push({ t, x: lx, row });
+    lx += w + 12;
+  }
+  const legendRows = row + 1;
+  m.bottom += (legendRows - 1) * 16;
   const cats = categoriesOf(losses, options.category);
 
   // x: the categories one after another; each keeps its own iteration numbers
@@ -226,12 +238,10 @@ export function drawLossChart(container, losses, options = {}) {
 
   // legend, under the axis title
   const legend = el('g', { class: 'legend', 'font-size': 11, fill: '#222' });
-  let lx = m.left;
-  for (const t of terms) {
-    const ly = height - 8;
-    legend.appendChild(el('line', { x1: lx, x2: lx + 18, y1: ly - 4, y2: ly - 4, stroke: TERM_COLORS[t], 'stroke-width': 3 }));
-    legend.appendChild(el('text', { x: lx + 22, y: ly, 'data-term': t }, TERM_NAMES[t]));
-    lx += 34 + TERM_NAMES[t].length * 7;
+  for (const { t, x, row: r } of legendAt) {
+    const ly = height - 8 - (legendRows - 1 - r) * 16;
+    legend.appendChild(el('line', { x1: x, x2: x + 18, y1: ly - 4, y2: ly - 4, stroke: TERM_COLORS[t], 'stroke-width': 3 }));
+    legend.appendChild(el('text', { x: x + 22, y: ly, 'data-term': t }, TERM_NAMES[t]));
   }
   svg.appendChild(legend);
   svg.dataset.points = JSON.stringify(points);

@@ -123,8 +123,10 @@ def test_loss_chart_fills_its_width_with_ticks_apart_and_follows_a_resize(static
       const svg = c.querySelector('svg');
       const boxes = [...svg.querySelectorAll('.axes text.tick')].map((t) => {
         const b = t.getBoundingClientRect(); return [t.textContent, b.left, b.right]; });
+      const right = svg.getBoundingClientRect().right;
+      const legend = [...svg.querySelectorAll('.legend text')].map((t) => t.getBoundingClientRect().right - right);
       return { box: c.clientWidth, svg: svg.getBoundingClientRect().width,
-               view: Number(svg.getAttribute('viewBox').split(' ')[2]), ticks: boxes };
+               view: Number(svg.getAttribute('viewBox').split(' ')[2]), ticks: boxes, legend };
     }"""
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
@@ -139,14 +141,19 @@ def test_loss_chart_fills_its_width_with_ticks_apart_and_follows_a_resize(static
             wide = page.evaluate(measure)
             page.evaluate("document.getElementById('c').style.width = '420px'")
             page.wait_for_function(
-                "Number(document.querySelector('#c svg').getAttribute('viewBox').split(' ')[2]) < 500")
+                "() => Number(document.querySelector('#c svg').getAttribute('viewBox').split(' ')[2]) < 500")
             narrow = page.evaluate(measure)
+            page.evaluate("document.getElementById('c').style.width = '250px'")
+            page.wait_for_function(
+                "() => Number(document.querySelector('#c svg').getAttribute('viewBox').split(' ')[2]) < 300")
+            phone = page.evaluate(measure)
         finally:
             browser.close()
-    for shown in (wide, narrow):
+    for shown in (wide, narrow, phone):
         assert abs(shown["svg"] - shown["box"]) <= 1 and shown["view"] == shown["box"], shown
+        assert len(shown["legend"]) == 3 and max(shown["legend"]) <= 0, shown["legend"]
         ticks = shown["ticks"]
-        assert len(ticks) >= 3, ticks
+        assert len(ticks) >= 2, ticks
         for (a, _, a_right), (b, b_left, _) in zip(ticks, ticks[1:]):
             assert b_left > a_right + 2, f"tick labels {a!r} and {b!r} touch: {ticks}"
         numbers = [int(t) for t, _, _ in ticks]

@@ -38,9 +38,12 @@ bands measured on the scan itself.
    inliers touch; a picture hung in front of a wall is its own surface and stays off it, and so
    is a face whose neighbourhood folds more than 5 times the floor's noise (a curtain).
 5. Per vertex: a vertex takes the class holding most of the area of its faces; then an
-   unlabelled vertex at the floor's local height (the median of the nearest floor faces),
-   reached from the floor through such vertices, is floor (noisy triangles, the rounded seam
-   between floor and wall). Everything else stays unlabelled (0). Where the mesh is cut into
+   unlabelled vertex at the floor's local level (the median height of the floor faces within
+   10 tol, :class:`_Level`), reached from the floor through such vertices, is floor (noisy
+   triangles, the rounded seam between floor and wall): it may lie above that level by 2 of
+   the floor's roughnesses (the robust spread of the floor's faces about their local level,
+   measured on the scan), 3 within the seam along a wall. The bottom edges of boxes, mats and
+   tray rims a few centimetres up stay off the floor. Everything else stays unlabelled (0). Where the mesh is cut into
    pieces (3RScan repeats the vertices along each object's outline), each copy of a vertex
    takes the vote of its own faces.
 
@@ -71,8 +74,6 @@ _HORIZONTAL = 0.9    # |cos| between a face normal and up for a floor or ceiling
 _LEANING = 0.5       # |cos| above which a noisy face can still be part of a floor or ceiling
 _BAND = 0.15         # floor / ceiling candidates: lowest / highest fraction of the height
 _SEAM = 2            # tolerances: the width of the rounded floor-wall seam
-_SEAM_RISE = 2       # tolerances: how far the seam rises above the floor
-_OPEN_RISE = 1      # tolerances: how far above the local floor height an open floor vertex lies
 _SEED_TOL = 2         # tolerances: plane inliers that seed the floor or ceiling
 _FLOOR_K = 6          # robust deviations: the floor band, for the warp of a real floor
 _SEED_SHARE = 0.2    # a smooth region joins a surface when this share of its area is seed
@@ -80,6 +81,9 @@ _FLOOR_TURN = 0.0    # cos of the sharpest turn a floor region crosses between f
 _CEILING_FROM = 2 / 3  # of the floor-to-top height: where a ceiling may begin
 _CEILING_SHARE = 0.1   # of the floor's area: the least a ceiling covers (undersides above head
 #                        height are seen only when the ceiling is scanned)
+_OPEN_K = 2.0        # floor roughnesses: how far above its local level an open floor vertex lies
+_SEAM_K = 3.0        # ... and one in the rounded seam along a wall
+_LOCAL_R = 10        # tolerances: the radius over which the floor's local level is measured
 _LEVEL_SHARE = 0.5   # a floor / ceiling level apart from the largest piece's holds this share of it
 
 
@@ -224,6 +228,47 @@ def _horizontal_surface(m: _Mesh, band_faces: np.ndarray, tol: float, seed: int
     off = np.clip((np.abs(res) - 2 * spread) / max(band - 2 * spread, 1e-12), 0.0, 1.0)
     conf = 0.5 + 0.5 * lean * (1.0 - off)
     return faces, conf
+
+
+class _Level:
+    """The local level of a surface (a warped floor): the median height of its faces in each
+    square cell ``radius / 2`` wide, and under a point the median of the 5 x 5 cells around it
+    (within about ``radius``): a box or a tray standing on part of that square does not move
+    it, a floor warped over metres does."""
+
+    def __init__(self, m: _Mesh, faces: np.ndarray, heights: np.ndarray, radius: float):
+        side = _any_perpendicular(m.u)
+        self.plane = np.stack([np.cross(m.u, side), side], axis=1)
+        self.cell = max(radius / 2, 1e-12)
+        idx = np.flatnonzero(faces)
+        ij = np.floor(m.centroids[idx] @ self.plane / self.cell).astype(np.int64)
+        self.lo = ij.min(axis=0)
+        ij -= self.lo
+        self.shape = ij.max(axis=0) + 1
+        key = ij[:, 0] * self.shape[1] + ij[:, 1]
+        order = np.lexsort((heights[idx], key))
+        k_sorted, h_sorted = key[order], heights[idx][order]
+        cells = np.arange(int(self.shape[0] * self.shape[1]))
+        start = np.searchsorted(k_sorted, cells, side="left")
+        stop = np.searchsorted(k_sorted, cells, side="right")
+        mid = np.where(stop > start, h_sorted[np.minimum((start + stop) // 2, len(idx) - 1)],
+                       np.nan)
+        # a margin of two empty cells, so the 5 x 5 window never leaves the grid
+        self.grid = np.full((self.shape[0] + 4, self.shape[1] + 4), np.nan)
+        self.grid[2:-2, 2:-2] = mid.reshape(self.shape)
+
+    def at(self, points: np.ndarray) -> np.ndarray:
+        """The local level under each of ``points``; NaN where no face lies within the window."""
+        import warnings
+
+        ij = np.floor(points @ self.plane / self.cell).astype(np.int64) - self.lo
+        q = np.clip(ij, 0, self.shape - 1) + 2
+        window = np.stack([self.grid[q[:, 0] + a, q[:, 1] + b]
+                           for a in range(-2, 3) for b in range(-2, 3)], axis=1)
+        window[(np.abs(ij - (q - 2)) > 2).any(axis=1)] = np.nan
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)   # an all-NaN window: NaN
+            return np.nanmedian(window, axis=1)
 
 
 def _main_pieces(region: np.ndarray, faces: np.ndarray, areas: np.ndarray, res: np.ndarray,
@@ -374,9 +419,12 @@ def _floor_by_height(m: _Mesh, labels: np.ndarray, confidence: np.ndarray, floor
     """Per vertex: an unlabelled vertex at the height of the floor around it is floor.
 
     Scanner noise tilts many small floor triangles far from horizontal, and a warped floor is
-    no one plane: a vertex is measured against the floor's height near it (the median of the
-    nearest floor faces), within the tolerance; within ``_SEAM`` tolerances of a wall, where a
-    scan rounds the corner between floor and wall, up to ``_SEAM`` tolerances above it.
+    no one plane: a vertex is measured against the floor's local level (:class:`_Level`, over
+    ``_LOCAL_R`` tolerances), and may lie above it by ``_OPEN_K`` times the floor's roughness
+    (the robust spread of its faces about that level, measured on the scan: a few millimetres
+    on a fine ScanNet mesh, about a centimetre on a coarse 3RScan one); within ``_SEAM``
+    tolerances of a wall, where a scan rounds the corner between floor and wall, by ``_SEAM_K``
+    times. The bottom edge of a box, a bath mat or a tray rim stands higher than that.
     """
     from scipy.spatial import cKDTree
 
@@ -387,19 +435,26 @@ def _floor_by_height(m: _Mesh, labels: np.ndarray, confidence: np.ndarray, floor
     plane = np.stack([np.cross(m.u, side), side], axis=1)
     tree = cKDTree(ground @ plane)
     h_floor = ground @ m.u
+    level = _Level(m, floor, m.face_h, _LOCAL_R * tol)
+    at_faces = level.at(m.centroids[floor])
+    known = ~np.isnan(at_faces)
+    # a noiseless model (no scan) still gets a band to measure against
+    sigma = max(robust_spread((h_floor - at_faces)[known], m.areas[floor][known]), 1e-3 * tol)
     k = min(8, len(ground))
     free = labels == 0
     heights = m.v[free] @ m.u
-    idx = np.flatnonzero(free)[heights < h_floor.max() + _SEAM_RISE * tol]
+    idx = np.flatnonzero(free)[heights < h_floor.max() + _SEAM_K * sigma]
     dist, near = tree.query(m.v[idx] @ plane, k=k)
-    local = np.median(h_floor[near], axis=1)
     reach = np.median(dist, axis=1) < 10 * max(float(np.median(np.sqrt(m.areas[floor]))), 1e-12)
+    # the level of the cells around a vertex, else (at the floor's edge) its nearest faces'
+    local = level.at(m.v[idx])
+    local = np.where(np.isnan(local), np.median(h_floor[near], axis=1), local)
     off = m.v[idx] @ m.u - local
-    limit = np.full(len(idx), _OPEN_RISE * tol)
+    limit = np.full(len(idx), _OPEN_K * sigma)
     wall_v = np.flatnonzero(labels == WALL)
     if len(wall_v):
         to_wall, _ = cKDTree(m.v[wall_v] @ plane).query(m.v[idx] @ plane)
-        limit[to_wall < _SEAM * tol] = _SEAM_RISE * tol
+        limit[to_wall < _SEAM * tol] = _SEAM_K * sigma
     # below the floor lies nothing of the room: what a scan shows there (reflections, holes
     # closed under it) hangs from the floor's own surface
     ok = reach & (off < limit)

@@ -26,10 +26,10 @@ PHONE = SCANS / "phonescan_washroom" / "textured_output.obj"
 
 #: scan -> (floor IoU, wall IoU) it must hold.
 HOLDS = {
-    "scene0470_00": (0.90, 0.68),
-    "3rscan_0ad2d3a1": (0.62, 0.60),
-    "3rscan_0ad2d3a3": (0.81, 0.67),
-    "3rscan_0ad2d3a7": (0.77, 0.70),
+    "scene0470_00": (0.89, 0.68),
+    "3rscan_0ad2d3a1": (0.65, 0.60),
+    "3rscan_0ad2d3a3": (0.84, 0.67),
+    "3rscan_0ad2d3a7": (0.78, 0.70),
 }
 #: scan -> ceiling IoU it must hold (3rscan_0ad2d3a1's is lowered over most of the room, slanted
 #: above the rest; scene0470_00 stops below its ceiling).
@@ -103,6 +103,25 @@ def test_min_confidence_trades_recall_for_precision(labelled, name):
         sure = mine & (result.confidence >= 0.75)
         assert (truth[sure] == k).mean() > (truth[mine] == k).mean() + 0.03, k
         assert (sure & (truth == k)).sum() < (mine & (truth == k)).sum(), k
+
+
+@pytest.mark.parametrize("name", ["3rscan_0ad2d3a3"])
+def test_floor_vertices_stay_within_the_floors_measured_roughness(monkeypatch, name):
+    """The bottom edges of boxes, mats and trays stand a few centimetres above a bathroom's
+    floor: a vertex joins the floor only within a few of the floor's own roughnesses of its
+    local level; allowed the whole tolerance (1 % of the height, 3.5 cm here) they are floor
+    and the figure fails."""
+    from lasst.labeling import structure
+
+    if not (SCANS / name).is_dir():
+        pytest.skip(f"the real scan {SCANS / name} is not there")
+    mesh, truth = labelled_scan(SCANS / name)
+    scene = load_scene(mesh)
+    withheld = dataclasses.replace(scene, labels=np.zeros(scene.n_vertices, np.int64))
+    monkeypatch.setattr(structure, "_OPEN_K", 4.0)
+    monkeypatch.setattr(structure, "_SEAM_K", 8.0)
+    scores = class_scores(label_structure(withheld).labels, truth)
+    assert scores["floor"]["iou"] < HOLDS[name][0], scores["floor"]
 
 
 @_needs(SCANS / "3rscan_0ad2d3a1" / RSCAN)

@@ -37,6 +37,12 @@ bands measured on the scan itself.
    than 41 degrees near their planes (within a band measured on their inliers) that their
    inliers touch; a picture hung in front of a wall is its own surface and stays off it, and so
    is a face whose neighbourhood folds more than 5 times the floor's noise (a curtain).
+   What the floor grows into but stands on it comes off again (:func:`_trays_and_boxes`),
+   measured against the floor's local level (the median height of its faces within about
+   10 tol, :class:`_Level`) in its roughness (the robust spread of its faces about that level):
+   a shower tray, a piece at the floor's level reached from the rest only over a rim more than
+   2.5 roughnesses above the level, and a box top or a mat, a piece that high with the floor
+   below most of its outline; either covering 3 % to half of the main floor piece.
 5. Per vertex: a vertex takes the class holding most of the area of its faces; then an
    unlabelled vertex at the floor's local level (the median height of the floor faces within
    10 tol, :class:`_Level`), reached from the floor through such vertices, is floor (noisy
@@ -83,6 +89,10 @@ _CEILING_SHARE = 0.1   # of the floor's area: the least a ceiling covers (unders
 #                        height are seen only when the ceiling is scanned)
 _OPEN_K = 2.0        # floor roughnesses: how far above its local level an open floor vertex lies
 _SEAM_K = 3.0        # ... and one in the rounded seam along a wall
+_RAISED_K = 2.5     # floor roughnesses: a face this far above the floor's local level is raised
+_RIM_TOP = 4         # tolerances: the highest a tray's rim stands above the floor's level
+_BASIN_SHARE = 0.03  # of the main floor piece's area: the least a tray or a box top covers
+_RING_SHARE = 0.6    # of a raised piece's outline: how much of it the floor lies below
 _LOCAL_R = 10        # tolerances: the radius over which the floor's local level is measured
 _LEVEL_SHARE = 0.5   # a floor / ceiling level apart from the largest piece's holds this share of it
 
@@ -374,9 +384,12 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     top = h1
 
     walls = find_walls(m, face_class, face_conf, floor, floor_h, top, tol, seed)
+    # a tray or a box top taken off the floor stays off it at the vertex step too
+    off_floor = np.zeros(len(v), dtype=bool)
+    off_floor[f[_trays_and_boxes(m, face_class, face_conf, tol)].reshape(-1)] = True
     labels, confidence = _vertex_vote(len(v), f, areas, face_class, face_conf,
                                       (0, WALL, FLOOR, CEILING))
-    _floor_by_height(m, labels, confidence, floor, tol)
+    _floor_by_height(m, labels, confidence, floor & (face_class == FLOOR), tol, off_floor)
     labels, confidence = _copies_by_own_faces(scene.faces, weld, areas, face_class, face_conf,
                                               labels, confidence)
 
@@ -390,6 +403,79 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     return StructureResult(labels=labels, confidence=confidence, up=u, up_axis=input_axis,
                            up_how=how, floor_height=floor_in, ceiling_height=ceiling_in,
                            walls=walls)
+
+
+def _face_components(m: _Mesh, members: np.ndarray) -> np.ndarray:
+    """Per face the id of its connected piece among the ``members`` faces (edge-joined)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    a, b = m.pairs[:, 0], m.pairs[:, 1]
+    keep = members[a] & members[b]
+    n = len(members)
+    graph = coo_matrix((np.ones(int(keep.sum())), (a[keep], b[keep])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _trays_and_boxes(m: _Mesh, face_class: np.ndarray, face_conf: np.ndarray,
+                     tol: float) -> np.ndarray:
+    """Take off the floor (in place) what is grown into it but stands on it; returns those faces.
+
+    Measured against the floor's local level (:class:`_Level`) in the floor's roughness
+    (``sigma``: the robust spread of its faces about that level), a face more than
+    ``_RAISED_K`` roughnesses above the level is raised. Two things a floor grows into are then
+    told apart from the floor:
+
+    - a shower tray (or any basin): a piece of the floor at its level that reaches the rest only
+      over a low raised rim (below ``_RIM_TOP`` tolerances);
+    - a box, a mat or a plinth: a raised piece of it that the floor lies below on most of its
+      outline (``_RING_SHARE``; a step's edge has the floor below it on one side only).
+
+    Either must cover ``_BASIN_SHARE`` of the main floor piece (a tray is several percent of a
+    bathroom's floor; the bumps a mesh leaves where a chair's foot meets the floor are far
+    smaller) and less than ``_LEVEL_SHARE`` of it (a floor level of its own).
+    """
+    floor = face_class == FLOOR
+    drop = np.zeros(len(floor), dtype=bool)
+    if np.count_nonzero(floor) < 8:
+        return drop
+    off = m.face_h - _Level(m, floor, m.face_h, _LOCAL_R * tol).at(m.centroids)
+    known = ~np.isnan(off)
+    sigma = robust_spread(off[floor & known], m.areas[floor & known])
+    raised = known & (off > _RAISED_K * sigma)
+    low = floor & known & ~raised
+    if not low.any():
+        return drop
+    piece = _face_components(m, low)
+    area = np.bincount(piece[low], weights=m.areas[low], minlength=len(floor))
+    main = int(area.argmax())
+    least, most = _BASIN_SHARE * area[main], _LEVEL_SHARE * area[main]
+    # trays: joined to the main piece through low pieces and a low rim, not at the floor level
+    rim = known & raised & (off < _RIM_TOP * tol) & ((face_class == 0) | floor)
+    over_rim = _face_components(m, low | rim)
+    main_over_rim = over_rim[np.flatnonzero(low & (piece == main))[0]]
+    for p in np.unique(piece[low]):
+        if p == main or not least <= area[p] < most:
+            continue
+        faces = low & (piece == p)
+        if over_rim[np.flatnonzero(faces)[0]] == main_over_rim:
+            drop |= faces
+    # boxes: raised pieces of the floor with the floor below most of their outline
+    high = floor & raised
+    if high.any():
+        a, b = m.pairs[:, 0], m.pairs[:, 1]
+        block = _face_components(m, high)
+        block_area = np.bincount(block[high], weights=m.areas[high], minlength=len(floor))
+        for k in np.flatnonzero((block_area >= least) & (block_area < most)):
+            faces = high & (block == k)
+            top = weighted_median(m.face_h[faces], m.areas[faces])
+            edge = (faces[a] & low[b]) | (faces[b] & low[a])
+            ring = np.unique(np.where(faces[a[edge]], b[edge], a[edge]))
+            if len(ring) and np.mean(m.face_h[ring] < top - _RAISED_K * sigma) >= _RING_SHARE:
+                drop |= faces
+    face_class[drop] = 0
+    face_conf[drop] = 0
+    return drop
 
 
 def _copies_by_own_faces(faces: np.ndarray, weld: np.ndarray, areas: np.ndarray,
@@ -415,7 +501,7 @@ def _copies_by_own_faces(faces: np.ndarray, weld: np.ndarray, areas: np.ndarray,
 
 
 def _floor_by_height(m: _Mesh, labels: np.ndarray, confidence: np.ndarray, floor: np.ndarray,
-                     tol: float) -> None:
+                     tol: float, off_floor: np.ndarray) -> None:
     """Per vertex: an unlabelled vertex at the height of the floor around it is floor.
 
     Scanner noise tilts many small floor triangles far from horizontal, and a warped floor is
@@ -441,7 +527,7 @@ def _floor_by_height(m: _Mesh, labels: np.ndarray, confidence: np.ndarray, floor
     # a noiseless model (no scan) still gets a band to measure against
     sigma = max(robust_spread((h_floor - at_faces)[known], m.areas[floor][known]), 1e-3 * tol)
     k = min(8, len(ground))
-    free = labels == 0
+    free = (labels == 0) & ~off_floor
     heights = m.v[free] @ m.u
     idx = np.flatnonzero(free)[heights < h_floor.max() + _SEAM_K * sigma]
     dist, near = tree.query(m.v[idx] @ plane, k=k)

@@ -27,7 +27,7 @@ PHONE = SCANS / "phonescan_washroom" / "textured_output.obj"
 #: scan -> (floor IoU, wall IoU) it must hold.
 HOLDS = {
     "scene0470_00": (0.89, 0.68),
-    "3rscan_0ad2d3a1": (0.65, 0.60),
+    "3rscan_0ad2d3a1": (0.80, 0.60),
     "3rscan_0ad2d3a3": (0.84, 0.67),
     "3rscan_0ad2d3a7": (0.78, 0.70),
 }
@@ -122,6 +122,24 @@ def test_floor_vertices_stay_within_the_floors_measured_roughness(monkeypatch, n
     monkeypatch.setattr(structure, "_SEAM_K", 8.0)
     scores = class_scores(label_structure(withheld).labels, truth)
     assert scores["floor"]["iou"] < HOLDS[name][0], scores["floor"]
+
+
+@_needs(SCANS / "3rscan_0ad2d3a1" / RSCAN)
+def test_shower_tray_and_box_stay_off_the_floor_only_by_their_rule(monkeypatch):
+    """Bathroom A's shower tray lies at the floor's level inside a rim a few centimetres high,
+    and a box top stands 6 cm up; the floor grows into both. Without the rule that takes off a
+    piece at the floor's level reached only over a rim, and a raised piece with the floor below
+    its outline, they are floor and the figure fails."""
+    from lasst.labeling import structure
+
+    mesh, truth = labelled_scan(SCANS / "3rscan_0ad2d3a1")
+    scene = load_scene(mesh)
+    withheld = dataclasses.replace(scene, labels=np.zeros(scene.n_vertices, np.int64))
+    monkeypatch.setattr(structure, "_BASIN_SHARE", np.inf)
+    labels = label_structure(withheld).labels
+    scores = class_scores(labels, truth)
+    assert scores["floor"]["iou"] < HOLDS["3rscan_0ad2d3a1"][0], scores["floor"]
+    assert (labels[truth == 38] == 2).mean() > 0.5   # otherstructure: the shower tray
 
 
 @_needs(SCANS / "3rscan_0ad2d3a1" / RSCAN)

@@ -105,6 +105,23 @@ def test_min_confidence_trades_recall_for_precision(labelled, name):
         assert (sure & (truth == k)).sum() < (mine & (truth == k)).sum(), k
 
 
+@pytest.mark.parametrize("name", ["3rscan_0ad2d3a1", "3rscan_0ad2d3a7"])
+def test_walls_bound_the_room_only_by_reaching_the_top(monkeypatch, name):
+    """A door standing open, a shower screen or a cabinet's front is vertical and planar too,
+    but stops below the wall that goes on above and behind it: without the rule that a wall
+    reaches the top of what is scanned there, they are walls and the figure fails."""
+    from lasst.labeling import walls
+
+    if not (SCANS / name).is_dir():
+        pytest.skip(f"the real scan {SCANS / name} is not there")
+    mesh, truth = labelled_scan(SCANS / name)
+    scene = load_scene(mesh)
+    withheld = dataclasses.replace(scene, labels=np.zeros(scene.n_vertices, np.int64))
+    monkeypatch.setattr(walls, "_TOP_GAP", np.inf)
+    scores = class_scores(label_structure(withheld).labels, truth)
+    assert scores["wall"]["iou"] < HOLDS[name][1], scores["wall"]
+
+
 @pytest.mark.parametrize("name", ["3rscan_0ad2d3a3"])
 def test_floor_vertices_stay_within_the_floors_measured_roughness(monkeypatch, name):
     """The bottom edges of boxes, mats and trays stand a few centimetres above a bathroom's

@@ -41,7 +41,7 @@ bands measured on the scan itself.
    measured against the floor's local level (the median height of its faces within about
    10 tol, :class:`_Level`) in its roughness (the robust spread of its faces about that level):
    a shower tray, a piece at the floor's level reached from the rest only over a rim more than
-   2.5 roughnesses above the level, and a box top or a mat, a piece that high with the floor
+   2.5 roughnesses above the level along a quarter of its outline or more, and a box top or a mat, a piece that high with the floor
    below most of its outline; either covering 3 % to half of the main floor piece.
 5. Per vertex: a vertex takes the class holding most of the area of its faces; then an
    unlabelled vertex at the floor's local level (the median height of the floor faces within
@@ -91,6 +91,7 @@ _OPEN_K = 2.0        # floor roughnesses: how far above its local level an open 
 _SEAM_K = 3.0        # ... and one in the rounded seam along a wall
 _RAISED_K = 2.5     # floor roughnesses: a face this far above the floor's local level is raised
 _RIM_TOP = 4         # tolerances: the highest a tray's rim stands above the floor's level
+_RIM_SHARE = 0.25    # of a tray's outline: how much of it is rim (a door sill: little of a room's)
 _BASIN_SHARE = 0.03  # of the main floor piece's area: the least a tray or a box top covers
 _RING_SHARE = 0.6    # of a raised piece's outline: how much of it the floor lies below
 _LOCAL_R = 10        # tolerances: the radius over which the floor's local level is measured
@@ -427,7 +428,8 @@ def _trays_and_boxes(m: _Mesh, face_class: np.ndarray, face_conf: np.ndarray,
     told apart from the floor:
 
     - a shower tray (or any basin): a piece of the floor at its level that reaches the rest only
-      over a low raised rim (below ``_RIM_TOP`` tolerances);
+      over a low raised rim (below ``_RIM_TOP`` tolerances) running along at least
+      ``_RIM_SHARE`` of its outline (a door sill runs along little of the next room's);
     - a box, a mat or a plinth: a raised piece of it that the floor lies below on most of its
       outline (``_RING_SHARE``; a step's edge has the floor below it on one side only).
 
@@ -454,16 +456,21 @@ def _trays_and_boxes(m: _Mesh, face_class: np.ndarray, face_conf: np.ndarray,
     rim = known & raised & (off < _RIM_TOP * tol) & ((face_class == 0) | floor)
     over_rim = _face_components(m, low | rim)
     main_over_rim = over_rim[np.flatnonzero(low & (piece == main))[0]]
+    a, b = m.pairs[:, 0], m.pairs[:, 1]
     for p in np.unique(piece[low]):
         if p == main or not least <= area[p] < most:
             continue
         faces = low & (piece == p)
-        if over_rim[np.flatnonzero(faces)[0]] == main_over_rim:
+        if over_rim[np.flatnonzero(faces)[0]] != main_over_rim:
+            continue
+        edge = faces[a] ^ faces[b]
+        outline = np.where(faces[a[edge]], b[edge], a[edge])
+        # a tray's rim runs along much of its outline; a sill along little of a room's
+        if np.mean(rim[outline]) >= _RIM_SHARE:
             drop |= faces
     # boxes: raised pieces of the floor with the floor below most of their outline
     high = floor & raised
     if high.any():
-        a, b = m.pairs[:, 0], m.pairs[:, 1]
         block = _face_components(m, high)
         block_area = np.bincount(block[high], weights=m.areas[high], minlength=len(floor))
         for k in np.flatnonzero((block_area >= least) & (block_area < most)):

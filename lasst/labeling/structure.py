@@ -38,20 +38,20 @@ bands measured on the scan itself.
    inliers touch; a picture hung in front of a wall is its own surface and stays off it, and so
    is a face whose neighbourhood folds more than 5 times the floor's noise (a curtain).
    What the floor grows into but stands on it comes off again (:func:`_trays_and_boxes`),
-   measured against the floor's local level (the median height of its faces within about
-   10 tol, :class:`_Level`) in its roughness (the robust spread of its faces about that level):
+   measured against the floor's local level (the median height of its faces within 10-15
+   tol, :class:`_Level`) in its roughness (the robust spread of its faces about that level):
    a shower tray, a piece at the floor's level reached from the rest only over a rim more than
-   2.5 roughnesses above the level along a quarter of its outline or more, and a box top or a mat, a piece that high with the floor
-   below most of its outline; either covering 3 % to half of the main floor piece.
+   2.5 roughnesses above the level along a quarter of its outline or more, and a box top or a
+   mat, a piece that high with the floor below most of its outline; either covering 3 % to
+   half of the main floor piece.
 5. Per vertex: a vertex takes the class holding most of the area of its faces; then an
-   unlabelled vertex at the floor's local level (the median height of the floor faces within
-   10 tol, :class:`_Level`), reached from the floor through such vertices, is floor (noisy
+   unlabelled vertex at the floor's local level (:class:`_Level`), reached from the floor through such vertices, is floor (noisy
    triangles, the rounded seam between floor and wall): it may lie above that level by 2 of
    the floor's roughnesses (the robust spread of the floor's faces about their local level,
    measured on the scan), 3 within the seam along a wall. The bottom edges of boxes, mats and
-   tray rims a few centimetres up stay off the floor. Everything else stays unlabelled (0). Where the mesh is cut into
-   pieces (3RScan repeats the vertices along each object's outline), each copy of a vertex
-   takes the vote of its own faces.
+   tray rims a few centimetres up stay off the floor. Everything else stays unlabelled (0).
+   Where the mesh is cut into pieces (3RScan repeats the vertices along each object's
+   outline), each copy of a vertex takes the vote of its own faces.
 
 How the multipliers were set: each is a ratio to something measured on the scan itself (its
 height, its floor's noise, its floor's area); the ratios were chosen over the labelled scans

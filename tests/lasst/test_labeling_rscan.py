@@ -5,7 +5,9 @@ of a phone scan and of each file convention.
 The figures are a little under what the labeller reaches (benchmarks/results/labels-cpu-epyc.json);
 the wall figures fail when walls are not required to reach the top of what is scanned above and
 behind them (cabinets, doors, shower curtains standing in front of a wall), or to be as flat
-as the floor is level (curtains)."""
+as the floor is level (curtains); the floor figures fail when a floor vertex may stand the whole
+tolerance above the floor's level rather than a few of its measured roughnesses (box bottoms,
+mats), or when shower trays and box tops are not taken off the floor."""
 
 import dataclasses
 from pathlib import Path

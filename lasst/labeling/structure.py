@@ -37,12 +37,21 @@ bands measured on the scan itself.
    than 41 degrees near their planes (within a band measured on their inliers) that their
    inliers touch; a picture hung in front of a wall is its own surface and stays off it, and so
    is a face whose neighbourhood folds more than 5 times the floor's noise (a curtain).
+   What the floor grows into but stands on it comes off again (:func:`_trays_and_boxes`),
+   measured against the floor's local level (the median height of its faces within 10-15
+   tol, :class:`_Level`) in its roughness (the robust spread of its faces about that level):
+   a shower tray, a piece at the floor's level reached from the rest only over a rim more than
+   2.5 roughnesses above the level along a quarter of its outline or more, and a box top or a
+   mat, a piece that high with the floor below most of its outline; either covering 3 % to
+   half of the main floor piece.
 5. Per vertex: a vertex takes the class holding most of the area of its faces; then an
-   unlabelled vertex at the floor's local height (the median of the nearest floor faces),
-   reached from the floor through such vertices, is floor (noisy triangles, the rounded seam
-   between floor and wall). Everything else stays unlabelled (0). Where the mesh is cut into
-   pieces (3RScan repeats the vertices along each object's outline), each copy of a vertex
-   takes the vote of its own faces.
+   unlabelled vertex at the floor's local level (:class:`_Level`), reached from the floor through such vertices, is floor (noisy
+   triangles, the rounded seam between floor and wall): it may lie above that level by 2 of
+   the floor's roughnesses (the robust spread of the floor's faces about their local level,
+   measured on the scan), 3 within the seam along a wall. The bottom edges of boxes, mats and
+   tray rims a few centimetres up stay off the floor. Everything else stays unlabelled (0).
+   Where the mesh is cut into pieces (3RScan repeats the vertices along each object's
+   outline), each copy of a vertex takes the vote of its own faces.
 
 How the multipliers were set: each is a ratio to something measured on the scan itself (its
 height, its floor's noise, its floor's area); the ratios were chosen over the labelled scans
@@ -71,8 +80,6 @@ _HORIZONTAL = 0.9    # |cos| between a face normal and up for a floor or ceiling
 _LEANING = 0.5       # |cos| above which a noisy face can still be part of a floor or ceiling
 _BAND = 0.15         # floor / ceiling candidates: lowest / highest fraction of the height
 _SEAM = 2            # tolerances: the width of the rounded floor-wall seam
-_SEAM_RISE = 2       # tolerances: how far the seam rises above the floor
-_OPEN_RISE = 1      # tolerances: how far above the local floor height an open floor vertex lies
 _SEED_TOL = 2         # tolerances: plane inliers that seed the floor or ceiling
 _FLOOR_K = 6          # robust deviations: the floor band, for the warp of a real floor
 _SEED_SHARE = 0.2    # a smooth region joins a surface when this share of its area is seed
@@ -80,6 +87,14 @@ _FLOOR_TURN = 0.0    # cos of the sharpest turn a floor region crosses between f
 _CEILING_FROM = 2 / 3  # of the floor-to-top height: where a ceiling may begin
 _CEILING_SHARE = 0.1   # of the floor's area: the least a ceiling covers (undersides above head
 #                        height are seen only when the ceiling is scanned)
+_OPEN_K = 2.0        # floor roughnesses: how far above its local level an open floor vertex lies
+_SEAM_K = 3.0        # ... and one in the rounded seam along a wall
+_RAISED_K = 2.5     # floor roughnesses: a face this far above the floor's local level is raised
+_RIM_TOP = 4         # tolerances: the highest a tray's rim stands above the floor's level
+_RIM_SHARE = 0.25    # of a tray's outline: how much of it is rim (a door sill: little of a room's)
+_BASIN_SHARE = 0.03  # of the main floor piece's area: the least a tray or a box top covers
+_RING_SHARE = 0.6    # of a raised piece's outline: how much of it the floor lies below
+_LOCAL_R = 10        # tolerances: the radius over which the floor's local level is measured
 _LEVEL_SHARE = 0.5   # a floor / ceiling level apart from the largest piece's holds this share of it
 
 
@@ -226,6 +241,47 @@ def _horizontal_surface(m: _Mesh, band_faces: np.ndarray, tol: float, seed: int
     return faces, conf
 
 
+class _Level:
+    """The local level of a surface (a warped floor): the median height of its faces in each
+    square cell ``radius / 2`` wide, and under a point the median of the 5 x 5 cells around it
+    (within about ``radius``): a box or a tray standing on part of that square does not move
+    it, a floor warped over metres does."""
+
+    def __init__(self, m: _Mesh, faces: np.ndarray, heights: np.ndarray, radius: float):
+        side = _any_perpendicular(m.u)
+        self.plane = np.stack([np.cross(m.u, side), side], axis=1)
+        self.cell = max(radius / 2, 1e-12)
+        idx = np.flatnonzero(faces)
+        ij = np.floor(m.centroids[idx] @ self.plane / self.cell).astype(np.int64)
+        self.lo = ij.min(axis=0)
+        ij -= self.lo
+        self.shape = ij.max(axis=0) + 1
+        key = ij[:, 0] * self.shape[1] + ij[:, 1]
+        order = np.lexsort((heights[idx], key))
+        k_sorted, h_sorted = key[order], heights[idx][order]
+        cells = np.arange(int(self.shape[0] * self.shape[1]))
+        start = np.searchsorted(k_sorted, cells, side="left")
+        stop = np.searchsorted(k_sorted, cells, side="right")
+        mid = np.where(stop > start, h_sorted[np.minimum((start + stop) // 2, len(idx) - 1)],
+                       np.nan)
+        # a margin of two empty cells, so the 5 x 5 window never leaves the grid
+        self.grid = np.full((self.shape[0] + 4, self.shape[1] + 4), np.nan)
+        self.grid[2:-2, 2:-2] = mid.reshape(self.shape)
+
+    def at(self, points: np.ndarray) -> np.ndarray:
+        """The local level under each of ``points``; NaN where no face lies within the window."""
+        import warnings
+
+        ij = np.floor(points @ self.plane / self.cell).astype(np.int64) - self.lo
+        q = np.clip(ij, 0, self.shape - 1) + 2
+        window = np.stack([self.grid[q[:, 0] + a, q[:, 1] + b]
+                           for a in range(-2, 3) for b in range(-2, 3)], axis=1)
+        window[(np.abs(ij - (q - 2)) > 2).any(axis=1)] = np.nan
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)   # an all-NaN window: NaN
+            return np.nanmedian(window, axis=1)
+
+
 def _main_pieces(region: np.ndarray, faces: np.ndarray, areas: np.ndarray, res: np.ndarray,
                  tol: float) -> np.ndarray:
     """The ``faces`` of the largest region, the regions at its level, and the regions at another
@@ -329,9 +385,12 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     top = h1
 
     walls = find_walls(m, face_class, face_conf, floor, floor_h, top, tol, seed)
+    # a tray or a box top taken off the floor stays off it at the vertex step too
+    off_floor = np.zeros(len(v), dtype=bool)
+    off_floor[f[_trays_and_boxes(m, face_class, face_conf, tol)].reshape(-1)] = True
     labels, confidence = _vertex_vote(len(v), f, areas, face_class, face_conf,
                                       (0, WALL, FLOOR, CEILING))
-    _floor_by_height(m, labels, confidence, floor, tol)
+    _floor_by_height(m, labels, confidence, floor & (face_class == FLOOR), tol, off_floor)
     labels, confidence = _copies_by_own_faces(scene.faces, weld, areas, face_class, face_conf,
                                               labels, confidence)
 
@@ -345,6 +404,85 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     return StructureResult(labels=labels, confidence=confidence, up=u, up_axis=input_axis,
                            up_how=how, floor_height=floor_in, ceiling_height=ceiling_in,
                            walls=walls)
+
+
+def _face_components(m: _Mesh, members: np.ndarray) -> np.ndarray:
+    """Per face the id of its connected piece among the ``members`` faces (edge-joined)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    a, b = m.pairs[:, 0], m.pairs[:, 1]
+    keep = members[a] & members[b]
+    n = len(members)
+    graph = coo_matrix((np.ones(int(keep.sum())), (a[keep], b[keep])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _trays_and_boxes(m: _Mesh, face_class: np.ndarray, face_conf: np.ndarray,
+                     tol: float) -> np.ndarray:
+    """Take off the floor (in place) what is grown into it but stands on it; returns those faces.
+
+    Measured against the floor's local level (:class:`_Level`) in the floor's roughness
+    (``sigma``: the robust spread of its faces about that level), a face more than
+    ``_RAISED_K`` roughnesses above the level is raised. Two things a floor grows into are then
+    told apart from the floor:
+
+    - a shower tray (or any basin): a piece of the floor at its level that reaches the rest only
+      over a low raised rim (below ``_RIM_TOP`` tolerances) running along at least
+      ``_RIM_SHARE`` of its outline (a door sill runs along little of the next room's);
+    - a box, a mat or a plinth: a raised piece of it that the floor lies below on most of its
+      outline (``_RING_SHARE``; a step's edge has the floor below it on one side only).
+
+    Either must cover ``_BASIN_SHARE`` of the main floor piece (a tray is several percent of a
+    bathroom's floor; the bumps a mesh leaves where a chair's foot meets the floor are far
+    smaller) and less than ``_LEVEL_SHARE`` of it (a floor level of its own).
+    """
+    floor = face_class == FLOOR
+    drop = np.zeros(len(floor), dtype=bool)
+    if np.count_nonzero(floor) < 8:
+        return drop
+    off = m.face_h - _Level(m, floor, m.face_h, _LOCAL_R * tol).at(m.centroids)
+    known = ~np.isnan(off)
+    sigma = robust_spread(off[floor & known], m.areas[floor & known])
+    raised = known & (off > _RAISED_K * sigma)
+    low = floor & known & ~raised
+    if not low.any():
+        return drop
+    piece = _face_components(m, low)
+    area = np.bincount(piece[low], weights=m.areas[low], minlength=len(floor))
+    main = int(area.argmax())
+    least, most = _BASIN_SHARE * area[main], _LEVEL_SHARE * area[main]
+    # trays: joined to the main piece through low pieces and a low rim, not at the floor level
+    rim = known & raised & (off < _RIM_TOP * tol) & ((face_class == 0) | floor)
+    over_rim = _face_components(m, low | rim)
+    main_over_rim = over_rim[np.flatnonzero(low & (piece == main))[0]]
+    a, b = m.pairs[:, 0], m.pairs[:, 1]
+    for p in np.unique(piece[low]):
+        if p == main or not least <= area[p] < most:
+            continue
+        faces = low & (piece == p)
+        if over_rim[np.flatnonzero(faces)[0]] != main_over_rim:
+            continue
+        edge = faces[a] ^ faces[b]
+        outline = np.where(faces[a[edge]], b[edge], a[edge])
+        # a tray's rim runs along much of its outline; a sill along little of a room's
+        if np.mean(rim[outline]) >= _RIM_SHARE:
+            drop |= faces
+    # boxes: raised pieces of the floor with the floor below most of their outline
+    high = floor & raised
+    if high.any():
+        block = _face_components(m, high)
+        block_area = np.bincount(block[high], weights=m.areas[high], minlength=len(floor))
+        for k in np.flatnonzero((block_area >= least) & (block_area < most)):
+            faces = high & (block == k)
+            top = weighted_median(m.face_h[faces], m.areas[faces])
+            edge = (faces[a] & low[b]) | (faces[b] & low[a])
+            ring = np.unique(np.where(faces[a[edge]], b[edge], a[edge]))
+            if len(ring) and np.mean(m.face_h[ring] < top - _RAISED_K * sigma) >= _RING_SHARE:
+                drop |= faces
+    face_class[drop] = 0
+    face_conf[drop] = 0
+    return drop
 
 
 def _copies_by_own_faces(faces: np.ndarray, weld: np.ndarray, areas: np.ndarray,
@@ -370,13 +508,16 @@ def _copies_by_own_faces(faces: np.ndarray, weld: np.ndarray, areas: np.ndarray,
 
 
 def _floor_by_height(m: _Mesh, labels: np.ndarray, confidence: np.ndarray, floor: np.ndarray,
-                     tol: float) -> None:
+                     tol: float, off_floor: np.ndarray) -> None:
     """Per vertex: an unlabelled vertex at the height of the floor around it is floor.
 
     Scanner noise tilts many small floor triangles far from horizontal, and a warped floor is
-    no one plane: a vertex is measured against the floor's height near it (the median of the
-    nearest floor faces), within the tolerance; within ``_SEAM`` tolerances of a wall, where a
-    scan rounds the corner between floor and wall, up to ``_SEAM`` tolerances above it.
+    no one plane: a vertex is measured against the floor's local level (:class:`_Level`, over
+    ``_LOCAL_R`` tolerances), and may lie above it by ``_OPEN_K`` times the floor's roughness
+    (the robust spread of its faces about that level, measured on the scan: a few millimetres
+    on a fine ScanNet mesh, about a centimetre on a coarse 3RScan one); within ``_SEAM``
+    tolerances of a wall, where a scan rounds the corner between floor and wall, by ``_SEAM_K``
+    times. The bottom edge of a box, a bath mat or a tray rim stands higher than that.
     """
     from scipy.spatial import cKDTree
 
@@ -387,19 +528,26 @@ def _floor_by_height(m: _Mesh, labels: np.ndarray, confidence: np.ndarray, floor
     plane = np.stack([np.cross(m.u, side), side], axis=1)
     tree = cKDTree(ground @ plane)
     h_floor = ground @ m.u
+    level = _Level(m, floor, m.face_h, _LOCAL_R * tol)
+    at_faces = level.at(m.centroids[floor])
+    known = ~np.isnan(at_faces)
+    # a noiseless model (no scan) still gets a band to measure against
+    sigma = max(robust_spread((h_floor - at_faces)[known], m.areas[floor][known]), 1e-3 * tol)
     k = min(8, len(ground))
-    free = labels == 0
+    free = (labels == 0) & ~off_floor
     heights = m.v[free] @ m.u
-    idx = np.flatnonzero(free)[heights < h_floor.max() + _SEAM_RISE * tol]
+    idx = np.flatnonzero(free)[heights < h_floor.max() + _SEAM_K * sigma]
     dist, near = tree.query(m.v[idx] @ plane, k=k)
-    local = np.median(h_floor[near], axis=1)
     reach = np.median(dist, axis=1) < 10 * max(float(np.median(np.sqrt(m.areas[floor]))), 1e-12)
+    # the level of the cells around a vertex, else (at the floor's edge) its nearest faces'
+    local = level.at(m.v[idx])
+    local = np.where(np.isnan(local), np.median(h_floor[near], axis=1), local)
     off = m.v[idx] @ m.u - local
-    limit = np.full(len(idx), _OPEN_RISE * tol)
+    limit = np.full(len(idx), _OPEN_K * sigma)
     wall_v = np.flatnonzero(labels == WALL)
     if len(wall_v):
         to_wall, _ = cKDTree(m.v[wall_v] @ plane).query(m.v[idx] @ plane)
-        limit[to_wall < _SEAM * tol] = _SEAM_RISE * tol
+        limit[to_wall < _SEAM * tol] = _SEAM_K * sigma
     # below the floor lies nothing of the room: what a scan shows there (reflections, holes
     # closed under it) hangs from the floor's own surface
     ok = reach & (off < limit)

@@ -5,7 +5,9 @@ of a phone scan and of each file convention.
 The figures are a little under what the labeller reaches (benchmarks/results/labels-cpu-epyc.json);
 the wall figures fail when walls are not required to reach the top of what is scanned above and
 behind them (cabinets, doors, shower curtains standing in front of a wall), or to be as flat
-as the floor is level (curtains)."""
+as the floor is level (curtains); the floor figures fail when a floor vertex may stand the whole
+tolerance above the floor's level rather than a few of its measured roughnesses (box bottoms,
+mats), or when shower trays and box tops are not taken off the floor."""
 
 import dataclasses
 from pathlib import Path
@@ -26,10 +28,10 @@ PHONE = SCANS / "phonescan_washroom" / "textured_output.obj"
 
 #: scan -> (floor IoU, wall IoU) it must hold.
 HOLDS = {
-    "scene0470_00": (0.90, 0.68),
-    "3rscan_0ad2d3a1": (0.62, 0.60),
-    "3rscan_0ad2d3a3": (0.81, 0.67),
-    "3rscan_0ad2d3a7": (0.77, 0.70),
+    "scene0470_00": (0.89, 0.68),
+    "3rscan_0ad2d3a1": (0.80, 0.60),
+    "3rscan_0ad2d3a3": (0.84, 0.67),
+    "3rscan_0ad2d3a7": (0.78, 0.70),
 }
 #: scan -> ceiling IoU it must hold (3rscan_0ad2d3a1's is lowered over most of the room, slanted
 #: above the rest; scene0470_00 stops below its ceiling).
@@ -103,6 +105,60 @@ def test_min_confidence_trades_recall_for_precision(labelled, name):
         sure = mine & (result.confidence >= 0.75)
         assert (truth[sure] == k).mean() > (truth[mine] == k).mean() + 0.03, k
         assert (sure & (truth == k)).sum() < (mine & (truth == k)).sum(), k
+
+
+@pytest.mark.parametrize("name", ["3rscan_0ad2d3a1", "3rscan_0ad2d3a7"])
+def test_walls_bound_the_room_only_by_reaching_the_top(monkeypatch, name):
+    """A door standing open, a shower screen or a cabinet's front is vertical and planar too,
+    but stops below the wall that goes on above and behind it: without the rule that a wall
+    reaches the top of what is scanned there, they are walls and the figure fails."""
+    from lasst.labeling import walls
+
+    if not (SCANS / name).is_dir():
+        pytest.skip(f"the real scan {SCANS / name} is not there")
+    mesh, truth = labelled_scan(SCANS / name)
+    scene = load_scene(mesh)
+    withheld = dataclasses.replace(scene, labels=np.zeros(scene.n_vertices, np.int64))
+    monkeypatch.setattr(walls, "_TOP_GAP", np.inf)
+    scores = class_scores(label_structure(withheld).labels, truth)
+    assert scores["wall"]["iou"] < HOLDS[name][1], scores["wall"]
+
+
+@pytest.mark.parametrize("name", ["3rscan_0ad2d3a3"])
+def test_floor_vertices_stay_within_the_floors_measured_roughness(monkeypatch, name):
+    """The bottom edges of boxes, mats and trays stand a few centimetres above a bathroom's
+    floor: a vertex joins the floor only within a few of the floor's own roughnesses of its
+    local level; allowed the whole tolerance (1 % of the height, 3.5 cm here) they are floor
+    and the figure fails."""
+    from lasst.labeling import structure
+
+    if not (SCANS / name).is_dir():
+        pytest.skip(f"the real scan {SCANS / name} is not there")
+    mesh, truth = labelled_scan(SCANS / name)
+    scene = load_scene(mesh)
+    withheld = dataclasses.replace(scene, labels=np.zeros(scene.n_vertices, np.int64))
+    monkeypatch.setattr(structure, "_OPEN_K", 4.0)
+    monkeypatch.setattr(structure, "_SEAM_K", 8.0)
+    scores = class_scores(label_structure(withheld).labels, truth)
+    assert scores["floor"]["iou"] < HOLDS[name][0], scores["floor"]
+
+
+@_needs(SCANS / "3rscan_0ad2d3a1" / RSCAN)
+def test_shower_tray_and_box_stay_off_the_floor_only_by_their_rule(monkeypatch):
+    """Bathroom A's shower tray lies at the floor's level inside a rim a few centimetres high,
+    and a box top stands 6 cm up; the floor grows into both. Without the rule that takes off a
+    piece at the floor's level reached only over a rim, and a raised piece with the floor below
+    its outline, they are floor and the figure fails."""
+    from lasst.labeling import structure
+
+    mesh, truth = labelled_scan(SCANS / "3rscan_0ad2d3a1")
+    scene = load_scene(mesh)
+    withheld = dataclasses.replace(scene, labels=np.zeros(scene.n_vertices, np.int64))
+    monkeypatch.setattr(structure, "_BASIN_SHARE", np.inf)
+    labels = label_structure(withheld).labels
+    scores = class_scores(labels, truth)
+    assert scores["floor"]["iou"] < HOLDS["3rscan_0ad2d3a1"][0], scores["floor"]
+    assert (labels[truth == 38] == 2).mean() > 0.5   # otherstructure: the shower tray
 
 
 @_needs(SCANS / "3rscan_0ad2d3a1" / RSCAN)

@@ -161,6 +161,27 @@ def matmul_gflops(device: torch.device, dtype: torch.dtype, m: int = 512, k: int
     return 2.0 * m * k * n * reps / elapsed / 1e9
 
 
+def matmul_cpu_gflops(dtype: torch.dtype, m: int = 512, k: int = 768, n: int = 3072,
+                      windows: int = 5) -> float:
+    """The same product's rate per CPU second on one thread (the CPU time of the calling
+    thread, which other processes' load barely changes), the best of `windows` windows."""
+    a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for _ in range(3):
+            a @ b
+        best = 0.0
+        for _ in range(windows):
+            start = time.thread_time()
+            for _ in range(10):
+                a @ b
+            best = max(best, 2.0 * m * k * n * 10 / max(time.thread_time() - start, 1e-9))
+    finally:
+        torch.set_num_threads(threads)
+    return best / 1e9
+
+
 def _median(values: list[float]) -> float:
     return float(statistics.median(values)) if values else float("nan")
 
@@ -177,6 +198,9 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
     timer = StageTimer(run_env.device)
     colors = torch.from_numpy(scene.colors).to(run_env.device)
     totals: list[float] = []
+    # CPU seconds of the whole process (every thread, the background ray cast included): on a
+    # shared machine less disturbed by other processes than wall time
+    cpu_totals: list[float] = []
     stages: dict[str, list[float]] = {k: [] for k in StageTimer.STAGES}
     first_losses, setup = [], 0.0
     for index, target in enumerate(run_targets(run_env, specs)):
@@ -185,9 +209,10 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
         try:
             for it in range(settings.iterations):
                 timer.reset()
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 losses = run.iteration(it, timer)
                 totals.append(time.perf_counter() - t)
+                cpu_totals.append(time.process_time() - c)
                 for k, v in timer.seconds.items():
                     stages[k].append(v)
                 if it == 0:
@@ -201,11 +226,12 @@ def time_mode(mode: str, scene: Scene, specs: list[PromptSpec], settings: Styliz
             f" s/iteration")
     # The mode's very first iteration builds kernels (oneDNN, autocast caches): leave it out.
     skip = 1 if len(totals) > 1 else 0
-    totals = totals[skip:]
+    totals, cpu_totals = totals[skip:], cpu_totals[skip:]
     stages = {k: v[skip:] for k, v in stages.items()}
     breakdown = {k: _median(v) for k, v in stages.items()}
     breakdown["outside_clip"] = _median([t - c for t, c in zip(totals, stages["clip"])])
-    return {"iteration_s": _median(totals), "breakdown": breakdown,
+    return {"iteration_s": _median(totals), "iteration_cpu_s": _median(cpu_totals),
+            "breakdown": breakdown,
             "iterations_timed": len(totals), "setup_s": round(setup, 3),
             "kernels": run_env.kernels.mode, "kernels_reason": run_env.kernels.reason,
             "compile_s": round(run_env.kernels.compile_seconds, 2),
@@ -300,6 +326,10 @@ def format_table(result: dict) -> str:
         f = result["fast"]
         share = f["breakdown"]["outside_clip"] / f["iteration_s"] if f["iteration_s"] else 0
         lines.append(f"fast: outside CLIP {100 * share:.0f}% of the iteration")
+    for m in modes:
+        if "iteration_cpu_s" in result[m]:
+            lines.append(f"{m}: {result[m]['iteration_cpu_s']:.3f} CPU s per iteration (all "
+                         f"threads, against {result[m]['iteration_s']:.3f} s wall)")
         if f.get("kernels") == "compiled":
             lines.append(f"compile (once per process, cached on disk; not in the iterations): "
                          f"{f['compile_s']:.1f} s")
@@ -308,6 +338,12 @@ def format_table(result: dict) -> str:
                  f"{result['matmul_gflops'][result['floor_precision']]:.0f} GFLOP/s "
                  f"{result['floor_precision']}; float32 "
                  f"{result['matmul_gflops']['float32']:.0f} GFLOP/s)")
+    if "clip_floor_cpu_s" in result:
+        lines.append(f"CLIP floor in CPU time {result['clip_floor_cpu_s']:.3f} CPU s/iteration "
+                     f"(at one thread's {result['matmul_cpu_gflops_per_thread']:.0f} GFLOP per "
+                     f"CPU s)" + "".join(f"; {m} {result[f'{m}_cpu_over_clip_floor_cpu']:.2f}x"
+                                         for m in ("eager", "fast")
+                                         if f"{m}_cpu_over_clip_floor_cpu" in result))
     if "vcdn_floor_s" in result:
         lines.append(f"VCDN floor {result['vcdn_floor_s']:.3f} s/iteration "
                      f"({result['vcdn_gflop_per_iteration']:.0f} GFLOP on the largest category "
@@ -352,9 +388,15 @@ def _floor(guide: ClipGuide, settings: StylizeSettings) -> dict:
     if guide.precision in ("bfloat16", "float16"):   # float16: CUDA's default precision
         rates[guide.precision] = max(matmul_gflops(guide.device, getattr(torch, guide.precision),
                                                    seconds=0.2) for _ in range(5))
-    return {"clip_gflop_per_iteration": flops / 1e9, "matmul_gflops": rates,
-            "floor_precision": guide.precision,
-            "clip_floor_s": flops / (rates[guide.precision] * 1e9)}
+    out = {"clip_gflop_per_iteration": flops / 1e9, "matmul_gflops": rates,
+           "floor_precision": guide.precision,
+           "clip_floor_s": flops / (rates[guide.precision] * 1e9)}
+    if guide.device.type == "cpu":
+        # the floor in CPU seconds: what the tower's products cost at one thread's rate
+        cpu_rate = matmul_cpu_gflops(getattr(torch, guide.precision))
+        out.update(matmul_cpu_gflops_per_thread=cpu_rate,
+                   clip_floor_cpu_s=flops / (cpu_rate * 1e9))
+    return out
 
 
 def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, model_id: str,
@@ -405,6 +447,10 @@ def run_bench(scene: Scene, specs: list[PromptSpec], settings: StylizeSettings, 
                       vcdn_floor_s=vcdn / (rate * 1e9))
     if "fast" in result and "clip_floor_s" in result:
         result["fast_over_clip_floor"] = result["fast"]["iteration_s"] / result["clip_floor_s"]
+    for m in ("fast", "eager"):
+        if m in result and "clip_floor_cpu_s" in result:
+            result[f"{m}_cpu_over_clip_floor_cpu"] = (result[m]["iteration_cpu_s"]
+                                                       / result["clip_floor_cpu_s"])
     result["speedup"] = (result["reference"]["iteration_s"] / result["fast"]["iteration_s"]
                          if "reference" in result and "fast" in result else None)
     result["settings"] = settings.to_dict()

@@ -326,13 +326,13 @@ def format_table(result: dict) -> str:
         f = result["fast"]
         share = f["breakdown"]["outside_clip"] / f["iteration_s"] if f["iteration_s"] else 0
         lines.append(f"fast: outside CLIP {100 * share:.0f}% of the iteration")
+        if f.get("kernels") == "compiled":
+            lines.append(f"compile (once per process, cached on disk; not in the iterations): "
+                         f"{f['compile_s']:.1f} s")
     for m in modes:
         if "iteration_cpu_s" in result[m]:
             lines.append(f"{m}: {result[m]['iteration_cpu_s']:.3f} CPU s per iteration (all "
                          f"threads, against {result[m]['iteration_s']:.3f} s wall)")
-        if f.get("kernels") == "compiled":
-            lines.append(f"compile (once per process, cached on disk; not in the iterations): "
-                         f"{f['compile_s']:.1f} s")
     lines.append(f"CLIP floor {result['clip_floor_s']:.3f} s/iteration "
                  f"({result['clip_gflop_per_iteration']:.0f} GFLOP at "
                  f"{result['matmul_gflops'][result['floor_precision']]:.0f} GFLOP/s "

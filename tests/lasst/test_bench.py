@@ -148,3 +148,10 @@ def test_bench_eager_mode_and_the_floors_of_each_stage(tmp_path, small_room, tin
     printed = capsys.readouterr().out
     assert "VCDN floor" in printed and "fast against the floors" in printed
     assert "eager against the floors" in printed
+    # the load-robust figures: each mode's process CPU time against the floor in CPU seconds
+    assert data["clip_floor_cpu_s"] > 0 and data["matmul_cpu_gflops_per_thread"] > 0
+    for mode in ("fast", "eager"):
+        assert data[mode]["iteration_cpu_s"] > 0
+        assert data[f"{mode}_cpu_over_clip_floor_cpu"] == (data[mode]["iteration_cpu_s"]
+                                                           / data["clip_floor_cpu_s"])
+    assert "CLIP floor in CPU time" in printed and printed.count("compile (once") <= 1

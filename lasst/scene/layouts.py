@@ -106,26 +106,36 @@ def load_labels(path: str | os.PathLike, n_vertices: int) -> np.ndarray:
     return lab
 
 
-def _pick_in_directory(d: Path) -> Path:
-    scannet = sorted(d.glob("*_vh_clean_2.ply"))
+#: The files a folder's mesh can be (``.labels.ply`` excepted: labels).
+MESH_FILE_SUFFIXES = (".ply", ".obj", *GLTF_SUFFIXES)
+
+
+def pick_mesh(names, where: str) -> str:
+    """The mesh among a folder's file names (relative POSIX paths), as :func:`load_scene` picks
+    it from a directory: its one ScanNet ``*_vh_clean_2.ply``, a 3RScan labelled mesh, else its
+    one ``.ply``/``.obj``/``.glb``/``.gltf`` that is not a ``.labels.ply``. SceneError naming
+    ``where`` when it holds none or several."""
+    names = sorted(names)
+    base = {n: n.rsplit("/", 1)[-1] for n in names}
+    scannet = [n for n in names if base[n].endswith("_vh_clean_2.ply")]
     if len(scannet) == 1:
         return scannet[0]
     # a 3RScan scan: its labelled mesh (NYU40 per vertex) beside mesh.refined.v2.obj
-    rscan = d / "labels.instances.annotated.v2.ply"
-    if rscan.is_file():
-        return rscan
-    meshes = sorted(
-        q
-        for q in d.iterdir()
-        if q.suffix.lower() in (".ply", ".obj", *GLTF_SUFFIXES)
-        and not q.name.lower().endswith(".labels.ply")
-    )
+    rscan = [n for n in names if base[n] == "labels.instances.annotated.v2.ply"]
+    if len(rscan) == 1:
+        return rscan[0]
+    meshes = [n for n in names if base[n].lower().endswith(MESH_FILE_SUFFIXES)
+              and not base[n].lower().endswith(".labels.ply")]
     if len(meshes) == 1:
         return meshes[0]
     if not meshes:
-        raise SceneError(f"directory {d} holds no .ply, .obj, .glb or .gltf mesh")
-    names = ", ".join(q.name for q in meshes[:5])
-    raise SceneError(f"directory {d} holds several meshes ({names}); name the mesh file itself")
+        raise SceneError(f"{where} holds no .ply, .obj, .glb or .gltf mesh")
+    shown = ", ".join(meshes[:5])
+    raise SceneError(f"{where} holds several meshes ({shown}); name the mesh file itself")
+
+
+def _pick_in_directory(d: Path) -> Path:
+    return d / pick_mesh([q.name for q in d.iterdir() if q.is_file()], f"directory {d}")
 
 
 def _sniff_mesh(p: Path) -> str:

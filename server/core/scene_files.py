@@ -62,6 +62,34 @@ def _sidecar_beside(storage: Storage, labels_key: str, labels: Path) -> None:
 
 PREDICTED_MISSING = "mask 'predicted' needs a scene uploaded with predicted labels"
 
+#: Beside a scene's mesh, the list of the files it names that came with it (``{"files":
+#: [names relative to the mesh's folder]}``): what a copy of the mesh needs beside it.
+SIDE_FILES_MANIFEST = "side_files.json"
+
+
+def _side_files_beside(storage: Storage, mesh_key: str, mesh: Path) -> None:
+    """Put the stored files the mesh names (its material, textures) next to a local copy of the
+    mesh; with the local backend the copy is the stored file and they are already there."""
+    import json
+
+    folder = mesh_key.rsplit("/", 1)[0]
+    try:
+        with storage.open(f"{folder}/{SIDE_FILES_MANIFEST}") as fh:
+            names = json.load(fh).get("files", [])
+    except FileNotFoundError:
+        return
+    for name in names:
+        local = mesh.parent / name
+        if local.exists():
+            continue
+        local.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            with storage.open(f"{folder}/{name}") as src, open(local, "wb") as dst:
+                while chunk := src.read(1 << 20):
+                    dst.write(chunk)
+        except FileNotFoundError:
+            raise Gone(f"the file {name!r} of a scene is missing from storage") from None
+
 
 def load_scene_for_job(storage: Storage, scene_row: SceneStored, mask: str):
     """The ``lasst.scene.Scene`` a job runs on: ground-truth labels, or the predicted ones.
@@ -81,6 +109,7 @@ def load_scene_for_job(storage: Storage, scene_row: SceneStored, mask: str):
                 raise Gone(f"the files of scene {scene_row.id!r} are missing from storage") from None
 
         mesh = local(scene_row.mesh_path)
+        _side_files_beside(storage, scene_row.mesh_path, mesh)
         labels = local(scene_row.labels_path)
         if labels is not None:
             _sidecar_beside(storage, scene_row.labels_path, labels)

@@ -2,9 +2,12 @@
 
 The hash covers the whole upload: the scene's name (as stored: the name given, else the mesh's
 file name) and dataset (results are reported per dataset), whether the labels are predicted at
-upload (``labels=auto``), and per part (mesh, labels, predicted labels) the name it is stored
-under, whose suffix decides how it is read, and its bytes. The same files under another name are
-another scene: a name typed for an upload is never silently replaced by an older one.
+upload (``labels=auto``), and per part (mesh, labels, predicted labels, and each file the mesh
+names, ``file:<its name>``) the name it is stored under, whose suffix decides how it is read, and
+its bytes. A mesh with its files is the same scene whether they came as several files or zipped
+(the zip's own bytes, dates and order are not hashed: its members are). The same files under
+another name are another scene: a name typed for an upload is never silently replaced by an
+older one.
 """
 from __future__ import annotations
 

@@ -60,7 +60,7 @@ def _fork_server():
             ctx = multiprocessing.get_context("forkserver")
             ctx.set_forkserver_preload(["numpy", "plyfile", "trimesh", "lasst.scene", "lasst.labeling",
                                        "server.core.scene_files", "server.core.settings",
-                                       "server.scenes.reading"])
+                                       "server.scenes.bundles", "server.scenes.reading"])
             _context = ctx
         return _context
 
@@ -129,15 +129,19 @@ class _LabellingFailed(Exception):
     """labels=auto found no floor, walls or ceiling (its sentence)."""
 
 
-def _child(conn, files: UploadFiles, memory_bytes: int, cpu_s: int) -> None:
+def _child(conn, target: Callable[[Any], Any], arg: Any, memory_bytes: int, cpu_s: int) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
     resource.setrlimit(resource.RLIMIT_CPU, (cpu_s, cpu_s + 1))
     from lasst.scene import SceneError
 
+    from server.scenes.bundles import BundleRefused
+
     try:
-        answer: tuple[str, Any] = ("ok", summarise(files))
+        answer: tuple[str, Any] = ("ok", target(arg))
     except _LabellingFailed as exc:
         answer = ("labelling", str(exc))
+    except BundleRefused as exc:
+        answer = ("limit" if exc.too_large else "invalid", str(exc))
     except (SceneError, ValueError) as exc:
         answer = ("invalid", str(exc))
     except MemoryError:
@@ -157,9 +161,23 @@ def read_upload(files: UploadFiles, memory_mb: float, seconds: float,
     ``seconds``. Raises ``Invalid`` (a bad file: lasst's sentence through ``shown``, which names
     the client's files; labels=auto's prefixed ``labels=auto could not label the room:``) or
     ``TooLarge`` (a limit, named with its figure)."""
+    return _in_child(summarise, files, memory_mb, seconds, shown, "reading the scene")
+
+
+def unpack_upload(job, memory_mb: float, seconds: float):
+    """``bundles.unpack_zip(job)`` in a child process under the same limits as a read: the
+    zip's directory and members never pass through the API's heap. ``Invalid`` for a bad zip,
+    ``TooLarge`` for one beyond a limit (both one sentence)."""
+    from server.scenes.bundles import unpack_zip
+
+    return _in_child(unpack_zip, job, memory_mb, seconds, str, f"unpacking {job.shown}")
+
+
+def _in_child(target: Callable[[Any], Any], arg: Any, memory_mb: float, seconds: float,
+              shown: Callable[[str], str], doing: str) -> Any:
     ctx = _fork_server()
     receiving, sending = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_child, args=(sending, files, int(memory_mb * 2**20),
+    child = ctx.Process(target=_child, args=(sending, target, arg, int(memory_mb * 2**20),
                                              int(seconds) + _CPU_GRACE_S), daemon=True)
     child.start()
     sending.close()
@@ -176,19 +194,20 @@ def read_upload(files: UploadFiles, memory_mb: float, seconds: float,
             child.kill()
             child.join()
     if answer is None or (answer[0] == "died" and child.exitcode == -signal.SIGXCPU):
-        raise TooLarge(f"reading the scene took longer than {seconds:g} s "
+        raise TooLarge(f"{doing} took longer than {seconds:g} s "
                        "(LASST_UPLOAD_READ_S); nothing was stored")
     kind, value = answer
     if kind == "ok":
         return value
     if kind == "invalid":
         raise Invalid(shown(value))
+    if kind == "limit":
+        raise TooLarge(shown(value))
     if kind == "labelling":
         raise Invalid("labels=auto could not label the room: " + shown(value))
     if kind == "died" and (child.exitcode or 0) > 0:
-        raise RuntimeError(f"the process reading an uploaded scene exited with code "
-                           f"{child.exitcode}")
+        raise RuntimeError(f"the process {doing} exited with code {child.exitcode}")
     if kind in ("memory", "died"):
-        raise TooLarge(f"reading the scene needed more than {memory_mb:g} MiB of memory "
+        raise TooLarge(f"{doing} needed more than {memory_mb:g} MiB of memory "
                        "(LASST_UPLOAD_MEMORY_MB); nothing was stored")
-    raise RuntimeError(f"reading an uploaded scene failed: {value}")
+    raise RuntimeError(f"{doing} failed: {value}")

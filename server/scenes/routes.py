@@ -13,7 +13,7 @@ from server.core.request_guards import streams_body
 from server.core.text import SceneIdPath
 from server.core.rows import MAX_OFFSET
 from server.core.viewer_mesh import GLB_MEDIA_TYPE, gz_response
-from server.scenes import service
+from server.scenes import bundles, service
 from server.scenes.schemas import PredictedStructure, SceneList, ScenePublic
 from server.scenes.uploads import receive_multipart
 
@@ -29,9 +29,23 @@ SCENE_UPLOAD_SCHEMA = {
                     "required": ["mesh"],
                     "properties": {
                         "mesh": {"type": "string", "format": "binary",
-                                 "description": "PLY or OBJ mesh (ScanNet: the _vh_clean_2.ply)",
+                                 "description": (
+                                     "the mesh: PLY, OBJ, GLB or glTF (ScanNet: the "
+                                     "_vh_clean_2.ply), or a .zip holding one mesh and the "
+                                     "files it names (a textured OBJ's .mtl and images), "
+                                     "unpacked with their folders below the mesh's; at most "
+                                     f"{bundles.MAX_FILES} members and LASST_MAX_UPLOAD_MB "
+                                     "unpacked"),
                                  "examples": ["a PLY, OBJ (vertex colours) or GLB (a phone scan: "
                                               "textured, y-up) file"]},
+                        service.SIDE_FILES_FIELD: {
+                            "type": "array", "maxItems": bundles.MAX_FILES,
+                            "items": {"type": "string", "format": "binary"},
+                            "description": (
+                                "optional, repeated (one file per part): the files the mesh "
+                                "names, stored beside it under their own names (a textured "
+                                "OBJ's .mtl and images, a glTF's .bin): "
+                                + bundles.side_kinds())},
                         "labels": {"description": "optional: .labels.ply, .txt (one int per line), .npy or SceneNN .xml",
                                    "anyOf": [
                                        {"type": "string", "format": "binary",
@@ -67,7 +81,15 @@ SCENE_UPLOAD_SCHEMA = {
 @streams_body
 async def create_scene(request: Request, response: Response, settings: SettingsDep,
                        session: SessionDep):
-    """Multipart upload, streamed to disk under `LASST_MAX_UPLOAD_MB`; validated like the CLI."""
+    """Multipart upload, streamed to disk under `LASST_MAX_UPLOAD_MB`; validated like the CLI.
+
+    The mesh alone (PLY, OBJ, GLB, glTF); the mesh with the files it names as repeated `files`
+    parts (`-F mesh=@room.obj -F files=@room.mtl -F files=@room.png`); or one zip of them as
+    `mesh`. Every file of a mesh with its files keeps its name, so that they still name each
+    other; a zip's members that no mesh names (anything but materials, images and glTF
+    buffers) are left out with a warning. A file the mesh names and the upload lacks, a zip
+    with a link, an encrypted member or a name leading out of its folder: 422 with one
+    sentence; more members or bytes unpacked than the limits: 413; nothing is stored."""
     # Content-addressed (server.scenes.content): the same upload again answers 200 with the
     # scene stored the first time (its id and name), not 201; the 200 response documents it
     # (this description is part of the published document, which may only grow).
@@ -78,6 +100,8 @@ async def create_scene(request: Request, response: Response, settings: SettingsD
         settings.max_upload_bytes,
         file_fields=set(service.UPLOAD_FILES),
         text_fields=set(service.UPLOAD_FIELDS),
+        many_fields=set(service.UPLOAD_MANY),
+        max_parts=service.MAX_UPLOAD_PARTS,
     )
     try:
         stored, created = await run_in_threadpool(service.store_scene_from_upload, session,

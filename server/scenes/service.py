@@ -6,6 +6,7 @@ row, or leaves nothing behind.
 """
 from __future__ import annotations
 
+import json
 import os
 import uuid
 from pathlib import Path
@@ -17,16 +18,17 @@ from sqlalchemy.orm import Session
 
 
 from server.core.db import utcnow
-from server.core.errors import Conflict, Gone, Invalid
+from server.core.errors import Conflict, Gone, Invalid, TooLarge
 from server.core.models import DATASETS, Scene
 from server.core.rows import get_scene, page
-from server.core.scene_files import category_counts
+from server.core.scene_files import SIDE_FILES_MANIFEST, category_counts
 from server.core.settings import get_settings
 from server.core.schemas import SceneStored
 from server.core.storage import Storage
 from server.core.text import MAX_NAME, preview, text_problem
+from server.scenes import bundles
 from server.scenes.content import content_hash
-from server.scenes.reading import UploadFiles, read_upload
+from server.scenes.reading import UploadFiles, read_upload, unpack_upload
 from server.scenes.schemas import SceneCreate
 from server.scenes.uploads import StagedFile, StagedUpload
 
@@ -38,6 +40,11 @@ __all__ = ["create_scene", "create_scene_from_upload", "get_scene", "list_scenes
 #: ``labels`` is a file, or the value ``auto`` (predict them: ``AUTO_LABELS``).
 UPLOAD_FILES = frozenset({"mesh", "labels", "predicted_labels"})
 UPLOAD_FIELDS = frozenset({"dataset", "name", "labels"})
+#: The upload's field that repeats: the files the mesh names, stored beside it (``bundles``).
+SIDE_FILES_FIELD = "files"
+UPLOAD_MANY = frozenset({SIDE_FILES_FIELD})
+#: The most parts one upload may have: its side files and every other field.
+MAX_UPLOAD_PARTS = bundles.MAX_FILES + len(UPLOAD_FILES | UPLOAD_FIELDS) + 8
 AUTO_LABELS = "auto"
 #: Where predicted labels are stored in a scene's directory (their sidecar beside them).
 AUTO_LABELS_FILE = "mesh.txt"
@@ -51,7 +58,13 @@ UNLABELLED_HINT = (f"the scene has no labels: upload it again with labels={AUTO_
                    "predict floor, walls and ceiling from its geometry, or style the whole room "
                    "at once with mask='none'")
 
-MESH_SUFFIXES = (".ply", ".obj", ".glb")
+MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf")
+#: What the upload's mesh field takes: a mesh, or a zip of one with the files it names.
+MESH_FIELD_SUFFIXES = (*MESH_SUFFIXES, bundles.ZIP_SUFFIX)
+#: Added to lasst's sentence for a file the mesh names and the upload lacks.
+MISSING_SIDE_FILE = "which is missing beside"
+SEND_SIDE_FILES = ("; send the files the mesh names with it (the upload's files, or the mesh and "
+                   "its files in one zip)")
 LABEL_SUFFIXES = (".labels.ply", ".ply", ".txt", ".npy", ".xml")
 PREDICTED_SUFFIXES = (".txt", ".npy")
 
@@ -112,10 +125,11 @@ def _client_message(message: str, replacements: dict[str, str]) -> str:
 
 def create_scene(session: Session, storage: Storage, meta: SceneCreate, staging_dir: Path,
                  mesh: StagedFile, labels: StagedFile | None = None,
-                 predicted: StagedFile | None = None, auto_labels: bool = False) -> SceneStored:
+                 predicted: StagedFile | None = None, auto_labels: bool = False,
+                 side_files: list[StagedFile] = ()) -> SceneStored:
     """``store_scene``'s scene, new or the one stored before from the same upload."""
     return store_scene(session, storage, meta, staging_dir, mesh, labels, predicted,
-                       auto_labels)[0]
+                       auto_labels, side_files)[0]
 
 
 def _by_content(session: Session, digest: str) -> SceneStored | None:
@@ -132,6 +146,83 @@ def _by_content(session: Session, digest: str) -> SceneStored | None:
     return found
 
 
+class _Bundle:
+    """A mesh with the files it names: ``side_files`` beside ``mesh``, or a zip as the mesh."""
+
+    def __init__(self, mesh_name: str, mesh_source: Path, files: dict[str, Path],
+                 what: str, left_out: list[str] = ()) -> None:
+        self.mesh_name = mesh_name
+        self.mesh_source = mesh_source
+        self.files = files  # the name to store each under -> where it is staged
+        self.what = what
+        self.left_out = list(left_out)
+
+    @classmethod
+    def of(cls, staging_dir: Path, mesh: StagedFile, side_files: list[StagedFile],
+           settings) -> "_Bundle | None":
+        """None for a mesh alone; Invalid/TooLarge with one sentence."""
+        try:
+            if bundles.is_zip(mesh.filename, mesh.head):
+                if side_files:
+                    raise Invalid("send a zip of the mesh and its files alone, without files "
+                                  "beside it")
+                return cls._unzipped(staging_dir, mesh, settings)
+            if not side_files:
+                return None
+            if len(side_files) > bundles.MAX_FILES:
+                raise TooLarge(f"the upload carries {len(side_files)} files beside the mesh, "
+                               f"more than {bundles.MAX_FILES}")
+            files: dict[str, Path] = {}
+            for f in side_files:
+                name = bundles.clean_name(f.filename or "", "a file beside the mesh,")
+                if not bundles.is_side_file(name):
+                    raise Invalid(f"{preview(name)} is not a file a mesh names (a material, "
+                                  f"an image or a glTF buffer: {bundles.side_kinds()}); the "
+                                  "mesh goes in the mesh field")
+                if name in files:
+                    raise Invalid(f"{preview(name)} is sent twice beside the mesh")
+                files[name] = f.path
+            suffix = _mesh_suffix(mesh.filename, mesh.head)
+            mesh_name = (bundles.clean_name(mesh.filename, "the mesh").rsplit("/", 1)[-1]
+                         if mesh.filename else "mesh" + suffix)
+            if _suffix_from_name(mesh_name, MESH_SUFFIXES) is None:
+                mesh_name += suffix
+            return cls(mesh_name, mesh.path, files, "the upload")
+        except bundles.BundleRefused as exc:
+            raise (TooLarge if exc.too_large else Invalid)(str(exc)) from None
+
+    @classmethod
+    def _unzipped(cls, staging_dir: Path, mesh: StagedFile, settings) -> "_Bundle":
+        shown = (mesh.filename or "the zip").replace("\\", "/").rsplit("/", 1)[-1][:80]
+        into = staging_dir / ".unpacked"  # a hidden name: no member can be stored under it
+        into.mkdir()
+        job = bundles.ZipJob(mesh.path, into, shown, settings.max_upload_bytes)
+        unpacked = unpack_upload(job, settings.upload_memory_mb, settings.upload_read_s)
+        mesh.path.unlink()  # the archive itself is not stored
+        base = unpacked.mesh.rsplit("/", 1)[-1]
+        return cls(base, into / base, {rel: into / rel for rel in unpacked.files}, shown,
+                   unpacked.left_out)
+
+    def place(self, staging_dir: Path, taken: set[str]) -> dict[str, Path]:
+        """Move the side files to their names beside the mesh; Invalid where a name is one of
+        the scene's own (``taken``)."""
+        placed = {}
+        for rel, source in self.files.items():
+            if rel in taken or rel.split("/", 1)[0] in taken:
+                raise Invalid(f"{self.what} holds {preview(rel)}, a name the scene's own files "
+                              "use; rename it (and where the mesh names it)")
+            target = staging_dir / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(source, target)
+            placed[rel] = target
+        return placed
+
+    def left_out_warning(self) -> str:
+        shown = ", ".join(self.left_out[:5]) + (", ..." if len(self.left_out) > 5 else "")
+        return (f"{self.what}: {len(self.left_out)} file(s) no mesh names were not stored "
+                f"({shown}); a labels file goes in the labels field")
+
+
 def store_scene(
     session: Session,
     storage: Storage,
@@ -141,6 +232,7 @@ def store_scene(
     labels: StagedFile | None = None,
     predicted: StagedFile | None = None,
     auto_labels: bool = False,
+    side_files: list[StagedFile] = (),
 ) -> tuple[SceneStored, bool]:
     """Validate the staged files, move them under ``scenes/<id>/`` and insert the row; returns
     (scene, created).
@@ -149,6 +241,11 @@ def store_scene(
     scene is returned (created False) and nothing new is stored.
 
     The files are read in a child process (``server.scenes.reading``), never in this one.
+
+    ``side_files``: the files the mesh names (an OBJ's ``.mtl`` and images), each stored beside
+    it under its own name, the mesh too; a zip as ``mesh`` is unpacked the same way, in a child
+    process (``server.scenes.bundles``). The files of a bundle are listed in
+    ``SIDE_FILES_MANIFEST``, which a copy of the mesh from an object store fetches beside it.
 
     ``auto_labels``: the scene's labels are predicted (``reading.predict_labels``) and written in
     ``lasst label``'s format, the label file and its sidecar, and the sidecar's record is kept on
@@ -160,15 +257,28 @@ def store_scene(
 
     scene_id = str(uuid.uuid4())
     replacements: dict[str, str] = {str(staging_dir) + os.sep: "", str(staging_dir): ""}
-    mesh_path = staging_dir / ("mesh" + _mesh_suffix(mesh.filename, mesh.head))
-    os.replace(mesh.path, mesh_path)
-    replacements[str(mesh_path)] = mesh.filename or "the mesh"
+    settings = get_settings()
+    bundle = _Bundle.of(staging_dir, mesh, side_files, settings)
+    if bundle is None:
+        mesh_name = mesh.filename
+        mesh_path = staging_dir / ("mesh" + _mesh_suffix(mesh.filename, mesh.head))
+        os.replace(mesh.path, mesh_path)
+    else:
+        # The files of a bundle name each other: each keeps its name, the mesh too (an app's
+        # file name can fix its up axis, lasst.gravity.convention_up).
+        mesh_name = bundle.mesh_name
+        mesh_path = staging_dir / bundle.mesh_name
+        os.replace(bundle.mesh_source, mesh_path)
+    replacements[str(mesh_path)] = mesh_name or "the mesh"
     # lasst's messages name a file by its base name too ("no semantic labels found for
     # mesh.ply"): the user uploaded their own file, not ours
-    replacements[mesh_path.name] = mesh.filename or "the mesh"
+    replacements[mesh_path.name] = mesh_name or "the mesh"
     labels_path = predicted_path = None
     if labels is not None:
         labels_path = staging_dir / ("mesh" + _labels_suffix(labels.filename, labels.head))
+        if labels_path == mesh_path:
+            raise Invalid(f"the mesh {preview(mesh_name)} and its labels would be stored under "
+                          "one name; rename the mesh")
         os.replace(labels.path, labels_path)
         replacements[str(labels_path)] = labels.filename or "the labels file"
         replacements[labels_path.name] = labels.filename or "the labels file"
@@ -177,20 +287,33 @@ def store_scene(
         os.replace(predicted.path, predicted_path)
         replacements[str(predicted_path)] = predicted.filename or "the predicted labels file"
         replacements[predicted_path.name] = predicted.filename or "the predicted labels file"
-    name = meta.name or (mesh.filename or "")[:255]
+    side_paths: dict[str, Path] = {}
+    if bundle is not None:
+        from lasst.labeling import confidence_path, sidecar_path
+
+        auto = staging_dir / AUTO_LABELS_FILE
+        taken = {p.name for p in (mesh_path, labels_path, predicted_path, auto,
+                                  sidecar_path(auto), confidence_path(auto)) if p is not None}
+        taken |= {VIEWER_MESH_FILE, SIDE_FILES_MANIFEST}
+        side_paths = bundle.place(staging_dir, taken)
+    name = meta.name or (mesh_name or "")[:255]
     digest = content_hash(name, meta.dataset, auto_labels, {
-        "mesh": mesh_path, "labels": labels_path, "predicted_labels": predicted_path})
+        "mesh": mesh_path, "labels": labels_path, "predicted_labels": predicted_path,
+        **{f"file:{rel}": path for rel, path in side_paths.items()}})
     stored_before = _by_content(session, digest)
     if stored_before is not None:
         return stored_before, False
 
-    settings = get_settings()
     auto_file = staging_dir / AUTO_LABELS_FILE if auto_labels else None
+
+    def shown(message: str) -> str:
+        message = _client_message(message, replacements)
+        return message + SEND_SIDE_FILES if MISSING_SIDE_FILE in message else message
+
     summary = read_upload(
         UploadFiles(mesh_path, labels_path, predicted_path, auto_labels,
-                    mesh.filename or "the mesh", auto_file),
-        settings.upload_memory_mb, settings.upload_read_s,
-        lambda message: _client_message(message, replacements))
+                    mesh_name or "the mesh", auto_file),
+        settings.upload_memory_mb, settings.upload_read_s, shown)
     sidecar = confidence = None
     if auto_labels:
         from lasst.labeling import confidence_path, sidecar_path
@@ -204,6 +327,8 @@ def store_scene(
                 if not (auto_labels and NO_LABELS_WARNING in w)]
     if labels is None and not auto_labels and not counts:
         warnings.append(UNLABELLED_HINT)
+    if bundle is not None and bundle.left_out:
+        warnings.append(bundle.left_out_warning())
 
     rel = lambda p: storage.scene_file_ref(scene_id, p.name) if p is not None else None  # noqa: E731
     row = Scene(
@@ -223,12 +348,20 @@ def store_scene(
         content_hash=digest,
         created_at=utcnow(),
     )
-    # Keep only the files the row names (and the predicted labels' sidecar), then store the
+    # Keep only the files the row names (and the predicted labels' sidecar, and the files the
+    # mesh names with their list, which a copy of the mesh fetches beside it), then store the
     # directory (a rename on the local backend, streamed uploads to an object store) and commit.
     keep = {p for p in (mesh_path, labels_path, sidecar, confidence, predicted_path)
-            if p is not None}
-    for p in staging_dir.iterdir():
-        if p not in keep:
+            if p is not None} | set(side_paths.values())
+    if side_paths:
+        manifest = staging_dir / SIDE_FILES_MANIFEST
+        manifest.write_text(json.dumps({"files": sorted(side_paths)}))
+        keep.add(manifest)
+    for p in sorted(staging_dir.rglob("*"), key=lambda q: len(q.parts), reverse=True):
+        if p.is_dir():
+            if not any(p.iterdir()):
+                p.rmdir()
+        elif p not in keep:
             p.unlink(missing_ok=True)
     prefix = storage.scene_prefix(scene_id)
     try:
@@ -274,7 +407,8 @@ def store_scene_from_upload(session: Session, storage: Storage,
                       f"{preview(labels_value)}")
     return store_scene(session, storage, meta, staged.dir, staged.uploaded("mesh"),
                        staged.uploaded("labels"), staged.uploaded("predicted_labels"),
-                       auto_labels=labels_value is not None)
+                       auto_labels=labels_value is not None,
+                       side_files=staged.uploaded_all(SIDE_FILES_FIELD))
 
 
 def scene_mesh_key(session: Session, storage: Storage, scene_id: str) -> str:

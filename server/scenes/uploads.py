@@ -38,9 +38,14 @@ class StagedUpload:
     dir: Path
     fields: dict[str, str] = field(default_factory=dict)
     files: dict[str, StagedFile] = field(default_factory=dict)
+    #: The parts of a field that may repeat (``receive_multipart``'s ``many_fields``), in order.
+    many: dict[str, list[StagedFile]] = field(default_factory=dict)
 
     def uploaded(self, name: str) -> StagedFile | None:
         return self.files.get(name)
+
+    def uploaded_all(self, name: str) -> list[StagedFile]:
+        return list(self.many.get(name, ()))
 
     def cleanup(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
@@ -48,11 +53,15 @@ class StagedUpload:
 
 class _Collector:
     def __init__(self, staging: StagedUpload, file_fields: set[str], text_fields: set[str],
-                 max_text: int) -> None:
+                 max_text: int, many_fields: set[str] = frozenset(),
+                 max_parts: int = 0) -> None:
         self.staging = staging
         self.file_fields = file_fields
         self.text_fields = text_fields
+        self.many_fields = many_fields
+        self.max_parts = max_parts
         self.max_text = max_text
+        self._parts = 0
         self._header_field = b""
         self._header_value = b""
         self._headers: dict[bytes, bytes] = {}
@@ -91,7 +100,20 @@ class _Collector:
         filename = params.get(b"filename")
         if name in self.staging.files or name in self.staging.fields:
             raise Invalid(f"field {preview(name)} was sent more than once")
+        # Every part may become a file on disk: their number is bounded, not only their bytes.
+        self._parts += 1
+        if self.max_parts and self._parts > self.max_parts:
+            raise TooLarge(f"the upload has more than {self.max_parts} parts")
         self._current_name = name
+        if name in self.many_fields:
+            if filename is None:
+                raise Invalid(f"field {name!r} must be a file")
+            path = self.staging.dir / f"{uuid.uuid4().hex}.part"
+            self._current_file = StagedFile(
+                field=name, path=path,
+                filename=filename.decode("utf-8", "replace").replace("\x00", "")[:1024])
+            self._fh = open(path, "wb")
+            return
         # A field in both sets is a file or a plain value (``labels``: a file or ``auto``).
         if name in self.file_fields and (filename is not None or name not in self.text_fields):
             if filename is None:
@@ -106,7 +128,7 @@ class _Collector:
             if filename is not None:
                 raise Invalid(f"field {name!r} must be a plain value, not a file")
         else:
-            allowed = ", ".join(sorted(self.file_fields | self.text_fields))
+            allowed = ", ".join(sorted(self.file_fields | self.text_fields | self.many_fields))
             raise Invalid(f"unknown field {preview(name)}; expected: {allowed}")
 
     def on_part_data(self, data: bytes, start: int, end: int) -> None:
@@ -126,7 +148,11 @@ class _Collector:
         if self._current_file is not None:
             self._fh.close()
             self._fh = None
-            self.staging.files[self._current_file.field] = self._current_file
+            f = self._current_file
+            if f.field in self.many_fields:
+                self.staging.many.setdefault(f.field, []).append(f)
+            else:
+                self.staging.files[f.field] = f
         elif self._current_name is not None:
             try:
                 value = self._text.decode("utf-8")
@@ -153,8 +179,14 @@ async def receive_multipart(
     file_fields: set[str],
     text_fields: set[str],
     max_text: int = 4096,
+    many_fields: set[str] = frozenset(),
+    max_parts: int = 0,
 ) -> StagedUpload:
-    """Parse a multipart/form-data body to disk; raises ``ServiceError`` (400/411/413/415/422)."""
+    """Parse a multipart/form-data body to disk; raises ``ServiceError`` (400/411/413/415/422).
+
+    ``many_fields``: file fields that may be sent several times (each part its own file, kept
+    in order in ``StagedUpload.many``); ``max_parts``: the most parts a body may have (0: no
+    bound beyond its bytes)."""
     content_type = request.headers.get("content-type", "")
     ctype, params = parse_options_header(content_type)
     if ctype != b"multipart/form-data":
@@ -173,7 +205,7 @@ async def receive_multipart(
             raise TooLarge(f"upload larger than the limit of {cap_mb:g} MB")
 
     staging = StagedUpload(dir=new_staging_dir())
-    collector = _Collector(staging, file_fields, text_fields, max_text)
+    collector = _Collector(staging, file_fields, text_fields, max_text, many_fields, max_parts)
     callbacks = {
         name: getattr(collector, name)
         for name in (

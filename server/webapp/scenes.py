@@ -19,7 +19,7 @@ from server.core.schemas import SceneStored
 from server.core import auth
 from server.jobs import service as jobs
 from server.jobs.schemas import JobCreate
-from server.scenes import service as scenes
+from server.scenes import bundles, service as scenes
 from server.scenes.uploads import receive_multipart
 from server.webapp import presenters
 from server.webapp.pages import errors_as_page, field, page, see_other, wants_json
@@ -42,7 +42,10 @@ def _scenes_page(request: Request, access: Access, session, settings: Settings,
     rows, total = _scenes(session)
     return page(request, "scenes.html", access, status_code=status_code, title="Scenes",
                 scenes=[presenters.scene_row(s) for s in rows], total=total,
-                max_upload_mb=settings.max_upload_mb, upload_error=upload_error)
+                max_upload_mb=settings.max_upload_mb, upload_error=upload_error,
+                mesh_accept=",".join(scenes.MESH_FIELD_SUFFIXES),
+                side_accept=",".join(bundles.SIDE_SUFFIXES), max_side_files=bundles.MAX_FILES,
+                side_field=scenes.SIDE_FILES_FIELD)
 
 
 @router.get("/scenes", response_class=HTMLResponse)
@@ -60,7 +63,8 @@ async def _receive_upload(request: Request, access: Access, session, settings: S
         staged = await receive_multipart(
             request, storage.new_staging_dir, settings.max_upload_bytes,
             file_fields=set(scenes.UPLOAD_FILES),
-            text_fields=set(scenes.UPLOAD_FIELDS) | {auth.CSRF_FIELD, LABELS_SOURCE_FIELD})
+            text_fields=set(scenes.UPLOAD_FIELDS) | {auth.CSRF_FIELD, LABELS_SOURCE_FIELD},
+            many_fields=set(scenes.UPLOAD_MANY), max_parts=scenes.MAX_UPLOAD_PARTS + 2)
     except ServiceError:
         if access.csrf_pending:  # a body that did not even parse has not shown its CSRF token
             raise auth.CsrfError("the form's security token is missing or out of date; reload "
@@ -74,6 +78,8 @@ async def _receive_upload(request: Request, access: Access, session, settings: S
         for name, f in list(staged.files.items()):
             if name != "mesh" and f.size == 0 and not f.filename:
                 del staged.files[name]  # a file input left empty, as a plain form sends it
+        for name, parts in staged.many.items():
+            parts[:] = [f for f in parts if f.size or f.filename]
         if source == scenes.AUTO_LABELS:
             staged.fields["labels"] = scenes.AUTO_LABELS
         elif source != "file":

@@ -28,9 +28,10 @@ form.addEventListener('submit', (e) => {
   errorEl.hidden = true;
   const data = new FormData(form);
   // Empty optional file inputs would arrive as empty files: leave them out.
-  for (const name of ['labels', 'predicted_labels']) {
-    const f = data.get(name);
-    if (f && f.size === 0 && !f.name) data.delete(name);
+  for (const name of ['labels', 'predicted_labels', 'files']) {
+    const chosen = data.getAll(name).filter((f) => f.size > 0 || f.name);
+    data.delete(name);
+    for (const f of chosen) data.append(name, f);
   }
   const xhr = new XMLHttpRequest();
   xhr.open('POST', form.action);

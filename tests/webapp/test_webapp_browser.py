@@ -114,7 +114,7 @@ def test_researcher_session(webapp_service, small_room, shot_dir, tmp_path):
         assert TOKEN not in session["value"]
 
         # --- a broken upload: the API's sentence inline --------------------------------------
-        page.get_by_label("Mesh (PLY, OBJ or GLB)").set_input_files(str(bad))
+        page.get_by_label("Mesh (PLY, OBJ, GLB or glTF)").set_input_files(str(bad))
         page.get_by_role("button", name="Upload").click()
         error = page.locator("#upload-error")
         expect(error).to_be_visible()
@@ -129,7 +129,7 @@ def test_researcher_session(webapp_service, small_room, shot_dir, tmp_path):
         cdp.send("Network.emulateNetworkConditions", {
             "offline": False, "latency": 20, "downloadThroughput": -1,
             "uploadThroughput": 60_000})
-        page.get_by_label("Mesh (PLY, OBJ or GLB)").set_input_files(str(mesh))
+        page.get_by_label("Mesh (PLY, OBJ, GLB or glTF)").set_input_files(str(mesh))
         page.get_by_label("Labels (optional)", exact=True).set_input_files(str(labels))
         page.get_by_label("Dataset").select_option("scannet")
         page.get_by_label("Name (optional)").fill("Test room")

@@ -93,7 +93,7 @@ def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_s
             == "auto"
         assert _links_answer(page, context, base) == []
         _shoot(page, shot_dir, "nolabels-upload")
-        page.get_by_label("Mesh (PLY, OBJ or GLB)").set_input_files(str(mesh))
+        page.get_by_label("Mesh (PLY, OBJ, GLB or glTF)").set_input_files(str(mesh))
         page.get_by_label("Name (optional)").fill("Kitchen scan")
         page.get_by_role("button", name="Upload").click()
         page.wait_for_url(f"{base}/app/scenes/*", timeout=60_000)
@@ -160,7 +160,7 @@ def test_scan_without_labels_reaches_a_finished_job(webapp_service, unlabelled_s
 
         # --- no labels at all (the labels file chosen, none given): the whole room ---------
         page.goto(f"{base}/app/scenes")
-        page.get_by_label("Mesh (PLY, OBJ or GLB)").set_input_files(str(mesh))
+        page.get_by_label("Mesh (PLY, OBJ, GLB or glTF)").set_input_files(str(mesh))
         page.get_by_label("an uploaded labels file").check()
         page.get_by_label("Name (optional)").fill("Kitchen scan, no labels")
         page.get_by_role("button", name="Upload").click()

@@ -161,11 +161,20 @@ def _scene_page(request: Request, settings: Settings, session, access: Access, s
                 title=scene.name or "Scene", scene=presenters.scene_row(scene), raw=scene,
                 legend=legend, predicted=predicted, config=config, offered=offered,
                 structure=structure, percent=presenters.percent,
+                warnings=_shown_warnings(scene),
                 segmenter_problem=scenes.segmenter_problem(settings.segmenter_model),
                 segmenter_model=settings.segmenter_model,
                 choices=_method_choices(scene), form=form, job_error=job_error,
                 idempotency_key=str(uuid.uuid4()), max_iterations=settings.max_iterations,
                 jobs=[presenters.job_row(j, {scene.id: scene}) for j in scene_jobs])
+
+
+def _shown_warnings(scene: SceneStored) -> list[str]:
+    """The upload's warnings, less a loader's "no semantic labels" where the labels were
+    predicted (rows stored before the upload dropped it themselves)."""
+    if not scene.labels_provenance:
+        return list(scene.warnings)
+    return [w for w in scene.warnings if scenes.NO_LABELS_WARNING not in w]
 
 
 @router.get("/scenes/{scene_id}", response_class=HTMLResponse)

@@ -272,3 +272,38 @@ def test_a_gltf_with_its_buffers_in_a_zip_is_read_as_the_glb(pg_service, tmp_pat
     assert (scene["num_vertices"], scene["num_faces"]) == (as_glb.json()["num_vertices"],
                                                            as_glb.json()["num_faces"])
     assert len(_scene_dir(pg_service, scene["id"])) == len(parts) + 1  # and side_files.json
+
+
+PHONE_SCAN = Path(__file__).resolve().parents[2] / ".." / "shared" / "scans" / "phonescan_washroom"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (PHONE_SCAN / "textured_output.obj").is_file(),
+                    reason="the phone scan ../shared/scans/phonescan_washroom is not here")
+def test_a_phone_scan_as_three_files_and_as_a_zip(pg_service, tmp_path):
+    """3D Scanner App's export (textured_output.obj + .mtl + an 8192² .jpg, 11 MB), read from
+    where it lies: its three files, then a zip of them, are one scene, y up by the app's file
+    name (which the stored mesh keeps)."""
+    from lasst_server_testlib import start_api, stop_proc
+
+    import httpx
+
+    env = dict(pg_service.env, LASST_MAX_UPLOAD_MB="64", LASST_MAX_TEXTURE_MPX="70")
+    proc, url = start_api(env, tmp_path / "api.log")
+    try:
+        client = httpx.Client(base_url=url, headers=pg_service.client.headers, timeout=300)
+        names = ("textured_output.obj", "textured_output.mtl", "textured_output.jpg")
+        blobs = {n: (PHONE_SCAN / n).read_bytes() for n in names}
+        name = f"washroom {uuid.uuid4().hex[:6]}"
+        files = [("mesh", (names[0], blobs[names[0]]))] + [
+            ("files", (n, blobs[n])) for n in names[1:]]
+        first = client.post("/scenes", files=files, data={"name": name, "labels": "auto"})
+        assert first.status_code == 201, first.text
+        scene = first.json()
+        assert scene["has_colors"] and scene["num_vertices"] > 10_000
+        assert scene["labels_provenance"]["structure"]["up_axis"] == "+y", scene
+        zipped = client.post("/scenes", files={"mesh": ("washroom.zip", _zip(blobs))},
+                             data={"name": name, "labels": "auto"})
+        assert zipped.status_code == 200 and zipped.json()["id"] == scene["id"], zipped.text
+    finally:
+        stop_proc(proc)

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from lasst_server_testlib import TOKEN
-from test_study_browser import BACKGROUND, CHROMIUM, CHROMIUM_ARGS, _drawn_fraction, _need_browser  # noqa: F401
+from test_study_browser import (BACKGROUND, CHROMIUM, CHROMIUM_ARGS,  # noqa: F401
+                                _drawn_fraction, _need_browser)
 from test_webapp_browser import _shoot, chromium_page, shot_dir  # noqa: F401
 
 pytestmark = pytest.mark.browser

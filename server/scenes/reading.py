@@ -7,7 +7,9 @@ imported, so a fork costs milliseconds) with an address-space limit (``RLIMIT_AS
 ``LASST_UPLOAD_MEMORY_MB``) and a CPU-time limit, and waits at most ``LASST_UPLOAD_READ_S``.
 The child reads the files, predicts the labels for ``labels=auto`` (writing the label file
 into the staging directory) and sends back only what the scene's row needs
-(:class:`UploadSummary`): the API never holds the decoded arrays.
+(:class:`UploadSummary`): the API never holds the decoded arrays. A zip upload is unpacked the
+same way (:func:`unpack_upload`, ``server.scenes.bundles``): its directory and members never
+pass through the API's heap either.
 """
 from __future__ import annotations
 

@@ -219,6 +219,17 @@ def test_a_bad_side_file_is_refused_and_leaves_nothing(pg_service, textured_obj,
     assert set(pg_service.stored_files()) == files
 
 
+def test_more_parts_than_an_upload_may_have_is_a_413(pg_service, textured_obj):
+    """Every part may become a file on disk: their number is bounded before the bytes are."""
+    obj = distinct_copy(textured_obj[1].read_bytes())
+    rows, files = pg_service.count_rows("scenes"), set(pg_service.stored_files())
+    many = [("mesh", ("room.obj", obj))] + [("files", (f"t{i}.png", b"")) for i in range(400)]
+    r = pg_service.client.post("/scenes", files=many)
+    assert "parts" in _one_sentence(r, 413)
+    assert pg_service.count_rows("scenes") == rows
+    assert set(pg_service.stored_files()) == files
+
+
 def test_an_object_store_copy_of_the_mesh_fetches_its_files(tmp_path, textured_obj,
                                                             s3_storage):  # noqa: F811
     """The worker and the viewer read a scene from local copies: on an object store the files

@@ -7,8 +7,10 @@ imported, so a fork costs milliseconds) with an address-space limit (``RLIMIT_AS
 ``LASST_UPLOAD_MEMORY_MB``) and a CPU-time limit, and waits at most ``LASST_UPLOAD_READ_S``.
 The child reads the files, predicts the labels for ``labels=auto`` (writing the label file
 into the staging directory) and sends back only what the scene's row needs
-(:class:`UploadSummary`): the API never holds the decoded arrays. :func:`read_in_child` runs
-any such reading (a result made elsewhere is read through it too).
+(:class:`UploadSummary`): the API never holds the decoded arrays. A zip upload is unpacked the
+same way (:func:`unpack_upload`, ``server.scenes.bundles``): its directory and members never
+pass through the API's heap either. :func:`read_in_child` runs any such reading (a result made
+elsewhere is read through it too).
 """
 from __future__ import annotations
 
@@ -61,7 +63,7 @@ def _fork_server():
             ctx = multiprocessing.get_context("forkserver")
             ctx.set_forkserver_preload(["numpy", "plyfile", "trimesh", "lasst.scene", "lasst.labeling",
                                        "server.core.scene_files", "server.core.settings",
-                                       "server.scenes.reading"])
+                                       "server.scenes.bundles", "server.scenes.reading"])
             _context = ctx
         return _context
 
@@ -130,15 +132,19 @@ class _LabellingFailed(Exception):
     """labels=auto found no floor, walls or ceiling (its sentence)."""
 
 
-def _child(conn, work: Callable[[Any], Any], files: Any, memory_bytes: int, cpu_s: int) -> None:
+def _child(conn, target: Callable[[Any], Any], arg: Any, memory_bytes: int, cpu_s: int) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
     resource.setrlimit(resource.RLIMIT_CPU, (cpu_s, cpu_s + 1))
     from lasst.scene import SceneError
 
+    from server.scenes.bundles import BundleRefused
+
     try:
-        answer: tuple[str, Any] = ("ok", work(files))
+        answer: tuple[str, Any] = ("ok", target(arg))
     except _LabellingFailed as exc:
         answer = ("labelling", str(exc))
+    except BundleRefused as exc:
+        answer = ("limit" if exc.too_large else "invalid", str(exc))
     except (SceneError, ValueError, Invalid) as exc:
         answer = ("invalid", str(exc))
     except MemoryError:
@@ -154,20 +160,31 @@ def _child(conn, work: Callable[[Any], Any], files: Any, memory_bytes: int, cpu_
 
 def read_upload(files: UploadFiles, memory_mb: float, seconds: float,
                 shown: Callable[[str], str] = str) -> UploadSummary:
-    """``summarise(files)`` in a child process (``read_in_child``)."""
-    return read_in_child(summarise, files, memory_mb, seconds, shown)
+    """``summarise(files)`` in a child process limited to ``memory_mb`` of address space and
+    ``seconds``. Raises ``Invalid`` (a bad file: lasst's sentence through ``shown``, which names
+    the client's files; labels=auto's prefixed ``labels=auto could not label the room:``) or
+    ``TooLarge`` (a limit, named with its figure)."""
+    return read_in_child(summarise, files, memory_mb, seconds, shown, "reading the scene")
 
 
-def read_in_child(work: Callable[[Any], Any], files: Any, memory_mb: float, seconds: float,
-                  shown: Callable[[str], str] = str, what: str = "the scene") -> Any:
-    """``work(files)`` in a child process limited to ``memory_mb`` of address space and
-    ``seconds``; ``work`` is a module-level function (it is pickled by name) whose answer is
-    small. Raises ``Invalid`` (a bad file: lasst's sentence through ``shown``, which names the
-    client's files; labels=auto's prefixed ``labels=auto could not label the room:``) or
-    ``TooLarge`` (a limit, named with its figure and ``what`` was read)."""
+def unpack_upload(job, memory_mb: float, seconds: float):
+    """``bundles.unpack_zip(job)`` in a child process under the same limits as a read: the
+    zip's directory and members never pass through the API's heap. ``Invalid`` for a bad zip,
+    ``TooLarge`` for one beyond a limit (both one sentence)."""
+    from server.scenes.bundles import unpack_zip
+
+    return read_in_child(unpack_zip, job, memory_mb, seconds, str, f"unpacking {job.shown}")
+
+
+def read_in_child(target: Callable[[Any], Any], arg: Any, memory_mb: float, seconds: float,
+                  shown: Callable[[str], str] = str, doing: str = "reading the upload") -> Any:
+    """``target(arg)`` in a child process limited to ``memory_mb`` of address space and
+    ``seconds``; ``target`` is a module-level function (pickled by name) whose answer is small.
+    ``Invalid`` for a bad file (its sentence through ``shown``, which names the client's files),
+    ``TooLarge`` for a limit, named with its figure and what was being done (``doing``)."""
     ctx = _fork_server()
     receiving, sending = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_child, args=(sending, work, files, int(memory_mb * 2**20),
+    child = ctx.Process(target=_child, args=(sending, target, arg, int(memory_mb * 2**20),
                                              int(seconds) + _CPU_GRACE_S), daemon=True)
     child.start()
     sending.close()
@@ -184,19 +201,20 @@ def read_in_child(work: Callable[[Any], Any], files: Any, memory_mb: float, seco
             child.kill()
             child.join()
     if answer is None or (answer[0] == "died" and child.exitcode == -signal.SIGXCPU):
-        raise TooLarge(f"reading {what} took longer than {seconds:g} s "
+        raise TooLarge(f"{doing} took longer than {seconds:g} s "
                        "(LASST_UPLOAD_READ_S); nothing was stored")
     kind, value = answer
     if kind == "ok":
         return value
     if kind == "invalid":
         raise Invalid(shown(value))
+    if kind == "limit":
+        raise TooLarge(shown(value))
     if kind == "labelling":
         raise Invalid("labels=auto could not label the room: " + shown(value))
     if kind == "died" and (child.exitcode or 0) > 0:
-        raise RuntimeError(f"the process reading an upload exited with code "
-                           f"{child.exitcode}")
+        raise RuntimeError(f"the process {doing} exited with code {child.exitcode}")
     if kind in ("memory", "died"):
-        raise TooLarge(f"reading {what} needed more than {memory_mb:g} MiB of memory "
+        raise TooLarge(f"{doing} needed more than {memory_mb:g} MiB of memory "
                        "(LASST_UPLOAD_MEMORY_MB); nothing was stored")
-    raise RuntimeError(f"reading an upload failed: {value}")
+    raise RuntimeError(f"{doing} failed: {value}")

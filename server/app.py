@@ -9,7 +9,8 @@ this app's OpenAPI document). It runs the startup recovery of queued jobs. A new
 ``include_router`` line here.
 
 Every endpoint needs ``Authorization: Bearer <token>`` (or the web app's session) except
-``/healthz``, ``/docs``, ``/redoc``, ``/openapi.json``, the participant pages of a study and the web
+``/healthz``, ``/docs``, ``/redoc``, ``/openapi.json``, the participant pages of a study, a share link's ``/shared/{token}`` routes (the token is
+the credential) and the web
 app's sign-in. Errors are JSON ``{"detail": "<one sentence>"}`` (HTML on a page).
 """
 from __future__ import annotations
@@ -37,6 +38,7 @@ from server.jobs.routes import router as jobs_router
 from server.results.routes import router as results_router
 from server.scenes.reading import warm_in_background as warm_upload_reader
 from server.scenes.routes import router as scenes_router
+from server.shares.routes import router as shares_router, shared_router
 from server.webapp.app import mount as mount_webapp
 from study_app.admin import router as studies_router
 from study_app.method_admin import router as method_studies_router
@@ -117,6 +119,9 @@ def create_app() -> FastAPI:
     application.include_router(results_router, **guarded)
     application.include_router(method_studies_router, responses=API_ERRORS)
     application.include_router(deletion_router, **guarded)
+    application.include_router(shares_router, **guarded)
+    # A share link's token is its own credential: no sign-in, GET only.
+    application.include_router(shared_router, responses=error_responses(404, 422, 429, 503))
     application.include_router(studies_router, responses=API_ERRORS)
     study = mount_study(application)
     mount_webapp(application)

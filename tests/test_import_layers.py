@@ -34,7 +34,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("library", ("lasst",)),
     ("server core", ("server.core",)),
     ("domains", ("server.health", "server.scenes", "server.jobs", "server.experiments",
-                 "server.results", "study_app")),
+                 "server.results", "server.shares", "study_app")),
     ("across domains", ("server.deletion",)),
     ("front ends and processes", ("server.webapp", "worker")),
     ("composition root", ("server.app", "server.cli", "server")),
@@ -55,6 +55,12 @@ DOMAIN_EDGES: dict[tuple[str, str], str] = {
                                          "(server.scenes.uploads)",
     ("study_app", "server.results"): "a study over methods shows results made elsewhere "
                                      "(server.results.methods, server.results.participant)",
+    ("server.shares", "server.jobs"): "a share link opens a job: its state, loss curve and "
+                                      "result files (server.jobs.service)",
+    ("server.shares", "server.experiments"): "a share link opens an experiment's view "
+                                             "(server.experiments.service)",
+    ("server.shares", "server.scenes"): "a share link opens its jobs' scene meshes "
+                                        "(server.scenes.service.scene_mesh_key)",
 }
 #: Top-level packages in the order they build on each other: ``study_app`` and ``worker`` stand
 #: on ``server`` (its core); an import from ``server`` into one of them goes against that order.

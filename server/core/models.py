@@ -273,3 +273,29 @@ class MethodResult(Base):
     warnings: Mapped[list[str]] = mapped_column(JSON, nullable=False, default=list)
     content_hash: Mapped[str] = mapped_column(String(64), nullable=False, unique=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+
+
+# --- share links: a read-only view of a job or an experiment for someone not signed in ----------
+SHARE_KINDS = ("job", "experiment")
+
+
+class Share(Base):
+    """A share link. Only the SHA-256 of its token is kept: a leaked table opens nothing, and the
+    link is shown once, when it is made. Its job or experiment going takes the link with it."""
+
+    __tablename__ = "shares"
+    __table_args__ = (
+        CheckConstraint(_one_of("kind", SHARE_KINDS), name="kind"),
+        CheckConstraint("(job_id IS NULL) <> (experiment_id IS NULL)", name="one_target"),
+    )
+
+    id: Mapped[str] = mapped_column(String(36), primary_key=True, default=new_id)
+    kind: Mapped[str] = mapped_column(String(16), nullable=False)
+    job_id: Mapped[str | None] = mapped_column(
+        String(36), ForeignKey("jobs.id", ondelete="CASCADE"), nullable=True, index=True)
+    experiment_id: Mapped[str | None] = mapped_column(
+        String(36), ForeignKey("experiments.id", ondelete="CASCADE"), nullable=True, index=True)
+    token_hash: Mapped[str] = mapped_column(String(64), nullable=False, unique=True)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False, default=utcnow)
+    expires_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), nullable=False)
+    revoked_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), nullable=True)

@@ -162,8 +162,11 @@ class Settings(BaseSettings):
     code_failures: int = Field(
         default=10, ge=1, description="Unknown participant codes one client address may type "
         "per window; more answer 429 until the window ends.")
+    share_failures: int = Field(
+        default=20, ge=1, description="Unknown, revoked or expired share links one client "
+        "address may open per window; more answer 429 (a live link too) until the window ends.")
     throttle_window_s: int = Field(
-        default=60, ge=1, description="The window of the sign-in and participant-code limits, "
+        default=60, ge=1, description="The window of the sign-in, participant-code and share-link limits, "
         "in seconds; it starts at a client's first failure.")
     result_ttl_days: float | None = Field(
         default=None, gt=0,

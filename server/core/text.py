@@ -125,6 +125,7 @@ SceneIdPath = _id_path("the scene id")
 ExperimentIdPath = _id_path("the experiment id")
 StudyIdPath = _id_path("the study id")
 ResultIdPath = _id_path("the result id")
+ShareIdPath = _id_path("the share id")
 #: An id given as a query filter.
 SceneIdQuery = Annotated[str | None, Query(max_length=MAX_ID, json_schema_extra={"pattern": ID_PATTERN}),
                          AfterValidator(lambda v: v if v is None else _id_checker("scene_id")(v))]

@@ -4,7 +4,7 @@ The database is the one store every deployment has (the embedded ``lasst serve``
 SQLite without Redis; several API processes share one PostgreSQL), so a limit holds across
 processes and restarts.
 
-Throttling (sign-in with the API token, participant codes): a client address may fail
+Throttling (sign-in with the API token, participant codes, share links): a client address may fail
 ``limit`` times in a window of ``window_s`` seconds that starts at its first failure. Once it
 has, every attempt of that kind, a right one too, is refused (429 with ``Retry-After``, the
 seconds left of the window) until the window ends; a success ends the window (the count starts
@@ -31,6 +31,7 @@ from server.core.models import RevokedSession, Throttle
 
 SIGN_IN = "sign-in"
 PARTICIPANT_CODE = "participant-code"
+SHARE_LINK = "share-link"
 
 
 @dataclass(frozen=True)

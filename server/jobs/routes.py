@@ -8,11 +8,9 @@ from fastapi.responses import FileResponse, Response
 
 from server.core.deps import SessionDep, SettingsDep
 from server.core.models import JobStatus
-from server.core.storage import (EXPORT_FORMATS, RESULT_FILES, RESULT_MEDIA_TYPES, RESULT_MESH,
-                                 TEXTURED_RESULT_FILES)
+from server.core.storage import EXPORT_FORMATS, RESULT_FILES, RESULT_MESH, TEXTURED_RESULT_FILES
 from server.core.text import JobIdPath, SceneIdQuery
 from server.core.rows import MAX_OFFSET
-from server.core.viewer_mesh import accepts_gzip, gz_response
 from server.jobs import lifecycle
 from server.jobs import service
 from server.jobs.schemas import JobCreate, JobList, JobLosses, JobPublic, JobQueue
@@ -77,8 +75,6 @@ def cancel_job(job_id: JobIdPath, session: SessionDep):
     return JobPublic.from_stored(lifecycle.request_cancel(session, job_id))
 
 
-#: The result file the web app's job page shows in 3D (with the scene's ``mesh.glb``).
-VIEWER_RESULT = "result.glb"
 MESH_DESCRIPTION = "The restyled mesh: `v x y z r g b` lines, the input's vertex order and faces."
 TEXTURED_DESCRIPTION = ("A textured scan's result on its own UVs at its texture's resolution: the "
                         "input texture with the styled categories' colour change, every other "
@@ -91,7 +87,6 @@ EXPORT_DESCRIPTION = ("The restyled mesh as {fmt}: vertex colours, the input's v
 def _add_result_route(name: str) -> None:
     """``GET /jobs/{id}/<name>`` for one of the result files (``RESULT_FILES``)."""
     stem, _, suffix = name.partition(".")
-    media_type = RESULT_MEDIA_TYPES["." + suffix]
     textured = name in TEXTURED_RESULT_FILES
     is_mesh = not textured and RESULT_FILES[name] == RESULT_MESH
     is_export = not textured and suffix in EXPORT_FORMATS
@@ -104,20 +99,9 @@ def _add_result_route(name: str) -> None:
 
     def download(job_id: JobIdPath, request: Request, session: SessionDep,
                  settings: SettingsDep) -> Response:
-        job = service.get_job(session, job_id)
-        key = service.result_key(settings.storage, job, name)
         # one pattern for every file a job gives: <job id>-result.obj, <job id>-before.png, ...
-        filename = service.download_name(job_id, name)
-        if name == VIEWER_RESULT and accepts_gzip(request.headers.get("accept-encoding", "")):
-            # What the 3D viewers fetch: gzip halves it, cached beside the file.
-            gz = service.result_glb_gz_key(settings.storage, job)
-            return gz_response(settings.storage, gz, "gzip", media_type, filename=filename)
-        vary = {"Vary": "Accept-Encoding"} if name == VIEWER_RESULT else None
-        try:
-            # Streamed from the storage in chunks, never read whole into memory.
-            return settings.storage.response(key, media_type, filename=filename, headers=vary)
-        except FileNotFoundError:
-            raise service.missing_result(job, name) from None
+        return service.result_response(settings.storage, service.get_job(session, job_id), name,
+                               request.headers.get("accept-encoding", ""))
 
     router.add_api_route(f"/jobs/{{job_id}}/{name}", download, methods=["GET"], name=route_name,
                          description=description, tags=["results"],

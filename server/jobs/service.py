@@ -25,7 +25,8 @@ from server.jobs.schemas import JobCreate
 from server.jobs.workers import live_workers, model_unready
 
 __all__ = ["download_name", "experiment_cells", "get_job", "get_losses", "get_run_clock", "list_jobs",
-           "queue_places", "queue_public", "result_glb_gz_key", "result_key", "submit_job"]
+           "queue_places", "queue_public", "result_glb_gz_key", "result_key", "result_response",
+           "submit_job"]
 
 def _request_hash(body: JobCreate) -> str:
     payload = json.dumps(body.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
@@ -189,6 +190,33 @@ def result_glb_gz_key(storage: Storage, job: JobStored) -> str:
             raise missing_result(job, "result.glb") from None
 
     return cached_gz(storage, f"{key}.gz", read)
+
+
+#: The result file the 3D views fetch (with the scene's ``mesh.glb``).
+VIEWER_RESULT = "result.glb"
+
+
+def result_response(storage: Storage, job: JobStored, name: str, accept_encoding: str):
+    """The result file ``name`` (a key of ``RESULT_FILES`` or ``TEXTURED_RESULT_FILES``) of
+    ``job`` as the HTTP answer ``GET /jobs/{id}/<name>`` and a share link's
+    ``GET /shared/{token}/jobs/{id}/<name>`` send: streamed, named ``<job id>-<name>``, and
+    ``result.glb`` gzipped for a client that accepts it."""
+    from server.core.storage import RESULT_MEDIA_TYPES
+    from server.core.viewer_mesh import accepts_gzip, gz_response
+
+    key = result_key(storage, job, name)
+    media_type = RESULT_MEDIA_TYPES["." + name.partition(".")[2]]
+    filename = download_name(job.id, name)
+    if name == VIEWER_RESULT and accepts_gzip(accept_encoding):
+        # What the 3D viewers fetch: gzip halves it, cached beside the file.
+        return gz_response(storage, result_glb_gz_key(storage, job), "gzip", media_type,
+                           filename=filename)
+    vary = {"Vary": "Accept-Encoding"} if name == VIEWER_RESULT else None
+    try:
+        # Streamed from the storage in chunks, never read whole into memory.
+        return storage.response(key, media_type, filename=filename, headers=vary)
+    except FileNotFoundError:
+        raise missing_result(job, name) from None
 
 
 def missing_result(job: JobStored, name: str) -> Gone:

@@ -27,7 +27,8 @@ from server.core.deps import SAFE_METHODS
 from server.core.headers import SecurityHeaders, page_csp
 from server.core.http import add_json_handlers, error_json, http_error
 from server.core.threejs import STATIC_DIR as REPO_STATIC_DIR, mount_three
-from server.webapp import experiments, jobs, method_studies, scenes, session, studies
+from server.webapp import (experiments, jobs, method_studies, runs, scenes, session, shared,
+                           studies)
 from server.webapp.pages import (IMPORT_MAP, STATIC_DIR, THREE_PREFIX, ShownAsPage, page,
                                  see_other, wants_json)
 
@@ -82,7 +83,7 @@ def create_app() -> FastAPI:
     app.mount("/static", StaticFiles(directory=str(STATIC_DIR)), name="app-static")
     app.mount("/lib", StaticFiles(directory=str(REPO_STATIC_DIR)), name="app-lib")
     mount_three(app, THREE_PREFIX.removeprefix(PREFIX), "app-three", "the web app's 3D views")
-    for module in (session, scenes, jobs, experiments, method_studies, studies):
+    for module in (session, scenes, jobs, runs, experiments, method_studies, studies, shared):
         app.include_router(module.router, include_in_schema=False)
     return app
 

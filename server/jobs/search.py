@@ -94,5 +94,5 @@ def settings_diff(jobs: list[JobStored]) -> list[dict[str, Any]]:
     for name in names:
         values = [j.settings.get(name) for j in jobs]
         shown = [json.dumps(_norm(v)) if not isinstance(v, str) else v for v in values]
-        rows.append({"name": name, "values": shown, "differs": len(set(shown)) > 1})
+        rows.append({"name": name, "shown": shown, "differs": len(set(shown)) > 1})
     return rows

@@ -62,6 +62,13 @@ def open_link(token: TokenPath, request: Request, session: SessionDep,
 LinkDep = Annotated[Share, Depends(open_link)]
 
 
+def _uncached(resp: Response) -> Response:
+    # Never from a browser's cache: once the link is revoked or expired, a file it opened is
+    # asked of the server again, which answers 404.
+    resp.headers["Cache-Control"] = "no-store"
+    return resp
+
+
 @shared_router.get("/shared/{token}", response_model=SharedView,
                    summary="What a share link opens: its job or experiment, jobs and scenes")
 def shared(link: LinkDep, session: SessionDep):
@@ -96,8 +103,8 @@ def shared_mesh(scene_id: SceneIdPath, link: LinkDep, request: Request, session:
                 settings: SettingsDep) -> Response:
     key = scenes.scene_mesh_key(session, settings.storage,
                                 service.shared_scene(session, link, scene_id))
-    return gz_response(settings.storage, key, request.headers.get("accept-encoding", ""),
-                       GLB_MEDIA_TYPE)
+    return _uncached(gz_response(settings.storage, key, request.headers.get("accept-encoding", ""),
+                                 GLB_MEDIA_TYPE))
 
 
 @shared_router.get("/shared/{token}/experiments/{experiment_id}",
@@ -115,8 +122,8 @@ def _add_result_route(name: str) -> None:
     def download(job_id: JobIdPath, link: LinkDep, request: Request, session: SessionDep,
                  settings: SettingsDep) -> Response:
         job = service.shared_job(session, link, job_id)
-        return jobs.result_response(settings.storage, job, name,
-                                    request.headers.get("accept-encoding", ""))
+        return _uncached(jobs.result_response(settings.storage, job, name,
+                                              request.headers.get("accept-encoding", "")))
 
     shared_router.add_api_route(
         f"/shared/{{token}}/jobs/{{job_id}}/{name}", download, methods=["GET"],

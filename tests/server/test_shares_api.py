@@ -89,6 +89,7 @@ def test_make_list_open_and_revoke_a_job_link(pg_service, done_job, anonymous, s
                  f"/scenes/{job['scene_id']}/mesh.glb"):
         r = anonymous.get(f"/shared/{token}{path}")
         assert r.status_code == 200, (path, r.text)
+        assert r.headers["cache-control"] == "no-store", path  # revoking must reach every copy
         assert anonymous.get(path).status_code == 401, path  # the API itself still wants a token
     assert anonymous.get(f"/shared/{token}/jobs/{job['id']}/losses").json()["categories"]
     # nothing else through the same link, and nothing that changes anything

@@ -126,7 +126,7 @@ def test_an_expired_link_opens_nothing(pg_service, done_job, anonymous):
     past = dt.datetime.now(dt.timezone.utc) - dt.timedelta(seconds=1)
     assert _sql(s, "UPDATE shares SET expires_at = :t WHERE id = :id", t=past, id=made["id"]) == 1
     r = anonymous.get(f"/shared/{made['token']}/jobs/{job['id']}/result.glb")
-    assert r.status_code == 404, r.text
+    assert r.status_code == 404, r.status_code
     listed = s.client.get("/shares", params={"target_id": job["id"]}).json()["items"]
     assert {x["id"]: x["state"] for x in listed}[made["id"]] == "expired"
 

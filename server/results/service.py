@@ -164,7 +164,7 @@ def store_result(session: Session, storage: Storage, scene_id: str,
             mesh=files[mesh_name], mesh_name=shown[mesh_name], scene_id=scene_id,
             scene_mesh=scene_mesh, scene_labels=scene_labels,
             canonical=staged.dir / CANONICAL_FILE, budget=settings.scene_budget),
-            settings.upload_memory_mb, settings.upload_read_s, client, what="the result")
+            settings.upload_memory_mb, settings.upload_read_s, client, "reading the result")
     warnings = [client(w) for w in summary.warnings]
     result_id = str(uuid.uuid4())
     prefix = Storage.method_result_prefix(result_id)

@@ -30,7 +30,7 @@ from server.core.deps import SAFE_METHODS
 from server.core.headers import SecurityHeaders, page_csp
 from server.core.http import add_json_handlers, error_json, http_error
 from server.core.threejs import STATIC_DIR as REPO_STATIC_DIR, mount_three
-from server.webapp import experiments, jobs, scenes, session
+from server.webapp import experiments, jobs, runs, scenes, session, shared
 from server.webapp.pages import (IMPORT_MAP, STATIC_DIR, THREE_PREFIX, ShownAsPage, page,
                                  see_other, wants_json)
 
@@ -86,7 +86,8 @@ def create_app(routers: Sequence[APIRouter] = ()) -> FastAPI:
     app.mount("/static", StaticFiles(directory=str(STATIC_DIR)), name="app-static")
     app.mount("/lib", StaticFiles(directory=str(REPO_STATIC_DIR)), name="app-lib")
     mount_three(app, THREE_PREFIX.removeprefix(PREFIX), "app-three", "the web app's 3D views")
-    for router in (*(m.router for m in (session, scenes, jobs, experiments)), *routers):
+    for router in (*(m.router for m in (session, scenes, jobs, runs, experiments)), *routers,
+                   shared.router):
         app.include_router(router, include_in_schema=False)
     return app
 

@@ -51,7 +51,10 @@ bands measured on the scan itself.
    measured on the scan), 3 within the seam along a wall. The bottom edges of boxes, mats and
    tray rims a few centimetres up stay off the floor. Everything else stays unlabelled (0).
    Where the mesh is cut into pieces (3RScan repeats the vertices along each object's
-   outline), each copy of a vertex takes the vote of its own faces.
+   outline), each copy of a vertex takes the vote of its own faces; the floor, grown over the
+   welded mesh, reaches across a cut into the first rows of a toilet's or a bath's faces, so
+   its faces on a piece it covers less than a quarter of are that piece's
+   (:func:`_pieces_of_others`).
 
 How the multipliers were set: each is a ratio to something measured on the scan itself (its
 height, its floor's noise, its floor's area); the ratios were chosen over the labelled scans
@@ -96,6 +99,7 @@ _BASIN_SHARE = 0.03  # of the main floor piece's area: the least a tray or a box
 _RING_SHARE = 0.6    # of a raised piece's outline: how much of it the floor lies below
 _LOCAL_R = 10        # tolerances: the radius over which the floor's local level is measured
 _LEVEL_SHARE = 0.5   # a floor / ceiling level apart from the largest piece's holds this share of it
+_PIECE_SHARE = 0.25  # a piece of a cut mesh is the floor's when the floor covers this share of it
 
 
 @dataclass(frozen=True)
@@ -388,11 +392,12 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     # a tray or a box top taken off the floor stays off it at the vertex step too
     off_floor = np.zeros(len(v), dtype=bool)
     off_floor[f[_trays_and_boxes(m, face_class, face_conf, tol)].reshape(-1)] = True
+    others = _pieces_of_others(scene.faces, len(scene.vertices), areas, face_class, face_conf)
     labels, confidence = _vertex_vote(len(v), f, areas, face_class, face_conf,
                                       (0, WALL, FLOOR, CEILING))
     _floor_by_height(m, labels, confidence, floor & (face_class == FLOOR), tol, off_floor)
     labels, confidence = _copies_by_own_faces(scene.faces, weld, areas, face_class, face_conf,
-                                              labels, confidence)
+                                              labels, confidence, others)
 
     rotation = np.eye(3) if scene.frame is None else scene.frame.rotation
     up_in = rotation @ u
@@ -485,9 +490,42 @@ def _trays_and_boxes(m: _Mesh, face_class: np.ndarray, face_conf: np.ndarray,
     return drop
 
 
+def _pieces_of_others(faces: np.ndarray, n_vertices: int, areas: np.ndarray,
+                      face_class: np.ndarray, face_conf: np.ndarray) -> np.ndarray:
+    """Take off the floor (in place) its faces on pieces of a cut mesh that are something
+    else's; returns every face of those pieces.
+
+    A mesh cut into one piece per object (3RScan's: the pieces share positions along the cuts,
+    not vertices) is welded before the floor is grown, so the floor grows across a cut into the
+    first rows of faces of a toilet, a bath or a cabinet standing on it, which lean as they
+    rise. A piece is the floor's when the floor covers ``_PIECE_SHARE`` of its area or more, or
+    when it holds that share of the floor's area (an uncut room is one piece); the floor's
+    faces on any other piece are that piece's, and no face of it counts as floor by height
+    where the cut's copies of a vertex vote (:func:`_copies_by_own_faces`).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices))
+    piece = connected_components(graph, directed=False)[1][faces[:, 0]]
+    floor = face_class == FLOOR
+    total = np.bincount(piece, weights=areas)
+    on_floor = np.bincount(piece, weights=np.where(floor, areas, 0.0), minlength=len(total))
+    floors = (on_floor >= _PIECE_SHARE * np.maximum(total, 1e-30)) | \
+        (on_floor >= _PIECE_SHARE * max(float(on_floor.sum()), 1e-30))
+    # a piece the floor does not reach at all (a scrap of floor cut off by the annotation) is
+    # left to the height rule
+    others = (~floors & (on_floor > 0))[piece]
+    face_class[floor & others] = 0
+    face_conf[floor & others] = 0
+    return others
+
+
 def _copies_by_own_faces(faces: np.ndarray, weld: np.ndarray, areas: np.ndarray,
                          face_class: np.ndarray, face_conf: np.ndarray, labels: np.ndarray,
-                         confidence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                         confidence: np.ndarray, others: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
     """Per vertex of the mesh as given: the welded vertex's label, except where the mesh is cut
     (one position, several vertices): each copy takes the vote of its own faces, so the floor's
     side of a cut between the floor and a toilet is floor and the toilet's side is not. A face
@@ -498,7 +536,7 @@ def _copies_by_own_faces(faces: np.ndarray, weld: np.ndarray, areas: np.ndarray,
     if not cut.any():
         return out, conf
     welded = weld[faces]
-    by_height = (face_class == 0) & (labels[welded] == FLOOR).all(axis=1)
+    by_height = (face_class == 0) & ~others & (labels[welded] == FLOOR).all(axis=1)
     own_class = np.where(by_height, FLOOR, face_class)
     own_conf = np.where(by_height, confidence[welded].min(axis=1), face_conf)
     own, own_sure = _vertex_vote(len(weld), faces, areas, own_class, own_conf,

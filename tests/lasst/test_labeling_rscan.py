@@ -7,7 +7,8 @@ the wall figures fail when walls are not required to reach the top of what is sc
 behind them (cabinets, doors, shower curtains standing in front of a wall), or to be as flat
 as the floor is level (curtains); the floor figures fail when a floor vertex may stand the whole
 tolerance above the floor's level rather than a few of its measured roughnesses (box bottoms,
-mats), or when shower trays and box tops are not taken off the floor."""
+mats), when shower trays and box tops are not taken off the floor, or when the floor keeps
+the faces it grows into across a 3RScan cut (the feet of toilets, baths and cabinets)."""
 
 import dataclasses
 from pathlib import Path
@@ -29,9 +30,9 @@ PHONE = SCANS / "phonescan_washroom" / "textured_output.obj"
 #: scan -> (floor IoU, wall IoU) it must hold.
 HOLDS = {
     "scene0470_00": (0.89, 0.68),
-    "3rscan_0ad2d3a1": (0.80, 0.60),
-    "3rscan_0ad2d3a3": (0.84, 0.67),
-    "3rscan_0ad2d3a7": (0.78, 0.70),
+    "3rscan_0ad2d3a1": (0.84, 0.60),
+    "3rscan_0ad2d3a3": (0.89, 0.67),
+    "3rscan_0ad2d3a7": (0.81, 0.70),
 }
 #: scan -> ceiling IoU it must hold (3rscan_0ad2d3a1's is lowered over most of the room, slanted
 #: above the rest; scene0470_00 stops below its ceiling).
@@ -103,7 +104,10 @@ def test_min_confidence_trades_recall_for_precision(labelled, name):
     for k in (1, 2):
         mine = result.labels == k
         sure = mine & (result.confidence >= 0.75)
-        assert (truth[sure] == k).mean() > (truth[mine] == k).mean() + 0.03, k
+        # what is wrong among the sure vertices is a fair share less than among all of them
+        # (the floor's precision is near 1 already: its errors count, not its precision)
+        wrong_sure, wrong_all = (truth[sure] != k).mean(), (truth[mine] != k).mean()
+        assert wrong_sure < 0.8 * wrong_all, (k, wrong_sure, wrong_all)
         assert (sure & (truth == k)).sum() < (mine & (truth == k)).sum(), k
 
 
@@ -159,6 +163,25 @@ def test_shower_tray_and_box_stay_off_the_floor_only_by_their_rule(monkeypatch):
     scores = class_scores(labels, truth)
     assert scores["floor"]["iou"] < HOLDS["3rscan_0ad2d3a1"][0], scores["floor"]
     assert (labels[truth == 38] == 2).mean() > 0.5   # otherstructure: the shower tray
+
+
+@pytest.mark.parametrize("name", ["3rscan_0ad2d3a1", "3rscan_0ad2d3a3"])
+def test_floor_stops_at_the_cuts_of_what_stands_on_it(monkeypatch, name):
+    """3RScan cuts its mesh into one piece per object; welded, the floor grows across the cut
+    into the first rows of a toilet's, a bath's or a cabinet's faces, which lean as they rise.
+    Without the rule that the floor's faces on a piece it barely covers are that piece's, the
+    copies of the outline's vertices on the objects' side are floor and the figure fails."""
+    from lasst.labeling import structure
+
+    if not (SCANS / name).is_dir():
+        pytest.skip(f"the real scan {SCANS / name} is not there")
+    mesh, truth = labelled_scan(SCANS / name)
+    scene = load_scene(mesh)
+    withheld = dataclasses.replace(scene, labels=np.zeros(scene.n_vertices, np.int64))
+    monkeypatch.setattr(structure, "_PIECE_SHARE", 0.0)
+    scores = class_scores(label_structure(withheld).labels, truth)
+    assert scores["floor"]["iou"] < HOLDS[name][0], scores["floor"]
+    assert scores["floor"]["precision"] < 0.93, scores["floor"]
 
 
 @_needs(SCANS / "3rscan_0ad2d3a1" / RSCAN)

@@ -53,7 +53,7 @@ bands measured on the scan itself.
    Where the mesh is cut into pieces (3RScan repeats the vertices along each object's
    outline), each copy of a vertex takes the vote of its own faces; the floor, grown over the
    welded mesh, reaches across a cut into the first rows of a toilet's or a bath's faces, so
-   its faces on a piece it covers less than a quarter of are that piece's
+   its faces on a piece it covers less than 0.3 of are that piece's
    (:func:`_pieces_of_others`).
 
 How the multipliers were set: each is a ratio to something measured on the scan itself (its
@@ -99,7 +99,7 @@ _BASIN_SHARE = 0.03  # of the main floor piece's area: the least a tray or a box
 _RING_SHARE = 0.6    # of a raised piece's outline: how much of it the floor lies below
 _LOCAL_R = 10        # tolerances: the radius over which the floor's local level is measured
 _LEVEL_SHARE = 0.5   # a floor / ceiling level apart from the largest piece's holds this share of it
-_PIECE_SHARE = 0.25  # a piece of a cut mesh is the floor's when the floor covers this share of it
+_PIECE_SHARE = 0.3   # a piece of a cut mesh is the floor's when the floor covers this share of it
 
 
 @dataclass(frozen=True)
@@ -398,6 +398,7 @@ def label_structure(scene, up: str | None = None, seed: int = 0) -> StructureRes
     _floor_by_height(m, labels, confidence, floor & (face_class == FLOOR), tol, off_floor)
     labels, confidence = _copies_by_own_faces(scene.faces, weld, areas, face_class, face_conf,
                                               labels, confidence, others)
+    _floor_off_pieces(scene.faces, areas, labels, confidence)
 
     rotation = np.eye(3) if scene.frame is None else scene.frame.rotation
     up_in = rotation @ u
@@ -520,6 +521,33 @@ def _pieces_of_others(faces: np.ndarray, n_vertices: int, areas: np.ndarray,
     face_class[floor & others] = 0
     face_conf[floor & others] = 0
     return others
+
+
+def _floor_off_pieces(faces: np.ndarray, areas: np.ndarray, labels: np.ndarray,
+                      confidence: np.ndarray) -> None:
+    """Per vertex, in place: the floor's vertices on a piece of a cut mesh that the floor
+    covers less than ``_PIECE_SHARE`` of (by the surface its vertices stand for) are that
+    piece's: the bottom row of a toilet's, a curtain's or a cabinet's vertices lies at the
+    floor's height, a scrap of floor cut off by itself lies there all over. A piece holding
+    that share of all the floor's surface (an uncut room is one piece) keeps its floor."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(labels)
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    piece = connected_components(graph, directed=False)[1]
+    w = np.zeros(n)
+    for j in range(3):
+        np.add.at(w, faces[:, j], areas / 3.0)
+    floor = labels == FLOOR
+    total = np.bincount(piece, weights=w)
+    on_floor = np.bincount(piece, weights=np.where(floor, w, 0.0), minlength=len(total))
+    keep = (on_floor >= _PIECE_SHARE * np.maximum(total, 1e-30)) | \
+        (on_floor >= _PIECE_SHARE * max(float(on_floor.sum()), 1e-30))
+    off = floor & ~keep[piece]
+    labels[off] = 0
+    confidence[off] = 0.5   # at the floor's height, on something else's piece: unsure
 
 
 def _copies_by_own_faces(faces: np.ndarray, weld: np.ndarray, areas: np.ndarray,

@@ -30,9 +30,9 @@ PHONE = SCANS / "phonescan_washroom" / "textured_output.obj"
 #: scan -> (floor IoU, wall IoU) it must hold.
 HOLDS = {
     "scene0470_00": (0.89, 0.68),
-    "3rscan_0ad2d3a1": (0.84, 0.60),
-    "3rscan_0ad2d3a3": (0.89, 0.67),
-    "3rscan_0ad2d3a7": (0.81, 0.70),
+    "3rscan_0ad2d3a1": (0.86, 0.60),
+    "3rscan_0ad2d3a3": (0.90, 0.67),
+    "3rscan_0ad2d3a7": (0.82, 0.70),
 }
 #: scan -> ceiling IoU it must hold (3rscan_0ad2d3a1's is lowered over most of the room, slanted
 #: above the rest; scene0470_00 stops below its ceiling).
@@ -133,7 +133,9 @@ def test_floor_vertices_stay_within_the_floors_measured_roughness(monkeypatch, n
     """The bottom edges of boxes, mats and trays stand a few centimetres above a bathroom's
     floor: a vertex joins the floor only within a few of the floor's own roughnesses of its
     local level; allowed the whole tolerance (1 % of the height, 3.5 cm here) they are floor
-    and the figure fails."""
+    and the figure falls. On a cut mesh the rule that the floor stops at the cuts of what
+    stands on it takes most of those rows off too, so it is switched off here: an uncut mesh
+    (a phone scan, a ScanNet one) has only the height rule."""
     from lasst.labeling import structure
 
     if not (SCANS / name).is_dir():
@@ -141,10 +143,13 @@ def test_floor_vertices_stay_within_the_floors_measured_roughness(monkeypatch, n
     mesh, truth = labelled_scan(SCANS / name)
     scene = load_scene(mesh)
     withheld = dataclasses.replace(scene, labels=np.zeros(scene.n_vertices, np.int64))
+    monkeypatch.setattr(structure, "_PIECE_SHARE", 0.0)
+    measured = class_scores(label_structure(withheld).labels, truth)["floor"]
     monkeypatch.setattr(structure, "_OPEN_K", 4.0)
     monkeypatch.setattr(structure, "_SEAM_K", 8.0)
-    scores = class_scores(label_structure(withheld).labels, truth)
-    assert scores["floor"]["iou"] < HOLDS[name][0], scores["floor"]
+    loose = class_scores(label_structure(withheld).labels, truth)["floor"]
+    assert loose["iou"] < measured["iou"] - 0.02, (loose, measured)
+    assert loose["precision"] < measured["precision"] - 0.02, (loose, measured)
 
 
 @_needs(SCANS / "3rscan_0ad2d3a1" / RSCAN)

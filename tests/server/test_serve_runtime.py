@@ -131,7 +131,9 @@ def test_sigterm_and_ctrl_c_before_and_after_start_exit_0(tiny_clip, service_met
         assert line, head.decode()
         head += line
     os.killpg(proc.pid, signal.SIGINT)
-    out, _ = proc.communicate(timeout=60)
+    # A bound on a hang, not a speed target: the app's import and the worker's 10-s grace can
+    # take most of a minute on a slow moment of a shared 2-core machine.
+    out, _ = proc.communicate(timeout=180)
     out = head + out
     assert proc.returncode == 0 and b"Traceback" not in out, out.decode()
     assert b"lasst serve: stopped" in out
